@@ -1,0 +1,29 @@
+# One closed-loop experiment (DESIGN.md §11). Compose with overrides, e.g.
+#   python run.py actuator=B controller=pmoloc reference.num_steps=5
+defaults:
+  - actuator: A
+  - controller: pmoloc
+  - plant: sim
+  - reference: random_steps
+  - mlflow: default
+  - optional sweep: null
+  - _self_
+
+seed: 0
+# A shrunken run for tests and quick looks (see pmoloc/smoke.py for what it changes).
+smoke: false
+
+loop:
+  num_init_samples: ${actuator.tuning.num_init_samples}  # N, random actions before learning
+  tolerance: 0.01                                         # ε, relative error that counts as converged
+  stop_on_converge: false                                 # Algorithm 1's "until"; default: run every step
+  seed: ${seed}
+
+hydra:
+  job:
+    chdir: false
+  run:
+    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${actuator.name}_${controller.name}
+  sweep:
+    dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
+    subdir: ${hydra.job.num}

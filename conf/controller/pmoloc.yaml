@@ -1,0 +1,15 @@
+# PMOLOC (the paper's method, DESIGN §4) with the saturating cost.
+name: pmoloc
+sigma_c: ${actuator.tuning.sigma_c}              # σc, cost width (normalised angle)
+error_gain: ${actuator.tuning.error_gain}        # λ, virtual-action gain
+num_candidates: ${actuator.tuning.num_candidates} # M
+candidates: grid                                 # grid | random
+cost: saturating                                 # saturating | quadratic
+resolution: 1.0                                  # valve resolution, kPa
+virtual_limit: 1.0                               # |v| bound, normalised control units
+seed: ${seed}
+model:                                           # the GP dynamics model (pmoloc/models/gp.py)
+  noise_floor: 1.0e-6
+  first_iters: 60
+  refit_iters: 5
+  trainer: analytic                              # analytic | gpytorch

@@ -1,0 +1,194 @@
+"""Build plants, controllers and references from a plain (resolved) config dictionary.
+
+This is the one factory between the Hydra front end and the library: ``run.py`` composes the
+config, resolves it to a ``dict`` and calls :func:`build_experiment`. Every section is checked
+against the dataclass it becomes -- an unknown key or a bad value raises
+:class:`pmoloc.errors.ConfigError` naming the key (``controller.sigma_c``) before anything runs.
+
+Registries map a config ``name`` to its builder; adding a controller or plant is one entry
+(see README, "Adding an actuator or a controller").
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from pmoloc.controllers.pmoloc import PmolocConfig, PmolocController
+from pmoloc.errors import ConfigError
+from pmoloc.loop import LoopConfig
+from pmoloc.models.gp import GPConfig
+from pmoloc.plants.sim import ActuatorPhysics, SoftActuatorSim
+from pmoloc.references import RandomSteps, Reference, Steps, Varying
+from pmoloc.types import Controller, Plant
+
+
+def from_section(cls: type, section: Mapping[str, Any], prefix: str, **extra: Any) -> Any:
+    """Instantiate dataclass ``cls`` from a config section, rejecting unknown keys."""
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(section) - names)
+    if unknown:
+        raise ConfigError(
+            f"{prefix}.{unknown[0]}", f"unknown key (expected one of {sorted(names)})"
+        )
+    kwargs = {**section, **extra}
+    missing = [
+        f.name
+        for f in dataclasses.fields(cls)
+        if f.name not in kwargs
+        and f.default is dataclasses.MISSING
+        and f.default_factory is dataclasses.MISSING
+    ]
+    if missing:
+        raise ConfigError(f"{prefix}.{missing[0]}", "missing value")
+    try:
+        return cls(**kwargs)
+    except TypeError as exc:  # a value of the wrong type reached the constructor
+        raise ConfigError(prefix, str(exc)) from None
+
+
+def _section(cfg: Mapping[str, Any], key: str) -> dict[str, Any]:
+    value = cfg.get(key)
+    if not isinstance(value, Mapping):
+        raise ConfigError(key, f"missing config section (got {value!r})")
+    return dict(value)
+
+
+def _number(value: Any, key: str) -> float:
+    try:
+        out = float(value)
+    except (TypeError, ValueError):
+        raise ConfigError(key, f"expected a number, got {value!r}") from None
+    if not np.isfinite(out):
+        raise ConfigError(key, f"expected a finite number, got {value!r}")
+    return out
+
+
+@dataclass(frozen=True)
+class Actuator:
+    """The actuator section: bounds used by every controller, and the simulator's physics."""
+
+    name: str
+    u_min: float
+    u_max: float
+    x_min: float
+    x_max: float
+    physics: ActuatorPhysics | None = None
+    description: str = ""
+
+    @staticmethod
+    def from_config(section: Mapping[str, Any]) -> Actuator:
+        s = dict(section)
+        s.pop("tuning", None)  # defaults for the controller section, interpolated there
+        for key in ("u_min", "u_max", "x_min", "x_max"):
+            s[key] = _number(s.get(key), f"actuator.{key}")
+        if not s["u_min"] < s["u_max"]:
+            raise ConfigError(
+                "actuator.u_min", f"u_min ({s['u_min']}) must be < u_max ({s['u_max']})"
+            )
+        if not s["x_min"] < s["x_max"]:
+            raise ConfigError(
+                "actuator.x_min", f"x_min ({s['x_min']}) must be < x_max ({s['x_max']})"
+            )
+        physics = s.pop("physics", None)
+        act = from_section(Actuator, s, "actuator")
+        if physics is not None:
+            act = dataclasses.replace(
+                act, physics=from_section(ActuatorPhysics, physics, "actuator.physics")
+            )
+            if act.u_max > act.physics.p_max:
+                raise ConfigError(
+                    "actuator.u_max",
+                    f"u_max ({act.u_max}) exceeds the valve's range p_max ({act.physics.p_max})",
+                )
+        return act
+
+
+@dataclass
+class Experiment:
+    """Everything a closed-loop run needs, built and validated."""
+
+    actuator: Actuator
+    plant: Plant
+    controller: Controller
+    reference: Reference
+    segments: list[np.ndarray]
+    loop: LoopConfig
+    dt: float
+
+
+# ---------------------------------------------------------------- registries
+def _build_pmoloc(c: dict[str, Any], act: Actuator) -> Controller:
+    model = from_section(GPConfig, c.pop("model", {}) or {}, "controller.model")
+    name = c.pop("name")
+    cfg = from_section(
+        PmolocConfig,
+        c,
+        "controller",
+        u_min=act.u_min,
+        u_max=act.u_max,
+        x_min=act.x_min,
+        x_max=act.x_max,
+    )
+    return PmolocController(cfg, model, name=name)
+
+
+CONTROLLERS: dict[str, Callable[[dict[str, Any], Actuator], Controller]] = {
+    "pmoloc": _build_pmoloc,
+    "pmoloc_quadratic": _build_pmoloc,
+}
+
+
+def _build_sim(p: dict[str, Any], act: Actuator) -> Plant:
+    if act.physics is None:
+        raise ConfigError("actuator.physics", "plant=sim needs the actuator's physics section")
+    unit = p.pop("unit", None)
+    physics = act.physics if unit is None else act.physics.unit(int(unit))
+    p.pop("name")
+    name = f"sim:{act.name}" + ("" if unit is None else f"/unit{unit}")
+    try:
+        return SoftActuatorSim(physics, name=name, **p)
+    except TypeError as exc:
+        raise ConfigError("plant", str(exc)) from None
+
+
+PLANTS: dict[str, Callable[[dict[str, Any], Actuator], Plant]] = {"sim": _build_sim}
+
+REFERENCES: dict[str, type] = {"random_steps": RandomSteps, "steps": Steps, "varying": Varying}
+
+
+def _build_reference(r: dict[str, Any]) -> Reference:
+    name = r.pop("name", None)
+    if name not in REFERENCES:
+        raise ConfigError("reference.name", f"expected one of {sorted(REFERENCES)}, got {name!r}")
+    try:
+        return REFERENCES[name](**r)
+    except TypeError as exc:
+        raise ConfigError("reference", f"{name}: {exc}") from None
+
+
+def _lookup(registry: Mapping[str, Any], section: dict[str, Any], key: str) -> Any:
+    name = section.get("name")
+    if name not in registry:
+        raise ConfigError(f"{key}.name", f"expected one of {sorted(registry)}, got {name!r}")
+    return registry[name]
+
+
+def build_experiment(cfg: Mapping[str, Any]) -> Experiment:
+    """Build and validate everything from a resolved config (a plain nested ``dict``)."""
+    act = Actuator.from_config(_section(cfg, "actuator"))
+    plant_cfg = _section(cfg, "plant")
+    dt = _number(plant_cfg.get("dt", 0.1), "plant.dt")
+    reference = _build_reference(_section(cfg, "reference"))
+    reference.validate(act.x_min, act.x_max)
+    segments = reference.segments(dt)
+    loop_cfg = {"init_low": act.u_min, "init_high": act.u_max, **_section(cfg, "loop")}
+    loop = from_section(LoopConfig, loop_cfg, "loop")
+    ctrl_cfg = _section(cfg, "controller")
+    controller = _lookup(CONTROLLERS, ctrl_cfg, "controller")(ctrl_cfg, act)
+    plant = _lookup(PLANTS, plant_cfg, "plant")(plant_cfg, act)
+    return Experiment(act, plant, controller, reference, segments, loop, dt)

@@ -1,0 +1,158 @@
+"""PMOLOC: the paper's controller (Sections II–III, Algorithm 1; DESIGN.md §4).
+
+Each decision:
+
+1. predict the next angle ``N(μ_m, s²_m)`` for ``M`` candidate pressures ``u_m`` with the GP
+   model (one vectorised call; only the angle output enters the cost);
+2. ``u_opt = argmin_m E[C(x_{t+1})]`` among candidates whose predicted angle stays within
+   ``[x_min, x_max]`` (the least-violating one when none does);
+3. the virtual action (eqs. 10–11), in normalised units and kept across iterations:
+   ``v ← v + λ (r − θ_t)``; ``u_t = clip(u_opt + v, u_min, u_max)`` rounded to the valve's
+   resolution.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from pmoloc.controllers.costs import COSTS, expected_cost_fn
+from pmoloc.errors import ConfigError
+from pmoloc.models.gp import GPConfig, GPDynamicsModel
+from pmoloc.types import ANGLE, Decision
+
+
+@dataclass(frozen=True)
+class PmolocConfig:
+    """Options of :class:`PmolocController` (DESIGN §4, Table I).
+
+    Attributes:
+        u_min, u_max: control bounds, kPa.
+        x_min, x_max: angle bounds, degrees.
+        sigma_c: cost width σc (normalised angle).
+        error_gain: virtual-action learning gain λ.
+        num_candidates: M.
+        candidates: ``"grid"`` (M evenly spaced pressures) or ``"random"`` (M uniform draws).
+        cost: ``"saturating"`` or ``"quadratic"``.
+        resolution: the valve's resolution, kPa (commands are rounded to it; 0 = no rounding).
+        virtual_limit: bound of |v| in normalised control units (anti-windup).
+        seed: seed of the random candidates.
+    """
+
+    u_min: float
+    u_max: float
+    x_min: float
+    x_max: float
+    sigma_c: float = 0.1
+    error_gain: float = 0.1
+    num_candidates: int = 120
+    candidates: str = "grid"
+    cost: str = "saturating"
+    resolution: float = 1.0
+    virtual_limit: float = 1.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not self.u_min < self.u_max:
+            raise ConfigError(
+                "actuator.u_min", f"u_min ({self.u_min}) must be < u_max ({self.u_max})"
+            )
+        if not self.x_min < self.x_max:
+            raise ConfigError(
+                "actuator.x_min", f"x_min ({self.x_min}) must be < x_max ({self.x_max})"
+            )
+        if not self.sigma_c > 0:
+            raise ConfigError("controller.sigma_c", f"must be > 0, got {self.sigma_c}")
+        if not self.error_gain >= 0:
+            raise ConfigError("controller.error_gain", f"must be >= 0, got {self.error_gain}")
+        if int(self.num_candidates) != self.num_candidates or self.num_candidates < 1:
+            raise ConfigError(
+                "controller.num_candidates",
+                f"must be a positive integer, got {self.num_candidates}",
+            )
+        if self.candidates not in ("grid", "random"):
+            raise ConfigError(
+                "controller.candidates", f"expected 'grid' or 'random', got {self.candidates!r}"
+            )
+        if self.cost not in COSTS:
+            raise ConfigError("controller.cost", f"expected one of {COSTS}, got {self.cost!r}")
+        if self.resolution < 0 or self.virtual_limit < 0:
+            raise ConfigError("controller.resolution", "resolution and virtual_limit must be >= 0")
+
+
+class PmolocController:
+    """The PMOLOC controller: GP model + sampling-based optimal action + virtual action.
+
+    Args:
+        config: controller options.
+        model_config: GP options.
+        name: the name shown in logs.
+    """
+
+    def __init__(
+        self, config: PmolocConfig, model_config: GPConfig | None = None, name: str = "pmoloc"
+    ) -> None:
+        self.config = c = config
+        self.name = name
+        self.model = GPDynamicsModel(
+            x_low=[c.x_min, c.u_min],
+            x_high=[c.x_max, c.u_max],
+            u_low=[c.u_min],
+            u_high=[c.u_max],
+            config=model_config,
+        )
+        self._cost = expected_cost_fn(c.cost)
+        self._rng = np.random.default_rng(c.seed)
+        self._grid = np.linspace(c.u_min, c.u_max, int(c.num_candidates))
+        self._x_scale = c.x_max - c.x_min
+        self._u_scale = c.u_max - c.u_min
+        self.v = 0.0  # virtual action, normalised control units (v_0 = 0, kept across iterations)
+
+    # ------------------------------------------------------------------ Controller protocol
+    def learn(self, X: np.ndarray, U: np.ndarray, Y: np.ndarray) -> None:
+        """Re-learn the GP on all data (``N x nx``, ``N x nu``, ``N x nx``)."""
+        self.model.fit(X, U, Y)
+
+    def begin_iteration(self, reference: np.ndarray) -> None:
+        """Nothing to prepare: PMOLOC decides one step ahead."""
+
+    def candidates(self) -> np.ndarray:
+        """The ``M`` candidate pressures of the next decision, kPa."""
+        if self.config.candidates == "grid":
+            return self._grid
+        return self._rng.uniform(self.config.u_min, self.config.u_max, self.config.num_candidates)
+
+    def optimal_action(self, x: np.ndarray, r: float) -> tuple[float, float]:
+        """``u_opt`` of eq. 9 for state ``x`` (``(nx,)``) and target angle ``r``.
+
+        Returns:
+            ``(u_opt, expected cost of u_opt)``.
+        """
+        c = self.config
+        U = self.candidates()
+        mean, var = self.model.predict(x, U[:, None], outputs=(ANGLE,))
+        mu, s2 = mean[:, 0], var[:, 0]
+        cost = self._cost(
+            (mu - c.x_min) / self._x_scale,
+            s2 / self._x_scale**2,
+            (r - c.x_min) / self._x_scale,
+            c.sigma_c,
+        )
+        violation = np.maximum(c.x_min - mu, 0.0) + np.maximum(mu - c.x_max, 0.0)
+        if violation.min() > 0.0:  # nothing feasible: least violation
+            best = int(np.argmin(violation))
+        else:
+            best = int(np.argmin(np.where(violation > 0.0, np.inf, cost)))
+        return float(U[best]), float(cost[best])
+
+    def act(self, x: np.ndarray, r: float) -> Decision:
+        """One decision: optimal action plus virtual action, clipped and rounded."""
+        c = self.config
+        u_opt, cost = self.optimal_action(x, r)
+        self.v += c.error_gain * (r - float(x[ANGLE])) / self._x_scale
+        self.v = float(np.clip(self.v, -c.virtual_limit, c.virtual_limit))
+        u = float(np.clip(u_opt + self.v * self._u_scale, c.u_min, c.u_max))
+        if c.resolution > 0:
+            u = float(np.clip(np.round(u / c.resolution) * c.resolution, c.u_min, c.u_max))
+        return Decision(u=u, u_opt=u_opt, v=self.v * self._u_scale, expected_cost=cost)

@@ -1,0 +1,1 @@
+"""Plants: the physical simulator, and (later) the GP surrogate and hardware rigs."""

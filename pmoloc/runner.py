@@ -1,0 +1,158 @@
+"""Run one experiment from a resolved config: build, track, loop, summarise, plot.
+
+Shared by ``run.py`` and the figure runners; takes a plain ``dict`` (no Hydra here).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pmoloc.build import build_experiment
+from pmoloc.loop import IterationCallback, IterationResult, RunResult, run_closed_loop
+from pmoloc.plots import tracking_figure
+from pmoloc.smoke import apply_smoke
+from pmoloc.tracking import RunTracker
+
+
+@dataclass
+class Outcome:
+    """What a run produced: the result, the summary written, and where it went."""
+
+    result: RunResult
+    summary: dict[str, Any]
+    run_id: str
+    tracking_uri: str
+    output_dir: Path
+
+    def print_summary(self) -> None:
+        m = self.result.metrics
+        print(
+            f"\nmean tracking error {m.mean_tracking_error:.2f} deg | final "
+            f"{m.final_tracking_error:.2f} deg | converged at iteration {m.converged_iteration}"
+            f"\nfinal step: rise {m.rise_time_s:.2f} s, settling {m.settling_time_s:.2f} s, "
+            f"overshoot {m.overshoot_pct:.1f} %"
+            f"\ncompute {m.compute_time_s:.3f} s (model learning {m.model_time_s:.3f} s, "
+            f"policy search {m.policy_time_s:.3f} s)"
+            f"\noutputs: {self.output_dir}"
+            f"\nMLflow run {self.run_id}; browse with:\n  {ui_command(self.tracking_uri)}"
+        )
+
+
+def ui_command(tracking_uri: str) -> str:
+    """The shell command that opens the MLflow UI on ``tracking_uri``."""
+    if tracking_uri.startswith(("http://", "https://")):
+        return f"open {tracking_uri}"
+    return f"mlflow ui --backend-store-uri {tracking_uri}"
+
+
+class ConsoleTable:
+    """Prints one line per iteration: iteration, reference, error, relative error."""
+
+    def __init__(self, stream=None) -> None:
+        self.stream = stream
+        self._header = False
+
+    def __call__(self, r: IterationResult) -> None:
+        if not self._header:
+            print(
+                f"{'iter':>4} {'ref (deg)':>9} {'error (deg)':>11} {'rel. err':>8} "
+                f"{'N':>5} {'learn (s)':>9}",
+                file=self.stream,
+            )
+            self._header = True
+        print(
+            f"{r.index:>4} {r.reference_peak:>9.1f} {r.tracking_error:>11.2f} "
+            f"{100 * r.relative_error:>7.2f}% {r.num_data:>5} {r.model_time_s:>9.3f}",
+            file=self.stream,
+            flush=True,
+        )
+
+
+def run_experiment(
+    config: Mapping[str, Any],
+    config_yaml: str,
+    output_dir: str | Path,
+    callbacks: Sequence[IterationCallback] = (),
+    parent_run_id: str | None = None,
+    tags: Mapping[str, str] | None = None,
+) -> Outcome:
+    """Build, run and log one closed-loop experiment.
+
+    Args:
+        config: the resolved config (nested ``dict``), as composed by ``conf/config.yaml``.
+        config_yaml: its YAML text, stored as the ``config.yaml`` artifact.
+        output_dir: directory for ``summary.json``, ``timeseries.csv`` and figures.
+        callbacks: extra per-iteration callbacks (e.g. :class:`ConsoleTable`).
+        parent_run_id: nest the MLflow run under this run.
+        tags: extra MLflow tags.
+
+    Raises:
+        ConfigError: a bad config value, before anything runs or is logged.
+    """
+    config = copy.deepcopy(dict(config))
+    if config.get("smoke"):
+        apply_smoke(config)
+    exp = build_experiment(config)  # raises ConfigError before anything is logged
+    ml = config.get("mlflow", {})
+    tracker = RunTracker(
+        output_dir,
+        experiment=ml.get("experiment", "runs"),
+        run_name=ml.get("run_name", exp.controller.name),
+        tracking_uri=ml.get("tracking_uri"),
+        parent_run_id=parent_run_id,
+        tags={
+            "actuator": exp.actuator.name,
+            "controller": exp.controller.name,
+            "plant": exp.plant.name,
+            "reference": exp.reference.name,
+            **(tags or {}),
+        },
+    )
+    try:
+        tracker.log_config(config, config_yaml)
+        result = run_closed_loop(
+            exp.plant,
+            exp.controller,
+            exp.segments,
+            exp.loop,
+            callbacks=[tracker.log_iteration, *callbacks],
+        )
+        fig = figure_of(result, f"{exp.controller.name} on {exp.plant.name}")
+        tracker.log_figure(fig, "tracking.png")
+        fig.clf()
+        summary = tracker.finish(
+            result,
+            extra={
+                "actuator": exp.actuator.name,
+                "controller": exp.controller.name,
+                "plant": exp.plant.name,
+            },
+        )
+    except BaseException as exc:
+        tracker.end("KILLED" if isinstance(exc, KeyboardInterrupt) else "FAILED", repr(exc))
+        raise
+    return Outcome(result, summary, tracker.run_id, tracker.tracking_uri, Path(output_dir))
+
+
+def figure_of(result: RunResult, title: str):
+    """The tracking figure (reference vs angle, pressure and command, per-iteration error)."""
+    ts = result.timeseries.as_arrays()
+    keep = ts["iteration"] >= 0
+    errors = [r.tracking_error for r in result.iterations]
+    return tracking_figure(
+        ts["t"][keep],
+        ts["reference"][keep],
+        ts["angle"][keep],
+        ts["pressure"][keep],
+        ts["u"][keep],
+        np.asarray(errors if errors else [math.nan]),
+        title=title,
+        iteration=ts["iteration"][keep],
+    )

@@ -1,0 +1,215 @@
+"""Experiment tracking: MLflow runs plus plain files in the run's output directory (DESIGN §10).
+
+One :class:`RunTracker` per run. It writes, as the run goes:
+
+* MLflow (explicit tracking URI; the embedded default is ``sqlite:///<project>/mlflow.db``):
+  params flattened from the resolved config, the config as ``config.yaml``, per-iteration
+  metrics (``tracking_error``, ``relative_error`` at ``step=i``), the per-run metrics of
+  DESIGN §8, ``summary.json``, ``timeseries.csv`` and the tracking figure (``log_figure``);
+* the same files in the output directory (Hydra's run dir for ``run.py``).
+
+It talks to MLflow through an :class:`mlflow.MlflowClient` (no global "active run"), so a
+parent run with nested child runs is just a ``parent_run_id`` tag.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+import mlflow
+from mlflow.entities import Metric, Param, RunStatus
+from mlflow.utils.mlflow_tags import MLFLOW_PARENT_RUN_ID, MLFLOW_RUN_NAME
+
+from pmoloc.loop import IterationResult, RunResult
+
+PROJECT_ROOT = Path(__file__).resolve().parent.parent
+
+
+def default_tracking_uri(root: Path = PROJECT_ROOT) -> str:
+    """``$MLFLOW_TRACKING_URI`` if set, else the embedded SQLite store at the project root."""
+    return os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{(root / 'mlflow.db').resolve()}"
+
+
+def flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, str]:
+    """``{"a": {"b": 1}}`` -> ``{"a.b": "1"}``; lists become their string form."""
+    out: dict[str, str] = {}
+    for key, value in d.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            out.update(flatten(value, name + "."))
+        else:
+            out[name] = str(value)
+    return out
+
+
+def _finite(metrics: Mapping[str, float]) -> dict[str, float]:
+    """MLflow stores NaN, but the UI sorts and plots better without it: drop non-finite."""
+    return {k: float(v) for k, v in metrics.items() if v is not None and math.isfinite(float(v))}
+
+
+class RunTracker:
+    """Log one run to MLflow and to ``output_dir``.
+
+    Args:
+        output_dir: where ``summary.json``, ``timeseries.csv`` and figures are written.
+        experiment: MLflow experiment name (created if missing).
+        run_name: MLflow run name.
+        tracking_uri: MLflow tracking URI; default :func:`default_tracking_uri`.
+        parent_run_id: make this run a nested child of that run.
+        tags: extra MLflow tags.
+    """
+
+    def __init__(
+        self,
+        output_dir: str | Path,
+        experiment: str,
+        run_name: str,
+        tracking_uri: str | None = None,
+        parent_run_id: str | None = None,
+        tags: Mapping[str, str] | None = None,
+    ) -> None:
+        self.output_dir = Path(output_dir)
+        self.output_dir.mkdir(parents=True, exist_ok=True)
+        self.tracking_uri = tracking_uri or default_tracking_uri()
+        self.client = mlflow.MlflowClient(tracking_uri=self.tracking_uri)
+        self.experiment_id = get_or_create_experiment(self.client, experiment, self.tracking_uri)
+        all_tags = {MLFLOW_RUN_NAME: run_name, **(tags or {})}
+        if parent_run_id:
+            all_tags[MLFLOW_PARENT_RUN_ID] = parent_run_id
+        self.run_id = self.client.create_run(self.experiment_id, tags=all_tags).info.run_id
+        self.ended = False
+
+    # ---------------------------------------------------------------- during the run
+    def log_config(self, config: Mapping[str, Any], config_yaml: str) -> None:
+        """Flattened params (in batches of 100, MLflow's limit) and ``config.yaml``."""
+        params = [Param(k, v[:6000]) for k, v in flatten(config).items()]
+        for i in range(0, len(params), 100):
+            self.client.log_batch(self.run_id, params=params[i : i + 100])
+        (self.output_dir / "config.yaml").write_text(config_yaml)
+        self.client.log_text(self.run_id, config_yaml, "config.yaml")
+
+    def log_metrics(self, metrics: Mapping[str, float], step: int = 0) -> None:
+        now = int(time.time() * 1000)
+        batch = [Metric(k, v, now, step) for k, v in _finite(metrics).items()]
+        if batch:
+            self.client.log_batch(self.run_id, metrics=batch)
+
+    def log_iteration(self, res: IterationResult) -> None:
+        """Per-iteration metrics at ``step = i`` (the names of DESIGN §8 and timings)."""
+        self.log_metrics(
+            {
+                "tracking_error": res.tracking_error,
+                "relative_error": res.relative_error,
+                "iteration_model_time_s": res.model_time_s,
+                "iteration_policy_time_s": res.policy_time_s,
+                "iteration_rise_time_s": res.step.rise_time_s,
+                "iteration_settling_time_s": res.step.settling_time_s,
+                "iteration_overshoot_pct": res.step.overshoot_pct,
+                "num_data": res.num_data,
+            },
+            step=res.index,
+        )
+
+    def log_figure(self, figure, name: str) -> None:
+        """Save ``figure`` as ``name`` in ``output_dir`` and log it to MLflow."""
+        figure.savefig(self.output_dir / name, dpi=120)
+        self.client.log_figure(self.run_id, figure, name)
+
+    def log_file(self, path: Path) -> None:
+        self.client.log_artifact(self.run_id, str(path))
+
+    # ---------------------------------------------------------------- at the end
+    def finish(self, result: RunResult, extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
+        """Write ``summary.json`` and ``timeseries.csv``, log per-run metrics, end the run."""
+        summary = summary_dict(result, extra)
+        self.log_metrics(result.metrics.to_dict())
+        self.write_files(result, summary)
+        self.end(result.status, result.reason)
+        return summary
+
+    def write_files(self, result: RunResult, summary: Mapping[str, Any]) -> None:
+        summary_path = self.output_dir / "summary.json"
+        summary_path.write_text(json.dumps(summary, indent=2, default=float))
+        series_path = self.output_dir / "timeseries.csv"
+        result.timeseries.write_csv(series_path)
+        for path in (summary_path, series_path):
+            self.log_file(path)
+
+    def end(self, status: str = "FINISHED", reason: str = "") -> None:
+        """End the MLflow run with ``status`` (FINISHED, FAILED, KILLED). Idempotent."""
+        if self.ended:
+            return
+        if reason:
+            self.client.set_tag(self.run_id, "failure_reason", reason[:5000])
+        self.client.set_terminated(
+            self.run_id, status=RunStatus.to_string(RunStatus.from_string(status))
+        )
+        self.ended = True
+
+
+def summary_dict(result: RunResult, extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """The content of ``summary.json``: status, per-run metrics and per-iteration rows."""
+    return {
+        "status": result.status,
+        "reason": result.reason,
+        **result.metrics.to_dict(),
+        "iterations": [iteration_row(r) for r in result.iterations],
+        **(extra or {}),
+    }
+
+
+def iteration_row(r: IterationResult) -> dict[str, float]:
+    return {
+        "iteration": r.index,
+        "reference": r.reference_peak,
+        "tracking_error": r.tracking_error,
+        "relative_error": r.relative_error,
+        "rise_time_s": r.step.rise_time_s,
+        "settling_time_s": r.step.settling_time_s,
+        "overshoot_pct": r.step.overshoot_pct,
+        "model_time_s": r.model_time_s,
+        "policy_time_s": r.policy_time_s,
+        "num_data": r.num_data,
+    }
+
+
+def get_or_create_experiment(client: mlflow.MlflowClient, name: str, tracking_uri: str) -> str:
+    """The id of experiment ``name``; created (artifacts beside a local SQLite store) if new."""
+    exp = client.get_experiment_by_name(name)
+    if exp is not None:
+        return exp.experiment_id
+    location = None
+    if tracking_uri.startswith("sqlite:///"):
+        db = Path(tracking_uri[len("sqlite:///") :])
+        location = (db.parent / "mlartifacts").resolve().as_uri()
+    try:
+        return client.create_experiment(name, artifact_location=location)
+    except mlflow.exceptions.MlflowException:  # created concurrently by a parallel job
+        exp = client.get_experiment_by_name(name)
+        if exp is None:
+            raise
+        return exp.experiment_id
+
+
+def log_runs_table(rows: Iterable[Mapping[str, Any]]) -> str:
+    """A small Markdown table of dict rows (used by summaries and reports)."""
+    rows = list(rows)
+    if not rows:
+        return ""
+    cols = list(rows[0])
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for row in rows:
+        lines.append("| " + " | ".join(_fmt(row[c]) for c in cols) + " |")
+    return "\n".join(lines)
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return "nan" if math.isnan(v) else f"{v:.3g}"
+    return str(v)

@@ -1,0 +1,54 @@
+"""One closed-loop experiment (DESIGN.md §11).
+
+    python run.py                                   # PMOLOC on simulated actuator A
+    python run.py actuator=B controller=pmoloc      # another actuator
+    python run.py controller.sigma_c=0.2 reference.num_steps=5
+    python run.py -m controller.error_gain=0.01,0.1,0.3      # a Hydra multirun
+    python run.py smoke=true                        # a quick, shrunken run
+
+Prints a per-iteration table and the summary; logs everything to MLflow (the embedded
+``sqlite:///mlflow.db`` unless ``mlflow.tracking_uri`` or ``$MLFLOW_TRACKING_URI`` says
+otherwise) and writes ``summary.json``, ``timeseries.csv`` and ``tracking.png`` to the Hydra
+output directory.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import hydra
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
+
+from pmoloc.errors import ConfigError
+from pmoloc.runner import ConsoleTable, run_experiment
+
+
+@hydra.main(version_base="1.3", config_path="conf", config_name="config")
+def main(cfg: DictConfig) -> float:
+    try:
+        config = OmegaConf.to_container(cfg, resolve=True)
+        yaml = OmegaConf.to_yaml(cfg, resolve=True)
+    except OmegaConfBaseException as exc:
+        print(f"config error: {str(exc).splitlines()[0]}", file=sys.stderr)
+        sys.exit(2)
+    try:
+        outcome = run_experiment(
+            config,
+            yaml,
+            output_dir=HydraConfig.get().runtime.output_dir,
+            callbacks=[ConsoleTable()],
+        )
+    except ConfigError as exc:
+        print(exc, file=sys.stderr)
+        sys.exit(2)
+    outcome.print_summary()
+    if outcome.result.status != "FINISHED":
+        print(f"run {outcome.result.status}: {outcome.result.reason}", file=sys.stderr)
+        sys.exit(130 if outcome.result.status == "KILLED" else 1)
+    return outcome.result.metrics.mean_tracking_error
+
+
+if __name__ == "__main__":
+    main()
