@@ -52,7 +52,7 @@ class Controller(Protocol):
     name: str
 
     def learn(self, X: np.ndarray, U: np.ndarray, Y: np.ndarray) -> None:
-        """Re-learn from all data: ``X`` ``N x nx``, ``U`` ``N x nu``, next states ``Y`` ``N x nx``."""
+        """Re-learn from all data: states ``N x nx``, controls ``N x nu``, next states."""
         ...
 
     def begin_iteration(self, reference: np.ndarray) -> None:

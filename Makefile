@@ -1,0 +1,49 @@
+# The README's two commands: `make run` and `make test`. Each creates/updates .venv first.
+#
+# torch is pinned to the CPU build 2.13.0 (constraints.txt): a plain `torch` requirement would
+# pull a multi-GB CUDA build. Elsewhere, point pip at the CPU wheels:
+#   make run TORCH_INDEX="--index-url https://download.pytorch.org/whl/cpu"
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+PIP := $(PY) -m pip
+STAMP := $(VENV)/.installed
+TORCH_INDEX ?=
+ARGS ?=
+
+.PHONY: venv run test test-fast bench ui lint clean
+
+$(STAMP): pyproject.toml constraints.txt
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PIP) install --quiet --upgrade pip
+	$(PIP) install --quiet $(TORCH_INDEX) -c constraints.txt torch
+	$(PIP) install --quiet -c constraints.txt -e ".[dev]"
+	touch $(STAMP)
+
+venv: $(STAMP)
+
+## run the default experiment (PMOLOC on simulated actuator A), logged to ./mlflow.db
+run: venv
+	$(PY) run.py $(ARGS)
+
+## the test suite
+test: venv
+	$(PY) -m pytest $(ARGS)
+
+## the quick subset (skips tests marked slow)
+test-fast: venv
+	$(PY) -m pytest -m "not slow" $(ARGS)
+
+## compute-time benchmarks (median of repeats), printed as a table and written to JSON
+bench: venv
+	$(PY) scripts/bench.py $(ARGS)
+
+## the MLflow UI on the embedded store: http://127.0.0.1:5000
+ui: venv
+	$(VENV)/bin/mlflow ui --backend-store-uri sqlite:///$(CURDIR)/mlflow.db
+
+lint: venv
+	$(VENV)/bin/ruff check . && $(VENV)/bin/ruff format --check .
+
+clean:
+	rm -rf outputs multirun .pytest_cache .ruff_cache

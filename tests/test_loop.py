@@ -1,0 +1,106 @@
+"""Closed-loop checks of Algorithm 1 on the simulator: learning, bookkeeping, failures."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pmoloc.controllers.pmoloc import PmolocConfig, PmolocController
+from pmoloc.errors import PlantFault
+from pmoloc.loop import TIMESERIES_COLUMNS, Dataset, LoopConfig, run_closed_loop
+from pmoloc.plants.sim import ACTUATORS, SoftActuatorSim
+from pmoloc.references import RandomSteps, Steps
+
+RANGES = {"A": (120.0, 130.0), "B": (150.0, 160.0), "C": (100.0, 160.0)}
+
+
+def controller_for(name: str) -> PmolocController:
+    u_max, x_max = RANGES[name]
+    cfg = PmolocConfig(u_min=0.0, u_max=u_max, x_min=0.0, x_max=x_max, num_candidates=int(u_max))
+    return PmolocController(cfg)
+
+
+@pytest.mark.parametrize("name", ["A", "B", "C"])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_error_falls_as_the_model_learns_online(name: str, seed: int) -> None:
+    """Fig. 9e in small: 20 initial samples from the low 40 % of the pressure range, then
+    alternating high and mid steps. The first high step is poorly predicted; online learning
+    makes the last ones accurate."""
+    u_max, _ = RANGES[name]
+    plant = SoftActuatorSim(ACTUATORS[name], seed=seed)
+    loop = LoopConfig(num_init_samples=20, init_low=0.0, init_high=0.4 * u_max, seed=seed)
+    res = run_closed_loop(
+        plant, controller_for(name), Steps([100, 50] * 3, 2.0).segments(0.1), loop
+    )
+    assert res.status == "FINISHED", res.reason
+    errors = np.array([r.tracking_error for r in res.iterations])
+    rel = np.array([r.relative_error for r in res.iterations])
+    assert errors[0] > 2.0 * errors[-2:].min(), errors
+    assert errors[:2].mean() > 1.5 * errors[-2:].mean(), errors
+    assert rel[-2:].max() < 0.06, rel
+
+
+def test_default_protocol_on_a_converges_within_tolerance() -> None:
+    """Table I on sim A: 120 random initial actions, 10 random steps; converges (ε = 1 %)
+    and the mean tracking error is within the paper's real-robot figure, 3.59°."""
+    plant = SoftActuatorSim(ACTUATORS["A"], seed=0)
+    ref = RandomSteps(10, 3.0, 0.0, 130.0, seed=0)
+    res = run_closed_loop(plant, controller_for("A"), ref.segments(0.1), LoopConfig(seed=0))
+    assert res.status == "FINISHED", res.reason
+    assert res.metrics.converged_iteration >= 0
+    assert res.metrics.mean_tracking_error <= 3.59
+    assert res.metrics.model_time_s > 0 and res.metrics.policy_time_s > 0
+
+
+def test_bookkeeping_every_sample_is_kept() -> None:
+    plant = SoftActuatorSim(ACTUATORS["A"], seed=3)
+    loop = LoopConfig(num_init_samples=15, init_high=120.0, seed=3)
+    res = run_closed_loop(plant, controller_for("A"), Steps([30, 60], 1.0).segments(0.1), loop)
+    ts = res.timeseries.as_arrays()
+    assert list(ts) == list(TIMESERIES_COLUMNS)
+    assert len(ts["t"]) == 15 + 20
+    assert (ts["iteration"][:15] == -1).all() and set(ts["iteration"][15:]) == {0, 1}
+    assert np.all(np.diff(ts["t"]) > 0)
+    assert [r.num_data for r in res.iterations] == [25, 35]
+    # the command is the clipped, rounded sum of the optimiser's action and the virtual action
+    it = ts["iteration"] >= 0
+    u, u_opt, v = ts["u"][it], ts["u_opt"][it], ts["v"][it]
+    np.testing.assert_allclose(u, np.clip(np.round(u_opt + v), 0, 120), atol=1e-9)
+
+
+class FailingPlant(SoftActuatorSim):
+    """A simulator whose sensor dies after ``n`` steps."""
+
+    def __init__(self, n: int) -> None:
+        super().__init__(ACTUATORS["A"], seed=0)
+        self.n, self.count, self.closed = n, 0, False
+
+    def step(self, u: float) -> np.ndarray:
+        self.count += 1
+        if self.count > self.n:
+            raise PlantFault("flex sensor returned NaN")
+        return super().step(u)
+
+    def close(self) -> None:
+        self.closed = True
+
+
+def test_a_plant_fault_ends_the_run_failed_with_every_sample_kept() -> None:
+    plant = FailingPlant(n=30)
+    loop = LoopConfig(num_init_samples=20, init_high=120.0)
+    res = run_closed_loop(plant, controller_for("A"), Steps([40, 80], 3.0).segments(0.1), loop)
+    assert res.status == "FAILED"
+    assert "PlantFault" in res.reason and "NaN" in res.reason
+    assert plant.closed
+    assert len(res.timeseries.rows) == 30  # 20 init + 10 tracking samples before the fault
+    assert res.iterations == []  # the first iteration never completed
+
+
+def test_dataset_grows_past_its_capacity() -> None:
+    d = Dataset(capacity=4)
+    for k in range(10):
+        d.append(np.array([k, 2 * k]), float(k), np.array([k + 1, 2 * k + 1]))
+    X, U, Y = d.arrays()
+    assert X.shape == (10, 2) and U.shape == (10, 1) and Y.shape == (10, 2)
+    np.testing.assert_array_equal(U[:, 0], np.arange(10))
+    np.testing.assert_array_equal(Y[:, 0], X[:, 0] + 1)
