@@ -12,6 +12,8 @@ Registries map a config ``name`` to its builder; adding a controller or plant is
 from __future__ import annotations
 
 import dataclasses
+import inspect
+import typing
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -28,27 +30,44 @@ from pmoloc.types import Controller, Plant
 
 
 def from_section(cls: type, section: Mapping[str, Any], prefix: str, **extra: Any) -> Any:
-    """Instantiate dataclass ``cls`` from a config section, rejecting unknown keys."""
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(section) - names)
+    """Instantiate dataclass ``cls`` from a config section.
+
+    Unknown keys, missing values and values that are not of the field's type (``float``,
+    ``int``, ``bool``, ``str``) raise :class:`ConfigError` naming ``prefix.key``; value checks
+    are the dataclass's own ``__post_init__``.
+    """
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(section) - set(fields))
     if unknown:
-        raise ConfigError(
-            f"{prefix}.{unknown[0]}", f"unknown key (expected one of {sorted(names)})"
-        )
+        raise ConfigError(f"{prefix}.{unknown[0]}", f"unknown key (expected one of {sorted(fields)})")
     kwargs = {**section, **extra}
-    missing = [
-        f.name
-        for f in dataclasses.fields(cls)
-        if f.name not in kwargs
-        and f.default is dataclasses.MISSING
-        and f.default_factory is dataclasses.MISSING
-    ]
-    if missing:
-        raise ConfigError(f"{prefix}.{missing[0]}", "missing value")
-    try:
-        return cls(**kwargs)
-    except TypeError as exc:  # a value of the wrong type reached the constructor
-        raise ConfigError(prefix, str(exc)) from None
+    hints = typing.get_type_hints(cls)
+    for name, f in fields.items():
+        if name not in kwargs:
+            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+                raise ConfigError(f"{prefix}.{name}", "missing value")
+            continue
+        kwargs[name] = _coerce(kwargs[name], hints.get(name), f"{prefix}.{name}")
+    return cls(**kwargs)
+
+
+def _coerce(value: Any, hint: Any, key: str) -> Any:
+    """Check ``value`` against a scalar type hint (``float``, ``int``, ``bool``, ``str``)."""
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(key, f"expected true or false, got {value!r}")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or value != int(value):
+            raise ConfigError(key, f"expected an integer, got {value!r}")
+        return int(value)
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(key, f"expected a number, got {value!r}")
+        return float(value)
+    if hint is str and not isinstance(value, str):
+        raise ConfigError(key, f"expected a string, got {value!r}")
+    return value
 
 
 def _section(cfg: Mapping[str, Any], key: str) -> dict[str, Any]:
@@ -165,10 +184,14 @@ def _build_reference(r: dict[str, Any]) -> Reference:
     name = r.pop("name", None)
     if name not in REFERENCES:
         raise ConfigError("reference.name", f"expected one of {sorted(REFERENCES)}, got {name!r}")
-    try:
-        return REFERENCES[name](**r)
-    except TypeError as exc:
-        raise ConfigError("reference", f"{name}: {exc}") from None
+    cls = REFERENCES[name]
+    params = inspect.signature(cls.__init__).parameters
+    hints = typing.get_type_hints(cls.__init__)
+    for key, value in r.items():
+        if key not in params:
+            raise ConfigError(f"reference.{key}", f"unknown key for reference={name}")
+        r[key] = _coerce(value, hints.get(key), f"reference.{key}")
+    return cls(**r)
 
 
 def _lookup(registry: Mapping[str, Any], section: dict[str, Any], key: str) -> Any:

@@ -150,9 +150,11 @@ class PmolocController:
         """One decision: optimal action plus virtual action, clipped and rounded."""
         c = self.config
         u_opt, cost = self.optimal_action(x, r)
-        self.v += c.error_gain * (r - float(x[ANGLE])) / self._x_scale
-        self.v = float(np.clip(self.v, -c.virtual_limit, c.virtual_limit))
-        u = float(np.clip(u_opt + self.v * self._u_scale, c.u_min, c.u_max))
+        v = self.v  # eq. 11: u_t = u_opt + v_t
+        u = float(np.clip(u_opt + v * self._u_scale, c.u_min, c.u_max))
         if c.resolution > 0:
             u = float(np.clip(np.round(u / c.resolution) * c.resolution, c.u_min, c.u_max))
-        return Decision(u=u, u_opt=u_opt, v=self.v * self._u_scale, expected_cost=cost)
+        # eq. 10: v_{t+1} = v_t + λ (r − x_t)
+        self.v += c.error_gain * (r - float(x[ANGLE])) / self._x_scale
+        self.v = float(np.clip(self.v, -c.virtual_limit, c.virtual_limit))
+        return Decision(u=u, u_opt=u_opt, v=v * self._u_scale, expected_cost=cost)

@@ -1,0 +1,499 @@
+"""Tests of the Hydra configs in ``conf/`` (DESIGN §10-11) through Hydra's compose API.
+
+Every option of every config group is discovered from ``conf/<group>/*.yaml``, composed,
+resolved and built with :func:`pmoloc.build.build_experiment`; the defaults are checked against
+Table I of the paper; bad values must raise :class:`pmoloc.errors.ConfigError` naming the key.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from hydra import compose, initialize_config_dir
+from hydra.errors import ConfigCompositionException, MissingConfigException
+from omegaconf import DictConfig, OmegaConf
+
+from pmoloc.build import CONTROLLERS, PLANTS, REFERENCES, Experiment, build_experiment
+from pmoloc.controllers.pmoloc import PmolocController
+from pmoloc.errors import ConfigError
+from pmoloc.plants.sim import ACTUATORS, SoftActuatorSim
+from pmoloc.references import RandomSteps, Steps, Varying
+from pmoloc.smoke import SMOKE_INIT_SAMPLES, SMOKE_NUM_STEPS, apply_smoke
+from pmoloc.types import Controller, Plant
+
+CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
+GROUPS = ("actuator", "controller", "plant", "reference", "mlflow")
+DEFAULTS = {
+    "actuator": "A",
+    "controller": "pmoloc",
+    "plant": "sim",
+    "reference": "random_steps",
+    "mlflow": "default",
+}
+PLANT_TYPES: dict[str, type] = {"sim": SoftActuatorSim}
+CONTROLLER_TYPES: dict[str, type] = {"pmoloc": PmolocController}
+REFERENCE_TYPES: dict[str, type] = {
+    "random_steps": RandomSteps,
+    "steps": Steps,
+    "varying": Varying,
+}
+
+
+def options(group: str) -> list[str]:
+    """The options of a config group: the names of ``conf/<group>/*.yaml``."""
+    return sorted(p.stem for p in (CONF_DIR / group).glob("*.yaml"))
+
+
+def compose_cfg(overrides: Sequence[str] = (), hydra_config: bool = False) -> DictConfig:
+    """Compose ``conf/config.yaml`` with ``overrides`` (Hydra's command-line syntax)."""
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        return compose(
+            config_name="config", overrides=list(overrides), return_hydra_config=hydra_config
+        )
+
+
+def resolved(overrides: Sequence[str] = ()) -> dict[str, Any]:
+    """The composed config, resolved to a plain ``dict`` (what ``run.py`` builds from)."""
+    return OmegaConf.to_container(compose_cfg(overrides), resolve=True)
+
+
+def build(overrides: Sequence[str] = ()) -> Experiment:
+    return build_experiment(resolved(overrides))
+
+
+def check_experiment(exp: Experiment, cfg: dict[str, Any]) -> None:
+    """The built objects have the expected types and the reference fits the actuator."""
+    plant_name = cfg["plant"]["name"]
+    assert plant_name in PLANTS
+    assert isinstance(exp.plant, Plant)
+    assert isinstance(exp.plant, PLANT_TYPES.get(plant_name, object))
+
+    ctrl_name = cfg["controller"]["name"]
+    assert ctrl_name in CONTROLLERS
+    assert isinstance(exp.controller, Controller)
+    if ctrl_name.startswith("pmoloc"):
+        assert isinstance(exp.controller, CONTROLLER_TYPES["pmoloc"])
+        assert exp.controller.name == ctrl_name
+        assert exp.controller.config.cost == cfg["controller"]["cost"]
+        assert exp.controller.config.u_min == exp.actuator.u_min
+        assert exp.controller.config.u_max == exp.actuator.u_max
+
+    ref_name = cfg["reference"]["name"]
+    assert isinstance(exp.reference, REFERENCES[ref_name])
+    assert isinstance(exp.reference, REFERENCE_TYPES.get(ref_name, object))
+    assert exp.reference.name == ref_name
+    assert len(exp.segments) >= 1
+    values = np.concatenate(exp.segments)
+    assert np.all(np.isfinite(values))
+    assert exp.actuator.x_min <= values.min()
+    assert values.max() <= exp.actuator.x_max
+
+    assert exp.actuator.name == cfg["actuator"]["name"]
+    assert exp.loop.init_low == exp.actuator.u_min
+    assert exp.loop.init_high == exp.actuator.u_max
+
+
+# ---------------------------------------------------------------- every option builds
+@pytest.mark.parametrize("group", GROUPS)
+def test_group_has_its_default_option(group: str) -> None:
+    assert DEFAULTS[group] in options(group)
+
+
+@pytest.mark.parametrize(
+    ("group", "option"),
+    [pytest.param(g, o, id=f"{g}={o}") for g in GROUPS for o in options(g)],
+)
+def test_every_option_composes_resolves_and_builds(group: str, option: str) -> None:
+    cfg = compose_cfg([f"{group}={option}"])
+    assert cfg[group].get("name", option) == option  # convention: an option's name is its file's
+    container = OmegaConf.to_container(cfg, resolve=True)
+    assert isinstance(container, dict)
+    check_experiment(build_experiment(container), container)
+
+
+COMBINATIONS = list(
+    itertools.product(
+        options("actuator"), options("controller"), options("reference"), options("plant")
+    )
+)
+
+
+@pytest.mark.parametrize(
+    ("actuator", "controller", "reference", "plant"),
+    COMBINATIONS,
+    ids=["-".join(c) for c in COMBINATIONS],
+)
+def test_every_combination_builds(actuator: str, controller: str, reference: str, plant: str):
+    cfg = resolved(
+        [
+            f"actuator={actuator}",
+            f"controller={controller}",
+            f"reference={reference}",
+            f"plant={plant}",
+        ]
+    )
+    assert cfg["actuator"]["name"] == actuator
+    exp = build_experiment(cfg)
+    check_experiment(exp, cfg)
+    if cfg["controller"]["name"].startswith("pmoloc"):
+        # the controller defaults interpolate the actuator's tuning (Table I per actuator)
+        tuning = cfg["actuator"]["tuning"]
+        assert exp.controller.config.sigma_c == tuning["sigma_c"]
+        assert exp.controller.config.error_gain == tuning["error_gain"]
+        assert exp.controller.config.num_candidates == tuning["num_candidates"]
+    if isinstance(exp.reference, (RandomSteps, Varying)):
+        # the reference's default range is the actuator's angle range
+        assert (exp.reference.low, exp.reference.high) == (exp.actuator.x_min, exp.actuator.x_max)
+
+
+@pytest.mark.parametrize("actuator", options("actuator"))
+def test_actuator_physics_match_the_simulators_nominal_actuators(actuator: str) -> None:
+    exp = build([f"actuator={actuator}"])
+    if actuator not in ACTUATORS:
+        pytest.skip(f"no nominal ActuatorPhysics for {actuator!r} in pmoloc.plants.sim")
+    assert exp.actuator.physics == ACTUATORS[actuator]
+    assert exp.actuator.u_max <= exp.actuator.physics.p_max
+
+
+# ---------------------------------------------------------------- golden values
+def test_default_composition_is_table_one() -> None:
+    choices = compose_cfg(hydra_config=True).hydra.runtime.choices
+    assert {g: choices[g] for g in GROUPS} == DEFAULTS
+    c = resolved()
+    assert c["smoke"] is False
+    assert c["actuator"]["name"] == "A"
+    assert (c["actuator"]["u_min"], c["actuator"]["u_max"]) == (0.0, 120.0)
+    assert (c["actuator"]["x_min"], c["actuator"]["x_max"]) == (0.0, 130.0)
+    assert c["controller"]["name"] == "pmoloc"
+    assert c["controller"]["sigma_c"] == 0.1
+    assert c["controller"]["error_gain"] == 0.1
+    assert c["controller"]["num_candidates"] == 120
+    assert c["controller"]["candidates"] == "grid"
+    assert c["controller"]["cost"] == "saturating"
+    assert c["loop"]["num_init_samples"] == 120
+    assert c["loop"]["tolerance"] == 0.01
+    assert c["loop"]["stop_on_converge"] is False
+    assert c["reference"]["name"] == "random_steps"
+    assert c["reference"]["num_steps"] == 10
+    assert c["reference"]["step_duration_s"] == 3.0
+    assert (c["reference"]["low"], c["reference"]["high"]) == (0.0, 130.0)
+    assert c["plant"]["name"] == "sim"
+    assert c["plant"]["dt"] == 0.1
+
+    exp = build_experiment(c)
+    ctrl = exp.controller.config
+    assert (ctrl.u_min, ctrl.u_max, ctrl.x_min, ctrl.x_max) == (0.0, 120.0, 0.0, 130.0)
+    assert (ctrl.sigma_c, ctrl.error_gain, ctrl.num_candidates) == (0.1, 0.1, 120)
+    assert (exp.loop.num_init_samples, exp.loop.tolerance) == (120, 0.01)
+    assert isinstance(exp.reference, RandomSteps)
+    assert len(exp.segments) == 10
+    assert all(len(s) == 30 for s in exp.segments)  # 3 s at 10 Hz
+    assert all(np.all(s == s[0]) for s in exp.segments)  # steps
+    assert isinstance(exp.plant, SoftActuatorSim)
+    assert exp.plant.dt == 0.1
+
+
+def test_pmoloc_quadratic_changes_only_the_cost() -> None:
+    base = resolved()
+    quad = resolved(["controller=pmoloc_quadratic"])
+    assert quad["controller"]["cost"] == "quadratic"
+    assert quad["controller"]["name"] == "pmoloc_quadratic"
+    for key in ("sigma_c", "error_gain", "num_candidates", "candidates", "model"):
+        assert quad["controller"][key] == base["controller"][key]
+    exp = build_experiment(quad)
+    assert exp.controller.config.cost == "quadratic"
+    assert (exp.controller.config.sigma_c, exp.controller.config.num_candidates) == (0.1, 120)
+
+
+def test_actuator_b() -> None:
+    c = resolved(["actuator=B"])
+    assert c["controller"]["num_candidates"] == 150
+    assert c["loop"]["num_init_samples"] == 150
+    assert (c["actuator"]["u_min"], c["actuator"]["u_max"]) == (0.0, 150.0)
+    assert (c["actuator"]["x_min"], c["actuator"]["x_max"]) == (0.0, 160.0)
+    assert (c["reference"]["low"], c["reference"]["high"]) == (0.0, 160.0)
+    exp = build_experiment(c)
+    assert exp.controller.config.num_candidates == 150
+    assert (exp.actuator.x_min, exp.actuator.x_max) == (0.0, 160.0)
+
+
+# Public keys of DESIGN §11 with a valid new value each.
+PUBLIC_KEYS: dict[str, Any] = {
+    "actuator.name": "A",
+    "actuator.u_min": 5.0,
+    "actuator.u_max": 110.0,
+    "actuator.x_min": 2.0,
+    "actuator.x_max": 125.0,
+    "actuator.physics.p_max": 125.0,
+    "actuator.physics.p0": 6.0,
+    "actuator.physics.theta_max": 128.0,
+    "actuator.physics.curve": -0.5,
+    "actuator.physics.hysteresis_thresholds": [3.0, 8.0, 15.0],
+    "actuator.physics.hysteresis_weights": [0.05, 0.05, 0.05],
+    "actuator.physics.tau_valve": 0.05,
+    "actuator.physics.tau_mech": 0.05,
+    "actuator.physics.creep_fraction": 0.05,
+    "actuator.physics.tau_creep": 1.2,
+    "actuator.physics.angle_noise": 0.1,
+    "actuator.physics.pressure_noise": 0.2,
+    "controller.sigma_c": 0.2,
+    "controller.error_gain": 0.05,
+    "controller.num_candidates": 60,
+    "controller.candidates": "random",
+    "controller.cost": "quadratic",
+    "loop.num_init_samples": 50,
+    "loop.tolerance": 0.02,
+    "loop.stop_on_converge": True,
+    "reference.num_steps": 5,
+    "reference.step_duration_s": 2.0,
+    "reference.low": 10.0,
+    "reference.high": 100.0,
+    "reference.seed": 3,
+    "plant.unit": 1,
+    "plant.block_angle": 30.0,
+    "plant.block_stiffness": 2.0,
+    "plant.seed": 4,
+    "mlflow.tracking_uri": "sqlite:///elsewhere.db",
+    "mlflow.experiment": "fig3a",
+}
+
+
+def _override(key: str, value: Any) -> str:
+    if isinstance(value, bool):
+        return f"{key}={str(value).lower()}"
+    if isinstance(value, list):
+        return f"{key}=[{','.join(map(str, value))}]"
+    return f"{key}={value}"
+
+
+@pytest.mark.parametrize("key", list(PUBLIC_KEYS))
+def test_public_key_exists_and_can_be_overridden(key: str) -> None:
+    missing = object()
+    assert OmegaConf.select(compose_cfg(), key, default=missing) is not missing, key
+    value = PUBLIC_KEYS[key]
+    cfg = resolved([_override(key, value)])
+    assert OmegaConf.select(OmegaConf.create(cfg), key) == value
+    build_experiment(cfg)
+
+
+def test_public_keys_reach_the_built_objects() -> None:
+    exp = build([_override(k, v) for k, v in PUBLIC_KEYS.items()])
+    ph = exp.actuator.physics
+    assert (exp.actuator.u_min, exp.actuator.u_max) == (5.0, 110.0)
+    assert (exp.actuator.x_min, exp.actuator.x_max) == (2.0, 125.0)
+    assert (ph.p_max, ph.tau_valve, ph.hysteresis_thresholds) == (125.0, 0.05, (3.0, 8.0, 15.0))
+    c = exp.controller.config
+    assert (c.sigma_c, c.error_gain, c.num_candidates) == (0.2, 0.05, 60)
+    assert (c.candidates, c.cost) == ("random", "quadratic")
+    assert (exp.loop.num_init_samples, exp.loop.tolerance) == (50, 0.02)
+    assert exp.loop.stop_on_converge is True
+    r = exp.reference
+    assert (r.num_steps, r.step_duration_s, r.low, r.high, r.seed) == (5, 2.0, 10.0, 100.0, 3)
+    assert len(exp.segments) == 5 and all(len(s) == 20 for s in exp.segments)
+    assert (exp.plant.block_angle, exp.plant.block_stiffness, exp.plant.seed) == (30.0, 2.0, 4)
+    assert exp.plant.name == "sim:A/unit1"
+    assert exp.plant.physics != ph  # a fabrication unit's draw, not the nominal physics
+
+
+def test_given_step_commands() -> None:
+    exp = build(["reference=steps", "reference.values=[66.3,114.6,25.9]"])
+    assert isinstance(exp.reference, Steps)
+    assert exp.reference.values.tolist() == [66.3, 114.6, 25.9]
+    assert [s[0] for s in exp.segments] == [66.3, 114.6, 25.9]
+    assert all(np.all(s == s[0]) and len(s) == 30 for s in exp.segments)
+
+
+# ---------------------------------------------------------------- bad values
+BAD_VALUES: list[tuple[list[str], str]] = [
+    (["controller.num_candidates=0"], "controller.num_candidates"),
+    (["controller.num_candidates=-5"], "controller.num_candidates"),
+    (["controller.num_candidates=2.5"], "controller.num_candidates"),
+    (["controller.sigma_c=0"], "controller.sigma_c"),
+    (["controller.sigma_c=-0.1"], "controller.sigma_c"),
+    (["controller.error_gain=-1"], "controller.error_gain"),
+    (["controller.candidates=foo"], "controller.candidates"),
+    (["controller.cost=foo"], "controller.cost"),
+    (["+controller.bogus=1"], "controller.bogus"),
+    (["+controller.model.bogus=1"], "controller.model.bogus"),
+    (["actuator.u_min=130"], "actuator.u_min"),
+    (["actuator.x_min=140"], "actuator.x_min"),
+    (["actuator.u_max=200"], "actuator.u_max"),
+    (["+actuator.bogus=1"], "actuator.bogus"),
+    (["actuator.physics.tau_valve=0"], "actuator.physics.tau_valve"),
+    (["+actuator.physics.bogus=1"], "actuator.physics.bogus"),
+    (["reference.high=200"], "reference.high"),
+    (["reference.low=-10"], "reference.low"),
+    (["actuator=B", "reference.high=170"], "reference.high"),
+    (["reference.num_steps=0"], "reference.num_steps"),
+    (["reference.step_duration_s=0"], "reference.step_duration_s"),
+    (["reference.seed=-1"], "reference.seed"),
+    (["reference=steps", "reference.values=[10,500]"], "reference.values"),
+    (["reference=steps", "reference.values=[]"], "reference.values"),
+    (["loop.tolerance=0"], "loop.tolerance"),
+    (["loop.tolerance=1"], "loop.tolerance"),
+    (["loop.num_init_samples=1"], "loop.num_init_samples"),
+    (["+loop.bogus=1"], "loop.bogus"),
+    (["plant.unit=-1"], "plant.unit"),
+    (["plant.block_stiffness=-1"], "plant.block_stiffness"),
+    (["loop.stop_on_converge=maybe"], "loop.stop_on_converge"),
+    (["controller.num_candidates=true"], "controller.num_candidates"),
+    (["controller.sigma_c=abc"], "controller.sigma_c"),
+]
+
+
+def _xfail(reason: str):
+    return pytest.mark.xfail(strict=True, reason=reason)
+
+
+# Bad values that the current code does not reject with a ConfigError naming the key.
+BAD_VALUES_NOT_CAUGHT = [
+    pytest.param(
+        ["+plant.bogus=1"],
+        "plant.bogus",
+        marks=_xfail(
+            "build._build_sim passes unknown keys to SoftActuatorSim; the TypeError "
+            "becomes ConfigError('plant', ...) without the key"
+        ),
+        id="plant.bogus",
+    ),
+    pytest.param(
+        ["+reference.bogus=1"],
+        "reference.bogus",
+        marks=_xfail("build._build_reference turns the TypeError into ConfigError('reference')"),
+        id="reference.bogus",
+    ),
+    pytest.param(
+        ["controller.model.trainer=foo"],
+        "controller.model.trainer",
+        marks=_xfail("GPConfig names the key 'model.trainer', without the 'controller.' prefix"),
+        id="controller.model.trainer",
+    ),
+    pytest.param(
+        ["plant.unit=abc"],
+        "plant.unit",
+        marks=_xfail("build._build_sim calls int(unit) unguarded: a bare ValueError"),
+        id="plant.unit=abc",
+    ),
+    pytest.param(
+        ["plant.unit=1.5"],
+        "plant.unit",
+        marks=_xfail("build._build_sim truncates a non-integer unit with int() silently"),
+        id="plant.unit=1.5",
+    ),
+    pytest.param(
+        ["plant.seed=-1"],
+        "plant.seed",
+        marks=_xfail("SoftActuatorSim does not check its seed: numpy's bare ValueError"),
+        id="plant.seed=-1",
+    ),
+    pytest.param(
+        ["reference=steps", "reference.values=abc"],
+        "reference.values",
+        marks=_xfail("Steps calls np.asarray(values, dtype=float) unguarded: a bare ValueError"),
+        id="reference.values=abc",
+    ),
+    pytest.param(
+        ["+mlflow.bogus=1"],
+        "mlflow.bogus",
+        marks=_xfail("build_experiment does not validate the mlflow section at all"),
+        id="mlflow.bogus",
+    ),
+    pytest.param(
+        ["mlflow.experiment=null"],
+        "mlflow.experiment",
+        marks=_xfail(
+            "build_experiment does not validate the mlflow section; RunTracker later "
+            "fails with MlflowException('Invalid experiment name')"
+        ),
+        id="mlflow.experiment=null",
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    ("overrides", "key"),
+    [pytest.param(o, k, id=" ".join(o)) for o, k in BAD_VALUES] + BAD_VALUES_NOT_CAUGHT,
+)
+def test_bad_value_is_a_config_error_naming_the_key(overrides: list[str], key: str) -> None:
+    cfg = resolved(overrides)  # composes and resolves: the value is checked by the build
+    with pytest.raises(ConfigError) as excinfo:
+        build_experiment(cfg)
+    assert excinfo.value.key == key
+    assert key in str(excinfo.value)
+
+
+@pytest.mark.parametrize(
+    ("overrides", "error"),
+    [
+        (["actuator=Z"], MissingConfigException),
+        (["controller=nope"], MissingConfigException),
+        (["reference=nope"], MissingConfigException),
+        (["plant=nope"], MissingConfigException),
+        (["mlflow=nope"], MissingConfigException),
+        (["controller.sigmac=0.2"], ConfigCompositionException),  # a typo'd key
+    ],
+    ids=lambda v: " ".join(v) if isinstance(v, list) else v.__name__,
+)
+def test_unknown_option_or_key_fails_at_compose_time(overrides: list[str], error: type) -> None:
+    with pytest.raises(error) as excinfo:
+        compose_cfg(overrides)
+    name = overrides[0].split("=")[0]
+    assert name in str(excinfo.value)
+
+
+# ---------------------------------------------------------------- smoke=true
+SMOKE_CASES = [
+    pytest.param(
+        a,
+        r,
+        id=f"{a}-{r}",
+        marks=_xfail(
+            "apply_smoke caps num_steps at 3 and num_sines/num_ramps at 1 each: "
+            "reference=varying still has 3+1+1 = 5 iterations"
+        )
+        if r == "varying"
+        else (),
+    )
+    for a in options("actuator")
+    for r in options("reference")
+]
+
+
+@pytest.mark.parametrize(("actuator", "reference"), SMOKE_CASES)
+def test_smoke_shrinks_the_run(actuator: str, reference: str) -> None:
+    cfg = resolved([f"actuator={actuator}", f"reference={reference}", "smoke=true"])
+    assert cfg["smoke"] is True
+    full = build_experiment(cfg)  # smoke=true alone changes nothing before apply_smoke
+    assert apply_smoke(cfg) is cfg
+    exp = build_experiment(cfg)
+    check_experiment(exp, cfg)
+    assert exp.loop.num_init_samples <= SMOKE_INIT_SAMPLES == 40
+    assert exp.loop.num_init_samples <= full.loop.num_init_samples
+    assert sum(map(len, exp.segments)) <= sum(map(len, full.segments))
+    if "num_steps" in cfg["reference"]:
+        assert cfg["reference"]["num_steps"] <= SMOKE_NUM_STEPS
+    assert len(exp.segments) <= SMOKE_NUM_STEPS == 3
+
+
+def test_smoke_defaults() -> None:
+    cfg = resolved(["smoke=true"])
+    apply_smoke(cfg)
+    assert cfg["reference"]["num_steps"] == 3
+    assert cfg["reference"]["step_duration_s"] <= 2.0
+    assert cfg["loop"]["num_init_samples"] == 40
+    assert cfg["controller"]["model"]["first_iters"] <= 20
+    exp = build_experiment(cfg)
+    assert len(exp.segments) == 3
+    assert exp.loop.num_init_samples == 40
+
+
+def test_smoke_keeps_given_steps_in_order() -> None:
+    cfg = resolved(["reference=steps", "reference.values=[66.3,114.6,25.9,80,10]", "smoke=true"])
+    apply_smoke(cfg)
+    exp = build_experiment(cfg)
+    assert exp.reference.values.tolist() == [66.3, 114.6, 25.9]
