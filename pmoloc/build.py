@@ -39,7 +39,8 @@ def from_section(cls: type, section: Mapping[str, Any], prefix: str, **extra: An
     fields = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(set(section) - set(fields))
     if unknown:
-        raise ConfigError(f"{prefix}.{unknown[0]}", f"unknown key (expected one of {sorted(fields)})")
+        expected = f"unknown key (expected one of {sorted(fields)})"
+        raise ConfigError(f"{prefix}.{unknown[0]}", expected)
     kwargs = {**section, **extra}
     hints = typing.get_type_hints(cls)
     for name, f in fields.items():
