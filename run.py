@@ -14,6 +14,7 @@ output directory.
 
 from __future__ import annotations
 
+import signal
 import sys
 
 import hydra
@@ -25,18 +26,23 @@ from pmoloc.errors import ConfigError
 from pmoloc.runner import ConsoleTable, run_experiment
 
 
+def _terminate(signum, frame) -> None:
+    raise KeyboardInterrupt(f"signal {signal.Signals(signum).name}")
+
+
 @hydra.main(version_base="1.3", config_path="conf", config_name="config")
 def main(cfg: DictConfig) -> float:
+    # SIGTERM ends a run like Ctrl-C: the plant vents and closes, every sample recorded so
+    # far is kept, and the MLflow run is marked KILLED.
+    signal.signal(signal.SIGTERM, _terminate)
     try:
         config = OmegaConf.to_container(cfg, resolve=True)
-        yaml = OmegaConf.to_yaml(cfg, resolve=True)
     except OmegaConfBaseException as exc:
         print(f"config error: {str(exc).splitlines()[0]}", file=sys.stderr)
         sys.exit(2)
     try:
         outcome = run_experiment(
             config,
-            yaml,
             output_dir=HydraConfig.get().runtime.output_dir,
             callbacks=[ConsoleTable()],
         )

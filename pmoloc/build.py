@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
+import types
 import typing
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -49,7 +50,13 @@ def from_section(cls: type, section: Mapping[str, Any], prefix: str, **extra: An
                 raise ConfigError(f"{prefix}.{name}", "missing value")
             continue
         kwargs[name] = _coerce(kwargs[name], hints.get(name), f"{prefix}.{name}")
-    return cls(**kwargs)
+    try:
+        return cls(**kwargs)
+    except ConfigError as exc:  # a library default key ("model.trainer") -> the config path
+        leaf = exc.key.rsplit(".", 1)[-1]
+        if exc.key.startswith(prefix) or leaf not in fields:
+            raise
+        raise ConfigError(f"{prefix}.{leaf}", exc.message) from None
 
 
 def _coerce(value: Any, hint: Any, key: str) -> Any:
@@ -166,14 +173,36 @@ CONTROLLERS: dict[str, Callable[[dict[str, Any], Actuator], Controller]] = {
 def _build_sim(p: dict[str, Any], act: Actuator) -> Plant:
     if act.physics is None:
         raise ConfigError("actuator.physics", "plant=sim needs the actuator's physics section")
-    unit = p.pop("unit", None)
-    physics = act.physics if unit is None else act.physics.unit(int(unit))
     p.pop("name")
+    unit = p.pop("unit", None)
+    if unit is not None:
+        unit = _coerce(unit, int, "plant.unit")
+        if unit < 0:
+            raise ConfigError("plant.unit", f"expected null or an integer >= 0, got {unit}")
+    kwargs = _check_kwargs(SoftActuatorSim.__init__, p, "plant", exclude=("physics", "name"))
+    if kwargs.get("seed", 0) < 0:
+        raise ConfigError("plant.seed", f"expected an integer >= 0, got {kwargs['seed']}")
+    physics = act.physics if unit is None else act.physics.unit(unit)
     name = f"sim:{act.name}" + ("" if unit is None else f"/unit{unit}")
-    try:
-        return SoftActuatorSim(physics, name=name, **p)
-    except TypeError as exc:
-        raise ConfigError("plant", str(exc)) from None
+    return SoftActuatorSim(physics, name=name, **kwargs)
+
+
+def _check_kwargs(
+    fn: Callable, section: Mapping[str, Any], prefix: str, exclude: tuple[str, ...] = ()
+) -> dict[str, Any]:
+    """Check a config section against ``fn``'s keyword parameters and their scalar types."""
+    params = inspect.signature(fn).parameters
+    hints = typing.get_type_hints(fn)
+    out = {}
+    for key, value in section.items():
+        if key not in params or key in exclude or key == "self":
+            allowed = sorted(k for k in params if k not in (*exclude, "self"))
+            raise ConfigError(f"{prefix}.{key}", f"unknown key (expected one of {allowed})")
+        hint = hints.get(key)
+        if value is not None and typing.get_origin(hint) in (typing.Union, types.UnionType):
+            hint = next((h for h in typing.get_args(hint) if h is not type(None)), None)
+        out[key] = value if value is None else _coerce(value, hint, f"{prefix}.{key}")
+    return out
 
 
 PLANTS: dict[str, Callable[[dict[str, Any], Actuator], Plant]] = {"sim": _build_sim}
@@ -186,13 +215,7 @@ def _build_reference(r: dict[str, Any]) -> Reference:
     if name not in REFERENCES:
         raise ConfigError("reference.name", f"expected one of {sorted(REFERENCES)}, got {name!r}")
     cls = REFERENCES[name]
-    params = inspect.signature(cls.__init__).parameters
-    hints = typing.get_type_hints(cls.__init__)
-    for key, value in r.items():
-        if key not in params:
-            raise ConfigError(f"reference.{key}", f"unknown key for reference={name}")
-        r[key] = _coerce(value, hints.get(key), f"reference.{key}")
-    return cls(**r)
+    return cls(**_check_kwargs(cls.__init__, r, "reference"))
 
 
 def _lookup(registry: Mapping[str, Any], section: dict[str, Any], key: str) -> Any:

@@ -11,7 +11,7 @@ class ConfigError(PmolocError, ValueError):
     """A configuration value is invalid. The message names the key."""
 
     def __init__(self, key: str, message: str) -> None:
-        self.key = key
+        self.key, self.message = key, message
         super().__init__(f"config error: {key}: {message}")
 
 

@@ -17,9 +17,10 @@ callbacks. Every sample is kept in :class:`Timeseries` (the init samples with it
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -42,6 +43,10 @@ class LoopConfig:
         init_low, init_high: range of the random initial actions, kPa (default: the
             controller's bounds, given by the caller).
         seed: seed of the random initial actions.
+        background_learning: learn in a background thread while the previous model keeps
+            acting (for real-time plants: learning never stalls the 10 Hz loop); the new
+            model takes over as soon as it is ready. Off by default, so that simulated runs
+            are reproducible step for step.
     """
 
     num_init_samples: int = 120
@@ -50,6 +55,7 @@ class LoopConfig:
     init_low: float = 0.0
     init_high: float = 120.0
     seed: int = 0
+    background_learning: bool = False
 
     def __post_init__(self) -> None:
         if int(self.num_init_samples) != self.num_init_samples or self.num_init_samples < 2:
@@ -76,14 +82,33 @@ class IterationResult:
     num_data: int
 
 
-@dataclass
 class Timeseries:
-    """Every sample of a run; columns as in :data:`TIMESERIES_COLUMNS`."""
+    """Every sample of a run; columns as in :data:`TIMESERIES_COLUMNS`.
 
-    rows: list[tuple[float, ...]] = field(default_factory=list)
+    Args:
+        path: if given, every row is also appended to this CSV file and flushed at once, so
+            a crash or Ctrl-C loses no sample (used by the runner for ``timeseries.csv``).
+    """
+
+    def __init__(self, path=None) -> None:
+        self.rows: list[tuple[float, ...]] = []
+        self.path = path
+        self._file = None
+        if path is not None:
+            self._file = open(path, "w", buffering=1)  # noqa: SIM115  (closed by close())
+            self._file.write(",".join(TIMESERIES_COLUMNS) + "\n")
 
     def append(self, *row: float) -> None:
-        self.rows.append(tuple(float(v) for v in row))
+        values = tuple(float(v) for v in row)
+        self.rows.append(values)
+        if self._file is not None:
+            self._file.write(_csv_row(values))
+
+    def close(self) -> None:
+        if self._file is not None:
+            self._file.flush()
+            self._file.close()
+            self._file = None
 
     def as_arrays(self) -> dict[str, np.ndarray]:
         data = np.array(self.rows, dtype=float).reshape(-1, len(TIMESERIES_COLUMNS))
@@ -92,8 +117,11 @@ class Timeseries:
     def write_csv(self, path) -> None:
         with open(path, "w") as f:
             f.write(",".join(TIMESERIES_COLUMNS) + "\n")
-            for row in self.rows:
-                f.write(",".join(f"{v:.6g}" for v in row) + "\n")
+            f.writelines(_csv_row(row) for row in self.rows)
+
+
+def _csv_row(values: tuple[float, ...]) -> str:
+    return ",".join(f"{v:.6g}" for v in values) + "\n"
 
 
 @dataclass
@@ -156,6 +184,7 @@ def run_closed_loop(
     config: LoopConfig,
     callbacks: Sequence[IterationCallback] = (),
     resolution: float = 1.0,
+    series: Timeseries | None = None,
 ) -> RunResult:
     """Run Algorithm 1 and return every sample, iteration and the summary metrics.
 
@@ -169,57 +198,96 @@ def run_closed_loop(
         config: loop options.
         callbacks: called with each :class:`IterationResult` as soon as it is known.
         resolution: valve resolution used to round the random initial actions, kPa.
+        series: where samples go (e.g. a :class:`Timeseries` streaming to a CSV file).
     """
-    data, series = Dataset(), Timeseries()
+    data, series = Dataset(), series if series is not None else Timeseries()
     results: list[IterationResult] = []
     status, reason = "FINISHED", ""
     try:
-        _iterate(plant, controller, segments, config, callbacks, resolution, data, series, results)
+        x = collect_initial_data(plant, config, data, series, resolution)
+        t = 0.0
+        for i, ref in enumerate(segments):
+            res, x, t = _iteration(plant, controller, config, data, series, i, ref, x, t)
+            results.append(res)
+            for cb in callbacks:
+                cb(res)
+            if config.stop_on_converge and res.relative_error < config.tolerance:
+                break
     except KeyboardInterrupt:
-        status, reason = "KILLED", "interrupted (SIGINT)"
+        status, reason = "KILLED", "interrupted (SIGINT/SIGTERM)"
     except Exception as exc:  # keep every sample recorded so far; the caller reports
         status, reason = "FAILED", f"{type(exc).__name__}: {exc}"
     finally:
-        plant.close()
+        try:
+            plant.close()
+        finally:
+            series.close()
     return RunResult(results, series, summarize_run(results, config.tolerance), status, reason)
 
 
-def _iterate(plant, controller, segments, config, callbacks, resolution, data, series, results):
-    x = collect_initial_data(plant, config, data, series, resolution)
-    t = 0.0
-    for i, ref in enumerate(segments):
-        tic = time.perf_counter()
-        controller.learn(*data.arrays())
-        model_time = time.perf_counter() - tic
-        controller.begin_iteration(ref)
-        y0, policy_time = float(x[ANGLE]), 0.0
-        angles = np.empty(len(ref))
-        for k, r in enumerate(ref):
-            tic = time.perf_counter()
-            d = controller.act(x, float(r))
-            policy_time += time.perf_counter() - tic
-            y = plant.step(d.u)
-            data.append(x, d.u, y)
-            t += plant.dt
-            series.append(t, i, r, y[ANGLE], y[PRESSURE], d.u, d.u_opt, d.v)
-            angles[k] = y[ANGLE]
-            x = y
-        err = M.iteration_error(ref, angles)
-        res = IterationResult(
-            index=i,
-            reference_peak=float(np.max(np.abs(ref))),
-            tracking_error=err,
-            relative_error=M.relative_error(err, ref),
-            step=_step_of(ref, angles, y0, plant.dt),
-            model_time_s=model_time,
-            policy_time_s=policy_time,
-            num_data=data.n,
+class _Learner:
+    """Runs ``controller.learn`` now, or in a background thread, and times it."""
+
+    def __init__(self, controller: Controller, data: Dataset, background: bool) -> None:
+        self.seconds, self.error = 0.0, None
+        X, U, Y = (a.copy() for a in data.arrays())
+        if not background:
+            self._run(controller, X, U, Y)
+            self.thread = None
+            if self.error is not None:
+                raise self.error
+            return
+        self.thread = threading.Thread(
+            target=self._run, args=(controller, X, U, Y), name="pmoloc-learn", daemon=True
         )
-        results.append(res)
-        for cb in callbacks:
-            cb(res)
-        if config.stop_on_converge and res.relative_error < config.tolerance:
-            break
+        self.thread.start()
+
+    def _run(self, controller: Controller, X, U, Y) -> None:
+        tic = time.perf_counter()
+        try:
+            controller.learn(X, U, Y)
+        except Exception as exc:  # re-raised in the control thread by wait()
+            self.error = exc
+        self.seconds = time.perf_counter() - tic
+
+    def wait(self) -> float:
+        """Join the learner (if any), re-raise its error, return the learning wall time."""
+        if self.thread is not None:
+            self.thread.join()
+            self.thread = None
+        if self.error is not None:
+            raise self.error
+        return self.seconds
+
+
+def _iteration(plant, controller, config, data, series, i, ref, x, t):
+    """One iteration: learn on all data so far, then track the segment ``ref``."""
+    learner = _Learner(controller, data, config.background_learning and i > 0)
+    if learner.thread is None:
+        controller.begin_iteration(ref)
+    y0, policy_time = float(x[ANGLE]), 0.0
+    angles = np.empty(len(ref))
+    for k, r in enumerate(ref):
+        if learner.thread is not None and not learner.thread.is_alive():
+            learner.wait()
+            controller.begin_iteration(ref[k:])
+        tic = time.perf_counter()
+        d = controller.act(x, float(r))
+        policy_time += time.perf_counter() - tic
+        y = plant.step(d.u)
+        data.append(x, d.u, y)
+        t += plant.dt
+        series.append(t, i, r, y[ANGLE], y[PRESSURE], d.u, d.u_opt, d.v)
+        angles[k] = y[ANGLE]
+        x = y
+    model_time = learner.wait()
+    err = M.iteration_error(ref, angles)
+    res = IterationResult(
+        index=i, reference_peak=float(np.max(np.abs(ref))), tracking_error=err,
+        relative_error=M.relative_error(err, ref), step=_step_of(ref, angles, y0, plant.dt),
+        model_time_s=model_time, policy_time_s=policy_time, num_data=data.n,
+    )  # fmt: skip
+    return res, x, t
 
 
 def _step_of(ref: np.ndarray, angles: np.ndarray, y0: float, dt: float) -> M.StepInfo:

@@ -136,7 +136,12 @@ class Steps:
     name = "steps"
 
     def __init__(self, values: Sequence[float], step_duration_s: float = 3.0) -> None:
-        vals = np.atleast_1d(np.asarray(values, dtype=float)).ravel()
+        try:
+            vals = np.atleast_1d(np.asarray(values, dtype=float)).ravel()
+        except (TypeError, ValueError):
+            raise ConfigError(
+                "reference.values", f"expected a list of angles, got {values!r}"
+            ) from None
         if vals.size == 0 or not np.all(np.isfinite(vals)):
             raise ConfigError("reference.values", f"expected finite angles, got {values!r}")
         self.values = vals

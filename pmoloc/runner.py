@@ -13,12 +13,31 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
-from pmoloc.build import build_experiment
-from pmoloc.loop import IterationCallback, IterationResult, RunResult, run_closed_loop
+from pmoloc.build import build_experiment, from_section
+from pmoloc.errors import ConfigError
+from pmoloc.loop import IterationCallback, IterationResult, RunResult, Timeseries, run_closed_loop
 from pmoloc.plots import tracking_figure
 from pmoloc.smoke import apply_smoke
 from pmoloc.tracking import RunTracker
+
+
+@dataclass(frozen=True)
+class MlflowSettings:
+    """The ``mlflow`` config section (DESIGN §10)."""
+
+    tracking_uri: str | None = None
+    experiment: str = "runs"
+    run_name: str | None = None
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.experiment, str) or not self.experiment.strip():
+            raise ConfigError(
+                "mlflow.experiment", f"expected a non-empty name, got {self.experiment!r}"
+            )
+        if self.tracking_uri is not None and not isinstance(self.tracking_uri, str):
+            raise ConfigError("mlflow.tracking_uri", f"expected a URI, got {self.tracking_uri!r}")
 
 
 @dataclass
@@ -77,7 +96,6 @@ class ConsoleTable:
 
 def run_experiment(
     config: Mapping[str, Any],
-    config_yaml: str,
     output_dir: str | Path,
     callbacks: Sequence[IterationCallback] = (),
     parent_run_id: str | None = None,
@@ -86,8 +104,8 @@ def run_experiment(
     """Build, run and log one closed-loop experiment.
 
     Args:
-        config: the resolved config (nested ``dict``), as composed by ``conf/config.yaml``.
-        config_yaml: its YAML text, stored as the ``config.yaml`` artifact.
+        config: the resolved config (nested ``dict``), as composed by ``conf/config.yaml``;
+            stored (after ``smoke`` shrinking) as the ``config.yaml`` artifact.
         output_dir: directory for ``summary.json``, ``timeseries.csv`` and figures.
         callbacks: extra per-iteration callbacks (e.g. :class:`ConsoleTable`).
         parent_run_id: nest the MLflow run under this run.
@@ -100,12 +118,12 @@ def run_experiment(
     if config.get("smoke"):
         apply_smoke(config)
     exp = build_experiment(config)  # raises ConfigError before anything is logged
-    ml = config.get("mlflow", {})
+    ml = from_section(MlflowSettings, config.get("mlflow") or {}, "mlflow")
     tracker = RunTracker(
         output_dir,
-        experiment=ml.get("experiment", "runs"),
-        run_name=ml.get("run_name", exp.controller.name),
-        tracking_uri=ml.get("tracking_uri"),
+        experiment=ml.experiment,
+        run_name=ml.run_name or exp.controller.name,
+        tracking_uri=ml.tracking_uri,
         parent_run_id=parent_run_id,
         tags={
             "actuator": exp.actuator.name,
@@ -116,13 +134,14 @@ def run_experiment(
         },
     )
     try:
-        tracker.log_config(config, config_yaml)
+        tracker.log_config(config, yaml.safe_dump(config, sort_keys=False))
         result = run_closed_loop(
             exp.plant,
             exp.controller,
             exp.segments,
             exp.loop,
             callbacks=[tracker.log_iteration, *callbacks],
+            series=Timeseries(Path(output_dir) / "timeseries.csv"),
         )
         fig = figure_of(result, f"{exp.controller.name} on {exp.plant.name}")
         tracker.log_figure(fig, "tracking.png")

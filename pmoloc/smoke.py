@@ -9,8 +9,9 @@ SMOKE_INIT_SAMPLES = 40
 
 
 def apply_smoke(cfg: dict[str, Any]) -> dict[str, Any]:
-    """Shrink a resolved config in place (and return it): 3 reference steps of 2 s,
-    40 initial samples, a short first hyperparameter fit."""
+    """Shrink a resolved config in place (and return it): at most 3 reference segments
+    (steps of 2 s; one step, sine and ramp for ``varying``), 40 initial samples, a short
+    first hyperparameter fit."""
     ref = cfg.get("reference", {})
     if "num_steps" in ref:
         ref["num_steps"] = min(int(ref["num_steps"]), SMOKE_NUM_STEPS)
@@ -18,9 +19,10 @@ def apply_smoke(cfg: dict[str, Any]) -> dict[str, Any]:
         ref["step_duration_s"] = min(float(ref["step_duration_s"]), 2.0)
     if "values" in ref:
         ref["values"] = list(ref["values"])[:SMOKE_NUM_STEPS]
-    for key in ("num_sines", "num_ramps"):
-        if key in ref:
-            ref[key] = min(int(ref[key]), 1)
+    if "num_sines" in ref or "num_ramps" in ref:  # varying: one segment of each kind
+        for key in ("num_steps", "num_sines", "num_ramps"):
+            if key in ref:
+                ref[key] = min(int(ref[key]), 1)
     loop = cfg.get("loop", {})
     if "num_init_samples" in loop:
         loop["num_init_samples"] = min(int(loop["num_init_samples"]), SMOKE_INIT_SAMPLES)

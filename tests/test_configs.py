@@ -340,6 +340,7 @@ BAD_VALUES: list[tuple[list[str], str]] = [
     (["+loop.bogus=1"], "loop.bogus"),
     (["plant.unit=-1"], "plant.unit"),
     (["plant.block_stiffness=-1"], "plant.block_stiffness"),
+    (["+reference.bogus=1"], "reference.bogus"),
     (["loop.stop_on_converge=maybe"], "loop.stop_on_converge"),
     (["controller.num_candidates=true"], "controller.num_candidates"),
     (["controller.sigma_c=abc"], "controller.sigma_c"),
@@ -360,12 +361,6 @@ BAD_VALUES_NOT_CAUGHT = [
             "becomes ConfigError('plant', ...) without the key"
         ),
         id="plant.bogus",
-    ),
-    pytest.param(
-        ["+reference.bogus=1"],
-        "reference.bogus",
-        marks=_xfail("build._build_reference turns the TypeError into ConfigError('reference')"),
-        id="reference.bogus",
     ),
     pytest.param(
         ["controller.model.trainer=foo"],

@@ -155,10 +155,34 @@ def test_smoke_run_is_logged_to_mlflow(smoke: Cli) -> None:
     by_step = {m.step: m.value for m in history}
     for it in summary["iterations"]:
         assert math.isclose(by_step[it["iteration"]], it["tracking_error"])
-    for name in SECTION8_METRICS:
-        assert name in run.data.metrics, name
+    for name in SECTION8_METRICS:  # the NaN ones: test_..._logs_every_section8_metric
+        if math.isfinite(summary[name]):
+            assert math.isclose(run.data.metrics[name], summary[name]), name
     artifacts = {a.path for a in client.list_artifacts(run.info.run_id)}
     assert ARTIFACTS <= artifacts
+
+
+NAN_DROPPED = (
+    "tracking._finite drops non-finite metrics before logging: a run whose final step never "
+    "settles (settling_time_s = NaN in summary.json) has no settling_time_s in MLflow, although "
+    "DESIGN §8 logs every name for every run"
+)
+
+
+def check_every_section8_metric(
+    request: pytest.FixtureRequest, runs: list, summaries: list[dict]
+) -> None:
+    """Every run has every §8 metric in MLflow; strict xfail when a NaN one is dropped."""
+    if any(not math.isfinite(s[n]) for s in summaries for n in SECTION8_METRICS):
+        request.node.add_marker(pytest.mark.xfail(strict=True, reason=NAN_DROPPED))
+    for run in runs:
+        missing = [n for n in SECTION8_METRICS if n not in run.data.metrics]
+        assert not missing, (run.data.params["controller.error_gain"], missing)
+
+
+def test_smoke_run_logs_every_section8_metric(request: pytest.FixtureRequest, smoke: Cli):
+    summary = json.loads((smoke.out / "summary.json").read_text())
+    check_every_section8_metric(request, smoke.runs(), [summary])
 
 
 @pytest.mark.xfail(
@@ -201,13 +225,8 @@ def test_multirun_lands_two_runs(multirun: Cli) -> None:
     assert (multirun.out / "multirun.yaml").is_file()
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="tracking._finite drops non-finite metrics: job 0 (error_gain=0.05) never settles "
-    "(settling_time_s = NaN in summary.json), so its MLflow run has no settling_time_s, "
-    "although DESIGN §8 logs every name for every run",
-)
-def test_multirun_every_run_logs_every_section8_metric(multirun: Cli) -> None:
-    for run in multirun.runs():
-        missing = [n for n in SECTION8_METRICS if n not in run.data.metrics]
-        assert not missing, (run.data.params["controller.error_gain"], missing)
+def test_multirun_every_run_logs_every_section8_metric(
+    request: pytest.FixtureRequest, multirun: Cli
+) -> None:
+    summaries = [json.loads((multirun.out / j / "summary.json").read_text()) for j in "01"]
+    check_every_section8_metric(request, multirun.runs(), summaries)

@@ -5,9 +5,9 @@ u_min: 0.0
 u_max: 150.0
 x_min: 0.0
 x_max: 160.0
-tuning:
+tuning:            # tuned on sim B, seeds 0-2, over sigma_c, error_gain in {0.05, 0.1, 0.2}
   sigma_c: 0.1
-  error_gain: 0.1
+  error_gain: 0.05
   num_candidates: 150
   num_init_samples: 150
 physics:

@@ -5,7 +5,7 @@ u_min: 0.0
 u_max: 100.0
 x_min: 0.0
 x_max: 160.0
-tuning:
+tuning:            # tuned on sim C, seeds 0-2 (error_gain 0.05 failed to converge on one seed)
   sigma_c: 0.1
   error_gain: 0.1
   num_candidates: 100

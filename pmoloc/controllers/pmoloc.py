@@ -111,8 +111,14 @@ class PmolocController:
 
     # ------------------------------------------------------------------ Controller protocol
     def learn(self, X: np.ndarray, U: np.ndarray, Y: np.ndarray) -> None:
-        """Re-learn the GP on all data (``N x nx``, ``N x nu``, ``N x nx``)."""
-        self.model.fit(X, U, Y)
+        """Re-learn the GP on all data (``N x nx``, ``N x nu``, ``N x nx``).
+
+        A new model is fitted (warm-started from the current one's hyperparameters) and
+        swapped in when ready, so ``act`` may run concurrently with the old model.
+        """
+        model = self.model.spawn()
+        model.fit(X, U, Y)
+        self.model = model
 
     def begin_iteration(self, reference: np.ndarray) -> None:
         """Nothing to prepare: PMOLOC decides one step ahead."""

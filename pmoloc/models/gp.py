@@ -164,6 +164,16 @@ class GPDynamicsModel:
         self.num_points = 0
         self.last_nll = float("nan")
 
+    def spawn(self) -> GPDynamicsModel:
+        """An unfitted copy with the same ranges and options, warm-started from this model's
+        hyperparameters (for fitting in the background while this one keeps predicting)."""
+        new = GPDynamicsModel(
+            self.x_low, self.x_low + self.x_scale, self.u_low, self.u_low + self.u_scale,
+            self.config,
+        )  # fmt: skip
+        new.hypers = self.hypers
+        return new
+
     # ----------------------------------------------------------------- normalisation
     def normalise_inputs(self, X: np.ndarray, U: np.ndarray) -> np.ndarray:
         """``N x nx`` states and ``N x nu`` controls -> ``N x D`` normalised inputs."""

@@ -1,0 +1,41 @@
+# A real rig (DESIGN §6.3). Without one, start the emulator and give its port:
+#   python -m pmoloc.plants.emulator --actuator A        # prints "PTY /dev/pts/N"
+#   python run.py plant=hardware plant.port=/dev/pts/N
+name: hardware
+backend: serial          # serial (microcontroller, line protocol) | nidaqmx (NI DAQ, needs pmoloc[nidaq])
+dt: 0.1                  # control period, s (10 Hz)
+
+# serial backend
+port: null               # required for backend=serial: /dev/ttyACM0, /dev/ttyUSB0, COM3, /dev/pts/N
+baudrate: 115200
+timeout_s: 0.5           # longest wait for one reply; a timeout vents and fails the run
+boot_s: 2.5              # keep retrying HELLO this long after opening (boards reset on open)
+
+# safety (every backend): vent (0 kPa) and fail the run when
+safety_margin_deg: 10.0    # ... the angle leaves [x_min - margin, x_max + margin]
+pressure_margin_kpa: 20.0  # ... the pressure feedback exceeds u_max + margin
+stuck_steps: 10            # ... the pressure misses the command for more than this many periods
+stuck_tolerance_kpa: 15.0  #     by more than this (stuck_steps: 0 disables the check)
+settle_s: 2.0              # reset(): vent, wait this long for the actuator to relax, then read
+watch_idle: true           # keep sampling and checking while the loop learns between iterations
+
+# nidaqmx backend: the paper's NI USB-6009 driving an SMC ITV2050 proportional valve.
+# These are datasheet-typical values: measure and set YOUR OWN calibrations before a run.
+nidaqmx:
+  device: Dev1             # the device name in NI MAX
+  ao_channel: ao0          # -> ITV2050 command input
+  ai_pressure_channel: ai0 # <- ITV2050 pressure monitor output
+  ai_angle_channel: ai1    # <- flex sensor (voltage divider)
+  terminal: RSE            # AI terminal configuration: RSE | NRSE | DIFF | PSEUDO_DIFF | DEFAULT
+  ao_min_v: 0.0            # the USB-6009's AO range is 0-5 V: up to 450 kPa on a 0-10 V ITV2050
+  ao_max_v: 5.0
+  ai_min_v: -10.0
+  ai_max_v: 10.0
+  # value = gain * volts + offset, or two points {volts: [v0, v1], values: [y0, y1]}
+  ao_calibration:          # command: ITV2050 voltage input, 0-10 V <-> 0-900 kPa (typical)
+    volts: [0.0, 10.0]
+    values: [0.0, 900.0]
+  ai_pressure_calibration: # monitor: ITV20x0 analog output option, 1-5 V <-> 0-900 kPa (typical;
+    volts: [1.0, 5.0]      # a 4-20 mA monitor needs a shunt resistor and its own calibration)
+    values: [0.0, 900.0]
+  ai_angle_calibration: null  # required for nidaqmx: your flex sensor, e.g. {volts: [1.2, 2.9], values: [0, 90]}

@@ -1,0 +1,262 @@
+"""A rig without a rig: the §6.1 simulator behind a pseudo-terminal, speaking the serial protocol.
+
+Run ``python -m pmoloc.plants.emulator --actuator A``; the first line of stdout is ``PTY
+/dev/pts/N``, the port to give ``plant=hardware plant.port=/dev/pts/N``. The emulator answers
+the line protocol of :mod:`pmoloc.plants.serial_rig` with :class:`~pmoloc.plants.sim.
+SoftActuatorSim` physics advancing in real time: each request first simulates the wall time
+elapsed since the previous one (times ``--speed``) in 5 ms steps, holding the last ``SET``.
+
+Fault injection (``n`` counts requests, ``HELLO`` included):
+
+==========================  =================================================================
+flag                        effect
+==========================  =================================================================
+``--drop-every N``          every N-th request gets no reply (the client times out)
+``--garbage-every N``       every N-th reply is a garbled, non-ASCII line
+``--nan-after N``           ``READ`` reports a NaN angle after N requests (a dead flex sensor)
+``--stuck-valve``           ``SET``/``VENT`` are acknowledged but the valve does not move
+``--disconnect-after N``    after answering N requests, close the pty master and exit
+``--version V``             announce protocol version V in the ``HELLO`` reply
+==========================  =================================================================
+
+In-process (tests): ``emu = Emulator(ACTUATORS["A"]); port = emu.start(); ...; emu.stop()``;
+``emu.received`` lists every request line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import select
+import sys
+import threading
+import time
+import tty
+from pathlib import Path
+
+from pmoloc.errors import ConfigError
+from pmoloc.plants.serial_rig import PROTOCOL_VERSION
+from pmoloc.plants.sim import ACTUATORS, ActuatorPhysics, SoftActuatorSim
+
+SUBSTEP = 0.005  #: simulated time step, s
+MAX_CATCH_UP = 2000  #: at most this many steps (10 s) are simulated per request; older is skipped
+GARBAGE = b"#~\xff\xfeG@RB4GE\x07\n"
+
+
+def load_physics(spec: str, unit: int | None = None) -> ActuatorPhysics:
+    """Physics of actuator ``spec``: a name of :data:`~pmoloc.plants.sim.ACTUATORS` or the path
+    of an actuator yaml (``conf/actuator/*.yaml``, its ``physics`` section); ``unit`` draws a
+    fabrication unit."""
+    if spec in ACTUATORS:
+        physics = ACTUATORS[spec]
+    elif Path(spec).is_file():
+        import yaml
+
+        section = (yaml.safe_load(Path(spec).read_text()) or {}).get("physics")
+        if not isinstance(section, dict):
+            raise ConfigError("actuator.physics", f"{spec} has no physics section")
+        try:
+            physics = ActuatorPhysics(**section)
+        except TypeError as exc:
+            raise ConfigError("actuator.physics", f"{spec}: {exc}") from None
+    else:
+        raise ConfigError("actuator", f"expected one of {sorted(ACTUATORS)} or a yaml file, "
+                          f"got {spec!r}")  # fmt: skip
+    return physics if unit is None else physics.unit(unit)
+
+
+class Emulator:
+    """The serial rig emulator; see the module docstring for the protocol and the faults.
+
+    Args:
+        physics: the simulated actuator.
+        name: the rig name in the ``HELLO`` reply.
+        seed: sensor-noise seed.
+        drop_every, garbage_every, nan_after, disconnect_after: fault injection (0 = off).
+        stuck_valve: the valve ignores ``SET`` and ``VENT``.
+        version: the protocol version announced.
+        speed: simulated seconds per wall-clock second.
+
+    Attributes:
+        received: every request line, in order.
+        port: the slave's path once started.
+    """
+
+    def __init__(
+        self, physics: ActuatorPhysics, *, name: str = "emulator", seed: int = 0,
+        drop_every: int = 0, garbage_every: int = 0, nan_after: int = 0,
+        stuck_valve: bool = False, disconnect_after: int = 0,
+        version: int | str = PROTOCOL_VERSION, speed: float = 1.0,
+    ) -> None:  # fmt: skip
+        if not (math.isfinite(speed) and speed > 0):
+            raise ValueError(f"speed must be > 0, got {speed}")
+        self.sim = SoftActuatorSim(physics, name=name, dt=SUBSTEP, substep=SUBSTEP, seed=seed)
+        self.name, self.version, self.speed = name, version, float(speed)
+        self.drop_every, self.garbage_every = int(drop_every), int(garbage_every)
+        self.nan_after, self.disconnect_after = int(nan_after), int(disconnect_after)
+        self.stuck_valve = bool(stuck_valve)
+        self.received: list[str] = []
+        self.port: str | None = None
+        self.disconnected = False
+        self._cmd, self._meas = 0.0, self.sim.reset()
+        self._t_wall, self._t_sim = time.monotonic(), 0.0
+        self._master = self._slave = -1
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    # ------------------------------------------------------------------ protocol
+    def handle(self, line: str) -> bytes | None:
+        """Answer one request line (without its newline); ``None`` = no reply (dropped)."""
+        self.received.append(line)
+        n = len(self.received)
+        self._advance()
+        reply = (self._answer(line, n) + "\n").encode("ascii")
+        if self.disconnect_after and n >= self.disconnect_after:
+            self.disconnected = True
+        if self.drop_every and n % self.drop_every == 0:
+            return None
+        if self.garbage_every and n % self.garbage_every == 0:
+            return GARBAGE
+        return reply
+
+    def _answer(self, line: str, n: int) -> str:
+        cmd, _, arg = line.strip().partition(" ")
+        if cmd == "HELLO":
+            return f"RIG {self.version} {self.name}"
+        if cmd == "SET":
+            try:
+                kpa = float(arg)
+            except ValueError:
+                kpa = math.nan
+            if not math.isfinite(kpa):
+                return f"ERR SET expects a pressure in kPa, got {arg.strip()!r}"
+            applied = min(max(math.floor(kpa + 0.5), 0.0), self.sim.physics.p_max)
+            if not self.stuck_valve:
+                self._cmd = applied
+            return f"OK {applied:g}"
+        if cmd == "READ":
+            angle, pressure = float(self._meas[0]), float(self._meas[1])
+            if self.nan_after and n > self.nan_after:
+                angle = math.nan
+            return f"DATA {pressure:.2f} {angle:.2f}"
+        if cmd == "VENT":
+            if not self.stuck_valve:
+                self._cmd = 0.0
+            return "OK 0"
+        return f"ERR unknown command {line.strip()!r}" if line.strip() else "ERR empty request"
+
+    def _advance(self) -> None:
+        """Simulate the wall time elapsed since the last request (times ``speed``)."""
+        target = (time.monotonic() - self._t_wall) * self.speed
+        steps = int((target - self._t_sim) / SUBSTEP)
+        if steps > MAX_CATCH_UP:  # idle for long: the actuator has settled anyway
+            self._t_sim += (steps - MAX_CATCH_UP) * SUBSTEP
+            steps = MAX_CATCH_UP
+        for _ in range(steps):
+            self._meas = self.sim.step(self._cmd)
+        self._t_sim += steps * SUBSTEP
+
+    # ------------------------------------------------------------------ pseudo-terminal
+    def start(self) -> str:
+        """Open the pty, start serving in a daemon thread; return the slave's path."""
+        self._master, self._slave = os.openpty()
+        tty.setraw(self._slave)  # no echo, no line discipline: bytes pass unchanged
+        self.port = os.ttyname(self._slave)
+        self._t_wall, self._t_sim = time.monotonic(), 0.0
+        self._thread = threading.Thread(target=self._serve, name="rig-emulator", daemon=True)
+        self._thread.start()
+        return self.port
+
+    def wait(self, timeout: float | None = None) -> bool:
+        """Block until the emulator stops (disconnect or :meth:`stop`); True if it did."""
+        if self._thread is not None:
+            self._thread.join(timeout)
+        return self._thread is None or not self._thread.is_alive()
+
+    def stop(self) -> None:
+        """Stop serving and close the pty (idempotent)."""
+        self._stop.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=2.0)
+        self._close_fds()
+
+    def _close_fds(self) -> None:
+        for attr in ("_master", "_slave"):
+            fd = getattr(self, attr)
+            setattr(self, attr, -1)
+            if fd >= 0:
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+
+    def _serve(self) -> None:
+        buf = b""
+        try:
+            while not self._stop.is_set():
+                ready, _, _ = select.select([self._master], [], [], 0.05)
+                if not ready:
+                    continue
+                try:
+                    data = os.read(self._master, 4096)
+                except OSError:  # no client on the slave side right now
+                    time.sleep(0.01)
+                    continue
+                buf += data
+                while b"\n" in buf and not self.disconnected:
+                    raw, buf = buf.split(b"\n", 1)
+                    reply = self.handle(raw.decode("ascii", "replace").rstrip("\r"))
+                    if reply is not None:
+                        os.write(self._master, reply)
+                if self.disconnected:
+                    return
+        finally:
+            if self.disconnected:
+                time.sleep(0.05)  # let the client take the last reply
+                self._close_fds()  # its next read or write fails: a pulled cable
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m pmoloc.plants.emulator", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    p.add_argument("--actuator", required=True, help="A, B, C or an actuator yaml file")
+    p.add_argument("--unit", type=int, default=None, help="fabrication unit (default: nominal)")
+    p.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
+    p.add_argument("--drop-every", type=int, default=0, metavar="N")
+    p.add_argument("--garbage-every", type=int, default=0, metavar="N")
+    p.add_argument("--nan-after", type=int, default=0, metavar="N")
+    p.add_argument("--stuck-valve", action="store_true")
+    p.add_argument("--disconnect-after", type=int, default=0, metavar="N")
+    p.add_argument("--version", default=str(PROTOCOL_VERSION), help="protocol version announced")
+    p.add_argument("--speed", type=float, default=1.0, help="simulated s per wall-clock s")
+    p.add_argument("-v", "--verbose", action="store_true", help="echo requests to stderr")
+    a = p.parse_args(argv)
+    try:
+        physics = load_physics(a.actuator, a.unit)
+    except ConfigError as exc:
+        p.error(str(exc))
+    emu = Emulator(
+        physics, name=f"emulator-{Path(a.actuator).stem}", seed=a.seed, drop_every=a.drop_every,
+        garbage_every=a.garbage_every, nan_after=a.nan_after, stuck_valve=a.stuck_valve,
+        disconnect_after=a.disconnect_after, version=a.version, speed=a.speed,
+    )  # fmt: skip
+    print(f"PTY {emu.start()}", flush=True)
+    seen = 0
+    try:
+        while not emu.wait(0.2):
+            if a.verbose:
+                for line in emu.received[seen:]:
+                    print(f"< {line}", file=sys.stderr, flush=True)
+                seen = len(emu.received)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        emu.stop()
+    if emu.disconnected:
+        print(f"disconnected after {len(emu.received)} requests", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,404 @@
+"""A real rig behind the :class:`~pmoloc.types.Plant` interface (DESIGN §6.3, ``plant=hardware``).
+
+One plant, two backends (:class:`RigBackend`): ``serial`` (a microcontroller speaking the line
+protocol of :mod:`pmoloc.plants.serial_rig`; :mod:`pmoloc.plants.emulator` is one without a rig)
+and ``nidaqmx`` (:mod:`pmoloc.plants.nidaq_rig`, the paper's NI USB-6009 + SMC ITV2050).
+
+========  =====  ==========================================================================
+signal    unit   meaning
+========  =====  ==========================================================================
+``u``     kPa    valve command: clamped to ``[u_min, u_max]``, rounded to 1 kPa, held for dt
+``x[0]``  deg    flex-sensor angle, sampled at the end of the period
+``x[1]``  kPa    valve pressure feedback, sampled with it
+========  =====  ==========================================================================
+
+Real time. ``step(u)`` sends ``u`` at once, sleeps until the tick ``t0 + k·dt`` of an absolute
+``time.monotonic`` schedule (no drift accumulates) and reads the sensors there. A ``step``
+called after its tick has passed (learning between iterations, a slow policy) is late: the
+missed periods are counted and logged and the schedule re-anchors at ``now``, so the command
+is still held for one full period. :meth:`HardwarePlant.timing_stats` reports tick jitter
+(actual − ideal, ms) and misses. While the caller is away between steps, a watchdog thread
+keeps sampling at ``dt`` with the same safety checks (``watch_idle``).
+
+Safety, the same for every backend. An angle outside ``[x_min − m, x_max + m]``
+(``m = safety_margin_deg``), a pressure above ``u_max + pressure_margin_kpa``, a non-finite
+or missing reading, a reply timeout, a device error or disconnect, a valve whose pressure has
+not followed the command for more than ``stuck_steps`` periods (by ``stuck_tolerance_kpa``),
+an exception or Ctrl-C: vent (0 kPa) at once, then raise :class:`~pmoloc.errors.PlantFault`
+with one line naming the value, the limit and the port. The fault latches until ``reset()``.
+``close()`` always vents first, never raises, and is idempotent.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, fields
+from typing import Any, NoReturn, Protocol, TypeVar, runtime_checkable
+
+import numpy as np
+
+from pmoloc.errors import ConfigError, PlantFault
+
+log = logging.getLogger(__name__)
+T = TypeVar("T")
+
+
+@runtime_checkable
+class RigBackend(Protocol):
+    """The device side of :class:`HardwarePlant`; every failure raises an exception.
+
+    Attributes:
+        name: names the device in messages (``"serial /dev/ttyACM0"``, ``"nidaqmx Dev1"``).
+    """
+
+    name: str
+
+    def open(self) -> None:
+        """Connect (and handshake); the valve state is unknown until ``vent()``."""
+        ...
+
+    def set_pressure(self, kpa: float) -> float:
+        """Command the valve to ``kpa``; return the pressure actually applied, kPa."""
+        ...
+
+    def read(self) -> tuple[float, float]:
+        """Sample the sensors now: ``(pressure_kPa, angle_deg)``."""
+        ...
+
+    def vent(self) -> None:
+        """Command 0 kPa at once."""
+        ...
+
+    def close(self) -> None:
+        """Release the device (idempotent); the plant vents first."""
+        ...
+
+
+@dataclass(frozen=True)
+class HardwareOptions:
+    """Schedule and safety options of :class:`HardwarePlant` (config ``plant.*``).
+
+    Attributes:
+        dt: control period, s.
+        safety_margin_deg: allowed excursion beyond ``[x_min, x_max]`` before venting, deg.
+        pressure_margin_kpa: allowed pressure feedback above ``u_max`` before venting, kPa.
+        settle_s: how long ``reset()`` waits vented for the actuator to relax, s.
+        stuck_steps: a valve whose pressure misses the command for more than this many
+            consecutive periods is stuck (0 disables the check).
+        stuck_tolerance_kpa: the miss that counts, ``|pressure − applied command|``, kPa.
+        watch_idle: keep sampling (and checking) at ``dt`` while the caller is away.
+    """
+
+    dt: float = 0.1
+    safety_margin_deg: float = 10.0
+    pressure_margin_kpa: float = 20.0
+    settle_s: float = 2.0
+    stuck_steps: int = 10
+    stuck_tolerance_kpa: float = 15.0
+    watch_idle: bool = True
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            ok = isinstance(v, bool) if f.type in (bool, "bool") else (
+                not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
+                and v >= 0 and (f.name != "dt" or v > 0)
+                and (f.type not in (int, "int") or v == int(v))
+            )  # fmt: skip
+            if not ok:
+                raise ConfigError(f"plant.{f.name}", f"expected a value of type {f.type} >= 0"
+                                  f"{' (> 0)' if f.name == 'dt' else ''}, got {v!r}")  # fmt: skip
+
+
+class HardwarePlant:
+    """A rig driven in real time; implements :class:`pmoloc.types.Plant`.
+
+    The backend is opened by the first ``reset()`` (building the plant touches no device).
+
+    Args:
+        backend: the device (:class:`RigBackend`).
+        u_min, u_max: command bounds, kPa (the actuator's).
+        x_min, x_max: angle bounds, deg (the actuator's); safety limits add the margin.
+        options: schedule and safety options.
+        name: plant name (default ``"hardware:<backend name>"``).
+    """
+
+    def __init__(
+        self, backend: RigBackend, *, u_min: float, u_max: float, x_min: float, x_max: float,
+        options: HardwareOptions | None = None, name: str | None = None,
+    ) -> None:  # fmt: skip
+        self.backend, self.options = backend, options or HardwareOptions()
+        self.dt = self.options.dt
+        self.name = name or f"hardware:{backend.name}"
+        self.u_min, self.u_max = float(u_min), float(u_max)
+        self.x_min, self.x_max = float(x_min), float(x_max)
+        self._cmd_lo, self._cmd_hi = math.ceil(self.u_min), math.floor(self.u_max)
+        m = self.options.safety_margin_deg
+        self.angle_limits = (self.x_min - m, self.x_max + m)
+        self.pressure_limit = self.u_max + self.options.pressure_margin_kpa
+        self.fault: str | None = None  #: the latched fault message, cleared by ``reset()``
+        self.vent_error: str | None = None  #: why the last vent failed, if it did
+        self._lock = threading.RLock()  # one backend transaction at a time
+        self._opened = self._busy = False
+        self._t0, self._k, self._last_exit, self._stuck = 0.0, 0, 0.0, 0
+        self._jitter: list[float] = []
+        self._misses = self._late = 0
+        self._max_late = 0.0
+        self._stop = threading.Event()
+        self._watchdog: threading.Thread | None = None
+
+    @property
+    def u_bounds(self) -> tuple[float, float]:
+        """The command range ``(u_min, u_max)``, kPa."""
+        return self.u_min, self.u_max
+
+    # ------------------------------------------------------------------ Plant
+    def reset(self) -> np.ndarray:
+        """Open the rig if needed, vent, wait ``settle_s`` and return the measured state."""
+        self.fault = None
+        if not self._opened:
+            self._call("open", self.backend.open, vent=False)
+            self._opened, self._last_exit = True, time.monotonic()
+            self._start_watchdog()
+        self._busy = True
+        try:
+            self._call("VENT", self.backend.vent)
+            time.sleep(self.options.settle_s)
+            x = self._read()
+        finally:
+            self._busy, self._last_exit = False, time.monotonic()
+        self._t0, self._k, self._stuck = time.monotonic(), 0, 0
+        return x
+
+    def step(self, u: float) -> np.ndarray:
+        """Hold ``u`` kPa for one period; return ``[angle_deg, pressure_kPa]`` at the tick.
+
+        Raises:
+            PlantFault: after venting, on any fault (see the module docstring).
+        """
+        if self.fault is not None:
+            raise PlantFault(self.fault)
+        if not self._opened:
+            raise PlantFault(f"{self.name}: step() before reset(): the rig is not open")
+        try:
+            u = float(u)
+        except (TypeError, ValueError):
+            u = math.nan
+        if not math.isfinite(u):
+            self._fault(f"{self.name}: command u={u!r} kPa is not a finite number")
+        cmd = float(min(max(math.floor(u + 0.5), self._cmd_lo), self._cmd_hi))
+        self._busy = True
+        try:
+            now, dt = time.monotonic(), self.dt
+            deadline = self._t0 + (self._k + 1) * dt
+            if now > deadline:  # called after its tick: count the missed periods, re-anchor
+                late = now - deadline
+                missed = int(late // dt) + 1
+                self._misses, self._late = self._misses + missed, self._late + 1
+                self._max_late = max(self._max_late, late)
+                log.warning("%s: step %d late by %.1f ms: %d deadline(s) missed",
+                            self.name, len(self._jitter) + 1, 1e3 * late, missed)  # fmt: skip
+                self._t0, self._k, deadline = now, 0, now + dt
+            applied = self._call("SET", self.backend.set_pressure, cmd)
+            if not (isinstance(applied, (int, float)) and math.isfinite(applied)):
+                self._fault(f"{self.name}: SET {cmd:g} kPa acknowledged with {applied!r}")
+            remaining = deadline - time.monotonic()
+            if remaining > 0:
+                time.sleep(remaining)
+            self._jitter.append(time.monotonic() - deadline)
+            self._k += 1
+            x = self._read()
+            self._check_valve(cmd, float(applied), float(x[1]))
+        finally:
+            self._busy, self._last_exit = False, time.monotonic()
+        return x
+
+    def close(self) -> None:
+        """Vent, then release the rig. Idempotent; never raises (failures are logged)."""
+        self._stop.set()
+        if self._watchdog is not None:
+            self._watchdog.join(timeout=5.0)
+            self._watchdog = None
+        if not self._opened:
+            return
+        self._opened = False
+        err = self._vent_quietly()
+        if err:
+            log.error("%s: VENT FAILED on close (%s): check the rig, it may be pressurised",
+                      self.name, err)  # fmt: skip
+        try:
+            with self._lock:
+                self.backend.close()
+        except Exception as exc:
+            log.error("%s: closing the device failed: %s", self.name, exc)
+
+    def timing_stats(self) -> dict[str, float | int]:
+        """Jitter of the ticks (actual − ideal; ms: p50, p99, max) and deadline misses.
+
+        Returns:
+            ``steps``; ``jitter_p50_ms``, ``jitter_p99_ms``, ``jitter_max_ms`` (NaN before
+            the first step); ``deadline_misses`` (missed periods); ``late_steps`` (steps
+            called after their tick); ``max_late_ms`` (the latest of them).
+        """
+        j = 1e3 * np.asarray(self._jitter, dtype=float)
+        p50, p99, mx = (
+            (np.percentile(j, [50, 99]).tolist() + [j.max()]) if j.size else [math.nan] * 3
+        )
+        return {
+            "steps": int(j.size), "jitter_p50_ms": float(p50), "jitter_p99_ms": float(p99),
+            "jitter_max_ms": float(mx), "deadline_misses": self._misses,
+            "late_steps": self._late, "max_late_ms": 1e3 * self._max_late,
+        }  # fmt: skip
+
+    # ------------------------------------------------------------------ safety
+    def _call(self, what: str, fn: Callable[..., T], *args: Any, vent: bool = True) -> T:
+        """One backend transaction; any failure vents (if ``vent``) and raises PlantFault."""
+        try:
+            with self._lock:
+                return fn(*args)
+        except PlantFault as exc:
+            self._fault(str(exc), exc, vent=vent)
+        except Exception as exc:
+            self._fault(f"{self.backend.name}: {what} failed: {type(exc).__name__}: {exc}", exc,
+                        vent=vent)  # fmt: skip
+        except BaseException:  # Ctrl-C, SystemExit: vent, then let it through
+            if vent:
+                self._vent_quietly()
+            raise
+
+    def _read(self) -> np.ndarray:
+        pressure, angle = self._call("READ", self.backend.read)
+        lo, hi = self.angle_limits
+        if not (math.isfinite(angle) and math.isfinite(pressure)):
+            self._fault(f"{self.name}: invalid reading: angle {angle} deg, pressure {pressure} kPa")
+        if not lo <= angle <= hi:
+            self._fault(
+                f"{self.name}: angle {angle:.1f} deg beyond the safety limits [{lo:g}, {hi:g}] deg "
+                f"([x_min, x_max] = [{self.x_min:g}, {self.x_max:g}] ± safety_margin_deg)"
+            )
+        if pressure > self.pressure_limit:
+            self._fault(f"{self.name}: pressure {pressure:.1f} kPa above the safety limit "
+                        f"{self.pressure_limit:g} kPa (u_max + pressure_margin_kpa)")  # fmt: skip
+        return np.array([float(angle), float(pressure)])
+
+    def _check_valve(self, cmd: float, applied: float, pressure: float) -> None:
+        o = self.options
+        if o.stuck_steps <= 0:
+            return
+        self._stuck = self._stuck + 1 if abs(pressure - applied) > o.stuck_tolerance_kpa else 0
+        if self._stuck > o.stuck_steps:
+            self._fault(
+                f"{self.name}: valve stuck: pressure feedback {pressure:.1f} kPa has not followed "
+                f"the command {cmd:g} kPa (applied {applied:g}) for {self._stuck} periods "
+                f"(> stuck_steps={o.stuck_steps}, tolerance {o.stuck_tolerance_kpa:g} kPa)"
+            )
+
+    def _fault(
+        self, message: str, cause: BaseException | None = None, vent: bool = True
+    ) -> NoReturn:
+        """Vent at once, latch and raise the fault (one line)."""
+        if vent:
+            err = self._vent_quietly()
+            message += (f"; VENT FAILED ({err}): the actuator may still be pressurised, "
+                        "check the rig") if err else "; vented to 0 kPa"  # fmt: skip
+        self.fault = message
+        log.error(message)
+        raise PlantFault(message) from cause
+
+    def _vent_quietly(self) -> str:
+        """Vent; return ``""`` or why it failed (never raises an Exception)."""
+        try:
+            with self._lock:
+                self.backend.vent()
+            self.vent_error = None
+            return ""
+        except Exception as exc:
+            self.vent_error = f"{type(exc).__name__}: {exc}"
+            return self.vent_error
+
+    # ------------------------------------------------------------------ idle watchdog
+    def _start_watchdog(self) -> None:
+        if not self.options.watch_idle:
+            return
+        self._stop.clear()
+        self._watchdog = threading.Thread(target=self._watch, name=f"{self.name}-watchdog",
+                                          daemon=True)  # fmt: skip
+        self._watchdog.start()
+
+    def _watch(self) -> None:
+        """While the caller is away (> 1.5 dt since the last step), sample and check at dt."""
+        dt = self.dt
+        while not self._stop.wait(dt):
+            if self._busy or self.fault is not None or not self._opened:
+                continue
+            if time.monotonic() - self._last_exit < 1.5 * dt:
+                continue
+            try:
+                with self._lock:
+                    if self._busy or self._stop.is_set():
+                        continue
+                    self._read()
+            except PlantFault as exc:
+                self.fault = f"while idle between steps: {exc}"
+                return
+
+
+# ---------------------------------------------------------------- builder (config -> plant)
+_SERIAL_KEYS = {"port": None, "baudrate": 115200, "timeout_s": 0.5, "boot_s": 2.0}
+
+
+def build_hardware(section: Mapping[str, Any], actuator: Any) -> HardwarePlant:
+    """Build ``plant=hardware`` from its config section (see ``conf/plant/hardware.yaml``).
+
+    No device is touched: the rig is opened by the plant's first ``reset()``.
+
+    Args:
+        section: the ``plant`` section (``name``, ``backend``, ``port``, ...).
+        actuator: has ``u_min``, ``u_max``, ``x_min``, ``x_max`` (``pmoloc.build.Actuator``).
+
+    Raises:
+        ConfigError: naming the key: an unknown key or backend, a missing ``plant.port`` for
+            ``backend=serial``, a bad calibration, nidaqmx not installed.
+    """
+    s = dict(section)
+    s.pop("name", None)
+    backend_name = s.pop("backend", "serial")
+    serial_cfg = {k: s.pop(k, v) for k, v in _SERIAL_KEYS.items()}
+    nidaq_cfg = s.pop("nidaqmx", None) or {}
+    known = {f.name for f in fields(HardwareOptions)}
+    for key in s:
+        if key not in known:
+            allowed = sorted(known | set(_SERIAL_KEYS) | {"name", "backend", "nidaqmx"})
+            raise ConfigError(f"plant.{key}", f"unknown key for plant=hardware ({allowed})")
+    options = HardwareOptions(**s)
+    if backend_name == "serial":
+        from pmoloc.plants.serial_rig import SerialRig
+
+        port = serial_cfg["port"]
+        if not isinstance(port, str) or not port:
+            raise ConfigError("plant.port", "plant=hardware with backend=serial needs the rig's "
+                              f"serial port, e.g. plant.port=/dev/ttyACM0 (got {port!r})")  # fmt: skip
+        for key in ("baudrate", "timeout_s", "boot_s"):
+            v = serial_cfg[key]
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
+                raise ConfigError(f"plant.{key}", f"expected a number > 0, got {v!r}")
+        backend: RigBackend = SerialRig(port, baudrate=int(serial_cfg["baudrate"]),
+                                        timeout_s=serial_cfg["timeout_s"],
+                                        boot_s=serial_cfg["boot_s"])  # fmt: skip
+    elif backend_name == "nidaqmx":
+        from pmoloc.plants.nidaq_rig import NidaqConfig, NidaqRig, import_nidaqmx
+
+        config = NidaqConfig.from_config(nidaq_cfg, "plant.nidaqmx")
+        try:
+            import_nidaqmx()
+        except PlantFault as exc:
+            raise ConfigError("plant.backend", str(exc)) from None
+        backend = NidaqRig(config)
+    else:
+        raise ConfigError("plant.backend", f"expected 'serial' or 'nidaqmx', got {backend_name!r}")
+    return HardwarePlant(backend, u_min=actuator.u_min, u_max=actuator.u_max,
+                         x_min=actuator.x_min, x_max=actuator.x_max, options=options)  # fmt: skip

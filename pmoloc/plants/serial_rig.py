@@ -1,0 +1,215 @@
+"""Serial backend of ``plant=hardware`` (DESIGN §6.3): a microcontroller rig over pyserial.
+
+The rig speaks an ASCII line protocol, ``\\n``-terminated (a trailing ``\\r`` is tolerated),
+exactly one reply per request:
+
+==================  ==================================  ==========================================
+request             reply                               meaning
+==================  ==================================  ==========================================
+``HELLO``           ``RIG <protocol-version> <name>``   handshake; the version must be ``1``
+``SET <kPa>``       ``OK <applied_kPa>``                hold this valve pressure (rig may clamp)
+``READ``            ``DATA <pressure_kPa> <angle_deg>`` sample the pressure feedback and the flex
+                                                        sensor now
+``VENT``            ``OK 0``                            0 kPa at once
+anything wrong      ``ERR <message>``                   e.g. ``ERR unknown command 'FOO'``
+==================  ==================================  ==========================================
+
+Every reply has a timeout (``timeout_s``); stale input is flushed before each request, so a
+reply that arrives late cannot be taken for the answer to the next request. Failures raise
+:class:`~pmoloc.errors.PlantFault` (:class:`RigTimeout`, :class:`RigError`, :class:`RigGarbage`,
+:class:`RigDisconnected`) whose
+message names the port, the request and what came back; :class:`~pmoloc.plants.hardware.
+HardwarePlant` turns them into a vent and a failed run.
+
+Firmware sketch (Arduino): ``Serial.begin(115200)``; read a line; ``HELLO`` ->
+``Serial.println("RIG 1 my-rig")``; ``SET`` -> write the valve DAC, reply the value written;
+``READ`` -> ``analogRead`` both sensors, convert to kPa and degrees, reply; ``VENT`` -> DAC 0.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from typing import Any
+
+from pmoloc.errors import PlantFault
+
+try:  # pyserial's POSIX port flushes with termios, whose error is not an OSError
+    from termios import error as _TermiosError
+except ImportError:  # Windows
+    _TermiosError = OSError
+
+PROTOCOL_VERSION = 1  #: the version of the line protocol above that this module speaks
+
+
+class RigTimeout(PlantFault):
+    """No complete reply line within the timeout."""
+
+
+class RigError(PlantFault):
+    """The rig answered ``ERR <message>``."""
+
+
+class RigGarbage(PlantFault):
+    """The reply was not the expected keyword and fields (garbage, another reply)."""
+
+
+class RigDisconnected(PlantFault):
+    """The port failed: the device was unplugged or its end of the line closed."""
+
+
+class SerialRig:
+    """A rig on a serial port (or any pyserial URL, e.g. ``socket://host:port``).
+
+    Implements :class:`pmoloc.plants.hardware.RigBackend`.
+
+    Args:
+        port: device path (``/dev/ttyACM0``, ``COM3``, an emulator's ``/dev/pts/N``) or URL.
+        baudrate: line speed (ignored by pseudo-terminals).
+        timeout_s: the longest wait for one reply, s.
+        boot_s: how long the handshake keeps retrying ``HELLO`` after opening (many boards
+            reset when the port opens and need ~2 s to boot), s.
+
+    Attributes:
+        name: ``"serial <port>"``, used in every message.
+        rig_name: the name the rig gave in its ``HELLO`` reply.
+        history: the last 64 lines sent (``"> ..."``) and received (``"< ..."``), for reports.
+    """
+
+    def __init__(
+        self, port: str, *, baudrate: int = 115200, timeout_s: float = 0.5, boot_s: float = 2.0
+    ) -> None:
+        self.port, self.baudrate = str(port), int(baudrate)
+        self.timeout_s, self.boot_s = float(timeout_s), float(boot_s)
+        self.name = f"serial {self.port}"
+        self.rig_name = ""
+        self.history: deque[str] = deque(maxlen=64)
+        self._ser: Any = None
+        self._serial: Any = None  # the pyserial module, imported by open()
+
+    # ------------------------------------------------------------------ RigBackend
+    def open(self) -> None:
+        """Open the port and check the rig's protocol version (``HELLO``)."""
+        try:
+            import serial
+        except ImportError:
+            raise PlantFault(
+                f"{self.name}: the serial backend needs pyserial: pip install pyserial"
+            ) from None
+        self._serial = serial
+        try:
+            self._ser = serial.serial_for_url(
+                self.port, baudrate=self.baudrate, timeout=self.timeout_s,
+                write_timeout=self.timeout_s,
+            )  # fmt: skip
+        except (serial.SerialException, OSError, ValueError) as exc:
+            raise PlantFault(f"{self.name}: cannot open the port: {exc}") from None
+        self._handshake()
+
+    def set_pressure(self, kpa: float) -> float:
+        """Send ``SET <kPa>``; return the pressure the rig applied, kPa."""
+        request = f"SET {kpa:g}"
+        return self._numbers(request, self.request(request, "OK"), 1)[0]
+
+    def read(self) -> tuple[float, float]:
+        """Send ``READ``; return ``(pressure_kPa, angle_deg)`` (NaN passes through as NaN)."""
+        pressure, angle = self._numbers("READ", self.request("READ", "DATA"), 2)
+        return pressure, angle
+
+    def vent(self) -> None:
+        """Send ``VENT`` (one retry on a timeout or a garbled reply); expect ``OK 0``."""
+        try:
+            rest = self.request("VENT", "OK")
+        except (RigTimeout, RigGarbage):
+            rest = self.request("VENT", "OK")
+        if self._numbers("VENT", rest, 1)[0] != 0.0:
+            raise PlantFault(f"{self.name}: VENT acknowledged with {rest!r}, expected 'OK 0'")
+
+    def close(self) -> None:
+        """Close the port (idempotent; does not vent: the plant does that first)."""
+        ser, self._ser = self._ser, None
+        if ser is not None:
+            try:
+                ser.close()
+            except Exception:  # a vanished device cannot be closed cleanly; nothing to do
+                pass
+
+    # ------------------------------------------------------------------ protocol
+    def request(self, line: str, expect: str) -> str:
+        """Send one request line and return its reply after the ``expect`` keyword.
+
+        Raises:
+            RigTimeout: no complete reply line within ``timeout_s``.
+            RigError: the rig replied ``ERR <message>``.
+            RigGarbage: the reply was garbage or another keyword; the message quotes it.
+            RigDisconnected: the port failed (device unplugged, emulator gone).
+        """
+        ser = self._ser
+        if ser is None:
+            raise PlantFault(f"{self.name}: port is not open (request {line!r})")
+        serial = self._serial
+        try:
+            self.history.append(f"> {line}")
+            ser.reset_input_buffer()  # a late reply to an earlier request is not ours
+            ser.write(line.encode("ascii") + b"\n")
+            raw = ser.read_until(b"\n")
+        except serial.SerialTimeoutException:
+            raise RigTimeout(
+                f"{self.name}: could not send {line!r} within {self.timeout_s:g} s"
+            ) from None
+        except (serial.SerialException, OSError, _TermiosError, TypeError) as exc:
+            # pyserial raises TypeError when the fd vanished under it during a read
+            raise RigDisconnected(
+                f"{self.name}: device disconnected or port failed during {line!r}: {exc}"
+            ) from None
+        if raw:
+            self.history.append(f"< {raw!r}")
+        if not raw.endswith(b"\n"):
+            got = f" (got only {raw!r})" if raw else ""
+            raise RigTimeout(f"{self.name}: no reply to {line!r} within {self.timeout_s:g} s{got}")
+        try:
+            text = raw.decode("ascii").strip()
+        except UnicodeDecodeError:
+            raise RigGarbage(f"{self.name}: garbage reply to {line!r}: {raw!r}") from None
+        head, _, rest = text.partition(" ")
+        if head == "ERR":
+            raise RigError(f"{self.name}: rig error on {line!r}: {rest.strip() or '(no message)'}")
+        if head != expect:
+            raise RigGarbage(
+                f"{self.name}: unexpected reply to {line!r}: {text!r} (expected '{expect} ...')"
+            )
+        return rest.strip()
+
+    def _numbers(self, request: str, rest: str, n: int) -> list[float]:
+        parts = rest.split()
+        try:
+            if len(parts) != n:
+                raise ValueError
+            return [float(p) for p in parts]
+        except ValueError:
+            raise RigGarbage(
+                f"{self.name}: unexpected reply to {request!r}: {rest!r} (expected {n} number(s))"
+            ) from None
+
+    def _handshake(self) -> None:
+        deadline = time.monotonic() + self.boot_s
+        while True:
+            try:
+                rest = self.request("HELLO", "RIG")
+                break
+            except PlantFault as exc:
+                if isinstance(exc, RigDisconnected) or time.monotonic() >= deadline:
+                    self.close()
+                    raise PlantFault(
+                        f"{exc} -- no valid HELLO reply within boot_s={self.boot_s:g} s: is the "
+                        f"rig's firmware running and speaking the pmoloc protocol at "
+                        f"{self.baudrate} baud?"
+                    ) from None
+        version, _, name = rest.partition(" ")
+        if version != str(PROTOCOL_VERSION):
+            self.close()
+            raise PlantFault(
+                f"{self.name}: protocol version mismatch: the rig speaks version {version!r}, "
+                f"pmoloc speaks version {PROTOCOL_VERSION}; update the rig's firmware or pmoloc"
+            )
+        self.rig_name = name.strip()

@@ -1,0 +1,409 @@
+"""Tests of the GP dynamics model (``pmoloc.models.gp``, DESIGN §3-4).
+
+The model is checked against a known smooth plant, against GPyTorch (objective, gradient,
+trainer and predictive distribution), against finite differences, and on degenerate data.
+All data are seeded; everything is float64.
+"""
+
+from __future__ import annotations
+
+import math
+
+import gpytorch
+import numpy as np
+import pytest
+import torch
+
+from pmoloc.errors import ConfigError, ModelError
+from pmoloc.models.gp import GPConfig, GPDynamicsModel, Hypers
+
+X_LOW, X_HIGH = np.array([0.0, 0.0]), np.array([130.0, 120.0])  # angle deg, pressure kPa
+U_LOW, U_HIGH = np.array([0.0]), np.array([120.0])  # valve command, kPa
+NOISE_SD = np.array([0.5, 0.5])  # measurement noise of the synthetic plant: deg, kPa
+
+
+def true_next(X: np.ndarray, U: np.ndarray) -> np.ndarray:
+    """A smooth known plant: ``N x nx`` states, ``N x nu`` controls -> ``N x nx`` next states."""
+    angle, pressure, u = X[:, 0], X[:, 1], U[:, 0]
+    static = 130.0 * (1.0 - np.exp(-1.5 * u / 120.0)) / (1.0 - np.exp(-1.5))
+    return np.column_stack(
+        [angle + 0.5 * (static - angle) + 5.0 * np.sin(angle / 40.0), pressure + 0.7 * (u - pressure)]
+    )
+
+
+def make_data(n: int, seed: int, noisy: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``n`` random transitions of :func:`true_next` (states and controls uniform in range)."""
+    rng = np.random.default_rng(seed)
+    X = rng.uniform(X_LOW, X_HIGH, (n, 2))
+    U = rng.uniform(U_LOW, U_HIGH, (n, 1))
+    Y = true_next(X, U)
+    if noisy:
+        Y = Y + rng.normal(0.0, NOISE_SD, (n, 2))
+    return X, U, Y
+
+
+def new_model(**config) -> GPDynamicsModel:
+    return GPDynamicsModel(X_LOW, X_HIGH, U_LOW, U_HIGH, GPConfig(**config))
+
+
+def gpytorch_predict(model: GPDynamicsModel, X: np.ndarray, U: np.ndarray):
+    """Predictive mean and variance (noise included) of the next state through GPyTorch."""
+    gp = model.to_gpytorch()
+    Z = torch.as_tensor(model.normalise_inputs(X, U))
+    Zb = Z.unsqueeze(0).expand(model.E, *Z.shape)
+    with (
+        torch.no_grad(),
+        gpytorch.settings.max_cholesky_size(10**9),
+        gpytorch.settings.fast_pred_var(False),
+    ):
+        out = gp.likelihood(gp(Zb))
+    mean = X + out.mean.T.numpy() * model.x_scale
+    return mean, out.variance.T.numpy() * model.x_scale**2
+
+
+@pytest.fixture(scope="module")
+def train():
+    return make_data(150, seed=0)
+
+
+@pytest.fixture(scope="module")
+def held_out():
+    return make_data(400, seed=1)
+
+
+@pytest.fixture(scope="module")
+def fitted(train) -> GPDynamicsModel:
+    model = new_model()
+    model.fit(*train)
+    return model
+
+
+@pytest.fixture(scope="module")
+def fitted_gpytorch(train) -> GPDynamicsModel:
+    model = new_model(trainer="gpytorch")
+    model.fit(*train)
+    return model
+
+
+def assert_sane(model: GPDynamicsModel, X: np.ndarray, U: np.ndarray) -> None:
+    """Finite predictions, positive variances, finite NLL, hyperparameters inside the curb."""
+    mean, var = model.predict(X, U)
+    assert np.isfinite(mean).all() and np.isfinite(var).all()
+    assert (var > 0).all()
+    assert math.isfinite(model.last_nll)
+    assert (model.noise_var >= model.config.noise_floor).all()
+    ratio = (model.lengthscales / torch.exp(model._log_spread)).numpy()
+    curb = model.config.lengthscale_curb
+    assert (ratio <= 1.1 * curb).all() and (ratio >= 1 / (1.1 * curb)).all(), ratio
+    snr = torch.sqrt(model.signal_var / model.noise_var).numpy()
+    assert (snr <= 1.1 * model.config.snr_curb).all(), snr
+
+
+# ----------------------------------------------------------------------------- accuracy
+def test_recovers_known_function_within_predictive_error(fitted, held_out) -> None:
+    X, U, Y = held_out
+    mean, var = fitted.predict(X, U)
+    z = (Y - mean) / np.sqrt(var)
+    for e in range(2):  # angle, pressure
+        assert abs(z[:, e].mean()) < 0.2, z[:, e].mean()  # standard error of the mean: 0.05
+        assert 0.5 <= np.sqrt(np.mean(z[:, e] ** 2)) <= 2.0
+        assert np.mean(np.abs(z[:, e]) < 3.0) >= 0.95
+    rmse = np.sqrt(np.mean((Y - mean) ** 2, axis=0))
+    signal = (Y - X).std(0)  # the target's spread: ~26 deg, ~34 kPa
+    assert (rmse < 0.05 * signal).all(), (rmse, signal)
+    # the posterior mean is closer to the noise-free plant than the noise level
+    rmse_f = np.sqrt(np.mean((true_next(X, U) - mean) ** 2, axis=0))
+    assert (rmse_f < NOISE_SD).all(), rmse_f
+    # and the predictive variance is about the noise variance plus a little model error
+    assert (np.sqrt(var).mean(0) < 2 * NOISE_SD).all()
+    assert_sane(fitted, X, U)
+
+
+# ----------------------------------------------------------------------------- degenerate data
+def test_finite_on_exact_and_near_duplicates() -> None:
+    X, U, Y = make_data(100, seed=2)
+    Xd, Ud, Yd = (np.repeat(a, 5, axis=0) for a in (X, U, Y))  # N = 500, every point x5
+    exact = new_model()
+    exact.fit(Xd, Ud, Yd)
+    assert_sane(exact, X, U)
+
+    rng = np.random.default_rng(3)
+    Xn = Xd * (1.0 + 1e-12 * rng.standard_normal(Xd.shape))
+    Un = Ud * (1.0 + 1e-12 * rng.standard_normal(Ud.shape))
+    near = new_model()
+    near.fit(Xn, Un, Yd)
+    assert_sane(near, X, U)
+
+    # 1e-12 perturbations change nothing that matters, and both fit the data
+    (m1, v1), (m2, v2) = exact.predict(X, U), near.predict(X, U)
+    np.testing.assert_allclose(m1, m2, atol=1e-3)
+    np.testing.assert_allclose(v1, v2, rtol=1e-3)
+    assert (np.sqrt(np.mean((m1 - Y) ** 2, axis=0)) < 2 * NOISE_SD).all()
+
+
+@pytest.mark.parametrize(
+    "target",
+    ["no change", "constant change", "constant next state"],
+)
+def test_finite_on_constant_targets(target: str) -> None:
+    X, U, _ = make_data(100, seed=4)
+    Y = {
+        "no change": X.copy(),  # all-zero normalised targets
+        "constant change": X + np.array([3.0, -2.0]),
+        "constant next state": np.broadcast_to([50.0, 60.0], X.shape).copy(),
+    }[target]
+    model = new_model()
+    model.fit(X, U, Y)
+    Xq, Uq, _ = make_data(30, seed=5)
+    assert_sane(model, Xq, Uq)
+    if target != "constant next state":  # inside the data the prediction is the constant
+        mean, _ = model.predict(X[:30], U[:30])
+        np.testing.assert_allclose(mean, Y[:30], atol=0.05)
+
+
+# ----------------------------------------------------------------------------- objective
+def _theta_points(model: GPDynamicsModel) -> dict[str, torch.Tensor]:
+    """Hyperparameters to test the objective at: cold start, a random point, the optimum,
+    and a point where both curb penalties are active."""
+    default = model._default_hypers(model._T).flat()
+    gen = torch.Generator().manual_seed(0)
+    curbed = default.clone()
+    E, D = model.E, model.D
+    curbed[0] = model._log_spread[0] + 1.1 * math.log(model.config.lengthscale_curb)
+    curbed[E * D] = curbed[-E] + 2.0 * 1.05 * math.log(model.config.snr_curb)  # SNR ~ 1400
+    return {
+        "default": default,
+        "random": default + 0.3 * torch.randn(default.shape, generator=gen),
+        "optimum": model.hypers.flat().clone(),
+        "curbed": curbed,
+    }
+
+
+def test_analytic_objective_matches_gpytorch(fitted) -> None:
+    points = _theta_points(fitted)
+    pen, _ = fitted._penalty(Hypers.unflat(points["curbed"], fitted.E, fitted.D))
+    assert pen > 1.0  # the last point does exercise the curb
+    for name, theta in points.items():
+        va, ga = fitted._objective_analytic(theta)
+        vg, gg = fitted._objective_gpytorch(theta)
+        assert va == pytest.approx(vg, rel=1e-5, abs=1e-5), name
+        # gradients within 1e-4 of their scale: at the optimum (gradient ~1e-6) the jitter
+        # (next test) shifts the noise component by ~3e-5
+        scale = max(1.0, float(gg.norm()))
+        assert float((ga - gg).abs().max()) < 1e-4 * scale, (name, ga, gg)
+
+
+def test_objective_difference_is_the_cholesky_jitter(fitted) -> None:
+    """The analytic NLL is that of ``K + jitter·I`` (``_cholesky`` always adds the jitter),
+    GPyTorch's that of ``K``. Raising GPyTorch's noise floor by the jitter makes the NLL parts
+    agree to ~1e-14 (the curb penalty is left out: it sees the floor, not the jitter), so the
+    ~1e-6 gap of the totals is the jitter, not a discrepancy of the formulas."""
+    shifted = new_model(noise_floor=fitted.config.noise_floor + fitted.config.jitter)
+    for attr in ("_Z", "_T", "_log_spread", "_sqdiff"):
+        setattr(shifted, attr, getattr(fitted, attr))
+    E, D = fitted.E, fitted.D
+    for name, theta in _theta_points(fitted).items():
+        h = Hypers.unflat(theta, E, D)
+        (pen_a, gpen_a), (pen_s, gpen_s) = fitted._penalty(h), shifted._penalty(h)
+        va, ga = fitted._objective_analytic(theta)
+        vs, gs = shifted._objective_gpytorch(theta)
+        nll_a, nll_s = va - float(pen_a), vs - float(pen_s)
+        assert abs(nll_a - nll_s) < 1e-10 * max(1.0, abs(nll_a)), (name, nll_a - nll_s)
+        dg = (ga - gpen_a.flat()) - (gs - gpen_s.flat())
+        assert float(dg.abs().max()) < 1e-8 * max(1.0, float(ga.norm())), (name, dg)
+        # without the shift, the NLL gap is first order in the jitter: ½ jitter tr(K⁻¹ − ααᵀ)/N
+        vg, _ = fitted._objective_gpytorch(theta)
+        assert 0 < nll_a - (vg - float(pen_a)) < 1e-4, name
+
+
+def test_analytic_gradient_matches_finite_differences(fitted) -> None:
+    eps = 1e-4  # truncation ~1e-8 f''' against roundoff ~1e-11 / eps (K is ill-conditioned)
+    for name, theta in _theta_points(fitted).items():
+        _, grad = fitted._objective_analytic(theta)
+        fd = torch.zeros_like(theta)
+        for i in range(len(theta)):
+            step = torch.zeros_like(theta)
+            step[i] = eps
+            hi, _ = fitted._objective_analytic(theta + step)
+            lo, _ = fitted._objective_analytic(theta - step)
+            fd[i] = (hi - lo) / (2 * eps)
+        scale = max(1.0, float(grad.norm()))
+        assert float((fd - grad).abs().max()) < 1e-6 * scale, (name, fd, grad)
+
+
+# ----------------------------------------------------------------------------- trainers
+def test_both_trainers_give_the_same_predictions(fitted, fitted_gpytorch, held_out) -> None:
+    X, U, _ = held_out
+    (ma, va), (mg, vg) = fitted.predict(X, U), fitted_gpytorch.predict(X, U)
+    # means within 1 % of a predictive standard deviation, variances within 1 %
+    assert (np.abs(ma - mg) < 0.01 * np.sqrt(vg)).all(), np.abs(ma - mg).max(0)
+    np.testing.assert_allclose(va, vg, rtol=1e-2)
+    dh = (fitted.hypers.flat() - fitted_gpytorch.hypers.flat()).abs().max()
+    assert float(dh) < 0.05
+    assert fitted.last_nll == pytest.approx(fitted_gpytorch.last_nll, abs=1e-4)
+    assert_sane(fitted_gpytorch, X, U)
+
+
+# ----------------------------------------------------------------------------- posterior
+def test_cached_posterior_matches_generic_path_and_gpytorch(fitted, held_out) -> None:
+    """``predict`` with one state (the factorised kernel of ``predict_at_state``) equals the
+    generic ``M x nx`` path and GPyTorch's predictive, mean and variance incl. noise.
+
+    Tolerances: both paths here use the cached explicit ``K⁻¹`` of ``K + 1e-9 I``; the latent
+    variance ``sf² − kᵀK⁻¹k`` loses ~5 digits to cancellation when it is small against ``sf²``
+    (measured ~5e-5 relative against a 40-digit mpmath reference; GPyTorch's ~1e-11), and the
+    1e-9 jitter moves the mean by ~1e-5 deg.
+    """
+    Xs, Us, _ = held_out
+    U = Us[:50]
+    for x in Xs[:3]:
+        mean_c, var_c = fitted.predict(x, U)
+        X = np.tile(x, (len(U), 1))
+        mean_g, var_g = fitted.predict(X, U)
+        np.testing.assert_allclose(mean_c, mean_g, rtol=0, atol=1e-8)
+        np.testing.assert_allclose(var_c, var_g, rtol=2e-4)
+        mean_t, var_t = gpytorch_predict(fitted, X, U)
+        np.testing.assert_allclose(mean_c, mean_t, rtol=0, atol=1e-4)
+        np.testing.assert_allclose(var_c, var_t, rtol=5e-4)
+        assert (var_c > fitted.noise_var.numpy() * fitted.x_scale**2).all()  # noise included
+    # one output only
+    m1, v1 = fitted.predict(Xs[0], U, outputs=(1,))
+    m2, v2 = fitted.predict(Xs[0], U)
+    np.testing.assert_array_equal(m1[:, 0], m2[:, 1])
+    np.testing.assert_array_equal(v1[:, 0], v2[:, 1])
+
+
+def test_prediction_follows_candidates_changed_in_place(fitted) -> None:
+    """The control-factor cache must not serve stale values for an array mutated in place."""
+    x = np.array([60.0, 50.0])
+    U = np.linspace(0.0, 60.0, 7)[:, None]
+    first, _ = fitted.predict(x, U)
+    U += 60.0
+    second, _ = fitted.predict(x, U)
+    fresh, _ = fitted.predict(x, U.copy())
+    np.testing.assert_allclose(second, fresh, rtol=0, atol=1e-12)
+    assert not np.allclose(first, second)
+
+
+# ----------------------------------------------------------------------------- refits and errors
+def test_warm_start_from_previous_hyperparameters() -> None:
+    X, U, Y = make_data(110, seed=6)
+    frozen = new_model(refit_iters=0)  # no iterations: the refit keeps the start exactly
+    frozen.fit(X[:100], U[:100], Y[:100])
+    start = frozen.hypers.flat().clone()
+    frozen.fit(X, U, Y)
+    assert torch.equal(frozen.hypers.flat(), start)
+    assert math.isfinite(frozen.last_nll) and frozen.num_points == 110
+
+    model = new_model()
+    model.fit(X[:100], U[:100], Y[:100])
+    before, nll_before = model.hypers.flat().clone(), model.last_nll
+    model.fit(X, U, Y)
+    change = (model.hypers.flat() - before).abs().max()
+    assert float(change) < 0.3, change  # log-hyperparameters: a few tens of percent at most
+    assert math.isfinite(model.last_nll) and abs(model.last_nll - nll_before) < 0.5
+    assert model.num_points == 110
+    assert_sane(model, X, U)
+
+
+@pytest.mark.parametrize("which", ["X", "U", "Y"])
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_non_finite_data_raise_model_error(which: str, bad: float) -> None:
+    data = dict(zip("XUY", make_data(20, seed=7)))
+    data[which] = data[which].copy()
+    data[which][3, 0] = bad
+    with pytest.raises(ModelError, match="NaN or inf"):
+        new_model().fit(data["X"], data["U"], data["Y"])
+
+
+def test_misaligned_rows_raise_model_error() -> None:
+    X, U, Y = make_data(20, seed=8)
+    for args in [(X[:-1], U, Y), (X, U[:-1], Y), (X, U, Y[:-1])]:
+        with pytest.raises(ModelError, match="aligned"):
+            new_model().fit(*args)
+    with pytest.raises(ModelError, match=">= 2"):
+        new_model().fit(X[:1], U[:1], Y[:1])
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="GPDynamicsModel.fit does not check column counts: Y with 1 column is silently "
+    "broadcast against X, extra U/X columns raise RuntimeError/ValueError, not ModelError",
+)
+@pytest.mark.parametrize("wrong", ["Y has 1 column", "U has 2 columns", "X has 3 columns"])
+def test_misaligned_columns_raise_model_error(wrong: str) -> None:
+    X, U, Y = make_data(20, seed=8)
+    args = {
+        "Y has 1 column": (X, U, Y[:, :1]),
+        "U has 2 columns": (X, np.hstack([U, U]), Y),
+        "X has 3 columns": (np.hstack([X, X[:, :1]]), U, Y),
+    }[wrong]
+    with pytest.raises(ModelError):
+        new_model().fit(*args)
+
+
+def test_unfitted_model_and_bad_ranges_raise_model_error() -> None:
+    model = new_model()
+    with pytest.raises(ModelError, match="not been fitted"):
+        model.predict(np.array([10.0, 10.0]), np.array([[5.0]]))
+    with pytest.raises(ModelError, match="not been fitted"):
+        model.to_gpytorch()
+    with pytest.raises(ModelError, match="high > low"):
+        GPDynamicsModel(X_LOW, np.array([130.0, 0.0]), U_LOW, U_HIGH)
+
+
+def test_gp_config_validation_names_the_key() -> None:
+    with pytest.raises(ConfigError, match="model.noise_floor"):
+        GPConfig(noise_floor=0.0)
+    with pytest.raises(ConfigError, match="model.trainer"):
+        GPConfig(trainer="adam")
+    with pytest.raises(ConfigError, match="model.first_iters"):
+        GPConfig(first_iters=0)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="GPConfig accepts jitter <= 0, and _cholesky then loops forever on a non-PD Gram "
+    "matrix (j *= 10 never exceeds max_jitter)",
+)
+@pytest.mark.parametrize("jitter", [0.0, -1e-9])
+def test_gp_config_rejects_non_positive_jitter(jitter: float) -> None:
+    with pytest.raises(ConfigError, match="model.jitter"):
+        GPConfig(jitter=jitter)
+
+
+# ----------------------------------------------------------------------------- curbs
+@pytest.mark.parametrize("trainer", ["analytic", "gpytorch"])
+def test_noise_floor_respected_on_noise_free_data(trainer: str) -> None:
+    X, U, Y = make_data(80, seed=9, noisy=False)
+    model = new_model(noise_floor=1e-4, trainer=trainer)
+    model.fit(X, U, Y)
+    noise = model.noise_var.numpy()
+    assert (noise >= 1e-4).all()
+    assert (noise < 1.05e-4).all(), noise  # noise-free data: the floor is what binds
+    assert_sane(model, X[:20], U[:20])
+
+
+def test_lengthscales_stay_within_the_curb() -> None:
+    rng = np.random.default_rng(10)
+    X = rng.uniform(X_LOW, X_HIGH, (80, 2))
+    U = rng.uniform(U_LOW, U_HIGH, (80, 1))
+    spread = lambda m: torch.exp(m._log_spread)  # noqa: E731
+
+    # the change depends on u only: the state lengthscales want to grow without bound
+    Y = X + np.column_stack([10 * np.sin(U[:, 0] / 20), 5 * np.cos(U[:, 0] / 30)])
+    loose, tight = new_model(), new_model(lengthscale_curb=3.0)
+    loose.fit(X, U, Y)
+    tight.fit(X, U, Y)
+    ratio_loose = (loose.lengthscales / spread(loose))[:, :2].numpy()
+    ratio_tight = (tight.lengthscales / spread(tight))[:, :2].numpy()
+    assert (ratio_loose > 10).all(), ratio_loose  # unconstrained they do grow ...
+    assert (ratio_tight > 1.5).all() and (ratio_tight < 3.0 * 1.05).all(), ratio_tight  # ... curbed
+
+    # a fast change in u wants a lengthscale well below spread / 2: the curb holds it back
+    Y = X + np.column_stack([10 * np.sin(U[:, 0] / 3), 5 * np.cos(U[:, 0] / 4)])
+    model = new_model(lengthscale_curb=2.0)
+    model.fit(X, U, Y)
+    ratio = (model.lengthscales / spread(model)).numpy()
+    assert (ratio > 1 / (2.0 * 1.05)).all() and (ratio < 2.0 * 1.05).all(), ratio
+    assert_sane(model, X, U)

@@ -1,0 +1,422 @@
+"""``plant=hardware`` without a rig: the serial path end to end against the emulator on a real
+pseudo-terminal, every injected fault, the protocol's errors, the nidaqmx channel and
+calibration logic with a fake ``nidaqmx``, and the real-time schedule's timing."""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from pmoloc.controllers.pmoloc import PmolocConfig, PmolocController
+from pmoloc.errors import ConfigError, PlantFault
+from pmoloc.loop import LoopConfig, run_closed_loop
+from pmoloc.plants.emulator import Emulator, load_physics
+from pmoloc.plants.hardware import HardwareOptions, HardwarePlant, RigBackend, build_hardware
+from pmoloc.plants.nidaq_rig import LinearCalibration, NidaqConfig, NidaqRig, physical_channel
+from pmoloc.plants.serial_rig import RigError, SerialRig
+from pmoloc.plants.sim import ACTUATORS, SoftActuatorSim
+from pmoloc.references import Steps
+from pmoloc.types import Decision, Plant
+
+pytestmark = pytest.mark.hardware
+ACT = SimpleNamespace(name="A", u_min=0.0, u_max=120.0, x_min=0.0, x_max=130.0)
+FAST = HardwareOptions(settle_s=0.2)
+
+
+@pytest.fixture
+def emulator():
+    """Factory: ``emulator(**faults) -> (Emulator, port)``; every emulator is stopped after."""
+    started: list[Emulator] = []
+
+    def start(**kwargs) -> tuple[Emulator, str]:
+        emu = Emulator(ACTUATORS["A"], **kwargs)
+        started.append(emu)
+        return emu, emu.start()
+
+    yield start
+    for emu in started:
+        emu.stop()
+
+
+def plant_on(port: str, options: HardwareOptions = FAST, timeout_s: float = 0.2) -> HardwarePlant:
+    rig = SerialRig(port, timeout_s=timeout_s, boot_s=0.5)
+    return HardwarePlant(rig, u_min=0, u_max=120, x_min=0, x_max=130, options=options)
+
+
+def controller() -> PmolocController:
+    return PmolocController(PmolocConfig(u_min=0.0, u_max=120.0, x_min=0.0, x_max=130.0,
+                                         num_candidates=120))  # fmt: skip
+
+
+# ---------------------------------------------------------------- end to end
+def test_emulator_speaks_the_protocol() -> None:
+    emu = Emulator(ACTUATORS["A"])
+    assert emu.handle("HELLO") == b"RIG 1 emulator\n"
+    assert emu.handle("SET 50.4") == b"OK 50\n"
+    assert emu.handle("SET 999") == b"OK 120\n"  # the rig clamps to its valve's range
+    assert emu.handle("SET abc").startswith(b"ERR ")
+    assert emu.handle("READ").startswith(b"DATA ")
+    assert emu.handle("VENT") == b"OK 0\n"
+    assert emu.handle("FOO") == b"ERR unknown command 'FOO'\n"
+    assert emu.received == ["HELLO", "SET 50.4", "SET 999", "SET abc", "READ", "VENT", "FOO"]
+    conf = Path(__file__).resolve().parents[1] / "conf" / "actuator" / "B.yaml"
+    assert load_physics(str(conf)) == ACTUATORS["B"]
+
+
+def test_plant_on_the_emulator_follows_the_simulator(emulator) -> None:
+    _, port = emulator()
+    plant = plant_on(port)
+    assert isinstance(plant, Plant) and plant.name == f"hardware:serial {port}"
+    assert abs(plant.reset()[0]) < 2.0
+    sim = SoftActuatorSim(ACTUATORS["A"], seed=1)
+    levels = [30.0, 60.0, 90.0]
+    finals, sims = [], []
+    for u in levels:
+        for _ in range(12):
+            x, xs = plant.step(u), sim.step(u)
+        finals.append(x[0])
+        sims.append(xs[0])
+        assert abs(x[1] - u) < 3.0  # the valve feedback follows the command
+    plant.close()
+    assert np.all(np.diff(finals) > 15.0), finals  # the angle rises with pressure
+    np.testing.assert_allclose(finals, sims, atol=3.0)  # and as the simulator's does
+
+
+def test_closed_loop_pmoloc_on_the_emulator(emulator) -> None:
+    emu, port = emulator()
+    plant = plant_on(port)
+    loop = LoopConfig(num_init_samples=20, init_high=120.0)
+    res = run_closed_loop(plant, controller(), Steps([40, 80], 1.0).segments(0.1), loop)
+    assert res.status == "FINISHED", res.reason
+    assert len(res.timeseries.rows) == 40 and len(res.iterations) == 2
+    assert res.metrics.final_tracking_error < 15.0, res.metrics
+    assert emu.received[-1] == "VENT"  # close() vents
+    stats = plant.timing_stats()
+    assert stats["steps"] == 40 and stats["late_steps"] >= 1  # learning makes a step late
+
+
+# ---------------------------------------------------------------- faults
+FAULTS = [  # injected fault, loop options, what the reason says, rows kept
+    pytest.param({"drop_every": 25}, {}, "no reply to 'READ'", 10, id="drop-timeout"),
+    pytest.param({"garbage_every": 25}, {}, "garbage reply to 'READ'", 10, id="garbage"),
+    pytest.param({"nan_after": 20}, {}, "invalid reading: angle nan", 8, id="nan-angle"),
+    pytest.param({"stuck_valve": True}, {"init_low": 40.0}, "valve stuck", 3, id="stuck-valve"),
+    pytest.param({"disconnect_after": 20}, {}, "disconnected", 8, id="disconnect"),
+]
+
+
+@pytest.mark.parametrize(("fault", "loop_kw", "reason", "rows"), FAULTS)
+def test_each_fault_vents_and_fails_the_run_keeping_the_samples(
+    emulator, fault, loop_kw, reason, rows
+) -> None:
+    emu, port = emulator(**fault)
+    options = HardwareOptions(settle_s=0.2, stuck_steps=3)
+    plant = plant_on(port, options)
+    loop = LoopConfig(**{"num_init_samples": 20, "init_high": 120.0, **loop_kw})
+    res = run_closed_loop(plant, controller(), Steps([40], 1.0).segments(0.1), loop)
+    assert res.status == "FAILED"
+    assert res.reason.startswith("PlantFault: ") and reason in res.reason, res.reason
+    assert "\n" not in res.reason and port in res.reason
+    assert len(res.timeseries.rows) == rows  # every sample before the fault is kept
+    assert plant.fault is not None
+    if "disconnect_after" in fault:  # nothing can reach the rig: the message says so
+        assert "VENT FAILED" in res.reason and "> VENT" in plant.backend.history
+    else:
+        assert "vented to 0 kPa" in res.reason
+        assert emu.received[-2:] == ["VENT", "VENT"]  # at the fault, and again by close()
+
+
+def test_a_fault_latches_until_reset(emulator) -> None:
+    _, port = emulator(nan_after=6)
+    plant = plant_on(port)
+    plant.reset()
+    plant.step(10)
+    with pytest.raises(PlantFault, match="invalid reading"):
+        plant.step(10)
+    with pytest.raises(PlantFault, match="invalid reading"):
+        plant.step(10)  # no command is sent after a fault
+    plant.close()
+
+
+def test_the_watchdog_vents_while_the_loop_is_away(emulator) -> None:
+    emu, port = emulator(nan_after=8)
+    plant = plant_on(port)
+    plant.reset()  # requests 1-3
+    plant.step(50), plant.step(50)  # 4-7
+    time.sleep(0.6)  # "learning": the watchdog's READ 9 gets a NaN angle and vents
+    assert "VENT" in emu.received[8:]
+    with pytest.raises(PlantFault, match="while idle between steps: .*invalid reading"):
+        plant.step(50)
+    plant.close()
+
+
+def test_ctrl_c_vents_and_kills_the_run(emulator) -> None:
+    emu, port = emulator()
+
+    class Interrupted(PmolocController):
+        def act(self, x, r) -> Decision:
+            raise KeyboardInterrupt
+
+    plant = plant_on(port)
+    ctrl = Interrupted(PmolocConfig(u_min=0.0, u_max=120.0, x_min=0.0, x_max=130.0))
+    res = run_closed_loop(plant, ctrl, Steps([40], 0.5).segments(0.1), LoopConfig(10))
+    assert res.status == "KILLED" and len(res.timeseries.rows) == 10
+    assert emu.received[-1] == "VENT"
+
+
+class FakeRig:
+    """A scripted backend: readings from a list, every call logged."""
+
+    name = "fake rig"
+
+    def __init__(self, readings, fail_vent: bool = False) -> None:
+        self.readings, self.fail_vent, self.calls = list(readings), fail_vent, []
+
+    def open(self) -> None:
+        self.calls.append("open")
+
+    def set_pressure(self, kpa: float) -> float:
+        self.calls.append(f"set {kpa:g}")
+        return kpa
+
+    def read(self) -> tuple[float, float]:
+        self.calls.append("read")
+        item = self.readings.pop(0)
+        if isinstance(item, Exception):
+            raise item
+        return item
+
+    def vent(self) -> None:
+        self.calls.append("vent")
+        if self.fail_vent:
+            raise OSError("device gone")
+
+    def close(self) -> None:
+        self.calls.append("close")
+
+
+@pytest.mark.parametrize(
+    ("reading", "message"),
+    [
+        ((40.0, 141.0), r"angle 141.0 deg beyond the safety limits \[-10, 140\] deg"),
+        ((40.0, -11.0), "angle -11.0 deg beyond the safety limits"),
+        ((141.0, 60.0), "pressure 141.0 kPa above the safety limit 140 kPa"),
+        ((math.nan, 60.0), "invalid reading: angle 60.0 deg, pressure nan kPa"),
+        (RigError("fake rig: rig error on 'READ': flex sensor open circuit"), "open circuit"),
+        (ValueError("boom"), "fake rig: READ failed: ValueError: boom"),
+    ],
+)
+def test_safety_vents_first_then_raises_one_line(reading, message) -> None:
+    rig = FakeRig([(0.0, 0.0), reading])
+    plant = HardwarePlant(rig, u_min=0, u_max=120, x_min=0, x_max=130,
+                          options=HardwareOptions(settle_s=0.0, watch_idle=False))  # fmt: skip
+    assert isinstance(rig, RigBackend)
+    plant.reset()
+    with pytest.raises(PlantFault, match=message) as excinfo:
+        plant.step(200.0)  # clamped to u_max
+    assert rig.calls == ["open", "vent", "read", "set 120", "read", "vent"]
+    assert str(excinfo.value).endswith("; vented to 0 kPa") and "\n" not in str(excinfo.value)
+    plant.close()
+    plant.close()  # idempotent
+    assert rig.calls[-2:] == ["vent", "close"] and rig.calls.count("close") == 1
+
+
+def test_a_failed_vent_is_reported_and_close_never_raises() -> None:
+    rig = FakeRig([(0.0, 0.0), (0.0, 200.0)], fail_vent=False)
+    plant = HardwarePlant(rig, u_min=0, u_max=120, x_min=0, x_max=130,
+                          options=HardwareOptions(settle_s=0.0, watch_idle=False))  # fmt: skip
+    plant.reset()
+    rig.fail_vent = True
+    with pytest.raises(PlantFault, match="VENT FAILED .*device gone.* may still be pressurised"):
+        plant.step(10.4)
+    assert rig.calls[3] == "set 10"  # rounded to 1 kPa
+    plant.close()  # logs, does not raise
+    assert plant.vent_error == "OSError: device gone"
+
+
+# ---------------------------------------------------------------- protocol errors
+def test_wrong_protocol_version_is_a_clear_error(emulator) -> None:
+    _, port = emulator(version=2)
+    plant = plant_on(port)
+    with pytest.raises(PlantFault, match=r"rig speaks version '2', pmoloc speaks version 1"):
+        plant.reset()
+    plant.close()
+
+
+def test_err_replies_carry_the_devices_message(emulator) -> None:
+    _, port = emulator()
+    rig = SerialRig(port, timeout_s=0.2)
+    rig.open()
+    assert rig.rig_name == "emulator"
+    with pytest.raises(RigError, match=r"rig error on 'SET abc': SET expects a pressure in kPa"):
+        rig.request("SET abc", "OK")
+    with pytest.raises(RigError, match="unknown command 'JUMP'"):
+        rig.request("JUMP", "OK")
+    assert rig.set_pressure(30) == 30.0  # the link is still in step after an error
+    rig.vent()
+    rig.close()
+
+
+def test_no_rig_on_the_port(tmp_path) -> None:
+    plant = plant_on(str(tmp_path / "ttyNONE"))
+    with pytest.raises(PlantFault, match="cannot open the port") as excinfo:
+        plant.reset()
+    assert "VENT" not in str(excinfo.value)  # nothing was opened, nothing to vent
+    plant.close()
+
+
+# ---------------------------------------------------------------- builder and config
+def test_builder_checks_the_config(tmp_path) -> None:
+    base = {"name": "hardware", "backend": "serial", "port": None, "dt": 0.1}
+    with pytest.raises(ConfigError) as excinfo:
+        build_hardware(base, ACT)
+    assert excinfo.value.key == "plant.port"
+    for key, value in [("backend", "usb"), ("bogus", 1), ("safety_margin_deg", -1),
+                       ("timeout_s", 0), ("stuck_steps", 1.5)]:  # fmt: skip
+        with pytest.raises(ConfigError) as excinfo:
+            build_hardware({**base, "port": "/dev/ttyX", key: value}, ACT)
+        assert excinfo.value.key == f"plant.{key}"
+    plant = build_hardware({**base, "port": str(tmp_path / "tty")}, ACT)  # touches no device
+    assert isinstance(plant, HardwarePlant) and plant.dt == 0.1
+
+
+def test_conf_plant_hardware_composes_and_builds() -> None:
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from pmoloc.build import Actuator
+
+    conf = Path(__file__).resolve().parents[1] / "conf"
+    with initialize_config_dir(config_dir=str(conf), version_base="1.3"):
+        cfg = compose("config", overrides=["plant=hardware", "plant.port=/dev/ttyACM0"])
+    c = OmegaConf.to_container(cfg, resolve=True)
+    p = c["plant"]
+    assert (p["name"], p["backend"], p["dt"]) == ("hardware", "serial", 0.1)
+    plant = build_hardware(p, Actuator.from_config(c["actuator"]))
+    assert plant.name == "hardware:serial /dev/ttyACM0"
+    assert (plant.u_max, plant.angle_limits) == (120.0, (-10.0, 140.0))
+    nd = dict(p["nidaqmx"], ai_angle_calibration={"volts": [1.0, 3.0], "values": [0, 90]})
+    cfg = NidaqConfig.from_config(nd)
+    assert cfg.channels == {"ao": "Dev1/ao0", "ai_pressure": "Dev1/ai0", "ai_angle": "Dev1/ai1"}
+
+
+# ---------------------------------------------------------------- nidaqmx without a device
+def test_calibrations() -> None:
+    itv = LinearCalibration.from_config({"volts": [0, 10], "values": [0, 900]}, "k")
+    assert (itv.gain, itv.offset) == (90.0, 0.0) and itv.to_volts(60) == pytest.approx(2 / 3)
+    mon = LinearCalibration.from_config({"gain": 225, "offset": -225}, "k")
+    assert mon.to_value(1.0) == 0.0 and mon.to_value(5.0) == 900.0
+    for bad, key in [({"volts": [1, 1], "values": [0, 9]}, "k.volts"), ({"gain": 0}, "k"),
+                     ({"volts": [1], "values": [0, 9]}, "k.volts"), ({"slope": 2}, "k"),
+                     ("90", "k")]:  # fmt: skip
+        with pytest.raises(ConfigError) as excinfo:
+            LinearCalibration.from_config(bad, "k")
+        assert excinfo.value.key == key
+    assert physical_channel("Dev1", "ai3") == "Dev1/ai3"
+    assert physical_channel("Dev1", "Dev2/ai3") == "Dev2/ai3"
+    with pytest.raises(ConfigError) as excinfo:
+        NidaqConfig.from_config({})
+    assert excinfo.value.key == "plant.nidaqmx.ai_angle_calibration"
+    with pytest.raises(ConfigError) as excinfo:
+        NidaqConfig.from_config({"ai_angle_calibration": {"gain": 1}, "terminal": "XYZ"})
+    assert excinfo.value.key == "plant.nidaqmx.terminal"
+
+
+def fake_nidaqmx(ai_volts):
+    """A stand-in for the ``nidaqmx`` module recording channels and writes."""
+    log = SimpleNamespace(ao=[], ai=[], writes=[], closed=0)
+
+    class Task:
+        def __init__(self) -> None:
+            self.ao_channels = SimpleNamespace(add_ao_voltage_chan=self._ao)
+            self.ai_channels = SimpleNamespace(add_ai_voltage_chan=self._ai)
+
+        def _ao(self, name, min_val, max_val):
+            log.ao.append((name, min_val, max_val))
+
+        def _ai(self, name, terminal_config, min_val, max_val):
+            log.ai.append((name, terminal_config, min_val, max_val))
+
+        def write(self, v):
+            log.writes.append(v)
+
+        def read(self):
+            return list(ai_volts)
+
+        def close(self):
+            log.closed += 1
+
+    terminals = SimpleNamespace(RSE="RSE", DIFFERENTIAL="DIFF (old name)")
+    module = SimpleNamespace(Task=Task, constants=SimpleNamespace(TerminalConfiguration=terminals))
+    return module, log
+
+
+def test_nidaq_rig_with_a_fake_driver() -> None:
+    cfg = NidaqConfig.from_config({"ai_angle_calibration": {"volts": [1.0, 3.0], "values": [0, 90]},
+                                   "device": "Dev3", "terminal": "DIFF"})  # fmt: skip
+    module, log = fake_nidaqmx([1.2, 2.0])
+    rig = NidaqRig(cfg, nidaqmx_module=module)
+    plant = HardwarePlant(rig, u_min=0, u_max=120, x_min=0, x_max=130,
+                          options=HardwareOptions(settle_s=0.0, stuck_steps=0))  # fmt: skip
+    x = plant.reset()
+    assert log.ao == [("Dev3/ao0", 0.0, 5.0)]
+    assert log.ai == [("Dev3/ai0", "DIFF (old name)", -10.0, 10.0),
+                      ("Dev3/ai1", "DIFF (old name)", -10.0, 10.0)]  # fmt: skip
+    np.testing.assert_allclose(x, [45.0, 45.0])  # 2 V: 45 deg; 1.2 V: (1.2 - 1) · 225 kPa
+    assert rig.set_pressure(60.0) == pytest.approx(60.0)
+    assert log.writes[-1] == pytest.approx(60 / 90)
+    assert rig.set_pressure(900.0) == pytest.approx(450.0)  # the USB-6009's AO stops at 5 V
+    plant.close()
+    assert log.writes[-1] == 0.0 and log.closed == 2
+
+
+def test_missing_nidaqmx_is_a_clear_error(monkeypatch) -> None:
+    monkeypatch.setitem(sys.modules, "nidaqmx", None)  # import nidaqmx -> ImportError
+    section = {"name": "hardware", "backend": "nidaqmx",
+               "nidaqmx": {"ai_angle_calibration": {"gain": 45.0, "offset": -45.0}}}  # fmt: skip
+    with pytest.raises(ConfigError, match=r'pip install "pmoloc\[nidaq\]".*NI-DAQmx driver') as e:
+        build_hardware(section, ACT)
+    assert e.value.key == "plant.backend"
+    rig = NidaqRig(NidaqConfig.from_config(section["nidaqmx"]))
+    with pytest.raises(PlantFault, match=r"pmoloc\[nidaq\]"):
+        rig.open()
+
+
+# ---------------------------------------------------------------- timing
+def test_three_seconds_at_10_hz_keep_the_schedule(emulator) -> None:
+    _, port = emulator()
+    plant = plant_on(port)
+    plant.reset()
+    t0 = time.monotonic()
+    for k in range(30):
+        plant.step(60.0 if k < 15 else 20.0)
+    elapsed = time.monotonic() - t0
+    stats = plant.timing_stats()
+    plant.close()
+    print("timing, 30 steps at 10 Hz:", stats)
+    assert stats["steps"] == 30 and stats["deadline_misses"] == 0
+    assert stats["jitter_p99_ms"] < 20.0 and stats["jitter_max_ms"] < 50.0
+    assert 2.95 < elapsed < 3.1  # an absolute schedule: no drift
+
+
+def test_a_late_step_counts_its_missed_deadlines(emulator) -> None:
+    _, port = emulator()
+    plant = plant_on(port)
+    plant.reset()
+    plant.step(30)
+    time.sleep(0.35)  # the caller is late by ~0.25 s: 3 ticks have passed
+    t = time.monotonic()
+    plant.step(30)
+    assert time.monotonic() - t >= 0.099  # re-anchored: the command is still held one period
+    plant.step(30)
+    stats = plant.timing_stats()
+    plant.close()
+    assert (stats["deadline_misses"], stats["late_steps"]) == (3, 1)
+    assert 240 < stats["max_late_ms"] < 300
+    assert stats["jitter_max_ms"] < 20.0  # the steps after it are on the new schedule
