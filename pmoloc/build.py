@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from pmoloc.controllers.ilmpc import build_ilmpc
 from pmoloc.controllers.pmoloc import PmolocConfig, PmolocController
 from pmoloc.errors import ConfigError
 from pmoloc.loop import LoopConfig
@@ -135,6 +136,23 @@ class Actuator:
         return act
 
 
+@dataclass(frozen=True)
+class MlflowSettings:
+    """The ``mlflow`` config section (DESIGN §10)."""
+
+    tracking_uri: str | None = None
+    experiment: str = "runs"
+    run_name: str | None = None
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.experiment, str) or not self.experiment.strip():
+            raise ConfigError(
+                "mlflow.experiment", f"expected a non-empty name, got {self.experiment!r}"
+            )
+        if self.tracking_uri is not None and not isinstance(self.tracking_uri, str):
+            raise ConfigError("mlflow.tracking_uri", f"expected a URI, got {self.tracking_uri!r}")
+
+
 @dataclass
 class Experiment:
     """Everything a closed-loop run needs, built and validated."""
@@ -146,6 +164,7 @@ class Experiment:
     segments: list[np.ndarray]
     loop: LoopConfig
     dt: float
+    mlflow: MlflowSettings
 
 
 # ---------------------------------------------------------------- registries
@@ -167,6 +186,7 @@ def _build_pmoloc(c: dict[str, Any], act: Actuator) -> Controller:
 CONTROLLERS: dict[str, Callable[[dict[str, Any], Actuator], Controller]] = {
     "pmoloc": _build_pmoloc,
     "pmoloc_quadratic": _build_pmoloc,
+    "ilmpc": build_ilmpc,
 }
 
 
@@ -238,4 +258,5 @@ def build_experiment(cfg: Mapping[str, Any]) -> Experiment:
     ctrl_cfg = _section(cfg, "controller")
     controller = _lookup(CONTROLLERS, ctrl_cfg, "controller")(ctrl_cfg, act)
     plant = _lookup(PLANTS, plant_cfg, "plant")(plant_cfg, act)
-    return Experiment(act, plant, controller, reference, segments, loop, dt)
+    ml = from_section(MlflowSettings, cfg.get("mlflow") or {}, "mlflow")
+    return Experiment(act, plant, controller, reference, segments, loop, dt, ml)

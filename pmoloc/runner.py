@@ -15,29 +15,11 @@ from typing import Any
 import numpy as np
 import yaml
 
-from pmoloc.build import build_experiment, from_section
-from pmoloc.errors import ConfigError
+from pmoloc.build import build_experiment
 from pmoloc.loop import IterationCallback, IterationResult, RunResult, Timeseries, run_closed_loop
 from pmoloc.plots import tracking_figure
 from pmoloc.smoke import apply_smoke
 from pmoloc.tracking import RunTracker
-
-
-@dataclass(frozen=True)
-class MlflowSettings:
-    """The ``mlflow`` config section (DESIGN §10)."""
-
-    tracking_uri: str | None = None
-    experiment: str = "runs"
-    run_name: str | None = None
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.experiment, str) or not self.experiment.strip():
-            raise ConfigError(
-                "mlflow.experiment", f"expected a non-empty name, got {self.experiment!r}"
-            )
-        if self.tracking_uri is not None and not isinstance(self.tracking_uri, str):
-            raise ConfigError("mlflow.tracking_uri", f"expected a URI, got {self.tracking_uri!r}")
 
 
 @dataclass
@@ -118,7 +100,7 @@ def run_experiment(
     if config.get("smoke"):
         apply_smoke(config)
     exp = build_experiment(config)  # raises ConfigError before anything is logged
-    ml = from_section(MlflowSettings, config.get("mlflow") or {}, "mlflow")
+    ml = exp.mlflow
     tracker = RunTracker(
         output_dir,
         experiment=ml.experiment,

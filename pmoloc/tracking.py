@@ -48,11 +48,6 @@ def flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, str]:
     return out
 
 
-def _finite(metrics: Mapping[str, float]) -> dict[str, float]:
-    """MLflow stores NaN, but the UI sorts and plots better without it: drop non-finite."""
-    return {k: float(v) for k, v in metrics.items() if v is not None and math.isfinite(float(v))}
-
-
 class RunTracker:
     """Log one run to MLflow and to ``output_dir``.
 
@@ -96,7 +91,7 @@ class RunTracker:
 
     def log_metrics(self, metrics: Mapping[str, float], step: int = 0) -> None:
         now = int(time.time() * 1000)
-        batch = [Metric(k, v, now, step) for k, v in _finite(metrics).items()]
+        batch = [Metric(k, float(v), now, step) for k, v in metrics.items() if v is not None]
         if batch:
             self.client.log_batch(self.run_id, metrics=batch)
 
@@ -137,7 +132,8 @@ class RunTracker:
         summary_path = self.output_dir / "summary.json"
         summary_path.write_text(json.dumps(summary, indent=2, default=float))
         series_path = self.output_dir / "timeseries.csv"
-        result.timeseries.write_csv(series_path)
+        if result.timeseries.path is None or Path(result.timeseries.path) != series_path:
+            result.timeseries.write_csv(series_path)  # not streamed there during the run
         for path in (summary_path, series_path):
             self.log_file(path)
 

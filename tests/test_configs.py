@@ -347,64 +347,46 @@ BAD_VALUES: list[tuple[list[str], str]] = [
 ]
 
 
-def _xfail(reason: str):
-    return pytest.mark.xfail(strict=True, reason=reason)
-
-
-# Bad values that the current code does not reject with a ConfigError naming the key.
+# More bad values: unknown keys, wrong types, sections checked by the builders.
 BAD_VALUES_NOT_CAUGHT = [
     pytest.param(
         ["+plant.bogus=1"],
         "plant.bogus",
-        marks=_xfail(
-            "build._build_sim passes unknown keys to SoftActuatorSim; the TypeError "
-            "becomes ConfigError('plant', ...) without the key"
-        ),
         id="plant.bogus",
     ),
     pytest.param(
         ["controller.model.trainer=foo"],
         "controller.model.trainer",
-        marks=_xfail("GPConfig names the key 'model.trainer', without the 'controller.' prefix"),
         id="controller.model.trainer",
     ),
     pytest.param(
         ["plant.unit=abc"],
         "plant.unit",
-        marks=_xfail("build._build_sim calls int(unit) unguarded: a bare ValueError"),
         id="plant.unit=abc",
     ),
     pytest.param(
         ["plant.unit=1.5"],
         "plant.unit",
-        marks=_xfail("build._build_sim truncates a non-integer unit with int() silently"),
         id="plant.unit=1.5",
     ),
     pytest.param(
         ["plant.seed=-1"],
         "plant.seed",
-        marks=_xfail("SoftActuatorSim does not check its seed: numpy's bare ValueError"),
         id="plant.seed=-1",
     ),
     pytest.param(
         ["reference=steps", "reference.values=abc"],
         "reference.values",
-        marks=_xfail("Steps calls np.asarray(values, dtype=float) unguarded: a bare ValueError"),
         id="reference.values=abc",
     ),
     pytest.param(
         ["+mlflow.bogus=1"],
         "mlflow.bogus",
-        marks=_xfail("build_experiment does not validate the mlflow section at all"),
         id="mlflow.bogus",
     ),
     pytest.param(
         ["mlflow.experiment=null"],
         "mlflow.experiment",
-        marks=_xfail(
-            "build_experiment does not validate the mlflow section; RunTracker later "
-            "fails with MlflowException('Invalid experiment name')"
-        ),
         id="mlflow.experiment=null",
     ),
 ]
@@ -447,12 +429,6 @@ SMOKE_CASES = [
         a,
         r,
         id=f"{a}-{r}",
-        marks=_xfail(
-            "apply_smoke caps num_steps at 3 and num_sines/num_ramps at 1 each: "
-            "reference=varying still has 3+1+1 = 5 iterations"
-        )
-        if r == "varying"
-        else (),
     )
     for a in options("actuator")
     for r in options("reference")

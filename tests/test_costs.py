@@ -76,11 +76,11 @@ def normal_draws() -> np.ndarray:
 def test_scalar_expected_costs_match_monte_carlo(name: str, normal_draws: np.ndarray) -> None:
     closed = {"saturating": expected_saturating_cost, "quadratic": expected_quadratic_cost}[name]
     cost_of = {"saturating": saturating, "quadratic": quadratic}[name]
-    offsets, variances, widths = (np.array(v) for v in zip(*GRID))
+    offsets, variances, widths = (np.array(v) for v in zip(*GRID, strict=True))
     mean = TARGET + offsets
     exact = closed(mean, variances, TARGET, widths)  # vectorised over the M = 72 cases
     assert exact.shape == (len(GRID),) and np.isfinite(exact).all()
-    for m, v, sc, e in zip(mean, variances, widths, exact):
+    for m, v, sc, e in zip(mean, variances, widths, exact, strict=True):
         x = m + np.sqrt(v) * normal_draws
         mc_check(cost_of(x, TARGET, sc), e, exact_variance(name, m - TARGET, v, sc))
     if name == "saturating":

@@ -22,12 +22,25 @@ U_LOW, U_HIGH = np.array([0.0]), np.array([120.0])  # valve command, kPa
 NOISE_SD = np.array([0.5, 0.5])  # measurement noise of the synthetic plant: deg, kPa
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _one_torch_thread():
+    """N <= 500 matrices gain nothing from threads, and on a loaded 2-core runner torch's second
+    OpenMP thread spin-waits (fits 10-100x slower); restore the setting afterwards."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
 def true_next(X: np.ndarray, U: np.ndarray) -> np.ndarray:
     """A smooth known plant: ``N x nx`` states, ``N x nu`` controls -> ``N x nx`` next states."""
     angle, pressure, u = X[:, 0], X[:, 1], U[:, 0]
     static = 130.0 * (1.0 - np.exp(-1.5 * u / 120.0)) / (1.0 - np.exp(-1.5))
     return np.column_stack(
-        [angle + 0.5 * (static - angle) + 5.0 * np.sin(angle / 40.0), pressure + 0.7 * (u - pressure)]
+        [
+            angle + 0.5 * (static - angle) + 5.0 * np.sin(angle / 40.0),
+            pressure + 0.7 * (u - pressure),
+        ]
     )
 
 
@@ -193,27 +206,15 @@ def test_analytic_objective_matches_gpytorch(fitted) -> None:
         assert float((ga - gg).abs().max()) < 1e-4 * scale, (name, ga, gg)
 
 
-def test_objective_difference_is_the_cholesky_jitter(fitted) -> None:
-    """The analytic NLL is that of ``K + jitter·I`` (``_cholesky`` always adds the jitter),
-    GPyTorch's that of ``K``. Raising GPyTorch's noise floor by the jitter makes the NLL parts
-    agree to ~1e-14 (the curb penalty is left out: it sees the floor, not the jitter), so the
-    ~1e-6 gap of the totals is the jitter, not a discrepancy of the formulas."""
-    shifted = new_model(noise_floor=fitted.config.noise_floor + fitted.config.jitter)
-    for attr in ("_Z", "_T", "_log_spread", "_sqdiff"):
-        setattr(shifted, attr, getattr(fitted, attr))
-    E, D = fitted.E, fitted.D
+def test_analytic_and_gpytorch_objectives_agree_to_roundoff(fitted) -> None:
+    """``_cholesky`` adds jitter only when a factorisation fails, so on well-posed data the
+    analytic objective and GPyTorch's ``ExactMarginalLogLikelihood`` (plus the same curb) are
+    the same number, and so are their gradients (closed form vs autograd)."""
     for name, theta in _theta_points(fitted).items():
-        h = Hypers.unflat(theta, E, D)
-        (pen_a, gpen_a), (pen_s, gpen_s) = fitted._penalty(h), shifted._penalty(h)
         va, ga = fitted._objective_analytic(theta)
-        vs, gs = shifted._objective_gpytorch(theta)
-        nll_a, nll_s = va - float(pen_a), vs - float(pen_s)
-        assert abs(nll_a - nll_s) < 1e-10 * max(1.0, abs(nll_a)), (name, nll_a - nll_s)
-        dg = (ga - gpen_a.flat()) - (gs - gpen_s.flat())
-        assert float(dg.abs().max()) < 1e-8 * max(1.0, float(ga.norm())), (name, dg)
-        # without the shift, the NLL gap is first order in the jitter: ½ jitter tr(K⁻¹ − ααᵀ)/N
-        vg, _ = fitted._objective_gpytorch(theta)
-        assert 0 < nll_a - (vg - float(pen_a)) < 1e-4, name
+        vg, gg = fitted._objective_gpytorch(theta)
+        assert abs(va - vg) < 1e-10 * max(1.0, abs(va)), (name, va - vg)
+        assert float((ga - gg).abs().max()) < 1e-8 * max(1.0, float(ga.norm())), (name, ga - gg)
 
 
 def test_analytic_gradient_matches_finite_differences(fitted) -> None:
@@ -309,7 +310,7 @@ def test_warm_start_from_previous_hyperparameters() -> None:
 @pytest.mark.parametrize("which", ["X", "U", "Y"])
 @pytest.mark.parametrize("bad", [np.nan, np.inf])
 def test_non_finite_data_raise_model_error(which: str, bad: float) -> None:
-    data = dict(zip("XUY", make_data(20, seed=7)))
+    data = dict(zip("XUY", make_data(20, seed=7), strict=True))
     data[which] = data[which].copy()
     data[which][3, 0] = bad
     with pytest.raises(ModelError, match="NaN or inf"):
@@ -325,11 +326,6 @@ def test_misaligned_rows_raise_model_error() -> None:
         new_model().fit(X[:1], U[:1], Y[:1])
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="GPDynamicsModel.fit does not check column counts: Y with 1 column is silently "
-    "broadcast against X, extra U/X columns raise RuntimeError/ValueError, not ModelError",
-)
 @pytest.mark.parametrize("wrong", ["Y has 1 column", "U has 2 columns", "X has 3 columns"])
 def test_misaligned_columns_raise_model_error(wrong: str) -> None:
     X, U, Y = make_data(20, seed=8)
@@ -361,11 +357,6 @@ def test_gp_config_validation_names_the_key() -> None:
         GPConfig(first_iters=0)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="GPConfig accepts jitter <= 0, and _cholesky then loops forever on a non-PD Gram "
-    "matrix (j *= 10 never exceeds max_jitter)",
-)
 @pytest.mark.parametrize("jitter", [0.0, -1e-9])
 def test_gp_config_rejects_non_positive_jitter(jitter: float) -> None:
     with pytest.raises(ConfigError, match="model.jitter"):

@@ -5,6 +5,7 @@ calibration logic with a fake ``nidaqmx``, and the real-time schedule's timing."
 from __future__ import annotations
 
 import math
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -50,8 +51,9 @@ def plant_on(port: str, options: HardwareOptions = FAST, timeout_s: float = 0.2)
 
 
 def controller() -> PmolocController:
-    return PmolocController(PmolocConfig(u_min=0.0, u_max=120.0, x_min=0.0, x_max=130.0,
-                                         num_candidates=120))  # fmt: skip
+    return PmolocController(
+        PmolocConfig(u_min=0.0, u_max=120.0, x_min=0.0, x_max=130.0, num_candidates=120)
+    )
 
 
 # ---------------------------------------------------------------- end to end
@@ -67,6 +69,33 @@ def test_emulator_speaks_the_protocol() -> None:
     assert emu.received == ["HELLO", "SET 50.4", "SET 999", "SET abc", "READ", "VENT", "FOO"]
     conf = Path(__file__).resolve().parents[1] / "conf" / "actuator" / "B.yaml"
     assert load_physics(str(conf)) == ACTUATORS["B"]
+
+
+def test_emulator_command_line() -> None:
+    conf = Path(__file__).resolve().parents[1] / "conf" / "actuator" / "C.yaml"
+    cmd = [
+        sys.executable,
+        "-m",
+        "pmoloc.plants.emulator",
+        "--actuator",
+        str(conf),
+        "--disconnect-after",
+        "3",
+    ]
+    with subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) as proc:
+        try:
+            first = proc.stdout.readline().split()
+            assert first[0] == "PTY" and first[1].startswith("/dev/")
+            rig = SerialRig(first[1], timeout_s=0.5)
+            rig.open()  # 1: HELLO
+            assert rig.rig_name == "emulator-C" and rig.set_pressure(50.0) == 50.0  # 2
+            rig.read()  # 3, then the emulator disconnects and exits
+            with pytest.raises(PlantFault, match="disconnected"):
+                rig.read()
+            rig.close()
+            assert proc.wait(5) == 0
+        finally:
+            proc.kill()
 
 
 def test_plant_on_the_emulator_follows_the_simulator(emulator) -> None:
@@ -98,7 +127,7 @@ def test_closed_loop_pmoloc_on_the_emulator(emulator) -> None:
     assert res.metrics.final_tracking_error < 15.0, res.metrics
     assert emu.received[-1] == "VENT"  # close() vents
     stats = plant.timing_stats()
-    assert stats["steps"] == 40 and stats["late_steps"] >= 1  # learning makes a step late
+    assert stats["steps"] == 40 and stats["jitter_p99_ms"] < 20.0
 
 
 # ---------------------------------------------------------------- faults
@@ -214,8 +243,14 @@ class FakeRig:
 )
 def test_safety_vents_first_then_raises_one_line(reading, message) -> None:
     rig = FakeRig([(0.0, 0.0), reading])
-    plant = HardwarePlant(rig, u_min=0, u_max=120, x_min=0, x_max=130,
-                          options=HardwareOptions(settle_s=0.0, watch_idle=False))  # fmt: skip
+    plant = HardwarePlant(
+        rig,
+        u_min=0,
+        u_max=120,
+        x_min=0,
+        x_max=130,
+        options=HardwareOptions(settle_s=0.0, watch_idle=False),
+    )
     assert isinstance(rig, RigBackend)
     plant.reset()
     with pytest.raises(PlantFault, match=message) as excinfo:
@@ -229,8 +264,14 @@ def test_safety_vents_first_then_raises_one_line(reading, message) -> None:
 
 def test_a_failed_vent_is_reported_and_close_never_raises() -> None:
     rig = FakeRig([(0.0, 0.0), (0.0, 200.0)], fail_vent=False)
-    plant = HardwarePlant(rig, u_min=0, u_max=120, x_min=0, x_max=130,
-                          options=HardwareOptions(settle_s=0.0, watch_idle=False))  # fmt: skip
+    plant = HardwarePlant(
+        rig,
+        u_min=0,
+        u_max=120,
+        x_min=0,
+        x_max=130,
+        options=HardwareOptions(settle_s=0.0, watch_idle=False),
+    )
     plant.reset()
     rig.fail_vent = True
     with pytest.raises(PlantFault, match="VENT FAILED .*device gone.* may still be pressurised"):
@@ -277,8 +318,13 @@ def test_builder_checks_the_config(tmp_path) -> None:
     with pytest.raises(ConfigError) as excinfo:
         build_hardware(base, ACT)
     assert excinfo.value.key == "plant.port"
-    for key, value in [("backend", "usb"), ("bogus", 1), ("safety_margin_deg", -1),
-                       ("timeout_s", 0), ("stuck_steps", 1.5)]:  # fmt: skip
+    for key, value in [
+        ("backend", "usb"),
+        ("bogus", 1),
+        ("safety_margin_deg", -1),
+        ("timeout_s", 0),
+        ("stuck_steps", 1.5),
+    ]:
         with pytest.raises(ConfigError) as excinfo:
             build_hardware({**base, "port": "/dev/ttyX", key: value}, ACT)
         assert excinfo.value.key == f"plant.{key}"
@@ -312,9 +358,13 @@ def test_calibrations() -> None:
     assert (itv.gain, itv.offset) == (90.0, 0.0) and itv.to_volts(60) == pytest.approx(2 / 3)
     mon = LinearCalibration.from_config({"gain": 225, "offset": -225}, "k")
     assert mon.to_value(1.0) == 0.0 and mon.to_value(5.0) == 900.0
-    for bad, key in [({"volts": [1, 1], "values": [0, 9]}, "k.volts"), ({"gain": 0}, "k"),
-                     ({"volts": [1], "values": [0, 9]}, "k.volts"), ({"slope": 2}, "k"),
-                     ("90", "k")]:  # fmt: skip
+    for bad, key in [
+        ({"volts": [1, 1], "values": [0, 9]}, "k.volts"),
+        ({"gain": 0}, "k"),
+        ({"volts": [1], "values": [0, 9]}, "k.volts"),
+        ({"slope": 2}, "k"),
+        ("90", "k"),
+    ]:
         with pytest.raises(ConfigError) as excinfo:
             LinearCalibration.from_config(bad, "k")
         assert excinfo.value.key == key
@@ -358,16 +408,29 @@ def fake_nidaqmx(ai_volts):
 
 
 def test_nidaq_rig_with_a_fake_driver() -> None:
-    cfg = NidaqConfig.from_config({"ai_angle_calibration": {"volts": [1.0, 3.0], "values": [0, 90]},
-                                   "device": "Dev3", "terminal": "DIFF"})  # fmt: skip
+    cfg = NidaqConfig.from_config(
+        {
+            "ai_angle_calibration": {"volts": [1.0, 3.0], "values": [0, 90]},
+            "device": "Dev3",
+            "terminal": "DIFF",
+        }
+    )
     module, log = fake_nidaqmx([1.2, 2.0])
     rig = NidaqRig(cfg, nidaqmx_module=module)
-    plant = HardwarePlant(rig, u_min=0, u_max=120, x_min=0, x_max=130,
-                          options=HardwareOptions(settle_s=0.0, stuck_steps=0))  # fmt: skip
+    plant = HardwarePlant(
+        rig,
+        u_min=0,
+        u_max=120,
+        x_min=0,
+        x_max=130,
+        options=HardwareOptions(settle_s=0.0, stuck_steps=0),
+    )
     x = plant.reset()
     assert log.ao == [("Dev3/ao0", 0.0, 5.0)]
-    assert log.ai == [("Dev3/ai0", "DIFF (old name)", -10.0, 10.0),
-                      ("Dev3/ai1", "DIFF (old name)", -10.0, 10.0)]  # fmt: skip
+    assert log.ai == [
+        ("Dev3/ai0", "DIFF (old name)", -10.0, 10.0),
+        ("Dev3/ai1", "DIFF (old name)", -10.0, 10.0),
+    ]
     np.testing.assert_allclose(x, [45.0, 45.0])  # 2 V: 45 deg; 1.2 V: (1.2 - 1) · 225 kPa
     assert rig.set_pressure(60.0) == pytest.approx(60.0)
     assert log.writes[-1] == pytest.approx(60 / 90)
@@ -378,8 +441,11 @@ def test_nidaq_rig_with_a_fake_driver() -> None:
 
 def test_missing_nidaqmx_is_a_clear_error(monkeypatch) -> None:
     monkeypatch.setitem(sys.modules, "nidaqmx", None)  # import nidaqmx -> ImportError
-    section = {"name": "hardware", "backend": "nidaqmx",
-               "nidaqmx": {"ai_angle_calibration": {"gain": 45.0, "offset": -45.0}}}  # fmt: skip
+    section = {
+        "name": "hardware",
+        "backend": "nidaqmx",
+        "nidaqmx": {"ai_angle_calibration": {"gain": 45.0, "offset": -45.0}},
+    }
     with pytest.raises(ConfigError, match=r'pip install "pmoloc\[nidaq\]".*NI-DAQmx driver') as e:
         build_hardware(section, ACT)
     assert e.value.key == "plant.backend"

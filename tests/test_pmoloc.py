@@ -8,8 +8,6 @@ cost selection against a stub model whose predictive distribution is set by hand
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pytest
 import torch
@@ -39,9 +37,7 @@ def static(u: np.ndarray) -> np.ndarray:
 
 def plant_next(X: np.ndarray, U: np.ndarray) -> np.ndarray:
     """``N x nx`` states, ``N x nu`` commands -> ``N x nx`` next states of the toy plant."""
-    return np.column_stack(
-        [0.8 * X[:, 0] + 0.2 * static(U[:, 0]), 0.3 * X[:, 1] + 0.7 * U[:, 0]]
-    )
+    return np.column_stack([0.8 * X[:, 0] + 0.2 * static(U[:, 0]), 0.3 * X[:, 1] + 0.7 * U[:, 0]])
 
 
 @pytest.fixture(scope="module")
@@ -137,10 +133,11 @@ def test_u_opt_minimises_expected_cost_over_the_grid(fitted, x, r: float) -> Non
     u_opt, cost_opt = fitted.optimal_action(x, r)
     cost, mu, best = brute_force(fitted, x, r, GRID)
     assert u_opt in GRID
-    # the brute-force minimum (the cached and generic paths agree to ~1e-10 in cost)
-    assert cost_opt <= cost.min() + 1e-9
-    assert cost_opt == pytest.approx(cost[best], abs=1e-9)
-    assert u_opt == pytest.approx(GRID[best]) or cost[GRID == u_opt][0] <= cost[best] + 1e-9
+    # the brute-force minimum; the controller's cached path and the generic one differ by
+    # <~1e-8 in cost (variance round-off, tests/test_gp.py), neighbours on the grid by ~1e-4
+    assert cost_opt <= cost.min() + 1e-7
+    assert cost_opt == pytest.approx(cost[best], abs=1e-7)
+    assert u_opt == GRID[best]
     # and it does the job on the true plant
     reachable = 0.8 * x[0] + 0.2 * static(120.0)
     true_next = plant_next(x[None, :], np.array([[u_opt]]))[0, ANGLE]
@@ -160,7 +157,7 @@ def test_state_bounds_keep_the_predicted_angle_below_x_max(data, fitted) -> None
     u_opt, cost_opt = bounded.optimal_action(x, r)
     cost, mu, best = brute_force(bounded, x, r, GRID)
     assert mu[GRID == u_opt][0] <= 60.0
-    assert u_opt == GRID[best] and cost_opt == pytest.approx(cost[best], abs=1e-9)
+    assert u_opt == GRID[best] and cost_opt == pytest.approx(cost[best], abs=1e-7)
     assert mu[GRID == u_opt][0] > 59.0  # the best feasible candidate is at the bound
     assert u_opt < u_free
 
@@ -209,8 +206,6 @@ def test_virtual_action_accumulates_normalised_error(data) -> None:
 
 
 def test_virtual_action_saturates_and_command_is_clipped(fitted) -> None:
-    controller = dataclasses.replace  # placeholder to keep the import used below
-    del controller
     c = PmolocController(PmolocConfig(**BOUNDS, error_gain=0.5, virtual_limit=1.0))
     c.model = fitted.model  # same fitted GP, fresh virtual action
     vs, us = [], []
@@ -230,9 +225,11 @@ def test_virtual_action_saturates_and_command_is_clipped(fitted) -> None:
 
     tight = PmolocController(PmolocConfig(**BOUNDS, error_gain=0.5, virtual_limit=0.25))
     tight.model = fitted.model
+    applied = []
     for _ in range(3):
-        d = tight.act(np.array([0.0, 0.0]), 130.0)
-        assert tight.v == pytest.approx(0.25) and d.v == pytest.approx(0.25 * 120.0)
+        applied.append(tight.act(np.array([0.0, 0.0]), 130.0).v)
+        assert tight.v == pytest.approx(0.25)
+    assert applied == pytest.approx([0.0, 30.0, 30.0])  # v_t in kPa: 0.25 x 120 kPa
 
 
 @pytest.mark.parametrize("resolution", [0.0, 1.0, 5.0])
@@ -249,28 +246,33 @@ def test_command_rounded_to_the_valve_resolution(fitted, resolution: float) -> N
             assert abs(d.u - raw) <= resolution / 2 + 1e-9
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="DESIGN §4: v_0 = 0 and u_t = clip(u_opt + v_t) with v_{t+1} = v_t + λ(r − x_t); "
-    "PmolocController.act updates v with x_t's error before applying it (u_t uses v_{t+1})",
-)
-def test_virtual_action_applied_is_v_t_not_v_t_plus_1(fitted) -> None:
+def test_applied_virtual_action_is_v_t_with_v_0_zero(fitted) -> None:
+    """DESIGN §4: ``u_t = clip(u_opt + v_t)`` and ``v_{t+1} = v_t + λ (r − x_t)``, ``v_0 = 0``:
+    the error measured at ``t`` first acts at ``t + 1``."""
     c = PmolocController(PmolocConfig(**BOUNDS, error_gain=0.1))
     c.model = fitted.model
-    first = c.act(np.array([20.0, 10.0]), 60.0)
-    assert first.v == 0.0  # v_0 = 0
-    second = c.act(np.array([30.0, 20.0]), 60.0)
-    assert second.v == pytest.approx(0.1 * (60.0 - 20.0) / 130.0 * 120.0)  # v_1
+    angles, r = [20.0, 30.0, 45.0], 60.0
+    applied, v = [], 0.0
+    for angle in angles:
+        d = c.act(np.array([angle, 10.0]), r)
+        applied.append(d.v)
+        assert d.u == float(np.clip(np.round(d.u_opt + v * 120.0), 0.0, 120.0))
+        v += 0.1 * (r - angle) / 130.0
+    assert applied[0] == 0.0  # v_0 = 0
+    expected = np.cumsum([0.0] + [0.1 * (r - a) / 130.0 * 120.0 for a in angles[:-1]])
+    np.testing.assert_allclose(applied, expected, rtol=1e-12)
 
 
 # ----------------------------------------------------------------------------- random candidates
 def test_random_candidates_reproducible_and_within_bounds(data, fitted) -> None:
     def draws(seed: int, m: int = 50) -> list[np.ndarray]:
-        c = PmolocController(PmolocConfig(**BOUNDS, candidates="random", num_candidates=m, seed=seed))
+        c = PmolocController(
+            PmolocConfig(**BOUNDS, candidates="random", num_candidates=m, seed=seed)
+        )
         return [c.candidates() for _ in range(3)]
 
     a, b, other = draws(3), draws(3), draws(4)
-    for x, y, z in zip(a, b, other):
+    for x, y, z in zip(a, b, other, strict=True):
         np.testing.assert_array_equal(x, y)
         assert not np.allclose(x, z)
         assert x.shape == (50,) and (x >= 0.0).all() and (x <= 120.0).all()
@@ -284,14 +286,9 @@ def test_random_candidates_reproducible_and_within_bounds(data, fitted) -> None:
     x, r = np.array([50.0, 40.0]), 55.0
     u_opt, cost_opt = c.optimal_action(x, r)
     cost, _, best = brute_force(c, x, r, expected)
-    assert u_opt == expected[best] and cost_opt == pytest.approx(cost[best], abs=1e-9)
+    assert u_opt == expected[best] and cost_opt == pytest.approx(cost[best], abs=1e-7)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="PmolocConfig accepts an integral float num_candidates (e.g. 120.0 from YAML) but "
-    "PmolocController.candidates passes it to Generator.uniform as size: TypeError",
-)
 def test_random_candidates_accept_integral_float_count() -> None:
     c = PmolocController(PmolocConfig(**BOUNDS, candidates="random", num_candidates=12.0))
     assert c.candidates().shape == (12,)
@@ -341,8 +338,10 @@ def test_quadratic_controller_uses_the_quadratic_cost(data) -> None:
     x, r = np.array([50.0, 40.0]), 55.0
     u_opt, cost_opt = controller.optimal_action(x, r)
     cost, mu, best = brute_force(controller, x, r, GRID)  # quadratic brute force
-    assert u_opt == GRID[best] and cost_opt == pytest.approx(cost[best], rel=1e-9)
-    assert cost_opt > 1.0 or cost_opt < 1.0  # finite, and not bounded by 1 like the saturating
-    span = 130.0
+    # the cached and generic variances agree to ~2e-5 (tests/test_gp.py); w s² dominates here
+    assert u_opt == GRID[best] and cost_opt == pytest.approx(cost[best], rel=1e-4)
     _, var = controller.model.predict(x, np.array([[u_opt]]))
-    assert cost_opt >= var[0, ANGLE] / span**2 / 0.1**2  # E[C] >= w s²: the variance term
+    assert cost_opt >= var[0, ANGLE] / 130.0**2 / 0.1**2  # E[C] >= w s²: the variance term
+    # out of reach (at most ~66 deg from here): w (Δ/130)² ~ 17, where the saturating is < 1
+    u_far, cost_far = controller.optimal_action(x, 120.0)
+    assert u_far > 115.0 and cost_far > 10.0

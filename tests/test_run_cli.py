@@ -162,19 +162,10 @@ def test_smoke_run_is_logged_to_mlflow(smoke: Cli) -> None:
     assert ARTIFACTS <= artifacts
 
 
-NAN_DROPPED = (
-    "tracking._finite drops non-finite metrics before logging: a run whose final step never "
-    "settles (settling_time_s = NaN in summary.json) has no settling_time_s in MLflow, although "
-    "DESIGN §8 logs every name for every run"
-)
-
-
 def check_every_section8_metric(
     request: pytest.FixtureRequest, runs: list, summaries: list[dict]
 ) -> None:
-    """Every run has every §8 metric in MLflow; strict xfail when a NaN one is dropped."""
-    if any(not math.isfinite(s[n]) for s in summaries for n in SECTION8_METRICS):
-        request.node.add_marker(pytest.mark.xfail(strict=True, reason=NAN_DROPPED))
+    """Every run has every §8 metric in MLflow, NaN ones included (a step that never settles)."""
     for run in runs:
         missing = [n for n in SECTION8_METRICS if n not in run.data.metrics]
         assert not missing, (run.data.params["controller.error_gain"], missing)
@@ -185,12 +176,6 @@ def test_smoke_run_logs_every_section8_metric(request: pytest.FixtureRequest, sm
     check_every_section8_metric(request, smoke.runs(), [summary])
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="run.py passes the YAML of the composed config, made before runner.run_experiment "
-    "applies smoke: config.yaml (file and artifact) says num_steps=10 and num_init_samples=120 "
-    "while the run used 3 and 40 (and the MLflow params say so)",
-)
 def test_smoke_config_artifact_is_the_config_that_ran(smoke: Cli) -> None:
     params = smoke.runs()[0].data.params
     assert params["reference.num_steps"] == "3"

@@ -38,6 +38,7 @@ Design choices (see also :class:`PilcoConfig`):
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from dataclasses import dataclass
@@ -55,7 +56,7 @@ from pmoloc.controllers.pilco_mm import (
 )
 from pmoloc.errors import ConfigError, ModelError
 from pmoloc.models.gp import GPConfig, GPDynamicsModel
-from pmoloc.types import ANGLE, NX, Decision
+from pmoloc.types import NX, Decision
 
 _DT = torch.float64
 POLICY_NOISE_VAR = 1e-4  #: the RBF network's fixed noise variance (pilco's congp: sd 0.01)
@@ -80,6 +81,9 @@ class PilcoConfig:
             covariance (pilco-matlab V0.9's "noisy state measurement" in ``propagate.m``).
         objective: ``"log"`` (``−log(H − J)``) or ``"linear"`` (``J``); same minimisers.
         resolution: the valve's resolution, kPa (commands are rounded to it; 0 = no rounding).
+        threads: torch threads during model learning and policy search (0 = leave torch's
+            setting). Both are many small operations: one thread avoids OpenMP spin-waiting,
+            10-50x faster on a 2-core machine shared with other processes.
         seed: seed of the policy's initial centres and targets.
     """
 
@@ -97,6 +101,7 @@ class PilcoConfig:
     policy_input_noise: bool = True
     objective: str = "log"
     resolution: float = 1.0
+    threads: int = 1
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -124,6 +129,8 @@ class PilcoConfig:
             raise ConfigError(
                 "controller.objective", f"expected one of {OBJECTIVES}, got {self.objective!r}"
             )
+        if isinstance(self.threads, bool) or int(self.threads) != self.threads or self.threads < 0:
+            raise ConfigError("controller.threads", f"must be an integer >= 0, got {self.threads}")
         if not (math.isfinite(self.resolution) and self.resolution >= 0):
             raise ConfigError("controller.resolution", f"must be >= 0, got {self.resolution}")
 
@@ -149,6 +156,19 @@ class PolicyOptimisation:
     final_cost: float
     time_s: float
     reason: str = ""
+
+
+@contextlib.contextmanager
+def _torch_threads(n: int):
+    """Run the block with ``n`` torch threads (``0``: unchanged), then restore the setting."""
+    before = torch.get_num_threads()
+    if n > 0 and n != before:
+        torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        if torch.get_num_threads() != before:
+            torch.set_num_threads(before)
 
 
 class RBFPolicy:
@@ -228,26 +248,35 @@ class PilcoController:
         with torch.no_grad():
             self._policy_post = self.policy.posterior(self.theta)
         self._dynamics: SEPosterior | None = None
-        self._x_now: np.ndarray | None = None
+        self._pending_target: float | None = None
         self.history: list[PolicyOptimisation] = []
 
     # ------------------------------------------------------------------ Controller protocol
     def learn(self, X: np.ndarray, U: np.ndarray, Y: np.ndarray) -> None:
-        """Re-fit the dynamics GP on all data; the last next-state is the current state."""
-        self.model.fit(X, U, Y)
+        """Re-fit the dynamics GP on all data (``N x nx``, ``N x nu``, ``N x nx``)."""
+        with _torch_threads(self.config.threads):
+            self.model.fit(X, U, Y)
         self._dynamics = SEPosterior.from_model(self.model)
-        self._x_now = np.asarray(Y, float)[-1].copy()
 
     def begin_iteration(self, reference: np.ndarray) -> None:
-        """Re-optimise the policy for the target ``reference[0]`` from the current state."""
-        if self._dynamics is None or self._x_now is None:
+        """Schedule the policy optimisation for the target ``reference[0]``.
+
+        The optimisation itself runs in the next :meth:`act` call, from the state measured
+        there: the closed loop times ``learn`` and ``act`` (model and policy time), so the
+        policy search is counted in the run's compute time.
+        """
+        if self._dynamics is None:
             raise ModelError("PILCO needs learn() before begin_iteration()")
-        self.history.append(self.optimise(self._x_now, float(np.asarray(reference).flat[0])))
+        self._pending_target = float(np.asarray(reference, float).flat[0])
 
     def act(self, x: np.ndarray, r: float) -> Decision:
-        """The squashed policy mean at ``x``, clipped and rounded (``r`` is not used: the
-        policy was optimised for the segment's target)."""
+        """The squashed policy mean at ``x``, clipped and rounded. The first call after
+        :meth:`begin_iteration` optimises the policy first; ``r`` is not used (the policy
+        was optimised for the segment's first reference sample)."""
         c = self.config
+        if self._pending_target is not None:
+            target, self._pending_target = self._pending_target, None
+            self.history.append(self.optimise(x, target))
         xn = torch.as_tensor((np.asarray(x, float) - self._x_low) / self._x_scale, dtype=_DT)
         with torch.no_grad():
             z = RBFPolicy.mean(self._policy_post, xn[None, :])[0, 0]
@@ -346,7 +375,8 @@ class PilcoController:
         )
         status, reason = "optimised", ""
         try:
-            opt.step(closure)
+            with _torch_threads(c.threads):
+                opt.step(closure)
         except (RuntimeError, ModelError) as exc:
             status, reason = "failed", f"{type(exc).__name__}: {exc}"
         if not math.isfinite(best["loss"]):

@@ -24,6 +24,7 @@ function                  pilco-matlab            what
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import torch
@@ -65,6 +66,101 @@ class SEPosterior:
             noise_var=model.noise_var,
         )
 
+    @functools.cached_property
+    def pre(self) -> _Prepared:
+        """Quantities that do not depend on the test input, computed once per posterior."""
+        return _Prepared.of(self)
+
+
+@dataclass(frozen=True)
+class _Prepared:
+    """Input-independent terms of :func:`gp_moments` for the ``P = E(E+1)/2`` output pairs
+    ``(a, b)``, ordered ``(0,0) … (E−1,E−1)`` then ``a < b``."""
+
+    ls2: torch.Tensor  # E x D, Λ diagonals
+    iell2: torch.Tensor  # E x D, Λ⁻¹ diagonals
+    c0: torch.Tensor  # E, σf² |Λ|^½
+    a: torch.Tensor  # P
+    b: torch.Tensor  # P
+    sqrt_p: torch.Tensor  # P x D, (Λa⁻¹ + Λb⁻¹)^½
+    wa: torch.Tensor  # P x D, Λa⁻¹ (Λa⁻¹ + Λb⁻¹)^-½
+    wb: torch.Tensor  # P x D
+    log_sf2_ab: torch.Tensor  # 2P, [log σf_a², log σf_b²]
+    half_iell2_ab: torch.Tensor  # 2P x D, [Λa⁻¹; Λb⁻¹] / 2
+    ones: torch.Tensor  # P x N x 1
+    eye: torch.Tensor  # D x D
+    W: torch.Tensor  # P x N x N, β_a β_bᵀ − [a = b] K_a⁻¹
+    offset: torch.Tensor  # P, σf_a² (full GP) or POLICY_VAR_JITTER (mean-of-GP) where a = b
+    scatter: torch.Tensor  # E² x P, pair values -> symmetric E x E
+
+    @staticmethod
+    def of(post: SEPosterior) -> _Prepared:
+        ls, sf2, beta = post.lengthscales, post.signal_var, post.beta
+        E = ls.shape[0]
+        off = torch.triu_indices(E, E, 1)
+        a = torch.cat([torch.arange(E), off[0]])
+        b = torch.cat([torch.arange(E), off[1]])
+        ls2 = ls * ls
+        iell2 = 1.0 / ls2
+        p = iell2[a] + iell2[b]
+        sqrt_p = torch.sqrt(p)
+        W = beta[a][:, :, None] * beta[b][:, None, :]
+        if post.K_inv is not None:
+            W = torch.cat([W[:E] - post.K_inv, W[E:]])
+            diag = sf2
+        else:
+            diag = torch.full((E,), POLICY_VAR_JITTER, dtype=_DT)
+        offset = torch.cat([diag, torch.zeros(len(a) - E, dtype=_DT)])
+        scatter = torch.zeros(E * E, len(a), dtype=_DT)
+        scatter[a * E + b, torch.arange(len(a))] = 1.0
+        scatter[b * E + a, torch.arange(len(a))] = 1.0
+        return _Prepared(
+            ls2=ls2,
+            iell2=iell2,
+            c0=sf2 * torch.prod(ls, -1),
+            a=a,
+            b=b,
+            sqrt_p=sqrt_p,
+            wa=iell2[a] / sqrt_p,
+            wb=iell2[b] / sqrt_p,
+            log_sf2_ab=torch.log(sf2)[torch.cat([a, b])],
+            half_iell2_ab=0.5 * iell2[torch.cat([a, b])],
+            ones=torch.ones(len(a), post.inputs.shape[0], 1, dtype=_DT),
+            eye=torch.eye(ls.shape[1], dtype=_DT),
+            W=W,
+            offset=offset,
+            scatter=scatter,
+        )
+
+
+class _WeightedExpSum(torch.autograd.Function):
+    """``s_p = Σ_nm W_pnm exp((A_p B_pᵀ)_nm)`` for ``P x N x K`` and ``P x M x K`` factors.
+
+    The ``P x N x N`` matrices of :func:`gp_moments` dominate its cost at large ``N``; this
+    fuses them (one product, one in-place ``exp``, one in-place weighting) and keeps a single
+    ``N x N`` matrix per pair for the backward pass, ``∂s/∂A = (W ⊙ e^{ABᵀ}) B``.
+    """
+
+    @staticmethod
+    def forward(ctx, A: torch.Tensor, B: torch.Tensor, W: torch.Tensor) -> torch.Tensor:
+        Q = torch.bmm(A, B.transpose(1, 2)).exp_()
+        if W.requires_grad:  # a policy: ∂s/∂W = e^{ABᵀ} is needed too
+            G = W * Q
+            ctx.save_for_backward(A, B, G, Q)
+        else:
+            G = Q.mul_(W)
+            ctx.save_for_backward(A, B, G)
+        return G.sum((1, 2))
+
+    @staticmethod
+    def backward(ctx, g: torch.Tensor):
+        A, B, G, *Q = ctx.saved_tensors
+        g3 = g[:, None, None]
+        gA = g3 * torch.bmm(G, B) if ctx.needs_input_grad[0] else None
+        gB = g3 * torch.bmm(G.transpose(1, 2), A) if ctx.needs_input_grad[1] else None
+        gW = g3 * Q[0] if Q and ctx.needs_input_grad[2] else None
+        return gA, gB, gW
+
 
 def symmetrise(S: torch.Tensor, min_var: float = 1e-12) -> torch.Tensor:
     """``(S + Sᵀ)/2`` with the diagonal clamped below at ``min_var`` (differentiably)."""
@@ -78,15 +174,22 @@ def gp_moments(
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Moments of ``E`` SE-kernel GPs at a Gaussian input ``z ~ N(m, S)``.
 
-    With ``ν_n = z_n − m``, ``Λ_a = diag(ℓ_a²)``:
+    With ``ν_n = z_n − m``, ``Λ_a = diag(ℓ_a²)``, ``β_a = (K_a + σn_a² I)⁻¹ y_a``:
 
-    * mean ``μ_a = σf_a² |SΛ_a⁻¹ + I|^(−½) Σ_n β_an exp(−½ ν_nᵀ (S + Λ_a)⁻¹ ν_n)``;
+    * mean ``μ_a = Σ_n β_an q_an``, ``q_an = σf_a² |Λ_a|^½ |S + Λ_a|^(−½)
+      exp(−½ ν_nᵀ (S + Λ_a)⁻¹ ν_n)``;
     * ``C[:, a] = S⁻¹ cov(z, f_a) = Σ_n β_an q_an (S + Λ_a)⁻¹ ν_n``;
-    * ``E[f_a f_b] = |R|^(−½) β_aᵀ Q β_b`` with ``R = S(Λ_a⁻¹ + Λ_b⁻¹) + I`` and
-      ``Q_ij = k_a(z_i, m) k_b(z_j, m) exp(½ ζ_ijᵀ R⁻¹ S ζ_ij)``, ``ζ_ij = Λ_a⁻¹ν_i + Λ_b⁻¹ν_j``;
-      for ``a = b`` and a full GP (``post.K_inv`` given, pilco's ``gp0``) the expected latent
-      variance ``σf_a² − |R|^(−½) tr(K_a⁻¹ Q)`` is added (noise excluded); a mean-of-GP
-      (pilco's ``gp2``, the RBF policy) adds :data:`POLICY_VAR_JITTER` instead.
+    * ``E[f_a f_b] = |R|^(−½) Σ_ij W_ij Q_ij (+ σf_a² if a = b)`` with
+      ``R = S(Λ_a⁻¹ + Λ_b⁻¹) + I``, ``Q_ij = k_a(z_i, m) k_b(z_j, m) exp(½ ζ_ijᵀ R⁻¹ S ζ_ij)``,
+      ``ζ_ij = Λ_a⁻¹ν_i + Λ_b⁻¹ν_j`` and ``W = β_a β_bᵀ − [a = b] K_a⁻¹``: for ``a = b`` a full GP
+      (``post.K_inv`` given, pilco's ``gp0``) adds the expected latent variance
+      ``σf_a² − |R|^(−½) tr(K_a⁻¹ Q)`` (the noise is excluded); a mean-of-GP (pilco's
+      ``gp2``, the RBF policy) has no function uncertainty and adds
+      :data:`POLICY_VAR_JITTER`, as ``gp2d.m`` does.
+
+    Computed stably as ``|R| = |G|``, ``½ R⁻¹S = ½ P^(−½) (I − G⁻¹) P^(−½)`` with
+    ``P = Λ_a⁻¹ + Λ_b⁻¹`` and ``G = P^½ S P^½ + I`` (symmetric, eigenvalues ≥ 1 for any
+    positive semi-definite ``S``, so a singular joint state–action covariance is harmless).
 
     Args:
         post: the GP; ``post.inputs`` is ``N x D``.
@@ -96,42 +199,27 @@ def gp_moments(
     Returns:
         ``(M, V, C)``: ``E`` mean, ``E x E`` covariance, ``D x E`` ``S⁻¹ cov(z, f)``.
     """
-    X, beta, ls, sf2 = post.inputs, post.beta, post.lengthscales, post.signal_var
-    E, D = ls.shape
-    eye = torch.eye(D, dtype=_DT)
-    nu = X - m  # N x D
-    iL = 1.0 / ls  # E x D
-    inp = nu * iL[:, None, :]  # E x N x D
-    B = iL[:, :, None] * S * iL[:, None, :] + eye  # E x D x D (symmetric)
-    t = torch.linalg.solve(B, inp.transpose(-1, -2)).transpose(-1, -2)  # inp B⁻¹
-    lb = torch.exp(-0.5 * (inp * t).sum(-1)) * beta  # E x N
-    c = sf2 / torch.sqrt(torch.linalg.det(B))
+    pre = post.pre
+    E, P = pre.ls2.shape[0], pre.a.shape[0]
+    eye = pre.eye
+    nu = post.inputs - m  # N x D
+    SL = S + torch.diag_embed(pre.ls2)  # E x D x D
+    tL = nu @ torch.linalg.inv(SL)  # E x N x D, ν (S + Λ)⁻¹
+    lb = torch.exp(-0.5 * (nu * tL).sum(-1)) * post.beta  # E x N
+    c = pre.c0 / torch.sqrt(torch.linalg.det(SL))
     M = c * lb.sum(-1)
-    C = (c[:, None] * torch.einsum("end,en->ed", t * iL[:, None, :], lb)).T  # D x E
+    C = (tL.transpose(-1, -2) @ lb[:, :, None])[:, :, 0].T * c  # D x E
 
-    # Second moments over the output pairs a <= b (E(E+1)/2 of them), batched as P.
-    a, b = torch.triu_indices(E, E)
-    k = torch.log(sf2)[:, None] - 0.5 * (inp * inp).sum(-1)  # E x N, log k(z_n, m)
-    iell2 = iL * iL
-    ii = nu * iell2[:, None, :]  # E x N x D
-    R = S * (iell2[a] + iell2[b])[:, None, :] + eye  # P x D x D, S diag(Λa⁻¹ + Λb⁻¹) + I
-    Q2 = torch.linalg.solve(R, S.expand(len(a), D, D)) / 2.0
-    Q2 = 0.5 * (Q2 + Q2.transpose(-1, -2))  # R⁻¹S/2 is symmetric in exact arithmetic
-    ia, ib = ii[a], ii[b]  # P x N x D
-    iaQ = ia @ Q2
-    ka = k[a] + (iaQ * ia).sum(-1)
-    kb = k[b] + ((ib @ Q2) * ib).sum(-1)
-    L = torch.exp(ka[:, :, None] + kb[:, None, :] + 2.0 * iaQ @ ib.transpose(-1, -2))  # P x N x N
-    tR = 1.0 / torch.sqrt(torch.linalg.det(R))
-    second = tR * torch.einsum("pn,pnm,pm->p", beta[a], L, beta[b])
-    d = torch.nonzero(a == b).squeeze(-1)  # the pairs a = b
-    if post.K_inv is not None:
-        latent = sf2 - tR[d] * torch.einsum("enm,enm->e", post.K_inv, L[d])
-    else:
-        latent = torch.full((E,), POLICY_VAR_JITTER, dtype=_DT)
-    second = second.index_add(0, d, latent)
-    V = torch.zeros(E, E, dtype=_DT).index_put((a, b), second)
-    V = V + torch.triu(V, 1).T - M[:, None] * M[None, :]
+    k = (pre.log_sf2_ab - (nu * nu) @ pre.half_iell2_ab.T).T  # 2P x N: log k_a, log k_b
+    G = pre.sqrt_p[:, :, None] * S * pre.sqrt_p[:, None, :] + eye  # P x D x D
+    T = 0.5 * (eye - torch.linalg.inv(G))
+    wa, wb = nu * pre.wa[:, None, :], nu * pre.wb[:, None, :]  # P x N x D
+    waT = wa @ T
+    ones = pre.ones
+    left = torch.cat([2.0 * waT, (k[:P] + (waT * wa).sum(-1))[:, :, None], ones], -1)
+    right = torch.cat([wb, ones, (k[P:] + ((wb @ T) * wb).sum(-1))[:, :, None]], -1)
+    second = _WeightedExpSum.apply(left, right, pre.W) / torch.sqrt(torch.linalg.det(G))
+    V = (pre.scatter @ (second + pre.offset)).reshape(E, E) - M[:, None] * M[None, :]
     return M, V, C
 
 
@@ -150,14 +238,21 @@ def sin_moments(
     """
     v = V.diagonal()
     M = e * torch.exp(-v / 2) * torch.sin(m)
-    lq = -(v[:, None] + v[None, :]) / 2
-    q = torch.exp(lq)
-    S = (torch.exp(lq + V) - q) * torch.cos(m[:, None] - m[None, :]) - (
-        torch.exp(lq - V) - q
-    ) * torch.cos(m[:, None] + m[None, :])
-    S = e[:, None] * e[None, :] * S / 2
+    q = torch.exp(-(v[:, None] + v[None, :]) / 2)  # e^{λ}; e^{λ ± V} − e^{λ} = e^{λ} expm1(±V)
+    S = torch.expm1(V) * torch.cos(m[:, None] - m[None, :]) - torch.expm1(-V) * torch.cos(
+        m[:, None] + m[None, :]
+    )
+    S = (e[:, None] * e[None, :] / 2) * q * S
     C = torch.diag(e * torch.exp(-v / 2) * torch.cos(m))
     return M, S, C
+
+
+@functools.lru_cache(maxsize=8)
+def _sat_constants(K: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    eye = torch.eye(K, dtype=_DT)
+    P = torch.cat([eye, 3.0 * eye])  # 2K x K: z -> [z, 3z]
+    amp = torch.cat([9.0 * torch.ones(K, dtype=_DT), torch.ones(K, dtype=_DT)]) / 8.0
+    return P, amp, torch.cat([eye, eye], 1)  # the last sums the halves
 
 
 def sat_moments(
@@ -171,12 +266,8 @@ def sat_moments(
     Returns:
         ``(M, S, C)``: ``K`` mean, ``K x K`` covariance, ``K x K`` ``V⁻¹ cov(z, y)``.
     """
-    K = m.shape[0]
-    eye = torch.eye(K, dtype=_DT)
-    P = torch.cat([eye, 3.0 * eye])  # 2K x K
-    ones = torch.ones(K, dtype=_DT)
-    M2, S2, C2 = sin_moments(P @ m, P @ V @ P.T, torch.cat([9.0 * ones, ones]) / 8.0)
-    Ps = torch.cat([eye, eye], 1)  # K x 2K: sum of the halves
+    P, amp, Ps = _sat_constants(m.shape[0])
+    M2, S2, C2 = sin_moments(P @ m, P @ V @ P.T, amp)
     return Ps @ M2, symmetrise(Ps @ S2 @ Ps.T, 0.0), P.T @ C2 @ Ps.T
 
 

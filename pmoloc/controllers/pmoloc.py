@@ -77,8 +77,11 @@ class PmolocConfig:
             )
         if self.cost not in COSTS:
             raise ConfigError("controller.cost", f"expected one of {COSTS}, got {self.cost!r}")
-        if self.resolution < 0 or self.virtual_limit < 0:
-            raise ConfigError("controller.resolution", "resolution and virtual_limit must be >= 0")
+        if not self.resolution >= 0:
+            raise ConfigError("controller.resolution", f"must be >= 0, got {self.resolution}")
+        if not self.virtual_limit >= 0:
+            raise ConfigError("controller.virtual_limit", f"must be >= 0, got {self.virtual_limit}")
+        object.__setattr__(self, "num_candidates", int(self.num_candidates))
 
 
 class PmolocController:

@@ -68,8 +68,15 @@ class GPConfig:
 
         if not self.noise_floor > 0:
             raise ConfigError("model.noise_floor", f"must be > 0, got {self.noise_floor}")
-        if self.first_iters < 1 or self.refit_iters < 0:
-            raise ConfigError("model.first_iters", "iterations must be >= 1 (refit >= 0)")
+        if not 0 < self.jitter <= self.max_jitter:
+            raise ConfigError(
+                "model.jitter",
+                f"need 0 < jitter <= max_jitter, got {self.jitter}, {self.max_jitter}",
+            )
+        if self.first_iters < 1:
+            raise ConfigError("model.first_iters", f"must be >= 1, got {self.first_iters}")
+        if self.refit_iters < 0:
+            raise ConfigError("model.refit_iters", f"must be >= 0, got {self.refit_iters}")
         if self.trainer not in ("analytic", "gpytorch"):
             raise ConfigError(
                 "model.trainer", f"expected 'analytic' or 'gpytorch', got {self.trainer!r}"
@@ -116,7 +123,11 @@ class Hypers:
 
 
 def _cholesky(K: torch.Tensor, jitter: float, max_jitter: float) -> tuple[torch.Tensor, float]:
-    """Cholesky factor of a batch of SPD matrices, raising the jitter until it succeeds."""
+    """Cholesky factor of a batch of SPD matrices; on failure, add ``jitter`` to the diagonal
+    and raise it tenfold until it succeeds (so a well-posed ``K`` is factorised exactly)."""
+    L, info = torch.linalg.cholesky_ex(K)
+    if not bool(info.any()):
+        return L, 0.0
     eye = torch.eye(K.shape[-1], dtype=_DT)
     j = jitter
     while True:
@@ -186,9 +197,18 @@ class GPDynamicsModel:
         Args:
             X: ``N x nx`` states, U: ``N x nu`` controls, Y: ``N x nx`` next states.
         """
-        X, U, Y = (np.atleast_2d(np.asarray(a, float)) for a in (X, U, Y))
+        X, U, Y = (np.asarray(a, float) for a in (X, U, Y))
+        shapes = f"X {X.shape}, U {U.shape}, Y {Y.shape}"
+        if X.ndim != 2 or U.ndim != 2 or Y.ndim != 2:
+            raise ModelError(
+                f"expected 2-D arrays N x {self.nx}, N x {self.nu}, N x {self.nx}; got {shapes}"
+            )
+        if X.shape[1] != self.nx or Y.shape[1] != self.nx or U.shape[1] != self.nu:
+            raise ModelError(
+                f"expected {self.nx} state and {self.nu} control columns; got {shapes}"
+            )
         if not (len(X) == len(U) == len(Y)) or len(X) < 2:
-            raise ModelError(f"need >= 2 aligned samples, got X {X.shape} U {U.shape} Y {Y.shape}")
+            raise ModelError(f"need >= 2 aligned samples; got {shapes}")
         if not (np.isfinite(X).all() and np.isfinite(U).all() and np.isfinite(Y).all()):
             raise ModelError("training data contain NaN or inf")
         Z = torch.as_tensor(self.normalise_inputs(X, U), dtype=_DT)
@@ -458,14 +478,14 @@ class GPDynamicsModel:
         xs = torch.as_tensor((x - self.x_low) / self.x_scale, dtype=_DT)
         Xtr, Utr = self.train_inputs[:, : self.nx], self.train_inputs[:, self.nx :]
         cache = self._candidate_cache
-        if cache is None or cache[0] is not U:
+        if cache is None or cache[0].shape != U.shape or not np.array_equal(cache[0], U):
             Ut = torch.as_tensor((U - self.u_low) / self.u_scale, dtype=_DT)
             b = {}
             for e in range(self.E):
                 ls = self.lengthscales[e, self.nx :]
                 d = (((Ut[:, None, :] - Utr[None, :, :]) / ls) ** 2).sum(-1)
                 b[e] = torch.exp(-0.5 * d)
-            cache = self._candidate_cache = (U, b)
+            cache = self._candidate_cache = (U.copy(), b)
         b = cache[1]
         mean = np.empty((len(U), len(outputs)))
         var = np.empty_like(mean)

@@ -61,8 +61,9 @@ def load_physics(spec: str, unit: int | None = None) -> ActuatorPhysics:
         except TypeError as exc:
             raise ConfigError("actuator.physics", f"{spec}: {exc}") from None
     else:
-        raise ConfigError("actuator", f"expected one of {sorted(ACTUATORS)} or a yaml file, "
-                          f"got {spec!r}")  # fmt: skip
+        raise ConfigError(
+            "actuator", f"expected one of {sorted(ACTUATORS)} or a yaml file, got {spec!r}"
+        )
     return physics if unit is None else physics.unit(unit)
 
 
@@ -84,11 +85,19 @@ class Emulator:
     """
 
     def __init__(
-        self, physics: ActuatorPhysics, *, name: str = "emulator", seed: int = 0,
-        drop_every: int = 0, garbage_every: int = 0, nan_after: int = 0,
-        stuck_valve: bool = False, disconnect_after: int = 0,
-        version: int | str = PROTOCOL_VERSION, speed: float = 1.0,
-    ) -> None:  # fmt: skip
+        self,
+        physics: ActuatorPhysics,
+        *,
+        name: str = "emulator",
+        seed: int = 0,
+        drop_every: int = 0,
+        garbage_every: int = 0,
+        nan_after: int = 0,
+        stuck_valve: bool = False,
+        disconnect_after: int = 0,
+        version: int | str = PROTOCOL_VERSION,
+        speed: float = 1.0,
+    ) -> None:
         if not (math.isfinite(speed) and speed > 0):
             raise ValueError(f"speed must be > 0, got {speed}")
         self.sim = SoftActuatorSim(physics, name=name, dt=SUBSTEP, substep=SUBSTEP, seed=seed)
@@ -218,8 +227,11 @@ class Emulator:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m pmoloc.plants.emulator", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    p = argparse.ArgumentParser(
+        prog="python -m pmoloc.plants.emulator",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("--actuator", required=True, help="A, B, C or an actuator yaml file")
     p.add_argument("--unit", type=int, default=None, help="fabrication unit (default: nominal)")
     p.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
@@ -237,18 +249,28 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         p.error(str(exc))
     emu = Emulator(
-        physics, name=f"emulator-{Path(a.actuator).stem}", seed=a.seed, drop_every=a.drop_every,
-        garbage_every=a.garbage_every, nan_after=a.nan_after, stuck_valve=a.stuck_valve,
-        disconnect_after=a.disconnect_after, version=a.version, speed=a.speed,
-    )  # fmt: skip
+        physics,
+        name=f"emulator-{Path(a.actuator).stem}",
+        seed=a.seed,
+        drop_every=a.drop_every,
+        garbage_every=a.garbage_every,
+        nan_after=a.nan_after,
+        stuck_valve=a.stuck_valve,
+        disconnect_after=a.disconnect_after,
+        version=a.version,
+        speed=a.speed,
+    )
     print(f"PTY {emu.start()}", flush=True)
     seen = 0
     try:
-        while not emu.wait(0.2):
+        while True:
+            done = emu.wait(0.2)
             if a.verbose:
                 for line in emu.received[seen:]:
                     print(f"< {line}", file=sys.stderr, flush=True)
                 seen = len(emu.received)
+            if done:
+                break
     except KeyboardInterrupt:
         pass
     finally:

@@ -51,31 +51,20 @@ T = TypeVar("T")
 class RigBackend(Protocol):
     """The device side of :class:`HardwarePlant`; every failure raises an exception.
 
-    Attributes:
-        name: names the device in messages (``"serial /dev/ttyACM0"``, ``"nidaqmx Dev1"``).
+    ``open()`` connects (and handshakes); ``set_pressure(kPa)`` commands the valve and returns
+    the pressure actually applied; ``read()`` samples the sensors now, ``(pressure_kPa,
+    angle_deg)``; ``vent()`` commands 0 kPa at once; ``close()`` releases the device
+    (idempotent; the plant vents first). ``name`` names the device in messages
+    (``"serial /dev/ttyACM0"``, ``"nidaqmx Dev1"``).
     """
 
     name: str
 
-    def open(self) -> None:
-        """Connect (and handshake); the valve state is unknown until ``vent()``."""
-        ...
-
-    def set_pressure(self, kpa: float) -> float:
-        """Command the valve to ``kpa``; return the pressure actually applied, kPa."""
-        ...
-
-    def read(self) -> tuple[float, float]:
-        """Sample the sensors now: ``(pressure_kPa, angle_deg)``."""
-        ...
-
-    def vent(self) -> None:
-        """Command 0 kPa at once."""
-        ...
-
-    def close(self) -> None:
-        """Release the device (idempotent); the plant vents first."""
-        ...
+    def open(self) -> None: ...
+    def set_pressure(self, kpa: float) -> float: ...
+    def read(self) -> tuple[float, float]: ...
+    def vent(self) -> None: ...
+    def close(self) -> None: ...
 
 
 @dataclass(frozen=True)
@@ -103,15 +92,16 @@ class HardwareOptions:
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            v = getattr(self, f.name)
-            ok = isinstance(v, bool) if f.type in (bool, "bool") else (
-                not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
-                and v >= 0 and (f.name != "dt" or v > 0)
-                and (f.type not in (int, "int") or v == int(v))
-            )  # fmt: skip
-            if not ok:
-                raise ConfigError(f"plant.{f.name}", f"expected a value of type {f.type} >= 0"
-                                  f"{' (> 0)' if f.name == 'dt' else ''}, got {v!r}")  # fmt: skip
+            v, key = getattr(self, f.name), f"plant.{f.name}"
+            if f.name == "watch_idle":
+                if not isinstance(v, bool):
+                    raise ConfigError(key, f"expected true or false, got {v!r}")
+            elif isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ConfigError(key, f"expected a finite number, got {v!r}")
+            elif v < 0 or (f.name == "dt" and v == 0):
+                raise ConfigError(key, f"expected a value {'>' if f.name == 'dt' else '>='} 0: {v}")
+            elif f.name == "stuck_steps" and v != int(v):
+                raise ConfigError(key, f"expected an integer, got {v!r}")
 
 
 class HardwarePlant:
@@ -142,6 +132,7 @@ class HardwarePlant:
         self.pressure_limit = self.u_max + self.options.pressure_margin_kpa
         self.fault: str | None = None  #: the latched fault message, cleared by ``reset()``
         self.vent_error: str | None = None  #: why the last vent failed, if it did
+        self.last_tick = math.nan  #: ``time.monotonic()`` of the last step's sensor tick
         self._lock = threading.RLock()  # one backend transaction at a time
         self._opened = self._busy = False
         self._t0, self._k, self._last_exit, self._stuck = 0.0, 0, 0.0, 0
@@ -156,6 +147,12 @@ class HardwarePlant:
         """The command range ``(u_min, u_max)``, kPa."""
         return self.u_min, self.u_max
 
+    def __enter__(self) -> HardwarePlant:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
     # ------------------------------------------------------------------ Plant
     def reset(self) -> np.ndarray:
         """Open the rig if needed, vent, wait ``settle_s`` and return the measured state."""
@@ -163,7 +160,7 @@ class HardwarePlant:
         if not self._opened:
             self._call("open", self.backend.open, vent=False)
             self._opened, self._last_exit = True, time.monotonic()
-            self._start_watchdog()
+        self._start_watchdog()
         self._busy = True
         try:
             self._call("VENT", self.backend.vent)
@@ -200,8 +197,8 @@ class HardwarePlant:
                 missed = int(late // dt) + 1
                 self._misses, self._late = self._misses + missed, self._late + 1
                 self._max_late = max(self._max_late, late)
-                log.warning("%s: step %d late by %.1f ms: %d deadline(s) missed",
-                            self.name, len(self._jitter) + 1, 1e3 * late, missed)  # fmt: skip
+                msg = "%s: step %d late by %.1f ms: %d deadline(s) missed"
+                log.warning(msg, self.name, len(self._jitter) + 1, 1e3 * late, missed)
                 self._t0, self._k, deadline = now, 0, now + dt
             applied = self._call("SET", self.backend.set_pressure, cmd)
             if not (isinstance(applied, (int, float)) and math.isfinite(applied)):
@@ -209,7 +206,8 @@ class HardwarePlant:
             remaining = deadline - time.monotonic()
             if remaining > 0:
                 time.sleep(remaining)
-            self._jitter.append(time.monotonic() - deadline)
+            self.last_tick = time.monotonic()
+            self._jitter.append(self.last_tick - deadline)
             self._k += 1
             x = self._read()
             self._check_valve(cmd, float(applied), float(x[1]))
@@ -228,8 +226,7 @@ class HardwarePlant:
         self._opened = False
         err = self._vent_quietly()
         if err:
-            log.error("%s: VENT FAILED on close (%s): check the rig, it may be pressurised",
-                      self.name, err)  # fmt: skip
+            log.error("%s: VENT FAILED on close (%s): check the rig", self.name, err)
         try:
             with self._lock:
                 self.backend.close()
@@ -245,14 +242,10 @@ class HardwarePlant:
             called after their tick); ``max_late_ms`` (the latest of them).
         """
         j = 1e3 * np.asarray(self._jitter, dtype=float)
-        p50, p99, mx = (
-            (np.percentile(j, [50, 99]).tolist() + [j.max()]) if j.size else [math.nan] * 3
-        )
-        return {
-            "steps": int(j.size), "jitter_p50_ms": float(p50), "jitter_p99_ms": float(p99),
-            "jitter_max_ms": float(mx), "deadline_misses": self._misses,
-            "late_steps": self._late, "max_late_ms": 1e3 * self._max_late,
-        }  # fmt: skip
+        p50, p99, mx = np.percentile(j, [50, 99, 100]).tolist() if j.size else [math.nan] * 3
+        return dict(steps=int(j.size), jitter_p50_ms=p50, jitter_p99_ms=p99, jitter_max_ms=mx,
+                    deadline_misses=self._misses, late_steps=self._late,
+                    max_late_ms=1e3 * self._max_late)  # fmt: skip
 
     # ------------------------------------------------------------------ safety
     def _call(self, what: str, fn: Callable[..., T], *args: Any, vent: bool = True) -> T:
@@ -263,8 +256,9 @@ class HardwarePlant:
         except PlantFault as exc:
             self._fault(str(exc), exc, vent=vent)
         except Exception as exc:
-            self._fault(f"{self.backend.name}: {what} failed: {type(exc).__name__}: {exc}", exc,
-                        vent=vent)  # fmt: skip
+            self._fault(
+                f"{self.backend.name}: {what} failed: {type(exc).__name__}: {exc}", exc, vent=vent
+            )
         except BaseException:  # Ctrl-C, SystemExit: vent, then let it through
             if vent:
                 self._vent_quietly()
@@ -281,8 +275,10 @@ class HardwarePlant:
                 f"([x_min, x_max] = [{self.x_min:g}, {self.x_max:g}] ± safety_margin_deg)"
             )
         if pressure > self.pressure_limit:
-            self._fault(f"{self.name}: pressure {pressure:.1f} kPa above the safety limit "
-                        f"{self.pressure_limit:g} kPa (u_max + pressure_margin_kpa)")  # fmt: skip
+            self._fault(
+                f"{self.name}: pressure {pressure:.1f} kPa above the safety limit "
+                f"{self.pressure_limit:g} kPa (u_max + pressure_margin_kpa)"
+            )
         return np.array([float(angle), float(pressure)])
 
     def _check_valve(self, cmd: float, applied: float, pressure: float) -> None:
@@ -303,8 +299,8 @@ class HardwarePlant:
         """Vent at once, latch and raise the fault (one line)."""
         if vent:
             err = self._vent_quietly()
-            message += (f"; VENT FAILED ({err}): the actuator may still be pressurised, "
-                        "check the rig") if err else "; vented to 0 kPa"  # fmt: skip
+            ok, failed = "; vented to 0 kPa", f"; VENT FAILED ({err}): the actuator may still be"
+            message += f"{failed} pressurised, check the rig" if err else ok
         self.fault = message
         log.error(message)
         raise PlantFault(message) from cause
@@ -317,16 +313,19 @@ class HardwarePlant:
             self.vent_error = None
             return ""
         except Exception as exc:
-            self.vent_error = f"{type(exc).__name__}: {exc}"
+            self.vent_error = (
+                str(exc) if isinstance(exc, PlantFault) else f"{type(exc).__name__}: {exc}"
+            )
             return self.vent_error
 
     # ------------------------------------------------------------------ idle watchdog
     def _start_watchdog(self) -> None:
-        if not self.options.watch_idle:
+        if not self.options.watch_idle or (self._watchdog and self._watchdog.is_alive()):
             return
         self._stop.clear()
-        self._watchdog = threading.Thread(target=self._watch, name=f"{self.name}-watchdog",
-                                          daemon=True)  # fmt: skip
+        self._watchdog = threading.Thread(
+            target=self._watch, name=f"{self.name}-watchdog", daemon=True
+        )
         self._watchdog.start()
 
     def _watch(self) -> None:
@@ -342,15 +341,11 @@ class HardwarePlant:
                     if self._busy or self._stop.is_set():
                         continue
                     self._read()
-            except PlantFault as exc:
+            except PlantFault as exc:  # vented already; the next step() raises it
                 self.fault = f"while idle between steps: {exc}"
-                return
 
 
 # ---------------------------------------------------------------- builder (config -> plant)
-_SERIAL_KEYS = {"port": None, "baudrate": 115200, "timeout_s": 0.5, "boot_s": 2.0}
-
-
 def build_hardware(section: Mapping[str, Any], actuator: Any) -> HardwarePlant:
     """Build ``plant=hardware`` from its config section (see ``conf/plant/hardware.yaml``).
 
@@ -364,41 +359,30 @@ def build_hardware(section: Mapping[str, Any], actuator: Any) -> HardwarePlant:
         ConfigError: naming the key: an unknown key or backend, a missing ``plant.port`` for
             ``backend=serial``, a bad calibration, nidaqmx not installed.
     """
+    from pmoloc.plants import nidaq_rig, serial_rig
+
     s = dict(section)
     s.pop("name", None)
     backend_name = s.pop("backend", "serial")
-    serial_cfg = {k: s.pop(k, v) for k, v in _SERIAL_KEYS.items()}
+    serial_cfg = {k: s.pop(k) for k in serial_rig.CONFIG_KEYS if k in s}
     nidaq_cfg = s.pop("nidaqmx", None) or {}
     known = {f.name for f in fields(HardwareOptions)}
     for key in s:
         if key not in known:
-            allowed = sorted(known | set(_SERIAL_KEYS) | {"name", "backend", "nidaqmx"})
+            allowed = sorted(known | set(serial_rig.CONFIG_KEYS) | {"name", "backend", "nidaqmx"})
             raise ConfigError(f"plant.{key}", f"unknown key for plant=hardware ({allowed})")
     options = HardwareOptions(**s)
+    backend: RigBackend
     if backend_name == "serial":
-        from pmoloc.plants.serial_rig import SerialRig
-
-        port = serial_cfg["port"]
-        if not isinstance(port, str) or not port:
-            raise ConfigError("plant.port", "plant=hardware with backend=serial needs the rig's "
-                              f"serial port, e.g. plant.port=/dev/ttyACM0 (got {port!r})")  # fmt: skip
-        for key in ("baudrate", "timeout_s", "boot_s"):
-            v = serial_cfg[key]
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
-                raise ConfigError(f"plant.{key}", f"expected a number > 0, got {v!r}")
-        backend: RigBackend = SerialRig(port, baudrate=int(serial_cfg["baudrate"]),
-                                        timeout_s=serial_cfg["timeout_s"],
-                                        boot_s=serial_cfg["boot_s"])  # fmt: skip
+        backend = serial_rig.SerialRig.from_config(serial_cfg, "plant")
     elif backend_name == "nidaqmx":
-        from pmoloc.plants.nidaq_rig import NidaqConfig, NidaqRig, import_nidaqmx
-
-        config = NidaqConfig.from_config(nidaq_cfg, "plant.nidaqmx")
+        config = nidaq_rig.NidaqConfig.from_config(nidaq_cfg, "plant.nidaqmx")
         try:
-            import_nidaqmx()
+            nidaq_rig.import_nidaqmx()
         except PlantFault as exc:
             raise ConfigError("plant.backend", str(exc)) from None
-        backend = NidaqRig(config)
+        backend = nidaq_rig.NidaqRig(config)
     else:
         raise ConfigError("plant.backend", f"expected 'serial' or 'nidaqmx', got {backend_name!r}")
-    return HardwarePlant(backend, u_min=actuator.u_min, u_max=actuator.u_max,
-                         x_min=actuator.x_min, x_max=actuator.x_max, options=options)  # fmt: skip
+    bounds = {k: getattr(actuator, k) for k in ("u_min", "u_max", "x_min", "x_max")}
+    return HardwarePlant(backend, options=options, **bounds)

@@ -153,8 +153,10 @@ class NidaqConfig:
                     f"{prefix}.{key}", f"unknown key (expected one of {sorted(known)})"
                 )
         if s.get("ai_angle_calibration") is None:
-            raise ConfigError(f"{prefix}.ai_angle_calibration", "set your flex sensor's "
-                              "calibration, e.g. {volts: [1.2, 2.9], values: [0, 90]}")  # fmt: skip
+            raise ConfigError(
+                f"{prefix}.ai_angle_calibration",
+                "set your flex sensor's calibration, e.g. {volts: [1.2, 2.9], values: [0, 90]}",
+            )
         for key in ("ao_calibration", "ai_pressure_calibration", "ai_angle_calibration"):
             if s.get(key) is not None:
                 s[key] = LinearCalibration.from_config(s[key], f"{prefix}.{key}")
@@ -225,8 +227,9 @@ class NidaqRig:
         try:
             terminal = _terminal(nd, cfg.terminal)
             self._ao = nd.Task()
-            self._ao.ao_channels.add_ao_voltage_chan(ch["ao"], min_val=cfg.ao_min_v,
-                                                     max_val=cfg.ao_max_v)  # fmt: skip
+            self._ao.ao_channels.add_ao_voltage_chan(
+                ch["ao"], min_val=cfg.ao_min_v, max_val=cfg.ao_max_v
+            )
             self._ai = nd.Task()
             for name in (ch["ai_pressure"], ch["ai_angle"]):
                 self._ai.ai_channels.add_ai_voltage_chan(

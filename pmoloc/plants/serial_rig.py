@@ -30,9 +30,10 @@ from __future__ import annotations
 
 import time
 from collections import deque
+from collections.abc import Mapping
 from typing import Any
 
-from pmoloc.errors import PlantFault
+from pmoloc.errors import ConfigError, PlantFault
 
 try:  # pyserial's POSIX port flushes with termios, whose error is not an OSError
     from termios import error as _TermiosError
@@ -40,6 +41,7 @@ except ImportError:  # Windows
     _TermiosError = OSError
 
 PROTOCOL_VERSION = 1  #: the version of the line protocol above that this module speaks
+CONFIG_KEYS = ("port", "baudrate", "timeout_s", "boot_s")  #: its keys in ``plant=hardware``
 
 
 class RigTimeout(PlantFault):
@@ -87,6 +89,25 @@ class SerialRig:
         self._ser: Any = None
         self._serial: Any = None  # the pyserial module, imported by open()
 
+    @classmethod
+    def from_config(cls, section: Mapping[str, Any], prefix: str = "plant") -> SerialRig:
+        """From ``{port, baudrate, timeout_s, boot_s}``; a bad value is a ConfigError."""
+        port = section.get("port")
+        if not isinstance(port, str) or not port:
+            raise ConfigError(
+                f"{prefix}.port", "plant=hardware with backend=serial needs the rig's serial "
+                f"port, e.g. {prefix}.port=/dev/ttyACM0 (got {port!r})",
+            )  # fmt: skip
+        kwargs = {k: section[k] for k in CONFIG_KEYS[1:] if section.get(k) is not None}
+        for key, v in kwargs.items():
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
+                raise ConfigError(f"{prefix}.{key}", f"expected a number > 0, got {v!r}")
+        if kwargs.get("baudrate", 1) != int(kwargs.get("baudrate", 1)):
+            raise ConfigError(
+                f"{prefix}.baudrate", f"expected an integer, got {kwargs['baudrate']}"
+            )
+        return cls(port, **kwargs)
+
     # ------------------------------------------------------------------ RigBackend
     def open(self) -> None:
         """Open the port and check the rig's protocol version (``HELLO``)."""
@@ -99,9 +120,11 @@ class SerialRig:
         self._serial = serial
         try:
             self._ser = serial.serial_for_url(
-                self.port, baudrate=self.baudrate, timeout=self.timeout_s,
+                self.port,
+                baudrate=self.baudrate,
+                timeout=self.timeout_s,
                 write_timeout=self.timeout_s,
-            )  # fmt: skip
+            )
         except (serial.SerialException, OSError, ValueError) as exc:
             raise PlantFault(f"{self.name}: cannot open the port: {exc}") from None
         self._handshake()
