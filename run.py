@@ -23,6 +23,7 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from pmoloc.errors import ConfigError
+from pmoloc.hydra_callbacks import parent_run_id
 from pmoloc.runner import ConsoleTable, run_experiment
 
 
@@ -45,6 +46,8 @@ def main(cfg: DictConfig) -> float:
             config,
             output_dir=HydraConfig.get().runtime.output_dir,
             callbacks=[ConsoleTable()],
+            parent_run_id=(parent := parent_run_id()),
+            run_name=HydraConfig.get().job.override_dirname if parent else None,
         )
     except ConfigError as exc:
         print(exc, file=sys.stderr)

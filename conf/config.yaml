@@ -17,11 +17,18 @@ loop:
   num_init_samples: ${actuator.tuning.num_init_samples}  # N, random actions before learning
   tolerance: 0.01                                         # ε, relative error that counts as converged
   stop_on_converge: false                                 # Algorithm 1's "until"; default: run every step
+  background_learning: ${oc.select:plant.realtime,false}  # learn while the old model acts (rigs)
   seed: ${seed}
 
 hydra:
   job:
     chdir: false
+    config:
+      override_dirname:   # names of sweep members' MLflow runs: their overrides
+        exclude_keys: [mlflow.tracking_uri, mlflow.experiment, hydra.sweep.dir, hydra.run.dir]
+  callbacks:
+    mlflow_sweep:   # a multirun gets one MLflow parent run; its jobs are nested runs
+      _target_: pmoloc.hydra_callbacks.MlflowSweepCallback
   run:
     dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${actuator.name}_${controller.name}
   sweep:

@@ -26,6 +26,7 @@ from pmoloc.controllers.pmoloc import PmolocConfig, PmolocController
 from pmoloc.errors import ConfigError
 from pmoloc.loop import LoopConfig
 from pmoloc.models.gp import GPConfig
+from pmoloc.plants.hardware import build_hardware
 from pmoloc.plants.sim import ActuatorPhysics, SoftActuatorSim
 from pmoloc.references import RandomSteps, Reference, Steps, Varying
 from pmoloc.types import Controller, Plant
@@ -225,7 +226,10 @@ def _check_kwargs(
     return out
 
 
-PLANTS: dict[str, Callable[[dict[str, Any], Actuator], Plant]] = {"sim": _build_sim}
+PLANTS: dict[str, Callable[[dict[str, Any], Actuator], Plant]] = {
+    "sim": _build_sim,
+    "hardware": build_hardware,
+}
 
 REFERENCES: dict[str, type] = {"random_steps": RandomSteps, "steps": Steps, "varying": Varying}
 

@@ -82,6 +82,7 @@ def run_experiment(
     callbacks: Sequence[IterationCallback] = (),
     parent_run_id: str | None = None,
     tags: Mapping[str, str] | None = None,
+    run_name: str | None = None,
 ) -> Outcome:
     """Build, run and log one closed-loop experiment.
 
@@ -91,6 +92,7 @@ def run_experiment(
         output_dir: directory for ``summary.json``, ``timeseries.csv`` and figures.
         callbacks: extra per-iteration callbacks (e.g. :class:`ConsoleTable`).
         parent_run_id: nest the MLflow run under this run.
+        run_name: the MLflow run name (default: ``mlflow.run_name`` of the config).
         tags: extra MLflow tags.
 
     Raises:
@@ -104,7 +106,7 @@ def run_experiment(
     tracker = RunTracker(
         output_dir,
         experiment=ml.experiment,
-        run_name=ml.run_name or exp.controller.name,
+        run_name=run_name or ml.run_name or exp.controller.name,
         tracking_uri=ml.tracking_uri,
         parent_run_id=parent_run_id,
         tags={
@@ -115,6 +117,11 @@ def run_experiment(
             **(tags or {}),
         },
     )
+    extra: dict[str, Any] = {
+        "actuator": exp.actuator.name,
+        "controller": exp.controller.name,
+        "plant": exp.plant.name,
+    }
     try:
         tracker.log_config(config, yaml.safe_dump(config, sort_keys=False))
         result = run_closed_loop(
@@ -125,17 +132,15 @@ def run_experiment(
             callbacks=[tracker.log_iteration, *callbacks],
             series=Timeseries(Path(output_dir) / "timeseries.csv"),
         )
+        timing = getattr(exp.plant, "timing_stats", None)
+        if callable(timing):  # real-time plants: period jitter and deadline misses
+            stats = {f"rt_{k}": v for k, v in timing().items()}
+            tracker.log_metrics(stats)
+            extra["realtime"] = stats
         fig = figure_of(result, f"{exp.controller.name} on {exp.plant.name}")
         tracker.log_figure(fig, "tracking.png")
         fig.clf()
-        summary = tracker.finish(
-            result,
-            extra={
-                "actuator": exp.actuator.name,
-                "controller": exp.controller.name,
-                "plant": exp.plant.name,
-            },
-        )
+        summary = tracker.finish(result, extra=extra)
     except BaseException as exc:
         tracker.end("KILLED" if isinstance(exc, KeyboardInterrupt) else "FAILED", repr(exc))
         raise

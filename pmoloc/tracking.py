@@ -48,6 +48,38 @@ def flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, str]:
     return out
 
 
+class _RetryingClient:
+    """An ``MlflowClient`` whose calls retry while the SQLite store is locked.
+
+    Parallel jobs (joblib, SLURM) share one SQLite file; SQLite allows one writer at a time
+    and a busy writer makes the others fail with "database is locked". Each call is retried
+    with exponential backoff (up to ~60 s in all) so that no run or metric is lost.
+    """
+
+    def __init__(self, client: mlflow.MlflowClient, attempts: int = 12) -> None:
+        self._client, self._attempts = client, attempts
+
+    def __getattr__(self, name: str):
+        if name.startswith("_"):  # no proxying of private/dunder lookups (pickling, copying)
+            raise AttributeError(name)
+        fn = getattr(self._client, name)
+        if not callable(fn):
+            return fn
+
+        def call(*args, **kwargs):
+            delay = 0.05
+            for attempt in range(self._attempts):
+                try:
+                    return fn(*args, **kwargs)
+                except Exception as exc:  # MlflowException wrapping sqlite3.OperationalError
+                    if "locked" not in str(exc).lower() or attempt == self._attempts - 1:
+                        raise
+                    time.sleep(delay)
+                    delay = min(2 * delay, 10.0)
+
+        return call
+
+
 class RunTracker:
     """Log one run to MLflow and to ``output_dir``.
 
@@ -72,7 +104,7 @@ class RunTracker:
         self.output_dir = Path(output_dir)
         self.output_dir.mkdir(parents=True, exist_ok=True)
         self.tracking_uri = tracking_uri or default_tracking_uri()
-        self.client = mlflow.MlflowClient(tracking_uri=self.tracking_uri)
+        self.client = _RetryingClient(mlflow.MlflowClient(tracking_uri=self.tracking_uri))
         self.experiment_id = get_or_create_experiment(self.client, experiment, self.tracking_uri)
         all_tags = {MLFLOW_RUN_NAME: run_name, **(tags or {})}
         if parent_run_id:

@@ -21,6 +21,7 @@ from omegaconf import DictConfig, OmegaConf
 from pmoloc.build import CONTROLLERS, PLANTS, REFERENCES, Experiment, build_experiment
 from pmoloc.controllers.pmoloc import PmolocController
 from pmoloc.errors import ConfigError
+from pmoloc.plants.hardware import HardwarePlant
 from pmoloc.plants.sim import ACTUATORS, SoftActuatorSim
 from pmoloc.references import RandomSteps, Steps, Varying
 from pmoloc.smoke import SMOKE_INIT_SAMPLES, SMOKE_NUM_STEPS, apply_smoke
@@ -35,7 +36,9 @@ DEFAULTS = {
     "reference": "random_steps",
     "mlflow": "default",
 }
-PLANT_TYPES: dict[str, type] = {"sim": SoftActuatorSim}
+PLANT_TYPES: dict[str, type] = {"sim": SoftActuatorSim, "hardware": HardwarePlant}
+# Options that need a value no default can give (building a hardware plant opens no device).
+REQUIRED = {"plant=hardware": ["plant.port=/dev/ttyFAKE"]}
 CONTROLLER_TYPES: dict[str, type] = {"pmoloc": PmolocController}
 REFERENCE_TYPES: dict[str, type] = {
     "random_steps": RandomSteps,
@@ -51,10 +54,12 @@ def options(group: str) -> list[str]:
 
 def compose_cfg(overrides: Sequence[str] = (), hydra_config: bool = False) -> DictConfig:
     """Compose ``conf/config.yaml`` with ``overrides`` (Hydra's command-line syntax)."""
+    overrides = list(overrides)
+    for option, extra in REQUIRED.items():
+        if option in overrides:
+            overrides += [e for e in extra if e.split("=")[0] not in "".join(overrides)]
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        return compose(
-            config_name="config", overrides=list(overrides), return_hydra_config=hydra_config
-        )
+        return compose(config_name="config", overrides=overrides, return_hydra_config=hydra_config)
 
 
 def resolved(overrides: Sequence[str] = ()) -> dict[str, Any]:
@@ -468,3 +473,15 @@ def test_smoke_keeps_given_steps_in_order() -> None:
     apply_smoke(cfg)
     exp = build_experiment(cfg)
     assert exp.reference.values.tolist() == [66.3, 114.6, 25.9]
+
+
+def test_hardware_without_a_port_names_plant_port() -> None:
+    cfg = OmegaConf.to_container(compose_cfg(["plant=hardware", "plant.port=null"]), resolve=True)
+    with pytest.raises(ConfigError) as excinfo:
+        build_experiment(cfg)
+    assert excinfo.value.key == "plant.port"
+
+
+def test_hardware_learns_in_the_background_and_sim_does_not() -> None:
+    assert build(["plant=hardware"]).loop.background_learning is True
+    assert build([]).loop.background_learning is False

@@ -4,6 +4,7 @@
 name: hardware
 backend: serial          # serial (microcontroller, line protocol) | nidaqmx (NI DAQ, needs pmoloc[nidaq])
 dt: 0.1                  # control period, s (10 Hz)
+realtime: true           # the loop learns in the background: learning never stalls control
 
 # serial backend
 port: null               # required for backend=serial: /dev/ttyACM0, /dev/ttyUSB0, COM3, /dev/pts/N

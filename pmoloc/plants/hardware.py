@@ -363,6 +363,7 @@ def build_hardware(section: Mapping[str, Any], actuator: Any) -> HardwarePlant:
 
     s = dict(section)
     s.pop("name", None)
+    s.pop("realtime", None)  # read by the loop config (loop.background_learning)
     backend_name = s.pop("backend", "serial")
     serial_cfg = {k: s.pop(k) for k in serial_rig.CONFIG_KEYS if k in s}
     nidaq_cfg = s.pop("nidaqmx", None) or {}

@@ -1,0 +1,67 @@
+"""Hydra callbacks: one MLflow parent run per multirun sweep, the jobs nested under it.
+
+Registered in ``conf/config.yaml`` (``hydra.callbacks.mlflow_sweep``). In a multirun the
+callback, in the launching process and before any job starts, creates the experiment and a
+parent run and writes its id to ``<sweep dir>/mlflow_parent_run_id``; each job (a local
+process, a joblib worker or a SLURM task) reads it and nests its run there
+(:func:`parent_run_id`). When the sweep ends the parent run is closed, FAILED if a job failed.
+This module is the only one of ``pmoloc`` that imports Hydra.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from hydra.core.hydra_config import HydraConfig
+from hydra.experimental.callback import Callback
+from hydra.types import RunMode
+from omegaconf import DictConfig, OmegaConf
+
+PARENT_FILE = "mlflow_parent_run_id"
+
+
+class MlflowSweepCallback(Callback):
+    """Create and close the parent MLflow run of a multirun sweep."""
+
+    def __init__(self) -> None:
+        self.parent: tuple[str, str] | None = None  # (tracking URI, run id): picklable
+        self.failed = 0
+
+    def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
+        from pmoloc.tracking import RunTracker
+
+        sweep_dir = Path(config.hydra.sweep.dir)
+        ml = OmegaConf.to_container(config.mlflow, resolve=True)
+        overrides = " ".join(config.hydra.overrides.task)
+        tracker = RunTracker(
+            sweep_dir, experiment=ml.get("experiment") or "runs",
+            run_name=f"sweep {overrides}".strip(), tracking_uri=ml.get("tracking_uri"),
+            tags={"sweep": "true", "overrides": overrides},
+        )  # fmt: skip
+        (sweep_dir / PARENT_FILE).write_text(tracker.run_id)
+        self.parent = (tracker.tracking_uri, tracker.run_id)
+
+    def on_job_end(self, config: DictConfig, job_return: Any, **kwargs: Any) -> None:
+        status = getattr(job_return, "status", None)
+        if status is not None and status.name == "FAILED":
+            self.failed += 1
+
+    def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
+        import mlflow
+
+        if self.parent is not None:
+            uri, run_id = self.parent
+            mlflow.MlflowClient(uri).set_terminated(run_id, "FAILED" if self.failed else "FINISHED")
+
+
+def parent_run_id() -> str | None:
+    """The sweep's parent run id inside a multirun job, else ``None``."""
+    try:
+        hc = HydraConfig.get()
+    except ValueError:  # not under Hydra
+        return None
+    if hc.mode != RunMode.MULTIRUN:
+        return None
+    path = Path(hc.sweep.dir) / PARENT_FILE
+    return path.read_text().strip() if path.exists() else None
