@@ -267,11 +267,14 @@ def save_dataset(path: str | os.PathLike, dataset: ActuatorDataset) -> Path:
     path = Path(path)
     dataset.validate(min_rows=0)
     rows = np.column_stack(dataset.columns())
-    _atomic_write(path, [HEADER + "\n", *(format_row(*r) for r in rows)])
+    atomic_write(path, [HEADER + "\n", *(format_row(*r) for r in rows)])
     return path
 
 
-def _atomic_write(path: Path, chunks: Iterable[str]) -> None:
+def atomic_write(path: str | os.PathLike, chunks: Iterable[str]) -> None:
+    """Write text ``chunks`` to ``path`` through a temporary file in the same directory and a
+    rename: readers (and a crash) see the old file or the complete new one, never a part."""
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:

@@ -98,7 +98,7 @@ def record(plant: Plant, commands: np.ndarray, writer: DatasetWriter) -> None:
 
 
 def compose_config(overrides: Sequence[str]) -> dict[str, Any]:
-    """The resolved ``actuator`` and ``plant`` sections of ``conf/config.yaml`` with ``overrides``."""
+    """The resolved ``actuator`` and ``plant`` sections of ``conf/config.yaml``."""
     from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 

@@ -98,7 +98,13 @@ def smoke(tmp_path_factory: pytest.TempPathFactory) -> Cli:
 def multirun(tmp_path_factory: pytest.TempPathFactory) -> Cli:
     tmp = tmp_path_factory.mktemp("multirun")
     cli = run_cli(
-        tmp, "-m", "controller.error_gain=0.05,0.1", "smoke=true", out_key="hydra.sweep.dir"
+        tmp,
+        "-m",
+        "controller.error_gain=0.05,0.1",
+        "smoke=true",
+        "hydra/launcher=joblib",
+        "hydra.launcher.n_jobs=2",
+        out_key="hydra.sweep.dir",
     )
     assert cli.proc.returncode == 0, _describe(cli)
     return cli
@@ -198,10 +204,23 @@ def test_bad_value_exits_2_with_one_line_and_no_run(tmp_path: Path) -> None:
 
 
 # ---------------------------------------------------------------- a Hydra multirun
-def test_multirun_lands_two_runs(multirun: Cli) -> None:
-    assert "Launching 2 jobs" in multirun.proc.stdout + multirun.proc.stderr
-    runs = multirun.runs()
-    assert len(runs) == 2
+def children(cli: Cli) -> list:
+    return [r for r in cli.runs() if "mlflow.parentRunId" in r.data.tags]
+
+
+def test_joblib_multirun_lands_two_runs_nested_under_one_parent(multirun: Cli) -> None:
+    """Two parallel joblib jobs write to one SQLite store; both land, nested under the
+    sweep's parent run, each named by its overrides."""
+    assert "Joblib.Parallel(n_jobs=2" in multirun.proc.stdout + multirun.proc.stderr
+    runs = children(multirun)
+    parents = [r for r in multirun.runs() if r.data.tags.get("sweep") == "true"]
+    assert len(runs) == 2 and len(parents) == 1
+    assert {r.data.tags["mlflow.parentRunId"] for r in runs} == {parents[0].info.run_id}
+    assert parents[0].info.status == "FINISHED"
+    assert sorted(r.info.run_name for r in runs) == [
+        "controller.error_gain=0.05,smoke=True",
+        "controller.error_gain=0.1,smoke=True",
+    ]
     assert all(r.info.status == "FINISHED" for r in runs)
     assert sorted(r.data.params["controller.error_gain"] for r in runs) == ["0.05", "0.1"]
     assert len({r.info.run_id for r in runs}) == 2
@@ -214,4 +233,4 @@ def test_multirun_every_run_logs_every_section8_metric(
     request: pytest.FixtureRequest, multirun: Cli
 ) -> None:
     summaries = [json.loads((multirun.out / j / "summary.json").read_text()) for j in "01"]
-    check_every_section8_metric(request, multirun.runs(), summaries)
+    check_every_section8_metric(request, children(multirun), summaries)

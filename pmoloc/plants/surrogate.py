@@ -1,0 +1,430 @@
+"""GP surrogate plant, the paper's simulation protocol (Section IV; DESIGN §6.2).
+
+``plant=gp_surrogate``.
+
+The paper simulated its actuator with a "true model": a GP trained on a dataset D1 of 1200
+samples from the real system; the controller started from a second dataset D2 of 120 samples.
+:class:`GPSurrogatePlant` is that true model. It is fitted once on D1's transitions (see
+:mod:`pmoloc.datasets` for the format and row convention) and then steps by sampling its
+predictive distribution, so a user who records a rig (``scripts/record_dataset.py``) can
+simulate it.
+
+``step(u)`` returns the next state, shape ``(nx,)``:
+
+========  =====  ==========================================================================
+signal    unit   meaning
+========  =====  ==========================================================================
+``u``     kPa    command (rounded to the valve's resolution, clipped to ``[u_min, u_max]``)
+``x[0]``  deg    bending angle, clipped to ``[x_min − m_x, x_max + m_x]``
+``x[1]``  kPa    valve pressure, clipped to ``[u_min − m_u, u_max + m_u]``
+========  =====  ==========================================================================
+
+Equations. The model is :class:`pmoloc.models.gp.GPDynamicsModel` (SE-ARD, one GP per state
+dimension on the normalised ``[x, u] -> Δx``), with the same normalisation as PMOLOC's model
+(states by ``[x_min, x_max] x [u_min, u_max]``, control by ``[u_min, u_max]``):
+
+1. ``μ, σ² = GP(x_t, u)``: predictive mean and variance of ``x_{t+1}`` (observation noise
+   included, diagonal);
+2. ``x_{t+1} = μ + σ ⊙ ε``, ``ε ~ N(0, I)`` from ``np.random.default_rng(seed)``, re-seeded
+   by ``reset()`` (``sample=False``: ``x_{t+1} = μ``, deterministic);
+3. the clip above, with margins ``m = clip_margin ·`` range (2 % by default), so a sampled
+   excursion into territory D1 never visited cannot run away.
+
+``reset()`` returns the rest state: D1's first row, the state measured right after the
+recording plant's reset (0 kPa, at rest).
+
+Hyperparameter cache. Fitting the true model on D1's 1199 transitions is the costly part
+(about a minute on two cores), so the fitted hyperparameters are stored beside the dataset
+(``D1.gp.json``: lengthscales, signal and noise variances, and the SHA-256 of the training
+arrays, the ranges and the GP options they were fitted with). A later construction with the
+same data and options loads them and only factorises the posterior (about a second); a
+mismatch -- a changed CSV, other actuator ranges, other options -- refits and rewrites the
+file (atomically, so parallel jobs cannot corrupt it). Within one process the fitted model is
+also kept in memory, so building the same surrogate again costs nothing.
+
+Initial data. With ``init_data`` (D2) the plant carries :attr:`GPSurrogatePlant.initial_data`,
+D2's transitions ``(X, U, Y)``. The closed loop uses them instead of random initial actions:
+if ``plant.initial_data`` is not ``None``, it appends the first ``min(N, len(X))``
+transitions (``N = loop.num_init_samples``) to its dataset and its timeseries (iteration −1),
+then calls ``plant.reset()`` and starts the first iteration from the returned state.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import hashlib
+import json
+import logging
+import math
+import time
+from collections import OrderedDict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from pmoloc.datasets import ActuatorDataset, DatasetBounds, DatasetError, atomic_write, load_dataset
+from pmoloc.errors import ConfigError, ModelError, PlantFault
+from pmoloc.models.gp import GPConfig, GPDynamicsModel, Hypers
+from pmoloc.types import NX
+
+log = logging.getLogger(__name__)
+
+PROJECT_ROOT = Path(__file__).resolve().parents[2]
+CACHE_FORMAT = "pmoloc.gp_surrogate/1"
+MIN_D1_ROWS = 100  #: fewest D1 samples a true model is fitted on
+MIN_D2_ROWS = 2  #: fewest D2 samples (one transition)
+_MEMORY: OrderedDict[str, GPDynamicsModel] = OrderedDict()  # fitted models of this process
+_MEMORY_SIZE = 8
+
+
+class GPSurrogatePlant:
+    """A GP "true model" fitted on a recorded dataset; implements :class:`pmoloc.types.Plant`.
+
+    Args:
+        dataset: D1, the true model's training data (at least :data:`MIN_D1_ROWS` rows).
+        u_min, u_max: command range, kPa (the actuator's).
+        x_min, x_max: angle range, deg (the actuator's).
+        init_data: D2, the controller's initial data (:attr:`initial_data`), or ``None``.
+        name: plant name for logs.
+        dt: control period, s; must match the datasets' sampling period.
+        seed: seed of the sampling noise (re-applied by every ``reset()``).
+        sample: sample ``x_{t+1} ~ N(μ, σ²)``; ``False`` returns the mean (deterministic).
+        cache_path: the hyperparameter cache (``None``: always fit).
+        gp_config: options of the true model's GP (default :class:`GPConfig`'s defaults).
+        clip_margin: clip margin, as a fraction of the angle and pressure ranges.
+        resolution: the valve's resolution, kPa (0 = no rounding).
+
+    Attributes:
+        model: the fitted :class:`GPDynamicsModel`.
+        model_source: where its hyperparameters came from: ``"fit"``, ``"cache"`` (the file)
+            or ``"memory"`` (fitted earlier in this process).
+        fit_seconds: wall time of fitting or loading the model, s.
+        rest_state: the state ``reset()`` returns, ``(nx,)``.
+        initial_data: D2's transitions ``(X, U, Y)`` (``N x nx``, ``N x nu``, ``N x nx``), or
+            ``None``; see the module docstring for what the loop does with them.
+    """
+
+    def __init__(
+        self,
+        dataset: ActuatorDataset,
+        *,
+        u_min: float,
+        u_max: float,
+        x_min: float,
+        x_max: float,
+        init_data: ActuatorDataset | None = None,
+        name: str = "gp_surrogate",
+        dt: float = 0.1,
+        seed: int = 0,
+        sample: bool = True,
+        cache_path: str | Path | None = None,
+        gp_config: GPConfig | None = None,
+        clip_margin: float = 0.02,
+        resolution: float = 1.0,
+    ) -> None:
+        if not (math.isfinite(dt) and dt > 0):
+            raise ConfigError("plant.dt", f"expected a finite value > 0, got {dt!r}")
+        if not (math.isfinite(clip_margin) and clip_margin >= 0):
+            raise ConfigError("plant.clip_margin", f"expected >= 0, got {clip_margin!r}")
+        self.name, self.dt, self.seed, self.sample = name, float(dt), int(seed), bool(sample)
+        self.u_min, self.u_max = float(u_min), float(u_max)
+        self.x_min, self.x_max = float(x_min), float(x_max)
+        self.resolution = float(resolution)
+        self.dataset_path = dataset.path
+        self.init_dataset_path = None if init_data is None else init_data.path
+        self._check_data("plant.dataset", dataset, MIN_D1_ROWS)
+        if init_data is not None:
+            self._check_data("plant.init_dataset", init_data, MIN_D2_ROWS)
+        mx = clip_margin * (self.x_max - self.x_min)
+        mu = clip_margin * (self.u_max - self.u_min)
+        self._low = np.array([self.x_min - mx, self.u_min - mu])
+        self._high = np.array([self.x_max + mx, self.u_max + mu])
+        self.rest_state = np.clip(dataset.states[0], self._low, self._high)
+        self.initial_data = None
+        if init_data is not None:
+            X, U, Y = init_data.transitions()
+            for a in (X, U, Y):
+                a.setflags(write=False)
+            self.initial_data = (X, U, Y)
+        tic = time.perf_counter()
+        self.model, self.model_source = _fitted_model(
+            dataset, (self.x_min, self.x_max, self.u_min, self.u_max), gp_config or GPConfig(),
+            None if cache_path is None else Path(cache_path),
+        )  # fmt: skip
+        self.fit_seconds = time.perf_counter() - tic
+        self.reset()
+
+    def _check_data(self, key: str, d: ActuatorDataset, min_rows: int) -> None:
+        bounds = DatasetBounds(self.u_min, self.u_max, self.x_min, self.x_max)
+        try:
+            d.validate(min_rows=min_rows, bounds=bounds)
+        except DatasetError as exc:
+            raise ConfigError(key, str(exc)) from None
+        if abs(d.dt - self.dt) > 0.01 * self.dt:
+            raise ConfigError(
+                "plant.dt",
+                f"{d.path or 'the dataset'} is sampled every {d.dt:g} s; the plant steps "
+                f"dt = {self.dt:g} s (record at the plant's rate or set plant.dt)",
+            )
+
+    @property
+    def u_bounds(self) -> tuple[float, float]:
+        """The command range ``(u_min, u_max)``, kPa."""
+        return self.u_min, self.u_max
+
+    @property
+    def state(self) -> np.ndarray:
+        """The current state ``[angle_deg, pressure_kPa]`` (a copy)."""
+        return self._x.copy()
+
+    def predict(self, X: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The true model's one-step distribution (before sampling and clipping).
+
+        Args:
+            X: ``M x nx`` states (or ``(nx,)``), U: ``M x nu`` commands, kPa (as applied).
+
+        Returns:
+            ``M x nx`` mean next states and their variances (physical units).
+        """
+        U = np.asarray(U, float).reshape(-1, 1)
+        X = np.broadcast_to(np.asarray(X, float), (len(U), NX))
+        return self.model.predict(X, U)
+
+    def reset(self) -> np.ndarray:
+        """Return to the rest state and re-seed the sampling noise; returns ``(nx,)``."""
+        self._rng = np.random.default_rng(self.seed)
+        self._x = self.rest_state.copy()
+        return self._x.copy()
+
+    def step(self, u: float) -> np.ndarray:
+        """Hold ``u`` kPa for ``dt``; return the next ``[angle_deg, pressure_kPa]``.
+
+        Raises:
+            PlantFault: if ``u`` is not a finite number.
+        """
+        try:
+            u = float(u)
+        except (TypeError, ValueError) as exc:
+            raise PlantFault(f"{self.name}: expected a numeric command in kPa, got {u!r}") from exc
+        if not math.isfinite(u):
+            raise PlantFault(f"{self.name}: expected a finite command in kPa, got {u!r}")
+        if self.resolution > 0:
+            u = math.floor(u / self.resolution + 0.5) * self.resolution
+        u = min(max(u, self.u_min), self.u_max)
+        mean, var = self.model.predict(self._x, np.array([[u]]))
+        x = mean[0]
+        if self.sample:
+            x = x + np.sqrt(var[0]) * self._rng.standard_normal(NX)
+        self._x = np.clip(x, self._low, self._high)
+        return self._x.copy()
+
+    def state_dict(self) -> dict[str, Any]:
+        """The state and the true model's hyperparameters, for logs and debugging."""
+        return {
+            "name": self.name, "state": self._x.tolist(), "dataset": str(self.dataset_path),
+            "init_dataset": str(self.init_dataset_path), "model_source": self.model_source,
+            "lengthscales": self.model.lengthscales.tolist(),
+            "signal_var": self.model.signal_var.tolist(),
+            "noise_var": self.model.noise_var.tolist(),
+        }  # fmt: skip
+
+    def close(self) -> None:
+        """Nothing to release."""
+
+
+# ---------------------------------------------------------------- true model and its cache
+def _fitted_model(
+    dataset: ActuatorDataset,
+    ranges: tuple[float, float, float, float],
+    config: GPConfig,
+    cache_path: Path | None,
+) -> tuple[GPDynamicsModel, str]:
+    """The GP fitted on ``dataset``'s transitions: from memory, the cache file, or a fit."""
+    tic = time.perf_counter()
+    x_min, x_max, u_min, u_max = ranges
+    X, U, Y = dataset.transitions()
+    key = _cache_key(X, U, Y, ranges, config)
+    memo = json.dumps(key, sort_keys=True)
+    if memo in _MEMORY:
+        _MEMORY.move_to_end(memo)
+        return copy.copy(_MEMORY[memo]), "memory"  # own candidate cache, shared posterior
+    model = GPDynamicsModel([x_min, u_min], [x_max, u_max], [u_min], [u_max], config)
+    cached = _read_cache(cache_path, key) if cache_path is not None else None
+    source = "fit"
+    if cached is not None:  # factorise at the cached values, no optimisation
+        model.config, model.hypers = dataclasses.replace(config, refit_iters=0), cached
+        try:
+            model.fit(X, U, Y)
+            if torch.equal(model.hypers.flat(), cached.flat()):
+                source = "cache"
+            else:  # not finite at the cached values: fit() fell back to a cold start
+                log.warning("%s: cached hyperparameters unusable; refitted", cache_path)
+        except ModelError as exc:
+            log.warning("%s: cached hyperparameters unusable (%s); refitting", cache_path, exc)
+            model.hypers = None
+        model.config = config
+    if source == "fit":
+        if model.hypers is None:
+            log.info(
+                "fitting the true-model GP on %d transitions of %s (cached in %s)",
+                len(X), dataset.path or "the dataset", cache_path,
+            )  # fmt: skip
+            model.fit(X, U, Y)
+        seconds = time.perf_counter() - tic
+        log.info("fitted in %.1f s (NLL per point %.4f)", seconds, model.last_nll)
+        if cache_path is not None:
+            _write_cache(cache_path, key, model, seconds)
+    _MEMORY[memo] = model
+    while len(_MEMORY) > _MEMORY_SIZE:
+        _MEMORY.popitem(last=False)
+    return copy.copy(model), source
+
+
+def clear_memory() -> None:
+    """Forget the models fitted in this process (the next construction reads the file)."""
+    _MEMORY.clear()
+
+
+def _cache_key(X, U, Y, ranges, config: GPConfig) -> dict[str, Any]:
+    """Everything the fitted hyperparameters depend on."""
+    h = hashlib.sha256()
+    for a in (X, U, Y):
+        h.update(np.ascontiguousarray(a, dtype="<f8").tobytes())
+    options = dataclasses.asdict(config)
+    options.pop("refit_iters")  # irrelevant to a cold fit
+    return {
+        "format": CACHE_FORMAT,
+        "training_data_sha256": h.hexdigest(),
+        "num_transitions": len(X),
+        "ranges": dict(zip(("x_min", "x_max", "u_min", "u_max"), map(float, ranges), strict=True)),
+        "gp_config": options,
+    }
+
+
+def cache_path_for(dataset_path: Path) -> Path:
+    """The cache file of a dataset: ``data/A/D1.csv`` -> ``data/A/D1.gp.json``."""
+    return dataset_path.with_name(dataset_path.stem + ".gp.json")
+
+
+def _read_cache(path: Path, key: dict[str, Any]) -> Hypers | None:
+    """The cached hyperparameters if ``path`` holds a valid entry for ``key``, else ``None``."""
+    try:
+        entry = json.loads(path.read_text())
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError) as exc:
+        log.warning("%s: unreadable hyperparameter cache (%s); refitting", path, exc)
+        return None
+    if not isinstance(entry, dict) or {k: entry.get(k) for k in key} != key:
+        log.info("%s: stale hyperparameter cache (data or options changed); refitting", path)
+        return None
+    try:
+        h = entry["log_hyperparameters"]
+        hypers = Hypers(
+            torch.tensor(h["lengthscales"], dtype=torch.float64),
+            torch.tensor(h["signal_var"], dtype=torch.float64),
+            torch.tensor(h["noise_var_above_floor"], dtype=torch.float64),
+        )
+    except (KeyError, TypeError, ValueError, RuntimeError):
+        log.warning("%s: malformed hyperparameter cache; refitting", path)
+        return None
+    E, D = NX, NX + 1
+    ok = hypers.log_ls.shape == (E, D) and hypers.log_sf2.shape == hypers.log_sn2.shape == (E,)
+    if not ok or not bool(torch.isfinite(hypers.flat()).all()):
+        log.warning("%s: malformed hyperparameter cache; refitting", path)
+        return None
+    return hypers
+
+
+def _write_cache(path: Path, key: dict[str, Any], model: GPDynamicsModel, seconds: float) -> None:
+    h = model.hypers
+    entry = {
+        **key,
+        "log_hyperparameters": {  # what the model is restored from (natural logs)
+            "lengthscales": h.log_ls.tolist(),
+            "signal_var": h.log_sf2.tolist(),
+            "noise_var_above_floor": h.log_sn2.tolist(),
+        },
+        "readable": {  # for people: normalised units, rows = outputs [angle, pressure]
+            "inputs": ["angle", "pressure", "u"],
+            "lengthscales": model.lengthscales.tolist(),
+            "signal_var": model.signal_var.tolist(),
+            "noise_var": model.noise_var.tolist(),
+        },
+        "nll_per_point": model.last_nll,
+        "fit_seconds": round(seconds, 2),
+    }
+    try:
+        atomic_write(path, [json.dumps(entry, indent=1) + "\n"])
+    except OSError as exc:  # a read-only data directory: run without the cache
+        log.warning("cannot write the hyperparameter cache %s: %s", path, exc)
+
+
+# ---------------------------------------------------------------- builder (config -> plant)
+def _options(
+    dataset: str,
+    init_dataset: str | None = None,
+    seed: int = 0,
+    dt: float = 0.1,
+    sample: bool = True,
+    cache: bool = True,
+) -> None:
+    """The keys of ``conf/plant/gp_surrogate.yaml`` (besides ``name``), for key/type checks."""
+
+
+def resolve_path(path: str | Path) -> Path:
+    """A config path: absolute as given, relative ones against the project root (not the cwd)."""
+    p = Path(path).expanduser()
+    return p if p.is_absolute() else PROJECT_ROOT / p
+
+
+def build_gp_surrogate(section: dict[str, Any], actuator: Any) -> GPSurrogatePlant:
+    """Build ``plant=gp_surrogate`` from its config section (``conf/plant/gp_surrogate.yaml``).
+
+    Args:
+        section: the ``plant`` section: ``name``, ``dataset`` (D1), ``init_dataset`` (D2 or
+            null), ``seed``, ``dt``, ``sample``, ``cache``.
+        actuator: has ``name``, ``u_min``, ``u_max``, ``x_min``, ``x_max``.
+
+    Raises:
+        ConfigError: naming the key: an unknown key or a bad value, a missing dataset file, a
+            malformed one (the message names the file and the line), a sampling period other
+            than ``dt``.
+    """
+    from pmoloc.build import _check_kwargs  # here: pmoloc.build imports this module
+
+    s = dict(section)
+    s.pop("name", None)
+    kw = _check_kwargs(_options, s, "plant")
+    if kw.get("dataset") is None:
+        raise ConfigError("plant.dataset", "missing value: the path of D1 (e.g. data/A/D1.csv)")
+    seed = kw.get("seed", 0)
+    if seed < 0:
+        raise ConfigError("plant.seed", f"expected an integer >= 0, got {seed}")
+    bounds = DatasetBounds.of(actuator)
+
+    def load(key: str, min_rows: int) -> ActuatorDataset:
+        path = resolve_path(kw[key])
+        try:
+            return load_dataset(path, min_rows=min_rows, bounds=bounds)
+        except DatasetError as exc:
+            hint = ""
+            if not path.exists():
+                hint = (
+                    f"; record it with: python scripts/record_dataset.py "
+                    f"actuator={actuator.name} plant=sim (or your rig's plant)"
+                )
+            raise ConfigError(f"plant.{key}", f"{exc}{hint}") from None
+
+    d1 = load("dataset", MIN_D1_ROWS)
+    d2 = load("init_dataset", MIN_D2_ROWS) if kw.get("init_dataset") is not None else None
+    return GPSurrogatePlant(
+        d1, init_data=d2, name=f"gp_surrogate:{actuator.name}", dt=kw.get("dt", 0.1),
+        seed=seed, sample=kw.get("sample", True),
+        cache_path=cache_path_for(d1.path) if kw.get("cache", True) else None,
+        **{k: getattr(actuator, k) for k in ("u_min", "u_max", "x_min", "x_max")},
+    )  # fmt: skip
+
