@@ -19,6 +19,8 @@ loop:
   stop_on_converge: false                                 # Algorithm 1's "until"; default: run every step
   background_learning: ${oc.select:plant.realtime,false}  # learn while the old model acts (rigs)
   seed: ${seed}
+  init_low: ${actuator.u_min}    # range of the random initial actions, kPa
+  init_high: ${actuator.u_max}
 
 hydra:
   job:

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import math
 import os
+import stat
 import tempfile
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -51,6 +52,8 @@ from pmoloc.errors import PmolocError
 
 COLUMNS = ("t_s", "u_kPa", "pressure_kPa", "angle_deg")
 HEADER = ",".join(COLUMNS)
+_UMASK = os.umask(0)  # read the process umask (the only portable way) and restore it
+os.umask(_UMASK)
 
 
 class DatasetError(PmolocError, ValueError):
@@ -70,33 +73,33 @@ class DatasetError(PmolocError, ValueError):
 
 @dataclass(frozen=True)
 class DatasetBounds:
-    """The actuator's ranges a dataset must respect.
+    """The actuator's ranges a dataset must respect (a check against unit and column mix-ups).
 
-    Commands must lie within ``[u_min, u_max]``; measurements may exceed their range by a
-    margin (sensor noise, overshoot): the angle ``[x_min, x_max]`` by ``angle_margin`` degrees,
-    the pressure ``[u_min, u_max]`` by ``pressure_margin`` kPa.
+    Commands must lie within ``[u_min, u_max]``. Measurements may leave their range by
+    ``margin`` times its width: an actuator bends past the controller's ``x_max`` at full
+    pressure (C: 175° at 100 kPa, ``x_max`` 160°), and sensor noise makes a vented pressure
+    slightly negative. The angle range is ``[x_min, x_max]``, the pressure's ``[u_min, u_max]``.
     """
 
     u_min: float
     u_max: float
     x_min: float
     x_max: float
-    angle_margin: float = 10.0
-    pressure_margin: float = 20.0
+    margin: float = 0.25
 
     @classmethod
-    def of(cls, actuator, **margins: float) -> DatasetBounds:
+    def of(cls, actuator, margin: float = 0.25) -> DatasetBounds:
         """Bounds of an actuator (anything with ``u_min, u_max, x_min, x_max``)."""
         keys = ("u_min", "u_max", "x_min", "x_max")
-        return cls(**{k: float(getattr(actuator, k)) for k in keys}, **margins)
+        return cls(**{k: float(getattr(actuator, k)) for k in keys}, margin=margin)
 
     def ranges(self) -> dict[int, tuple[float, float]]:
         """Allowed ``(low, high)`` per column index (time excluded)."""
-        pm, am = self.pressure_margin, self.angle_margin
+        mu, mx = self.margin * (self.u_max - self.u_min), self.margin * (self.x_max - self.x_min)
         return {
             1: (self.u_min, self.u_max),
-            2: (self.u_min - pm, self.u_max + pm),
-            3: (self.x_min - am, self.x_max + am),
+            2: (self.u_min - mu, self.u_max + mu),
+            3: (self.x_min - mx, self.x_max + mx),
         }
 
 
@@ -276,12 +279,17 @@ def atomic_write(path: str | os.PathLike, chunks: Iterable[str]) -> None:
     rename: readers (and a crash) see the old file or the complete new one, never a part."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    try:  # keep the target's permissions; a new file gets the usual ones (mkstemp's are 0600)
+        mode = stat.S_IMODE(os.stat(path).st_mode)
+    except FileNotFoundError:
+        mode = 0o666 & ~_UMASK
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as f:
             f.writelines(chunks)
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, mode)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

@@ -1,6 +1,4 @@
-"""GP surrogate plant, the paper's simulation protocol (Section IV; DESIGN §6.2).
-
-``plant=gp_surrogate``.
+"""GP surrogate plant ``plant=gp_surrogate``: the paper's simulation protocol (DESIGN §6.2).
 
 The paper simulated its actuator with a "true model": a GP trained on a dataset D1 of 1200
 samples from the real system; the controller started from a second dataset D2 of 120 samples.
@@ -15,8 +13,8 @@ simulate it.
 signal    unit   meaning
 ========  =====  ==========================================================================
 ``u``     kPa    command (rounded to the valve's resolution, clipped to ``[u_min, u_max]``)
-``x[0]``  deg    bending angle, clipped to ``[x_min − m_x, x_max + m_x]``
-``x[1]``  kPa    valve pressure, clipped to ``[u_min − m_u, u_max + m_u]``
+``x[0]``  deg    bending angle, clipped to the box below
+``x[1]``  kPa    valve pressure, clipped to the box below
 ========  =====  ==========================================================================
 
 Equations. The model is :class:`pmoloc.models.gp.GPDynamicsModel` (SE-ARD, one GP per state
@@ -27,8 +25,11 @@ dimension on the normalised ``[x, u] -> Δx``), with the same normalisation as P
    included, diagonal);
 2. ``x_{t+1} = μ + σ ⊙ ε``, ``ε ~ N(0, I)`` from ``np.random.default_rng(seed)``, re-seeded
    by ``reset()`` (``sample=False``: ``x_{t+1} = μ``, deterministic);
-3. the clip above, with margins ``m = clip_margin ·`` range (2 % by default), so a sampled
-   excursion into territory D1 never visited cannot run away.
+3. a clip of each state to the union of the actuator's range (``[x_min, x_max]`` for the
+   angle, ``[u_min, u_max]`` for the pressure) and the range D1 covers, widened by
+   ``clip_margin`` times the actuator's range (2 % by default): a sampled excursion into
+   territory D1 never visited cannot run away, and an actuator that bends past ``x_max`` at
+   full pressure (C) keeps its true reach.
 
 ``reset()`` returns the rest state: D1's first row, the state measured right after the
 recording plant's reset (0 kPa, at rest).
@@ -138,10 +139,10 @@ class GPSurrogatePlant:
         self._check_data("plant.dataset", dataset, MIN_D1_ROWS)
         if init_data is not None:
             self._check_data("plant.init_dataset", init_data, MIN_D2_ROWS)
-        mx = clip_margin * (self.x_max - self.x_min)
-        mu = clip_margin * (self.u_max - self.u_min)
-        self._low = np.array([self.x_min - mx, self.u_min - mu])
-        self._high = np.array([self.x_max + mx, self.u_max + mu])
+        states = dataset.states  # clip box: the actuator's ranges and D1's, plus a margin
+        m = clip_margin * np.array([self.x_max - self.x_min, self.u_max - self.u_min])
+        self._low = np.minimum([self.x_min, self.u_min], states.min(0)) - m
+        self._high = np.maximum([self.x_max, self.u_max], states.max(0)) + m
         self.rest_state = np.clip(dataset.states[0], self._low, self._high)
         self.initial_data = None
         if init_data is not None:
@@ -427,4 +428,3 @@ def build_gp_surrogate(section: dict[str, Any], actuator: Any) -> GPSurrogatePla
         cache_path=cache_path_for(d1.path) if kw.get("cache", True) else None,
         **{k: getattr(actuator, k) for k in ("u_min", "u_max", "x_min", "x_max")},
     )  # fmt: skip
-
