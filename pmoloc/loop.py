@@ -26,7 +26,7 @@ import numpy as np
 
 from pmoloc import metrics as M
 from pmoloc.errors import ConfigError
-from pmoloc.types import ANGLE, PRESSURE, Controller, Plant
+from pmoloc.types import ANGLE, PRESSURE, Controller, Decision, Plant
 
 TIMESERIES_COLUMNS = ("t", "iteration", "reference", "angle", "pressure", "u", "u_opt", "v")
 
@@ -45,8 +45,9 @@ class LoopConfig:
         seed: seed of the random initial actions.
         background_learning: learn in a background thread while the previous model keeps
             acting (for real-time plants: learning never stalls the 10 Hz loop); the new
-            model takes over as soon as it is ready. Off by default, so that simulated runs
-            are reproducible step for step.
+            model takes over as soon as it is ready. During the very first fit there is no
+            model yet: the last initial command is held (and recorded) meanwhile. Off by
+            default, so that simulated runs are reproducible step for step.
     """
 
     num_init_samples: int = 120
@@ -262,18 +263,22 @@ class _Learner:
 
 def _iteration(plant, controller, config, data, series, i, ref, x, t):
     """One iteration: learn on all data so far, then track the segment ``ref``."""
-    learner = _Learner(controller, data, config.background_learning and i > 0)
+    learner = _Learner(controller, data, config.background_learning)
     if learner.thread is None:
         controller.begin_iteration(ref)
     y0, policy_time = float(x[ANGLE]), 0.0
+    hold = float(data.arrays()[1][-1, 0])  # the last command, held until a first model exists
     angles = np.empty(len(ref))
     for k, r in enumerate(ref):
         if learner.thread is not None and not learner.thread.is_alive():
             learner.wait()
             controller.begin_iteration(ref[k:])
-        tic = time.perf_counter()
-        d = controller.act(x, float(r))
-        policy_time += time.perf_counter() - tic
+        if learner.thread is not None and i == 0:  # no model yet: keep the 10 Hz loop going
+            d = Decision(u=hold, u_opt=float("nan"))
+        else:
+            tic = time.perf_counter()
+            d = controller.act(x, float(r))
+            policy_time += time.perf_counter() - tic
         y = plant.step(d.u)
         data.append(x, d.u, y)
         t += plant.dt

@@ -179,7 +179,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         signal.signal(signal.SIGTERM, _terminate)
     except ValueError:  # not the main thread: Ctrl-C handling only
         previous = None
-    written: list[Path] = []
     target = out / "D1.csv"
     try:
         for name, n, stream in jobs:
@@ -198,7 +197,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                     raise
                 finally:
                     plant.close()
-                written.append(writer.commit())
+                writer.commit()
             print("  " + summary(target, actuator))
     except KeyboardInterrupt as exc:
         print(f"interrupted ({exc or 'Ctrl-C'}); {target} not written", file=sys.stderr)

@@ -104,3 +104,21 @@ def test_dataset_grows_past_its_capacity() -> None:
     assert X.shape == (10, 2) and U.shape == (10, 1) and Y.shape == (10, 2)
     np.testing.assert_array_equal(U[:, 0], np.arange(10))
     np.testing.assert_array_equal(Y[:, 0], X[:, 0] + 1)
+
+
+def test_background_learning_keeps_the_loop_running_and_tracks() -> None:
+    """With ``background_learning`` the loop never waits for a fit: during the first fit the
+    last initial command is held (u_opt NaN), later fits run while the old model acts."""
+    plant = SoftActuatorSim(ACTUATORS["A"], seed=0)
+    loop = LoopConfig(num_init_samples=60, init_high=120.0, background_learning=True)
+    segs = Steps([40, 90, 40, 90], 2.0).segments(0.1)
+    res = run_closed_loop(plant, controller_for("A"), segs, loop)
+    assert res.status == "FINISHED", res.reason
+    ts = res.timeseries.as_arrays()
+    assert len(ts["t"]) == 60 + 80  # one sample per period, none skipped
+    first = ts["iteration"] == 0
+    held = np.isnan(ts["u_opt"][first])
+    assert held[0] and np.all(ts["u"][first][held] == ts["u"][59])  # the last init command
+    assert not held[-1]  # the first model took over within the iteration
+    assert all(r.model_time_s > 0 for r in res.iterations)
+    assert max(r.relative_error for r in res.iterations[1:]) < 0.1

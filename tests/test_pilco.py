@@ -87,7 +87,10 @@ def smooth_next(X: np.ndarray, U: np.ndarray) -> np.ndarray:
     angle, pressure, u = X[:, 0], X[:, 1], U[:, 0]
     static = 130.0 * (1.0 - np.exp(-1.5 * u / 120.0)) / (1.0 - np.exp(-1.5))
     return np.column_stack(
-        [angle + 0.5 * (static - angle) + 5.0 * np.sin(angle / 20.0), pressure + 0.7 * (u - pressure)]
+        [
+            angle + 0.5 * (static - angle) + 5.0 * np.sin(angle / 20.0),
+            pressure + 0.7 * (u - pressure),
+        ]
     )
 
 
@@ -239,7 +242,9 @@ def test_squashed_policy_moments_match_monte_carlo(policy, squash: str) -> None:
 
 
 # ----------------------------------------------------------------------------- cost
-@pytest.mark.parametrize(("mu", "var", "width"), [(0.5, 1e-4, 0.01), (0.52, 4e-4, 0.01), (0.3, 0.01, 0.1)])
+@pytest.mark.parametrize(
+    ("mu", "var", "width"), [(0.5, 1e-4, 0.01), (0.52, 4e-4, 0.01), (0.3, 0.01, 0.1)]
+)
 def test_expected_saturating_cost_matches_monte_carlo(mu: float, var: float, width: float):
     m = torch.tensor([mu, 0.4], dtype=DT)
     S = torch.tensor([[var, 0.3 * var], [0.3 * var, 2 * var]], dtype=DT)
@@ -385,6 +390,20 @@ def test_builder_reads_the_config_section() -> None:
     assert ctrl.name == "pilco" and ctrl.config.max_evals == 9 and ctrl.config.squash == "gsin"
     assert ctrl.config.u_max == 120.0 and ctrl.model.config.noise_floor == 1e-4
     assert section["model"] == {"noise_floor": 1e-4, "first_iters": 60}  # not consumed
+
+
+def test_config_file_builds() -> None:
+    from pathlib import Path
+
+    from omegaconf import OmegaConf
+
+    conf = Path(__file__).resolve().parents[1] / "conf" / "controller" / "pilco.yaml"
+    cfg = OmegaConf.create({"seed": 7, "controller": OmegaConf.load(conf)})
+    section = OmegaConf.to_container(cfg, resolve=True)["controller"]
+    ctrl = build_pilco(section, Act())
+    c = ctrl.config
+    assert (c.horizon, c.num_basis, c.cost_width, c.seed) == (30, 100, 0.01, 7)
+    assert ctrl.model.config.noise_floor >= 1e-4
 
 
 @pytest.mark.parametrize(

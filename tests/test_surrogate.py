@@ -274,7 +274,8 @@ def test_surrogate_is_deterministic_under_its_seed(plant_a, data_a) -> None:
     a, b = trajectory(plant_a, u), trajectory(plant_a, u)
     np.testing.assert_array_equal(a, b)  # reset re-seeds
     other = trajectory(surrogate_a(data_a, seed=1), u)
-    assert not np.array_equal(a, other) and np.abs(a - other).max() < 10.0
+    assert not np.array_equal(a, other)
+    assert np.all(other >= plant_a._low) and np.all(other <= plant_a._high)  # clipped box
     mean_plant = surrogate_a(data_a, sample=False)
     m = trajectory(mean_plant, u)
     np.testing.assert_array_equal(m, trajectory(mean_plant, u))

@@ -4,12 +4,12 @@ Per iteration (one reference step):
 
 1. ``learn``: re-fit the GP dynamics model on all data (:class:`GPDynamicsModel`, the same
    SE-ARD GP as PMOLOC, hyperparameters by marginal likelihood with PILCO's ``hypCurb``);
-2. ``begin_iteration``: re-optimise the policy for the new target ``r = reference[0]``: the
-   state distribution ``x_0 ~ N(x_now, diag(init_state_std²))`` is propagated ``H`` steps by
-   moment matching through the policy and the GP (:func:`~pmoloc.controllers.pilco_mm.propagate`),
-   and the expected saturating cost ``J = Σ_{t=1..H} E[C(x_t)]`` (width ``cost_width`` on the
-   normalised angle) is minimised over the policy parameters with L-BFGS (strong Wolfe) through
-   autograd, warm-started from the previous policy;
+2. ``begin_iteration`` + first ``act``: re-optimise the policy for the segment's target
+   ``r = reference[0]``: ``x_0 ~ N(x_now, diag(init_state_std²))`` is propagated ``H`` steps
+   by moment matching through the policy and the GP (:func:`pilco_mm.propagate`), and the
+   expected saturating cost ``J = Σ_{t=1..H} E[C(x_t)]`` (width ``cost_width`` on the
+   normalised angle, pilco's ``lossSat``) is minimised over the policy parameters with L-BFGS
+   (strong Wolfe) through autograd, warm-started from the previous policy;
 3. ``act``: the squashed policy mean at the measured state, rounded to the valve's resolution.
 
 The policy is an RBF network -- the mean of a GP on ``num_basis`` pseudo-inputs in the
@@ -19,16 +19,23 @@ normalised state box, unit signal variance and noise standard deviation 0.01 (pi
 
 Design choices (see also :class:`PilcoConfig`):
 
+* Timing. The optimisation runs in the first :meth:`PilcoController.act` of an iteration
+  (``begin_iteration`` only records the target), from the state measured there: the closed
+  loop times ``learn`` and ``act``, so the policy search is part of the run's compute time.
 * Objective. ``objective="log"`` (default) minimises ``−log(H − J)``, a strictly increasing
   function of ``J``, hence with the same minimisers. With the paper's width 0.01 a target
   more than ~0.3 (normalised) away from the predicted states gives ``1 − E[C] ≈ e^{−450}``
-  per step: ``J`` rounds to ``H`` and its gradient (~1e-200) is below L-BFGS's curvature
-  threshold, so the policy never moves. ``log(H − J)`` is computed by ``logsumexp`` of the
-  per-step log-terms and keeps its gradient at any distance. ``objective="linear"`` minimises
-  ``J`` itself, as pilco-matlab does.
+  per step: ``J`` rounds to ``H`` in float64, its gradient (~1e-200) is below L-BFGS's
+  curvature threshold, and the policy does not learn. ``log(H − J)`` is computed by
+  ``logsumexp`` of the per-step log-terms and keeps its gradient at any distance.
+  ``objective="linear"`` minimises ``J`` itself, as pilco-matlab does.
 * Evaluation budget. L-BFGS stops after ``max_evals`` evaluations of ``J`` and its gradient
-  (tolerances 0), so the compute time of a run is bounded; the best point seen is kept, and a
+  (tolerances 0), which bounds the compute time of a run; the best point seen is kept, and a
   failed optimisation (non-finite values, a factorisation failure) keeps the previous policy.
+* Policy initialisation: centres by a scrambled Sobol draw over the state box ``[0, 1]²``
+  (drawn from the tight initial-state Gaussian they make a singular Gram matrix), targets
+  ``0.1 · N(0, 1)`` (pilco's), lengthscales ``init_lengthscale`` (1.0: the state range, as
+  pilco's scenarios use the state scale).
 * One optimisation per iteration: a reference that varies inside a segment uses the policy
   optimised for its first sample (PILCO plans for a fixed target).
 * Dynamics-model noise: ``model.noise_floor`` is a variance (``GPConfig``); the default
@@ -48,6 +55,7 @@ import torch
 
 from pmoloc.controllers.pilco_mm import (
     SQUASHES,
+    RBFPolicy,
     SEPosterior,
     policy_moments,
     propagate,
@@ -59,7 +67,6 @@ from pmoloc.models.gp import GPConfig, GPDynamicsModel
 from pmoloc.types import NX, Decision
 
 _DT = torch.float64
-POLICY_NOISE_VAR = 1e-4  #: the RBF network's fixed noise variance (pilco's congp: sd 0.01)
 OBJECTIVES = ("log", "linear")
 
 
@@ -94,10 +101,10 @@ class PilcoConfig:
     horizon: int = 30
     num_basis: int = 100
     cost_width: float = 0.01
-    max_evals: int = 25
+    max_evals: int = 10
     squash: str = "gsat"
     init_state_std: float = 0.01
-    init_lengthscale: float = 0.2
+    init_lengthscale: float = 1.0
     policy_input_noise: bool = True
     objective: str = "log"
     resolution: float = 1.0
@@ -171,55 +178,6 @@ def _torch_threads(n: int):
             torch.set_num_threads(before)
 
 
-class RBFPolicy:
-    """The RBF network ``π(x) = k(x, c) (K + σn² I)⁻¹ y`` with all parameters in one vector.
-
-    ``theta = [centres (num_basis x nx), targets (num_basis x nu), log lengthscales (nx)]``;
-    the signal variance is 1 and ``σn² = POLICY_NOISE_VAR`` (fixed, pilco's ``congp``).
-    """
-
-    def __init__(self, num_basis: int, nx: int, nu: int = 1) -> None:
-        self.num_basis, self.nx, self.nu = num_basis, nx, nu
-
-    def initial(self, seed: int, lengthscale: float) -> torch.Tensor:
-        """Centres spread over the normalised state box ``[0, 1]^nx`` (scrambled Sobol),
-        targets ``0.1 · N(0, 1)`` (pilco's initialisation), lengthscales ``lengthscale``."""
-        sobol = torch.quasirandom.SobolEngine(self.nx, scramble=True, seed=seed)
-        centres = sobol.draw(self.num_basis, dtype=_DT)
-        gen = torch.Generator().manual_seed(seed)
-        targets = 0.1 * torch.randn(self.num_basis, self.nu, generator=gen, dtype=_DT)
-        log_ls = torch.full((self.nx,), math.log(lengthscale), dtype=_DT)
-        return torch.cat([centres.reshape(-1), targets.reshape(-1), log_ls])
-
-    def unpack(self, theta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        n, nx, nu = self.num_basis, self.nx, self.nu
-        return (
-            theta[: n * nx].reshape(n, nx),
-            theta[n * nx : n * (nx + nu)].reshape(n, nu),
-            theta[n * (nx + nu) :],
-        )
-
-    def posterior(self, theta: torch.Tensor) -> SEPosterior:
-        """The policy as a mean-of-GP (``K_inv=None``) for :func:`policy_moments`."""
-        centres, targets, log_ls = self.unpack(theta)
-        ls = torch.exp(log_ls).expand(self.nu, self.nx)
-        A = centres / ls[0]
-        d2 = ((A[:, None, :] - A[None, :, :]) ** 2).sum(-1)
-        K = torch.exp(-0.5 * d2) + POLICY_NOISE_VAR * torch.eye(self.num_basis, dtype=_DT)
-        L, info = torch.linalg.cholesky_ex(K)
-        if bool(info):  # cannot happen in exact arithmetic (σn² > 0); guard anyway
-            raise ModelError("policy Gram matrix is not positive definite")
-        beta = torch.cholesky_solve(targets, L).T  # nu x num_basis
-        return SEPosterior(centres, beta, ls, torch.ones(self.nu, dtype=_DT))
-
-    @staticmethod
-    def mean(post: SEPosterior, x: torch.Tensor) -> torch.Tensor:
-        """Pre-squash output at deterministic states ``M x nx`` -> ``M x nu``."""
-        A, B = x / post.lengthscales[0], post.inputs / post.lengthscales[0]
-        k = torch.exp(-0.5 * ((A[:, None, :] - B[None, :, :]) ** 2).sum(-1))
-        return k @ post.beta.T
-
-
 class PilcoController:
     """PILCO: GP dynamics model + moment-matching policy search; implements ``Controller``.
 
@@ -277,9 +235,8 @@ class PilcoController:
         if self._pending_target is not None:
             target, self._pending_target = self._pending_target, None
             self.history.append(self.optimise(x, target))
-        xn = torch.as_tensor((np.asarray(x, float) - self._x_low) / self._x_scale, dtype=_DT)
         with torch.no_grad():
-            z = RBFPolicy.mean(self._policy_post, xn[None, :])[0, 0]
+            z = RBFPolicy.mean(self._policy_post, self.normalise_state(x)[None, :])[0, 0]
             un = 0.5 + 0.5 * float(squash_point(z, c.squash))
         u = float(np.clip(c.u_min + un * (c.u_max - c.u_min), c.u_min, c.u_max))
         if c.resolution > 0:
@@ -288,6 +245,7 @@ class PilcoController:
 
     # ------------------------------------------------------------------ policy search
     def normalise_state(self, x: np.ndarray) -> torch.Tensor:
+        """Physical state ``(nx,)`` -> normalised state (the GP's input units)."""
         return torch.as_tensor((np.asarray(x, float) - self._x_low) / self._x_scale, dtype=_DT)
 
     def initial_distribution(self, x: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:

@@ -16,6 +16,7 @@ function                  pilco-matlab            what
 :func:`gp_moments`        ``gp0`` / ``gp2``       SE-kernel GP at a Gaussian input
 :func:`sin_moments`       ``gSin``                ``e · sin(z)``
 :func:`sat_moments`       ``gSat``                ``(9 sin z + sin 3z) / 8``
+:class:`RBFPolicy`        ``congp``               the RBF network's parameters
 :func:`policy_moments`    ``conCat(congp, ·)``    RBF network, then squashing
 :func:`propagate`         ``propagate``           one step of the joint state–action law
 :func:`saturating_cost`   ``lossSat``             expected saturating cost (angle only)
@@ -25,12 +26,16 @@ function                  pilco-matlab            what
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 
 import torch
 
+from pmoloc.errors import ModelError
+
 _DT = torch.float64
 POLICY_VAR_JITTER = 1e-6  #: added to the RBF network's output variance, as pilco's gp2d does
+POLICY_NOISE_VAR = 1e-4  #: the RBF network's fixed noise variance (pilco's congp: sd 0.01)
 
 
 @dataclass(frozen=True)
@@ -295,6 +300,55 @@ def policy_moments(
     Mz, Vz, Cz = gp_moments(policy, m, S)
     Ms, Vs, Cs = SQUASHES[squash](Mz, Vz)
     return 0.5 + 0.5 * Ms, 0.25 * Vs, 0.5 * (Cz @ Cs)
+
+
+class RBFPolicy:
+    """The RBF network ``π(x) = k(x, c) (K + σn² I)⁻¹ y`` with all parameters in one vector.
+
+    ``theta = [centres (num_basis x nx), targets (num_basis x nu), log lengthscales (nx)]``;
+    the signal variance is 1 and ``σn² = POLICY_NOISE_VAR`` (fixed, pilco's ``congp``).
+    """
+
+    def __init__(self, num_basis: int, nx: int, nu: int = 1) -> None:
+        self.num_basis, self.nx, self.nu = num_basis, nx, nu
+
+    def initial(self, seed: int, lengthscale: float) -> torch.Tensor:
+        """Centres spread over the normalised state box ``[0, 1]^nx`` (scrambled Sobol),
+        targets ``0.1 · N(0, 1)`` (pilco's initialisation), lengthscales ``lengthscale``."""
+        sobol = torch.quasirandom.SobolEngine(self.nx, scramble=True, seed=seed)
+        centres = sobol.draw(self.num_basis, dtype=_DT)
+        gen = torch.Generator().manual_seed(seed)
+        targets = 0.1 * torch.randn(self.num_basis, self.nu, generator=gen, dtype=_DT)
+        log_ls = torch.full((self.nx,), math.log(lengthscale), dtype=_DT)
+        return torch.cat([centres.reshape(-1), targets.reshape(-1), log_ls])
+
+    def unpack(self, theta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        n, nx, nu = self.num_basis, self.nx, self.nu
+        return (
+            theta[: n * nx].reshape(n, nx),
+            theta[n * nx : n * (nx + nu)].reshape(n, nu),
+            theta[n * (nx + nu) :],
+        )
+
+    def posterior(self, theta: torch.Tensor) -> SEPosterior:
+        """The policy as a mean-of-GP (``K_inv=None``) for :func:`policy_moments`."""
+        centres, targets, log_ls = self.unpack(theta)
+        ls = torch.exp(log_ls).expand(self.nu, self.nx)
+        A = centres / ls[0]
+        d2 = ((A[:, None, :] - A[None, :, :]) ** 2).sum(-1)
+        K = torch.exp(-0.5 * d2) + POLICY_NOISE_VAR * torch.eye(self.num_basis, dtype=_DT)
+        L, info = torch.linalg.cholesky_ex(K)
+        if bool(info):  # cannot happen in exact arithmetic (σn² > 0); guard anyway
+            raise ModelError("policy Gram matrix is not positive definite")
+        beta = torch.cholesky_solve(targets, L).T  # nu x num_basis
+        return SEPosterior(centres, beta, ls, torch.ones(self.nu, dtype=_DT))
+
+    @staticmethod
+    def mean(post: SEPosterior, x: torch.Tensor) -> torch.Tensor:
+        """Pre-squash output at deterministic states ``M x nx`` -> ``M x nu``."""
+        A, B = x / post.lengthscales[0], post.inputs / post.lengthscales[0]
+        k = torch.exp(-0.5 * ((A[:, None, :] - B[None, :, :]) ** 2).sum(-1))
+        return k @ post.beta.T
 
 
 def propagate(

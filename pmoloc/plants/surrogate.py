@@ -31,14 +31,24 @@ dimension on the normalised ``[x, u] -> Δx``), with the same normalisation as P
    territory D1 never visited cannot run away, and an actuator that bends past ``x_max`` at
    full pressure (C) keeps its true reach.
 
+Sampled noise is fed back: step 2 samples around the GP mean at the state the last step
+returned, ``x_{t+1} ~ N(μ(x_t, u), Σ)``. Its variance is the GP's, larger than the sensor
+noise that produced D1 (A: σ ≈ 0.6° at rest against the simulator's 0.25°, up to ≈ 5° in
+fast transients, where the unobserved hysteresis and creep states show as noise); and at rest
+the GP has learnt no pull back towards the rest angle, so a long rest is a slow random walk
+held in by the clip. PMOLOC's tracking error on this plant (A, Table I, seeds 0 and 1: 3.9°
+and 3.7°) is therefore larger than on ``plant=sim`` (2.2° and 2.9°) and close to the paper's
+3.59°; ``sample=False`` (the GP mean: 2.2° and 2.4°) is a deterministic plant with the
+simulator's noise-free feel.
+
 ``reset()`` returns the rest state: D1's first row, the state measured right after the
 recording plant's reset (0 kPa, at rest).
 
 Hyperparameter cache. Fitting the true model on D1's 1199 transitions is the costly part
-(about a minute on two cores), so the fitted hyperparameters are stored beside the dataset
+(5-10 s on two cores for A, B and C; far longer on a loaded machine), so the fitted hyperparameters are stored beside the dataset
 (``D1.gp.json``: lengthscales, signal and noise variances, and the SHA-256 of the training
 arrays, the ranges and the GP options they were fitted with). A later construction with the
-same data and options loads them and only factorises the posterior (about a second); a
+same data and options loads them and only factorises the posterior (0.2-0.3 s); a
 mismatch -- a changed CSV, other actuator ranges, other options -- refits and rewrites the
 file (atomically, so parallel jobs cannot corrupt it). Within one process the fitted model is
 also kept in memory, so building the same surrogate again costs nothing.
