@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
@@ -106,10 +108,18 @@ def test_dataset_grows_past_its_capacity() -> None:
     np.testing.assert_array_equal(Y[:, 0], X[:, 0] + 1)
 
 
+class SlowPlant(SoftActuatorSim):
+    """The simulator taking 25 ms of wall time per step, like a (4x sped-up) real rig."""
+
+    def step(self, u: float) -> np.ndarray:
+        time.sleep(0.025)
+        return super().step(u)
+
+
 def test_background_learning_keeps_the_loop_running_and_tracks() -> None:
     """With ``background_learning`` the loop never waits for a fit: during the first fit the
     last initial command is held (u_opt NaN), later fits run while the old model acts."""
-    plant = SoftActuatorSim(ACTUATORS["A"], seed=0)
+    plant = SlowPlant(ACTUATORS["A"], seed=0)
     loop = LoopConfig(num_init_samples=60, init_high=120.0, background_learning=True)
     segs = Steps([40, 90, 40, 90], 2.0).segments(0.1)
     res = run_closed_loop(plant, controller_for("A"), segs, loop)
