@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from pmoloc.controllers.ilmpc import build_ilmpc
+from pmoloc.controllers.pilco import build_pilco
 from pmoloc.controllers.pmoloc import PmolocConfig, PmolocController
 from pmoloc.errors import ConfigError
 from pmoloc.loop import LoopConfig
@@ -188,6 +189,7 @@ CONTROLLERS: dict[str, Callable[[dict[str, Any], Actuator], Controller]] = {
     "pmoloc": _build_pmoloc,
     "pmoloc_quadratic": _build_pmoloc,
     "ilmpc": build_ilmpc,
+    "pilco": build_pilco,
 }
 
 

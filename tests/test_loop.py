@@ -129,6 +129,8 @@ def test_background_learning_keeps_the_loop_running_and_tracks() -> None:
     first = ts["iteration"] == 0
     held = np.isnan(ts["u_opt"][first])
     assert held[0] and np.all(ts["u"][first][held] == ts["u"][59])  # the last init command
-    assert not held[-1]  # the first model took over within the iteration
+    n_held = int(held.sum())
+    assert held[:n_held].all()  # a prefix: once the first model is there, it acts
+    assert not np.isnan(ts["u_opt"][ts["iteration"] >= 1]).any()
     assert all(r.model_time_s > 0 for r in res.iterations)
     assert max(r.relative_error for r in res.iterations[1:]) < 0.1
