@@ -22,6 +22,7 @@ a prediction for ``M`` candidates costs two ``M x N`` kernel evaluations and one
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 
 import gpytorch
@@ -32,6 +33,12 @@ import torch._dynamo  # noqa: F401  torch.optim imports it lazily on first use (
 from pmoloc.errors import ModelError
 
 torch.set_default_dtype(torch.float64)
+# One intra-op thread by default ($PMOLOC_TORCH_THREADS overrides). The matrices here are
+# small (N <= a few thousand): with torch's default of one OpenMP thread per core, a second
+# busy process (a parallel sweep job, a background learner, another user) makes the spinning
+# OpenMP workers fight for the cores, and a run that takes 0.6 s took 24 s (measured here, 2
+# cores); one thread costs at most ~10 % on an idle machine.
+torch.set_num_threads(int(os.environ.get("PMOLOC_TORCH_THREADS", "1")))
 _DT = torch.float64
 
 
