@@ -192,13 +192,7 @@ class PilcoController:
     ) -> None:
         self.config = c = config
         self.name = name
-        self.model = GPDynamicsModel(
-            x_low=[c.x_min, c.u_min],
-            x_high=[c.x_max, c.u_max],
-            u_low=[c.u_min],
-            u_high=[c.u_max],
-            config=model_config,
-        )
+        self.model = GPDynamicsModel.for_actuator(c.u_min, c.u_max, c.x_min, c.x_max, model_config)
         self._x_low = np.array([c.x_min, c.u_min])
         self._x_scale = np.array([c.x_max - c.x_min, c.u_max - c.u_min])
         self.policy = RBFPolicy(c.num_basis, NX)

@@ -98,13 +98,7 @@ class PmolocController:
     ) -> None:
         self.config = c = config
         self.name = name
-        self.model = GPDynamicsModel(
-            x_low=[c.x_min, c.u_min],
-            x_high=[c.x_max, c.u_max],
-            u_low=[c.u_min],
-            u_high=[c.u_max],
-            config=model_config,
-        )
+        self.model = GPDynamicsModel.for_actuator(c.u_min, c.u_max, c.x_min, c.x_max, model_config)
         self._cost = expected_cost_fn(c.cost)
         self._rng = np.random.default_rng(c.seed)
         self._grid = np.linspace(c.u_min, c.u_max, int(c.num_candidates))

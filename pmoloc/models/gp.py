@@ -182,6 +182,14 @@ class GPDynamicsModel:
         self.num_points = 0
         self.last_nll = float("nan")
 
+    @classmethod
+    def for_actuator(
+        cls, u_min: float, u_max: float, x_min: float, x_max: float, config: GPConfig | None = None
+    ) -> GPDynamicsModel:
+        """The model of an actuator's state ``[angle, pressure]`` and command ``u``: the angle
+        is normalised by ``[x_min, x_max]``, the pressure and the command by ``[u_min, u_max]``."""
+        return cls([x_min, u_min], [x_max, u_max], [u_min], [u_max], config)
+
     def spawn(self) -> GPDynamicsModel:
         """An unfitted copy with the same ranges and options, warm-started from this model's
         hyperparameters (for fitting in the background while this one keeps predicting)."""

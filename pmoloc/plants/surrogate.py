@@ -36,22 +36,23 @@ returned, ``x_{t+1} ~ N(μ(x_t, u), Σ)``. Its variance is the GP's, larger than
 noise that produced D1 (A: σ ≈ 0.6° at rest against the simulator's 0.25°, up to ≈ 5° in
 fast transients, where the unobserved hysteresis and creep states show as noise); and at rest
 the GP has learnt no pull back towards the rest angle, so a long rest is a slow random walk
-held in by the clip. PMOLOC's tracking error on this plant (A, Table I, seeds 0 and 1: 3.9°
-and 3.7°) is therefore larger than on ``plant=sim`` (2.2° and 2.9°) and close to the paper's
-3.59°; ``sample=False`` (the GP mean: 2.2° and 2.4°) is a deterministic plant with the
-simulator's noise-free feel.
+held in by the clip. PMOLOC's tracking error on this plant (A, Table I: 3.5-3.9° on seeds 0
+and 1) is therefore larger than on ``plant=sim`` (2.2-2.9°) and close to the paper's 3.59°;
+``sample=False`` (the GP mean: 2.2-2.4°) is a deterministic plant with the simulator's
+noise-free feel.
 
 ``reset()`` returns the rest state: D1's first row, the state measured right after the
 recording plant's reset (0 kPa, at rest).
 
 Hyperparameter cache. Fitting the true model on D1's 1199 transitions is the costly part
-(5-10 s on two cores for A, B and C; far longer on a loaded machine), so the fitted hyperparameters are stored beside the dataset
-(``D1.gp.json``: lengthscales, signal and noise variances, and the SHA-256 of the training
-arrays, the ranges and the GP options they were fitted with). A later construction with the
-same data and options loads them and only factorises the posterior (0.2-0.3 s); a
-mismatch -- a changed CSV, other actuator ranges, other options -- refits and rewrites the
-file (atomically, so parallel jobs cannot corrupt it). Within one process the fitted model is
-also kept in memory, so building the same surrogate again costs nothing.
+(5-10 s on two cores for A, B and C; far longer on a loaded machine), so the fitted
+hyperparameters are stored beside the dataset (``D1.gp.json``: lengthscales, signal and
+noise variances, and the SHA-256 of the training arrays, the ranges and the GP options they
+were fitted with). A later construction with the same data and options loads them and only
+factorises the posterior (0.2-0.3 s); a mismatch -- a changed CSV, other actuator ranges,
+other options -- refits and rewrites the file (atomically, so parallel jobs cannot corrupt
+it). Within one process the fitted model is also kept in memory, so building the same
+surrogate again costs nothing.
 
 Initial data. With ``init_data`` (D2) the plant carries :attr:`GPSurrogatePlant.initial_data`,
 D2's transitions ``(X, U, Y)``. The closed loop uses them instead of random initial actions:
@@ -88,7 +89,7 @@ CACHE_FORMAT = "pmoloc.gp_surrogate/1"
 MIN_D1_ROWS = 100  #: fewest D1 samples a true model is fitted on
 MIN_D2_ROWS = 2  #: fewest D2 samples (one transition)
 _MEMORY: OrderedDict[str, GPDynamicsModel] = OrderedDict()  # fitted models of this process
-_MEMORY_SIZE = 8
+_MEMORY_SIZE = 4
 
 
 class GPSurrogatePlant:
@@ -288,6 +289,9 @@ def _fitted_model(
         log.info("fitted in %.1f s (NLL per point %.4f)", seconds, model.last_nll)
         if cache_path is not None:
             _write_cache(cache_path, key, model, seconds)
+    # The true model is never refitted: drop fit()'s D x N² work array (34 MB at N = 1199;
+    # fit() rebuilds it) so the kept models cost only their posterior (K⁻¹, 23 MB each).
+    model._sqdiff = None
     _MEMORY[memo] = model
     while len(_MEMORY) > _MEMORY_SIZE:
         _MEMORY.popitem(last=False)
