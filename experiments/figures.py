@@ -149,17 +149,18 @@ def _claim_fig9e(rows):
 
 
 SIM_A = ("actuator=A",)
+SURROGATE_A = ("actuator=A", "plant=gp_surrogate")  # Section IV: the GP "true model" from D1
 FIGURES: dict[str, Figure] = {
     f.id: f
     for f in [
-        Figure("fig3a", "Simulation, actuator A, Table I", (("PMOLOC", ()),), SIM_A,
+        Figure("fig3a", "Simulation (GP surrogate of A), Table I", (("PMOLOC", ()),), SURROGATE_A,
                {"PMOLOC": {"settling_time_s": 1.0, "overshoot_pct": 2.4}}, claim=_claim_fig3a),
         Figure("fig3b", "Effect of the cost width σc", tuple(
             (f"σc={s}", (f"controller.sigma_c={s}",)) for s in (0.01, 0.05, 0.1, 0.3, 1.0)),
-            SIM_A, claim=_claim_sigma),
+            SURROGATE_A, claim=_claim_sigma),
         Figure("fig3c", "Effect of the virtual-action gain λ", tuple(
             (f"λ={g}", (f"controller.error_gain={g}",)) for g in (0.01, 0.1, 0.3)),
-            SIM_A, claim=_claim_lambda),
+            SURROGATE_A, claim=_claim_lambda),
         Figure("fig5", "Actuators A, B, C (Fig. 5d/e/f)", (
             ("A", ("actuator=A",)), ("B", ("actuator=B",)), ("C", ("actuator=C",))), (),
             {"A": {"rise_time_s": 0.1, "settling_time_s": 1.5, "overshoot_pct": 4.5},

@@ -166,7 +166,8 @@ def run_all(ids: Sequence[str], overrides: Sequence[str] = ()) -> list[FigureRes
     lines = ["# Reproduced figures", "",
              f"`python -m experiments {' '.join(ids) if len(ids) < len(FIGURES) else 'all'}"
              f"{' ' + ' '.join(overrides) if overrides else ''}`: {wall / 60:.1f} min wall time "
-             "on this machine. Simulator plant unless stated; numbers from MLflow/summary.json.",
+             "on this machine. Fig. 3: the GP surrogate of A (D1/D2, the paper's Section IV "
+             "protocol); the other figures: the physical simulator. Numbers from summary.json.",
              ""]  # fmt: skip
     for r in results:
         lines += [f"## {r.figure.id}: {r.figure.title} ({r.wall_s:.0f} s)", "", r.table, "",

@@ -29,6 +29,7 @@ from pmoloc.loop import LoopConfig
 from pmoloc.models.gp import GPConfig
 from pmoloc.plants.hardware import build_hardware
 from pmoloc.plants.sim import ActuatorPhysics, SoftActuatorSim
+from pmoloc.plants.surrogate import build_gp_surrogate
 from pmoloc.references import RandomSteps, Reference, Steps, Varying
 from pmoloc.types import Controller, Plant
 
@@ -231,6 +232,7 @@ def _check_kwargs(
 PLANTS: dict[str, Callable[[dict[str, Any], Actuator], Plant]] = {
     "sim": _build_sim,
     "hardware": build_hardware,
+    "gp_surrogate": build_gp_surrogate,
 }
 
 REFERENCES: dict[str, type] = {"random_steps": RandomSteps, "steps": Steps, "varying": Varying}

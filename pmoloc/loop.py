@@ -163,7 +163,22 @@ IterationCallback = Callable[[IterationResult], None]
 def collect_initial_data(
     plant: Plant, config: LoopConfig, data: Dataset, series: Timeseries, resolution: float = 1.0
 ) -> np.ndarray:
-    """Apply ``N`` random actions (Algorithm 1's init) and record them; returns the last state."""
+    """Algorithm 1's init: ``N`` random actions on the plant, recorded; returns the state.
+
+    A plant that carries recorded initial data (``plant.initial_data = (X, U, Y)``, e.g. the
+    GP surrogate's D2) provides its first ``N`` transitions instead (the paper's protocol).
+    """
+    init = getattr(plant, "initial_data", None)
+    if init is not None:
+        X, U, Y = init
+        n = min(config.num_init_samples, len(X))
+        t0 = -n * plant.dt
+        for k in range(n):
+            data.append(X[k], float(U[k, 0]), Y[k])
+            series.append(
+                t0 + (k + 1) * plant.dt, -1, np.nan, Y[k, ANGLE], Y[k, PRESSURE], U[k, 0], np.nan, 0
+            )
+        return plant.reset()
     rng = np.random.default_rng(config.seed)
     x = plant.reset()
     t0 = -config.num_init_samples * plant.dt

@@ -200,7 +200,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 writer.commit()
             print("  " + summary(target, actuator))
     except KeyboardInterrupt as exc:
-        print(f"interrupted ({exc or 'Ctrl-C'}); {target} not written", file=sys.stderr)
+        print(f"interrupted ({str(exc) or 'Ctrl-C'}); {target} not written", file=sys.stderr)
         return 130
     except ConfigError as exc:
         print(exc, file=sys.stderr)
