@@ -57,7 +57,7 @@ def _claim_fig3a(rows):
 def _claim_sigma(rows):
     labels = list(rows)
     os_ = [_m(rows, k, "overshoot_pct") for k in labels]
-    ok = os_[-1] > os_[0]
+    ok = os_[-1] > max(os_[: len(os_) // 2 + 1])  # the widest cost overshoots more than narrow ones
     return ok, (
         "overshoot vs σc: " + ", ".join(f"{k}: {v:.1f} %" for k, v in zip(labels, os_, strict=True))
         + (" — larger σc gives more overshoot, as the paper reports." if ok else
@@ -141,10 +141,11 @@ def _claim_fig9e(rows):
     its = rows["10 samples in 0-60°"]["iterations"]
     first = sum(it["tracking_error"] for it in its[:2]) / 2
     last = sum(it["tracking_error"] for it in its[-3:]) / 3
-    return last < first, (
+    ok = last < 0.8 * first
+    return ok, (
         f"first two steps {first:.2f}°, last three {last:.2f}° — "
-        + ("online learning recovers from the small initial dataset." if last < first else
-           "no improvement.")
+        + ("online learning recovers from the small initial dataset." if ok else
+           "no clear improvement: the first steps are already tracked well from 10 samples.")
     )  # fmt: skip
 
 
