@@ -486,3 +486,64 @@ def test_a_late_step_counts_its_missed_deadlines(emulator) -> None:
     assert (stats["deadline_misses"], stats["late_steps"]) == (3, 1)
     assert 240 < stats["max_late_ms"] < 300
     assert stats["jitter_max_ms"] < 20.0  # the steps after it are on the new schedule
+
+
+# ---------------------------------------------------------------- run.py on the emulator
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def run_py_on_emulator(tmp_path: Path, port: str, *extra: str) -> subprocess.Popen:
+    args = [sys.executable, "run.py", "plant=hardware", f"plant.port={port}", "plant.settle_s=0.2",
+            "loop.num_init_samples=20", "reference=steps", "reference.values=[40,80,40,80]",
+            f"mlflow.tracking_uri=sqlite:///{tmp_path}/mlflow.db",
+            f"hydra.run.dir={tmp_path}/out", *extra]  # fmt: skip
+    return subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)  # fmt: skip
+
+
+def mlflow_run(tmp_path: Path):
+    import mlflow
+
+    client = mlflow.MlflowClient(f"sqlite:///{tmp_path}/mlflow.db")
+    exps = [e.experiment_id for e in client.search_experiments()]
+    (run,) = client.search_runs(exps)
+    return run
+
+
+def test_sigterm_mid_run_vents_keeps_the_samples_and_marks_the_run_killed(
+    emulator, tmp_path: Path
+) -> None:
+    emu, port = emulator()
+    proc = run_py_on_emulator(tmp_path, port)
+    series = tmp_path / "out" / "timeseries.csv"
+    deadline = time.monotonic() + 90
+    while time.monotonic() < deadline:  # wait until tracking has started (rows streamed)
+        if series.exists() and len(series.read_text().splitlines()) > 30:
+            break
+        time.sleep(0.2)
+    proc.send_signal(15)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, (out, err)
+    assert "KILLED" in err and "SIGTERM" in err
+    rows = series.read_text().splitlines()
+    assert rows[0] == "t,iteration,reference,angle,pressure,u,u_opt,v" and len(rows) > 30
+    assert "VENT" in emu.received
+    run = mlflow_run(tmp_path)
+    assert run.info.status == "KILLED"
+    assert "SIGTERM" in run.data.tags["failure_reason"]
+
+
+def test_a_sensor_fault_through_run_py_fails_the_run_with_the_reason(
+    emulator, tmp_path: Path
+) -> None:
+    emu, port = emulator(nan_after=60)
+    proc = run_py_on_emulator(tmp_path, port)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 1, (out, err)
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("run FAILED:") and "nan" in last.lower()
+    assert "VENT" in emu.received
+    run = mlflow_run(tmp_path)
+    assert run.info.status == "FAILED" and "nan" in run.data.tags["failure_reason"].lower()
+    rows = (tmp_path / "out" / "timeseries.csv").read_text().splitlines()
+    assert len(rows) > 20  # the initial samples (and any tracking ones) are kept
