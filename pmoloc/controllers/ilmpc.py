@@ -55,6 +55,7 @@ from typing import Any
 
 import numpy as np
 
+from pmoloc.controllers import check_bounds
 from pmoloc.errors import ConfigError, ModelError, PmolocError
 from pmoloc.types import ANGLE, Decision
 
@@ -110,14 +111,7 @@ class IlmpcConfig:
                 f"controller.{key}", f"expected {expected}, got {getattr(self, key)!r}"
             )
 
-        if not self.u_min < self.u_max:
-            raise ConfigError(
-                "actuator.u_min", f"u_min ({self.u_min}) must be < u_max ({self.u_max})"
-            )
-        if not self.x_min < self.x_max:
-            raise ConfigError(
-                "actuator.x_min", f"x_min ({self.x_min}) must be < x_max ({self.x_max})"
-            )
+        check_bounds(self.u_min, self.u_max, self.x_min, self.x_max)
         for key in ("learning_gain", "feedforward_gain", "du_weight", "min_step", "resolution"):
             if not (np.isfinite(getattr(self, key)) and getattr(self, key) >= 0):
                 raise bad(key, "a finite number >= 0")

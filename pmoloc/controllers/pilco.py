@@ -53,6 +53,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from pmoloc.controllers import check_bounds
 from pmoloc.controllers.pilco_mm import (
     SQUASHES,
     RBFPolicy,
@@ -112,14 +113,7 @@ class PilcoConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        if not self.u_min < self.u_max:
-            raise ConfigError(
-                "actuator.u_min", f"u_min ({self.u_min}) must be < u_max ({self.u_max})"
-            )
-        if not self.x_min < self.x_max:
-            raise ConfigError(
-                "actuator.x_min", f"x_min ({self.x_min}) must be < x_max ({self.x_max})"
-            )
+        check_bounds(self.u_min, self.u_max, self.x_min, self.x_max)
         for key in ("horizon", "num_basis", "max_evals"):
             value = getattr(self, key)
             if isinstance(value, bool) or int(value) != value or value < 1:

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pmoloc.controllers import check_bounds
 from pmoloc.controllers.costs import COSTS, expected_cost_fn
 from pmoloc.errors import ConfigError
 from pmoloc.models.gp import GPConfig, GPDynamicsModel
@@ -54,14 +55,7 @@ class PmolocConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        if not self.u_min < self.u_max:
-            raise ConfigError(
-                "actuator.u_min", f"u_min ({self.u_min}) must be < u_max ({self.u_max})"
-            )
-        if not self.x_min < self.x_max:
-            raise ConfigError(
-                "actuator.x_min", f"x_min ({self.x_min}) must be < x_max ({self.x_max})"
-            )
+        check_bounds(self.u_min, self.u_max, self.x_min, self.x_max)
         if not self.sigma_c > 0:
             raise ConfigError("controller.sigma_c", f"must be > 0, got {self.sigma_c}")
         if not self.error_gain >= 0:

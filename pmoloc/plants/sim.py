@@ -48,7 +48,8 @@ from typing import Any
 
 import numpy as np
 
-from pmoloc.errors import ConfigError, PlantFault
+from pmoloc.errors import ConfigError
+from pmoloc.plants import parse_command
 
 _KEY = "actuator.physics."
 
@@ -279,12 +280,7 @@ class SoftActuatorSim:
         Raises:
             PlantFault: if ``u`` is not a finite number.
         """
-        try:
-            u = float(u)
-        except (TypeError, ValueError) as exc:
-            raise PlantFault(f"sim: expected a numeric command in kPa, got {u!r}") from exc
-        if not math.isfinite(u):
-            raise PlantFault(f"sim: expected a finite command in kPa, got {u!r}")
+        u = parse_command(u, "sim")
         ph = self.physics
         cmd = self._cmd = min(max(math.floor(u + 0.5), 0.0), ph.p_max)
         p, tf, tc, F, rw = self._p, self._tf, self._tc, self._F, self._rw

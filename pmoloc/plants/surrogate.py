@@ -78,8 +78,9 @@ import numpy as np
 import torch
 
 from pmoloc.datasets import ActuatorDataset, DatasetBounds, DatasetError, atomic_write, load_dataset
-from pmoloc.errors import ConfigError, ModelError, PlantFault
+from pmoloc.errors import ConfigError, ModelError
 from pmoloc.models.gp import GPConfig, GPDynamicsModel, Hypers
+from pmoloc.plants import parse_command
 from pmoloc.types import NX
 
 log = logging.getLogger(__name__)
@@ -217,12 +218,7 @@ class GPSurrogatePlant:
         Raises:
             PlantFault: if ``u`` is not a finite number.
         """
-        try:
-            u = float(u)
-        except (TypeError, ValueError) as exc:
-            raise PlantFault(f"{self.name}: expected a numeric command in kPa, got {u!r}") from exc
-        if not math.isfinite(u):
-            raise PlantFault(f"{self.name}: expected a finite command in kPa, got {u!r}")
+        u = parse_command(u, self.name)
         if self.resolution > 0:
             u = math.floor(u / self.resolution + 0.5) * self.resolution
         u = min(max(u, self.u_min), self.u_max)
