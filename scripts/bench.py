@@ -11,7 +11,10 @@ Suites:
   run's mean tracking error;
 * ``decision``: one PMOLOC action for M x N grid of candidates / data points;
 * ``learning``: one hyperparameter re-learning (warm-started, as in the loop) + factorisation
-  and a cold first fit, vs N.
+  and a cold first fit, vs N;
+* ``sklearn``: the same decision (N = 1200, M = 1200) and the same whole run with a
+  hand-written scikit-learn PMOLOC that refits every iteration, as speed-ups (scikit-learn
+  comes with MLflow's dependencies).
 
 Timings are wall-clock medians over ``--repeats`` (after a warm-up), so imports and one-time
 library initialisation are excluded.
@@ -122,7 +125,78 @@ def suite_learning(repeats: int) -> list[dict]:
     return rows
 
 
-SUITES = {"run": suite_run, "decision": suite_decision, "learning": suite_learning}
+class SklearnPmoloc:
+    """PMOLOC as a user would write it by hand with scikit-learn (the reference of suite
+    ``sklearn``): one ``GaussianProcessRegressor`` per output, refitted on all data every
+    iteration, ``predict(return_std=True)`` over the candidate grid, same cost and virtual
+    action as :class:`PmolocController`."""
+
+    name = "sklearn-pmoloc"
+
+    def __init__(self, M: int = 120) -> None:
+        from sklearn.gaussian_process import GaussianProcessRegressor
+        from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
+
+        kernel = ConstantKernel(1.0) * RBF([0.3, 0.3, 0.3]) + WhiteKernel(1e-4)
+        self._make = lambda: GaussianProcessRegressor(kernel, normalize_y=True)
+        self.scale = np.array([130.0, 120.0, 120.0])
+        self.grid = np.linspace(0.0, 120.0, M)
+        self.v, self.gps = 0.0, []
+
+    def learn(self, X, U, Y) -> None:
+        Z = np.hstack([X, U]) / self.scale
+        self.gps = [self._make().fit(Z, (Y[:, e] - X[:, e]) / self.scale[e]) for e in range(2)]
+
+    def begin_iteration(self, reference) -> None:
+        pass
+
+    def act(self, x, r):
+        from pmoloc.controllers.costs import expected_saturating_cost
+        from pmoloc.types import Decision
+
+        Z = np.column_stack([np.full_like(self.grid, x[0]), np.full_like(self.grid, x[1]),
+                             self.grid]) / self.scale  # fmt: skip
+        mu, sd = self.gps[0].predict(Z, return_std=True)
+        cost = expected_saturating_cost(x[0] / 130.0 + mu, sd**2, r / 130.0, 0.1)
+        u_opt = float(self.grid[int(np.argmin(cost))])
+        u = float(np.clip(np.round(u_opt + 120.0 * self.v), 0.0, 120.0))
+        self.v += 0.1 * (r - x[0]) / 130.0
+        return Decision(u=u, u_opt=u_opt, v=self.v)
+
+
+def suite_sklearn(repeats: int) -> list[dict]:
+    """The same decision and the same whole run with scikit-learn, as ratios to ours."""
+    rows = []
+    X, U, Y = random_data(1200)
+    ref = SklearnPmoloc(M=1200)
+    ref.learn(X, U, Y)
+    ours = a_controller(1200)
+    ours.learn(X, U, Y)
+    x = X[600]
+    t_ref = median_time(lambda: ref.act(x, 60.0), repeats)
+    t_ours = median_time(lambda: ours.act(x, 60.0), repeats)
+    rows.append({"suite": "sklearn", "case": "decision N=1200, M=1200", "sklearn_s": t_ref,
+                 "pmoloc_s": t_ours, "speed-up": t_ref / t_ours})  # fmt: skip
+    runs = {}
+    for name, make in (
+        ("sklearn", lambda: SklearnPmoloc(120)),
+        ("pmoloc", lambda: a_controller(120)),
+    ):
+        plant = SoftActuatorSim(ACTUATORS["A"], seed=0)
+        segs = RandomSteps(10, 3.0, 0.0, 130.0, seed=0).segments(0.1)
+        runs[name] = run_closed_loop(plant, make(), segs, LoopConfig(seed=0)).metrics
+    ref_s, ours_s = runs["sklearn"].compute_time_s, runs["pmoloc"].compute_time_s
+    rows.append({"suite": "sklearn", "case": "Fig. 9a run (sim A, M=120)", "sklearn_s": ref_s,
+                 "pmoloc_s": ours_s, "speed-up": ref_s / ours_s})  # fmt: skip
+    return rows
+
+
+SUITES = {
+    "run": suite_run,
+    "decision": suite_decision,
+    "learning": suite_learning,
+    "sklearn": suite_sklearn,
+}
 
 
 def print_table(rows: list[dict]) -> None:
