@@ -150,6 +150,16 @@ def _cholesky(K: torch.Tensor, jitter: float, max_jitter: float) -> tuple[torch.
             )
 
 
+def _low_rank(b: torch.Tensor, rtol: float = 1e-14) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """``b ≈ P Q`` keeping singular values above ``rtol`` of the largest; ``None`` when that
+    saves nothing (rank above a third of ``min(M, N)``)."""
+    Uf, S, Vh = torch.linalg.svd(b, full_matrices=False)
+    r = int((S > rtol * S[0]).sum()) if len(S) else 0
+    if r == 0 or 3 * r > min(b.shape):
+        return None
+    return Uf[:, :r] * S[:r], Vh[:r]
+
+
 class GPDynamicsModel:
     """Batched GP model of ``Δx`` given ``[x, u]`` in normalised units.
 
@@ -485,8 +495,10 @@ class GPDynamicsModel:
 
         The SE-ARD kernel factorises, ``k([x, u], z_i) = sf² · a_i(x) · b_i(u)``: the
         ``M x N`` control factor ``b`` depends only on the candidates and the data, so it is
-        cached while the same candidate array is passed after a fit (the grid); a decision
-        then costs one ``N``-vector of exponentials and the ``M x N x N`` variance product.
+        cached while the same candidate array is passed after a fit (the grid). From its
+        second use the cached factor is also compressed, ``b ≈ P Q`` (truncated SVD, singular
+        values below 1e-14 of the largest dropped: exact to rounding), and a decision costs
+        ``r N² + M r²`` instead of ``M N²`` (``r`` ~ 10–40: ``b`` is smooth in ``u``).
         """
         if self.hypers is None:
             raise ModelError("the model has not been fitted yet")
@@ -500,15 +512,23 @@ class GPDynamicsModel:
                 ls = self.lengthscales[e, self.nx :]
                 d = (((Ut[:, None, :] - Utr[None, :, :]) / ls) ** 2).sum(-1)
                 b[e] = torch.exp(-0.5 * d)
-            cache = self._candidate_cache = (U.copy(), b)
-        b = cache[1]
+            cache = self._candidate_cache = [U.copy(), b, None]
+        elif cache[2] is None:  # reused: compress the control factor once
+            cache[2] = {e: _low_rank(cache[1][e]) for e in range(self.E)}
+        b, low = cache[1], cache[2]
         mean = np.empty((len(U), len(outputs)))
         var = np.empty_like(mean)
         for j, e in enumerate(outputs):
             ls = self.lengthscales[e, : self.nx]
             a = torch.exp(-0.5 * (((xs - Xtr) / ls) ** 2).sum(-1)) * self.signal_var[e]
-            ks = b[e] * a  # M x N
-            mean[:, j] = (ks @ self.alpha[e]).numpy()
-            quad = ((ks @ self.K_inv[e]) * ks).sum(1)
+            if low is not None and low[e] is not None:
+                P, Q = low[e]  # ks = P (Q diag(a))
+                Qa = Q * a
+                mean[:, j] = (P @ (Qa @ self.alpha[e])).numpy()
+                quad = ((P @ (Qa @ self.K_inv[e] @ Qa.T)) * P).sum(1)
+            else:
+                ks = b[e] * a  # M x N
+                mean[:, j] = (ks @ self.alpha[e]).numpy()
+                quad = ((ks @ self.K_inv[e]) * ks).sum(1)
             var[:, j] = ((self.signal_var[e] - quad).clamp_min(0.0) + self.noise_var[e]).numpy()
         return mean, var
