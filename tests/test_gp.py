@@ -22,16 +22,6 @@ U_LOW, U_HIGH = np.array([0.0]), np.array([120.0])  # valve command, kPa
 NOISE_SD = np.array([0.5, 0.5])  # measurement noise of the synthetic plant: deg, kPa
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    """N <= 500 matrices gain nothing from threads, and on a loaded 2-core runner torch's second
-    OpenMP thread spin-waits (fits 10-100x slower); restore the setting afterwards."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 def true_next(X: np.ndarray, U: np.ndarray) -> np.ndarray:
     """A smooth known plant: ``N x nx`` states, ``N x nu`` controls -> ``N x nx`` next states."""
     angle, pressure, u = X[:, 0], X[:, 1], U[:, 0]

@@ -45,6 +45,12 @@ def emulator():
         emu.stop()
 
 
+def bare_plant(rig: RigBackend) -> HardwarePlant:
+    """A plant on a fake backend with Table I bounds: no settling wait, no idle watchdog."""
+    opts = HardwareOptions(settle_s=0.0, watch_idle=False)
+    return HardwarePlant(rig, u_min=0, u_max=120, x_min=0, x_max=130, options=opts)
+
+
 def plant_on(port: str, options: HardwareOptions = FAST, timeout_s: float = 0.2) -> HardwarePlant:
     rig = SerialRig(port, timeout_s=timeout_s, boot_s=0.5)
     return HardwarePlant(rig, u_min=0, u_max=120, x_min=0, x_max=130, options=options)
@@ -243,14 +249,7 @@ class FakeRig:
 )
 def test_safety_vents_first_then_raises_one_line(reading, message) -> None:
     rig = FakeRig([(0.0, 0.0), reading])
-    plant = HardwarePlant(
-        rig,
-        u_min=0,
-        u_max=120,
-        x_min=0,
-        x_max=130,
-        options=HardwareOptions(settle_s=0.0, watch_idle=False),
-    )
+    plant = bare_plant(rig)
     assert isinstance(rig, RigBackend)
     plant.reset()
     with pytest.raises(PlantFault, match=message) as excinfo:
@@ -264,14 +263,7 @@ def test_safety_vents_first_then_raises_one_line(reading, message) -> None:
 
 def test_a_failed_vent_is_reported_and_close_never_raises() -> None:
     rig = FakeRig([(0.0, 0.0), (0.0, 200.0)], fail_vent=False)
-    plant = HardwarePlant(
-        rig,
-        u_min=0,
-        u_max=120,
-        x_min=0,
-        x_max=130,
-        options=HardwareOptions(settle_s=0.0, watch_idle=False),
-    )
+    plant = bare_plant(rig)
     plant.reset()
     rig.fail_vent = True
     with pytest.raises(PlantFault, match="VENT FAILED .*device gone.* may still be pressurised"):

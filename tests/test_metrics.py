@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+from contract import SECTION8_METRICS
 
 from pmoloc.metrics import (
     RunMetrics,
@@ -21,18 +22,7 @@ from pmoloc.metrics import (
 DT = 0.1
 T = DT * np.arange(1, 31)  # 3 s of samples, first one period after the command
 
-#: the per-run metric names of DESIGN §8
-RUN_KEYS = {
-    "mean_tracking_error",
-    "final_tracking_error",
-    "converged_iteration",
-    "rise_time_s",
-    "settling_time_s",
-    "overshoot_pct",
-    "compute_time_s",
-    "model_time_s",
-    "policy_time_s",
-}
+RUN_KEYS = set(SECTION8_METRICS)
 
 
 # --- iteration / relative error -----------------------------------------------------------

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import torch
 
 from pmoloc.controllers.costs import expected_quadratic_cost, expected_saturating_cost
 from pmoloc.controllers.pmoloc import PmolocConfig, PmolocController
@@ -18,16 +17,6 @@ from pmoloc.errors import ConfigError
 from pmoloc.types import ANGLE, Controller
 
 BOUNDS = dict(u_min=0.0, u_max=120.0, x_min=0.0, x_max=130.0)  # kPa, deg (Table I)
-
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    """N ~ 100 matrices gain nothing from threads, and on a loaded 2-core runner torch's second
-    OpenMP thread spin-waits (fits 10-100x slower); restore the setting afterwards."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 def static(u: np.ndarray) -> np.ndarray:

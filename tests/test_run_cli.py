@@ -18,20 +18,10 @@ from pathlib import Path
 
 import mlflow
 import pytest
+from contract import SECTION8_METRICS
 from omegaconf import OmegaConf
 
 ROOT = Path(__file__).resolve().parents[1]
-SECTION8_METRICS = (
-    "mean_tracking_error",
-    "final_tracking_error",
-    "converged_iteration",
-    "rise_time_s",
-    "settling_time_s",
-    "overshoot_pct",
-    "compute_time_s",
-    "model_time_s",
-    "policy_time_s",
-)
 TIMESERIES_HEADER = ["t", "iteration", "reference", "angle", "pressure", "u", "u_opt", "v"]
 ARTIFACTS = {"tracking.png", "config.yaml", "summary.json", "timeseries.csv"}
 TABLE_HEADER = ("iter", "ref (deg)", "error (deg)", "rel. err")

@@ -1,0 +1,15 @@
+"""Names the user's scripts rely on (DESIGN.md §8, §10), written out here on purpose: the tests
+check the code against this list, not against the code's own definitions."""
+
+#: the per-run metric names of DESIGN §8 (MLflow metrics and summary.json keys)
+SECTION8_METRICS = (
+    "mean_tracking_error",
+    "final_tracking_error",
+    "converged_iteration",
+    "rise_time_s",
+    "settling_time_s",
+    "overshoot_pct",
+    "compute_time_s",
+    "model_time_s",
+    "policy_time_s",
+)
