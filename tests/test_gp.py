@@ -388,3 +388,35 @@ def test_lengthscales_stay_within_the_curb() -> None:
     ratio = (model.lengthscales / spread(model)).numpy()
     assert (ratio > 1 / (2.0 * 1.05)).all() and (ratio < 2.0 * 1.05).all(), ratio
     assert_sane(model, X, U)
+
+
+# ----------------------------------------------------------------------------- data budget
+def test_data_budget_keeps_the_newest_half_and_covers_the_rest() -> None:
+    from pmoloc.models.gp import budget_subset
+
+    rng = np.random.default_rng(0)
+    old = np.repeat(rng.uniform(0, 1, (20, 3)), 30, axis=0)  # 20 set-points held 30 samples
+    new = rng.uniform(0, 1, (100, 3))
+    Z = np.vstack([old, new])
+    keep = budget_subset(Z, 140)
+    assert len(keep) == 140 and np.all(np.diff(keep) > 0)
+    assert set(range(630, 700)) <= set(keep)  # the newest budget // 2
+    kept_old = {tuple(row) for row in Z[keep[keep < 600]].round(12)}
+    assert {tuple(row) for row in old.round(12)} <= kept_old  # every held set-point covered
+
+
+def test_data_budget_bounds_the_fit_and_keeps_prediction_quality() -> None:
+    X, U, Y = make_data(900, seed=3)
+    Xt, Ut, Yt = make_data(300, seed=4)
+    full = new_model(max_points=None)
+    full.fit(X, U, Y)
+    small = new_model(max_points=300)
+    small.fit(X, U, Y)
+    assert small.num_points == 300 and full.num_points == 900
+
+    def rmse(m):
+        return float(np.sqrt(np.mean((m.predict(Xt, Ut)[0] - Yt) ** 2)))
+
+    assert rmse(small) < 1.3 * rmse(full)
+    with pytest.raises(ConfigError, match="model.max_points"):
+        GPConfig(max_points=3)

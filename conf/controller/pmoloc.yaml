@@ -13,3 +13,4 @@ model:                                           # the GP dynamics model (pmoloc
   first_iters: 60
   refit_iters: 5
   trainer: analytic                              # analytic | gpytorch
+  max_points: 1000                               # data budget of long runs (null: all data)

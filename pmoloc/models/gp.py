@@ -58,6 +58,9 @@ class GPConfig:
         curb_power: steepness of the curb penalty (PILCO's ``hypCurb`` uses 30).
         trainer: ``"analytic"`` (closed-form gradients) or ``"gpytorch"`` (autograd
             through GPyTorch's ``ExactMarginalLogLikelihood``).
+        max_points: data budget: with more transitions, the GP is fitted on the newest half
+            of the budget plus a space-filling (greedy farthest-point) subset of the older
+            ones, so the cost of a fit stops growing (``None``: all data).
     """
 
     noise_floor: float = 1e-6
@@ -69,6 +72,7 @@ class GPConfig:
     snr_curb: float = 1000.0
     curb_power: int = 30
     trainer: str = "analytic"
+    max_points: int | None = 1000
 
     def __post_init__(self) -> None:
         from pmoloc.errors import ConfigError
@@ -84,6 +88,8 @@ class GPConfig:
             raise ConfigError("model.first_iters", f"must be >= 1, got {self.first_iters}")
         if self.refit_iters < 0:
             raise ConfigError("model.refit_iters", f"must be >= 0, got {self.refit_iters}")
+        if self.max_points is not None and self.max_points < 10:
+            raise ConfigError("model.max_points", f"must be null or >= 10, got {self.max_points}")
         if self.trainer not in ("analytic", "gpytorch"):
             raise ConfigError(
                 "model.trainer", f"expected 'analytic' or 'gpytorch', got {self.trainer!r}"
@@ -148,6 +154,26 @@ def _cholesky(K: torch.Tensor, jitter: float, max_jitter: float) -> tuple[torch.
                 f"(N = {K.shape[-1]}); the data contain non-finite values or the "
                 "hyperparameters collapsed"
             )
+
+
+def budget_subset(Z: np.ndarray, budget: int) -> np.ndarray:
+    """Indices (sorted) of ``budget`` rows of ``Z`` (``N x D``, oldest first): the newest
+    ``budget // 2`` -- the model must follow the actuator as it changes -- plus a greedy
+    farthest-point selection of the older rows, which covers the visited input space with
+    as few points as possible (near-duplicates from holding a set-point go first)."""
+    n_recent = budget // 2
+    recent = np.arange(len(Z) - n_recent, len(Z))
+    old = Z[: len(Z) - n_recent]
+    d = np.full(len(old), np.inf)
+    for chunk in np.array_split(Z[recent], max(1, n_recent // 256)):  # distance to the recent
+        d = np.minimum(d, ((old[:, None, :] - chunk[None, :, :]) ** 2).sum(-1).min(1))
+    picks = np.empty(budget - n_recent, dtype=int)
+    for k in range(len(picks)):
+        j = int(np.argmax(d))
+        picks[k] = j
+        d = np.minimum(d, ((old - old[j]) ** 2).sum(1))
+        d[j] = -1.0
+    return np.sort(np.concatenate([picks, recent]))
 
 
 def _low_rank(b: torch.Tensor, rtol: float = 1e-14) -> tuple[torch.Tensor, torch.Tensor] | None:
@@ -236,7 +262,12 @@ class GPDynamicsModel:
             raise ModelError(f"need >= 2 aligned samples; got {shapes}")
         if not (np.isfinite(X).all() and np.isfinite(U).all() and np.isfinite(Y).all()):
             raise ModelError("training data contain NaN or inf")
-        Z = torch.as_tensor(self.normalise_inputs(X, U), dtype=_DT)
+        Zn = self.normalise_inputs(X, U)
+        budget = self.config.max_points
+        if budget is not None and len(Zn) > budget:
+            keep = budget_subset(Zn, budget)
+            Zn, X, Y = Zn[keep], X[keep], Y[keep]
+        Z = torch.as_tensor(Zn, dtype=_DT)
         T = torch.as_tensor((Y - X) / self.x_scale, dtype=_DT).T.contiguous()  # E x N
         self._Z, self._T = Z, T
         self._sqdiff = ((Z.T.unsqueeze(-1) - Z.T.unsqueeze(-2)) ** 2).reshape(self.D, -1)

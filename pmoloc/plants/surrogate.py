@@ -106,7 +106,8 @@ class GPSurrogatePlant:
         seed: seed of the sampling noise (re-applied by every ``reset()``).
         sample: sample ``x_{t+1} ~ N(μ, σ²)``; ``False`` returns the mean (deterministic).
         cache_path: the hyperparameter cache (``None``: always fit).
-        gp_config: options of the true model's GP (default :class:`GPConfig`'s defaults).
+        gp_config: options of the true model's GP (default :class:`GPConfig`'s defaults, but
+            on all of D1: no data budget).
         clip_margin: clip margin, as a fraction of the angle and pressure ranges.
         resolution: the valve's resolution, kPa (0 = no rounding).
 
@@ -163,8 +164,9 @@ class GPSurrogatePlant:
                 a.setflags(write=False)
             self.initial_data = (X, U, Y)
         tic = time.perf_counter()
+        ranges = (self.x_min, self.x_max, self.u_min, self.u_max)
         self.model, self.model_source = _fitted_model(
-            dataset, (self.x_min, self.x_max, self.u_min, self.u_max), gp_config or GPConfig(),
+            dataset, ranges, gp_config or GPConfig(max_points=None),
             None if cache_path is None else Path(cache_path),
         )  # fmt: skip
         self.fit_seconds = time.perf_counter() - tic
@@ -306,6 +308,8 @@ def _cache_key(X, U, Y, ranges, config: GPConfig) -> dict[str, Any]:
         h.update(np.ascontiguousarray(a, dtype="<f8").tobytes())
     options = dataclasses.asdict(config)
     options.pop("refit_iters")  # irrelevant to a cold fit
+    if options.get("max_points") is None:  # all data: as before the option existed
+        options.pop("max_points", None)
     return {
         "format": CACHE_FORMAT,
         "training_data_sha256": h.hexdigest(),
