@@ -15,10 +15,9 @@ parent run with nested child runs is just a ``parent_run_id`` tag.
 from __future__ import annotations
 
 import json
-import math
 import os
 import time
-from collections.abc import Iterable, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -223,21 +222,3 @@ def get_or_create_experiment(client: mlflow.MlflowClient, name: str, tracking_ur
         if exp is None:
             raise
         return exp.experiment_id
-
-
-def log_runs_table(rows: Iterable[Mapping[str, Any]]) -> str:
-    """A small Markdown table of dict rows (used by summaries and reports)."""
-    rows = list(rows)
-    if not rows:
-        return ""
-    cols = list(rows[0])
-    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    for row in rows:
-        lines.append("| " + " | ".join(_fmt(row[c]) for c in cols) + " |")
-    return "\n".join(lines)
-
-
-def _fmt(v: Any) -> str:
-    if isinstance(v, float):
-        return "nan" if math.isnan(v) else f"{v:.3g}"
-    return str(v)
