@@ -9,6 +9,7 @@
             u = controller.act(x_t, r_t)        # policy search, timed
             x_{t+1} = plant.step(u)
             D.append(x_t, u, x_{t+1})
+            controller.observe(x_t, u, x_{t+1})  # if it has one (online updates), timed
         metrics of iteration i -> callbacks
 
 The loop knows no plant or controller in particular; the tracker and the console table are
@@ -281,7 +282,8 @@ def _iteration(plant, controller, config, data, series, i, ref, x, t):
     learner = _Learner(controller, data, config.background_learning)
     if learner.thread is None:
         controller.begin_iteration(ref)
-    y0, policy_time = float(x[ANGLE]), 0.0
+    y0, policy_time, update_time = float(x[ANGLE]), 0.0, 0.0
+    observe = getattr(controller, "observe", None)  # optional: online posterior updates
     hold = float(data.arrays()[1][-1, 0])  # the last command, held until a first model exists
     angles = np.empty(len(ref))
     for k, r in enumerate(ref):
@@ -296,11 +298,15 @@ def _iteration(plant, controller, config, data, series, i, ref, x, t):
             policy_time += time.perf_counter() - tic
         y = plant.step(d.u)
         data.append(x, d.u, y)
+        if observe is not None:
+            tic = time.perf_counter()
+            observe(x, d.u, y)
+            update_time += time.perf_counter() - tic
         t += plant.dt
         series.append(t, i, r, y[ANGLE], y[PRESSURE], d.u, d.u_opt, d.v)
         angles[k] = y[ANGLE]
         x = y
-    model_time = learner.wait()
+    model_time = learner.wait() + update_time
     err = M.iteration_error(ref, angles)
     res = IterationResult(
         index=i, reference_peak=float(np.max(np.abs(ref))), tracking_error=err,

@@ -47,7 +47,11 @@ class Plant(Protocol):
 
 @runtime_checkable
 class Controller(Protocol):
-    """A learning controller driven by the closed loop (Algorithm 1)."""
+    """A learning controller driven by the closed loop (Algorithm 1).
+
+    A controller may also define ``observe(x, u, y)``: the loop then passes it every new
+    transition as it happens (PMOLOC's ``online_updates``); it is timed as model learning.
+    """
 
     name: str
 

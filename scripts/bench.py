@@ -9,9 +9,14 @@ Suites:
 * ``run``: PMOLOC on sim A (Table I: 120 initial samples, 10 random steps of 3 s, seed 0),
   M = 12, 120, 1200 -- compute time = model learning + policy search (DESIGN §8), plus the
   run's mean tracking error;
-* ``decision``: one PMOLOC action for M x N grid of candidates / data points;
-* ``learning``: one hyperparameter re-learning (warm-started, as in the loop) + factorisation
-  and a cold first fit, vs N;
+* ``decision``: one PMOLOC action for M x N grid of candidates / data points (N = 5000 with
+  the default data budget, and exactly, ``max_points=None``);
+* ``learning``: one hyperparameter re-learning (warm-started, as in the loop, 30 new points)
+  + factorisation, and a cold first fit, vs N (default data budget and hyperparameter subset);
+* ``online``: one hour of simulated online learning (sim A, 36,000 steps, a random step every
+  3 s, default configuration): decision and learning latency percentiles, resident memory and
+  tracking error per 10-minute window (one run; each window holds 6,000 decisions and 200
+  re-learnings). ``--minutes`` shortens it;
 * ``sklearn``: the same decision (N = 1200, M = 1200) and the same whole run with a
   hand-written scikit-learn PMOLOC that refits every iteration, as speed-ups (scikit-learn
   comes with MLflow's dependencies).
@@ -25,6 +30,7 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import resource
 import statistics
 import sys
 import time
@@ -38,14 +44,14 @@ sys.path.insert(0, str(ROOT))
 
 from pmoloc.controllers.pmoloc import PmolocConfig, PmolocController  # noqa: E402
 from pmoloc.loop import LoopConfig, run_closed_loop  # noqa: E402
-from pmoloc.models.gp import GPDynamicsModel  # noqa: E402
+from pmoloc.models.gp import GPConfig, GPDynamicsModel  # noqa: E402
 from pmoloc.plants.sim import ACTUATORS, SoftActuatorSim  # noqa: E402
 from pmoloc.references import RandomSteps  # noqa: E402
 
 
-def a_controller(M: int) -> PmolocController:
+def a_controller(M: int, model: GPConfig | None = None) -> PmolocController:
     return PmolocController(
-        PmolocConfig(u_min=0.0, u_max=120.0, x_min=0.0, x_max=130.0, num_candidates=M)
+        PmolocConfig(u_min=0.0, u_max=120.0, x_min=0.0, x_max=130.0, num_candidates=M), model
     )
 
 
@@ -93,20 +99,99 @@ def suite_run(repeats: int) -> list[dict]:
 
 def suite_decision(repeats: int) -> list[dict]:
     rows = []
-    for N in (300, 1200):
+    cases = [(300, None), (1200, None), (5000, None), (5000, GPConfig(max_points=None))]
+    for N, model in cases:
         X, U, Y = random_data(N)
         for M in (12, 120, 1200):
-            ctrl = a_controller(M)
+            ctrl = a_controller(M, model)
             ctrl.learn(X, U, Y)
             x = X[N // 2]
             t = median_time(lambda: [ctrl.act(x, 60.0) for _ in range(20)], repeats) / 20
-            rows.append({"suite": "decision", "case": f"N={N}, M={M}", "time_ms": 1e3 * t})
+            case = f"N={N}, M={M}" + (" (exact, max_points=None)" if model else "")
+            rows.append({"suite": "decision", "case": case, "points": ctrl.model.num_points,
+                         "time_ms": 1e3 * t})  # fmt: skip
+    return rows
+
+
+class Timed:
+    """A controller wrapper recording the wall time of every ``act`` and ``learn``."""
+
+    def __init__(self, inner) -> None:
+        self.inner, self.name = inner, inner.name
+        self.act_s: list[float] = []
+        self.learn_s: list[float] = []
+
+    def learn(self, X, U, Y) -> None:
+        tic = time.perf_counter()
+        self.inner.learn(X, U, Y)
+        self.learn_s.append(time.perf_counter() - tic)
+
+    def begin_iteration(self, reference) -> None:
+        self.inner.begin_iteration(reference)
+
+    def act(self, x, r):
+        tic = time.perf_counter()
+        d = self.inner.act(x, r)
+        self.act_s.append(time.perf_counter() - tic)
+        return d
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * resource.getpagesize() / 2**20
+
+
+def suite_online(repeats: int, minutes: float = 60.0, window_min: float = 10.0) -> list[dict]:
+    """One long online run; ``repeats`` is unused (each window is its own sample)."""
+    steps_per_window = int(round(window_min * 600))
+    n_iter = int(round(minutes * 20))  # a step every 3 s
+    plant = SoftActuatorSim(ACTUATORS["A"], seed=0)
+    ref = RandomSteps(n_iter, 3.0, 0.0, 130.0, seed=0).segments(0.1)
+    ctrl = Timed(a_controller(120))
+    rss: list[float] = []
+
+    def sample_memory(res) -> None:
+        if (res.index + 1) % max(1, steps_per_window // 30) == 0:
+            rss.append(_rss_mb())
+
+    tic = time.perf_counter()
+    result = run_closed_loop(plant, ctrl, ref, LoopConfig(seed=0), callbacks=[sample_memory])
+    wall = time.perf_counter() - tic
+    if result.status != "FINISHED":
+        raise RuntimeError(f"online run {result.status}: {result.reason}")
+    act, learn = np.array(ctrl.act_s), np.array(ctrl.learn_s)
+    errors = np.array([r.tracking_error for r in result.iterations])
+    points = np.array([r.num_data for r in result.iterations])
+    it_per_window = steps_per_window // 30
+    rows = []
+    for w in range(int(np.ceil(n_iter / it_per_window))):
+        its = slice(w * it_per_window, (w + 1) * it_per_window)
+        a = act[w * steps_per_window : (w + 1) * steps_per_window]
+        lw = learn[its]
+        rows.append({
+            "suite": "online", "case": f"{w * window_min:.0f}-{(w + 1) * window_min:.0f} min",
+            "decision_p50_ms": 1e3 * np.percentile(a, 50),
+            "decision_p99_ms": 1e3 * np.percentile(a, 99),
+            "learning_p50_ms": 1e3 * np.percentile(lw, 50),
+            "learning_p99_ms": 1e3 * np.percentile(lw, 99),
+            "data": int(points[its][-1]), "gp_points": ctrl.inner.model.num_points,
+            "rss_mb": max(rss[w * 30 : (w + 1) * 30] or [float("nan")]),
+            "error_deg": float(errors[its].mean()),
+        })  # fmt: skip
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    rows.append({"suite": "online", "case": f"whole run ({wall:.0f} s wall)",
+                 "decision_p50_ms": 1e3 * np.percentile(act, 50),
+                 "decision_p99_ms": 1e3 * np.percentile(act, 99),
+                 "learning_p50_ms": 1e3 * np.percentile(learn, 50),
+                 "learning_p99_ms": 1e3 * np.percentile(learn, 99),
+                 "data": int(points[-1]), "gp_points": ctrl.inner.model.num_points,
+                 "rss_mb": peak, "error_deg": float(errors.mean())})  # fmt: skip
     return rows
 
 
 def suite_learning(repeats: int) -> list[dict]:
     rows = []
-    for N in (120, 300, 600, 1200):
+    for N in (120, 300, 600, 1200, 5000):
         X, U, Y = random_data(N + 30)
         model = GPDynamicsModel([0, 0], [130, 120], [0], [120])
         cold = median_time(
@@ -120,8 +205,8 @@ def suite_learning(repeats: int) -> list[dict]:
             model.fit(X[: N + 30], U[: N + 30], Y[: N + 30])
 
         warm = median_time(refit, repeats)
-        rows.append({"suite": "learning", "case": f"N={N}", "refit_ms": 1e3 * warm,
-                     "cold_fit_ms": 1e3 * cold})  # fmt: skip
+        rows.append({"suite": "learning", "case": f"N={N}", "gp_points": model.num_points,
+                     "refit_ms": 1e3 * warm, "cold_fit_ms": 1e3 * cold})  # fmt: skip
     return rows
 
 
@@ -195,6 +280,7 @@ SUITES = {
     "run": suite_run,
     "decision": suite_decision,
     "learning": suite_learning,
+    "online": suite_online,
     "sklearn": suite_sklearn,
 }
 
@@ -217,9 +303,15 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--suite", choices=[*SUITES, "all"], default="all")
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--json", type=Path, default=ROOT / "reports" / "bench.json")
+    p.add_argument("--minutes", type=float, default=60.0, help="length of the online run")
     args = p.parse_args(argv)
     names = list(SUITES) if args.suite == "all" else [args.suite]
-    rows = [row for name in names for row in SUITES[name](args.repeats)]
+    rows = []
+    for name in names:
+        if name == "online":
+            rows += suite_online(args.repeats, args.minutes)
+        else:
+            rows += SUITES[name](args.repeats)
     print(f"# PMOLOC benchmarks ({platform.processor() or platform.machine()}, "
           f"torch {torch.__version__}, {torch.get_num_threads()} threads, "
           f"median of {args.repeats})")  # fmt: skip

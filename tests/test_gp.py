@@ -420,3 +420,129 @@ def test_data_budget_bounds_the_fit_and_keeps_prediction_quality() -> None:
     assert rmse(small) < 1.3 * rmse(full)
     with pytest.raises(ConfigError, match="model.max_points"):
         GPConfig(max_points=3)
+
+
+def test_streaming_budget_bounds_each_fit_and_keeps_coverage() -> None:
+    """Fed a growing dataset chunk by chunk (the loop's case), each fit keeps the budget,
+    the newest half, and every held set-point of the old data -- selecting only among the
+    rows kept last time and those aged out since -- and starts afresh on other data."""
+    rng = np.random.default_rng(1)
+    held = np.repeat(rng.uniform(X_LOW, X_HIGH, (25, 2)), 40, axis=0)  # 25 holds of 40 samples
+    X = np.vstack([held, rng.uniform(X_LOW, X_HIGH, (150, 2))])
+    U = rng.uniform(U_LOW, U_HIGH, (len(X), 1))
+    U[: len(held)] = np.repeat(rng.uniform(U_LOW, U_HIGH, (25, 1)), 40, axis=0)
+    Y = true_next(X, U) + rng.normal(0.0, NOISE_SD, X.shape)
+    model = new_model(max_points=200, refit_iters=0)
+    for n in range(250, len(X) + 1, 150):
+        model = model.spawn()
+        model.fit(X[:n], U[:n], Y[:n])
+        start, kept_old, _ = model._archive
+        assert model.num_points == 200 and start == n - 100 and len(kept_old) == 100
+    Z = model.normalise_inputs(X, U)
+    kept = {tuple(r) for r in Z[kept_old].round(12)}
+    assert {tuple(r) for r in Z[: len(held) : 40].round(12)} <= kept  # each hold still covered
+    # other data of the same length: the archive does not match, selection starts afresh
+    from pmoloc.models.gp import budget_subset
+
+    X2, U2, Y2 = make_data(len(X), seed=9)
+    model.fit(X2, U2, Y2)
+    Z2 = model.normalise_inputs(X2, U2)
+    np.testing.assert_array_equal(model._archive[1], budget_subset(Z2, 200)[:100])
+
+
+def test_stable_sample_is_uniform_stable_and_value_free() -> None:
+    from pmoloc.models.gp import stable_sample
+
+    rows = np.arange(1000)
+    a, b = stable_sample(rows[:970], 200), stable_sample(rows, 200)
+    assert len(a) == len(b) == 200 and np.all(np.diff(b) > 0)
+    assert len(np.intersect1d(a, b)) >= 180  # 30 new rows displace at most ~6 % of the sample
+    np.testing.assert_array_equal(stable_sample(rows, 200), b)  # deterministic
+    counts = np.histogram(b, bins=4, range=(0, 1000))[0]  # uniform over the rows
+    assert counts.min() > 30, counts
+
+
+def test_hyperparameter_subset_matches_the_full_fit() -> None:
+    X, U, Y = make_data(600, seed=5)
+    Xt, Ut, Yt = make_data(300, seed=6)
+    full, sub = new_model(hyper_points=None), new_model(hyper_points=150)
+    full.fit(X, U, Y)
+    sub.fit(X, U, Y)
+    assert sub.num_points == 600 and sub._Z.shape[0] == 150
+    # the noise is pinned down (the signal scale and a lengthscale trade off along a flat
+    # ridge of the likelihood, by the same amount with 300 points: not compared)
+    change = (sub.hypers.log_sn2 - full.hypers.log_sn2).abs().max()
+    assert float(change) < 0.3, change
+    (m_sub, v_sub), (m_full, v_full) = sub.predict(Xt, Ut), full.predict(Xt, Ut)
+    diff = np.abs(m_sub - m_full)  # against the noise sd 0.5: the same predictions
+    assert (diff.mean(0) < 0.2 * NOISE_SD).all() and (diff.max(0) < 0.6 * NOISE_SD).all(), diff
+    np.testing.assert_allclose(v_sub, v_full, rtol=0.3)
+
+    def rmse(m):
+        return float(np.sqrt(np.mean((m.predict(Xt, Ut)[0] - Yt) ** 2)))
+
+    assert rmse(sub) < 1.05 * rmse(full)
+    with pytest.raises(ConfigError, match="model.hyper_points"):
+        GPConfig(hyper_points=5)
+
+
+def test_potri_inverse_equals_torch() -> None:
+    from pmoloc.models.gp import _cholesky_inverse
+
+    A = torch.randn(2, 80, 80, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    L = torch.linalg.cholesky(A @ A.mT + 80 * torch.eye(80))
+    got, want = _cholesky_inverse(L), torch.cholesky_inverse(L)
+    torch.testing.assert_close(got, want, rtol=1e-12, atol=1e-15)
+    assert torch.equal(got, got.mT)
+
+
+# ----------------------------------------------------------------------------- online updates
+@pytest.fixture(scope="module")
+def appended():
+    """A model fitted on 200 points with 40 more appended, and the same model factorised on
+    all 240 at the same hyperparameters."""
+    X, U, Y = make_data(240, seed=8)
+    U = np.round(U)  # commands at the valve's resolution, as in the loop
+    model = new_model(max_points=None)
+    model.fit(X[:200], U[:200], Y[:200])
+    grid = np.linspace(0.0, 120.0, 121)[:, None]
+    model.prepare_candidates(grid, outputs=(0,))
+    for k in range(200, 240):
+        assert model.append(X[k], U[k], Y[k])
+    ref = new_model(max_points=None, refit_iters=0)
+    ref.hypers = model.hypers
+    ref.fit(X, U, Y)
+    assert torch.equal(ref.hypers.flat(), model.hypers.flat())
+    return model, ref, X, grid
+
+
+def test_appended_points_equal_a_full_factorisation(appended) -> None:
+    model, ref, X, grid = appended
+    assert model.num_points == 240 and model._block is not None
+    for x in (X[230], X[10], np.array([65.0, 40.0])):
+        for outputs in ((0,), (0, 1)):  # compressed factor (output 0) and the dense path
+            (m1, v1), (m2, v2) = model.predict(x, grid, outputs), ref.predict(x, grid, outputs)
+            np.testing.assert_allclose(m1, m2, rtol=0, atol=1e-7)
+            np.testing.assert_allclose(v1, v2, rtol=1e-7)
+        Xs = np.tile(x, (len(grid), 1))
+        (m1, v1), (m2, v2) = model.predict(Xs, grid), ref.predict(Xs, grid)
+        np.testing.assert_allclose(m1, m2, rtol=0, atol=1e-7)
+        np.testing.assert_allclose(v1, v2, rtol=1e-7)
+
+
+def test_appended_block_folds_into_the_factor(appended) -> None:
+    model, ref, _, _ = appended
+    torch.testing.assert_close(model.chol, ref.chol, rtol=0, atol=1e-9)
+    torch.testing.assert_close(model.train_inputs, ref.train_inputs, rtol=0, atol=0)
+    torch.testing.assert_close(model.alpha, ref.alpha, rtol=1e-7, atol=1e-9)
+    assert model._block is None and model.num_points == 240
+
+
+def test_append_refuses_non_finite_and_unfitted() -> None:
+    X, U, Y = make_data(60, seed=2)
+    model = new_model()
+    with pytest.raises(ModelError, match="not been fitted"):
+        model.append(X[0], U[0], Y[0])
+    model.fit(X[:50], U[:50], Y[:50])
+    assert not model.append(X[50], U[50], np.array([np.nan, 1.0]))
+    assert model.num_points == 50 and model._block is None

@@ -134,3 +134,42 @@ def test_background_learning_keeps_the_loop_running_and_tracks() -> None:
     assert not np.isnan(ts["u_opt"][ts["iteration"] >= 1]).any()
     assert all(r.model_time_s > 0 for r in res.iterations)
     assert max(r.relative_error for r in res.iterations[1:]) < 0.1
+
+
+class Watched:
+    """A controller wrapper recording the model size at each decision."""
+
+    def __init__(self, inner: PmolocController) -> None:
+        self.inner, self.name, self.sizes = inner, inner.name, []
+
+    def learn(self, X, U, Y) -> None:
+        self.inner.learn(X, U, Y)
+
+    def begin_iteration(self, ref) -> None:
+        self.inner.begin_iteration(ref)
+
+    def act(self, x, r):
+        self.sizes.append(self.inner.model.num_points)
+        return self.inner.act(x, r)
+
+    def observe(self, x, u, y) -> None:
+        self.inner.observe(x, u, y)
+
+
+def test_online_updates_put_every_sample_in_the_model_at_once() -> None:
+    """``online_updates``: each transition enters the posterior as it happens, so within an
+    iteration the model holds all data so far; with background learning the samples observed
+    during a fit are replayed into the new model. Tracking stays good either way."""
+    u_max, x_max = RANGES["A"]
+    cfg = PmolocConfig(u_min=0.0, u_max=u_max, x_min=0.0, x_max=x_max, online_updates=True)
+    segs = Steps([40, 90, 40, 90], 2.0).segments(0.1)
+    for background, plant in ((False, SoftActuatorSim(ACTUATORS["A"], seed=0)),
+                              (True, SlowPlant(ACTUATORS["A"], seed=0))):  # fmt: skip
+        ctrl = Watched(PmolocController(cfg))
+        loop = LoopConfig(num_init_samples=60, init_high=120.0, background_learning=background)
+        res = run_closed_loop(plant, ctrl, segs, loop)
+        assert res.status == "FINISHED", res.reason
+        assert ctrl.inner.model.num_points == 60 + 80  # every sample, none lost to the swaps
+        if not background:
+            np.testing.assert_array_equal(ctrl.sizes, np.arange(60, 140))  # one more per step
+        assert max(r.relative_error for r in res.iterations[1:]) < 0.1

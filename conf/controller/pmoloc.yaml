@@ -7,6 +7,7 @@ candidates: grid                                 # grid | random
 cost: saturating                                 # saturating | quadratic
 resolution: 1.0                                  # valve resolution, kPa
 virtual_limit: 1.0                               # |v| bound, normalised control units
+online_updates: false                            # add each new sample to the GP at once
 seed: ${seed}
 model:                                           # the GP dynamics model (pmoloc/models/gp.py)
   noise_floor: 1.0e-6
@@ -14,3 +15,4 @@ model:                                           # the GP dynamics model (pmoloc
   refit_iters: 5
   trainer: analytic                              # analytic | gpytorch
   max_points: 1000                               # data budget of long runs (null: all data)
+  hyper_points: 200                              # hyperparameters learned on this many (null: all)

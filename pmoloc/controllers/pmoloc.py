@@ -13,6 +13,7 @@ Each decision:
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,6 +39,10 @@ class PmolocConfig:
         cost: ``"saturating"`` or ``"quadratic"``.
         resolution: the valve's resolution, kPa (commands are rounded to it; 0 = no rounding).
         virtual_limit: bound of |v| in normalised control units (anti-windup).
+        online_updates: add every new transition to the GP posterior as it arrives (a
+            rank-one update at the current hyperparameters, ~0.3 ms at N = 300), so decisions
+            within an iteration already use it; hyperparameters are still re-learned once
+            per iteration. Off by default: Algorithm 1 learns between iterations.
         seed: seed of the random candidates.
     """
 
@@ -52,6 +57,7 @@ class PmolocConfig:
     cost: str = "saturating"
     resolution: float = 1.0
     virtual_limit: float = 1.0
+    online_updates: bool = False
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -99,17 +105,43 @@ class PmolocController:
         self._x_scale = c.x_max - c.x_min
         self._u_scale = c.u_max - c.u_min
         self.v = 0.0  # virtual action, normalised control units (v_0 = 0, kept across iterations)
+        self._lock = threading.Lock()  # learn() may run in a background thread
+        self._observed: list[tuple[np.ndarray, float, np.ndarray]] = []
 
     # ------------------------------------------------------------------ Controller protocol
     def learn(self, X: np.ndarray, U: np.ndarray, Y: np.ndarray) -> None:
         """Re-learn the GP on all data (``N x nx``, ``N x nu``, ``N x nx``).
 
-        A new model is fitted (warm-started from the current one's hyperparameters) and
-        swapped in when ready, so ``act`` may run concurrently with the old model.
+        A new model is fitted (warm-started from the current one's hyperparameters), its
+        kernel factor for the candidate grid prepared, and swapped in when ready, so ``act``
+        may run concurrently with the old model.
         """
         model = self.model.spawn()
         model.fit(X, U, Y)
-        self.model = model
+        if self.config.candidates == "grid":
+            model.prepare_candidates(self._grid[:, None], outputs=(ANGLE,))
+        with self._lock:  # replay the transitions observed after the data's last row
+            seen = self._observed
+            last = next(
+                (k for k in range(len(seen) - 1, -1, -1)
+                 if seen[k][1] == U[-1, 0] and np.array_equal(seen[k][0], X[-1])
+                 and np.array_equal(seen[k][2], Y[-1])),
+                -1,
+            )  # fmt: skip
+            for x, u, y in seen[last + 1 :]:
+                model.append(x, np.array([u]), y)
+            seen.clear()
+            self.model = model
+
+    def observe(self, x: np.ndarray, u: float, y: np.ndarray) -> None:
+        """A new transition ``x --u--> y``: added to the posterior if ``online_updates``
+        (kept for the model being fitted in the background, if any, to take over)."""
+        if not self.config.online_updates:
+            return
+        with self._lock:
+            self._observed.append((np.array(x, float), float(u), np.array(y, float)))
+            if self.model.hypers is not None:
+                self.model.append(x, np.array([u]), y)
 
     def begin_iteration(self, reference: np.ndarray) -> None:
         """Nothing to prepare: PMOLOC decides one step ahead."""

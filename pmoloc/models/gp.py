@@ -14,9 +14,15 @@ Cholesky factorisation (about 5x faster here; ``tests/test_gp.py`` checks both a
 Normalisation: each input and target is divided by its physical range (DESIGN §3), so
 lengthscales, the noise floor, ``sigma_c`` and ``lambda`` mean the same on every actuator.
 
-After every fit the posterior is factorised once (``K⁻¹`` and ``α = K⁻¹ y``) and cached, so
-a prediction for ``M`` candidates costs two ``M x N`` kernel evaluations and one
-``M x N x N`` product -- no GPyTorch call on the decision path.
+After every fit the posterior is factorised once (Cholesky factor ``L`` and ``β = L⁻¹ y``)
+and cached, so a prediction for ``M`` candidates costs kernel evaluations and one triangular
+solve -- no GPyTorch call on the decision path (:meth:`GPDynamicsModel.predict_at_state`
+also exploits that the state is fixed within a decision). Cost control for long runs:
+
+* ``max_points``: a data budget (newest half + a streaming farthest-point subset of older
+  data) bounds the posterior;
+* ``hyper_points``: hyperparameters are learned on a stable random subset of the budget;
+* :meth:`GPDynamicsModel.append`: rank-one updates add samples between fits.
 """
 
 from __future__ import annotations
@@ -29,16 +35,20 @@ import gpytorch
 import numpy as np
 import torch
 import torch._dynamo  # noqa: F401  torch.optim imports it lazily on first use (~1.5 s): pay it here
+from scipy.linalg.lapack import dpotri
+from threadpoolctl import threadpool_limits
 
 from pmoloc.errors import ModelError
 
 torch.set_default_dtype(torch.float64)
-# One intra-op thread by default ($PMOLOC_TORCH_THREADS overrides). The matrices here are
-# small (N <= a few thousand): with torch's default of one OpenMP thread per core, a second
-# busy process (a parallel sweep job, a background learner, another user) makes the spinning
-# OpenMP workers fight for the cores, and a run that takes 0.6 s took 24 s (measured here, 2
-# cores); one thread costs at most ~10 % on an idle machine.
-torch.set_num_threads(int(os.environ.get("PMOLOC_TORCH_THREADS", "1")))
+# One intra-op thread by default ($PMOLOC_TORCH_THREADS overrides), for torch and for the
+# BLAS behind numpy/scipy. The matrices here are small (N <= a few thousand): with one
+# spinning worker per core, a second busy process (a parallel sweep job, a background
+# learner, another user) makes the workers fight for the cores, and a run that takes 0.6 s
+# took 24 s (measured here, 2 cores); one thread costs at most ~10 % on an idle machine.
+_THREADS = int(os.environ.get("PMOLOC_TORCH_THREADS", "1"))
+torch.set_num_threads(_THREADS)
+threadpool_limits(_THREADS, user_api="blas")
 _DT = torch.float64
 
 
@@ -61,6 +71,11 @@ class GPConfig:
         max_points: data budget: with more transitions, the GP is fitted on the newest half
             of the budget plus a space-filling (greedy farthest-point) subset of the older
             ones, so the cost of a fit stops growing (``None``: all data).
+        hyper_points: the hyperparameters are learned on at most this many of the (budgeted)
+            points, a uniformly random subset that is stable as data arrive (see
+            :func:`stable_sample`); the posterior is then factorised on all of them (``None``:
+            learn on all). The objective and its gradient cost ``O(N³)`` per evaluation, and a
+            few hundred points pin down the 5 hyperparameters of each output.
     """
 
     noise_floor: float = 1e-6
@@ -73,6 +88,7 @@ class GPConfig:
     curb_power: int = 30
     trainer: str = "analytic"
     max_points: int | None = 1000
+    hyper_points: int | None = 200
 
     def __post_init__(self) -> None:
         from pmoloc.errors import ConfigError
@@ -90,6 +106,10 @@ class GPConfig:
             raise ConfigError("model.refit_iters", f"must be >= 0, got {self.refit_iters}")
         if self.max_points is not None and self.max_points < 10:
             raise ConfigError("model.max_points", f"must be null or >= 10, got {self.max_points}")
+        if self.hyper_points is not None and self.hyper_points < 10:
+            raise ConfigError(
+                "model.hyper_points", f"must be null or >= 10, got {self.hyper_points}"
+            )
         if self.trainer not in ("analytic", "gpytorch"):
             raise ConfigError(
                 "model.trainer", f"expected 'analytic' or 'gpytorch', got {self.trainer!r}"
@@ -156,14 +176,49 @@ def _cholesky(K: torch.Tensor, jitter: float, max_jitter: float) -> tuple[torch.
             )
 
 
-def budget_subset(Z: np.ndarray, budget: int) -> np.ndarray:
+def _cholesky_inverse(L: torch.Tensor) -> torch.Tensor:
+    """``(L Lᵀ)⁻¹`` for a batch of lower Cholesky factors (``E x N x N``), by LAPACK's
+    ``potri``: 2-5x faster here than ``torch.cholesky_inverse`` (measured on this CPU, which
+    torch's MKL serves slowly for this call), same arithmetic."""
+    out = torch.empty_like(L)
+    for e in range(L.shape[0]):
+        # L in C order is Lᵀ (the upper factor) in Fortran order: LAPACK reads it without a copy
+        inv, info = dpotri(L[e].numpy().T, lower=0)
+        if info != 0:
+            raise ModelError(f"inverting the Gram matrix failed (LAPACK potri info {info})")
+        low = torch.from_numpy(inv.T)  # the lower triangle holds the inverse
+        out[e] = low.tril() + low.tril(-1).mT
+    return out
+
+
+def stable_sample(rows: np.ndarray, k: int) -> np.ndarray:
+    """Positions (sorted) of ``k`` of the data rows numbered ``rows``: those with the smallest
+    pseudo-random priority, a fixed hash of the row number (a bottom-k sample). The choice
+    is uniformly random, independent of the values (so perturbing the data cannot change it)
+    and stable as data arrive: a row, once chosen, stays until rows of lower priority outnumber
+    it, so consecutive warm-started refits see nearly the same points."""
+    z = np.asarray(rows, dtype=np.uint64) + np.uint64(0x9E3779B97F4A7C15)  # splitmix64
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    z ^= z >> np.uint64(31)
+    return np.sort(np.argsort(z, kind="stable")[:k])
+
+
+def budget_subset(Z: np.ndarray, budget: int, pool: np.ndarray | None = None) -> np.ndarray:
     """Indices (sorted) of ``budget`` rows of ``Z`` (``N x D``, oldest first): the newest
     ``budget // 2`` -- the model must follow the actuator as it changes -- plus a greedy
     farthest-point selection of the older rows, which covers the visited input space with
-    as few points as possible (near-duplicates from holding a set-point go first)."""
+    as few points as possible (near-duplicates from holding a set-point go first).
+
+    Args:
+        pool: the older rows that may be picked (default all of them).
+    """
     n_recent = budget // 2
     recent = np.arange(len(Z) - n_recent, len(Z))
-    old = Z[: len(Z) - n_recent]
+    pool = np.arange(len(Z) - n_recent) if pool is None else np.asarray(pool)
+    if len(pool) <= budget - n_recent:
+        return np.sort(np.concatenate([pool, recent]))
+    old = Z[pool]
     d = np.full(len(old), np.inf)
     for chunk in np.array_split(Z[recent], max(1, n_recent // 256)):  # distance to the recent
         d = np.minimum(d, ((old[:, None, :] - chunk[None, :, :]) ** 2).sum(-1).min(1))
@@ -173,17 +228,27 @@ def budget_subset(Z: np.ndarray, budget: int) -> np.ndarray:
         picks[k] = j
         d = np.minimum(d, ((old - old[j]) ** 2).sum(1))
         d[j] = -1.0
-    return np.sort(np.concatenate([picks, recent]))
+    return np.sort(np.concatenate([pool[picks], recent]))
 
 
-def _low_rank(b: torch.Tensor, rtol: float = 1e-14) -> tuple[torch.Tensor, torch.Tensor] | None:
-    """``b ≈ P Q`` keeping singular values above ``rtol`` of the largest; ``None`` when that
-    saves nothing (rank above a third of ``min(M, N)``)."""
-    Uf, S, Vh = torch.linalg.svd(b, full_matrices=False)
-    r = int((S > rtol * S[0]).sum()) if len(S) else 0
-    if r == 0 or 3 * r > min(b.shape):
+def _low_rank(
+    b: torch.Tensor, Utr: torch.Tensor, rtol: float = 1e-14
+) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """``b ≈ P Q`` (``M x r``, ``r x N``) for a control factor ``b`` (``M x N``) whose column
+    ``i`` depends only on the training control ``Utr[i]``: truncated SVD keeping singular
+    values above ``rtol`` of the largest. Repeated controls (commands are rounded to the
+    valve's resolution) give repeated columns, so the SVD is taken of the ``M x n_distinct``
+    matrix of distinct columns weighted by their counts -- the same left singular vectors and
+    values -- and ``P = U_r``, ``Q = U_rᵀ b``. ``None`` when that saves nothing (``2r > M``).
+    """
+    vals, inverse, counts = torch.unique(Utr, dim=0, return_inverse=True, return_counts=True)
+    first = torch.empty(len(vals), dtype=torch.long).scatter_(0, inverse, torch.arange(len(Utr)))
+    Uf, S, _ = torch.linalg.svd(b[:, first] * counts.sqrt(), full_matrices=False)
+    r = int((S > rtol * S[0]).sum()) if len(S) and S[0] > 0 else 0
+    if r == 0 or 2 * r > b.shape[0]:
         return None
-    return Uf[:, :r] * S[:r], Vh[:r]
+    P = Uf[:, :r].contiguous()
+    return P, (P.T @ b[:, first])[:, inverse].contiguous()
 
 
 class GPDynamicsModel:
@@ -215,6 +280,8 @@ class GPDynamicsModel:
         self.E, self.D = self.nx, self.nx + self.nu
         self.hypers: Hypers | None = None
         self._candidate_cache = None
+        self._archive = None  # the data budget's older rows kept by the last fit
+        self._K_inv = None
         self.num_points = 0
         self.last_nll = float("nan")
 
@@ -234,6 +301,7 @@ class GPDynamicsModel:
             self.config,
         )  # fmt: skip
         new.hypers = self.hypers
+        new._archive = self._archive
         return new
 
     # ----------------------------------------------------------------- normalisation
@@ -263,26 +331,55 @@ class GPDynamicsModel:
         if not (np.isfinite(X).all() and np.isfinite(U).all() and np.isfinite(Y).all()):
             raise ModelError("training data contain NaN or inf")
         Zn = self.normalise_inputs(X, U)
-        budget = self.config.max_points
-        if budget is not None and len(Zn) > budget:
-            keep = budget_subset(Zn, budget)
+        keep = self._budget_indices(Zn)
+        if keep is not None:
             Zn, X, Y = Zn[keep], X[keep], Y[keep]
         Z = torch.as_tensor(Zn, dtype=_DT)
         T = torch.as_tensor((Y - X) / self.x_scale, dtype=_DT).T.contiguous()  # E x N
-        self._Z, self._T = Z, T
-        self._sqdiff = ((Z.T.unsqueeze(-1) - Z.T.unsqueeze(-2)) ** 2).reshape(self.D, -1)
-        self._log_spread = torch.log(Z.std(0).clamp_min(1e-3))  # D
+        # Hyperparameters are learned on at most ``hyper_points`` of them (same selection as
+        # the budget), the posterior is then factorised on all.
+        hp = self.config.hyper_points
+        sub = None
+        if hp is not None and len(Zn) > hp:
+            sub = stable_sample(np.arange(len(X)) if keep is None else keep, hp)
+        self._Z, self._T = (Z, T) if sub is None else (Z[sub], T[:, sub].contiguous())
+        Zh = self._Z
+        self._sqdiff = ((Zh.T.unsqueeze(-1) - Zh.T.unsqueeze(-2)) ** 2).reshape(self.D, -1)
+        self._log_spread = torch.log(Zh.std(0).clamp_min(1e-3))  # D
 
         best, best_val = None, math.inf
         if self.hypers is not None:  # warm start from the last fit
             best, best_val = self._optimise(self.hypers, self.config.refit_iters)
         if not math.isfinite(best_val):  # cold start (first fit, or the warm start failed)
-            best, best_val = self._optimise(self._default_hypers(T), self.config.first_iters)
+            best, best_val = self._optimise(self._default_hypers(self._T), self.config.first_iters)
         if not math.isfinite(best_val):
             raise ModelError("marginal likelihood is not finite at any start; check the data")
         self.hypers, self.last_nll = best, best_val
         self.num_points = len(Z)
-        self._factorise()
+        self._factorise(Z, T, reuse=sub is None)
+
+    def _budget_indices(self, Z: np.ndarray) -> np.ndarray | None:
+        """Rows of ``Z`` (all data, oldest first) kept under ``max_points`` (``None``: all).
+
+        Streaming: when ``Z`` extends the data of the previous fit (the loop's case), only the
+        older rows kept last time plus the rows that have aged out of the newest half since
+        compete for the older half of the budget, so selection costs ``O(budget²)`` however
+        long the run; on other data it selects from scratch.
+        """
+        budget = self.config.max_points
+        if budget is None or len(Z) <= budget:
+            self._archive = None
+            return None
+        start = len(Z) - budget // 2  # rows before ``start`` are "older"
+        pool, prev = None, getattr(self, "_archive", None)
+        if prev is not None:
+            prev_start, idx, rows = prev
+            if prev_start <= start and np.array_equal(Z[idx], rows):
+                pool = np.concatenate([idx, np.arange(prev_start, start)])
+        keep = budget_subset(Z, budget, pool)
+        old = keep[keep < start]
+        self._archive = (start, old, Z[old])
+        return keep
 
     def _default_hypers(self, T: torch.Tensor) -> Hypers:
         var = T.var(1).clamp_min(10 * self.config.noise_floor)
@@ -370,8 +467,8 @@ class GPDynamicsModel:
         alpha = torch.cholesky_solve(T.unsqueeze(-1), L).squeeze(-1)  # E x N
         nll = 0.5 * (T * alpha).sum(-1) + torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1)
         nll = nll + 0.5 * N * math.log(2 * math.pi)
-        Kinv = torch.cholesky_inverse(L)
-        self._last_factor = (theta.clone(), alpha, Kinv, jitter)
+        Kinv = _cholesky_inverse(L)
+        self._last_factor = (theta.clone(), L, alpha, Kinv, jitter)
         W = Kinv - alpha.unsqueeze(-1) * alpha.unsqueeze(-2)
         WK = (W * Kf).reshape(self.E, N * N)
         g_ls = 0.5 * (WK @ self._sqdiff.T) * torch.exp(-2.0 * h.log_ls)
@@ -402,14 +499,16 @@ class GPDynamicsModel:
         (grad,) = torch.autograd.grad(val, theta)
         return float(val.detach()), grad
 
-    def _gpytorch_model(self, h: Hypers) -> BatchedExactGP:
-        """A GPyTorch model carrying hyperparameters ``h`` as differentiable tensors."""
+    def _gpytorch_model(self, h: Hypers, Z=None, T=None) -> BatchedExactGP:
+        """A GPyTorch model carrying hyperparameters ``h`` as differentiable tensors, on the
+        hyperparameter-fitting data (default) or on inputs ``Z`` and targets ``T``."""
         lik = gpytorch.likelihoods.GaussianLikelihood(
             batch_shape=torch.Size([self.E]),
             noise_constraint=gpytorch.constraints.GreaterThan(0.0),
         )
-        Zb = self._Z.unsqueeze(0).expand(self.E, *self._Z.shape)
-        gp = BatchedExactGP(Zb, self._T, lik)
+        Z, T = (self._Z, self._T) if Z is None else (Z, T)
+        Zb = Z.unsqueeze(0).expand(self.E, *Z.shape)
+        gp = BatchedExactGP(Zb, T, lik)
         # Replace the raw parameters by functions of theta so autograd reaches theta.
         # The constraints' transforms are softplus; set raw values through the inverse.
         ls = torch.exp(h.log_ls).reshape(self.E, 1, self.D)
@@ -433,23 +532,27 @@ class GPDynamicsModel:
         if self.hypers is None:
             raise ModelError("the model has not been fitted yet")
         with torch.no_grad():
-            gp = self._gpytorch_model(self.hypers)
+            gp = self._gpytorch_model(self.hypers, self.train_inputs, self.train_targets)
         gp.eval()
         return gp
 
     # ----------------------------------------------------------------- posterior
-    def _factorise(self) -> None:
-        """Cache ``K⁻¹`` and ``α`` of the fitted posterior (numpy, float64)."""
+    def _factorise(self, Z: torch.Tensor, T: torch.Tensor, reuse: bool) -> None:
+        """Factorise the posterior on inputs ``Z`` and targets ``T`` and cache it: the Cholesky
+        factor ``L`` of ``K + diag(sn²)`` and ``α = K⁻¹ y`` (``K⁻¹`` itself only on demand).
+
+        Args:
+            reuse: ``Z`` is the set the hyperparameters were fitted on, so the objective's
+                last factorisation can be kept if it was at the optimum.
+        """
         h = self.hypers
-        theta = h.flat()
-        cached = getattr(self, "_last_factor", None)
-        if cached is not None and torch.equal(cached[0], theta):
-            _, alpha, Kinv, self.jitter_used = cached
+        cached = getattr(self, "_last_factor", None) if reuse else None
+        if cached is not None and torch.equal(cached[0], h.flat()):
+            _, L, _, Kinv, self.jitter_used = cached
         else:
-            _, K = self._gram(h)
-            L, self.jitter_used = _cholesky(K, self.config.jitter, self.config.max_jitter)
-            alpha = torch.cholesky_solve(self._T.unsqueeze(-1), L).squeeze(-1)
-            Kinv = torch.cholesky_inverse(L)
+            L, self.jitter_used = _cholesky(self._gram_of(h, Z), self.config.jitter,
+                                            self.config.max_jitter)  # fmt: skip
+            Kinv = None
         self._last_factor = None
         # Cached posterior, torch tensors: one threading runtime (torch's) on the whole hot
         # path -- mixing numpy's OpenBLAS pool with torch's OpenMP pool made both spin-wait
@@ -457,10 +560,152 @@ class GPDynamicsModel:
         self.lengthscales = torch.exp(h.log_ls)  # E x D
         self.signal_var = torch.exp(h.log_sf2)  # E
         self.noise_var = self.config.noise_floor + torch.exp(h.log_sn2)  # E
-        self.train_inputs = self._Z  # N x D
-        self.alpha = alpha  # E x N
-        self.K_inv = Kinv  # E x N x N
+        self._Zp, self._Tp, self._L = Z, T, L  # N x D, E x N, E x N x N (lower)
+        self._beta = torch.linalg.solve_triangular(L, T.unsqueeze(-1), upper=False)  # E x N x 1
+        self._K_inv, self._alpha = Kinv, None
+        self._block = None  # points appended since the fit, see append()
         self._candidate_cache = None  # control factor of the kernel for a candidate array
+
+    # The posterior as arrays (PILCO's moment matching, inspection). Points appended since
+    # the last fit are first folded into the factor.
+    @property
+    def train_inputs(self) -> torch.Tensor:
+        """``N x D`` normalised inputs of the posterior."""
+        self._fold()
+        return self._Zp
+
+    @property
+    def train_targets(self) -> torch.Tensor:
+        """``E x N`` normalised targets of the posterior."""
+        self._fold()
+        return self._Tp
+
+    @property
+    def chol(self) -> torch.Tensor:
+        """``E x N x N`` lower Cholesky factor of ``K + diag(sn²)``."""
+        self._fold()
+        return self._L
+
+    @property
+    def alpha(self) -> torch.Tensor:
+        """``E x N`` weights ``α = (K + diag(sn²))⁻¹ y``."""
+        self._fold()
+        if self._alpha is None:
+            self._alpha = torch.linalg.solve_triangular(self._L.mT, self._beta, upper=True)[..., 0]
+        return self._alpha
+
+    @property
+    def K_inv(self) -> torch.Tensor:
+        """``(K + diag(sn²))⁻¹``, ``E x N x N`` (computed from the factor on first use; the
+        decision path needs only ``L``)."""
+        if self.hypers is None:
+            raise ModelError("the model has not been fitted yet")
+        self._fold()
+        if self._K_inv is None:
+            self._K_inv = _cholesky_inverse(self._L)
+        return self._K_inv
+
+    # ----------------------------------------------------------------- online updates
+    def append(self, x: np.ndarray, u: np.ndarray, y: np.ndarray) -> bool:
+        """Add one transition to the posterior without re-learning (a rank-one update).
+
+        The Cholesky factor of the fit stays untouched; the appended points form a block,
+        ``chol(K_all) = [[L, 0], [Wᵀ, S]]`` with ``W = L⁻¹ K(Z, Z_new)`` (``N x k``) and the
+        Schur factor ``S`` (``k x k``), extended by one row per point in ``O(N² + N k)``.
+        Predictions then equal those of a factorisation on all points at the same
+        hyperparameters (to rounding). The next :meth:`fit` starts afresh.
+
+        Returns:
+            ``False`` if the point was not added (non-finite, or numerically redundant).
+        """
+        if self.hypers is None:
+            raise ModelError("the model has not been fitted yet")
+        x, u, y = (np.asarray(a, float).reshape(-1) for a in (x, u, y))
+        if not (np.isfinite(x).all() and np.isfinite(u).all() and np.isfinite(y).all()):
+            return False
+        z = torch.as_tensor(self.normalise_inputs(x[None], u[None]), dtype=_DT)  # 1 x D
+        t = torch.as_tensor((y - x) / self.x_scale, dtype=_DT)  # E
+        blk = self._block
+        Zb = z if blk is None else torch.cat([blk["Z"], z])
+        ls = self.lengthscales[:, None, :]
+        d2 = (((Zb[None] - z[None]) / ls) ** 2).sum(-1)  # E x k+1, to the block incl. itself
+        c = self.signal_var[:, None] * torch.exp(-0.5 * d2)
+        b = self.signal_var[:, None] * torch.exp(
+            -0.5 * (((self._Zp[None] - z[None]) / ls) ** 2).sum(-1)
+        )
+        w = torch.linalg.solve_triangular(self._L, b.unsqueeze(-1), upper=False)  # E x N x 1
+        if blk is None:
+            s = torch.zeros(self.E, 0, 1, dtype=_DT)
+            beta2 = torch.zeros(self.E, 0, 1, dtype=_DT)
+        else:
+            rhs = c[:, :-1, None] - blk["W"].mT @ w
+            s = torch.linalg.solve_triangular(blk["S"], rhs, upper=False)  # E x k x 1
+            beta2 = blk["beta"]
+        delta2 = c[:, -1] + self.noise_var - (w**2).sum((1, 2)) - (s**2).sum((1, 2))
+        if not bool((delta2 > 1e-3 * self.noise_var).all()):
+            return False  # rounding would dominate; the next fit takes it
+        delta = delta2.sqrt()
+        bnew = t - (w[..., 0] * self._beta[..., 0]).sum(1) - (s[..., 0] * beta2[..., 0]).sum(1)
+        k = s.shape[1]
+        S = torch.zeros(self.E, k + 1, k + 1, dtype=_DT)
+        if blk is not None:
+            S[:, :k, :k] = blk["S"]
+        S[:, k, :k] = s[..., 0]
+        S[:, k, k] = delta
+        self._block = {
+            "Z": Zb,
+            "T": t[:, None] if blk is None else torch.cat([blk["T"], t[:, None]], 1),
+            "W": w if blk is None else torch.cat([blk["W"], w], 2),  # E x N x k+1
+            "S": S,
+            "beta": torch.cat([beta2, (bnew / delta)[:, None, None]], 1),  # E x k+1 x 1
+        }
+        self.num_points += 1
+        return True
+
+    def _fold(self) -> None:
+        """Merge the appended block into the factor (``O(N²)`` copy), for array access."""
+        blk = self._block
+        if blk is None:
+            return
+        N, k = self._L.shape[-1], blk["S"].shape[-1]
+        L = torch.zeros(self.E, N + k, N + k, dtype=_DT)
+        L[:, :N, :N], L[:, N:, :N], L[:, N:, N:] = self._L, blk["W"].mT, blk["S"]
+        self._L, self._Zp = L, torch.cat([self._Zp, blk["Z"]])
+        self._Tp = torch.cat([self._Tp, blk["T"]], 1)
+        self._beta = torch.cat([self._beta, blk["beta"]], 1)
+        self._K_inv = self._alpha = self._block = None
+        self._candidate_cache = None
+
+    def _solve(
+        self, e: int, G: torch.Tensor, G2: torch.Tensor | None
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Forward substitution with the posterior's factor, output ``e``.
+
+        For cross-covariance rows ``G`` (``M x N``, to the fitted points) and ``G2``
+        (``M x k``, to the appended block), ``V = chol(K_all)⁻¹ [G, G2]ᵀ`` in two parts:
+        ``V1 = L⁻¹ Gᵀ`` and ``V2 = S⁻¹ (G2ᵀ − Wᵀ V1)`` (``None`` without a block). Then
+        ``k*ᵀ K⁻¹ k* = |V1|² + |V2|²`` and the mean is ``V1ᵀ β1 + V2ᵀ β2``.
+        """
+        V1 = torch.linalg.solve_triangular(self._L[e], G.T, upper=False)
+        blk = self._block
+        if blk is None or G2 is None:
+            return V1, None
+        return V1, torch.linalg.solve_triangular(
+            blk["S"][e], G2.T - blk["W"][e].T @ V1, upper=False
+        )
+
+    def _gram_of(self, h: Hypers, Z: torch.Tensor) -> torch.Tensor:
+        """``K + diag(sn²)`` (``E x N x N``) on inputs ``Z``, accumulated one input dimension
+        at a time (exact differences, as in the objective; no ``D x N²`` work array)."""
+        N = len(Z)
+        inv_ls2 = torch.exp(-2.0 * h.log_ls)  # E x D
+        d = torch.zeros(self.E, N, N, dtype=_DT)
+        for k in range(self.D):
+            diff2 = (Z[:, k, None] - Z[None, :, k]) ** 2
+            d.add_(diff2.unsqueeze(0) * inv_ls2[:, k, None, None])
+        K = torch.exp(d.mul_(-0.5)).mul_(torch.exp(h.log_sf2)[:, None, None])
+        K.diagonal(dim1=-2, dim2=-1).add_((self.config.noise_floor + torch.exp(h.log_sn2))[:, None])
+        return K
 
     def predict_normalised(
         self, Z: np.ndarray, outputs: tuple[int, ...] | None = None
@@ -478,19 +723,24 @@ class GPDynamicsModel:
             raise ModelError("the model has not been fitted yet")
         outputs = tuple(range(self.E)) if outputs is None else outputs
         Zt = torch.as_tensor(Z, dtype=_DT)
+        blk = self._block
         mean = torch.empty((len(Zt), len(outputs)), dtype=_DT)
         var = torch.empty_like(mean)
         for j, e in enumerate(outputs):
-            ks = self.kernel(Zt, e)  # M x N
-            mean[:, j] = ks @ self.alpha[e]
-            quad = ((ks @ self.K_inv[e]) * ks).sum(1)
+            ks2 = None if blk is None else self.kernel(Zt, e, blk["Z"])
+            V1, V2 = self._solve(e, self.kernel(Zt, e), ks2)
+            mu, quad = V1.T @ self._beta[e, :, 0], (V1**2).sum(0)
+            if V2 is not None:
+                mu, quad = mu + V2.T @ blk["beta"][e, :, 0], quad + (V2**2).sum(0)
+            mean[:, j] = mu
             var[:, j] = (self.signal_var[e] - quad).clamp_min(0.0) + self.noise_var[e]
         return mean.numpy(), var.numpy()
 
-    def kernel(self, Z: torch.Tensor, e: int) -> torch.Tensor:
-        """Cross-covariance ``k(Z, Z_train)`` of output ``e``, ``M x N``."""
+    def kernel(self, Z: torch.Tensor, e: int, Ztr: torch.Tensor | None = None) -> torch.Tensor:
+        """Cross-covariance ``k(Z, Ztr)`` of output ``e``, ``M x N`` (default ``Ztr``: the
+        fitted points)."""
         ls = self.lengthscales[e]
-        A, B = Z / ls, self.train_inputs / ls
+        A, B = Z / ls, (self._Zp if Ztr is None else Ztr) / ls
         d = (A * A).sum(1)[:, None] + (B * B).sum(1)[None, :] - 2.0 * A @ B.T
         return self.signal_var[e] * torch.exp(-0.5 * d.clamp_min(0.0))
 
@@ -519,6 +769,35 @@ class GPDynamicsModel:
         scale = self.x_scale[list(outputs)]
         return X[:, list(outputs)] + m * scale, v * scale**2
 
+    def prepare_candidates(self, U: np.ndarray, outputs: tuple[int, ...] | None = None) -> None:
+        """Build (and compress) the control factor of the candidate array ``U`` (``M x nu``)
+        now -- right after a fit, so that no decision pays for it."""
+        outputs = tuple(range(self.E)) if outputs is None else outputs
+        cache = self._control_factor(np.asarray(U, float).reshape(-1, self.nu))
+        for e in outputs:
+            self._compressed(cache, e)
+
+    def _control_factor(self, U: np.ndarray) -> dict:
+        """The cached control factor for candidates ``U``, rebuilt if ``U`` differs."""
+        cache = self._candidate_cache
+        if cache is None or cache["U"].shape != U.shape or not np.array_equal(cache["U"], U):
+            Ut = torch.as_tensor((U - self.u_low) / self.u_scale, dtype=_DT)
+            b = [self._control_kernel(Ut, self._Zp[:, self.nx :], e) for e in range(self.E)]
+            cache = {"U": U.copy(), "Ut": Ut, "b": b, "low": {}, "uses": 0}
+            self._candidate_cache = cache
+        else:
+            cache["uses"] += 1
+        return cache
+
+    def _control_kernel(self, Ut: torch.Tensor, Utr: torch.Tensor, e: int) -> torch.Tensor:
+        d = ((Ut[:, None, :] - Utr[None, :, :]) / self.lengthscales[e, self.nx :]) ** 2
+        return torch.exp(-0.5 * d.sum(-1))
+
+    def _compressed(self, cache: dict, e: int) -> tuple[torch.Tensor, torch.Tensor] | None:
+        if e not in cache["low"]:
+            cache["low"][e] = _low_rank(cache["b"][e], self._Zp[:, self.nx :])
+        return cache["low"][e]
+
     def predict_at_state(
         self, x: np.ndarray, U: np.ndarray, outputs: tuple[int, ...]
     ) -> tuple[np.ndarray, np.ndarray]:
@@ -527,39 +806,46 @@ class GPDynamicsModel:
         The SE-ARD kernel factorises, ``k([x, u], z_i) = sf² · a_i(x) · b_i(u)``: the
         ``M x N`` control factor ``b`` depends only on the candidates and the data, so it is
         cached while the same candidate array is passed after a fit (the grid). From its
-        second use the cached factor is also compressed, ``b ≈ P Q`` (truncated SVD, singular
-        values below 1e-14 of the largest dropped: exact to rounding), and a decision costs
-        ``r N² + M r²`` instead of ``M N²`` (``r`` ~ 10–40: ``b`` is smooth in ``u``).
+        second use (or at once, see :meth:`prepare_candidates`) the cached factor is also
+        compressed, ``b ≈ P Q`` (truncated SVD, singular values below 1e-14 of the largest
+        dropped: exact to rounding), and a decision costs one triangular solve with ``r``
+        right-hand sides (``r N²``) instead of ``M`` (``r`` ~ 10–20: ``b`` is smooth in ``u``).
+        Points appended since the fit (:meth:`append`) enter through their ``M x k`` block.
         """
         if self.hypers is None:
             raise ModelError("the model has not been fitted yet")
         xs = torch.as_tensor((x - self.x_low) / self.x_scale, dtype=_DT)
-        Xtr, Utr = self.train_inputs[:, : self.nx], self.train_inputs[:, self.nx :]
-        cache = self._candidate_cache
-        if cache is None or cache[0].shape != U.shape or not np.array_equal(cache[0], U):
-            Ut = torch.as_tensor((U - self.u_low) / self.u_scale, dtype=_DT)
-            b = {}
-            for e in range(self.E):
-                ls = self.lengthscales[e, self.nx :]
-                d = (((Ut[:, None, :] - Utr[None, :, :]) / ls) ** 2).sum(-1)
-                b[e] = torch.exp(-0.5 * d)
-            cache = self._candidate_cache = [U.copy(), b, None]
-        elif cache[2] is None:  # reused: compress the control factor once
-            cache[2] = {e: _low_rank(cache[1][e]) for e in range(self.E)}
-        b, low = cache[1], cache[2]
+        cache = self._control_factor(U)
+        blk = self._block
         mean = np.empty((len(U), len(outputs)))
         var = np.empty_like(mean)
         for j, e in enumerate(outputs):
             ls = self.lengthscales[e, : self.nx]
-            a = torch.exp(-0.5 * (((xs - Xtr) / ls) ** 2).sum(-1)) * self.signal_var[e]
-            if low is not None and low[e] is not None:
-                P, Q = low[e]  # ks = P (Q diag(a))
-                Qa = Q * a
-                mean[:, j] = (P @ (Qa @ self.alpha[e])).numpy()
-                quad = ((P @ (Qa @ self.K_inv[e] @ Qa.T)) * P).sum(1)
+            a = torch.exp(-0.5 * (((xs - self._Zp[:, : self.nx]) / ls) ** 2).sum(-1))
+            a = a * self.signal_var[e]
+            ks2 = None
+            if blk is not None:  # M x k cross-covariances to the appended points
+                Zb = blk["Z"]
+                a2 = torch.exp(-0.5 * (((xs - Zb[:, : self.nx]) / ls) ** 2).sum(-1))
+                ks2 = self._control_kernel(cache["Ut"], Zb[:, self.nx :], e) * (
+                    a2 * self.signal_var[e]
+                )
+            low = self._compressed(cache, e) if cache["uses"] or e in cache["low"] else None
+            if low is not None:
+                P, Q = low  # ks = P (Q diag(a)); V1 = Vc Pᵀ
+                Vc, _ = self._solve(e, Q * a, None)  # N x r
+                mu = P @ (Vc.T @ self._beta[e, :, 0])
+                quad = ((P @ (Vc.T @ Vc)) * P).sum(1)
+                if blk is not None:
+                    GW = (blk["W"][e].T @ Vc) @ P.T  # k x M
+                    V2 = torch.linalg.solve_triangular(blk["S"][e], ks2.T - GW, upper=False)
+                    mu = mu + V2.T @ blk["beta"][e, :, 0]
+                    quad = quad + (V2**2).sum(0)
             else:
-                ks = b[e] * a  # M x N
-                mean[:, j] = (ks @ self.alpha[e]).numpy()
-                quad = ((ks @ self.K_inv[e]) * ks).sum(1)
+                V1, V2 = self._solve(e, cache["b"][e] * a, ks2)
+                mu, quad = V1.T @ self._beta[e, :, 0], (V1**2).sum(0)
+                if V2 is not None:
+                    mu, quad = mu + V2.T @ blk["beta"][e, :, 0], quad + (V2**2).sum(0)
+            mean[:, j] = mu.numpy()
             var[:, j] = ((self.signal_var[e] - quad).clamp_min(0.0) + self.noise_var[e]).numpy()
         return mean, var

@@ -107,7 +107,7 @@ class GPSurrogatePlant:
         sample: sample ``x_{t+1} ~ N(μ, σ²)``; ``False`` returns the mean (deterministic).
         cache_path: the hyperparameter cache (``None``: always fit).
         gp_config: options of the true model's GP (default :class:`GPConfig`'s defaults, but
-            on all of D1: no data budget).
+            on all of D1: no data budget, hyperparameters learned on all points).
         clip_margin: clip margin, as a fraction of the angle and pressure ranges.
         resolution: the valve's resolution, kPa (0 = no rounding).
 
@@ -166,7 +166,7 @@ class GPSurrogatePlant:
         tic = time.perf_counter()
         ranges = (self.x_min, self.x_max, self.u_min, self.u_max)
         self.model, self.model_source = _fitted_model(
-            dataset, ranges, gp_config or GPConfig(max_points=None),
+            dataset, ranges, gp_config or GPConfig(max_points=None, hyper_points=None),
             None if cache_path is None else Path(cache_path),
         )  # fmt: skip
         self.fit_seconds = time.perf_counter() - tic
@@ -308,8 +308,9 @@ def _cache_key(X, U, Y, ranges, config: GPConfig) -> dict[str, Any]:
         h.update(np.ascontiguousarray(a, dtype="<f8").tobytes())
     options = dataclasses.asdict(config)
     options.pop("refit_iters")  # irrelevant to a cold fit
-    if options.get("max_points") is None:  # all data: as before the option existed
-        options.pop("max_points", None)
+    for name in ("max_points", "hyper_points"):  # all data: as before these options existed
+        if options.get(name) is None:
+            options.pop(name, None)
     return {
         "format": CACHE_FORMAT,
         "training_data_sha256": h.hexdigest(),
