@@ -148,11 +148,12 @@ def suite_online(repeats: int, minutes: float = 60.0, window_min: float = 10.0) 
     plant = SoftActuatorSim(ACTUATORS["A"], seed=0)
     ref = RandomSteps(n_iter, 3.0, 0.0, 130.0, seed=0).segments(0.1)
     ctrl = Timed(a_controller(120))
-    rss: list[float] = []
+    rss: list[float] = []  # resident memory and GP size after each iteration
+    gp_points: list[int] = []
 
     def sample_memory(res) -> None:
-        if (res.index + 1) % max(1, steps_per_window // 30) == 0:
-            rss.append(_rss_mb())
+        rss.append(_rss_mb())
+        gp_points.append(ctrl.inner.model.num_points)
 
     tic = time.perf_counter()
     result = run_closed_loop(plant, ctrl, ref, LoopConfig(seed=0), callbacks=[sample_memory])
@@ -174,8 +175,8 @@ def suite_online(repeats: int, minutes: float = 60.0, window_min: float = 10.0) 
             "decision_p99_ms": 1e3 * np.percentile(a, 99),
             "learning_p50_ms": 1e3 * np.percentile(lw, 50),
             "learning_p99_ms": 1e3 * np.percentile(lw, 99),
-            "data": int(points[its][-1]), "gp_points": ctrl.inner.model.num_points,
-            "rss_mb": max(rss[w * 30 : (w + 1) * 30] or [float("nan")]),
+            "data": int(points[its][-1]), "gp_points": max(gp_points[its]),
+            "rss_mb": max(rss[its]),
             "error_deg": float(errors[its].mean()),
         })  # fmt: skip
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

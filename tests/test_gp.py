@@ -534,7 +534,8 @@ def test_appended_block_folds_into_the_factor(appended) -> None:
     model, ref, _, _ = appended
     torch.testing.assert_close(model.chol, ref.chol, rtol=0, atol=1e-9)
     torch.testing.assert_close(model.train_inputs, ref.train_inputs, rtol=0, atol=0)
-    torch.testing.assert_close(model.alpha, ref.alpha, rtol=1e-7, atol=1e-9)
+    # α = K⁻¹y amplifies the ~1e-16 differences of the two Gram computations by cond(K)
+    assert float((model.alpha - ref.alpha).abs().max()) <= 1e-6 * float(ref.alpha.abs().max())
     assert model._block is None and model.num_points == 240
 
 

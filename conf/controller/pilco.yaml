@@ -17,4 +17,5 @@ model:                      # the GP dynamics model (pmoloc/models/gp.py)
   noise_floor: 1.0e-4       # a variance: noise sd >= 0.01 (normalised), DESIGN §5's floor
   first_iters: 60
   refit_iters: 5
+  hyper_points: null        # hyperparameters learned on all data (PILCO as reported)
   trainer: analytic         # analytic | gpytorch

@@ -15,4 +15,4 @@ model:                                           # the GP dynamics model (pmoloc
   refit_iters: 5
   trainer: analytic                              # analytic | gpytorch
   max_points: 1000                               # data budget of long runs (null: all data)
-  hyper_points: 200                              # hyperparameters learned on this many (null: all)
+  hyper_points: 150                              # hyperparameters learned on this many (null: all)

@@ -35,6 +35,7 @@ import gpytorch
 import numpy as np
 import torch
 import torch._dynamo  # noqa: F401  torch.optim imports it lazily on first use (~1.5 s): pay it here
+from scipy.linalg.blas import dtrsm
 from scipy.linalg.lapack import dpotri
 from threadpoolctl import threadpool_limits
 
@@ -88,7 +89,7 @@ class GPConfig:
     curb_power: int = 30
     trainer: str = "analytic"
     max_points: int | None = 1000
-    hyper_points: int | None = 200
+    hyper_points: int | None = 150
 
     def __post_init__(self) -> None:
         from pmoloc.errors import ConfigError
@@ -176,6 +177,21 @@ def _cholesky(K: torch.Tensor, jitter: float, max_jitter: float) -> tuple[torch.
             )
 
 
+def _exp_neg_half_(d: torch.Tensor) -> torch.Tensor:
+    """``d ← exp(−d / 2)`` in place, through numpy (its vectorised float64 ``exp`` is 2.8x
+    torch's here; elementwise, so no BLAS thread pool is involved)."""
+    a = d.numpy()
+    np.multiply(a, -0.5, out=a)
+    np.exp(a, out=a)
+    return d
+
+
+def _trsm(L: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """``L⁻¹ B`` for a lower-triangular ``L`` in C order (read by BLAS as the upper ``Lᵀ`` in
+    Fortran order: no copy) and ``B`` ``N x m`` (no copy if Fortran-ordered)."""
+    return dtrsm(1.0, L.T, B, lower=0, trans_a=1)
+
+
 def _cholesky_inverse(L: torch.Tensor) -> torch.Tensor:
     """``(L Lᵀ)⁻¹`` for a batch of lower Cholesky factors (``E x N x N``), by LAPACK's
     ``potri``: 2-5x faster here than ``torch.cholesky_inverse`` (measured on this CPU, which
@@ -220,13 +236,20 @@ def budget_subset(Z: np.ndarray, budget: int, pool: np.ndarray | None = None) ->
         return np.sort(np.concatenate([pool, recent]))
     old = Z[pool]
     d = np.full(len(old), np.inf)
+    sq_old = (old * old).sum(1)
     for chunk in np.array_split(Z[recent], max(1, n_recent // 256)):  # distance to the recent
-        d = np.minimum(d, ((old[:, None, :] - chunk[None, :, :]) ** 2).sum(-1).min(1))
+        d2 = sq_old[:, None] + (chunk * chunk).sum(1)[None, :] - 2.0 * old @ chunk.T
+        np.minimum(d, d2.min(1).clip(0.0), out=d)
     picks = np.empty(budget - n_recent, dtype=int)
+    # a small pool (the streaming case): all pairwise distances at once, then each pick is
+    # one row lookup (5x faster than recomputing a row per pick)
+    pair = None
+    if len(old) <= 2048:
+        pair = (sq_old[:, None] + sq_old[None, :] - 2.0 * old @ old.T).clip(0.0)
     for k in range(len(picks)):
-        j = int(np.argmax(d))
+        j = int(d.argmax())
         picks[k] = j
-        d = np.minimum(d, ((old - old[j]) ** 2).sum(1))
+        np.minimum(d, pair[j] if pair is not None else ((old - old[j]) ** 2).sum(1), out=d)
         d[j] = -1.0
     return np.sort(np.concatenate([pool[picks], recent]))
 
@@ -241,7 +264,10 @@ def _low_rank(
     matrix of distinct columns weighted by their counts -- the same left singular vectors and
     values -- and ``P = U_r``, ``Q = U_rᵀ b``. ``None`` when that saves nothing (``2r > M``).
     """
-    vals, inverse, counts = torch.unique(Utr, dim=0, return_inverse=True, return_counts=True)
+    key = Utr[:, 0] if Utr.shape[1] == 1 else Utr  # 1-D unique is 10x faster
+    vals, inverse, counts = torch.unique(
+        key, dim=None if key.ndim == 1 else 0, return_inverse=True, return_counts=True
+    )
     first = torch.empty(len(vals), dtype=torch.long).scatter_(0, inverse, torch.arange(len(Utr)))
     Uf, S, _ = torch.linalg.svd(b[:, first] * counts.sqrt(), full_matrices=False)
     r = int((S > rtol * S[0]).sum()) if len(S) and S[0] > 0 else 0
@@ -444,7 +470,7 @@ class GPDynamicsModel:
         """Noise-free Gram matrices ``Kf`` and ``K = Kf + diag(sn2)`` (``E x N x N``)."""
         N = self._T.shape[1]
         inv_ls2 = torch.exp(-2.0 * h.log_ls)  # E x D
-        Kf = torch.exp(-0.5 * (inv_ls2 @ self._sqdiff)).reshape(self.E, N, N)
+        Kf = _exp_neg_half_(inv_ls2 @ self._sqdiff).reshape(self.E, N, N)
         Kf.mul_(torch.exp(h.log_sf2)[:, None, None])
         K = Kf.clone()
         K.diagonal(dim1=-2, dim2=-1).add_((self.config.noise_floor + torch.exp(h.log_sn2))[:, None])
@@ -695,15 +721,14 @@ class GPDynamicsModel:
         )
 
     def _gram_of(self, h: Hypers, Z: torch.Tensor) -> torch.Tensor:
-        """``K + diag(sn²)`` (``E x N x N``) on inputs ``Z``, accumulated one input dimension
-        at a time (exact differences, as in the objective; no ``D x N²`` work array)."""
-        N = len(Z)
-        inv_ls2 = torch.exp(-2.0 * h.log_ls)  # E x D
-        d = torch.zeros(self.E, N, N, dtype=_DT)
-        for k in range(self.D):
-            diff2 = (Z[:, k, None] - Z[None, :, k]) ** 2
-            d.add_(diff2.unsqueeze(0) * inv_ls2[:, k, None, None])
-        K = torch.exp(d.mul_(-0.5)).mul_(torch.exp(h.log_sf2)[:, None, None])
+        """``K + diag(sn²)`` (``E x N x N``) on inputs ``Z``; squared distances by
+        ``|a|² + |b|² − 2 a·b`` (one matrix product; rounding ~1e-16, clamped at 0)."""
+        A = Z.unsqueeze(0) * torch.exp(-h.log_ls).unsqueeze(1)  # E x N x D, scaled inputs
+        sq = (A * A).sum(-1)
+        K = (A @ A.mT).mul_(-2.0).add_(sq.unsqueeze(-1)).add_(sq.unsqueeze(-2)).clamp_min_(0.0)
+        K.diagonal(dim1=-2, dim2=-1).zero_()
+        _exp_neg_half_(K)
+        K.mul_(torch.exp(h.log_sf2)[:, None, None])
         K.diagonal(dim1=-2, dim2=-1).add_((self.config.noise_floor + torch.exp(h.log_sn2))[:, None])
         return K
 
@@ -781,22 +806,39 @@ class GPDynamicsModel:
         """The cached control factor for candidates ``U``, rebuilt if ``U`` differs."""
         cache = self._candidate_cache
         if cache is None or cache["U"].shape != U.shape or not np.array_equal(cache["U"], U):
-            Ut = torch.as_tensor((U - self.u_low) / self.u_scale, dtype=_DT)
-            b = [self._control_kernel(Ut, self._Zp[:, self.nx :], e) for e in range(self.E)]
-            cache = {"U": U.copy(), "Ut": Ut, "b": b, "low": {}, "uses": 0}
+            Un = (U - self.u_low) / self.u_scale
+            cache = {"U": U.copy(), "Un": Un, "b": {}, "low": {}, "state": {}, "uses": 0}
             self._candidate_cache = cache
         else:
             cache["uses"] += 1
         return cache
 
-    def _control_kernel(self, Ut: torch.Tensor, Utr: torch.Tensor, e: int) -> torch.Tensor:
-        d = ((Ut[:, None, :] - Utr[None, :, :]) / self.lengthscales[e, self.nx :]) ** 2
-        return torch.exp(-0.5 * d.sum(-1))
+    def _control_kernel(self, Un: np.ndarray, Utr: np.ndarray, e: int) -> np.ndarray:
+        ls = self.lengthscales[e, self.nx :].numpy()
+        return np.exp(-0.5 * (((Un[:, None, :] - Utr[None, :, :]) / ls) ** 2).sum(-1))
 
-    def _compressed(self, cache: dict, e: int) -> tuple[torch.Tensor, torch.Tensor] | None:
+    def _b(self, cache: dict, e: int) -> np.ndarray:
+        """The ``M x N`` control factor of output ``e`` (built on first use)."""
+        if e not in cache["b"]:
+            cache["b"][e] = self._control_kernel(cache["Un"], self._Zp[:, self.nx :].numpy(), e)
+        return cache["b"][e]
+
+    def _compressed(self, cache: dict, e: int) -> tuple[np.ndarray, np.ndarray] | None:
         if e not in cache["low"]:
-            cache["low"][e] = _low_rank(cache["b"][e], self._Zp[:, self.nx :])
+            low = _low_rank(torch.from_numpy(self._b(cache, e)), self._Zp[:, self.nx :])
+            cache["low"][e] = None if low is None else (low[0].numpy(), low[1].numpy())
         return cache["low"][e]
+
+    def _state_factor(self, cache: dict, e: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Scaled state inputs ``Xs = X / ℓ`` (``N x nx``), ``c = log sf² − |Xs|²/2`` and
+        ``1/ℓ`` of output ``e``: then ``sf² a(x) = exp(Xs xs + c − |xs|²/2)``, ``xs = x / ℓ``
+        (one matrix-vector product per decision)."""
+        if e not in cache["state"]:
+            inv_ls = 1.0 / self.lengthscales[e, : self.nx].numpy()
+            Xs = self._Zp[:, : self.nx].numpy() * inv_ls
+            c = math.log(float(self.signal_var[e])) - 0.5 * (Xs * Xs).sum(1)
+            cache["state"][e] = (Xs, c, inv_ls)
+        return cache["state"][e]
 
     def predict_at_state(
         self, x: np.ndarray, U: np.ndarray, outputs: tuple[int, ...]
@@ -811,41 +853,43 @@ class GPDynamicsModel:
         dropped: exact to rounding), and a decision costs one triangular solve with ``r``
         right-hand sides (``r N²``) instead of ``M`` (``r`` ~ 10–20: ``b`` is smooth in ``u``).
         Points appended since the fit (:meth:`append`) enter through their ``M x k`` block.
+        The arithmetic is numpy on views of the cached tensors (BLAS on one thread): a
+        decision is a dozen small operations, and numpy's per-call overhead is a fifth of
+        torch's.
         """
         if self.hypers is None:
             raise ModelError("the model has not been fitted yet")
-        xs = torch.as_tensor((x - self.x_low) / self.x_scale, dtype=_DT)
+        xn = (np.asarray(x, float) - self.x_low) / self.x_scale
         cache = self._control_factor(U)
         blk = self._block
         mean = np.empty((len(U), len(outputs)))
         var = np.empty_like(mean)
         for j, e in enumerate(outputs):
-            ls = self.lengthscales[e, : self.nx]
-            a = torch.exp(-0.5 * (((xs - self._Zp[:, : self.nx]) / ls) ** 2).sum(-1))
-            a = a * self.signal_var[e]
+            Xs, c, inv_ls = self._state_factor(cache, e)
+            xs = xn * inv_ls
+            a = np.exp(Xs @ xs + (c - 0.5 * (xs @ xs)))  # N, sf² included
+            L, beta = self._L[e].numpy(), self._beta[e, :, 0].numpy()
             ks2 = None
             if blk is not None:  # M x k cross-covariances to the appended points
-                Zb = blk["Z"]
-                a2 = torch.exp(-0.5 * (((xs - Zb[:, : self.nx]) / ls) ** 2).sum(-1))
-                ks2 = self._control_kernel(cache["Ut"], Zb[:, self.nx :], e) * (
-                    a2 * self.signal_var[e]
-                )
+                Zb = blk["Z"].numpy()
+                d2 = ((xs - Zb[:, : self.nx] * inv_ls) ** 2).sum(1)
+                a2 = float(self.signal_var[e]) * np.exp(-0.5 * d2)
+                ks2 = self._control_kernel(cache["Un"], Zb[:, self.nx :], e) * a2
             low = self._compressed(cache, e) if cache["uses"] or e in cache["low"] else None
             if low is not None:
-                P, Q = low  # ks = P (Q diag(a)); V1 = Vc Pᵀ
-                Vc, _ = self._solve(e, Q * a, None)  # N x r
-                mu = P @ (Vc.T @ self._beta[e, :, 0])
-                quad = ((P @ (Vc.T @ Vc)) * P).sum(1)
-                if blk is not None:
-                    GW = (blk["W"][e].T @ Vc) @ P.T  # k x M
-                    V2 = torch.linalg.solve_triangular(blk["S"][e], ks2.T - GW, upper=False)
-                    mu = mu + V2.T @ blk["beta"][e, :, 0]
-                    quad = quad + (V2**2).sum(0)
+                P, Q = low  # ks = P (Q diag(a)); L⁻¹ ksᵀ = Vc Pᵀ
+                Vc = _trsm(L, (Q * a).T)  # N x r
+                mu = P @ (Vc.T @ beta)
+                quad = np.einsum("ij,ij->i", P @ (Vc.T @ Vc), P)
+                GW = None if blk is None else (blk["W"][e].numpy().T @ Vc) @ P.T  # k x M
             else:
-                V1, V2 = self._solve(e, cache["b"][e] * a, ks2)
-                mu, quad = V1.T @ self._beta[e, :, 0], (V1**2).sum(0)
-                if V2 is not None:
-                    mu, quad = mu + V2.T @ blk["beta"][e, :, 0], quad + (V2**2).sum(0)
-            mean[:, j] = mu.numpy()
-            var[:, j] = ((self.signal_var[e] - quad).clamp_min(0.0) + self.noise_var[e]).numpy()
+                V1 = _trsm(L, (self._b(cache, e) * a).T)  # N x M
+                mu, quad = V1.T @ beta, np.einsum("ij,ij->j", V1, V1)
+                GW = None if blk is None else blk["W"][e].numpy().T @ V1
+            if blk is not None:
+                V2 = _trsm(blk["S"][e].numpy(), ks2.T - GW)  # k x M
+                mu = mu + V2.T @ blk["beta"][e, :, 0].numpy()
+                quad = quad + np.einsum("ij,ij->j", V2, V2)
+            mean[:, j] = mu
+            var[:, j] = np.maximum(float(self.signal_var[e]) - quad, 0.0) + float(self.noise_var[e])
         return mean, var
