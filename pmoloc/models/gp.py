@@ -35,7 +35,6 @@ import gpytorch
 import numpy as np
 import torch
 import torch._dynamo  # noqa: F401  torch.optim imports it lazily on first use (~1.5 s): pay it here
-from scipy.linalg.blas import dtrsm
 from scipy.linalg.lapack import dpotri
 from threadpoolctl import threadpool_limits
 
@@ -186,10 +185,10 @@ def _exp_neg_half_(d: torch.Tensor) -> torch.Tensor:
     return d
 
 
-def _trsm(L: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """``L⁻¹ B`` for a lower-triangular ``L`` in C order (read by BLAS as the upper ``Lᵀ`` in
-    Fortran order: no copy) and ``B`` ``N x m`` (no copy if Fortran-ordered)."""
-    return dtrsm(1.0, L.T, B, lower=0, trans_a=1)
+def _trsm(L: torch.Tensor, B: np.ndarray) -> np.ndarray:
+    """``L⁻¹ B`` for a lower-triangular tensor ``L`` and an ``N x m`` array ``B``, as an array
+    (torch's triangular solve: OpenBLAS's through scipy is 3x slower on a C-ordered factor)."""
+    return torch.linalg.solve_triangular(L, torch.from_numpy(B), upper=False).numpy()
 
 
 def _cholesky_inverse(L: torch.Tensor) -> torch.Tensor:
@@ -853,7 +852,7 @@ class GPDynamicsModel:
         dropped: exact to rounding), and a decision costs one triangular solve with ``r``
         right-hand sides (``r N²``) instead of ``M`` (``r`` ~ 10–20: ``b`` is smooth in ``u``).
         Points appended since the fit (:meth:`append`) enter through their ``M x k`` block.
-        The arithmetic is numpy on views of the cached tensors (BLAS on one thread): a
+        The small arithmetic around the solve is numpy on views of the cached tensors: a
         decision is a dozen small operations, and numpy's per-call overhead is a fifth of
         torch's.
         """
@@ -868,7 +867,7 @@ class GPDynamicsModel:
             Xs, c, inv_ls = self._state_factor(cache, e)
             xs = xn * inv_ls
             a = np.exp(Xs @ xs + (c - 0.5 * (xs @ xs)))  # N, sf² included
-            L, beta = self._L[e].numpy(), self._beta[e, :, 0].numpy()
+            L, beta = self._L[e], self._beta[e, :, 0].numpy()
             ks2 = None
             if blk is not None:  # M x k cross-covariances to the appended points
                 Zb = blk["Z"].numpy()
@@ -887,7 +886,7 @@ class GPDynamicsModel:
                 mu, quad = V1.T @ beta, np.einsum("ij,ij->j", V1, V1)
                 GW = None if blk is None else blk["W"][e].numpy().T @ V1
             if blk is not None:
-                V2 = _trsm(blk["S"][e].numpy(), ks2.T - GW)  # k x M
+                V2 = _trsm(blk["S"][e], ks2.T - GW)  # k x M
                 mu = mu + V2.T @ blk["beta"][e, :, 0].numpy()
                 quad = quad + np.einsum("ij,ij->j", V2, V2)
             mean[:, j] = mu
