@@ -187,6 +187,8 @@ def suite_online(repeats: int, minutes: float = 60.0, window_min: float = 10.0) 
                  "learning_p99_ms": 1e3 * np.percentile(learn, 99),
                  "data": int(points[-1]), "gp_points": ctrl.inner.model.num_points,
                  "rss_mb": peak, "error_deg": float(errors.mean())})  # fmt: skip
+    # rss_mb: per window the largest resident size after an iteration; whole run: the
+    # process's peak (ru_maxrss, which includes any suite run before this one)
     return rows
 
 
@@ -277,11 +279,11 @@ def suite_sklearn(repeats: int) -> list[dict]:
     return rows
 
 
-SUITES = {
+SUITES = {  # "online" first: its peak memory is then the process's (ru_maxrss)
+    "online": suite_online,
     "run": suite_run,
     "decision": suite_decision,
     "learning": suite_learning,
-    "online": suite_online,
     "sklearn": suite_sklearn,
 }
 

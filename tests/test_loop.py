@@ -10,6 +10,7 @@ import pytest
 from pmoloc.controllers.pmoloc import PmolocConfig, PmolocController
 from pmoloc.errors import PlantFault
 from pmoloc.loop import TIMESERIES_COLUMNS, Dataset, LoopConfig, run_closed_loop
+from pmoloc.models.gp import GPConfig
 from pmoloc.plants.sim import ACTUATORS, SoftActuatorSim
 from pmoloc.references import RandomSteps, Steps
 
@@ -173,3 +174,20 @@ def test_online_updates_put_every_sample_in_the_model_at_once() -> None:
         if not background:
             np.testing.assert_array_equal(ctrl.sizes, np.arange(60, 140))  # one more per step
         assert max(r.relative_error for r in res.iterations[1:]) < 0.1
+
+
+def test_long_run_stays_within_the_data_budget_and_keeps_tracking() -> None:
+    """The bench's hour-long run in small: 100 random steps (3,000 samples) with a budget of
+    300 points. Every fit stays within it, and tracking in the last 20 steps is no worse
+    than in the first 20 (the budget forgets nothing the controller needs)."""
+    u_max, x_max = RANGES["A"]
+    cfg = PmolocConfig(u_min=0.0, u_max=u_max, x_min=0.0, x_max=x_max)
+    ctrl = Watched(PmolocController(cfg, GPConfig(max_points=300, hyper_points=100)))
+    segs = RandomSteps(100, 3.0, 0.0, x_max, seed=3).segments(0.1)
+    res = run_closed_loop(SoftActuatorSim(ACTUATORS["A"], seed=3), ctrl, segs, LoopConfig(seed=3))
+    assert res.status == "FINISHED", res.reason
+    assert res.iterations[-1].num_data == 120 + 3000
+    assert max(ctrl.sizes) == 300
+    errors = np.array([r.tracking_error for r in res.iterations])
+    assert errors[-20:].mean() <= errors[:20].mean(), (errors[:20].mean(), errors[-20:].mean())
+    assert errors[-20:].mean() < 3.0, errors[-20:]
