@@ -127,13 +127,18 @@ def _claim_iterations(rows):
 
 
 def _claim_candidates(rows):
+    """The paper: M = 12 tracks worse than M = 120, and compute grows with M (37x from M = 12
+    to 1200). Here the candidate factor is compressed (pmoloc/models/gp.py), so compute hardly
+    grows with M: the claim checked is the tracking one; the compute ratio is reported."""
     e = [_m(rows, k, "mean_tracking_error") for k in rows]
     t = [_m(rows, k, "compute_time_s") for k in rows]
-    ok = e[0] > e[1] and t[2] > t[0]
+    ok = e[0] > e[1]
     return ok, (
         "error " + ", ".join(f"{k}: {v:.2f}°" for k, v in zip(rows, e, strict=True))
         + "; compute " + ", ".join(f"{k}: {v:.2f} s" for k, v in zip(rows, t, strict=True))
-        + (" — larger M tracks better and costs more." if ok else " — trade-off not reproduced.")
+        + (" — M = 12 tracks worse." if ok else " — M = 12 does not track worse.")
+        + f" Compute M=1200 / M=12: {t[2] / t[0]:.1f}x (paper 37.6x): the compressed candidate"
+        " factor makes a decision's cost nearly independent of M."
     )  # fmt: skip
 
 
