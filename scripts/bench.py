@@ -17,6 +17,8 @@ Suites:
   3 s, default configuration): decision and learning latency percentiles, resident memory and
   tracking error per 10-minute window (one run; each window holds 6,000 decisions and 200
   re-learnings). ``--minutes`` shortens it;
+* ``budget``: tracking with the data budget against the full-data GP (``max_points=None``)
+  on a 5-minute online run (sim A, 100 random steps, 3,120 transitions at the end);
 * ``sklearn``: the same decision (N = 1200, M = 1200) and the same whole run with a
   hand-written scikit-learn PMOLOC that refits every iteration, as speed-ups (scikit-learn
   comes with MLflow's dependencies).
@@ -213,6 +215,26 @@ def suite_learning(repeats: int) -> list[dict]:
     return rows
 
 
+def suite_budget(repeats: int, minutes: float = 5.0) -> list[dict]:
+    """One run each (``repeats`` unused): the default budget vs all data, same reference."""
+    rows = []
+    for label, model in (("max_points=1000 (default)", None),
+                         ("max_points=None (all data)", GPConfig(max_points=None))):  # fmt: skip
+        n_iter = int(round(minutes * 20))
+        plant = SoftActuatorSim(ACTUATORS["A"], seed=1)
+        ref = RandomSteps(n_iter, 3.0, 0.0, 130.0, seed=1).segments(0.1)
+        ctrl = Timed(a_controller(120, model))
+        res = run_closed_loop(plant, ctrl, ref, LoopConfig(seed=1))
+        errors = np.array([r.tracking_error for r in res.iterations])
+        rows.append({"suite": "budget", "case": label, "gp_points": ctrl.inner.model.num_points,
+                     "error_deg": float(errors.mean()),
+                     "error_last_half_deg": float(errors[n_iter // 2 :].mean()),
+                     "learning_p50_ms": 1e3 * float(np.median(ctrl.learn_s)),
+                     "learning_max_ms": 1e3 * float(np.max(ctrl.learn_s)),
+                     "decision_p50_ms": 1e3 * float(np.median(ctrl.act_s))})  # fmt: skip
+    return rows
+
+
 class SklearnPmoloc:
     """PMOLOC as a user would write it by hand with scikit-learn (the reference of suite
     ``sklearn``): one ``GaussianProcessRegressor`` per output, refitted on all data every
@@ -284,6 +306,7 @@ SUITES = {  # "online" first: its peak memory is then the process's (ru_maxrss)
     "run": suite_run,
     "decision": suite_decision,
     "learning": suite_learning,
+    "budget": suite_budget,
     "sklearn": suite_sklearn,
 }
 
