@@ -288,7 +288,7 @@ def _fitted_model(
         if cache_path is not None:
             _write_cache(cache_path, key, model, seconds)
     # The true model is never refitted: drop fit()'s D x N² work array (34 MB at N = 1199;
-    # fit() rebuilds it) so the kept models cost only their posterior (K⁻¹, 23 MB each).
+    # fit() rebuilds it) so the kept models cost only their posterior (L, 23 MB each).
     model._sqdiff = None
     _MEMORY[memo] = model
     while len(_MEMORY) > _MEMORY_SIZE:
