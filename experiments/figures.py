@@ -181,8 +181,12 @@ FIGURES: dict[str, Figure] = {
         Figure("fig8", "Actuator A blocked at 30°", (("blocked at 30°", ()),),
                ("actuator=A", "plant.block_angle=30", "reference=steps",
                 "reference.values=[50,70,50,70,50,70]"), claim=_claim_fig8),
+        # The third run is a sensitivity check, not in the paper: PILCO with a 10x wider cost.
         Figure("fig9a", "PMOLOC vs PILCO", (("PMOLOC", ("controller=pmoloc",)),
-                                           ("PILCO", ("controller=pilco",))), SIM_A,
+                                           ("PILCO", ("controller=pilco",)),
+                                           ("PILCO, cost width 0.1 (not in the paper)",
+                                            ("controller=pilco", "controller.cost_width=0.1"))),
+               SIM_A,
                {"PMOLOC": {"mean_tracking_error": 3.59, "compute_time_s": 2.61},
                 "PILCO": {"mean_tracking_error": 10.18, "compute_time_s": 32.96}},
                claim=_claim_better("PMOLOC", "PILCO")),
