@@ -701,23 +701,18 @@ class GPDynamicsModel:
         self._K_inv = self._alpha = self._block = None
         self._candidate_cache = None
 
-    def _solve(
-        self, e: int, G: torch.Tensor, G2: torch.Tensor | None
-    ) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """Forward substitution with the posterior's factor, output ``e``.
+    def _block_terms(
+        self, e: int, ks2: np.ndarray, WV: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """What the appended block adds to the mean and to ``k*ᵀ K⁻¹ k*``, output ``e``.
 
-        For cross-covariance rows ``G`` (``M x N``, to the fitted points) and ``G2``
-        (``M x k``, to the appended block), ``V = chol(K_all)⁻¹ [G, G2]ᵀ`` in two parts:
-        ``V1 = L⁻¹ Gᵀ`` and ``V2 = S⁻¹ (G2ᵀ − Wᵀ V1)`` (``None`` without a block). Then
-        ``k*ᵀ K⁻¹ k* = |V1|² + |V2|²`` and the mean is ``V1ᵀ β1 + V2ᵀ β2``.
+        With ``V1 = L⁻¹ k1ᵀ`` for the cross-covariances ``k1`` to the fitted points, those
+        ``ks2`` (``M x k``) to the block and ``WV = Wᵀ V1``: ``V2 = S⁻¹ (ks2ᵀ − WV)``; the
+        mean gains ``V2ᵀ β2`` and the quadratic form ``|V2|²`` (``chol(K_all)⁻¹ k*ᵀ = [V1; V2]``).
         """
-        V1 = torch.linalg.solve_triangular(self._L[e], G.T, upper=False)
         blk = self._block
-        if blk is None or G2 is None:
-            return V1, None
-        return V1, torch.linalg.solve_triangular(
-            blk["S"][e], G2.T - blk["W"][e].T @ V1, upper=False
-        )
+        V2 = _trsm(blk["S"][e], ks2.T - WV)  # k x M
+        return V2.T @ blk["beta"][e, :, 0].numpy(), np.einsum("ij,ij->j", V2, V2)
 
     def _gram_of(self, h: Hypers, Z: torch.Tensor) -> torch.Tensor:
         """``K + diag(sn²)`` (``E x N x N``) on inputs ``Z``; squared distances by
@@ -748,17 +743,18 @@ class GPDynamicsModel:
         outputs = tuple(range(self.E)) if outputs is None else outputs
         Zt = torch.as_tensor(Z, dtype=_DT)
         blk = self._block
-        mean = torch.empty((len(Zt), len(outputs)), dtype=_DT)
-        var = torch.empty_like(mean)
+        mean = np.empty((len(Zt), len(outputs)))
+        var = np.empty_like(mean)
         for j, e in enumerate(outputs):
-            ks2 = None if blk is None else self.kernel(Zt, e, blk["Z"])
-            V1, V2 = self._solve(e, self.kernel(Zt, e), ks2)
-            mu, quad = V1.T @ self._beta[e, :, 0], (V1**2).sum(0)
-            if V2 is not None:
-                mu, quad = mu + V2.T @ blk["beta"][e, :, 0], quad + (V2**2).sum(0)
+            V1 = _trsm(self._L[e], self.kernel(Zt, e).numpy().T)  # N x M
+            mu, quad = V1.T @ self._beta[e, :, 0].numpy(), np.einsum("ij,ij->j", V1, V1)
+            if blk is not None:
+                ks2 = self.kernel(Zt, e, blk["Z"]).numpy()
+                dm, dq = self._block_terms(e, ks2, blk["W"][e].numpy().T @ V1)
+                mu, quad = mu + dm, quad + dq
             mean[:, j] = mu
-            var[:, j] = (self.signal_var[e] - quad).clamp_min(0.0) + self.noise_var[e]
-        return mean.numpy(), var.numpy()
+            var[:, j] = np.maximum(float(self.signal_var[e]) - quad, 0.0) + float(self.noise_var[e])
+        return mean, var
 
     def kernel(self, Z: torch.Tensor, e: int, Ztr: torch.Tensor | None = None) -> torch.Tensor:
         """Cross-covariance ``k(Z, Ztr)`` of output ``e``, ``M x N`` (default ``Ztr``: the
@@ -886,9 +882,8 @@ class GPDynamicsModel:
                 mu, quad = V1.T @ beta, np.einsum("ij,ij->j", V1, V1)
                 GW = None if blk is None else blk["W"][e].numpy().T @ V1
             if blk is not None:
-                V2 = _trsm(blk["S"][e], ks2.T - GW)  # k x M
-                mu = mu + V2.T @ blk["beta"][e, :, 0].numpy()
-                quad = quad + np.einsum("ij,ij->j", V2, V2)
+                dm, dq = self._block_terms(e, ks2, GW)
+                mu, quad = mu + dm, quad + dq
             mean[:, j] = mu
             var[:, j] = np.maximum(float(self.signal_var[e]) - quad, 0.0) + float(self.noise_var[e])
         return mean, var
