@@ -361,8 +361,8 @@ class GPDynamicsModel:
             Zn, X, Y = Zn[keep], X[keep], Y[keep]
         Z = torch.as_tensor(Zn, dtype=_DT)
         T = torch.as_tensor((Y - X) / self.x_scale, dtype=_DT).T.contiguous()  # E x N
-        # Hyperparameters are learned on at most ``hyper_points`` of them (same selection as
-        # the budget), the posterior is then factorised on all.
+        # Hyperparameters are learned on at most ``hyper_points`` of them (a stable random
+        # sample by row number), the posterior is then factorised on all.
         hp = self.config.hyper_points
         sub = None
         if hp is not None and len(Zn) > hp:
