@@ -564,7 +564,7 @@ class GPDynamicsModel:
     # ----------------------------------------------------------------- posterior
     def _factorise(self, Z: torch.Tensor, T: torch.Tensor, reuse: bool) -> None:
         """Factorise the posterior on inputs ``Z`` and targets ``T`` and cache it: the Cholesky
-        factor ``L`` of ``K + diag(sn²)`` and ``α = K⁻¹ y`` (``K⁻¹`` itself only on demand).
+        factor ``L`` of ``K + diag(sn²)`` and ``β = L⁻¹ y`` (``α`` and ``K⁻¹`` only on demand).
 
         Args:
             reuse: ``Z`` is the set the hyperparameters were fitted on, so the objective's
@@ -866,10 +866,8 @@ class GPDynamicsModel:
             L, beta = self._L[e], self._beta[e, :, 0].numpy()
             ks2 = None
             if blk is not None:  # M x k cross-covariances to the appended points
-                Zb = blk["Z"].numpy()
-                d2 = ((xs - Zb[:, : self.nx] * inv_ls) ** 2).sum(1)
-                a2 = float(self.signal_var[e]) * np.exp(-0.5 * d2)
-                ks2 = self._control_kernel(cache["Un"], Zb[:, self.nx :], e) * a2
+                Zc = np.hstack([np.broadcast_to(xn, (len(U), self.nx)), cache["Un"]])
+                ks2 = self.kernel(torch.from_numpy(Zc), e, blk["Z"]).numpy()
             low = self._compressed(cache, e) if cache["uses"] or e in cache["low"] else None
             if low is not None:
                 P, Q = low  # ks = P (Q diag(a)); L⁻¹ ksᵀ = Vc Pᵀ
