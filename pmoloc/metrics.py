@@ -6,7 +6,9 @@ python-control's ``step_info``.
 
 * :func:`iteration_error` -- eq. 12, the RMS error of one iteration;
 * :func:`relative_error` -- ``e_i / |r_i|_inf``;
-* :func:`converged_iteration` -- the first iteration whose relative error is below ``ε``;
+* :func:`converged_iteration` -- the first iteration whose relative error is below ``ε``
+  (the paper's definition: Algorithm 1's stopping rule);
+* :func:`sustained_iteration` -- the first iteration from which it stays below ``ε``;
 * :func:`step_info` -- rise time, settling time and overshoot of one step response;
 * :func:`summarize` -- the per-run numbers logged to MLflow and ``summary.json``.
 
@@ -21,6 +23,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+_INTEGER_METRICS = ("converged_iteration", "sustained_iteration", "converged")
 _TINY_STEP = 1e-9  #: a step smaller than this (deg) has no defined rise/settle/overshoot
 
 
@@ -89,20 +92,45 @@ def relative_error(error: float, reference: np.ndarray | Sequence[float] | float
     return error / scale
 
 
-def converged_iteration(relative_errors: np.ndarray | Sequence[float], tolerance: float) -> int:
+def converged_iteration(
+    relative_errors: np.ndarray | Sequence[float], tolerance: float
+) -> int | None:
     """First 0-based iteration whose relative error is strictly below ``tolerance``.
+
+    This is the paper's definition (Algorithm 1 stops there). A later iteration may be far
+    above ``ε`` again; :func:`sustained_iteration` tells whether the loop *stayed* converged.
 
     Args:
         relative_errors: one relative error per iteration (NaN never counts as converged).
         tolerance: the required accuracy ``ε`` (e.g. ``0.01`` for 1 %).
 
     Returns:
-        The index of the first converged iteration, or ``-1`` if none converged (also for an
+        The index of the first converged iteration, or ``None`` if none converged (also for an
         empty sequence).
     """
     rel = np.asarray(relative_errors, dtype=float).ravel()
     hits = np.flatnonzero(rel < tolerance)
-    return int(hits[0]) if hits.size else -1
+    return int(hits[0]) if hits.size else None
+
+
+def sustained_iteration(
+    relative_errors: np.ndarray | Sequence[float], tolerance: float
+) -> int | None:
+    """First 0-based iteration from which every relative error is strictly below ``tolerance``.
+
+    Args:
+        relative_errors: one relative error per iteration (NaN never counts as converged).
+        tolerance: the required accuracy ``ε``.
+
+    Returns:
+        The smallest ``i`` with ``rel[j] < ε`` for every ``j ≥ i``, or ``None`` if the last
+        iteration is not below ``ε`` (also for an empty sequence).
+    """
+    rel = np.asarray(relative_errors, dtype=float).ravel()
+    misses = np.flatnonzero(~(rel < tolerance))
+    if rel.size == 0 or (misses.size and misses[-1] == rel.size - 1):
+        return None
+    return int(misses[-1]) + 1 if misses.size else 0
 
 
 @dataclass(frozen=True)
@@ -207,8 +235,12 @@ class RunMetrics:
     Attributes:
         mean_tracking_error: mean of the iteration errors ``e_i`` (deg), the paper's Fig. 9.
         final_tracking_error: error of the last iteration (deg).
-        converged_iteration: first 0-based iteration with relative error below ``ε``, -1 if
-            never.
+        converged_iteration: first 0-based iteration with relative error below ``ε``
+            (Algorithm 1's stopping rule); ``None`` if never (absent from MLflow, ``null`` in
+            ``summary.json``: no sentinel values).
+        sustained_iteration: first 0-based iteration from which the relative error stays
+            below ``ε`` in every later iteration; ``None`` if never.
+        converged: 1 if some iteration reached ``ε`` (``converged_iteration`` is defined), else 0.
         rise_time_s: rise time of the analysed step response (s).
         settling_time_s: settling time of the analysed step response (s).
         overshoot_pct: overshoot of the analysed step response (% of the step).
@@ -219,7 +251,9 @@ class RunMetrics:
 
     mean_tracking_error: float
     final_tracking_error: float
-    converged_iteration: int
+    converged_iteration: int | None
+    sustained_iteration: int | None
+    converged: int
     rise_time_s: float
     settling_time_s: float
     overshoot_pct: float
@@ -227,14 +261,15 @@ class RunMetrics:
     model_time_s: float
     policy_time_s: float
 
-    def to_dict(self) -> dict[str, float | int]:
+    def to_dict(self) -> dict[str, float | int | None]:
         """Plain ``float``/``int`` values keyed by metric name, for JSON and MLflow.
 
-        NaN stays a float NaN (``json.dumps`` writes ``NaN``; MLflow accepts it).
+        The iteration indices and ``converged`` are ``int`` (``None`` when never reached);
+        NaN stays a float NaN here.
         """
-        out: dict[str, float | int] = {}
+        out: dict[str, float | int | None] = {}
         for key, value in asdict(self).items():
-            out[key] = int(value) if key == "converged_iteration" else float(value)
+            out[key] = value if key in _INTEGER_METRICS else float(value)
         return out
 
 
@@ -272,7 +307,9 @@ def summarize(
     return RunMetrics(
         mean_tracking_error=float(np.mean(e)) if e.size else math.nan,
         final_tracking_error=float(e[-1]) if e.size else math.nan,
-        converged_iteration=converged_iteration(rel, tolerance),
+        converged_iteration=(first := converged_iteration(rel, tolerance)),
+        sustained_iteration=sustained_iteration(rel, tolerance),
+        converged=int(first is not None),
         rise_time_s=float(step.rise_time_s),
         settling_time_s=float(step.settling_time_s),
         overshoot_pct=float(step.overshoot_pct),

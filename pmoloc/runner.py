@@ -34,9 +34,14 @@ class Outcome:
 
     def print_summary(self) -> None:
         m = self.result.metrics
+
+        def when(i: int | None) -> str:
+            return "never" if i is None else f"at iteration {i}"
+
         print(
             f"\nmean tracking error {m.mean_tracking_error:.2f} deg | final "
-            f"{m.final_tracking_error:.2f} deg | converged at iteration {m.converged_iteration}"
+            f"{m.final_tracking_error:.2f} deg | converged {when(m.converged_iteration)}, "
+            f"sustained {when(m.sustained_iteration)}"
             f"\nfinal step: rise {m.rise_time_s:.2f} s, settling {m.settling_time_s:.2f} s, "
             f"overshoot {m.overshoot_pct:.1f} %"
             f"\ncompute {m.compute_time_s:.3f} s (model learning {m.model_time_s:.3f} s, "

@@ -1,11 +1,14 @@
 """Names the user's scripts rely on (DESIGN.md §8, §10), written out here on purpose: the tests
 check the code against this list, not against the code's own definitions."""
 
-#: the per-run metric names of DESIGN §8 (MLflow metrics and summary.json keys)
+#: the per-run metric names of DESIGN §8 (summary.json keys; in MLflow all but the two
+#: iteration indices when never reached, see OPTIONAL_METRICS)
 SECTION8_METRICS = (
     "mean_tracking_error",
     "final_tracking_error",
     "converged_iteration",
+    "sustained_iteration",
+    "converged",
     "rise_time_s",
     "settling_time_s",
     "overshoot_pct",
@@ -13,3 +16,6 @@ SECTION8_METRICS = (
     "model_time_s",
     "policy_time_s",
 )
+
+#: absent from MLflow (``null`` in summary.json) when the run never reached ε: no sentinels
+OPTIONAL_METRICS = ("converged_iteration", "sustained_iteration")

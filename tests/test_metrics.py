@@ -17,6 +17,7 @@ from pmoloc.metrics import (
     relative_error,
     step_info,
     summarize,
+    sustained_iteration,
 )
 
 DT = 0.1
@@ -53,10 +54,33 @@ def test_relative_error():
 
 def test_converged_iteration():
     assert converged_iteration([0.5, 0.2, 0.009, 0.005], 0.01) == 2
-    assert converged_iteration([0.5, 0.2], 0.01) == -1
+    assert converged_iteration([0.5, 0.2], 0.01) is None
     assert converged_iteration([0.001], 0.01) == 0
-    assert converged_iteration([0.01, math.nan, 0.02], 0.01) == -1  # strictly below
-    assert converged_iteration([], 0.01) == -1
+    assert converged_iteration([0.01, math.nan, 0.02], 0.01) is None  # strictly below
+    assert converged_iteration([], 0.01) is None
+
+
+@pytest.mark.parametrize(
+    ("rel", "first", "sustained"),
+    [
+        ([0.5, 0.2, 0.009, 0.005], 2, 2),  # converges and stays
+        ([0.0056, 0.3875, 0.004, 0.003], 0, 2),  # B: a hit, a relapse, then stays
+        ([0.001, 0.002, 0.003], 0, 0),  # below from the first iteration
+        ([0.5, 0.005, 0.5], 1, None),  # hit once, ends above: never sustained
+        ([0.005, 0.5, 0.005, 0.5, 0.005], 0, 4),  # only the last one counts as sustained
+        ([0.01, 0.009], 1, 1),  # strictly below: 0.01 is not
+        ([0.005, math.nan, 0.005], 0, 2),  # NaN breaks a run of hits
+        ([0.5, 0.2], None, None),
+        ([], None, None),
+    ],
+)
+def test_first_hit_and_sustained_convergence(rel, first, sustained):
+    assert converged_iteration(rel, 0.01) == first
+    assert sustained_iteration(rel, 0.01) == sustained
+    m = summarize([1.0] * len(rel), rel, 0.01, StepInfo(), 0.0, 0.0)
+    assert (m.converged_iteration, m.sustained_iteration) == (first, sustained)
+    assert m.converged == (first is not None)
+    assert sustained is None or (first is not None and first <= sustained)
 
 
 # --- step_info ----------------------------------------------------------------------------
@@ -158,6 +182,7 @@ def test_summarize_and_to_dict_keys():
     assert d["converged_iteration"] == 2 and isinstance(d["converged_iteration"], int)
     assert d["compute_time_s"] == pytest.approx(2.75)
     assert (d["rise_time_s"], d["settling_time_s"], d["overshoot_pct"]) == (0.1, 1.5, 4.5)
+    assert d["sustained_iteration"] == 2 and d["converged"] == 1
     assert all(type(v) in (float, int) for v in d.values())
     json.dumps(d)
 
@@ -165,6 +190,7 @@ def test_summarize_and_to_dict_keys():
 def test_summarize_without_iterations():
     m = summarize([], [], 0.01, StepInfo(), 0.0, 0.0)
     assert math.isnan(m.mean_tracking_error) and math.isnan(m.final_tracking_error)
-    assert m.converged_iteration == -1
+    assert m.converged_iteration is None and m.sustained_iteration is None
+    assert m.converged == 0
     with pytest.raises(ValueError, match="equal length"):
         summarize([1.0], [], 0.01, StepInfo(), 0.0, 0.0)
