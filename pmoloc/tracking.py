@@ -15,6 +15,7 @@ parent run with nested child runs is just a ``parent_run_id`` tag.
 from __future__ import annotations
 
 import json
+import math
 import os
 import time
 from collections.abc import Mapping
@@ -26,8 +27,7 @@ from mlflow.entities import Metric, Param, RunStatus
 from mlflow.utils.mlflow_tags import MLFLOW_PARENT_RUN_ID, MLFLOW_RUN_NAME
 
 from pmoloc.loop import IterationResult, RunResult
-
-PROJECT_ROOT = Path(__file__).resolve().parent.parent
+from pmoloc.provenance import PROJECT_ROOT, run_tags
 
 
 def default_tracking_uri(root: Path = PROJECT_ROOT) -> str:
@@ -47,7 +47,7 @@ def flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, str]:
     return out
 
 
-class _RetryingClient:
+class RetryingClient:
     """An ``MlflowClient`` whose calls retry while the SQLite store is locked.
 
     Parallel jobs (joblib, SLURM) share one SQLite file; SQLite allows one writer at a time
@@ -88,7 +88,8 @@ class RunTracker:
         run_name: MLflow run name.
         tracking_uri: MLflow tracking URI; default :func:`default_tracking_uri`.
         parent_run_id: make this run a nested child of that run.
-        tags: extra MLflow tags.
+        tags: extra MLflow tags, on top of the code identity of :func:`pmoloc.provenance.run_tags`
+            (git commit, dirty flag, command line, user, package version).
     """
 
     def __init__(
@@ -103,9 +104,9 @@ class RunTracker:
         self.output_dir = Path(output_dir)
         self.output_dir.mkdir(parents=True, exist_ok=True)
         self.tracking_uri = tracking_uri or default_tracking_uri()
-        self.client = _RetryingClient(mlflow.MlflowClient(tracking_uri=self.tracking_uri))
+        self.client = RetryingClient(mlflow.MlflowClient(tracking_uri=self.tracking_uri))
         self.experiment_id = get_or_create_experiment(self.client, experiment, self.tracking_uri)
-        all_tags = {MLFLOW_RUN_NAME: run_name, **(tags or {})}
+        all_tags = {**run_tags(), MLFLOW_RUN_NAME: run_name, **(tags or {})}
         if parent_run_id:
             all_tags[MLFLOW_PARENT_RUN_ID] = parent_run_id
         self.run_id = self.client.create_run(self.experiment_id, tags=all_tags).info.run_id
@@ -161,7 +162,7 @@ class RunTracker:
 
     def write_files(self, result: RunResult, summary: Mapping[str, Any]) -> None:
         summary_path = self.output_dir / "summary.json"
-        summary_path.write_text(json.dumps(summary, indent=2, default=float))
+        summary_path.write_text(strict_json(summary))
         series_path = self.output_dir / "timeseries.csv"
         if result.timeseries.path is None or Path(result.timeseries.path) != series_path:
             result.timeseries.write_csv(series_path)  # not streamed there during the run
@@ -178,6 +179,21 @@ class RunTracker:
             self.run_id, status=RunStatus.to_string(RunStatus.from_string(status))
         )
         self.ended = True
+
+
+def strict_json(data: Any) -> str:
+    """``data`` as strict JSON (RFC 8259): NaN and ±inf, undefined values, become ``null``."""
+
+    def clean(v: Any) -> Any:
+        if isinstance(v, Mapping):
+            return {k: clean(x) for k, x in v.items()}
+        if isinstance(v, list | tuple):
+            return [clean(x) for x in v]
+        if isinstance(v, float | int) and not isinstance(v, bool):
+            return v if math.isfinite(v) else None
+        return v
+
+    return json.dumps(clean(data), indent=2, allow_nan=False, default=float)
 
 
 def summary_dict(result: RunResult, extra: Mapping[str, Any] | None = None) -> dict[str, Any]:

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import mlflow
 import pytest
-from contract import SECTION8_METRICS
+from contract import OPTIONAL_METRICS, SECTION8_METRICS
 from omegaconf import OmegaConf
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -151,8 +151,8 @@ def test_smoke_run_is_logged_to_mlflow(smoke: Cli) -> None:
     by_step = {m.step: m.value for m in history}
     for it in summary["iterations"]:
         assert math.isclose(by_step[it["iteration"]], it["tracking_error"])
-    for name in SECTION8_METRICS:  # the NaN ones: test_..._logs_every_section8_metric
-        if math.isfinite(summary[name]):
+    for name in SECTION8_METRICS:  # the undefined ones: test_..._logs_every_section8_metric
+        if summary[name] is not None:
             assert math.isclose(run.data.metrics[name], summary[name]), name
     artifacts = {a.path for a in client.list_artifacts(run.info.run_id)}
     assert ARTIFACTS <= artifacts
@@ -161,10 +161,13 @@ def test_smoke_run_is_logged_to_mlflow(smoke: Cli) -> None:
 def check_every_section8_metric(
     request: pytest.FixtureRequest, runs: list, summaries: list[dict]
 ) -> None:
-    """Every run has every §8 metric in MLflow, NaN ones included (a step that never settles)."""
-    for run in runs:
+    """Every run has every §8 metric in MLflow, NaN ones included (a step that never settles);
+    the iteration indices exactly when they are defined (no sentinel for "never")."""
+    for run, summary in zip(runs, summaries, strict=True):
         missing = [n for n in SECTION8_METRICS if n not in run.data.metrics]
-        assert not missing, (run.data.params["controller.error_gain"], missing)
+        expected_missing = [n for n in OPTIONAL_METRICS if summary[n] is None]
+        assert missing == expected_missing, (run.data.params["controller.error_gain"], missing)
+        assert run.data.metrics["converged"] == (summary["converged_iteration"] is not None)
 
 
 def test_smoke_run_logs_every_section8_metric(request: pytest.FixtureRequest, smoke: Cli):
@@ -223,4 +226,20 @@ def test_multirun_every_run_logs_every_section8_metric(
     request: pytest.FixtureRequest, multirun: Cli
 ) -> None:
     summaries = [json.loads((multirun.out / j / "summary.json").read_text()) for j in "01"]
-    check_every_section8_metric(request, children(multirun), summaries)
+    runs = sorted(children(multirun), key=lambda r: float(r.data.params["controller.error_gain"]))
+    check_every_section8_metric(request, runs, summaries)  # job 0: 0.05, job 1: 0.1
+
+
+def test_every_run_carries_its_code_identity(smoke: Cli, multirun: Cli) -> None:
+    """MLflow's standard source tags plus the package version, a dirty flag and the command."""
+    head = subprocess.run(
+        ["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True
+    ).stdout.strip()
+    for run in smoke.runs() + multirun.runs():  # the sweep's parent run too
+        tags = run.data.tags
+        assert tags["mlflow.source.git.commit"] == head
+        assert tags["mlflow.source.type"] == "LOCAL" and tags["mlflow.user"]
+        assert tags["pmoloc.version"] and tags["git_dirty"] in ("true", "false")
+        assert tags["command"].startswith("python ") and "run.py" in tags["command"]
+        assert "smoke=true" in tags["command"]
+    assert smoke.runs()[0].data.tags["mlflow.source.name"] == "run.py"
