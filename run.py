@@ -31,6 +31,19 @@ def _terminate(signum, frame) -> None:
     raise KeyboardInterrupt(f"signal {signal.Signals(signum).name}")
 
 
+def task_overrides() -> str:
+    """The job's task overrides joined by spaces, without ``mlflow.*``/``hydra.*`` keys.
+
+    Tagged on every run as ``pmoloc.overrides``: :mod:`pmoloc.aggregate` groups runs by it.
+    """
+    keep = []
+    for override in HydraConfig.get().overrides.task:
+        key = override.lstrip("~+").split("=", 1)[0]
+        if key.replace("/", ".").split(".")[0] not in ("mlflow", "hydra"):
+            keep.append(override)
+    return " ".join(keep)[:5000]
+
+
 @hydra.main(version_base="1.3", config_path="conf", config_name="config")
 def main(cfg: DictConfig) -> float:
     # SIGTERM ends a run like Ctrl-C: the plant vents and closes, every sample recorded so
@@ -48,6 +61,7 @@ def main(cfg: DictConfig) -> float:
             callbacks=[ConsoleTable()],
             parent_run_id=(parent := parent_run_id()),
             run_name=HydraConfig.get().job.override_dirname if parent else None,
+            tags={"pmoloc.overrides": task_overrides()},
         )
     except ConfigError as exc:
         print(exc, file=sys.stderr)

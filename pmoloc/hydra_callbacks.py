@@ -4,12 +4,16 @@ Registered in ``conf/config.yaml`` (``hydra.callbacks.mlflow_sweep``). In a mult
 callback, in the launching process and before any job starts, creates the experiment and a
 parent run and writes its id to ``<sweep dir>/mlflow_parent_run_id``; each job (a local
 process, a joblib worker or a SLURM task) reads it and nests its run there
-(:func:`parent_run_id`). When the sweep ends the parent run is closed, FAILED if a job failed.
-This module is the only one of ``pmoloc`` that imports Hydra.
+(:func:`parent_run_id`). When the sweep ends, the jobs' runs are read back from the MLflow
+store and aggregated over seeds onto the parent (:mod:`pmoloc.aggregate`: ``aggregate.csv``,
+``aggregate.md``, ``aggregate.png``, ``aggregate_pairs.csv``; on an error a warning and the
+tag ``aggregate_error`` instead, the sweep goes on), then the parent run is closed, FAILED if a
+job failed. This module is the only one of ``pmoloc`` that imports Hydra.
 """
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +23,7 @@ from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
 PARENT_FILE = "mlflow_parent_run_id"
+log = logging.getLogger(__name__)
 
 
 class MlflowSweepCallback(Callback):
@@ -29,8 +34,10 @@ class MlflowSweepCallback(Callback):
         self.failed = 0
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
+        from pmoloc.provenance import export_command
         from pmoloc.tracking import RunTracker
 
+        export_command()  # jobs in worker processes (joblib) tag the sweep's command line
         sweep_dir = Path(config.hydra.sweep.dir)
         ml = OmegaConf.to_container(config.mlflow, resolve=True)
         overrides = " ".join(config.hydra.overrides.task)
@@ -52,7 +59,32 @@ class MlflowSweepCallback(Callback):
 
         if self.parent is not None:
             uri, run_id = self.parent
+            aggregate_sweep(uri, run_id)
             mlflow.MlflowClient(uri).set_terminated(run_id, "FAILED" if self.failed else "FINISHED")
+
+
+def aggregate_sweep(tracking_uri: str, run_id: str) -> None:
+    """Aggregate the children of parent run ``run_id`` onto it; never raises.
+
+    On an error: one warning line and the tag ``aggregate_error`` on the parent.
+    """
+    import mlflow
+
+    from pmoloc.tracking import RetryingClient
+
+    client = RetryingClient(mlflow.MlflowClient(tracking_uri))
+    try:
+        from pmoloc.aggregate import aggregate, collect, log_to_run
+
+        log_to_run(client, run_id, aggregate(collect(client, parent_run_id=run_id)))
+    except Exception as exc:
+        lines = str(exc).strip().splitlines()
+        message = f"{type(exc).__name__}: {lines[0] if lines else ''}"
+        log.warning("aggregate of sweep run %s failed: %s", run_id, message)
+        try:
+            client.set_tag(run_id, "aggregate_error", message[:5000])
+        except Exception:  # the store itself is gone: the warning has said it
+            pass
 
 
 def parent_run_id() -> str | None:

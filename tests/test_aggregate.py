@@ -1,0 +1,261 @@
+"""Aggregation over seeds (pmoloc/aggregate.py): unit tests on hand-made records, then one real
+joblib multirun whose parent run gets the aggregate, reproduced by ``python -m pmoloc.aggregate``.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import logging
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+from scipy import stats as st
+from test_run_cli import ROOT, Cli, _describe, run_cli
+
+from pmoloc import aggregate as agg
+from pmoloc.hydra_callbacks import aggregate_sweep
+
+
+def rec(group: str, seed: int | None, status: str = "FINISHED", t: int = 0, **metrics: float):
+    return agg.RunRecord(f"{group}-{seed}-{t}", group, seed, status, metrics, start_time=t)
+
+
+def by_key(result: agg.AggregateResult) -> dict[str, agg.Group]:
+    return {g.key: g for g in result.groups}
+
+
+# ---------------------------------------------------------------- grouping
+def test_group_key_drops_seed_mlflow_and_hydra_and_ignores_order() -> None:
+    key, seed = agg.group_of(
+        "smoke=true controller=pmoloc seed=3 mlflow.experiment=x hydra.launcher.n_jobs=2"
+    )
+    assert (key, seed) == ("controller=pmoloc smoke=true", 3)
+    assert agg.group_of("controller=pmoloc smoke=true seed=4") == (key, 4)
+    assert agg.group_of("seed=1") == ("", 1)
+    assert agg.group_of("+x=1 reference.values=[1, 2]") == ("+x=1 reference.values=[1, 2]", None)
+
+
+def fake_run(name: str, tags: dict, params: dict, metrics: dict, status: str = "FINISHED"):
+    info = SimpleNamespace(run_id=name, run_name=name, status=status, start_time=1)
+    return SimpleNamespace(info=info, data=SimpleNamespace(tags=tags, params=params,
+                                                           metrics=metrics))  # fmt: skip
+
+
+def test_record_of_prefers_the_overrides_tag_then_label_then_the_run_name() -> None:
+    metrics = {"mean_tracking_error": 2.0, "tracking_error": 9.0, "iteration_model_time_s": 1.0,
+               "relative_error": 0.1, "num_data": 40.0, "converged": 1.0}  # fmt: skip
+    r = agg.record_of(fake_run("x", {agg.OVERRIDES_TAG: "seed=2 controller=ilmpc"}, {}, metrics))
+    assert (r.group, r.seed) == ("controller=ilmpc", 2)
+    assert r.metrics == {"mean_tracking_error": 2.0, "converged": 1.0}  # per-iteration ones out
+    r = agg.record_of(fake_run("fig9a PMOLOC", {"label": "PMOLOC"}, {"seed": "5"}, {}))
+    assert (r.group, r.seed) == ("PMOLOC", 5)
+    r = agg.record_of(fake_run("controller.error_gain=0.05,seed=1,smoke=True", {}, {}, {}))
+    assert (r.group, r.seed) == ("controller.error_gain=0.05 smoke=True", 1)
+    r = agg.record_of(fake_run("pmoloc-A-seed7", {}, {"seed": "7"}, {}))
+    assert (r.group, r.seed) == ("pmoloc-A", 7)
+
+
+# ---------------------------------------------------------------- statistics
+def test_groups_have_n_mean_and_t_ci_and_failed_runs_are_counted_not_averaged() -> None:
+    values = [1.0, 2.0, 4.0]
+    records = [rec("a=1", s, mean_tracking_error=v) for s, v in enumerate(values)]
+    records += [rec("a=1", 3, "FAILED", mean_tracking_error=1000.0), rec("a=1", 4, "KILLED")]
+    g = by_key(agg.aggregate(records))["a=1"]
+    assert (g.runs, g.failed, g.seeds) == (5, 2, [0, 1, 2, 3, 4])
+    s = g.stats["mean_tracking_error"]
+    mean, sem = sum(values) / 3, st.sem(values)
+    half = st.t.ppf(0.975, 2) * sem
+    assert s.n == 3 and math.isclose(s.mean, mean)
+    assert math.isclose(s.ci_low, mean - half) and math.isclose(s.ci_high, mean + half)
+
+
+def test_a_metric_missing_on_some_runs_counts_only_where_present() -> None:
+    records = [
+        rec("a=1", 0, mean_tracking_error=1.0, converged=1.0, converged_iteration=2.0),
+        rec("a=1", 1, mean_tracking_error=2.0, converged=0.0),
+        rec("a=1", 2, mean_tracking_error=3.0, converged=1.0, converged_iteration=1.0),
+    ]
+    result = agg.aggregate(records)
+    g = result.groups[0]
+    assert g.stats["converged_iteration"].n == 2 and g.stats["converged"].n == 3
+    assert math.isclose(g.stats["converged"].mean, 2 / 3)
+    row = result.rows()[0]
+    assert row["converged_iteration.n"] == 2 and row["mean_tracking_error.n"] == 3
+    assert result.metrics()[:2] == ["mean_tracking_error", "converged"]
+
+
+def test_pairs_only_between_groups_sharing_seeds_and_paired_by_seed() -> None:
+    a = {0: 1.0, 1: 2.0, 2: 5.0}
+    records = [rec("m=a", s, t=s, mean_tracking_error=v) for s, v in a.items()]
+    # b: each seed 0.5 worse, logged in another order; misaligned, the differences would vary
+    records += [rec("m=b", s, t=10 - s, mean_tracking_error=a[s] + 0.5) for s in (2, 0, 1)]
+    records += [rec("m=c", s, mean_tracking_error=1.0) for s in (7, 8)]  # no shared seed
+    records += [rec("m=d", 0, mean_tracking_error=1.0)]  # one shared seed: too few to pair
+    result = agg.aggregate(records)
+    pairs = [(p.metric, p.a, p.b) for p in result.pairs]
+    assert pairs == [("mean_tracking_error", "m=a", "m=b")]
+    c = result.pairs[0].comparison
+    assert c.n == 3 and math.isclose(c.mean_diff, -0.5) and c.std_diff == 0.0
+    assert (c.wins, c.losses, c.verdict) == (3, 0, "less")
+
+
+def test_the_later_run_of_a_seed_is_paired_and_nan_values_are_not() -> None:
+    records = [rec("m=a", s, mean_tracking_error=1.0) for s in (0, 1, 2)]
+    records += [rec("m=b", 0, t=1, mean_tracking_error=9.0), rec("m=b", 0, t=2, final=0.0)]
+    records += [rec("m=b", 0, t=3, mean_tracking_error=2.0)]
+    records += [rec("m=b", 1, mean_tracking_error=2.0), rec("m=b", 2, mean_tracking_error=math.nan)]
+    result = agg.aggregate(records)
+    c = result.pairs[0].comparison
+    assert c.n == 2 and math.isclose(c.mean_diff, -1.0)
+    assert by_key(result)["m=b"].stats["mean_tracking_error"].n == 3  # all finite, NaN dropped
+
+
+def test_markdown_csv_and_files(tmp_path: Path) -> None:
+    records = [rec(f"c={c} smoke=true", s, mean_tracking_error=s + k, compute_time_s=0.1 * k)
+               for k, c in enumerate("xy") for s in range(3)]  # fmt: skip
+    result = agg.aggregate(records)
+    assert result.common == ["smoke=true"] and [g.label for g in result.groups] == ["c=x", "c=y"]
+    md = result.to_markdown()
+    assert "smoke=true" in md and "| c=x | 3 | 0 | 0, 1, 2 |" in md
+    assert "Paired comparisons" in md and "| less |" in md
+    paths = result.write(tmp_path)
+    assert {p.name for p in paths} == {"aggregate.csv", "aggregate_pairs.csv", "aggregate.md",
+                                       "aggregate.png"}  # fmt: skip
+    rows = list(csv.DictReader(io.StringIO((tmp_path / "aggregate.csv").read_text())))
+    assert [r["group"] for r in rows] == ["c=x smoke=true", "c=y smoke=true"]
+    assert rows[1]["mean_tracking_error.mean"] == "2.0"
+    pairs = list(csv.DictReader(io.StringIO((tmp_path / "aggregate_pairs.csv").read_text())))
+    assert {p["metric"] for p in pairs} == {"mean_tracking_error", "compute_time_s"}
+    assert (tmp_path / "aggregate.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_empty_and_single_groups_render() -> None:
+    result = agg.aggregate([rec("", 0, "FAILED"), rec("", 1, mean_tracking_error=1.0)])
+    assert result.groups[0].label == "default" and result.pairs == []
+    assert "No two groups share" in result.to_markdown()
+    agg.figure(result)
+    assert agg.aggregate([rec("a", 0, "FAILED")]).to_csv().startswith("group,")
+
+
+# ---------------------------------------------------------------- one real multirun
+@pytest.fixture(scope="module")
+def sweep(tmp_path_factory: pytest.TempPathFactory) -> Cli:
+    cli = run_cli(
+        tmp_path_factory.mktemp("aggregate"), "-m", "controller=pmoloc,ilmpc", "seed=0,1,2",
+        "smoke=true", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2",
+        out_key="hydra.sweep.dir",
+    )  # fmt: skip
+    assert cli.proc.returncode == 0, _describe(cli)
+    return cli
+
+
+def parent_of(cli: Cli):
+    (parent,) = [r for r in cli.runs() if r.data.tags.get("sweep") == "true"]
+    return parent
+
+
+def stats_of(csv_text: str) -> dict[str, tuple]:
+    """group -> (runs, failed, and n/mean/ci of the tracking errors), from aggregate.csv."""
+    cols = [f"{m}.{f}" for m in ("mean_tracking_error", "final_tracking_error")
+            for f in ("n", "mean", "ci_low", "ci_high")]  # fmt: skip
+    return {
+        r["group"]: (r["runs"], r["failed"], *(r[c] for c in cols))
+        for r in csv.DictReader(io.StringIO(csv_text))
+    }
+
+
+def aggregate_cli(cli: Cli, *args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess:
+    env = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
+    env["PYTHONPATH"] = str(ROOT)
+    return subprocess.run(
+        [sys.executable, "-m", "pmoloc.aggregate", *args, "--tracking-uri", cli.uri],
+        cwd=cwd, env=env, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+
+
+def test_multirun_parent_gets_the_aggregate(sweep: Cli, tmp_path: Path) -> None:
+    parent, client = parent_of(sweep), sweep.client()
+    pid = parent.info.run_id
+    assert parent.info.status == "FINISHED" and "aggregate_error" not in parent.data.tags
+    children = [r for r in sweep.runs() if r.data.tags.get("mlflow.parentRunId") == pid]
+    assert len(children) == 6
+    for r in children:
+        tag = r.data.tags[agg.OVERRIDES_TAG]
+        assert f"seed={r.data.params['seed']}" in tag and "controller=" in tag
+        assert "mlflow." not in tag and "hydra" not in tag
+    names = {a.path for a in client.list_artifacts(pid)}
+    assert {"aggregate.csv", "aggregate.md", "aggregate.png", "aggregate_pairs.csv"} <= names
+    got = Path(client.download_artifacts(pid, "aggregate.csv", str(tmp_path)))
+    rows = {r["group"]: r for r in csv.DictReader(io.StringIO(got.read_text()))}
+    # the sweeper normalises the overrides it expands (smoke=True)
+    assert {g.lower() for g in rows} == {
+        "controller=ilmpc smoke=true",
+        "controller=pmoloc smoke=true",
+    }
+    for group, row in rows.items():
+        assert (row["runs"], row["failed"], row["mean_tracking_error.n"]) == ("3", "0", "3")
+        assert row["seeds"] == "0 1 2"
+        mine = [r.data.metrics["mean_tracking_error"] for r in children
+                if agg.group_of(r.data.tags[agg.OVERRIDES_TAG])[0] == group]  # fmt: skip
+        assert math.isclose(float(row["mean_tracking_error.mean"]), sum(mine) / 3)
+        assert float(row["mean_tracking_error.ci_low"]) <= float(row["mean_tracking_error.mean"])
+    pairs = Path(client.download_artifacts(pid, "aggregate_pairs.csv", str(tmp_path)))
+    pairs_rows = list(csv.DictReader(io.StringIO(pairs.read_text())))
+    for metric in ("mean_tracking_error", "final_tracking_error"):
+        (row,) = [p for p in pairs_rows if p["metric"] == metric]
+        assert (row["a"], row["b"], row["n"]) == (*sorted(rows), "3")
+        assert row["verdict"] in ("less", "greater", "inconclusive")
+    md = Path(client.download_artifacts(pid, "aggregate.md", str(tmp_path))).read_text()
+    assert "controller=ilmpc" in md and "Paired comparisons" in md
+    png = Path(client.download_artifacts(pid, "aggregate.png", str(tmp_path)))
+    assert png.read_bytes()[:4] == b"\x89PNG"
+    metrics = client.get_run(pid).data.metrics
+    assert "controller-pmoloc.mean_tracking_error.mean" in metrics
+
+
+def test_cli_reproduces_the_aggregate_from_the_store(sweep: Cli, tmp_path: Path) -> None:
+    pid, client = parent_of(sweep).info.run_id, sweep.client()
+    logged = client.download_artifacts(pid, "aggregate.csv", str(tmp_path / "logged"))
+    expected = stats_of(Path(logged).read_text())
+    proc = aggregate_cli(sweep, pid, "--no-log", "--out", str(tmp_path / "by_id"))
+    assert proc.returncode == 0, proc.stderr
+    assert stats_of((tmp_path / "by_id" / "aggregate.csv").read_text()) == expected
+    assert (tmp_path / "by_id" / "aggregate.png").is_file()
+    proc = aggregate_cli(sweep, "runs", "--out", str(tmp_path / "by_exp"))
+    assert proc.returncode == 0, proc.stderr
+    assert stats_of((tmp_path / "by_exp" / "aggregate.csv").read_text()) == expected
+    assert "| controller=pmoloc | 3 | 0 |" in proc.stdout and "Paired comparisons" in proc.stdout
+
+
+def test_cli_errors_are_one_line_exit_2(sweep: Cli, tmp_path: Path, capsys) -> None:
+    sweep.client().create_experiment("empty")
+    for target, words in [("no-such-experiment", "no experiment named"),
+                          ("0" * 32, "no run or experiment"),
+                          ("empty", "no runs to aggregate")]:  # fmt: skip
+        assert agg.main([target, "--tracking-uri", sweep.uri, "--out", str(tmp_path)]) == 2
+        err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+        assert len(err) == 1 and words in err[0], err
+    missing = f"sqlite:///{tmp_path / 'none.db'}"
+    assert agg.main(["runs", "--tracking-uri", missing]) == 2
+    assert "no MLflow store" in capsys.readouterr().err
+    assert not (tmp_path / "none.db").exists()
+    with pytest.raises(SystemExit) as exc:
+        agg.main(["--help"])
+    assert exc.value.code == 0 and "--no-log" in capsys.readouterr().out
+
+
+def test_a_failing_aggregate_warns_and_tags_the_parent(sweep: Cli, caplog) -> None:
+    client = sweep.client()
+    exp = client.get_experiment_by_name("runs").experiment_id
+    lone = client.create_run(exp, tags={"sweep": "true"}).info.run_id  # a parent without jobs
+    with caplog.at_level(logging.WARNING):
+        aggregate_sweep(sweep.uri, lone)  # does not raise
+    assert "no child runs" in caplog.text and len(caplog.records) == 1
+    assert "no child runs" in client.get_run(lone).data.tags["aggregate_error"]
+    client.delete_run(lone)
