@@ -1,17 +1,64 @@
-"""The paper's figures as sets of runs (DESIGN.md §9).
+"""The paper's figures as sets of runs over seeds, and their claims as statistical tests.
 
 Each :class:`Figure` names its runs (a label and Hydra overrides on top of
-``conf/config.yaml``), the paper's numbers, how to draw it, and a check of the paper's
-qualitative claim against the reproduced numbers. :mod:`experiments.runner` executes them.
+``conf/config.yaml``), how many seeds its report uses, the paper's numbers, how to draw it,
+and its claim: a function of the runs' summaries over seeds that returns a :class:`Claim`
+(a verdict of :data:`pmoloc.stats.VERDICTS` decided by the tests it lists).
+:mod:`experiments.runner` executes them.
+
+Every run of a figure is repeated for seeds ``0..K-1`` (the one ``seed`` of the config feeds
+the reference, the plant's noise and unit draw, the initial data and random candidates), and
+both sides of a comparison use the same seeds: tests are paired by seed.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
-Row = dict[str, float]  # a run's summary.json (metrics of DESIGN §8 and more)
+import numpy as np
+
+from pmoloc import stats
+
+Row = dict  #: a run's summary.json (metrics of DESIGN §8, per-iteration rows) + ``step_duration_s``
+Rows = dict[str, list[Row]]  #: label -> one row per seed, aligned by seed across labels
+
+
+@dataclass(frozen=True)
+class Test:
+    """One statistical test of a claim.
+
+    Attributes:
+        name: what it tests, in words ("PMOLOC − PILCO, mean tracking error (°)").
+        result: a :class:`~pmoloc.stats.Comparison`, :class:`~pmoloc.stats.Trend` or
+            :class:`~pmoloc.stats.Rate`.
+        primary: the claim's verdict combines the primary tests (:func:`pmoloc.stats.combine`);
+            the others are reported beside them.
+    """
+
+    name: str
+    result: stats.Comparison | stats.Trend | stats.Rate
+    primary: bool = True
+
+
+@dataclass(frozen=True)
+class Claim:
+    """The paper's claim, what was tested, and the verdict.
+
+    Attributes:
+        statement: the paper's claim as tested here, in one sentence.
+        tests: the tests; the verdict is that of the primary ones combined.
+        note: what a reader should know to interpret the verdict (optional).
+    """
+
+    statement: str
+    tests: tuple[Test, ...]
+    note: str = ""
+
+    @property
+    def verdict(self) -> str:
+        return stats.combine([t.result.verdict for t in self.tests if t.primary])
 
 
 @dataclass(frozen=True)
@@ -23,134 +70,203 @@ class Figure:
         title: what it shows.
         runs: ``(label, overrides)`` pairs; every run also gets the figure's ``common``.
         common: overrides shared by the figure's runs.
+        seeds: the number of seeds (0..seeds-1) of its committed report.
         paper: the paper's numbers per label (``{"mean_tracking_error": 3.59, ...}``).
         layout: ``"overlay"`` (one angle axis, runs overlaid) or ``"panels"`` (one per run).
-        claim: ``rows -> (reproduced?, sentence)``, judged on the reproduced numbers.
+        claim: ``rows -> Claim``, judged on the runs over seeds.
     """
 
     id: str
     title: str
     runs: tuple[tuple[str, tuple[str, ...]], ...]
     common: tuple[str, ...] = ()
+    seeds: int = 10
     paper: dict[str, dict[str, float]] = field(default_factory=dict)
     layout: str = "overlay"
-    claim: Callable[[dict[str, Row]], tuple[bool, str]] | None = None
+    claim: Callable[[Rows], Claim] | None = None
 
 
-def _m(rows: dict[str, Row], label: str, key: str) -> float:
-    return float(rows[label][key])
+# ---------------------------------------------------------------- reading rows
+def values(rows: Rows, label: str, key: str) -> np.ndarray:
+    """One per-run metric of ``label`` over seeds (``None`` -> NaN)."""
+    return np.array([math.nan if r.get(key) is None else float(r[key]) for r in rows[label]])
 
 
-def _converged(rows: dict[str, Row], label: str) -> bool:
-    return int(rows[label]["converged_iteration"]) >= 0
+def per_seed(rows: Rows, label: str, fn: Callable[[Row], float]) -> np.ndarray:
+    """``fn(row)`` of ``label`` over seeds."""
+    return np.array([float(fn(r)) for r in rows[label]])
 
 
-def _claim_fig3a(rows):
-    r = rows["PMOLOC"]
-    ok = _converged(rows, "PMOLOC") and r["overshoot_pct"] < 10 and r["settling_time_s"] < 2.0
-    return ok, (
-        f"final step settles in {r['settling_time_s']:.1f} s with {r['overshoot_pct']:.1f} % "
-        f"overshoot (paper: 1 s, 2.4 %); converged at iteration {int(r['converged_iteration'])}."
-    )
+def iterations_to(key: str) -> Callable[[Row], float]:
+    """Iterations until ``key`` (``converged_iteration``/``sustained_iteration``), counted
+    1-based; a run that never gets there counts as its number of iterations + 1 (censored: the
+    true number is at least that)."""
+
+    def fn(row: Row) -> float:
+        i = row.get(key)
+        return len(row["iterations"]) + 1 if i is None else i + 1
+
+    return fn
 
 
-def _claim_sigma(rows):
-    labels = list(rows)
-    os_ = [_m(rows, k, "overshoot_pct") for k in labels]
-    ok = os_[-1] > max(os_[: len(os_) // 2 + 1])  # the widest cost overshoots more than narrow ones
-    return ok, (
-        "overshoot vs σc: " + ", ".join(f"{k}: {v:.1f} %" for k, v in zip(labels, os_, strict=True))
-        + (" — larger σc gives more overshoot, as the paper reports." if ok else
-           " — no growth of overshoot with σc: with the near-uniform one-step predictive "
-           "variance here the argmin of the expected saturating cost barely depends on σc.")
+def settling_or_window(row: Row) -> float:
+    """Settling time of the final step; a step that never settles counts as its whole window
+    (a lower bound of the true settling time)."""
+    s = row.get("settling_time_s")
+    return row["step_duration_s"] if s is None or not math.isfinite(s) else s
+
+
+def _fmt(x: float, digits: int = 2) -> str:
+    return "–" if x is None or not math.isfinite(x) else f"{x:.{digits}f}"
+
+
+# ---------------------------------------------------------------- the claims
+def _claim_fig3a(rows: Rows) -> Claim:
+    return Claim(
+        "the final step settles fast (< 2 s) with small overshoot (< 5 %); paper: 1 s, 2.4 %.",
+        (
+            Test("overshoot of the final step (%) < 5",
+                 stats.one_sample(values(rows, "PMOLOC", "overshoot_pct"), 5.0, "less")),
+            Test("settling time of the final step (s) < 2 (never settled = its 3 s window)",
+                 stats.one_sample(per_seed(rows, "PMOLOC", settling_or_window), 2.0, "less")),
+            Test("converged (first iteration below ε) in most seeds",
+                 stats.rate(values(rows, "PMOLOC", "converged")), primary=False),
+        ),
     )  # fmt: skip
 
 
-def _claim_lambda(rows):
-    lo, mid, hi = (rows[k] for k in rows)
-    misses = lo["final_tracking_error"] > mid["final_tracking_error"]
-    overshoots = hi["overshoot_pct"] > mid["overshoot_pct"]
-    return misses and overshoots, (
-        f"λ=0.01: final error {lo['final_tracking_error']:.2f}° vs {mid['final_tracking_error']:.2f}°"
-        f" at λ=0.1 ({'misses the reference more' if misses else 'no worse'}); λ=0.3: overshoot "
-        f"{hi['overshoot_pct']:.1f} % vs {mid['overshoot_pct']:.1f} % "
-        f"({'more overshoot' if overshoots else 'no more overshoot'})."
-    )
+def _trend_test(rows: Rows, key: str, expect: str, log_x: bool, what: str, primary=True):
+    labels = list(rows)
+    params = [float(label.split("=")[1]) for label in labels]
+    grid = np.stack([values(rows, label, key) for label in labels])
+    return Test(f"{what} {expect} with {labels[0].split('=')[0]} over {', '.join(labels)}",
+                stats.trend(params, grid, expect, log_x=log_x), primary)  # fmt: skip
 
 
-def _claim_all_converge(rows):
-    ok = all(_converged(rows, k) for k in rows)
-    return ok, "converged iterations: " + ", ".join(
-        f"{k}: {int(v['converged_iteration'])}" for k, v in rows.items()
-    ) + (" — all converge without retuning." if ok else " — not all converge within the run.")
+def _claim_sigma(rows: Rows) -> Claim:
+    return Claim(
+        "a larger cost width σc gives more overshoot (and oscillation); 0.1 was chosen.",
+        (_trend_test(rows, "overshoot_pct", "increasing", True, "overshoot (%)"),
+         _trend_test(rows, "mean_tracking_error", "increasing", True, "mean tracking error (°)",
+                     primary=False)),
+        note="slopes per seed against log10 σc.",
+    )  # fmt: skip
 
 
-def _claim_fig7(rows):
-    r = rows["C varying"]
-    ok = r["mean_tracking_error"] < 5.0
-    return ok, f"mean error {r['mean_tracking_error']:.2f}° over steps, sines and ramps."
+def _claim_lambda(rows: Rows) -> Claim:
+    lo, mid, _ = rows
+    return Claim(
+        "λ = 0.01 misses the reference (larger final error than λ = 0.1); a larger λ "
+        "overshoots more.",
+        (Test(f"final tracking error (°), {lo} − {mid} > 0",
+              stats.paired(values(rows, lo, "final_tracking_error"),
+                           values(rows, mid, "final_tracking_error"), "greater")),
+         _trend_test(rows, "overshoot_pct", "increasing", False, "overshoot (%)")),
+    )  # fmt: skip
 
 
-def _claim_fig8(rows):
-    r = rows["blocked at 30°"]
-    last = r["iterations"][-2:]
-    ok = all(it["relative_error"] < 0.05 for it in last)
-    return ok, (
-        "last 50°/70° commands tracked with relative errors "
-        + ", ".join(f"{100 * it['relative_error']:.1f} %" for it in last)
-        + (" — both references reached despite the block." if ok else " — not reached.")
-    )
-
-
-def _claim_better(a: str, b: str, key: str = "mean_tracking_error"):
-    def claim(rows):
-        va, vb = _m(rows, a, key), _m(rows, b, key)
-        ta, tb = _m(rows, a, "compute_time_s"), _m(rows, b, "compute_time_s")
-        return va < vb, (
-            f"{a}: {va:.2f}° ({ta:.2f} s compute) vs {b}: {vb:.2f}° ({tb:.2f} s); "
-            f"{a} {'tracks better' if va < vb else 'does not track better'}."
+def _claim_all_converge(rows: Rows) -> Claim:
+    tests = []
+    for label in rows:
+        tests.append(
+            Test(
+                f"{label}: converged (first iteration below ε, Algorithm 1's rule)",
+                stats.rate(values(rows, label, "converged")),
+            )
         )
+        sustained = [r.get("sustained_iteration") is not None for r in rows[label]]
+        tests.append(Test(f"{label}: sustained (below ε from some iteration to the end)",
+                          stats.rate(sustained), primary=False))  # fmt: skip
+    return Claim(
+        "every design/unit converges without retuning: in most seeds (rate > 50 %, 95 % "
+        "Clopper–Pearson interval), by the paper's definition (first iteration below ε).",
+        tuple(tests),
+        note="the sustained rows test the stricter reading (the error stays below ε); they are "
+        "reported, the paper's definition decides.",
+    )
+
+
+def _claim_fig7(rows: Rows) -> Claim:
+    return Claim(
+        "satisfactory tracking of steps, sines and ramps (mean error < 5°).",
+        (Test("mean tracking error (°) < 5",
+              stats.one_sample(values(rows, "C varying", "mean_tracking_error"), 5.0, "less")),),
+    )  # fmt: skip
+
+
+def _claim_fig8(rows: Rows) -> Claim:
+    def worst_last_two(row: Row) -> float:
+        return max(it["relative_error"] for it in row["iterations"][-2:])
+
+    return Claim(
+        "the blocked actuator reaches both 50° and 70° (relative error < 5 % on the last two "
+        "commands).",
+        (Test("worst relative error of the last two commands < 0.05",
+              stats.one_sample(per_seed(rows, "blocked at 30°", worst_last_two), 0.05, "less")),),
+    )  # fmt: skip
+
+
+def _claim_better(a: str, b: str, extra: Sequence[str] = ()):
+    def claim(rows: Rows) -> Claim:
+        def diff(x: str, key: str, expect: str | None, primary: bool) -> Test:
+            what = {"compute_time_s": "compute time (s)"}.get(key, "mean tracking error (°)")
+            return Test(f"{x} − {b}, {what}",
+                        stats.paired(values(rows, x, key), values(rows, b, key), expect),
+                        primary)  # fmt: skip
+
+        tests = [diff(a, "mean_tracking_error", "less", True),
+                 diff(a, "compute_time_s", "less", False)]  # fmt: skip
+        tests += [diff(x, "mean_tracking_error", None, False) for x in extra]
+        return Claim(f"{a} tracks better than {b} (lower mean tracking error).", tuple(tests))
 
     return claim
 
 
-def _claim_iterations(rows):
-    p, i = rows["PMOLOC"], rows["ILMPC (reconstruction)"]
-    cp, ci = int(p["converged_iteration"]), int(i["converged_iteration"])
-    ci_eff = math.inf if ci < 0 else ci
-    ok = cp >= 0 and ci_eff > cp
-    return ok, (
-        f"iterations to ε: PMOLOC {cp}, ILMPC {ci}; mean errors {p['mean_tracking_error']:.2f}° vs "
-        f"{i['mean_tracking_error']:.2f}°"
-        + (" — ILMPC needs more iterations." if ok else " — ILMPC does not need more iterations here.")
+def _claim_candidates(rows: Rows) -> Claim:
+    return Claim(
+        "more candidates M track better (error decreases with M), at a compute cost growing "
+        "with M.",
+        (_trend_test(rows, "mean_tracking_error", "decreasing", True, "mean tracking error (°)"),
+         _trend_test(rows, "compute_time_s", "increasing", True, "compute time (s)",
+                     primary=False)),
+        note="slopes per seed against log10 M. The grid candidate factor is compressed once per "
+        "fit, so compute hardly grows with M here (the paper: 37× from M = 12 to 1200).",
     )  # fmt: skip
 
 
-def _claim_candidates(rows):
-    """The paper: M = 12 tracks worse than M = 120, and compute grows with M (37x from M = 12
-    to 1200). Here the candidate factor is compressed (pmoloc/models/gp.py), so compute hardly
-    grows with M: the claim checked is the tracking one; the compute ratio is reported."""
-    e = [_m(rows, k, "mean_tracking_error") for k in rows]
-    t = [_m(rows, k, "compute_time_s") for k in rows]
-    ok = e[0] > e[1]
-    return ok, (
-        "error " + ", ".join(f"{k}: {v:.2f}°" for k, v in zip(rows, e, strict=True))
-        + "; compute " + ", ".join(f"{k}: {v:.2f} s" for k, v in zip(rows, t, strict=True))
-        + (" — M = 12 tracks worse." if ok else " — M = 12 does not track worse.")
-        + f" Compute M=1200 / M=12: {t[2] / t[0]:.1f}x (paper 37.6x): the compressed candidate"
-        " factor makes a decision's cost nearly independent of M."
+def _claim_iterations(rows: Rows) -> Claim:
+    p, i = "PMOLOC", "ILMPC (reconstruction)"
+
+    def its(label: str, key: str) -> np.ndarray:
+        return per_seed(rows, label, iterations_to(key))
+
+    return Claim(
+        "ILMPC needs more iterations than PMOLOC to reach ε.",
+        (Test(f"{p} − ILMPC, iterations to ε (first hit, 1-based; never = run length + 1)",
+              stats.paired(its(p, "converged_iteration"), its(i, "converged_iteration"), "less")),
+         Test(f"{p} − ILMPC, iterations to sustained ε (never = run length + 1)",
+              stats.paired(its(p, "sustained_iteration"), its(i, "sustained_iteration"), "less"),
+              primary=False),
+         Test(f"{p} − ILMPC, mean tracking error (°)",
+              stats.paired(values(rows, p, "mean_tracking_error"),
+                           values(rows, i, "mean_tracking_error")), primary=False)),
+        note="ILMPC is a documented reconstruction (its paper is not available).",
     )  # fmt: skip
 
 
-def _claim_fig9e(rows):
-    its = rows["10 samples in 0-60°"]["iterations"]
-    first = sum(it["tracking_error"] for it in its[:2]) / 2
-    last = sum(it["tracking_error"] for it in its[-3:]) / 3
-    ok = last < 0.8 * first
-    return ok, (
-        f"first two steps {first:.2f}°, last three {last:.2f}° — "
-        + ("online learning recovers from the small initial dataset." if ok else
-           "no clear improvement: the first steps are already tracked well from 10 samples.")
+def _claim_fig9e(rows: Rows) -> Claim:
+    def first(row: Row) -> float:
+        return float(np.mean([it["tracking_error"] for it in row["iterations"][:2]]))
+
+    def last(row: Row) -> float:
+        return float(np.mean([it["tracking_error"] for it in row["iterations"][-3:]]))
+
+    label = "10 samples in 0-60°"
+    return Claim(
+        "poor first steps, good after online learning: the last three commands are tracked "
+        "better than the first two.",
+        (Test("mean error of the last three − first two iterations (°)",
+              stats.paired(per_seed(rows, label, last), per_seed(rows, label, first), "less")),),
     )  # fmt: skip
 
 
@@ -160,7 +276,8 @@ FIGURES: dict[str, Figure] = {
     f.id: f
     for f in [
         Figure("fig3a", "Simulation (GP surrogate of A), Table I", (("PMOLOC", ()),), SURROGATE_A,
-               {"PMOLOC": {"settling_time_s": 1.0, "overshoot_pct": 2.4}}, claim=_claim_fig3a),
+               paper={"PMOLOC": {"settling_time_s": 1.0, "overshoot_pct": 2.4}},
+               claim=_claim_fig3a),
         Figure("fig3b", "Effect of the cost width σc", tuple(
             (f"σc={s}", (f"controller.sigma_c={s}",)) for s in (0.01, 0.05, 0.1, 0.3, 1.0)),
             SURROGATE_A, claim=_claim_sigma),
@@ -169,9 +286,9 @@ FIGURES: dict[str, Figure] = {
             SURROGATE_A, claim=_claim_lambda),
         Figure("fig5", "Actuators A, B, C (Fig. 5d/e/f)", (
             ("A", ("actuator=A",)), ("B", ("actuator=B",)), ("C", ("actuator=C",))), (),
-            {"A": {"rise_time_s": 0.1, "settling_time_s": 1.5, "overshoot_pct": 4.5},
-             "B": {"rise_time_s": 0.1, "settling_time_s": 2.0, "overshoot_pct": 5.0},
-             "C": {"rise_time_s": 0.1, "settling_time_s": 1.5, "overshoot_pct": 0.2}},
+            paper={"A": {"rise_time_s": 0.1, "settling_time_s": 1.5, "overshoot_pct": 4.5},
+                   "B": {"rise_time_s": 0.1, "settling_time_s": 2.0, "overshoot_pct": 5.0},
+                   "C": {"rise_time_s": 0.1, "settling_time_s": 1.5, "overshoot_pct": 0.2}},
             layout="panels", claim=_claim_all_converge),
         Figure("fig6", "Three fabricated units of design A", tuple(
             (f"unit {u}", (f"plant.unit={u}",)) for u in (0, 1, 2)), SIM_A,
@@ -186,15 +303,16 @@ FIGURES: dict[str, Figure] = {
                                            ("PILCO", ("controller=pilco",)),
                                            ("PILCO, cost width 0.1 (not in the paper)",
                                             ("controller=pilco", "controller.cost_width=0.1"))),
-               SIM_A,
-               {"PMOLOC": {"mean_tracking_error": 3.59, "compute_time_s": 2.61},
-                "PILCO": {"mean_tracking_error": 10.18, "compute_time_s": 32.96}},
-               claim=_claim_better("PMOLOC", "PILCO")),
+               SIM_A, seeds=5,
+               paper={"PMOLOC": {"mean_tracking_error": 3.59, "compute_time_s": 2.61},
+                      "PILCO": {"mean_tracking_error": 10.18, "compute_time_s": 32.96}},
+               claim=_claim_better("PMOLOC", "PILCO",
+                                   extra=("PILCO, cost width 0.1 (not in the paper)",))),
         Figure("fig9b", "Number of candidate actions M", tuple(
             (f"M={m}", (f"controller.num_candidates={m}",)) for m in (12, 120, 1200)), SIM_A,
-            {"M=12": {"mean_tracking_error": 10.09, "compute_time_s": 0.65},
-             "M=120": {"mean_tracking_error": 3.59, "compute_time_s": 2.61},
-             "M=1200": {"mean_tracking_error": 2.42, "compute_time_s": 24.47}},
+            paper={"M=12": {"mean_tracking_error": 10.09, "compute_time_s": 0.65},
+                   "M=120": {"mean_tracking_error": 3.59, "compute_time_s": 2.61},
+                   "M=1200": {"mean_tracking_error": 2.42, "compute_time_s": 24.47}},
             claim=_claim_candidates),
         Figure("fig9c", "PMOLOC vs ILMPC", (("PMOLOC", ("controller=pmoloc",)),
                                            ("ILMPC (reconstruction)", ("controller=ilmpc",))),

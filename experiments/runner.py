@@ -1,51 +1,142 @@
-"""Run a figure's set: compose each run through Hydra, log a parent MLflow run with the runs
-nested under it, draw the figure (PNG and PDF), and write the table beside the paper's numbers
-to ``reports/<id>.md`` and to MLflow."""
+"""Run figures over seeds: compose each run through Hydra, run the runs of every figure in a
+process pool (one worker per core), nest them under one MLflow parent run per figure, then
+judge the figure's claim, draw it and write its report (:mod:`experiments.reports`).
+
+A run is one ``(figure, label, seed)``; the worker composes its config, runs it with
+:func:`pmoloc.runner.run_experiment` (its MLflow child run, ``summary.json``,
+``timeseries.csv``) and returns a :class:`Record`: the summary, plus the trajectory of the
+figure's first seed for drawing. Results do not depend on the number of workers: each run is
+seeded by its config alone.
+"""
 
 from __future__ import annotations
 
-import math
+import multiprocessing
+import os
 import sys
 import time
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
-from hydra import compose, initialize_config_dir
-from matplotlib.figure import Figure as MplFigure
-from omegaconf import OmegaConf
 
-from experiments.figures import FIGURES, Figure
-from pmoloc.plots import comparison_figure
-from pmoloc.runner import Outcome, run_experiment
-from pmoloc.tracking import PROJECT_ROOT, RunTracker
+from experiments.figures import FIGURES, Claim, Figure
+from pmoloc.provenance import PROJECT_ROOT, command_line, export_command
 
 CONF_DIR = PROJECT_ROOT / "conf"
-REPORTS = PROJECT_ROOT / "reports"
-COLUMNS = ("mean_tracking_error", "final_tracking_error", "converged_iteration", "rise_time_s",
-           "settling_time_s", "overshoot_pct", "compute_time_s")  # fmt: skip
-SHORT = {"mean_tracking_error": "mean err (°)", "final_tracking_error": "final err (°)",
-         "converged_iteration": "iter to ε", "rise_time_s": "rise (s)",
-         "settling_time_s": "settle (s)", "overshoot_pct": "overshoot (%)",
-         "compute_time_s": "compute (s)"}  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Task:
+    """One run of a figure: a label at a seed."""
+
+    fig_id: str
+    label: str
+    overrides: tuple[str, ...]
+    seed: int
+    out_dir: str
+    parent_run_id: str
+    keep_series: bool  #: return the trajectory (the figure's first seed: drawn)
+
+
+@dataclass
+class Record:
+    """What a run returned: its summary (``summary.json`` + ``step_duration_s``) and status."""
+
+    task: Task
+    summary: dict[str, Any]
+    status: str
+    reason: str
+    wall_s: float  #: the run's wall time, set-up and logging included
+    series: dict[str, np.ndarray] | None = None
 
 
 @dataclass
 class FigureResult:
+    """A finished figure: its rows over seeds, the claim, and where its report went."""
+
     figure: Figure
-    rows: dict[str, dict]
-    reproduced: bool
-    sentence: str
-    table: str
-    wall_s: float
+    seeds: tuple[int, ...]
+    rows: dict[str, list[dict]]
+    series: dict[str, dict[str, np.ndarray]]
+    claim: Claim | None
+    wall_s: float  #: the sum of its runs' wall times
+    smoke: bool
+    report: Path | None = None
+    failed: list[str] = field(default_factory=list)
 
 
 def compose_run(overrides: Sequence[str]) -> dict:
     """The resolved config of ``conf/config.yaml`` with ``overrides`` (as ``run.py`` sees it)."""
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         cfg = compose(config_name="config", overrides=list(overrides))
     return OmegaConf.to_container(cfg, resolve=True)
+
+
+def run_task(task: Task) -> Record:
+    """Run one task (in a worker process or in-process) and return its record."""
+    tic = time.perf_counter()
+    from pmoloc.runner import run_experiment
+    from pmoloc.smoke import apply_smoke
+
+    cfg = compose_run(task.overrides)
+    cfg["mlflow"]["experiment"] = f"figure-{task.fig_id}"
+    smoke = " (smoke)" if cfg.get("smoke") else ""
+    outcome = run_experiment(
+        cfg, task.out_dir, parent_run_id=task.parent_run_id,
+        run_name=f"{task.fig_id} {task.label} seed{task.seed}{smoke}",
+        tags={"figure": task.fig_id, "label": task.label, "seed": str(task.seed)},
+    )  # fmt: skip
+    shrunk = apply_smoke(cfg) if cfg.get("smoke") else cfg
+    duration = float(shrunk["reference"].get("step_duration_s", 3.0))
+    summary = {**outcome.summary, "seed": task.seed, "step_duration_s": duration}
+    series = None
+    if task.keep_series:
+        ts = outcome.result.timeseries.as_arrays()
+        keep = ts["iteration"] >= 0
+        series = {k: v[keep] for k, v in ts.items()}
+    status, reason = outcome.result.status, outcome.result.reason
+    return Record(task, summary, status, reason, time.perf_counter() - tic, series)
+
+
+def _init_worker(command: str) -> None:
+    export_command(command)  # the worker's runs carry the command that started the figure
+
+
+def _execute(tasks: Sequence[Task], jobs: int) -> Iterator[tuple[Task, Record | BaseException]]:
+    """Run ``tasks`` on ``jobs`` processes (in-process if 1), yielding as they finish."""
+    if jobs <= 1:
+        for task in tasks:
+            try:
+                yield task, run_task(task)
+            except Exception as exc:  # a bad override, an environment error: one run's failure
+                yield task, exc
+        return
+    ctx = multiprocessing.get_context("spawn")  # no fork of a process holding torch threads
+    with ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_init_worker,
+                             initargs=(command_line(),)) as pool:  # fmt: skip
+        pending: dict[Future, Task] = {pool.submit(run_task, t): t for t in tasks}
+        try:
+            while pending:
+                done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    task = pending.pop(fut)
+                    exc = fut.exception()
+                    yield task, exc if exc is not None else fut.result()
+        except BaseException:
+            for fut in pending:
+                fut.cancel()
+            raise
+
+
+def _slug(label: str) -> str:
+    return "".join(ch if ch.isalnum() else "_" for ch in label).strip("_")
 
 
 def progress(done: int, total: int, text: str) -> None:
@@ -55,125 +146,94 @@ def progress(done: int, total: int, text: str) -> None:
     print(f"\r[{bar}] {done}/{total} {text:<60}", end="", file=sys.stderr, flush=True)
 
 
-def run_figure(
-    fig: Figure, overrides: Sequence[str] = (), out_root: Path = REPORTS
-) -> FigureResult:
-    """Run every member of ``fig`` (with extra ``overrides``), log and draw it."""
+def default_jobs() -> int:
+    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1)
+
+
+def run_figures(
+    ids: Sequence[str],
+    overrides: Sequence[str] = (),
+    out_root: str | Path = "outputs/experiments",
+    seeds: int | None = None,
+    jobs: int | None = None,
+) -> list[FigureResult]:
+    """Run figures ``ids`` over seeds and write their reports to ``out_root``.
+
+    Args:
+        ids: figure ids of :data:`experiments.figures.FIGURES`.
+        overrides: Hydra overrides applied to every run (not ``seed``: use ``seeds``).
+        out_root: the output directory (reports, figures, every run's files).
+        seeds: seeds ``0..seeds-1`` for every figure; default: each figure's own count.
+        jobs: worker processes; default: the machine's cores (1 runs in-process).
+
+    Returns:
+        One :class:`FigureResult` per figure; a figure with a failed run has no claim.
+    """
+    from experiments.reports import finish_figure, write_summary
+    from pmoloc.tracking import RunTracker
+
+    out_root = Path(out_root)
+    out_root.mkdir(parents=True, exist_ok=True)
+    jobs = default_jobs() if jobs is None else jobs
     tic = time.perf_counter()
-    out = out_root / fig.id
-    out.mkdir(parents=True, exist_ok=True)
-    base = compose_run([*fig.common, *overrides])
-    parent = RunTracker(
-        out, experiment=f"figure-{fig.id}", run_name=f"{fig.id}: {fig.title}",
-        tracking_uri=base["mlflow"].get("tracking_uri"),
-        tags={"figure": fig.id, "overrides": " ".join(overrides)},
-    )  # fmt: skip
-    outcomes: dict[str, Outcome] = {}
+    base = compose_run(list(overrides))
+    smoke = bool(base.get("smoke"))
+    uri = base["mlflow"].get("tracking_uri")
+    parents: dict[str, Any] = {}
+    tasks: list[Task] = []
+    counts: dict[str, int] = {}
+    for fid in ids:
+        fig = FIGURES[fid]
+        k = seeds or fig.seeds
+        parents[fid] = RunTracker(
+            out_root / fid, experiment=f"figure-{fid}",
+            run_name=f"{fid}: {fig.title}, seeds 0-{k - 1}{' (smoke)' if smoke else ''}",
+            tracking_uri=uri, tags={"figure": fid, "overrides": " ".join(overrides),
+                                    "seeds": str(k), "smoke": str(smoke).lower()},
+        )  # fmt: skip
+        for label, run_overrides in fig.runs:
+            for seed in range(k):
+                tasks.append(Task(
+                    fid, label, (*fig.common, *run_overrides, *overrides, f"seed={seed}"), seed,
+                    str(out_root / fid / "runs" / _slug(label) / f"seed{seed}"),
+                    parents[fid].run_id, keep_series=seed == 0,
+                ))  # fmt: skip
+        counts[fid] = len(fig.runs) * k
+    tasks.sort(key=lambda t: "pilco" not in " ".join(t.overrides))  # longest first
+    records: dict[str, list[Record]] = {fid: [] for fid in ids}
+    errors: dict[str, list[str]] = {fid: [] for fid in ids}
+    results: dict[str, FigureResult] = {}
+    done = 0
     try:
-        for k, (label, run_overrides) in enumerate(fig.runs):
-            progress(k, len(fig.runs), f"{fig.id}: {label}")
-            cfg = compose_run([*fig.common, *run_overrides, *overrides])
-            cfg["mlflow"]["experiment"] = f"figure-{fig.id}"
-            outcomes[label] = run_experiment(
-                cfg, out / "runs" / _slug(label), parent_run_id=parent.run_id,
-                run_name=f"{fig.id} {label}", tags={"figure": fig.id, "label": label},
-            )  # fmt: skip
-            if outcomes[label].result.status != "FINISHED":
-                raise RuntimeError(f"{fig.id} {label}: {outcomes[label].result.reason}")
-        progress(len(fig.runs), len(fig.runs), f"{fig.id}: done")
-        print(file=sys.stderr)
-        rows = {label: o.summary for label, o in outcomes.items()}
-        reproduced, sentence = fig.claim(rows) if fig.claim else (True, "")
-        table = markdown_table(fig, rows)
-        report = f"## {fig.id}: {fig.title}\n\n{table}\n\n**Claim** ({'reproduced' if reproduced else 'not reproduced'}): {sentence}\n"  # noqa: E501
-        (out_root / f"{fig.id}.md").write_text(report)
-        parent.client.log_text(parent.run_id, report, f"{fig.id}.md")
-        mpl = draw(fig, outcomes)
-        parent.log_figure(mpl, f"{fig.id}.png")
-        mpl.savefig(out / f"{fig.id}.pdf")
-        parent.log_file(out / f"{fig.id}.pdf")
-        parent.log_metrics({f"{_slug(label)}.{key}": float(row[key]) for label, row in
-                            rows.items() for key in COLUMNS})  # fmt: skip
-        parent.client.set_tag(parent.run_id, "claim_reproduced", str(reproduced))
-        parent.end("FINISHED")
+        for task, rec in _execute(tasks, jobs):
+            done += 1
+            progress(done, len(tasks), f"{task.fig_id}: {task.label}, seed {task.seed}")
+            if isinstance(rec, BaseException):
+                errors[task.fig_id].append(f"{task.label} seed {task.seed}: {rec!r}")
+            else:
+                records[task.fig_id].append(rec)
+                if rec.status != "FINISHED":
+                    errors[task.fig_id].append(f"{task.label} seed {task.seed}: {rec.reason}")
+            fid = task.fig_id
+            if done_count(records[fid], errors[fid]) == counts[fid]:
+                results[fid] = finish_figure(
+                    FIGURES[fid], records[fid], errors[fid], parents[fid], out_root,
+                    wall_s=sum(r.wall_s for r in records[fid]), smoke=smoke,
+                )  # fmt: skip
     except BaseException as exc:
-        parent.end("KILLED" if isinstance(exc, KeyboardInterrupt) else "FAILED", repr(exc))
+        for fid, parent in parents.items():
+            if fid not in results:
+                parent.end("KILLED" if isinstance(exc, KeyboardInterrupt) else "FAILED", repr(exc))
         raise
-    return FigureResult(fig, rows, reproduced, sentence, table, time.perf_counter() - tic)
+    finally:
+        print(file=sys.stderr)
+    ordered = [results[fid] for fid in ids]
+    everything = set(ids) == set(FIGURES)
+    write_summary(out_root, time.perf_counter() - tic if everything else None)
+    return ordered
 
 
-def markdown_table(fig: Figure, rows: dict[str, dict]) -> str:
-    """Reproduced numbers per run, with the paper's beside them where it gives any."""
-    head = "| run | " + " | ".join(SHORT[c] for c in COLUMNS) + " |"
-    lines = [head, "|---" * (len(COLUMNS) + 1) + "|"]
-    for label, row in rows.items():
-        paper = fig.paper.get(label, {})
-        cells = []
-        for c in COLUMNS:
-            v = _fmt(row[c], c)
-            cells.append(f"{v} (paper {_fmt(paper[c], c)})" if c in paper else v)
-        lines.append(f"| {label} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
-
-
-def _fmt(v: float, key: str) -> str:
-    if key == "converged_iteration":
-        return str(int(v))
-    return "nan" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.2f}"
-
-
-def _slug(label: str) -> str:
-    return "".join(ch if ch.isalnum() else "_" for ch in label).strip("_")
-
-
-def draw(fig: Figure, outcomes: dict[str, Outcome]) -> MplFigure:
-    """The paper-style figure: runs overlaid (angle vs time, error per iteration) or panels."""
-    runs = {}
-    for label, o in outcomes.items():
-        ts = o.result.timeseries.as_arrays()
-        keep = ts["iteration"] >= 0
-        runs[label] = {"t": ts["t"][keep], "angle": ts["angle"][keep],
-                       "reference": ts["reference"][keep],
-                       "errors": [it.tracking_error for it in o.result.iterations]}  # fmt: skip
-    if fig.layout == "overlay":
-        return comparison_figure(runs, title=f"{fig.id}: {fig.title}")
-    mpl = MplFigure(figsize=(8.0, 2.6 * len(runs)), layout="constrained")
-    axes = np.atleast_1d(mpl.subplots(len(runs), 1))
-    for ax, (label, run) in zip(axes, runs.items(), strict=True):
-        ax.plot(run["t"], run["reference"], "k--", linewidth=1.1, label="reference")
-        ax.plot(
-            run["t"],
-            run["angle"],
-            linewidth=1.3,
-            label=f"{label} (mean {np.mean(run['errors']):.2f}°)",
-        )
-        ax.set_ylabel("angle (°)")
-        ax.grid(True, alpha=0.3)
-        ax.legend(loc="upper right", fontsize=8)
-    axes[-1].set_xlabel("time (s)")
-    mpl.suptitle(f"{fig.id}: {fig.title}")
-    return mpl
-
-
-def run_all(ids: Sequence[str], overrides: Sequence[str] = ()) -> list[FigureResult]:
-    """Run several figures and write ``reports/summary.md``."""
-    tic = time.perf_counter()
-    results = []
-    for k, fid in enumerate(ids):
-        print(f"== [{k + 1}/{len(ids)}] {fid}: {FIGURES[fid].title}", file=sys.stderr)
-        results.append(run_figure(FIGURES[fid], overrides))
-    wall = time.perf_counter() - tic
-    lines = ["# Reproduced figures", "",
-             f"`python -m experiments {' '.join(ids) if len(ids) < len(FIGURES) else 'all'}"
-             f"{' ' + ' '.join(overrides) if overrides else ''}`: {wall / 60:.1f} min wall time "
-             "on this machine. Fig. 3: the GP surrogate of A (D1/D2, the paper's Section IV "
-             "protocol); the other figures: the physical simulator. Numbers from summary.json.",
-             ""]  # fmt: skip
-    for r in results:
-        lines += [f"## {r.figure.id}: {r.figure.title} ({r.wall_s:.0f} s)", "", r.table, "",
-                  f"**Claim {'reproduced' if r.reproduced else 'NOT reproduced'}:** {r.sentence}",
-                  ""]  # fmt: skip
-    REPORTS.mkdir(exist_ok=True)
-    (REPORTS / "summary.md").write_text("\n".join(lines))
-    print(f"wrote {REPORTS / 'summary.md'} ({wall / 60:.1f} min)", file=sys.stderr)
-    return results
+def done_count(records: list[Record], errors: list[str]) -> int:
+    """Runs of a figure that ended: finished records, failed records and exceptions."""
+    failed_records = sum(1 for r in records if r.status != "FINISHED")
+    return len(records) + len(errors) - failed_records

@@ -165,3 +165,66 @@ def comparison_figure(
     if title:
         fig.suptitle(title)
     return fig
+
+
+def _outside_legend(ax: Axes) -> None:
+    """A legend right of the axes, never over the data."""
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
+
+
+def seeds_figure(
+    runs: Mapping[str, Mapping[str, Any]],
+    errors: Mapping[str, ArrayLike],
+    *,
+    title: str = "",
+    panels: bool = False,
+    seed_label: str = "seed 0",
+) -> Figure:
+    """Runs over seeds: one representative trajectory each, and the per-iteration error as the
+    mean over seeds with its 95 % confidence band (Student t, :func:`pmoloc.stats.describe`).
+
+    Args:
+        runs: label -> the representative run (``t`` s, ``angle`` deg, optional ``reference``).
+        errors: label -> ``S x I`` iteration errors (deg), one row per seed (NaN-padded).
+        title: figure title.
+        panels: one angle panel per run (else the runs are overlaid on one).
+        seed_label: which seed the trajectories show, for the axis label.
+
+    Returns:
+        The figure: angle panel(s) above, the error panel below.
+    """
+    from pmoloc.stats import describe
+
+    if not runs:
+        raise ValueError("runs must contain at least one labelled run")
+    n_angle = len(runs) if panels else 1
+    fig = Figure(figsize=(9.0, 2.4 * n_angle + 2.8), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(n_angle + 1, 1, gridspec_kw={
+        "height_ratios": [3] * n_angle + [2.5]}))  # fmt: skip
+    angle_axes, ax_e = axes[:-1], axes[-1]
+    for k, (label, run) in enumerate(runs.items()):
+        ax = angle_axes[k if panels else 0]
+        t_arr = _series(f"{label}.t", run["t"])
+        if run.get("reference") is not None and (panels or k == 0):
+            ref = _series(f"{label}.reference", run["reference"], t_arr.size)
+            ax.plot(t_arr, ref, "k--", linewidth=1.1, label="reference", zorder=3)
+        ax.plot(t_arr, _series(f"{label}.angle", run["angle"], t_arr.size), color=f"C{k}",
+                linewidth=1.3, label=label)  # fmt: skip
+        _style(ax, "time (s)", f"angle (°), {seed_label}")
+        _outside_legend(ax)
+    for k, (label, e) in enumerate(errors.items()):
+        e = np.atleast_2d(np.asarray(e, dtype=float))
+        it = np.arange(1, e.shape[1] + 1)
+        cols = [describe(e[:, j]) for j in range(e.shape[1])]
+        mean = np.array([c.mean for c in cols])
+        n = max((c.n for c in cols), default=0)
+        ax_e.plot(it, mean, marker="o", color=f"C{k}", label=f"{label} (mean of {n} seeds)")
+        ax_e.fill_between(it, [c.ci_low for c in cols], [c.ci_high for c in cols],
+                          color=f"C{k}", alpha=0.2, linewidth=0)  # fmt: skip
+    ax_e.xaxis.set_major_locator(MaxNLocator(integer=True))
+    _style(ax_e, "iteration", "RMS error (°), 95 % CI")
+    ax_e.set_ylim(bottom=0.0)
+    _outside_legend(ax_e)
+    if title:
+        fig.suptitle(title)
+    return fig

@@ -1,7 +1,12 @@
-"""Every figure runs in smoke mode into a temporary MLflow store; every sweep composes."""
+"""The figure runners: every figure in smoke mode into a temporary MLflow store, seeds and
+their statistics, reports that never land in reports/ by accident, the freshness check."""
 
 from __future__ import annotations
 
+import os
+import re
+import subprocess
+import sys
 from pathlib import Path
 
 import mlflow
@@ -11,24 +16,42 @@ from omegaconf import OmegaConf
 
 from experiments.__main__ import main as experiments_main
 from experiments.figures import FIGURES
-from experiments.runner import CONF_DIR, run_figure
+from experiments.reports import (
+    check_reports,
+    parse_header,
+    provenance_lines,
+    update_reports,
+    write_summary,
+)
+from experiments.runner import CONF_DIR, run_figures
 from pmoloc.build import build_experiment
+from pmoloc.provenance import CODE_DIRS, tree_ids
+from pmoloc.stats import VERDICTS
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _env() -> dict[str, str]:
+    drop = ("MLFLOW_TRACKING_URI", "HYDRA_FULL_ERROR", "PMOLOC_COMMAND")
+    return {k: v for k, v in os.environ.items() if k not in drop}
 
 
 @pytest.mark.parametrize("fid", list(FIGURES))
-def test_figure_runs_in_smoke_mode_and_writes_figure_and_table(fid: str, tmp_path: Path) -> None:
+def test_figure_runs_in_smoke_mode_and_writes_figure_and_report(fid: str, tmp_path: Path) -> None:
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
-    res = run_figure(FIGURES[fid], ["smoke=true", f"mlflow.tracking_uri={uri}"], tmp_path)
+    (res,) = run_figures([fid], ["smoke=true", f"mlflow.tracking_uri={uri}"], tmp_path / "out",
+                         seeds=1, jobs=1)  # fmt: skip
     fig = FIGURES[fid]
-    assert set(res.rows) == {label for label, _ in fig.runs}
+    assert set(res.rows) == {label for label, _ in fig.runs} and res.seeds == (0,)
+    assert res.claim is not None and res.claim.verdict in VERDICTS
     for ext in ("png", "pdf"):
-        assert (tmp_path / fid / f"{fid}.{ext}").stat().st_size > 1000
-    table = (tmp_path / f"{fid}.md").read_text()
-    assert all(label in table for label, _ in fig.runs) and "**Claim**" in table
+        assert (tmp_path / "out" / fid / f"{fid}.{ext}").stat().st_size > 1000
+    report = (tmp_path / "out" / f"{fid}.md").read_text()
+    assert all(label in report for label, _ in fig.runs) and "**Verdict: " in report
+    assert parse_header(report)["smoke"].startswith("yes")
     for paper in fig.paper.values():  # the paper's numbers stand beside ours
-        assert all(
-            f"(paper {v:.2f})" in table for k, v in paper.items() if k != "converged_iteration"
-        )
+        assert all(f"(paper {v:.2f})" in report for v in paper.values())
+    assert (tmp_path / "out" / "summary.md").is_file()
     client = mlflow.MlflowClient(uri)
     exp = client.get_experiment_by_name(f"figure-{fid}")
     runs = client.search_runs([exp.experiment_id])
@@ -37,16 +60,165 @@ def test_figure_runs_in_smoke_mode_and_writes_figure_and_table(fid: str, tmp_pat
     assert len(parents) == 1 and len(children) == len(fig.runs)
     assert {r.data.tags["mlflow.parentRunId"] for r in children} == {parents[0].info.run_id}
     assert all(r.info.status == "FINISHED" for r in runs)
+    assert all(r.data.tags["seed"] == "0" and "(smoke)" in r.info.run_name for r in children)
     artifacts = {a.path for a in client.list_artifacts(parents[0].info.run_id)}
-    assert {f"{fid}.png", f"{fid}.pdf", f"{fid}.md"} <= artifacts
-    assert parents[0].data.tags["claim_reproduced"] in ("True", "False")
+    assert {f"{fid}.png", f"{fid}.pdf", f"{fid}.md", "runs.csv"} <= artifacts
+    assert parents[0].data.tags["claim_verdict"] == res.claim.verdict
 
 
-def test_unknown_figure_id_is_refused(capsys: pytest.CaptureFixture[str]) -> None:
+def _section(report: str, title: str) -> str:
+    return report.split(f"### {title}", 1)[1].split("###", 1)[0]
+
+
+def test_experiments_cli_runs_seeds_in_its_own_directory_and_leaves_the_checkout_clean(
+    tmp_path: Path,
+) -> None:
+    """`python -m experiments fig9d seeds=3 smoke=true`: exit 0, says where it wrote, n = 3
+    and a verdict in the report, and nothing written to the repository."""
+    before = subprocess.run(["git", "status", "--porcelain"], cwd=ROOT, capture_output=True,
+                            text=True).stdout  # fmt: skip
+    reports_before = {p: p.stat().st_mtime_ns for p in (ROOT / "reports").rglob("*")}
+    proc = subprocess.run(
+        [sys.executable, "-m", "experiments", "fig9d", "seeds=3", "smoke=true",
+         f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}"],
+        cwd=tmp_path, env={**_env(), "PYTHONPATH": str(ROOT)}, capture_output=True, text=True,
+        timeout=600,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    m = re.search(r"^wrote (\S+) ", proc.stdout, re.MULTILINE)
+    assert m, proc.stdout
+    out = Path(m.group(1))
+    assert out.is_relative_to(tmp_path / "outputs" / "experiments")
+    report = (out / "fig9d.md").read_text()
+    runs = _section(report, "Runs")
+    assert runs.count("| 3 |") == 2  # both runs over n = 3 seeds
+    assert re.search(r"\*\*Verdict: (reproduced|contradicted|inconclusive)\.\*\*", report)
+    assert parse_header(report)["seeds"] == "0-2"
+    assert subprocess.run(["git", "status", "--porcelain"], cwd=ROOT, capture_output=True,
+                          text=True).stdout == before  # fmt: skip
+    assert {p: p.stat().st_mtime_ns for p in (ROOT / "reports").rglob("*")} == reports_before
+
+
+def _untimed(value):
+    """``value`` without its wall-time fields (``*_time_s``, the only machine-dependent ones)."""
+    if isinstance(value, dict):
+        return {k: _untimed(v) for k, v in value.items() if not k.endswith("_time_s")}
+    if isinstance(value, list):
+        return [_untimed(v) for v in value]
+    return value
+
+
+def test_results_do_not_depend_on_the_number_of_workers(tmp_path: Path) -> None:
+    """Seeded runs in a 2-process pool give the report's numbers of an in-process run exactly."""
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    args = (["fig9e"], ["smoke=true", f"mlflow.tracking_uri={uri}"])
+    (a,) = run_figures(*args, tmp_path / "pool", seeds=2, jobs=2)
+    (b,) = run_figures(*args, tmp_path / "inline", seeds=2, jobs=1)
+    assert _untimed(a.rows) == _untimed(b.rows)
+    ra, rb = a.report.read_text(), b.report.read_text()
+    for title in ("Tests", "Runs", "Convergence"):
+        assert _section(ra, title) == _section(rb, title), title
+
+
+def test_update_reports_is_refused_for_smoke_runs(capsys: pytest.CaptureFixture[str]) -> None:
+    assert experiments_main(["fig9d", "smoke=true", "--update-reports"]) == 2
+    assert "refused with smoke=true" in capsys.readouterr().err
+
+
+def test_update_reports_is_refused_with_uncommitted_code(tmp_path: Path) -> None:
+    """In a clone with an uncommitted change under pmoloc/, nothing runs and reports/ stays."""
+    clone = tmp_path / "clone"
+    subprocess.run(["git", "clone", "-q", str(ROOT), str(clone)], check=True)
+    (clone / "pmoloc" / "scratch.py").write_text("x = 1\n")
+    proc = subprocess.run(
+        [sys.executable, "-m", "experiments", "fig9d", "--update-reports"],
+        cwd=clone,
+        env=_env(),
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert "uncommitted changes" in proc.stderr and "pmoloc/scratch.py" in proc.stderr
+    assert "--allow-dirty" in proc.stderr
+    assert subprocess.run(["git", "status", "--porcelain", "reports"], cwd=clone,
+                          capture_output=True, text=True).stdout == ""  # fmt: skip
+
+
+def _fake_report(fid: str, source: dict[str, str], dirty: str = "no", smoke: str = "no") -> str:
+    return "\n".join([
+        f"## {fid}: {FIGURES[fid].title}", "",
+        "source: " + " ".join(f"{d}={source[d]}" for d in CODE_DIRS), "seeds: 0-9",
+        "generated: now", f"dirty: {dirty}", f"smoke: {smoke}", "", "<!-- summary -->",
+        f"**Verdict: inconclusive.** Claim tested: the claim of {fid}.", "<!-- /summary -->", "",
+    ])  # fmt: skip
+
+
+def test_check_reports_names_stale_dirty_smoke_and_missing_reports(tmp_path: Path) -> None:
+    head = tree_ids()
+    for fid in FIGURES:
+        (tmp_path / f"{fid}.md").write_text(_fake_report(fid, head))
+    assert check_reports(tmp_path) == []
+    (tmp_path / "fig3a.md").write_text(_fake_report("fig3a", {**head, "conf": "0" * 40}))
+    (tmp_path / "fig5.md").write_text(_fake_report("fig5", head, dirty="yes (pmoloc/x.py)"))
+    (tmp_path / "fig6.md").write_text(_fake_report("fig6", head, smoke="yes"))
+    (tmp_path / "fig9e.md").unlink()
+    stale = dict(check_reports(tmp_path))
+    assert set(stale) == {"fig3a", "fig5", "fig6", "fig9e"}
+    assert "conf/" in stale["fig3a"] and "pmoloc/" not in stale["fig3a"]
+    assert "uncommitted" in stale["fig5"] and "smoke" in stale["fig6"]
+    assert stale["fig9e"] == "no report"
+
+
+def test_provenance_lines_record_heads_tree_ids() -> None:
+    header = parse_header("\n".join(provenance_lines([0, 1, 2], 12.0, 6, smoke=False)))
+    recorded = dict(kv.split("=") for kv in header["source"].split())
+    assert recorded == tree_ids() and all(len(v) == 40 for v in recorded.values())
+    assert header["seeds"] == "0-2" and header["smoke"] == "no"
+
+
+def test_updating_one_report_keeps_the_other_summary_entries(tmp_path: Path) -> None:
+    reports, out = tmp_path / "reports", tmp_path / "out"
+    reports.mkdir()
+    (out / "fig9d").mkdir(parents=True)
+    head = tree_ids()
+    for fid in FIGURES:
+        (reports / f"{fid}.md").write_text(_fake_report(fid, head))
+    write_summary(reports, all_wall_s=600.0)
+    assert "10.0 min" in (reports / "summary.md").read_text()
+    new = _fake_report("fig9d", head).replace("inconclusive", "reproduced")
+    (out / "fig9d.md").write_text(new)
+    (out / "fig9d" / "fig9d.png").write_bytes(b"png")
+
+    class Result:  # what update_reports reads of a FigureResult
+        figure, report = FIGURES["fig9d"], out / "fig9d.md"
+
+    update_reports([Result()], out, reports)
+    summary = (reports / "summary.md").read_text()
+    assert all(f"the claim of {fid}." in summary for fid in FIGURES)
+    assert "| **reproduced** |" in summary and summary.count("| **inconclusive** |") == 11
+    assert "10.0 min" in summary  # the last full run's time is kept
+    assert (reports / "fig9d.md").read_text() == new
+
+
+def test_committed_reports_are_fresh() -> None:
+    """reports/ were generated by HEAD's code (regenerate: python -m experiments all
+    --update-reports)."""
+    assert check_reports() == []
+
+
+def test_usage_errors(capsys: pytest.CaptureFixture[str]) -> None:
     assert experiments_main(["fig42"]) == 2
     assert "unknown figure id 'fig42'" in capsys.readouterr().err
+    assert experiments_main(["fig9d", "seed=3"]) == 2
+    assert "use seeds=K" in capsys.readouterr().err
+    assert experiments_main(["fig9d", "seeds=0"]) == 2
+    assert "seeds must be a whole number" in capsys.readouterr().err
+    assert experiments_main(["fig9d", "--allow-dirty"]) == 2
     assert experiments_main(["list"]) == 0
     assert "fig9e" in capsys.readouterr().out
+    assert experiments_main(["--help"]) == 0
+    assert "check-reports" in capsys.readouterr().out
 
 
 SWEEPS = sorted(p.stem for p in (CONF_DIR / "sweep").glob("*.yaml"))

@@ -1,0 +1,329 @@
+"""A figure's report: tables over seeds, the claim's tests and verdict, where it came from.
+
+Every report starts with machine-readable lines (``source:`` the git tree ids of
+:data:`pmoloc.provenance.CODE_DIRS` at generation, ``seeds:``, ``generated:``, ``dirty:``,
+``smoke:``) so that :func:`check_reports` can tell whether ``reports/`` still describes HEAD's
+code. ``summary.md`` is rebuilt from the reports present in its directory (the block between
+``<!-- summary -->`` markers of each), so updating one figure keeps the others' entries.
+"""
+
+from __future__ import annotations
+
+import csv
+import datetime as dt
+import math
+import re
+import shutil
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from experiments.figures import FIGURES, Claim, Figure, Test, values
+from pmoloc import stats
+from pmoloc.provenance import CODE_DIRS, PROJECT_ROOT, command_line, dirty_paths, tree_ids
+
+REPORTS = PROJECT_ROOT / "reports"
+#: (metric, column title, digits) of the reproducible table; compute times have their own
+COLUMNS = (("mean_tracking_error", "mean err (°)", 2), ("final_tracking_error", "final err (°)", 2),
+           ("rise_time_s", "rise (s)", 2), ("settling_time_s", "settle (s)", 2),
+           ("overshoot_pct", "overshoot (%)", 1))  # fmt: skip
+TIMES = (("compute_time_s", "compute (s)", 2), ("model_time_s", "model (s)", 2),
+         ("policy_time_s", "policy (s)", 2))  # fmt: skip
+SUMMARY_START, SUMMARY_END = "<!-- summary -->", "<!-- /summary -->"
+
+
+def _num(x: float | None, digits: int = 2) -> str:
+    return "–" if x is None or not math.isfinite(x) else f"{x:.{digits}f}"
+
+
+def _cell(s: stats.Summary, digits: int, n_all: int, paper: float | None = None) -> str:
+    text = f"{_num(s.mean, digits)} ± {_num(s.std, digits)} [{_num(s.ci_low, digits)}, " \
+           f"{_num(s.ci_high, digits)}]"  # fmt: skip
+    if s.n != n_all:
+        text += f" (n = {s.n})"
+    return text + (f" (paper {paper:.2f})" if paper is not None else "")
+
+
+def seed_range(seeds: Sequence[int]) -> str:
+    seeds = sorted(seeds)
+    if seeds == list(range(seeds[0], seeds[-1] + 1)):
+        return f"{seeds[0]}-{seeds[-1]}" if len(seeds) > 1 else str(seeds[0])
+    return ",".join(map(str, seeds))
+
+
+# ---------------------------------------------------------------- tables
+def runs_table(fig: Figure, rows: dict[str, list[dict]], keys=COLUMNS) -> str:
+    """One row per run: ``mean ± std [95 % CI]`` of each metric over seeds, the paper's beside."""
+    head = ["run", "n"] + [title for _, title, _ in keys]
+    lines = ["| " + " | ".join(head) + " |", "|---" * len(head) + "|"]
+    for label, seed_rows in rows.items():
+        paper = fig.paper.get(label, {})
+        cells = [label, str(len(seed_rows))]
+        for key, _, digits in keys:
+            s = stats.describe(values(rows, label, key))
+            cells.append(_cell(s, digits, len(seed_rows), paper.get(key)))
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def convergence_table(rows: dict[str, list[dict]]) -> str:
+    """Per run: how many seeds converged (first hit / sustained) and at which iteration."""
+    lines = ["| run | converged (first hit) | 95 % CI | iteration (if reached) | sustained | "
+             "95 % CI | iteration (if reached) |", "|---|---|---|---|---|---|---|"]  # fmt: skip
+    for label in rows:
+        cells = [label]
+        for key in ("converged_iteration", "sustained_iteration"):
+            its = values(rows, label, key)
+            r = stats.rate(np.isfinite(its))
+            s = stats.describe(its)
+            cells += [
+                f"{r.k}/{r.n}",
+                f"[{_num(r.ci_low)}, {_num(r.ci_high)}]",
+                "–" if s.n == 0 else f"{_num(s.mean, 1)} ± {_num(s.std, 1)} (n = {s.n})",
+            ]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _test_cells(t: Test) -> list[str]:
+    r = t.result
+    if isinstance(r, stats.Comparison):
+        return [f"{_num(r.mean_diff, 3)} [{_num(r.ci_low, 3)}, {_num(r.ci_high, 3)}]",
+                f"[{_num(r.boot_low, 3)}, {_num(r.boot_high, 3)}]", _num(r.p_value, 3),
+                f"{r.wins}/{r.losses}", str(r.n)]  # fmt: skip
+    if isinstance(r, stats.Trend):
+        return [
+            f"slope {_num(r.mean_slope, 3)} [{_num(r.ci_low, 3)}, {_num(r.ci_high, 3)}]",
+            f"Spearman ρ {_num(r.spearman)}",
+            _num(r.p_value, 3),
+            "–",
+            str(r.n),
+        ]
+    return [f"rate {r.k}/{r.n} [{_num(r.ci_low)}, {_num(r.ci_high)}]", "–", "–", "–", str(r.n)]
+
+
+def tests_table(claim: Claim) -> str:
+    lines = ["| test | estimate [95 % CI] | bootstrap 95 % CI / ρ | p (Wilcoxon) | lower/higher "
+             "| n | verdict | decides |", "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for t in claim.tests:
+        cells = [t.name, *_test_cells(t), f"**{t.result.verdict}**", "yes" if t.primary else "no"]
+        lines.append("| " + " | ".join(cells) + " |")
+    decided = sorted({t.result.test.split(";")[0] for t in claim.tests if t.primary})
+    lines += ["", "Decided by: " + "; ".join(decided) + ". Lower/higher: seeds where the first "
+              "side was below/above the second (or the bound)."]  # fmt: skip
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------- a figure's report
+def provenance_lines(seeds: Sequence[int], wall_s: float, n_runs: int, smoke: bool) -> list[str]:
+    ids = tree_ids()
+    dirty = dirty_paths(CODE_DIRS) or []
+    now = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    return [
+        "source: " + " ".join(f"{d}={ids[d]}" for d in CODE_DIRS),
+        f"seeds: {seed_range(seeds)}",
+        f"generated: {now}, wall time {wall_s:.0f} s (sum over its {n_runs} runs), by "
+        f"`{command_line()}`",
+        "dirty: " + ("yes (" + ", ".join(dirty[:8]) + (", …" if len(dirty) > 8 else "") + ")"
+                     if dirty else "no"),
+        f"smoke: {'yes (a shrunken run: not a result)' if smoke else 'no'}",
+    ]  # fmt: skip
+
+
+def render(fig: Figure, result, lines: list[str]) -> str:
+    """The markdown report of a finished figure."""
+    claim = result.claim
+    k = len(result.seeds)
+    summary = [SUMMARY_START,
+               f"**Verdict: {claim.verdict}.** Claim tested: {claim.statement}",
+               "", "Decided by: " + "; ".join(
+                   f"{t.name} — {t.result.verdict}" for t in claim.tests if t.primary) + ".",
+               SUMMARY_END]  # fmt: skip
+    body = [f"## {fig.id}: {fig.title}", "", *(line + "  " for line in lines), "", *summary, "",
+            "### Tests", "", tests_table(claim), ""]  # fmt: skip
+    if claim.note:
+        body += [f"Note: {claim.note}", ""]
+    body += [f"### Runs: mean ± std [95 % CI] over seeds {seed_range(result.seeds)} (n = {k})",
+             "", runs_table(fig, result.rows), "", "### Convergence (relative error < ε)", "",
+             convergence_table(result.rows), "",
+             "### Compute (wall time on the generating machine: it varies from run to run and is "
+             "not part of the reproducible numbers)", "", runs_table(fig, result.rows, TIMES), "",
+             f"Reproduce: `python -m experiments {fig.id} seeds={k}` (prints its output directory)."
+             , "", f"![{fig.id}]({fig.id}/{fig.id}.png)", ""]  # fmt: skip
+    return "\n".join(body)
+
+
+def finish_figure(fig: Figure, records, errors: list[str], parent, out_root: Path,
+                  wall_s: float, smoke: bool):  # fmt: skip
+    """Judge, draw, write and log one figure whose runs have all ended."""
+    from experiments.runner import FigureResult
+    from pmoloc.plots import seeds_figure
+
+    order = {label: i for i, (label, _) in enumerate(fig.runs)}
+    records = sorted(records, key=lambda r: (order[r.task.label], r.task.seed))
+    seeds = tuple(sorted({r.task.seed for r in records}))
+    rows = {label: [r.summary for r in records if r.task.label == label] for label, _ in fig.runs}
+    series = {r.task.label: r.series for r in records if r.series is not None}
+    result = FigureResult(fig, seeds, rows, series, None, wall_s, smoke, failed=list(errors))
+    if errors:
+        print(f"\n{fig.id}: {len(errors)} run(s) failed, no report: {errors[0]}", file=sys.stderr)
+        parent.end("FAILED", "; ".join(errors)[:5000])
+        return result
+    result.claim = fig.claim(rows)
+    out_dir = out_root / fig.id
+    errs = {label: _padded([[it["tracking_error"] for it in r["iterations"]] for r in rs])
+            for label, rs in rows.items()}  # fmt: skip
+    mpl = seeds_figure(series, errs, title=f"{fig.title}: {len(seeds)} seeds",
+                       panels=fig.layout == "panels")  # fmt: skip
+    mpl.savefig(out_dir / f"{fig.id}.png", dpi=110)
+    mpl.savefig(out_dir / f"{fig.id}.pdf")
+    report = render(fig, result, provenance_lines(seeds, wall_s, len(records), smoke))
+    result.report = out_root / f"{fig.id}.md"
+    result.report.write_text(report)
+    _write_runs_csv(out_dir / "runs.csv", rows)
+    parent.client.log_text(parent.run_id, report, f"{fig.id}.md")
+    for name in (f"{fig.id}.png", f"{fig.id}.pdf", "runs.csv"):
+        parent.log_file(out_dir / name)
+    metrics = {}
+    for label in rows:
+        for key, _, _ in COLUMNS + TIMES:
+            s = stats.describe(values(rows, label, key))
+            metrics.update(
+                {
+                    f"{_slug(label)}.{key}.{f}": getattr(s, f)
+                    for f in ("mean", "ci_low", "ci_high")
+                    if math.isfinite(getattr(s, f))
+                }
+            )
+    parent.log_metrics(metrics)
+    parent.client.set_tag(parent.run_id, "claim_verdict", result.claim.verdict)
+    parent.end("FINISHED")
+    return result
+
+
+def _slug(label: str) -> str:
+    return "".join(ch if ch.isalnum() else "_" for ch in label).strip("_")
+
+
+def _padded(rows: list[list[float]]) -> np.ndarray:
+    width = max((len(r) for r in rows), default=0)
+    return np.array([r + [math.nan] * (width - len(r)) for r in rows], dtype=float)
+
+
+def _write_runs_csv(path: Path, rows: dict[str, list[dict]]) -> None:
+    keys = [k for k, _, _ in COLUMNS + TIMES] + ["converged_iteration", "sustained_iteration"]
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["label", "seed", *keys])
+        for label, rs in rows.items():
+            for r in rs:
+                w.writerow([label, r["seed"], *("" if r.get(k) is None else r[k] for k in keys)])
+
+
+# ---------------------------------------------------------------- summary.md, reports/
+def parse_header(text: str) -> dict[str, str]:
+    """The ``key: value`` lines of a report's header (source, seeds, generated, dirty, smoke)."""
+    out = {}
+    for key in ("source", "seeds", "generated", "dirty", "smoke"):
+        m = re.search(rf"^{key}: (.*?)\s*$", text, re.MULTILINE)
+        if m:
+            out[key] = m.group(1)
+    return out
+
+
+def write_summary(directory: Path, all_wall_s: float | None = None) -> Path:
+    """Rebuild ``directory/summary.md`` from the figure reports in ``directory``.
+
+    Args:
+        directory: where the reports are.
+        all_wall_s: the wall time of a run of every figure, stated at the top; ``None`` keeps
+            the line of the previous ``summary.md`` (a run of some figures only).
+    """
+    entries, table = [], ["| figure | verdict | seeds | claim tested |", "|---|---|---|---|"]
+    for fid, fig in FIGURES.items():
+        path = directory / f"{fid}.md"
+        if not path.is_file():
+            continue
+        text = path.read_text()
+        head = parse_header(text)
+        block = text.split(SUMMARY_START, 1)[-1].split(SUMMARY_END, 1)[0].strip()
+        m = re.search(r"\*\*Verdict: (\w+)\.\*\* Claim tested: (.*)", block)
+        verdict, claim = (m.group(1), m.group(2)) if m else ("?", "")
+        table.append(f"| [{fid}]({fid}.md): {fig.title} | **{verdict}** | "
+                     f"{head.get('seeds', '?')} | {claim} |")  # fmt: skip
+        entries += [f"## [{fid}]({fid}.md): {fig.title}", "", block, ""]
+        for key in ("dirty", "smoke"):
+            if head.get(key, "no") != "no":
+                entries[-2:-2] = [f"{key}: {head[key]}", ""]
+    previous = directory / "summary.md"
+    last_all = _last_all_line(previous.read_text() if previous.is_file() else "")
+    if all_wall_s is not None:
+        last_all = (f"Last full run (`python -m experiments all`): {all_wall_s / 60:.1f} min "
+                    "wall time on this 2-core machine.")  # fmt: skip
+    text = [
+        "# Reproduced figures",
+        "",
+        "Every claim of the paper tested over seeds, paired by seed: *reproduced* (the 95 % "
+        "CI excludes no-effect in the paper's direction), *contradicted* (it excludes it the "
+        "other way) or *inconclusive*. Each report states the tests, the seeds and the code "
+        "it came from (`python -m experiments check-reports` checks that against HEAD).",
+        "",
+    ]
+    text += [last_all, ""] if last_all else []
+    text += [*table, "", *entries]
+    out = directory / "summary.md"
+    out.write_text("\n".join(text))
+    return out
+
+
+def _last_all_line(text: str) -> str:
+    m = re.search(r"^Last full run.*$", text, re.MULTILINE)
+    return m.group(0) if m else ""
+
+
+def update_reports(results, out_root: Path, reports: Path = REPORTS,
+                   all_wall_s: float | None = None) -> None:  # fmt: skip
+    """Copy the figures' reports and PNGs from ``out_root`` into ``reports`` and rebuild its
+    ``summary.md`` (the other figures' entries are kept)."""
+    reports.mkdir(parents=True, exist_ok=True)
+    for r in results:
+        if r.report is None:
+            continue
+        fid = r.figure.id
+        shutil.copyfile(r.report, reports / f"{fid}.md")
+        (reports / fid).mkdir(exist_ok=True)
+        shutil.copyfile(out_root / fid / f"{fid}.png", reports / fid / f"{fid}.png")
+    write_summary(reports, all_wall_s)
+
+
+def check_reports(reports: Path = REPORTS) -> list[tuple[str, str]]:
+    """``(figure id, why)`` for every committed report that does not describe HEAD's code."""
+    head = tree_ids()
+    stale = []
+    for fid in FIGURES:
+        path = reports / f"{fid}.md"
+        if not path.is_file():
+            stale.append((fid, "no report"))
+            continue
+        h = parse_header(path.read_text())
+        recorded = dict(kv.split("=", 1) for kv in h.get("source", "").split() if "=" in kv)
+        moved = [d for d in CODE_DIRS if recorded.get(d) != head[d]]
+        if moved:
+            stale.append((fid, "generated from other code in " + ", ".join(f"{d}/" for d in moved)))
+        elif h.get("dirty", "yes") != "no":
+            stale.append((fid, "generated with uncommitted changes"))
+        elif h.get("smoke", "no") != "no":
+            stale.append((fid, "a smoke run"))
+    return stale
+
+
+def summary_of_results(results: Sequence[Any]) -> str:
+    """One line per figure for the console."""
+    lines = []
+    for r in results:
+        verdict = "FAILED" if r.claim is None else r.claim.verdict
+        lines.append(f"  {r.figure.id:6} {verdict:13} {r.figure.title} ({len(r.seeds)} seeds)")
+    return "\n".join(lines)
