@@ -13,6 +13,7 @@ both sides of a comparison use the same seeds: tests are paired by seed.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -135,20 +136,28 @@ def _claim_fig3a(rows: Rows) -> Claim:
     )  # fmt: skip
 
 
-def _trend_test(rows: Rows, key: str, expect: str, log_x: bool, what: str, primary=True):
+def _trend_tests(rows: Rows, key: str, expect: str, log_x: bool, what: str, primary=True):
+    """The trend of ``key`` over all the figure's parameter values (it decides), and each
+    adjacent step as a paired comparison beside it (where a trend holds, where it flattens)."""
     labels = list(rows)
     params = [float(label.split("=")[1]) for label in labels]
     grid = np.stack([values(rows, label, key) for label in labels])
-    return Test(f"{what} {expect} with {labels[0].split('=')[0]} over {', '.join(labels)}",
-                stats.trend(params, grid, expect, log_x=log_x), primary)  # fmt: skip
+    name = labels[0].split("=")[0]
+    tests = [Test(f"{what} {expect} with {name} over {', '.join(labels)}",
+                  stats.trend(params, grid, expect, log_x=log_x), primary)]  # fmt: skip
+    sign = "greater" if expect == "increasing" else "less"
+    for lo, hi in itertools.pairwise(range(len(labels))):
+        tests.append(Test(f"{what}, {labels[hi]} − {labels[lo]}",
+                          stats.paired(grid[hi], grid[lo], sign), primary=False))  # fmt: skip
+    return tests
 
 
 def _claim_sigma(rows: Rows) -> Claim:
     return Claim(
         "a larger cost width σc gives more overshoot (and oscillation); 0.1 was chosen.",
-        (_trend_test(rows, "overshoot_pct", "increasing", True, "overshoot (%)"),
-         _trend_test(rows, "mean_tracking_error", "increasing", True, "mean tracking error (°)",
-                     primary=False)),
+        (*_trend_tests(rows, "overshoot_pct", "increasing", True, "overshoot (%)"),
+         *_trend_tests(rows, "mean_tracking_error", "increasing", True, "mean tracking error (°)",
+                       primary=False)[:1]),
         note="slopes per seed against log10 σc.",
     )  # fmt: skip
 
@@ -161,7 +170,7 @@ def _claim_lambda(rows: Rows) -> Claim:
         (Test(f"final tracking error (°), {lo} − {mid} > 0",
               stats.paired(values(rows, lo, "final_tracking_error"),
                            values(rows, mid, "final_tracking_error"), "greater")),
-         _trend_test(rows, "overshoot_pct", "increasing", False, "overshoot (%)")),
+         *_trend_tests(rows, "overshoot_pct", "increasing", False, "overshoot (%)")),
     )  # fmt: skip
 
 
@@ -226,9 +235,9 @@ def _claim_candidates(rows: Rows) -> Claim:
     return Claim(
         "more candidates M track better (error decreases with M), at a compute cost growing "
         "with M.",
-        (_trend_test(rows, "mean_tracking_error", "decreasing", True, "mean tracking error (°)"),
-         _trend_test(rows, "compute_time_s", "increasing", True, "compute time (s)",
-                     primary=False)),
+        (*_trend_tests(rows, "mean_tracking_error", "decreasing", True, "mean tracking error (°)"),
+         *_trend_tests(rows, "compute_time_s", "increasing", True, "compute time (s)",
+                       primary=False)[:1]),
         note="slopes per seed against log10 M. The grid candidate factor is compressed once per "
         "fit, so compute hardly grows with M here (the paper: 37× from M = 12 to 1200).",
     )  # fmt: skip
@@ -303,7 +312,7 @@ FIGURES: dict[str, Figure] = {
                                            ("PILCO", ("controller=pilco",)),
                                            ("PILCO, cost width 0.1 (not in the paper)",
                                             ("controller=pilco", "controller.cost_width=0.1"))),
-               SIM_A, seeds=5,
+               SIM_A,
                paper={"PMOLOC": {"mean_tracking_error": 3.59, "compute_time_s": 2.61},
                       "PILCO": {"mean_tracking_error": 10.18, "compute_time_s": 32.96}},
                claim=_claim_better("PMOLOC", "PILCO",

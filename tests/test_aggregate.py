@@ -259,3 +259,22 @@ def test_a_failing_aggregate_warns_and_tags_the_parent(sweep: Cli, caplog) -> No
     assert "no child runs" in caplog.text and len(caplog.records) == 1
     assert "no child runs" in client.get_run(lone).data.tags["aggregate_error"]
     client.delete_run(lone)
+
+
+@pytest.mark.parametrize("launcher", ["basic", "submitit_local"])
+def test_other_launchers_aggregate_too(launcher: str, tmp_path: Path) -> None:
+    """The sequential launcher (jobs in the launching process) and submitit's local executor
+    (SLURM's code path without the scheduler: each job its own process) aggregate alike."""
+    extra = ["hydra.launcher.timeout_min=10"] if launcher == "submitit_local" else []
+    cli = run_cli(tmp_path, "-m", "seed=0,1", "smoke=true", f"hydra/launcher={launcher}",
+                  *extra, out_key="hydra.sweep.dir")  # fmt: skip
+    assert cli.proc.returncode == 0, _describe(cli)
+    parent = parent_of(cli)
+    assert parent.info.status == "FINISHED" and "aggregate_error" not in parent.data.tags
+    got = Path(cli.client().download_artifacts(parent.info.run_id, "aggregate.csv", str(tmp_path)))
+    (row,) = csv.DictReader(io.StringIO(got.read_text()))
+    assert (row["runs"], row["failed"], row["seeds"]) == ("2", "0", "0 1")
+    assert row["mean_tracking_error.n"] == "2"
+    children = [r for r in cli.runs() if r.data.tags.get("mlflow.parentRunId")]
+    assert len(children) == 2 and all(r.info.status == "FINISHED" for r in children)
+    assert all(f"hydra/launcher={launcher}" in r.data.tags["command"] for r in children)
