@@ -36,11 +36,18 @@ class Test:
             :class:`~pmoloc.stats.Rate`.
         primary: the claim's verdict combines the primary tests (:func:`pmoloc.stats.combine`);
             the others are reported beside them.
+        timing: a test of wall times (machine-dependent: reported with the compute times,
+            never primary).
     """
 
     name: str
     result: stats.Comparison | stats.Trend | stats.Rate
     primary: bool = True
+    timing: bool = False
+
+    def __post_init__(self) -> None:
+        if self.timing and self.primary:
+            raise ValueError(f"a timing test cannot decide a claim: {self.name}")
 
 
 @dataclass(frozen=True)
@@ -136,7 +143,8 @@ def _claim_fig3a(rows: Rows) -> Claim:
     )  # fmt: skip
 
 
-def _trend_tests(rows: Rows, key: str, expect: str, log_x: bool, what: str, primary=True):
+def _trend_tests(rows: Rows, key: str, expect: str, log_x: bool, what: str, primary=True,
+                 timing=False):  # fmt: skip
     """The trend of ``key`` over all the figure's parameter values (it decides), and each
     adjacent step as a paired comparison beside it (where a trend holds, where it flattens)."""
     labels = list(rows)
@@ -144,11 +152,11 @@ def _trend_tests(rows: Rows, key: str, expect: str, log_x: bool, what: str, prim
     grid = np.stack([values(rows, label, key) for label in labels])
     name = labels[0].split("=")[0]
     tests = [Test(f"{what} {expect} with {name} over {', '.join(labels)}",
-                  stats.trend(params, grid, expect, log_x=log_x), primary)]  # fmt: skip
+                  stats.trend(params, grid, expect, log_x=log_x), primary, timing)]  # fmt: skip
     sign = "greater" if expect == "increasing" else "less"
     for lo, hi in itertools.pairwise(range(len(labels))):
         tests.append(Test(f"{what}, {labels[hi]} − {labels[lo]}",
-                          stats.paired(grid[hi], grid[lo], sign), primary=False))  # fmt: skip
+                          stats.paired(grid[hi], grid[lo], sign), False, timing))  # fmt: skip
     return tests
 
 
@@ -218,10 +226,11 @@ def _claim_fig8(rows: Rows) -> Claim:
 def _claim_better(a: str, b: str, extra: Sequence[str] = ()):
     def claim(rows: Rows) -> Claim:
         def diff(x: str, key: str, expect: str | None, primary: bool) -> Test:
-            what = {"compute_time_s": "compute time (s)"}.get(key, "mean tracking error (°)")
+            timing = key == "compute_time_s"
+            what = "compute time (s)" if timing else "mean tracking error (°)"
             return Test(f"{x} − {b}, {what}",
                         stats.paired(values(rows, x, key), values(rows, b, key), expect),
-                        primary)  # fmt: skip
+                        primary, timing)  # fmt: skip
 
         tests = [diff(a, "mean_tracking_error", "less", True),
                  diff(a, "compute_time_s", "less", False)]  # fmt: skip
@@ -237,7 +246,7 @@ def _claim_candidates(rows: Rows) -> Claim:
         "with M.",
         (*_trend_tests(rows, "mean_tracking_error", "decreasing", True, "mean tracking error (°)"),
          *_trend_tests(rows, "compute_time_s", "increasing", True, "compute time (s)",
-                       primary=False)[:1]),
+                       primary=False, timing=True)[:1]),
         note="slopes per seed against log10 M. The grid candidate factor is compressed once per "
         "fit, so compute hardly grows with M here (the paper: 37× from M = 12 to 1200).",
     )  # fmt: skip

@@ -105,12 +105,15 @@ def _test_cells(t: Test) -> list[str]:
     return [f"rate {r.k}/{r.n} [{_num(r.ci_low)}, {_num(r.ci_high)}]", "–", "–", "–", str(r.n)]
 
 
-def tests_table(claim: Claim) -> str:
+def tests_table(claim: Claim, timing: bool = False) -> str:
+    """The claim's tests (``timing``: only the tests of wall times, else all others)."""
     lines = ["| test | estimate [95 % CI] | bootstrap 95 % CI / ρ | p (Wilcoxon) | lower/higher "
              "| n | verdict | decides |", "|---|---|---|---|---|---|---|---|"]  # fmt: skip
-    for t in claim.tests:
+    for t in (t for t in claim.tests if t.timing == timing):
         cells = [t.name, *_test_cells(t), f"**{t.result.verdict}**", "yes" if t.primary else "no"]
         lines.append("| " + " | ".join(cells) + " |")
+    if timing:
+        return "\n".join(lines)
     decided = sorted({t.result.test.split(";")[0] for t in claim.tests if t.primary})
     lines += ["", "Decided by: " + "; ".join(decided) + ". Lower/higher: seeds where the first "
               "side was below/above the second (or the bound)."]  # fmt: skip
@@ -150,9 +153,12 @@ def render(fig: Figure, result, lines: list[str]) -> str:
              "", runs_table(fig, result.rows), "", "### Convergence (relative error < ε)", "",
              convergence_table(result.rows), "",
              "### Compute (wall time on the generating machine: it varies from run to run and is "
-             "not part of the reproducible numbers)", "", runs_table(fig, result.rows, TIMES), "",
-             f"Reproduce: `python -m experiments {fig.id} seeds={k}` (prints its output directory)."
-             , "", f"![{fig.id}]({fig.id}/{fig.id}.png)", ""]  # fmt: skip
+             "not part of the reproducible numbers)", "", runs_table(fig, result.rows, TIMES), ""]
+    if any(t.timing for t in claim.tests):
+        body += ["Tests of the compute times (reported, never deciding):", "",
+                 tests_table(claim, timing=True), ""]
+    body += [f"Reproduce: `python -m experiments {fig.id} seeds={k}` (prints where it wrote).",
+             "", f"![{fig.id}]({fig.id}/{fig.id}.png)", ""]  # fmt: skip
     return "\n".join(body)
 
 

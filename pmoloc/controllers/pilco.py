@@ -39,9 +39,9 @@ Design choices (see also :class:`PilcoConfig`):
 * One optimisation per iteration: a reference that varies inside a segment uses the policy
   optimised for its first sample (PILCO plans for a fixed target).
 * Cost width: the paper's 0.01 (1.3° of sim A's range) makes a policy that switches between
-  the pressure limits every period on the simulator (a limit cycle, 39° mean error);
-  ``cost_width=0.1`` tracks at 4.3° with the same budget (Fig. 9a's sensitivity run,
-  ``reports/fig9a.md``). The default stays the paper's.
+  the pressure limits every period on the simulator (a limit cycle); ``cost_width=0.1``
+  tracks far better with the same budget. Both are runs of Fig. 9a, whose report
+  (``reports/fig9a.md``) gives their errors over seeds. The default stays the paper's.
 * Dynamics-model noise: ``model.noise_floor`` is a variance (``GPConfig``); the default
   config sets 1e-4 (noise standard deviation ≥ 0.01 normalised), which satisfies DESIGN's
   "noise floor ≥ 1e-4" whether read as a variance or a standard deviation.
