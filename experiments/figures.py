@@ -124,8 +124,9 @@ def settling_or_window(row: Row) -> float:
     return row["step_duration_s"] if s is None or not math.isfinite(s) else s
 
 
-def _fmt(x: float, digits: int = 2) -> str:
-    return "–" if x is None or not math.isfinite(x) else f"{x:.{digits}f}"
+def slug(label: str) -> str:
+    """A label as a file and metric name: ``"PILCO, cost width 0.1"`` -> ``PILCO__cost_width_0_1``."""
+    return "".join(ch if ch.isalnum() else "_" for ch in label).strip("_")
 
 
 # ---------------------------------------------------------------- the claims

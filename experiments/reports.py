@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from experiments.figures import FIGURES, Claim, Figure, Test, values
+from experiments.figures import FIGURES, Claim, Figure, Test, slug, values
 from pmoloc import stats
 from pmoloc.provenance import CODE_DIRS, PROJECT_ROOT, command_line, dirty_paths, tree_ids
 
@@ -149,14 +149,28 @@ def render(fig: Figure, result, lines: list[str]) -> str:
             "### Tests", "", tests_table(claim), ""]  # fmt: skip
     if claim.note:
         body += [f"Note: {claim.note}", ""]
-    body += [f"### Runs: mean ± std [95 % CI] over seeds {seed_range(result.seeds)} (n = {k})",
-             "", runs_table(fig, result.rows), "", "### Convergence (relative error < ε)", "",
-             convergence_table(result.rows), "",
-             "### Compute (wall time on the generating machine: it varies from run to run and is "
-             "not part of the reproducible numbers)", "", runs_table(fig, result.rows, TIMES), ""]
+    body += [
+        f"### Runs: mean ± std [95 % CI] over seeds {seed_range(result.seeds)} (n = {k})",
+        "",
+        runs_table(fig, result.rows),
+        "",
+        "### Convergence (relative error < ε)",
+        "",
+        convergence_table(result.rows),
+        "",
+        "### Compute (wall time on the generating machine: it varies from run to run and is "
+        "not part of the reproducible numbers)",
+        "",
+        runs_table(fig, result.rows, TIMES),
+        "",
+    ]
     if any(t.timing for t in claim.tests):
-        body += ["Tests of the compute times (reported, never deciding):", "",
-                 tests_table(claim, timing=True), ""]
+        body += [
+            "Tests of the compute times (reported, never deciding):",
+            "",
+            tests_table(claim, timing=True),
+            "",
+        ]
     body += [f"Reproduce: `python -m experiments {fig.id} seeds={k}` (prints where it wrote).",
              "", f"![{fig.id}]({fig.id}/{fig.id}.png)", ""]  # fmt: skip
     return "\n".join(body)
@@ -199,7 +213,7 @@ def finish_figure(fig: Figure, records, errors: list[str], parent, out_root: Pat
             s = stats.describe(values(rows, label, key))
             metrics.update(
                 {
-                    f"{_slug(label)}.{key}.{f}": getattr(s, f)
+                    f"{slug(label)}.{key}.{f}": getattr(s, f)
                     for f in ("mean", "ci_low", "ci_high")
                     if math.isfinite(getattr(s, f))
                 }
@@ -208,10 +222,6 @@ def finish_figure(fig: Figure, records, errors: list[str], parent, out_root: Pat
     parent.client.set_tag(parent.run_id, "claim_verdict", result.claim.verdict)
     parent.end("FINISHED")
     return result
-
-
-def _slug(label: str) -> str:
-    return "".join(ch if ch.isalnum() else "_" for ch in label).strip("_")
 
 
 def _padded(rows: list[list[float]]) -> np.ndarray:

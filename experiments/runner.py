@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from experiments.figures import FIGURES, Claim, Figure
+from experiments.figures import FIGURES, Claim, Figure, slug
 from pmoloc.provenance import PROJECT_ROOT, command_line, export_command
 
 CONF_DIR = PROJECT_ROOT / "conf"
@@ -135,10 +135,6 @@ def _execute(tasks: Sequence[Task], jobs: int) -> Iterator[tuple[Task, Record | 
             raise
 
 
-def _slug(label: str) -> str:
-    return "".join(ch if ch.isalnum() else "_" for ch in label).strip("_")
-
-
 def progress(done: int, total: int, text: str) -> None:
     width = 24
     filled = int(width * done / max(total, 1))
@@ -195,7 +191,7 @@ def run_figures(
             for seed in range(k):
                 tasks.append(Task(
                     fid, label, (*fig.common, *run_overrides, *overrides, f"seed={seed}"), seed,
-                    str(out_root / fid / "runs" / _slug(label) / f"seed{seed}"),
+                    str(out_root / fid / "runs" / slug(label) / f"seed{seed}"),
                     parents[fid].run_id, keep_series=seed == 0,
                 ))  # fmt: skip
         counts[fid] = len(fig.runs) * k
@@ -203,19 +199,19 @@ def run_figures(
     records: dict[str, list[Record]] = {fid: [] for fid in ids}
     errors: dict[str, list[str]] = {fid: [] for fid in ids}
     results: dict[str, FigureResult] = {}
-    done = 0
+    ended = dict.fromkeys(ids, 0)
     try:
-        for task, rec in _execute(tasks, jobs):
-            done += 1
+        for done, (task, rec) in enumerate(_execute(tasks, jobs), start=1):
             progress(done, len(tasks), f"{task.fig_id}: {task.label}, seed {task.seed}")
-            if isinstance(rec, BaseException):
-                errors[task.fig_id].append(f"{task.label} seed {task.seed}: {rec!r}")
-            else:
-                records[task.fig_id].append(rec)
-                if rec.status != "FINISHED":
-                    errors[task.fig_id].append(f"{task.label} seed {task.seed}: {rec.reason}")
             fid = task.fig_id
-            if done_count(records[fid], errors[fid]) == counts[fid]:
+            if isinstance(rec, BaseException):
+                errors[fid].append(f"{task.label} seed {task.seed}: {rec!r}")
+            else:
+                records[fid].append(rec)
+                if rec.status != "FINISHED":
+                    errors[fid].append(f"{task.label} seed {task.seed}: {rec.reason}")
+            ended[fid] += 1
+            if ended[fid] == counts[fid]:
                 results[fid] = finish_figure(
                     FIGURES[fid], records[fid], errors[fid], parents[fid], out_root,
                     wall_s=sum(r.wall_s for r in records[fid]), smoke=smoke,
@@ -231,9 +227,3 @@ def run_figures(
     everything = set(ids) == set(FIGURES)
     write_summary(out_root, time.perf_counter() - tic if everything else None)
     return ordered
-
-
-def done_count(records: list[Record], errors: list[str]) -> int:
-    """Runs of a figure that ended: finished records, failed records and exceptions."""
-    failed_records = sum(1 for r in records if r.status != "FINISHED")
-    return len(records) + len(errors) - failed_records

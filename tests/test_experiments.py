@@ -248,3 +248,19 @@ def test_launcher_configs_compose(launcher: str) -> None:
         )
     target = cfg.hydra.launcher._target_
     assert ("Joblib" if launcher == "joblib" else "SlurmLauncher") in target
+
+
+def test_a_failed_run_fails_its_figure_without_a_report(tmp_path: Path) -> None:
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    (res,) = run_figures(["fig7"], ["smoke=true", "controller.sigma_c=-1",
+                                    f"mlflow.tracking_uri={uri}"], tmp_path / "out", seeds=2,
+                         jobs=1)  # fmt: skip
+    assert res.claim is None and res.report is None and len(res.failed) == 2
+    assert "controller.sigma_c" in res.failed[0]
+    assert not (tmp_path / "out" / "fig7.md").exists()
+    client = mlflow.MlflowClient(uri)
+    (parent,) = client.search_runs([client.get_experiment_by_name("figure-fig7").experiment_id])
+    assert (
+        parent.info.status == "FAILED"
+        and "controller.sigma_c" in parent.data.tags["failure_reason"]
+    )
