@@ -17,6 +17,7 @@ import itertools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -82,6 +83,8 @@ class Figure:
         paper: the paper's numbers per label (``{"mean_tracking_error": 3.59, ...}``).
         layout: ``"overlay"`` (one angle axis, runs overlaid) or ``"panels"`` (one per run).
         claim: ``rows -> Claim``, judged on the runs over seeds.
+        plot: extra options of :func:`pmoloc.plots.seeds_figure` (``pressure``,
+            ``blocked_above``).
     """
 
     id: str
@@ -92,6 +95,7 @@ class Figure:
     paper: dict[str, dict[str, float]] = field(default_factory=dict)
     layout: str = "overlay"
     claim: Callable[[Rows], Claim] | None = None
+    plot: dict[str, Any] = field(default_factory=dict)
 
 
 # ---------------------------------------------------------------- reading rows
@@ -316,7 +320,8 @@ FIGURES: dict[str, Figure] = {
                ("actuator=C", "reference=varying"), claim=_claim_fig7),
         Figure("fig8", "Actuator A blocked at 30°", (("blocked at 30°", ()),),
                ("actuator=A", "plant.block_angle=30", "reference=steps",
-                "reference.values=[50,70,50,70,50,70]"), claim=_claim_fig8),
+                "reference.values=[50,70,50,70,50,70]"), claim=_claim_fig8,
+               plot={"pressure": True, "blocked_above": 30.0}),
         # The third run is a sensitivity check, not in the paper: PILCO with a 10x wider cost.
         Figure("fig9a", "PMOLOC vs PILCO", (("PMOLOC", ("controller=pmoloc",)),
                                            ("PILCO", ("controller=pilco",)),

@@ -197,7 +197,7 @@ def finish_figure(fig: Figure, records, errors: list[str], parent, out_root: Pat
     errs = {label: _padded([[it["tracking_error"] for it in r["iterations"]] for r in rs])
             for label, rs in rows.items()}  # fmt: skip
     mpl = seeds_figure(series, errs, title=f"{fig.title}: {len(seeds)} seeds",
-                       panels=fig.layout == "panels")  # fmt: skip
+                       panels=fig.layout == "panels", **fig.plot)  # fmt: skip
     mpl.savefig(out_dir / f"{fig.id}.png", dpi=110)
     mpl.savefig(out_dir / f"{fig.id}.pdf")
     report = render(fig, result, provenance_lines(seeds, wall_s, len(records), smoke))

@@ -1,4 +1,8 @@
-"""Figures of a run and of a comparison of runs (matplotlib, headless).
+"""Figures of a run and of runs over seeds (matplotlib, headless), in one style.
+
+Every figure is drawn inside :data:`STYLE` (font sizes, line widths, the colour-blind-safe
+Okabe–Ito palette as the colour cycle), with legends outside the axes (never over the data)
+and iterations counted from 0 as everywhere else (console, ``summary.json``, MLflow steps).
 
 The functions build :class:`matplotlib.figure.Figure` objects directly, without pyplot's
 global figure manager, and never show them: the caller logs a figure with
@@ -18,12 +22,35 @@ import matplotlib
 if "matplotlib.pyplot" not in sys.modules:  # do not switch a backend that is already in use
     matplotlib.use("Agg")
 
+import functools  # noqa: E402
+
 import numpy as np  # noqa: E402
+from cycler import cycler  # noqa: E402
 from matplotlib.axes import Axes  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 ArrayLike = np.ndarray | Sequence[float]
+
+#: Okabe & Ito's colour-blind-safe palette (black last: the reference is drawn black, dashed)
+PALETTE = ("#0072B2", "#E69F00", "#009E73", "#D55E00", "#CC79A7", "#56B4E9", "#F0E442")
+STYLE = {
+    "axes.prop_cycle": cycler(color=PALETTE),
+    "font.size": 9, "axes.titlesize": 10, "axes.labelsize": 9, "figure.titlesize": 11,
+    "legend.fontsize": 8, "xtick.labelsize": 8, "ytick.labelsize": 8,
+    "lines.linewidth": 1.4, "lines.markersize": 4, "axes.grid": True, "grid.alpha": 0.3,
+}  # fmt: skip
+
+
+def styled(fn):
+    """Build the figure of ``fn`` inside :data:`STYLE` (the caller's rcParams are untouched)."""
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        with matplotlib.rc_context(STYLE):
+            return fn(*args, **kwargs)
+
+    return wrapper
 
 
 def _series(name: str, values: ArrayLike, length: int | None = None) -> np.ndarray:
@@ -49,11 +76,17 @@ def _iteration_starts(t: np.ndarray, iteration: ArrayLike | None) -> np.ndarray:
 
 
 def _error_panel(ax: Axes, errors: np.ndarray, label: str | None) -> None:
-    """Per-iteration error as line + markers at iterations 1..n (integer ticks)."""
-    ax.plot(np.arange(1, errors.size + 1), errors, marker="o", label=label)
+    """Per-iteration error as line + markers at iterations 0..n-1 (integer ticks)."""
+    ax.plot(np.arange(errors.size), errors, marker="o", label=label)
     ax.xaxis.set_major_locator(MaxNLocator(integer=True))
 
 
+def _outside_legend(ax: Axes) -> None:
+    """A legend right of the axes, never over the data."""
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
+
+
+@styled
 def tracking_figure(
     t: ArrayLike,
     reference: ArrayLike,
@@ -73,7 +106,7 @@ def tracking_figure(
         angle: ``T`` measured angles (deg).
         pressure: ``T`` measured valve pressures (kPa).
         u: ``T`` pressure commands (kPa), drawn as a zero-order hold.
-        errors: one iteration error (eq. 12, deg) per iteration, at x = 1..n.
+        errors: one iteration error (eq. 12, deg) per iteration, at x = 0..n-1.
         title: figure title.
         iteration: optional ``T`` iteration indices; iteration boundaries are then marked.
 
@@ -89,7 +122,7 @@ def tracking_figure(
     p, u_arr = _series("pressure", pressure, n), _series("u", u, n)
     e = _series("errors", errors)
 
-    fig = Figure(figsize=(8.0, 8.0), layout="constrained")
+    fig = Figure(figsize=(9.0, 8.0), layout="constrained")
     ax_angle, ax_p, ax_e = fig.subplots(3, 1, gridspec_kw={"height_ratios": [3, 2, 2]})
     ax_p.sharex(ax_angle)
     for x in _iteration_starts(t_arr, iteration):
@@ -99,79 +132,25 @@ def tracking_figure(
     ax_angle.plot(t_arr, r, "k--", linewidth=1.2, label="reference", zorder=3)
     ax_angle.plot(t_arr, theta, color="C0", linewidth=1.4, label="measured angle")
     _style(ax_angle, "time (s)", "bending angle (°)")
-    ax_angle.legend(loc="best")
+    _outside_legend(ax_angle)
 
     ax_p.plot(t_arr, p, color="C1", linewidth=1.2, label="measured pressure")
     ax_p.step(t_arr, u_arr, where="post", color="C2", linewidth=1.0, label="command u")
     _style(ax_p, "time (s)", "pressure (kPa)")
-    ax_p.legend(loc="best")
+    _outside_legend(ax_p)
 
     mean = f"mean {np.mean(e):.2f}°" if e.size else "no iterations"
     _error_panel(ax_e, e, f"iteration error ({mean})")
     _style(ax_e, "iteration", "RMS tracking error (°)")
     ax_e.set_ylim(bottom=0.0)
-    ax_e.legend(loc="best")
+    _outside_legend(ax_e)
 
     if title:
         fig.suptitle(title)
     return fig
 
 
-def comparison_figure(
-    runs: Mapping[str, Mapping[str, Any]],
-    *,
-    title: str = "",
-    reference_label: str = "reference",
-) -> Figure:
-    """Overlay several labelled runs: angle over time and per-iteration error (e.g. Fig. 9).
-
-    Args:
-        runs: label -> run, each with ``t`` (s), ``angle`` (deg), ``errors`` (deg, one per
-            iteration) and optionally ``reference`` (deg). The reference is drawn once
-            (dashed) from the first run that has one.
-        title: figure title.
-        reference_label: legend label of the reference.
-
-    Returns:
-        The figure, with two axes (angle, error).
-
-    Raises:
-        ValueError: if ``runs`` is empty, a run misses a key, or lengths differ.
-    """
-    if not runs:
-        raise ValueError("runs must contain at least one labelled run")
-    fig = Figure(figsize=(8.0, 6.5), layout="constrained")
-    ax_angle, ax_e = fig.subplots(2, 1, gridspec_kw={"height_ratios": [3, 2]})
-    reference_drawn = False
-    for k, (label, run) in enumerate(runs.items()):
-        missing = [key for key in ("t", "angle", "errors") if key not in run]
-        if missing:
-            raise ValueError(f"run {label!r} misses {missing}; expected t, angle, errors")
-        t_arr = _series(f"{label}.t", run["t"])
-        if run.get("reference") is not None and not reference_drawn:
-            r = _series(f"{label}.reference", run["reference"], t_arr.size)
-            ax_angle.plot(t_arr, r, "k--", linewidth=1.2, label=reference_label, zorder=3)
-            reference_drawn = True
-        theta = _series(f"{label}.angle", run["angle"], t_arr.size)
-        ax_angle.plot(t_arr, theta, color=f"C{k}", linewidth=1.3, label=label)
-        e = _series(f"{label}.errors", run["errors"])
-        mean = f" (mean {np.mean(e):.2f}°)" if e.size else ""
-        _error_panel(ax_e, e, f"{label}{mean}")
-    _style(ax_angle, "time (s)", "bending angle (°)")
-    ax_angle.legend(loc="best")
-    _style(ax_e, "iteration", "RMS tracking error (°)")
-    ax_e.set_ylim(bottom=0.0)
-    ax_e.legend(loc="best")
-    if title:
-        fig.suptitle(title)
-    return fig
-
-
-def _outside_legend(ax: Axes) -> None:
-    """A legend right of the axes, never over the data."""
-    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
-
-
+@styled
 def seeds_figure(
     runs: Mapping[str, Mapping[str, Any]],
     errors: Mapping[str, ArrayLike],
@@ -179,6 +158,8 @@ def seeds_figure(
     title: str = "",
     panels: bool = False,
     seed_label: str = "seed 0",
+    pressure: bool = False,
+    blocked_above: float | None = None,
 ) -> Figure:
     """Runs over seeds: one representative trajectory each, and the per-iteration error as the
     mean over seeds with its 95 % confidence band (Student t, :func:`pmoloc.stats.describe`).
@@ -189,19 +170,22 @@ def seeds_figure(
         title: figure title.
         panels: one angle panel per run (else the runs are overlaid on one).
         seed_label: which seed the trajectories show, for the axis label.
+        pressure: add a panel of the measured pressure and the command ``u`` (kPa) of each
+            run (``pressure`` and ``u`` in ``runs``).
+        blocked_above: shade the angles above this one (deg) as the blocked region (Fig. 8).
 
     Returns:
-        The figure: angle panel(s) above, the error panel below.
+        The figure: angle panel(s) above, then the pressure panel, then the error panel.
     """
     from pmoloc.stats import describe
 
     if not runs:
         raise ValueError("runs must contain at least one labelled run")
     n_angle = len(runs) if panels else 1
-    fig = Figure(figsize=(9.0, 2.4 * n_angle + 2.8), layout="constrained")
-    axes = np.atleast_1d(fig.subplots(n_angle + 1, 1, gridspec_kw={
-        "height_ratios": [3] * n_angle + [2.5]}))  # fmt: skip
-    angle_axes, ax_e = axes[:-1], axes[-1]
+    ratios = [3] * n_angle + [2] * pressure + [2.5]
+    fig = Figure(figsize=(9.0, 0.85 * sum(ratios) + 0.4), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(len(ratios), 1, gridspec_kw={"height_ratios": ratios}))
+    angle_axes, ax_e = axes[:n_angle], axes[-1]
     for k, (label, run) in enumerate(runs.items()):
         ax = angle_axes[k if panels else 0]
         t_arr = _series(f"{label}.t", run["t"])
@@ -210,11 +194,23 @@ def seeds_figure(
             ax.plot(t_arr, ref, "k--", linewidth=1.1, label="reference", zorder=3)
         ax.plot(t_arr, _series(f"{label}.angle", run["angle"], t_arr.size), color=f"C{k}",
                 linewidth=1.3, label=label)  # fmt: skip
+        if blocked_above is not None and (panels or k == 0):
+            ax.set_ylim(bottom=min(ax.get_ylim()[0], 0.0))  # the free range below the block too
+            ax.axhspan(blocked_above, ax.get_ylim()[1], color="0.85", zorder=0,
+                       label=f"blocked (contact above {blocked_above:g}°)")  # fmt: skip
         _style(ax, "time (s)", f"angle (°), {seed_label}")
         _outside_legend(ax)
+        if pressure:
+            ax_p = axes[n_angle]
+            ax_p.plot(t_arr, _series(f"{label}.pressure", run["pressure"], t_arr.size),
+                      color=f"C{k}", label=f"{label}: pressure")  # fmt: skip
+            ax_p.step(t_arr, _series(f"{label}.u", run["u"], t_arr.size), where="post",
+                      color=f"C{k}", linestyle=":", label=f"{label}: command u")  # fmt: skip
+            _style(ax_p, "time (s)", f"pressure (kPa), {seed_label}")
+            _outside_legend(ax_p)
     for k, (label, e) in enumerate(errors.items()):
         e = np.atleast_2d(np.asarray(e, dtype=float))
-        it = np.arange(1, e.shape[1] + 1)
+        it = np.arange(e.shape[1])
         cols = [describe(e[:, j]) for j in range(e.shape[1])]
         mean = np.array([c.mean for c in cols])
         n = max((c.n for c in cols), default=0)
@@ -225,6 +221,74 @@ def seeds_figure(
     _style(ax_e, "iteration", "RMS error (°), 95 % CI")
     ax_e.set_ylim(bottom=0.0)
     _outside_legend(ax_e)
+    if title:
+        fig.suptitle(title)
+    return fig
+
+
+def _labelled(name: str, values: ArrayLike | Mapping[str, ArrayLike], n: int) -> dict:
+    """``values`` as label -> ``n`` samples (a bare array becomes the one series ``name``)."""
+    if isinstance(values, Mapping):
+        return {label: _series(f"{name}.{label}", v, n) for label, v in values.items()}
+    return {name: _series(name, values, n)}
+
+
+def model_figure(
+    iterations: ArrayLike,
+    nlpd: ArrayLike | Mapping[str, ArrayLike],
+    rmse: ArrayLike | Mapping[str, ArrayLike],
+    coverage: ArrayLike | Mapping[str, ArrayLike],
+    *,
+    predicted_sd: Mapping[str, ArrayLike] | None = None,
+    nominal: float = 0.95,
+    title: str = "",
+) -> Figure:
+    """The dynamics model's one-step prediction scores per iteration (:mod:`pmoloc.diagnostics`):
+    coverage of the central 95 % interval (the nominal level dashed), RMSE, NLPD.
+
+    Each score is one series or several (label -> values, e.g. angle, pressure, both), each
+    with one value per iteration.
+
+    Args:
+        iterations: ``K`` iteration numbers (the x axis; MLflow's ``step``).
+        nlpd: ``K`` negative log predictive densities (nats).
+        rmse: ``K`` RMS errors of the predictive mean (physical units; say which in the labels).
+        coverage: ``K`` empirical coverages of the 95 % predictive interval, in [0, 1].
+        predicted_sd: label -> ``K`` RMS predictive standard deviations, drawn dashed in the
+            colour of the RMSE series of the same label (for a calibrated model they match);
+            a label without an RMSE series is not drawn.
+        nominal: the interval's nominal level, drawn as a dashed line on the coverage panel.
+        title: figure title.
+
+    Returns:
+        The figure, with three axes (coverage, RMSE, NLPD); legends right of the axes.
+
+    Raises:
+        ValueError: if a series does not have one value per iteration.
+    """
+    it = _series("iterations", iterations)
+    n = it.size
+    fig = Figure(figsize=(9.0, 7.5), layout="constrained")
+    ax_c, ax_r, ax_n = fig.subplots(3, 1, sharex=True)
+    ax_c.axhline(nominal, color="k", linestyle="--", linewidth=1.0,
+                 label=f"nominal {100 * nominal:g} %")  # fmt: skip
+    for k, (label, v) in enumerate(_labelled("coverage", coverage, n).items()):
+        ax_c.plot(it, v, marker="o", color=f"C{k}", label=label)
+    ax_c.set_ylim(-0.02, 1.02)
+    _style(ax_c, "", "coverage of the 95 % interval")
+    sd = {} if predicted_sd is None else _labelled("predicted_sd", predicted_sd, n)
+    for k, (label, v) in enumerate(_labelled("rmse", rmse, n).items()):
+        ax_r.plot(it, v, marker="o", color=f"C{k}", label=f"RMSE {label}")
+        if label in sd:
+            ax_r.plot(it, sd[label], linestyle="--", color=f"C{k}", label=f"predicted sd {label}")
+    ax_r.set_ylim(bottom=0.0)
+    _style(ax_r, "", "one-step error")
+    for k, (label, v) in enumerate(_labelled("nlpd", nlpd, n).items()):
+        ax_n.plot(it, v, marker="o", color=f"C{k}", label=label)
+    _style(ax_n, "iteration", "NLPD (nats)")
+    ax_n.xaxis.set_major_locator(MaxNLocator(integer=True))
+    for ax in (ax_c, ax_r, ax_n):
+        _outside_legend(ax)
     if title:
         fig.suptitle(title)
     return fig

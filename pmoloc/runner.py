@@ -111,7 +111,7 @@ def run_experiment(
     tracker = RunTracker(
         output_dir,
         experiment=ml.experiment,
-        run_name=run_name or ml.run_name or exp.controller.name,
+        run_name=smoke_marked(run_name or ml.run_name or exp.controller.name, config),
         tracking_uri=ml.tracking_uri,
         parent_run_id=parent_run_id,
         tags={
@@ -142,14 +142,48 @@ def run_experiment(
             stats = {f"rt_{k}": v for k, v in timing().items()}
             tracker.log_metrics(stats)
             extra["realtime"] = stats
-        fig = figure_of(result, f"{exp.controller.name} on {exp.plant.name}")
+        fig = figure_of(result, title_of(exp.controller.name, exp.plant.name))
         tracker.log_figure(fig, "tracking.png")
         fig.clf()
+        from pmoloc import diagnostics  # the model's one-step scores: run means, model.png
+
+        per_iteration = [r.model_scores for r in result.iterations]
+        model_means = diagnostics.run_means(per_iteration)  # None without a model: not logged
+        tracker.log_metrics(model_means)
+        extra.update(model_means)
+        fig = diagnostics.figure([r.index for r in result.iterations], per_iteration,
+                                 title_of(exp.controller.name, exp.plant.name))  # fmt: skip
+        if fig is not None:
+            tracker.log_figure(fig, "model.png")
+            fig.clf()
         summary = tracker.finish(result, extra=extra)
     except BaseException as exc:
         tracker.end("KILLED" if isinstance(exc, KeyboardInterrupt) else "FAILED", repr(exc))
         raise
     return Outcome(result, summary, tracker.run_id, tracker.tracking_uri, Path(output_dir))
+
+
+SMOKE_MARK = " (smoke)"
+#: how controllers and plants are named in figure titles
+CONTROLLER_TITLES = {"pmoloc": "PMOLOC", "pmoloc_quadratic": "PMOLOC, quadratic cost",
+                     "pilco": "PILCO", "ilmpc": "ILMPC (reconstruction)"}  # fmt: skip
+PLANT_TITLES = {"sim": "simulated actuator", "gp_surrogate": "GP surrogate of actuator",
+                "hardware": "rig"}  # fmt: skip
+
+
+def smoke_marked(name: str, config: Mapping[str, Any]) -> str:
+    """A run name with `` (smoke)`` appended for a smoke run (once)."""
+    return name + SMOKE_MARK if config.get("smoke") and SMOKE_MARK not in name else name
+
+
+def title_of(controller: str, plant: str) -> str:
+    """``"pmoloc", "sim:A/unit1"`` -> ``"PMOLOC on simulated actuator A, unit 1"``."""
+    kind, _, rest = plant.partition(":")
+    what = PLANT_TITLES.get(kind, kind)
+    if rest:
+        actuator, _, unit = rest.partition("/")
+        what += f" {actuator}" + (f", unit {unit.removeprefix('unit')}" if unit else "")
+    return f"{CONTROLLER_TITLES.get(controller, controller)} on {what}"
 
 
 def figure_of(result: RunResult, title: str):

@@ -114,8 +114,14 @@ class RunTracker:
 
     # ---------------------------------------------------------------- during the run
     def log_config(self, config: Mapping[str, Any], config_yaml: str) -> None:
-        """Flattened params (in batches of 100, MLflow's limit) and ``config.yaml``."""
-        params = [Param(k, v[:6000]) for k, v in flatten(config).items()]
+        """Flattened params (in batches of 100, MLflow's limit) and ``config.yaml``.
+
+        Only the values a run uses become params: ``actuator.tuning`` (the actuator's defaults,
+        interpolated into ``controller.*``, where they are logged) is left out.
+        """
+        used = {**config, "actuator": {k: v for k, v in dict(config.get("actuator") or {}).items()
+                                       if k != "tuning"}}  # fmt: skip
+        params = [Param(k, v[:6000]) for k, v in flatten(used).items()]
         for i in range(0, len(params), 100):
             self.client.log_batch(self.run_id, params=params[i : i + 100])
         (self.output_dir / "config.yaml").write_text(config_yaml)
@@ -128,7 +134,9 @@ class RunTracker:
             self.client.log_batch(self.run_id, metrics=batch)
 
     def log_iteration(self, res: IterationResult) -> None:
-        """Per-iteration metrics at ``step = i`` (the names of DESIGN §8 and timings)."""
+        """Per-iteration metrics at ``step = i``: the names of DESIGN §8, timings and the
+        model's one-step scores (``model_nlpd``, ``model_rmse_deg``, ``model_coverage95``, ...,
+        :mod:`pmoloc.diagnostics`; not logged when the controller has no model)."""
         self.log_metrics(
             {
                 "tracking_error": res.tracking_error,
@@ -139,6 +147,7 @@ class RunTracker:
                 "iteration_settling_time_s": res.step.settling_time_s,
                 "iteration_overshoot_pct": res.step.overshoot_pct,
                 "num_data": res.num_data,
+                **res.model_metrics,  # None (no model) is skipped
             },
             step=res.index,
         )
@@ -207,7 +216,8 @@ def summary_dict(result: RunResult, extra: Mapping[str, Any] | None = None) -> d
     }
 
 
-def iteration_row(r: IterationResult) -> dict[str, float]:
+def iteration_row(r: IterationResult) -> dict[str, float | None]:
+    """One per-iteration row of ``summary.json`` (the model's scores ``null`` without one)."""
     return {
         "iteration": r.index,
         "reference": r.reference_peak,
@@ -219,22 +229,31 @@ def iteration_row(r: IterationResult) -> dict[str, float]:
         "model_time_s": r.model_time_s,
         "policy_time_s": r.policy_time_s,
         "num_data": r.num_data,
+        **r.model_metrics,
     }
 
 
+#: the experiment tag that makes the MLflow UI open an experiment as model development (its
+#: runs table, metrics and artifacts) instead of the GenAI view ("Send your first trace")
+EXPERIMENT_KIND = ("mlflow.experimentKind", "custom_model_development")
+
+
 def get_or_create_experiment(client: mlflow.MlflowClient, name: str, tracking_uri: str) -> str:
-    """The id of experiment ``name``; created (artifacts beside a local SQLite store) if new."""
+    """The id of experiment ``name``; created (artifacts beside a local SQLite store) if new,
+    and tagged as a model-development experiment (:data:`EXPERIMENT_KIND`)."""
     exp = client.get_experiment_by_name(name)
-    if exp is not None:
-        return exp.experiment_id
-    location = None
-    if tracking_uri.startswith("sqlite:///"):
-        db = Path(tracking_uri[len("sqlite:///") :])
-        location = (db.parent / "mlartifacts").resolve().as_uri()
-    try:
-        return client.create_experiment(name, artifact_location=location)
-    except mlflow.exceptions.MlflowException:  # created concurrently by a parallel job
+    if exp is None:
+        location = None
+        if tracking_uri.startswith("sqlite:///"):
+            db = Path(tracking_uri[len("sqlite:///") :])
+            location = (db.parent / "mlartifacts").resolve().as_uri()
+        try:
+            client.create_experiment(name, artifact_location=location)
+        except mlflow.exceptions.MlflowException:  # created concurrently by a parallel job
+            pass
         exp = client.get_experiment_by_name(name)
         if exp is None:
-            raise
-        return exp.experiment_id
+            raise mlflow.exceptions.MlflowException(f"could not create experiment {name!r}")
+    if exp.tags.get(EXPERIMENT_KIND[0]) != EXPERIMENT_KIND[1]:
+        client.set_experiment_tag(exp.experiment_id, *EXPERIMENT_KIND)
+    return exp.experiment_id

@@ -183,8 +183,14 @@ def test_plots_return_figures():
     )
     assert len(fig.axes) == 3
     plt.close(fig)
-    fig = plots.comparison_figure({"PMOLOC": _run(0), "PILCO": _run(1)}, title="cmp")
+    runs = {"PMOLOC": _run(0), "PILCO": _run(1)}
+    for run in runs.values():
+        run.update(pressure=run["angle"] * 0.8, u=run["angle"] * 0.9)
+    errors = {label: np.stack([run["errors"], run["errors"] + 1.0]) for label, run in runs.items()}
+    fig = plots.seeds_figure(runs, errors, title="cmp")
     assert len(fig.axes) == 2
-    plt.close(fig)
+    fig = plots.seeds_figure(runs, errors, panels=True, pressure=True, blocked_above=30.0)
+    assert len(fig.axes) == 4  # two angle panels, pressure, error
+    assert fig.axes[-1].lines[0].get_xdata()[0] == 0  # iterations counted from 0
     with pytest.raises(ValueError, match="samples like t"):
         plots.tracking_figure([0.1, 0.2], [1.0], [1.0, 2.0], [1.0, 2.0], [1.0, 2.0], [1.0])

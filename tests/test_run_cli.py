@@ -211,8 +211,8 @@ def test_joblib_multirun_lands_two_runs_nested_under_one_parent(multirun: Cli) -
     assert {r.data.tags["mlflow.parentRunId"] for r in runs} == {parents[0].info.run_id}
     assert parents[0].info.status == "FINISHED"
     assert sorted(r.info.run_name for r in runs) == [
-        "controller.error_gain=0.05,smoke=True",
-        "controller.error_gain=0.1,smoke=True",
+        "controller.error_gain=0.05,smoke=True (smoke)",
+        "controller.error_gain=0.1,smoke=True (smoke)",
     ]
     assert all(r.info.status == "FINISHED" for r in runs)
     assert sorted(r.data.params["controller.error_gain"] for r in runs) == ["0.05", "0.1"]
@@ -228,6 +228,18 @@ def test_multirun_every_run_logs_every_section8_metric(
     summaries = [json.loads((multirun.out / j / "summary.json").read_text()) for j in "01"]
     runs = sorted(children(multirun), key=lambda r: float(r.data.params["controller.error_gain"]))
     check_every_section8_metric(request, runs, summaries)  # job 0: 0.05, job 1: 0.1
+
+
+def test_runs_read_well_in_the_mlflow_ui(smoke: Cli) -> None:
+    """Model-development experiments (not the GenAI view), smoke runs named as such, and only
+    the values a run used as params (the actuator's tuning defaults are logged as controller.*)."""
+    (run,) = smoke.runs()
+    exp = smoke.client().get_experiment(run.info.experiment_id)
+    assert exp.tags["mlflow.experimentKind"] == "custom_model_development"
+    assert run.info.run_name == "pmoloc-A-seed0 (smoke)"
+    params = run.data.params
+    assert not any(k.startswith("actuator.tuning.") for k in params)
+    assert params["controller.sigma_c"] == "0.1" and params["actuator.u_max"] == "120.0"
 
 
 def test_every_run_carries_its_code_identity(smoke: Cli, multirun: Cli) -> None:
