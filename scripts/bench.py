@@ -19,6 +19,9 @@ Suites:
   re-learnings). ``--minutes`` shortens it;
 * ``budget``: tracking with the data budget against the full-data GP (``max_points=None``)
   on a 5-minute online run (sim A, 100 random steps, 3,120 transitions at the end);
+* ``candidates``: whole-run compute on sim A (as ``run``) with random candidates (drawn anew
+  each decision) M = 12, 120, 1200 beside the grid M = 120, and one decision vs M (N = 300
+  and 1000), random and grid; ratio rows M=1200/M=12 (random) and random/grid at M = 120;
 * ``sklearn``: the same decision (N = 1200, M = 1200) and the same whole run with a
   hand-written scikit-learn PMOLOC that refits every iteration, as speed-ups (scikit-learn
   comes with MLflow's dependencies).
@@ -51,10 +54,16 @@ from pmoloc.plants.sim import ACTUATORS, SoftActuatorSim  # noqa: E402
 from pmoloc.references import RandomSteps  # noqa: E402
 
 
-def a_controller(M: int, model: GPConfig | None = None) -> PmolocController:
+def a_controller(
+    M: int, model: GPConfig | None = None, candidates: str = "grid"
+) -> PmolocController:
     return PmolocController(
-        PmolocConfig(u_min=0.0, u_max=120.0, x_min=0.0, x_max=130.0, num_candidates=M), model
-    )
+        PmolocConfig(
+            u_min=0.0, u_max=120.0, x_min=0.0, x_max=130.0, num_candidates=M,
+            candidates=candidates,
+        ),
+        model,
+    )  # fmt: skip
 
 
 def random_data(N: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -112,6 +121,53 @@ def suite_decision(repeats: int) -> list[dict]:
             case = f"N={N}, M={M}" + (" (exact, max_points=None)" if model else "")
             rows.append({"suite": "decision", "case": case, "points": ctrl.model.num_points,
                          "time_ms": 1e3 * t})  # fmt: skip
+    return rows
+
+
+def suite_candidates(repeats: int) -> list[dict]:
+    """Random candidates (drawn anew each decision) against the fixed grid: whole runs on
+    sim A as in ``run`` (every case once per round, rounds interleaved so that a slow
+    moment of the machine hits all cases alike; median over the rounds after a warm-up
+    round), then one decision vs M."""
+    cases = [("random", 12), ("random", 120), ("random", 1200), ("grid", 120)]
+    metrics: dict[tuple[str, int], list] = {c: [] for c in cases}
+    for k in range(repeats + 1):
+        for kind, M in cases:
+            plant = SoftActuatorSim(ACTUATORS["A"], seed=0)
+            ref = RandomSteps(10, 3.0, 0.0, 130.0, seed=0).segments(0.1)
+            ctrl = a_controller(M, candidates=kind)
+            res = run_closed_loop(plant, ctrl, ref, LoopConfig(seed=0))
+            if k:  # round 0 is the warm-up
+                metrics[(kind, M)].append(res.metrics)
+    rows, compute = [], {}
+    for (kind, M), m in metrics.items():
+        compute[(kind, M)] = statistics.median(x.compute_time_s for x in m)
+        rows.append({
+            "suite": "candidates", "case": f"run sim A, {kind} M={M}",
+            "compute_s": compute[(kind, M)],
+            "model_s": statistics.median(x.model_time_s for x in m),
+            "policy_s": statistics.median(x.policy_time_s for x in m),
+            "decision_ms": float("nan"), "mean_error_deg": m[0].mean_tracking_error,
+        })  # fmt: skip
+    for label, num, den in (
+        ("ratio random M=1200 / random M=12", ("random", 1200), ("random", 12)),
+        ("ratio random M=120 / grid M=120", ("random", 120), ("grid", 120)),
+    ):
+        rows.append({"suite": "candidates", "case": label,
+                     "compute_s": compute[num] / compute[den], "model_s": float("nan"),
+                     "policy_s": float("nan"), "decision_ms": float("nan"),
+                     "mean_error_deg": float("nan")})  # fmt: skip
+    for N in (300, 1000):
+        X, U, Y = random_data(N)
+        for kind, M in [("random", m) for m in (12, 120, 1200, 5000)] + [("grid", 120)]:
+            ctrl = a_controller(M, candidates=kind)
+            ctrl.learn(X, U, Y)
+            x = X[N // 2]
+            t = median_time(lambda: [ctrl.act(x, 60.0) for _ in range(20)], repeats) / 20
+            rows.append({"suite": "candidates", "case": f"decision N={N}, {kind} M={M}",
+                         "compute_s": float("nan"), "model_s": float("nan"),
+                         "policy_s": float("nan"), "decision_ms": 1e3 * t,
+                         "mean_error_deg": float("nan")})  # fmt: skip
     return rows
 
 
@@ -308,6 +364,7 @@ SUITES = {  # "online" first: its peak memory is then the process's (ru_maxrss)
     "learning": suite_learning,
     "budget": suite_budget,
     "sklearn": suite_sklearn,
+    "candidates": suite_candidates,
 }
 
 

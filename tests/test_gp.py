@@ -237,7 +237,7 @@ def test_both_trainers_give_the_same_predictions(fitted, fitted_gpytorch, held_o
 
 # ----------------------------------------------------------------------------- posterior
 def test_cached_posterior_matches_generic_path_and_gpytorch(fitted, held_out) -> None:
-    """``predict`` with one state (the factorised kernel of ``predict_at_state``) equals the
+    """``predict`` with one state (the decision cache of ``predict_at_state``) equals the
     generic ``M x nx`` path and GPyTorch's predictive, mean and variance incl. noise.
 
     Tolerances: both paths here use the cached explicit ``K⁻¹`` of ``K + 1e-9 I``; the latent
@@ -520,7 +520,7 @@ def test_appended_points_equal_a_full_factorisation(appended) -> None:
     model, ref, X, grid = appended
     assert model.num_points == 240 and model._block is not None
     for x in (X[230], X[10], np.array([65.0, 40.0])):
-        for outputs in ((0,), (0, 1)):  # compressed factor (output 0) and the dense path
+        for outputs in ((0,), (0, 1)):  # the grid's basis (output 0 prepared, 1 on first use)
             (m1, v1), (m2, v2) = model.predict(x, grid, outputs), ref.predict(x, grid, outputs)
             np.testing.assert_allclose(m1, m2, rtol=0, atol=1e-7)
             np.testing.assert_allclose(v1, v2, rtol=1e-7)

@@ -113,13 +113,13 @@ class PmolocController:
         """Re-learn the GP on all data (``N x nx``, ``N x nu``, ``N x nx``).
 
         A new model is fitted (warm-started from the current one's hyperparameters), its
-        kernel factor for the candidate grid prepared, and swapped in when ready, so ``act``
-        may run concurrently with the old model.
+        decision cache prepared (the control expansion, and the grid's basis), and swapped in
+        when ready, so ``act`` may run concurrently with the old model.
         """
         model = self.model.spawn()
         model.fit(X, U, Y)
-        if self.config.candidates == "grid":
-            model.prepare_candidates(self._grid[:, None], outputs=(ANGLE,))
+        grid = self._grid[:, None] if self.config.candidates == "grid" else None
+        model.prepare_candidates(grid, outputs=(ANGLE,))  # random: drawn anew, any set
         with self._lock:  # replay the transitions observed after the data's last row
             seen = self._observed
             last = next(

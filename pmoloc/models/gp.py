@@ -16,8 +16,10 @@ lengthscales, the noise floor, ``sigma_c`` and ``lambda`` mean the same on every
 
 After every fit the posterior is factorised once (Cholesky factor ``L`` and ``β = L⁻¹ y``)
 and cached, so a prediction for ``M`` candidates costs kernel evaluations and one triangular
-solve -- no GPyTorch call on the decision path (:meth:`GPDynamicsModel.predict_at_state`
-also exploits that the state is fixed within a decision). Cost control for long runs:
+solve -- no GPyTorch call on the decision path. A decision (one state, ``M`` candidates, any
+set: the grid or drawn anew) goes through :mod:`pmoloc.models.decision`, which expands the
+kernel's control factor once per fit and costs one solve with ``r`` ~ 10-30 right-hand sides
+whatever ``M`` is. Cost control for long runs:
 
 * ``max_points``: a data budget (newest half + a streaming farthest-point subset of older
   data) bounds the posterior;
@@ -39,6 +41,7 @@ from scipy.linalg.lapack import dpotri
 from threadpoolctl import threadpool_limits
 
 from pmoloc.errors import ModelError
+from pmoloc.models.decision import DecisionCache, block_terms, trsm
 
 torch.set_default_dtype(torch.float64)
 # One intra-op thread by default ($PMOLOC_TORCH_THREADS overrides), for torch and for the
@@ -185,12 +188,6 @@ def _exp_neg_half_(d: torch.Tensor) -> torch.Tensor:
     return d
 
 
-def _trsm(L: torch.Tensor, B: np.ndarray) -> np.ndarray:
-    """``L⁻¹ B`` for a lower-triangular tensor ``L`` and an ``N x m`` array ``B``, as an array
-    (torch's triangular solve: OpenBLAS's through scipy is 3x slower on a C-ordered factor)."""
-    return torch.linalg.solve_triangular(L, torch.from_numpy(B), upper=False).numpy()
-
-
 def _cholesky_inverse(L: torch.Tensor) -> torch.Tensor:
     """``(L Lᵀ)⁻¹`` for a batch of lower Cholesky factors (``E x N x N``), by LAPACK's
     ``potri``: 2-5x faster here than ``torch.cholesky_inverse`` (measured on this CPU, which
@@ -253,29 +250,6 @@ def budget_subset(Z: np.ndarray, budget: int, pool: np.ndarray | None = None) ->
     return np.sort(np.concatenate([pool[picks], recent]))
 
 
-def _low_rank(
-    b: torch.Tensor, Utr: torch.Tensor, rtol: float = 1e-14
-) -> tuple[torch.Tensor, torch.Tensor] | None:
-    """``b ≈ P Q`` (``M x r``, ``r x N``) for a control factor ``b`` (``M x N``) whose column
-    ``i`` depends only on the training control ``Utr[i]``: truncated SVD keeping singular
-    values above ``rtol`` of the largest. Repeated controls (commands are rounded to the
-    valve's resolution) give repeated columns, so the SVD is taken of the ``M x n_distinct``
-    matrix of distinct columns weighted by their counts -- the same left singular vectors and
-    values -- and ``P = U_r``, ``Q = U_rᵀ b``. ``None`` when that saves nothing (``2r > M``).
-    """
-    key = Utr[:, 0] if Utr.shape[1] == 1 else Utr  # 1-D unique is 10x faster
-    vals, inverse, counts = torch.unique(
-        key, dim=None if key.ndim == 1 else 0, return_inverse=True, return_counts=True
-    )
-    first = torch.empty(len(vals), dtype=torch.long).scatter_(0, inverse, torch.arange(len(Utr)))
-    Uf, S, _ = torch.linalg.svd(b[:, first] * counts.sqrt(), full_matrices=False)
-    r = int((S > rtol * S[0]).sum()) if len(S) and S[0] > 0 else 0
-    if r == 0 or 2 * r > b.shape[0]:
-        return None
-    P = Uf[:, :r].contiguous()
-    return P, (P.T @ b[:, first])[:, inverse].contiguous()
-
-
 class GPDynamicsModel:
     """Batched GP model of ``Δx`` given ``[x, u]`` in normalised units.
 
@@ -304,7 +278,7 @@ class GPDynamicsModel:
         self.nx, self.nu = self.x_scale.size, self.u_scale.size
         self.E, self.D = self.nx, self.nx + self.nu
         self.hypers: Hypers | None = None
-        self._candidate_cache = None
+        self._decision_cache = None
         self._archive = None  # the data budget's older rows kept by the last fit
         self._K_inv = None
         self.num_points = 0
@@ -589,7 +563,7 @@ class GPDynamicsModel:
         self._beta = torch.linalg.solve_triangular(L, T.unsqueeze(-1), upper=False)  # E x N x 1
         self._K_inv, self._alpha = Kinv, None
         self._block = None  # points appended since the fit, see append()
-        self._candidate_cache = None  # control factor of the kernel for a candidate array
+        self._decision_cache = None  # see decisions
 
     # The posterior as arrays (PILCO's moment matching, inspection). Points appended since
     # the last fit are first folded into the factor.
@@ -699,20 +673,7 @@ class GPDynamicsModel:
         self._Tp = torch.cat([self._Tp, blk["T"]], 1)
         self._beta = torch.cat([self._beta, blk["beta"]], 1)
         self._K_inv = self._alpha = self._block = None
-        self._candidate_cache = None
-
-    def _block_terms(
-        self, e: int, ks2: np.ndarray, WV: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """What the appended block adds to the mean and to ``k*ᵀ K⁻¹ k*``, output ``e``.
-
-        With ``V1 = L⁻¹ k1ᵀ`` for the cross-covariances ``k1`` to the fitted points, those
-        ``ks2`` (``M x k``) to the block and ``WV = Wᵀ V1``: ``V2 = S⁻¹ (ks2ᵀ − WV)``; the
-        mean gains ``V2ᵀ β2`` and the quadratic form ``|V2|²`` (``chol(K_all)⁻¹ k*ᵀ = [V1; V2]``).
-        """
-        blk = self._block
-        V2 = _trsm(blk["S"][e], ks2.T - WV)  # k x M
-        return V2.T @ blk["beta"][e, :, 0].numpy(), np.einsum("ij,ij->j", V2, V2)
+        self._decision_cache = None
 
     def _gram_of(self, h: Hypers, Z: torch.Tensor) -> torch.Tensor:
         """``K + diag(sn²)`` (``E x N x N``) on inputs ``Z``; squared distances by
@@ -746,11 +707,11 @@ class GPDynamicsModel:
         mean = np.empty((len(Zt), len(outputs)))
         var = np.empty_like(mean)
         for j, e in enumerate(outputs):
-            V1 = _trsm(self._L[e], self.kernel(Zt, e).numpy().T)  # N x M
+            V1 = trsm(self._L[e], self.kernel(Zt, e).numpy().T)  # N x M
             mu, quad = V1.T @ self._beta[e, :, 0].numpy(), np.einsum("ij,ij->j", V1, V1)
             if blk is not None:
                 ks2 = self.kernel(Zt, e, blk["Z"]).numpy()
-                dm, dq = self._block_terms(e, ks2, blk["W"][e].numpy().T @ V1)
+                dm, dq = block_terms(blk, e, ks2, blk["W"][e].numpy().T @ V1)
                 mu, quad = mu + dm, quad + dq
             mean[:, j] = mu
             var[:, j] = np.maximum(float(self.signal_var[e]) - quad, 0.0) + float(self.noise_var[e])
@@ -789,99 +750,34 @@ class GPDynamicsModel:
         scale = self.x_scale[list(outputs)]
         return X[:, list(outputs)] + m * scale, v * scale**2
 
-    def prepare_candidates(self, U: np.ndarray, outputs: tuple[int, ...] | None = None) -> None:
-        """Build (and compress) the control factor of the candidate array ``U`` (``M x nu``)
-        now -- right after a fit, so that no decision pays for it."""
+    @property
+    def decisions(self) -> DecisionCache:
+        """The decision cache of the current factor (built on first use, see
+        :mod:`pmoloc.models.decision`)."""
+        if self.hypers is None or getattr(self, "_L", None) is None:
+            raise ModelError("the model has not been fitted yet")
+        if self._decision_cache is None:
+            self._decision_cache = DecisionCache(self)
+        return self._decision_cache
+
+    def prepare_candidates(
+        self, U: np.ndarray | None = None, outputs: tuple[int, ...] | None = None
+    ) -> None:
+        """Build the decision cache's control expansions now -- right after a fit, so that
+        no decision pays for them -- and, for a fixed candidate array ``U`` (``M x nu``, the
+        grid), its basis. ``U=None``: candidates drawn anew each decision."""
         outputs = tuple(range(self.E)) if outputs is None else outputs
-        cache = self._control_factor(np.asarray(U, float).reshape(-1, self.nu))
-        for e in outputs:
-            self._compressed(cache, e)
-
-    def _control_factor(self, U: np.ndarray) -> dict:
-        """The cached control factor for candidates ``U``, rebuilt if ``U`` differs."""
-        cache = self._candidate_cache
-        if cache is None or cache["U"].shape != U.shape or not np.array_equal(cache["U"], U):
-            Un = (U - self.u_low) / self.u_scale
-            cache = {"U": U.copy(), "Un": Un, "b": {}, "low": {}, "state": {}, "uses": 0}
-            self._candidate_cache = cache
-        else:
-            cache["uses"] += 1
-        return cache
-
-    def _control_kernel(self, Un: np.ndarray, Utr: np.ndarray, e: int) -> np.ndarray:
-        ls = self.lengthscales[e, self.nx :].numpy()
-        return np.exp(-0.5 * (((Un[:, None, :] - Utr[None, :, :]) / ls) ** 2).sum(-1))
-
-    def _b(self, cache: dict, e: int) -> np.ndarray:
-        """The ``M x N`` control factor of output ``e`` (built on first use)."""
-        if e not in cache["b"]:
-            cache["b"][e] = self._control_kernel(cache["Un"], self._Zp[:, self.nx :].numpy(), e)
-        return cache["b"][e]
-
-    def _compressed(self, cache: dict, e: int) -> tuple[np.ndarray, np.ndarray] | None:
-        if e not in cache["low"]:
-            low = _low_rank(torch.from_numpy(self._b(cache, e)), self._Zp[:, self.nx :])
-            cache["low"][e] = None if low is None else (low[0].numpy(), low[1].numpy())
-        return cache["low"][e]
-
-    def _state_factor(self, cache: dict, e: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Scaled state inputs ``Xs = X / ℓ`` (``N x nx``), ``c = log sf² − |Xs|²/2`` and
-        ``1/ℓ`` of output ``e``: then ``sf² a(x) = exp(Xs xs + c − |xs|²/2)``, ``xs = x / ℓ``
-        (one matrix-vector product per decision)."""
-        if e not in cache["state"]:
-            inv_ls = 1.0 / self.lengthscales[e, : self.nx].numpy()
-            Xs = self._Zp[:, : self.nx].numpy() * inv_ls
-            c = math.log(float(self.signal_var[e])) - 0.5 * (Xs * Xs).sum(1)
-            cache["state"][e] = (Xs, c, inv_ls)
-        return cache["state"][e]
+        self.decisions.prepare(outputs, U)
 
     def predict_at_state(
         self, x: np.ndarray, U: np.ndarray, outputs: tuple[int, ...]
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Normalised ``Δx`` mean and variance for one state ``x`` and ``M`` controls ``U``.
-
-        The SE-ARD kernel factorises, ``k([x, u], z_i) = sf² · a_i(x) · b_i(u)``: the
-        ``M x N`` control factor ``b`` depends only on the candidates and the data, so it is
-        cached while the same candidate array is passed after a fit (the grid). From its
-        second use (or at once, see :meth:`prepare_candidates`) the cached factor is also
-        compressed, ``b ≈ P Q`` (truncated SVD, singular values below 1e-14 of the largest
-        dropped: exact to rounding), and a decision costs one triangular solve with ``r``
-        right-hand sides (``r N²``) instead of ``M`` (``r`` ~ 10–20: ``b`` is smooth in ``u``).
-        Points appended since the fit (:meth:`append`) enter through their ``M x k`` block.
-        The small arithmetic around the solve is numpy on views of the cached tensors: a
-        decision is a dozen small operations, and numpy's per-call overhead is a fifth of
-        torch's.
+        """Normalised ``Δx`` mean and variance for one state ``x`` (``(nx,)``) and ``M``
+        controls ``U`` (``M x nu``), ``M x len(outputs)`` each, through the decision cache:
+        the kernel factorises, ``k([x, u], z_i) = sf² a_i(x) b_i(u)``, and ``b`` is expanded
+        once per fit (a Chebyshev series compressed to rank ``r`` ~ 10-30, error below
+        1e-14), so a decision costs one triangular solve with ``r`` right-hand sides for any
+        candidates, fixed or drawn anew (:mod:`pmoloc.models.decision`). Points appended
+        since the fit (:meth:`append`) enter through their ``M x k`` block.
         """
-        if self.hypers is None:
-            raise ModelError("the model has not been fitted yet")
-        xn = (np.asarray(x, float) - self.x_low) / self.x_scale
-        cache = self._control_factor(U)
-        blk = self._block
-        mean = np.empty((len(U), len(outputs)))
-        var = np.empty_like(mean)
-        for j, e in enumerate(outputs):
-            Xs, c, inv_ls = self._state_factor(cache, e)
-            xs = xn * inv_ls
-            a = np.exp(Xs @ xs + (c - 0.5 * (xs @ xs)))  # N, sf² included
-            L, beta = self._L[e], self._beta[e, :, 0].numpy()
-            ks2 = None
-            if blk is not None:  # M x k cross-covariances to the appended points
-                Zc = np.hstack([np.broadcast_to(xn, (len(U), self.nx)), cache["Un"]])
-                ks2 = self.kernel(torch.from_numpy(Zc), e, blk["Z"]).numpy()
-            low = self._compressed(cache, e) if cache["uses"] or e in cache["low"] else None
-            if low is not None:
-                P, Q = low  # ks = P (Q diag(a)); L⁻¹ ksᵀ = Vc Pᵀ
-                Vc = _trsm(L, (Q * a).T)  # N x r
-                mu = P @ (Vc.T @ beta)
-                quad = np.einsum("ij,ij->i", P @ (Vc.T @ Vc), P)
-                GW = None if blk is None else (blk["W"][e].numpy().T @ Vc) @ P.T  # k x M
-            else:
-                V1 = _trsm(L, (self._b(cache, e) * a).T)  # N x M
-                mu, quad = V1.T @ beta, np.einsum("ij,ij->j", V1, V1)
-                GW = None if blk is None else blk["W"][e].numpy().T @ V1
-            if blk is not None:
-                dm, dq = self._block_terms(e, ks2, GW)
-                mu, quad = mu + dm, quad + dq
-            mean[:, j] = mu
-            var[:, j] = np.maximum(float(self.signal_var[e]) - quad, 0.0) + float(self.noise_var[e])
-        return mean, var
+        return self.decisions.predict(x, U, outputs)
