@@ -30,10 +30,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from pmoloc import stats
+from pmoloc import diagnostics, stats
 
 OVERRIDES_TAG = "pmoloc.overrides"
-PER_ITERATION = ("tracking_error", "relative_error", "num_data")
+#: metrics logged per iteration (their latest value is no run-level number)
+PER_ITERATION = ("tracking_error", "relative_error", "num_data", *diagnostics.METRICS)
 KEY_METRICS = ("mean_tracking_error", "final_tracking_error", "converged", "compute_time_s")
 PAIR_METRICS = ("mean_tracking_error", "final_tracking_error", "compute_time_s")
 FIGURE_METRICS = ("mean_tracking_error", "compute_time_s")
@@ -134,7 +135,9 @@ _NAME_SEED = re.compile(r"[-_ ]?seed[-_=]?(\d+)")
 
 
 def _name_group(name: str) -> tuple[str, int | None]:
-    """Group and seed of a run name: ``a=1,seed=0,b=2`` (a sweep job) or ``pmoloc-A-seed0``."""
+    """Group and seed of a run name: ``a=1, seed=0 | b=2`` (a sweep job) or ``pmoloc-A-seed0``
+    (a `` (smoke)`` mark is dropped)."""
+    name = name.removesuffix(" (smoke)").replace(" | ", ",").replace(", ", ",")
     if "=" in name:
         return group_of(" ".join(re.split(r",(?=[^,=]+=)", name)))
     match = _NAME_SEED.search(name)
@@ -353,6 +356,8 @@ def figure(result: AggregateResult, metrics: tuple[str, ...] = FIGURE_METRICS) -
     """Mean and 95 % CI bar per group (single runs as grey dots), one panel per metric."""
     from matplotlib.figure import Figure
 
+    from pmoloc.plots import colour
+
     names = [m for m in metrics if any(m in g.stats for g in result.groups)] or [metrics[0]]
     fig = Figure(figsize=(4.5 * len(names), 1.4 + 0.5 * len(result.groups)), layout="constrained")
     axes = fig.subplots(1, len(names), sharey=True, squeeze=False)[0]
@@ -364,7 +369,7 @@ def figure(result: AggregateResult, metrics: tuple[str, ...] = FIGURE_METRICS) -
                 continue
             ok = math.isfinite(s.ci_low) and math.isfinite(s.ci_high)
             err = [[s.mean - s.ci_low], [s.ci_high - s.mean]] if ok else None
-            ax.errorbar(s.mean, i, xerr=err, fmt="o", color="C0", capsize=4)
+            ax.errorbar(s.mean, i, xerr=err, fmt="o", color=colour(0), capsize=4)
         ax.set_xlabel(f"{m} ({UNITS[m]})" if m in UNITS else m)
         ax.grid(True, axis="x", alpha=0.3)
     axes[0].set_yticks(range(len(result.groups)), [g.label for g in result.groups])

@@ -10,21 +10,36 @@
             x_{t+1} = plant.step(u)
             D.append(x_t, u, x_{t+1})
             controller.observe(x_t, u, x_{t+1})  # if it has one (online updates), timed
+        score the model's one-step predictions of iteration i's transitions (not timed)
         metrics of iteration i -> callbacks
 
 The loop knows no plant or controller in particular; the tracker and the console table are
 callbacks. Every sample is kept in :class:`Timeseries` (the init samples with iteration −1).
+
+Model diagnostics (:mod:`pmoloc.diagnostics`): a controller whose ``model`` has
+``predict(X, U) -> (mean, var)`` (PMOLOC, PILCO) gets, per iteration, the scores of that
+model's one-step predictions of the iteration's ``T`` transitions -- held-out data: they
+were not in its training set. By default (no online updates) the model does not change
+within an iteration, so one batched prediction at the iteration's end, before the next
+``learn``, scores the model learned on all data before the iteration (with
+``background_learning`` the first steps may still have been taken by the previous model;
+the scores are of the one learned for this iteration). With online updates (a controller
+with ``observe`` and ``config.online_updates``) each transition is predicted as it arrives,
+by the model as it then was, before ``observe`` adds it (the prequential score). Either way
+the prediction is outside the timed model and policy time. Without such a model (ILMPC),
+:attr:`IterationResult.model_scores` is ``None``.
 """
 
 from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from pmoloc import diagnostics
 from pmoloc import metrics as M
 from pmoloc.errors import ConfigError
 from pmoloc.types import ANGLE, PRESSURE, Controller, Decision, Plant
@@ -72,7 +87,13 @@ class LoopConfig:
 
 @dataclass(frozen=True)
 class IterationResult:
-    """The outcome of one iteration (one reference segment)."""
+    """The outcome of one iteration (one reference segment).
+
+    Attributes:
+        model_scores: the model's one-step prediction scores on this iteration's transitions
+            (:data:`pmoloc.diagnostics.METRICS` -> value), ``None`` when the controller has no
+            probabilistic model (see the module docstring).
+    """
 
     index: int
     reference_peak: float
@@ -82,6 +103,14 @@ class IterationResult:
     model_time_s: float
     policy_time_s: float
     num_data: int
+    model_scores: Mapping[str, float] | None = None
+
+    @property
+    def model_metrics(self) -> dict[str, float | None]:
+        """Every name of :data:`pmoloc.diagnostics.METRICS` -> its value, ``None`` without
+        scores (``null`` in ``summary.json``, not logged to MLflow)."""
+        scores = self.model_scores or {}
+        return {name: scores.get(name) for name in diagnostics.METRICS}
 
 
 class Timeseries:
@@ -286,6 +315,9 @@ def _iteration(plant, controller, config, data, series, i, ref, x, t):
     observe = getattr(controller, "observe", None)  # optional: online posterior updates
     hold = float(data.arrays()[1][-1, 0])  # the last command, held until a first model exists
     angles = np.empty(len(ref))
+    n0 = data.n  # this iteration's transitions are data rows n0..
+    prequential = observe is not None and _updates_online(controller)
+    pred_mean, pred_var = np.full((len(ref), len(x)), np.nan), np.full((len(ref), len(x)), np.nan)
     for k, r in enumerate(ref):
         if learner.thread is not None and not learner.thread.is_alive():
             learner.wait()
@@ -298,6 +330,10 @@ def _iteration(plant, controller, config, data, series, i, ref, x, t):
             policy_time += time.perf_counter() - tic
         y = plant.step(d.u)
         data.append(x, d.u, y)
+        if prequential:  # the model as it is now, before it sees this transition
+            pred = _predict_one(controller, x, d.u)
+            if pred is not None:
+                pred_mean[k], pred_var[k] = pred
         if observe is not None:
             tic = time.perf_counter()
             observe(x, d.u, y)
@@ -312,8 +348,45 @@ def _iteration(plant, controller, config, data, series, i, ref, x, t):
         index=i, reference_peak=float(np.max(np.abs(ref))), tracking_error=err,
         relative_error=M.relative_error(err, ref), step=_step_of(ref, angles, y0, plant.dt),
         model_time_s=model_time, policy_time_s=policy_time, num_data=data.n,
+        model_scores=_model_scores(controller, data, n0, prequential, pred_mean, pred_var),
     )  # fmt: skip
     return res, x, t
+
+
+def _updates_online(controller: Controller) -> bool:
+    """Does the controller change its model within an iteration (``config.online_updates``)?"""
+    return bool(getattr(getattr(controller, "config", None), "online_updates", False))
+
+
+def _predict_one(
+    controller: Controller, x: np.ndarray, u: float
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """The current model's predicted next state ``(mean, var)`` (``(nx,)`` each) of one
+    transition, or ``None`` (no model, or not fitted yet)."""
+    model = diagnostics.predictor_of(controller)
+    pred = None if model is None else diagnostics.predict_transitions(model, x[None], [[u]])
+    return None if pred is None else (pred[0][0], pred[1][0])
+
+
+def _model_scores(
+    controller: Controller,
+    data: Dataset,
+    n0: int,
+    prequential: bool,
+    pred_mean: np.ndarray,
+    pred_var: np.ndarray,
+) -> dict[str, float] | None:
+    """The scores of the model's one-step predictions of data rows ``n0:`` (see the module
+    docstring): of ``pred_mean``/``pred_var`` (``T x nx``, made as the transitions arrived)
+    if ``prequential``, else of one batched prediction now; ``None`` without a model."""
+    model = diagnostics.predictor_of(controller)
+    if model is None:
+        return None
+    X, U, Y = (a[n0:] for a in data.arrays())
+    if not prequential:
+        return diagnostics.score_transitions(model, X, U, Y)
+    scale = diagnostics.normalisation_of(model, Y.shape[1])
+    return diagnostics.metrics_of_predictions(Y, pred_mean, pred_var, scale)
 
 
 def _step_of(ref: np.ndarray, angles: np.ndarray, y0: float, dt: float) -> M.StepInfo:

@@ -42,6 +42,12 @@ STYLE = {
 }  # fmt: skip
 
 
+def colour(k: int) -> str:
+    """The ``k``-th colour of :data:`PALETTE` (explicit: ``"C<k>"`` would be resolved when the
+    figure is saved, outside :data:`STYLE`)."""
+    return PALETTE[k % len(PALETTE)]
+
+
 def styled(fn):
     """Build the figure of ``fn`` inside :data:`STYLE` (the caller's rcParams are untouched)."""
 
@@ -130,12 +136,12 @@ def tracking_figure(
             ax.axvline(x, color="0.8", linewidth=0.8, zorder=0)
 
     ax_angle.plot(t_arr, r, "k--", linewidth=1.2, label="reference", zorder=3)
-    ax_angle.plot(t_arr, theta, color="C0", linewidth=1.4, label="measured angle")
+    ax_angle.plot(t_arr, theta, color=colour(0), linewidth=1.4, label="measured angle")
     _style(ax_angle, "time (s)", "bending angle (°)")
     _outside_legend(ax_angle)
 
-    ax_p.plot(t_arr, p, color="C1", linewidth=1.2, label="measured pressure")
-    ax_p.step(t_arr, u_arr, where="post", color="C2", linewidth=1.0, label="command u")
+    ax_p.plot(t_arr, p, color=colour(1), linewidth=1.2, label="measured pressure")
+    ax_p.step(t_arr, u_arr, where="post", color=colour(2), linewidth=1.0, label="command u")
     _style(ax_p, "time (s)", "pressure (kPa)")
     _outside_legend(ax_p)
 
@@ -192,7 +198,7 @@ def seeds_figure(
         if run.get("reference") is not None and (panels or k == 0):
             ref = _series(f"{label}.reference", run["reference"], t_arr.size)
             ax.plot(t_arr, ref, "k--", linewidth=1.1, label="reference", zorder=3)
-        ax.plot(t_arr, _series(f"{label}.angle", run["angle"], t_arr.size), color=f"C{k}",
+        ax.plot(t_arr, _series(f"{label}.angle", run["angle"], t_arr.size), color=colour(k),
                 linewidth=1.3, label=label)  # fmt: skip
         if blocked_above is not None and (panels or k == 0):
             ax.set_ylim(bottom=min(ax.get_ylim()[0], 0.0))  # the free range below the block too
@@ -203,9 +209,9 @@ def seeds_figure(
         if pressure:
             ax_p = axes[n_angle]
             ax_p.plot(t_arr, _series(f"{label}.pressure", run["pressure"], t_arr.size),
-                      color=f"C{k}", label=f"{label}: pressure")  # fmt: skip
+                      color=colour(k), label=f"{label}: pressure")  # fmt: skip
             ax_p.step(t_arr, _series(f"{label}.u", run["u"], t_arr.size), where="post",
-                      color=f"C{k}", linestyle=":", label=f"{label}: command u")  # fmt: skip
+                      color=colour(k), linestyle=":", label=f"{label}: command u")  # fmt: skip
             _style(ax_p, "time (s)", f"pressure (kPa), {seed_label}")
             _outside_legend(ax_p)
     for k, (label, e) in enumerate(errors.items()):
@@ -214,9 +220,9 @@ def seeds_figure(
         cols = [describe(e[:, j]) for j in range(e.shape[1])]
         mean = np.array([c.mean for c in cols])
         n = max((c.n for c in cols), default=0)
-        ax_e.plot(it, mean, marker="o", color=f"C{k}", label=f"{label} (mean of {n} seeds)")
+        ax_e.plot(it, mean, marker="o", color=colour(k), label=f"{label} (mean of {n} seeds)")
         ax_e.fill_between(it, [c.ci_low for c in cols], [c.ci_high for c in cols],
-                          color=f"C{k}", alpha=0.2, linewidth=0)  # fmt: skip
+                          color=colour(k), alpha=0.2, linewidth=0)  # fmt: skip
     ax_e.xaxis.set_major_locator(MaxNLocator(integer=True))
     _style(ax_e, "iteration", "RMS error (°), 95 % CI")
     ax_e.set_ylim(bottom=0.0)
@@ -233,6 +239,7 @@ def _labelled(name: str, values: ArrayLike | Mapping[str, ArrayLike], n: int) ->
     return {name: _series(name, values, n)}
 
 
+@styled
 def model_figure(
     iterations: ArrayLike,
     nlpd: ArrayLike | Mapping[str, ArrayLike],
@@ -268,23 +275,29 @@ def model_figure(
     """
     it = _series("iterations", iterations)
     n = it.size
+
+    def _colour(k: int) -> str:  # explicit: a "Ck" colour would resolve at draw time
+        return PALETTE[k % len(PALETTE)]
+
     fig = Figure(figsize=(9.0, 7.5), layout="constrained")
     ax_c, ax_r, ax_n = fig.subplots(3, 1, sharex=True)
     ax_c.axhline(nominal, color="k", linestyle="--", linewidth=1.0,
                  label=f"nominal {100 * nominal:g} %")  # fmt: skip
     for k, (label, v) in enumerate(_labelled("coverage", coverage, n).items()):
-        ax_c.plot(it, v, marker="o", color=f"C{k}", label=label)
+        ax_c.plot(it, v, marker="o", color=_colour(k), label=label)
     ax_c.set_ylim(-0.02, 1.02)
     _style(ax_c, "", "coverage of the 95 % interval")
     sd = {} if predicted_sd is None else _labelled("predicted_sd", predicted_sd, n)
     for k, (label, v) in enumerate(_labelled("rmse", rmse, n).items()):
-        ax_r.plot(it, v, marker="o", color=f"C{k}", label=f"RMSE {label}")
+        ax_r.plot(it, v, marker="o", color=_colour(k), label=f"RMSE {label}")
         if label in sd:
-            ax_r.plot(it, sd[label], linestyle="--", color=f"C{k}", label=f"predicted sd {label}")
+            ax_r.plot(
+                it, sd[label], linestyle="--", color=_colour(k), label=f"predicted sd {label}"
+            )
     ax_r.set_ylim(bottom=0.0)
     _style(ax_r, "", "one-step error")
     for k, (label, v) in enumerate(_labelled("nlpd", nlpd, n).items()):
-        ax_n.plot(it, v, marker="o", color=f"C{k}", label=label)
+        ax_n.plot(it, v, marker="o", color=_colour(k), label=label)
     _style(ax_n, "iteration", "NLPD (nats)")
     ax_n.xaxis.set_major_locator(MaxNLocator(integer=True))
     for ax in (ax_c, ax_r, ax_n):

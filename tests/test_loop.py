@@ -135,6 +135,9 @@ def test_background_learning_keeps_the_loop_running_and_tracks() -> None:
     assert not np.isnan(ts["u_opt"][ts["iteration"] >= 1]).any()
     assert all(r.model_time_s > 0 for r in res.iterations)
     assert max(r.relative_error for r in res.iterations[1:]) < 0.1
+    # the model learned for each iteration is scored at its end, the first one included
+    assert all(r.model_scores and np.isfinite(r.model_scores["model_nlpd"])
+               for r in res.iterations)  # fmt: skip
 
 
 class Watched:
@@ -142,6 +145,14 @@ class Watched:
 
     def __init__(self, inner: PmolocController) -> None:
         self.inner, self.name, self.sizes = inner, inner.name, []
+
+    @property
+    def model(self):  # the model diagnostics find it here, as on the inner controller
+        return self.inner.model
+
+    @property
+    def config(self):
+        return self.inner.config
 
     def learn(self, X, U, Y) -> None:
         self.inner.learn(X, U, Y)
@@ -174,6 +185,7 @@ def test_online_updates_put_every_sample_in_the_model_at_once() -> None:
         if not background:
             np.testing.assert_array_equal(ctrl.sizes, np.arange(60, 140))  # one more per step
         assert max(r.relative_error for r in res.iterations[1:]) < 0.1
+        assert all(r.model_scores is not None for r in res.iterations)  # scored prequentially
 
 
 def test_long_run_stays_within_the_data_budget_and_keeps_tracking() -> None:
