@@ -32,6 +32,9 @@ COLUMNS = (("mean_tracking_error", "mean err (°)", 2), ("final_tracking_error",
            ("overshoot_pct", "overshoot (%)", 1))  # fmt: skip
 TIMES = (("compute_time_s", "compute (s)", 2), ("model_time_s", "model (s)", 2),
          ("policy_time_s", "policy (s)", 2))  # fmt: skip
+#: the model's held-out one-step scores, run means (pmoloc.diagnostics); absent without a model
+MODEL = (("model_coverage95_mean", "95 % coverage", 3), ("model_nlpd_mean", "NLPD (nats)", 2),
+         ("model_rmse_deg_mean", "angle RMSE (°)", 2))  # fmt: skip
 SUMMARY_START, SUMMARY_END = "<!-- summary -->", "<!-- /summary -->"
 
 
@@ -158,6 +161,11 @@ def render(fig: Figure, result, lines: list[str]) -> str:
         "",
         convergence_table(result.rows),
         "",
+    ]
+    if any(r.get(MODEL[0][0]) is not None for rs in result.rows.values() for r in rs):
+        body += ["### Model calibration (held-out one-step predictions; a calibrated model "
+                 "covers 0.95)", "", runs_table(fig, result.rows, MODEL), ""]  # fmt: skip
+    body += [
         "### Compute (wall time on the generating machine: it varies from run to run and is "
         "not part of the reproducible numbers)",
         "",
