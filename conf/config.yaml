@@ -8,6 +8,7 @@ defaults:
   - mlflow: default
   - optional sweep: null
   - _self_
+  - override hydra/help: pmoloc   # python run.py --help (conf/hydra/help/pmoloc.yaml)
 
 seed: 0
 # A shrunken run for tests and quick looks (see pmoloc/smoke.py for what it changes).

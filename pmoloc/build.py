@@ -1,18 +1,42 @@
 """Build plants, controllers and references from a plain (resolved) config dictionary.
 
 This is the one factory between the Hydra front end and the library: ``run.py`` composes the
-config, resolves it to a ``dict`` and calls :func:`build_experiment`. Every section is checked
-against the dataclass it becomes -- an unknown key or a bad value raises
-:class:`pmoloc.errors.ConfigError` naming the key (``controller.sigma_c``) before anything runs.
+config, resolves it to a ``dict`` and calls :func:`build_experiment`. The library does not
+import Hydra: this module does the same job as ``hydra.utils.instantiate``, with validation.
 
-Registries map a config ``name`` to its builder; adding a controller or plant is one entry
-(see README, "Adding an actuator or a controller").
+**Instantiation, not registration.** The ``controller``, ``plant`` and ``reference`` sections
+name what builds them in ``_target_``: an import path, ``package.module:attr`` or
+``package.module.attr`` (Hydra's spelling), imported when the experiment is built -- a user's
+controller in their own module needs no edit under ``pmoloc/``, and PILCO's torch-heavy
+modules load only for PILCO runs. The target is called in one of two ways (:func:`instantiate`):
+
+* a **builder**, a callable whose first two parameters are named ``section`` and
+  ``actuator`` (the library's own: :func:`build_pmoloc`, :func:`build_sim`,
+  :func:`pmoloc.controllers.ilmpc.build_ilmpc`, ...): ``target(section, actuator)`` with the
+  whole section (``name`` included, ``_target_`` removed); it validates the section itself;
+* anything else (a class, a factory function) is called with the section's keys as keyword
+  arguments, ``target(**options)``, checked against its signature first: an unknown key, a
+  missing value or a value not of the annotated type (``float``, ``int``, ``bool``, ``str``)
+  raises :class:`~pmoloc.errors.ConfigError` naming ``controller.<key>``; value checks are
+  the target's own (raise ``ConfigError("controller.<key>", ...)``).
+
+Either way the target also gets, as keyword arguments when its signature names them (or takes
+``**kwargs``): ``name`` (the section's; ``name`` is kept in every config: it is logged and used
+in run names), ``actuator`` (the validated :class:`Actuator`: bounds and physics) and ``dt``
+(the plant's control period ``plant.dt``, s). A section may repeat ``dt`` only with the plant's
+value. The built object must satisfy its protocol (:class:`~pmoloc.types.Controller`,
+:class:`~pmoloc.types.Plant`, :class:`~pmoloc.references.Reference`), else a ``ConfigError``
+names ``<section>._target_``. Every other error names its key too (``controller.sigma_c``),
+before anything runs.
 """
 
 from __future__ import annotations
 
+import copy
 import dataclasses
+import importlib
 import inspect
+import math
 import types
 import typing
 from collections.abc import Callable, Mapping
@@ -21,17 +45,14 @@ from typing import Any
 
 import numpy as np
 
-from pmoloc.controllers.ilmpc import build_ilmpc
-from pmoloc.controllers.pilco import build_pilco
-from pmoloc.controllers.pmoloc import PmolocConfig, PmolocController
 from pmoloc.errors import ConfigError
 from pmoloc.loop import LoopConfig
-from pmoloc.models.gp import GPConfig
-from pmoloc.plants.hardware import build_hardware
-from pmoloc.plants.sim import ActuatorPhysics, SoftActuatorSim
-from pmoloc.plants.surrogate import build_gp_surrogate
-from pmoloc.references import RandomSteps, Reference, Steps, Varying
+from pmoloc.plants.sim import ActuatorPhysics
+from pmoloc.references import Reference
 from pmoloc.types import Controller, Plant
+
+TARGET = "_target_"  #: the config key naming what builds a section
+PROTOCOLS: dict[str, type] = {"controller": Controller, "plant": Plant, "reference": Reference}
 
 
 def from_section(cls: type, section: Mapping[str, Any], prefix: str, **extra: Any) -> Any:
@@ -39,9 +60,22 @@ def from_section(cls: type, section: Mapping[str, Any], prefix: str, **extra: An
 
     Unknown keys, missing values and values that are not of the field's type (``float``,
     ``int``, ``bool``, ``str``) raise :class:`ConfigError` naming ``prefix.key``; value checks
-    are the dataclass's own ``__post_init__``.
+    are the dataclass's own ``__post_init__``. A ``_target_`` key is ignored.
+
+    Args:
+        cls: the dataclass.
+        section: the config section (keys of ``cls``'s fields).
+        prefix: the section's config path, for error messages (``controller``).
+        **extra: more field values, not checked against the section (the actuator's bounds).
+
+    Returns:
+        The instance of ``cls``.
+
+    Raises:
+        ConfigError: naming ``prefix.key``.
     """
     fields = {f.name: f for f in dataclasses.fields(cls)}
+    section = {k: v for k, v in section.items() if k != TARGET}
     unknown = sorted(set(section) - set(fields))
     if unknown:
         expected = f"unknown key (expected one of {sorted(fields)})"
@@ -170,57 +204,109 @@ class Experiment:
     mlflow: MlflowSettings
 
 
-# ---------------------------------------------------------------- registries
-def _build_pmoloc(c: dict[str, Any], act: Actuator) -> Controller:
-    model = from_section(GPConfig, c.pop("model", {}) or {}, "controller.model")
-    name = c.pop("name")
-    cfg = from_section(
-        PmolocConfig,
-        c,
-        "controller",
-        u_min=act.u_min,
-        u_max=act.u_max,
-        x_min=act.x_min,
-        x_max=act.x_max,
-    )
-    return PmolocController(cfg, model, name=name)
+# ---------------------------------------------------------------- _target_
+def import_target(path: Any, key: str) -> Callable[..., Any]:
+    """The callable an import path names: ``package.module:attr`` or ``package.module.attr``.
+
+    Args:
+        path: the ``_target_`` value.
+        key: its config key, for error messages (``controller._target_``).
+
+    Returns:
+        The imported class or function (its module is imported now, not before).
+
+    Raises:
+        ConfigError: naming ``key`` if the path is missing or malformed, its module cannot be
+            found (or needs a module that cannot), it has no such attribute or it is not
+            callable. Other errors of the module's own import propagate unchanged.
+    """
+    if path is None:
+        raise ConfigError(
+            key, "missing value: the import path of what builds the section, e.g. "
+            "'pmoloc.build.build_pmoloc' or 'my_controllers.Mine'",
+        )  # fmt: skip
+    if (
+        not isinstance(path, str)
+        or path.count(":") > 1
+        or not all(part.isidentifier() for part in path.strip().replace(":", ".").split("."))
+        or ("." not in path and ":" not in path)
+    ):
+        raise ConfigError(key, f"expected an import path 'package.module.Class', got {path!r}")
+    path = path.strip()
+    if ":" in path:
+        module_name, _, attr = path.partition(":")
+        candidates = [(module_name, attr.split(".") if attr else [])]
+    else:
+        parts = path.split(".")  # the longest importable module prefix, then attributes
+        candidates = [(".".join(parts[:i]), parts[i:]) for i in range(len(parts) - 1, 0, -1)]
+    obj: Any = None
+    for module_name, attrs in candidates:
+        try:
+            obj = importlib.import_module(module_name)
+        except ModuleNotFoundError as exc:
+            missing = exc.name or ""
+            if module_name == missing or module_name.startswith(missing + "."):
+                continue  # this prefix is not a module: try a shorter one
+            raise ConfigError(key, f"cannot import {path!r}: {exc}") from None
+        for attr in attrs:
+            if not hasattr(obj, attr):
+                raise ConfigError(
+                    key, f"cannot import {path!r}: {module_name!r} has no attribute {attr!r}"
+                )
+            obj = getattr(obj, attr)
+        break
+    else:
+        raise ConfigError(key, f"cannot import {path!r}: no module named {candidates[-1][0]!r}")
+    if not callable(obj):
+        raise ConfigError(key, f"{path!r} is not a class or a function")
+    return obj
 
 
-CONTROLLERS: dict[str, Callable[[dict[str, Any], Actuator], Controller]] = {
-    "pmoloc": _build_pmoloc,
-    "pmoloc_quadratic": _build_pmoloc,
-    "ilmpc": build_ilmpc,
-    "pilco": build_pilco,
-}
-
-
-def _build_sim(p: dict[str, Any], act: Actuator) -> Plant:
-    if act.physics is None:
-        raise ConfigError("actuator.physics", "plant=sim needs the actuator's physics section")
-    p.pop("name")
-    unit = p.pop("unit", None)
-    if unit is not None:
-        unit = _coerce(unit, int, "plant.unit")
-        if unit < 0:
-            raise ConfigError("plant.unit", f"expected null or an integer >= 0, got {unit}")
-    kwargs = _check_kwargs(SoftActuatorSim.__init__, p, "plant", exclude=("physics", "name"))
-    if kwargs.get("seed", 0) < 0:
-        raise ConfigError("plant.seed", f"expected an integer >= 0, got {kwargs['seed']}")
-    physics = act.physics if unit is None else act.physics.unit(unit)
-    name = f"sim:{act.name}" + ("" if unit is None else f"/unit{unit}")
-    return SoftActuatorSim(physics, name=name, **kwargs)
+def _parameters(
+    fn: Callable[..., Any],
+) -> tuple[dict[str, inspect.Parameter], dict[str, Any], bool]:
+    """``fn``'s keyword-capable parameters, their type hints, and whether it takes ``**kwargs``."""
+    try:
+        sig = inspect.signature(fn)
+    except (TypeError, ValueError):  # no introspectable signature: anything goes
+        return {}, {}, True
+    kinds = (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)
+    params = {n: p for n, p in sig.parameters.items() if p.kind in kinds and n != "self"}
+    var_kw = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in sig.parameters.values())
+    hints: dict[str, Any] = {}
+    sources = (fn, fn.__init__) if inspect.isclass(fn) else (fn,)
+    for source in sources:
+        try:
+            hints.update(typing.get_type_hints(source))
+        except Exception:  # unresolvable annotations: no type checks from them
+            pass
+    return params, hints, var_kw
 
 
 def _check_kwargs(
     fn: Callable, section: Mapping[str, Any], prefix: str, exclude: tuple[str, ...] = ()
 ) -> dict[str, Any]:
-    """Check a config section against ``fn``'s keyword parameters and their scalar types."""
-    params = inspect.signature(fn).parameters
-    hints = typing.get_type_hints(fn)
+    """Check a config section against ``fn``'s keyword parameters and their scalar types.
+
+    Args:
+        fn: the function or class the section's keys are passed to.
+        section: the keys and values (a ``_target_`` key is ignored).
+        prefix: the section's config path, for error messages.
+        exclude: parameters the section may not set (given by the caller).
+
+    Returns:
+        The checked keyword arguments (integers as ``int``, numbers as ``float``).
+
+    Raises:
+        ConfigError: naming ``prefix.key``: an unknown key, a value of the wrong type.
+    """
+    params, hints, var_kw = _parameters(fn)
     out = {}
     for key, value in section.items():
-        if key not in params or key in exclude or key == "self":
-            allowed = sorted(k for k in params if k not in (*exclude, "self"))
+        if key == TARGET:
+            continue
+        if key in exclude or (key not in params and not var_kw):
+            allowed = sorted(k for k in params if k not in exclude)
             raise ConfigError(f"{prefix}.{key}", f"unknown key (expected one of {allowed})")
         hint = hints.get(key)
         if value is not None and typing.get_origin(hint) in (typing.Union, types.UnionType):
@@ -229,42 +315,196 @@ def _check_kwargs(
     return out
 
 
-PLANTS: dict[str, Callable[[dict[str, Any], Actuator], Plant]] = {
-    "sim": _build_sim,
-    "hardware": build_hardware,
-    "gp_surrogate": build_gp_surrogate,
+PROTOCOL_MEMBERS: dict[str, tuple[type, tuple[str, ...]]] = {
+    "controller": (Controller, ("name", "learn", "begin_iteration", "act")),
+    "plant": (Plant, ("name", "dt", "reset", "step", "close")),
+    "reference": (Reference, ("name", "segments", "validate")),
 }
 
-REFERENCES: dict[str, type] = {"random_steps": RandomSteps, "steps": Steps, "varying": Varying}
+
+def instantiate(
+    section: Mapping[str, Any],
+    key: str,
+    actuator: Actuator | None = None,
+    dt: float | None = None,
+) -> Any:
+    """Build the object that a config section's ``_target_`` names (see the module docstring).
+
+    Args:
+        section: the resolved section, with ``_target_`` (and usually ``name``); not modified.
+        key: the section's config path (``controller``, ``plant``, ``reference``): the prefix
+            of error messages, and the protocol the result is checked against.
+        actuator: passed as ``actuator`` (a builder's second argument).
+        dt: the control period (s), passed as ``dt`` to a target that takes it; ``None``: not
+            passed (the plant, whose own section holds ``dt``).
+
+    Returns:
+        The built object; if it has no ``name``, the section's is set on it.
+
+    Raises:
+        ConfigError: naming the key (``controller.gain``, ``controller._target_``).
+    """
+    s = copy.deepcopy(dict(section))
+    path = s.pop(TARGET, None)
+    target = import_target(path, f"{key}.{TARGET}")
+    params, _, var_kw = _parameters(target)
+    if "actuator" in s:
+        raise ConfigError(f"{key}.actuator", "reserved: the builder passes the actuator section")
+    if dt is not None and "dt" in s:  # e.g. dt: ${plant.dt}
+        given = _number(s.pop("dt"), f"{key}.dt")
+        if not math.isclose(given, dt, rel_tol=1e-9):
+            raise ConfigError(
+                f"{key}.dt",
+                f"must be the plant's control period plant.dt = {dt:g} s, got {given:g}",
+            )
+    name = s.get("name")
+    context = {
+        k: v for k, v in (("name", name), ("actuator", actuator), ("dt", dt)) if v is not None
+    }
+    context = {k: v for k, v in context.items() if k in params or var_kw}  # what it takes
+    if list(params)[:2] == ["section", "actuator"]:  # a builder: it checks its section itself
+        obj = target(s, actuator, **({"dt": dt} if "dt" in context else {}))
+    else:
+        s.pop("name", None)
+        exclude = ("name", "actuator") + (("dt",) if dt is not None else ())
+        kwargs = {**_check_kwargs(target, s, key, exclude=exclude), **context}
+        for param, p in params.items():
+            if p.default is inspect.Parameter.empty and param not in kwargs:
+                raise ConfigError(f"{key}.{param}", "missing value")
+        obj = target(**kwargs)
+    if name is not None and getattr(obj, "name", None) is None:
+        try:
+            obj.name = name
+        except AttributeError:  # slots, frozen: the protocol check below says what is missing
+            pass
+    if key in PROTOCOL_MEMBERS:
+        protocol, members = PROTOCOL_MEMBERS[key]
+        if not isinstance(obj, protocol):
+            missing = ", ".join(m for m in members if not hasattr(obj, m))
+            raise ConfigError(
+                f"{key}.{TARGET}",
+                f"{path} built a {type(obj).__name__}, which is not a {protocol.__name__} "
+                f"(missing: {missing}; see {protocol.__module__}.{protocol.__name__})",
+            )
+    return obj
 
 
-def _build_reference(r: dict[str, Any]) -> Reference:
-    name = r.pop("name", None)
-    if name not in REFERENCES:
-        raise ConfigError("reference.name", f"expected one of {sorted(REFERENCES)}, got {name!r}")
-    cls = REFERENCES[name]
-    return cls(**_check_kwargs(cls.__init__, r, "reference"))
+def build_controller(section: Mapping[str, Any], actuator: Actuator, dt: float) -> Controller:
+    """The controller of a ``controller`` section, given the actuator and the control period."""
+    return instantiate(section, "controller", actuator, dt)
 
 
-def _lookup(registry: Mapping[str, Any], section: dict[str, Any], key: str) -> Any:
-    name = section.get("name")
-    if name not in registry:
-        raise ConfigError(f"{key}.name", f"expected one of {sorted(registry)}, got {name!r}")
-    return registry[name]
+def build_plant(section: Mapping[str, Any], actuator: Actuator) -> Plant:
+    """The plant of a ``plant`` section (its ``dt`` is one of the section's keys)."""
+    return instantiate(section, "plant", actuator)
 
 
+def build_reference(section: Mapping[str, Any], actuator: Actuator, dt: float) -> Reference:
+    """The reference of a ``reference`` section (not yet checked against the actuator's range)."""
+    return instantiate(section, "reference", actuator, dt)
+
+
+# ---------------------------------------------------------------- the library's builders
+def build_pmoloc(section: Mapping[str, Any], actuator: Actuator) -> Controller:
+    """PMOLOC (``conf/controller/pmoloc.yaml``): its options, a ``model`` section, the bounds.
+
+    Args:
+        section: ``name``, the :class:`~pmoloc.controllers.pmoloc.PmolocConfig` keys and a
+            ``model`` sub-section of :class:`~pmoloc.models.gp.GPConfig` keys.
+        actuator: the bounds ``u_min``, ``u_max``, ``x_min``, ``x_max``.
+
+    Raises:
+        ConfigError: naming ``controller.<key>``.
+    """
+    from pmoloc.controllers.pmoloc import PmolocConfig, PmolocController
+    from pmoloc.models.gp import GPConfig
+
+    c = dict(section)
+    c.pop(TARGET, None)
+    model = from_section(GPConfig, c.pop("model", {}) or {}, "controller.model")
+    name = c.pop("name", "pmoloc")
+    bounds = {k: getattr(actuator, k) for k in ("u_min", "u_max", "x_min", "x_max")}
+    cfg = from_section(PmolocConfig, c, "controller", **bounds)
+    return PmolocController(cfg, model, name=name)
+
+
+def build_sim(section: Mapping[str, Any], actuator: Actuator) -> Plant:
+    """The physical simulator (``conf/plant/sim.yaml``) of the actuator's ``physics``.
+
+    Args:
+        section: ``unit`` (null or a fabrication unit), and the
+            :class:`~pmoloc.plants.sim.SoftActuatorSim` keyword arguments (``dt``, ``seed``,
+            ``block_angle``, ``block_stiffness``).
+        actuator: its ``physics`` section is required.
+
+    Raises:
+        ConfigError: naming ``plant.<key>`` (or ``actuator.physics`` if there is none).
+    """
+    from pmoloc.plants.sim import SoftActuatorSim
+
+    if actuator.physics is None:
+        raise ConfigError("actuator.physics", "plant=sim needs the actuator's physics section")
+    p = dict(section)
+    p.pop(TARGET, None)
+    p.pop("name", None)
+    unit = p.pop("unit", None)
+    if unit is not None:
+        unit = _coerce(unit, int, "plant.unit")
+        if unit < 0:
+            raise ConfigError("plant.unit", f"expected null or an integer >= 0, got {unit}")
+    kwargs = _check_kwargs(SoftActuatorSim, p, "plant", exclude=("physics", "name"))
+    if kwargs.get("seed", 0) < 0:
+        raise ConfigError("plant.seed", f"expected an integer >= 0, got {kwargs['seed']}")
+    physics = actuator.physics if unit is None else actuator.physics.unit(unit)
+    name = f"sim:{actuator.name}" + ("" if unit is None else f"/unit{unit}")
+    return SoftActuatorSim(physics, name=name, **kwargs)
+
+
+build_pmoloc.lazy_imports = ("pmoloc.controllers.pmoloc",)  # type: ignore[attr-defined]
+build_sim.lazy_imports = ("pmoloc.plants.sim",)  # type: ignore[attr-defined]
+
+
+def preload_target(path: Any, key: str) -> None:
+    """Import what a ``_target_`` will need: its module, and the modules a builder imports
+    only when called (its ``lazy_imports`` attribute, e.g. :func:`build_pmoloc`'s).
+
+    Raises:
+        ConfigError: as :func:`import_target`.
+    """
+    target = import_target(path, key)
+    for module in getattr(target, "lazy_imports", ()):
+        importlib.import_module(module)
+
+
+# ---------------------------------------------------------------- the experiment
 def build_experiment(cfg: Mapping[str, Any]) -> Experiment:
-    """Build and validate everything from a resolved config (a plain nested ``dict``)."""
+    """Build and validate everything from a resolved config (a plain nested ``dict``).
+
+    Args:
+        cfg: the sections ``actuator``, ``plant``, ``reference``, ``loop``, ``controller``
+            and ``mlflow`` (``conf/config.yaml`` composed and resolved).
+
+    Returns:
+        The built experiment: the controller has been given the plant's control period.
+
+    Raises:
+        ConfigError: naming the first bad key, before anything runs.
+    """
     act = Actuator.from_config(_section(cfg, "actuator"))
     plant_cfg = _section(cfg, "plant")
     dt = _number(plant_cfg.get("dt", 0.1), "plant.dt")
-    reference = _build_reference(_section(cfg, "reference"))
+    if dt <= 0:
+        raise ConfigError("plant.dt", f"expected a positive control period, got {dt:g}")
+    reference = build_reference(_section(cfg, "reference"), act, dt)
     reference.validate(act.x_min, act.x_max)
     segments = reference.segments(dt)
     loop_cfg = {"init_low": act.u_min, "init_high": act.u_max, **_section(cfg, "loop")}
     loop = from_section(LoopConfig, loop_cfg, "loop")
-    ctrl_cfg = _section(cfg, "controller")
-    controller = _lookup(CONTROLLERS, ctrl_cfg, "controller")(ctrl_cfg, act)
-    plant = _lookup(PLANTS, plant_cfg, "plant")(plant_cfg, act)
+    controller = build_controller(_section(cfg, "controller"), act, dt)
+    plant = build_plant(plant_cfg, act)
+    if not math.isclose(float(plant.dt), dt, rel_tol=1e-9):
+        raise ConfigError(
+            "plant.dt", f"the plant {plant.name} runs at {plant.dt:g} s, but plant.dt is {dt:g} s"
+        )
     ml = from_section(MlflowSettings, cfg.get("mlflow") or {}, "mlflow")
     return Experiment(act, plant, controller, reference, segments, loop, dt, ml)

@@ -23,6 +23,7 @@ from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
 PARENT_FILE = "mlflow_parent_run_id"
+SWEPT_FILE = "swept_keys"  #: the keys a multirun varies, one per line (for child run names)
 log = logging.getLogger(__name__)
 
 
@@ -47,6 +48,7 @@ class MlflowSweepCallback(Callback):
             tags={"sweep": "true", "overrides": overrides},
         )  # fmt: skip
         (sweep_dir / PARENT_FILE).write_text(tracker.run_id)
+        (sweep_dir / SWEPT_FILE).write_text("\n".join(swept_keys(config)))
         self.parent = (tracker.tracking_uri, tracker.run_id)
 
     def on_job_end(self, config: DictConfig, job_return: Any, **kwargs: Any) -> None:
@@ -85,6 +87,52 @@ def aggregate_sweep(tracking_uri: str, run_id: str) -> None:
             client.set_tag(run_id, "aggregate_error", message[:5000])
         except Exception:  # the store itself is gone: the warning has said it
             pass
+
+
+def swept_keys(config: DictConfig) -> list[str]:
+    """The keys a multirun varies: its command-line overrides with a choice (``a=1,2``,
+    ``range(...)``, ``choice(...)``) and the sweeper's ``params`` (a ``sweep=`` config's)."""
+    keys = []
+    for override in config.hydra.overrides.task:
+        key, _, value = override.lstrip("~+").partition("=")
+        if "," in value or value.startswith(("range(", "choice(", "interval(", "glob(")):
+            keys.append(key)
+    params = OmegaConf.select(config, "hydra.sweeper.params") or {}
+    return keys + [k for k in params if k not in keys]
+
+
+def child_run_name(override_dirname: str, swept: list[str]) -> str:
+    """A sweep child's run name: the swept keys first (in sweep order), then the rest.
+
+    ``"actuator=B,controller=ilmpc,seed=2,smoke=True"`` with ``swept = ["controller", "seed"]``
+    -> ``"controller=ilmpc, seed=2 | actuator=B, smoke=True"``: the MLflow runs table cuts
+    long names, so what tells the children apart comes first.
+    """
+    items = [i for i in override_dirname.split(",") if i]
+    merged: list[str] = []
+    for item in items:  # a value with a comma ("values=[50,70]") continues the item before
+        if merged and "=" not in item:
+            merged[-1] += "," + item
+        else:
+            merged.append(item)
+    rank = {k: n for n, k in enumerate(swept)}
+    key = lambda item: item.lstrip("~+").split("=", 1)[0]  # noqa: E731
+    first = sorted((i for i in merged if key(i) in rank), key=lambda i: rank[key(i)])
+    rest = [i for i in merged if key(i) not in rank]
+    return ", ".join(first) + (" | " + ", ".join(rest) if rest and first else ", ".join(rest))
+
+
+def sweep_child_name() -> str | None:
+    """The run name of the current multirun job (:func:`child_run_name`), else ``None``."""
+    try:
+        hc = HydraConfig.get()
+    except ValueError:
+        return None
+    if hc.mode != RunMode.MULTIRUN:
+        return None
+    path = Path(hc.sweep.dir) / SWEPT_FILE
+    swept = path.read_text().split() if path.exists() else []
+    return child_run_name(hc.job.override_dirname, swept)
 
 
 def parent_run_id() -> str | None:

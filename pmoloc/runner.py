@@ -17,9 +17,7 @@ import yaml
 
 from pmoloc.build import build_experiment
 from pmoloc.loop import IterationCallback, IterationResult, RunResult, Timeseries, run_closed_loop
-from pmoloc.plots import tracking_figure
 from pmoloc.smoke import apply_smoke
-from pmoloc.tracking import RunTracker
 
 
 @dataclass
@@ -107,6 +105,8 @@ def run_experiment(
     if config.get("smoke"):
         apply_smoke(config)
     exp = build_experiment(config)  # raises ConfigError before anything is logged
+    from pmoloc.tracking import RunTracker  # here: MLflow loads on first use, not on import
+
     ml = exp.mlflow
     tracker = RunTracker(
         output_dir,
@@ -188,6 +188,8 @@ def title_of(controller: str, plant: str) -> str:
 
 def figure_of(result: RunResult, title: str):
     """The tracking figure (reference vs angle, pressure and command, per-iteration error)."""
+    from pmoloc.plots import tracking_figure  # here: matplotlib loads on first use
+
     ts = result.timeseries.as_arrays()
     keep = ts["iteration"] >= 0
     errors = [r.tracking_error for r in result.iterations]

@@ -19,15 +19,41 @@ import math
 import os
 import time
 from collections.abc import Mapping
+from importlib import import_module
 from pathlib import Path
 from typing import Any
 
-import mlflow
-from mlflow.entities import Metric, Param, RunStatus
-from mlflow.utils.mlflow_tags import MLFLOW_PARENT_RUN_ID, MLFLOW_RUN_NAME
-
 from pmoloc.loop import IterationResult, RunResult
 from pmoloc.provenance import PROJECT_ROOT, run_tags
+
+
+class _Lazy:
+    """A module, or one of its attributes, imported on first use.
+
+    ``import pmoloc.tracking`` does not import MLflow (1-2 s, most of a smoke run's start-up):
+    the first MLflow call does.
+    """
+
+    def __init__(self, module: str, attr: str | None = None) -> None:
+        self._module, self._attr = module, attr
+
+    def _get(self) -> Any:
+        obj = import_module(self._module)
+        return obj if self._attr is None else getattr(obj, self._attr)
+
+    def __getattr__(self, name: str) -> Any:
+        if name.startswith("__"):  # no proxying of dunder lookups (copying, pickling, repr)
+            raise AttributeError(name)
+        return getattr(self._get(), name)
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Any:
+        return self._get()(*args, **kwargs)
+
+
+mlflow = _Lazy("mlflow")
+Metric, Param, RunStatus = (_Lazy("mlflow.entities", n) for n in ("Metric", "Param", "RunStatus"))
+MLFLOW_RUN_NAME = "mlflow.runName"  # mlflow.utils.mlflow_tags' values, without importing MLflow
+MLFLOW_PARENT_RUN_ID = "mlflow.parentRunId"
 
 
 def default_tracking_uri(root: Path = PROJECT_ROOT) -> str:
@@ -128,8 +154,12 @@ class RunTracker:
         self.client.log_text(self.run_id, config_yaml, "config.yaml")
 
     def log_metrics(self, metrics: Mapping[str, float], step: int = 0) -> None:
+        """Log ``metrics`` at ``step``, rounded to :data:`METRIC_DIGITS` significant digits
+        (the UI shows stored values as they are; ``summary.json`` keeps full precision).
+        ``None`` (undefined) is not logged."""
         now = int(time.time() * 1000)
-        batch = [Metric(k, float(v), now, step) for k, v in metrics.items() if v is not None]
+        batch = [Metric(k, _significant(float(v)), now, step) for k, v in metrics.items()
+                 if v is not None]  # fmt: skip
         if batch:
             self.client.log_batch(self.run_id, metrics=batch)
 
@@ -188,6 +218,13 @@ class RunTracker:
             self.run_id, status=RunStatus.to_string(RunStatus.from_string(status))
         )
         self.ended = True
+
+
+METRIC_DIGITS = 6  #: significant digits of MLflow metric values
+
+
+def _significant(v: float, digits: int = METRIC_DIGITS) -> float:
+    return float(f"{v:.{digits}g}") if math.isfinite(v) else v
 
 
 def strict_json(data: Any) -> str:

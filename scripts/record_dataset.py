@@ -108,20 +108,18 @@ def compose_config(overrides: Sequence[str]) -> dict[str, Any]:
 
 
 def plant_factory(cfg: dict[str, Any]) -> tuple[Any, Callable[[int], Plant]]:
-    """The actuator and a function ``seed_offset -> plant`` built through the PLANTS registry."""
-    from pmoloc.build import PLANTS, Actuator
+    """The actuator and a function ``seed_offset -> plant`` built from the plant's ``_target_``."""
+    from pmoloc.build import Actuator, build_plant, import_target
 
     actuator = Actuator.from_config(cfg["actuator"])
     section = dict(cfg["plant"])
-    name = section.get("name")
-    if name not in PLANTS:
-        raise ConfigError("plant.name", f"expected one of {sorted(PLANTS)}, got {name!r}")
+    import_target(section.get("_target_"), "plant._target_")  # a bad target fails up front
 
     def make(offset: int) -> Plant:
         s = dict(section)
         if offset and isinstance(s.get("seed"), int) and not isinstance(s["seed"], bool):
             s["seed"] += offset
-        return PLANTS[name](s, actuator)
+        return build_plant(s, actuator)
 
     return actuator, make
 

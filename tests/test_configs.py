@@ -18,7 +18,7 @@ from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException, MissingConfigException
 from omegaconf import DictConfig, OmegaConf
 
-from pmoloc.build import CONTROLLERS, PLANTS, REFERENCES, Experiment, build_experiment
+from pmoloc.build import Experiment, build_experiment, import_target
 from pmoloc.controllers.pmoloc import PmolocController
 from pmoloc.errors import ConfigError
 from pmoloc.plants.hardware import HardwarePlant
@@ -73,13 +73,13 @@ def build(overrides: Sequence[str] = ()) -> Experiment:
 
 def check_experiment(exp: Experiment, cfg: dict[str, Any]) -> None:
     """The built objects have the expected types and the reference fits the actuator."""
+    for section in ("controller", "plant", "reference"):  # built from their import paths
+        assert callable(import_target(cfg[section]["_target_"], f"{section}._target_"))
     plant_name = cfg["plant"]["name"]
-    assert plant_name in PLANTS
     assert isinstance(exp.plant, Plant)
     assert isinstance(exp.plant, PLANT_TYPES.get(plant_name, object))
 
     ctrl_name = cfg["controller"]["name"]
-    assert ctrl_name in CONTROLLERS
     assert isinstance(exp.controller, Controller)
     if ctrl_name.startswith("pmoloc"):
         assert isinstance(exp.controller, CONTROLLER_TYPES["pmoloc"])
@@ -89,7 +89,6 @@ def check_experiment(exp: Experiment, cfg: dict[str, Any]) -> None:
         assert exp.controller.config.u_max == exp.actuator.u_max
 
     ref_name = cfg["reference"]["name"]
-    assert isinstance(exp.reference, REFERENCES[ref_name])
     assert isinstance(exp.reference, REFERENCE_TYPES.get(ref_name, object))
     assert exp.reference.name == ref_name
     assert len(exp.segments) >= 1
@@ -485,3 +484,161 @@ def test_hardware_without_a_port_names_plant_port() -> None:
 def test_hardware_learns_in_the_background_and_sim_does_not() -> None:
     assert build(["plant=hardware"]).loop.background_learning is True
     assert build([]).loop.background_learning is False
+
+
+# ---------------------------------------------------------------- _target_: instantiation
+class Gain:
+    """A user-style controller: options as keyword arguments, told the actuator and dt."""
+
+    def __init__(self, gain: float, *, actuator: Any, dt: float, name: str = "gain") -> None:
+        if gain <= 0:
+            raise ConfigError("controller.gain", f"must be > 0, got {gain}")
+        self.gain, self.actuator, self.dt, self.name = gain, actuator, dt, name
+
+    def learn(self, X: np.ndarray, U: np.ndarray, Y: np.ndarray) -> None:
+        pass
+
+    def begin_iteration(self, reference: np.ndarray) -> None:
+        pass
+
+    def act(self, x: np.ndarray, r: float) -> Any:
+        raise NotImplementedError
+
+
+class Unnamed(Gain):
+    """A controller without a ``name`` parameter or attribute: it gets the section's."""
+
+    def __init__(self, gain: float = 1.0) -> None:
+        self.gain = gain
+
+
+def build_gain(section: dict[str, Any], actuator: Any, dt: float) -> Gain:
+    """A builder (``section``, ``actuator``) that also takes the control period."""
+    s = {k: v for k, v in section.items() if k != "name"}
+    return Gain(**s, actuator=actuator, dt=dt, name=section["name"])
+
+
+class NotAController:
+    name = "nope"
+
+
+class FixedPeriodPlant:
+    """A plant that runs at 0.2 s whatever ``plant.dt`` says."""
+
+    name, dt = "fixed", 0.2
+
+    def reset(self) -> np.ndarray:
+        return np.zeros(2)
+
+    def step(self, u: float) -> np.ndarray:
+        return np.zeros(2)
+
+    def close(self) -> None:
+        pass
+
+
+HERE = __name__  # how this module is imported under pytest (tests/ is on sys.path)
+
+
+def with_controller(section: dict[str, Any], overrides: Sequence[str] = ()) -> dict[str, Any]:
+    cfg = resolved(overrides)
+    cfg["controller"] = section
+    return cfg
+
+
+@pytest.mark.parametrize("group", ["controller", "plant", "reference"])
+def test_every_component_option_names_its_target_and_its_name(group: str) -> None:
+    for option in options(group):
+        section = resolved([f"{group}={option}"])[group]
+        assert section["name"] == option
+        target = import_target(section["_target_"], f"{group}._target_")
+        assert target.__module__.startswith("pmoloc."), option
+
+
+def test_both_spellings_of_an_import_path() -> None:
+    assert import_target("pmoloc.references.Steps", "k") is Steps
+    assert import_target("pmoloc.references:Steps", "k") is Steps
+    assert import_target(f"{HERE}:Gain", "k") is Gain
+
+
+def test_a_keyword_target_gets_its_options_the_actuator_and_the_control_period() -> None:
+    cfg = with_controller(
+        {"_target_": f"{HERE}.Gain", "name": "mine", "gain": 2}, ["plant.dt=0.05"]
+    )
+    exp = build_experiment(cfg)
+    ctrl = exp.controller
+    assert isinstance(ctrl, Gain) and isinstance(ctrl, Controller)
+    assert (ctrl.gain, ctrl.name, ctrl.dt, exp.dt) == (2.0, "mine", 0.05, 0.05)
+    assert isinstance(ctrl.gain, float)
+    assert ctrl.actuator is exp.actuator and ctrl.actuator.u_max == 120.0
+    assert exp.plant.dt == 0.05
+
+
+def test_a_builder_target_gets_the_control_period_when_it_takes_it() -> None:
+    section = {"_target_": f"{HERE}.build_gain", "name": "mine", "gain": 0.5}
+    exp = build_experiment(with_controller(section))
+    assert (exp.controller.gain, exp.controller.dt, exp.controller.name) == (0.5, 0.1, "mine")
+
+
+def test_a_target_without_a_name_gets_the_sections() -> None:
+    exp = build_experiment(with_controller({"_target_": f"{HERE}.Unnamed", "name": "anon"}))
+    assert exp.controller.name == "anon"
+
+
+def test_dt_repeated_in_the_controller_section_must_be_the_plants() -> None:
+    section = {"_target_": f"{HERE}.Gain", "name": "mine", "gain": 1.0, "dt": 0.1}
+    assert build_experiment(with_controller(section)).controller.dt == 0.1  # dt: ${plant.dt}
+    with pytest.raises(ConfigError) as excinfo:
+        build_experiment(with_controller({**section, "dt": 0.2}))
+    assert excinfo.value.key == "controller.dt"
+
+
+BAD_TARGETS = [
+    ({"gain": "abc"}, "controller.gain", "expected a number"),
+    ({"gain": -1}, "controller.gain", "must be > 0"),
+    ({"gain": 1, "bogus": 1}, "controller.bogus", "unknown key"),
+    ({}, "controller.gain", "missing value"),
+    ({"gain": 1, "actuator": {}}, "controller.actuator", "reserved"),
+    ({"_target_": None}, "controller._target_", "missing value"),
+    ({"_target_": 3}, "controller._target_", "import path"),
+    ({"_target_": "no_such_module_xyz.Ctrl"}, "controller._target_", "cannot import"),
+    ({"_target_": "pmoloc.references.Nope"}, "controller._target_", "no attribute 'Nope'"),
+    ({"_target_": "pmoloc.types.ANGLE"}, "controller._target_", "not a class or a function"),
+    ({"_target_": f"{HERE}.NotAController"}, "controller._target_", "not a Controller"),
+]
+
+
+@pytest.mark.parametrize(
+    ("section", "key", "message"), BAD_TARGETS, ids=[f"{k}:{m}" for _, k, m in BAD_TARGETS]
+)
+def test_a_bad_target_or_option_is_a_config_error_naming_the_key(
+    section: dict[str, Any], key: str, message: str
+) -> None:
+    cfg = with_controller({"_target_": f"{HERE}.Gain", "name": "mine", **section})
+    with pytest.raises(ConfigError) as excinfo:
+        build_experiment(cfg)
+    assert excinfo.value.key == key
+    assert message in str(excinfo.value)
+
+
+def test_a_target_whose_module_needs_a_missing_module_says_which(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    (tmp_path / "needs_missing.py").write_text("import no_such_dependency_xyz\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    with pytest.raises(ConfigError) as excinfo:
+        build_experiment(with_controller({"_target_": "needs_missing.Ctrl", "name": "x"}))
+    assert excinfo.value.key == "controller._target_"
+    assert "no_such_dependency_xyz" in str(excinfo.value)
+
+
+def test_a_plant_that_runs_at_another_period_than_plant_dt_is_refused() -> None:
+    cfg = resolved()
+    cfg["plant"] = {"_target_": f"{HERE}.FixedPeriodPlant", "name": "fixed"}
+    with pytest.raises(ConfigError) as excinfo:
+        build_experiment(cfg)
+    assert excinfo.value.key == "plant.dt"
+    cfg["plant"]["dt"] = 0.2  # a keyword target without a dt parameter: an unknown key
+    with pytest.raises(ConfigError) as excinfo:
+        build_experiment(cfg)
+    assert excinfo.value.key == "plant.dt"

@@ -150,10 +150,11 @@ def test_smoke_run_is_logged_to_mlflow(smoke: Cli) -> None:
     summary = json.loads((smoke.out / "summary.json").read_text())
     by_step = {m.step: m.value for m in history}
     for it in summary["iterations"]:
-        assert math.isclose(by_step[it["iteration"]], it["tracking_error"])
+        assert math.isclose(by_step[it["iteration"]], it["tracking_error"], rel_tol=1e-5)
     for name in SECTION8_METRICS:  # the undefined ones: test_..._logs_every_section8_metric
         if summary[name] is not None:
-            assert math.isclose(run.data.metrics[name], summary[name]), name
+            assert math.isclose(run.data.metrics[name], summary[name], rel_tol=1e-5), name
+            assert len(repr(run.data.metrics[name]).lstrip("-0.").replace(".", "")) <= 8
     artifacts = {a.path for a in client.list_artifacts(run.info.run_id)}
     assert ARTIFACTS <= artifacts
 
@@ -211,8 +212,8 @@ def test_joblib_multirun_lands_two_runs_nested_under_one_parent(multirun: Cli) -
     assert {r.data.tags["mlflow.parentRunId"] for r in runs} == {parents[0].info.run_id}
     assert parents[0].info.status == "FINISHED"
     assert sorted(r.info.run_name for r in runs) == [
-        "controller.error_gain=0.05,smoke=True (smoke)",
-        "controller.error_gain=0.1,smoke=True (smoke)",
+        "controller.error_gain=0.05 | smoke=True (smoke)",
+        "controller.error_gain=0.1 | smoke=True (smoke)",
     ]
     assert all(r.info.status == "FINISHED" for r in runs)
     assert sorted(r.data.params["controller.error_gain"] for r in runs) == ["0.05", "0.1"]

@@ -372,6 +372,7 @@ def test_config_composes_and_paths_resolve_against_the_project_root(
         cfg = compose(config_name="config", overrides=["plant=gp_surrogate", "seed=3"])
     c = OmegaConf.to_container(cfg, resolve=True)
     assert c["plant"] == {
+        "_target_": "pmoloc.plants.surrogate.build_gp_surrogate",
         "name": "gp_surrogate",
         "dataset": "data/A/D1.csv",
         "init_dataset": "data/A/D2.csv",

@@ -1,5 +1,6 @@
 # PILCO (Deisenroth & Rasmussen; pilco-matlab V0.9), the Fig. 9a baseline (DESIGN §5).
 # The policy is re-optimised once per reference step, for the step's target.
+_target_: pmoloc.controllers.pilco.build_pilco  # what builds this section (pmoloc/build.py)
 name: pilco
 horizon: 30                 # H, prediction steps of 0.1 s (3 s)
 num_basis: 100              # RBF centres of the policy (a mean-of-GP, pilco's congp)

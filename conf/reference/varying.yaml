@@ -1,4 +1,5 @@
 # Fig. 7: steps of varying length and amplitude, sines, ramps (one segment = one iteration).
+_target_: pmoloc.references.Varying  # what builds this section (pmoloc/build.py)
 name: varying
 low: ${actuator.x_min}
 high: ${actuator.x_max}

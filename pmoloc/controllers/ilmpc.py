@@ -394,6 +394,7 @@ def build_ilmpc(section: Mapping[str, Any], actuator: Any) -> IlmpcController:
         ConfigError: naming ``controller.<key>`` for an unknown key or a bad value.
     """
     s = dict(section)
+    s.pop("_target_", None)  # the config's import path of this builder
     name = s.pop("name", "ilmpc")
     bounds = ("u_min", "u_max", "x_min", "x_max")
     kinds = {f.name: _KINDS.get(f.name, type(f.default)) for f in fields(IlmpcConfig)}

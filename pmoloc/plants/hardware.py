@@ -362,6 +362,7 @@ def build_hardware(section: Mapping[str, Any], actuator: Any) -> HardwarePlant:
     from pmoloc.plants import nidaq_rig, serial_rig
 
     s = dict(section)
+    s.pop("_target_", None)  # the config's import path of this builder
     s.pop("name", None)
     s.pop("realtime", None)  # read by the loop config (loop.background_learning)
     backend_name = s.pop("backend", "serial")

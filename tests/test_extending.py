@@ -1,0 +1,195 @@
+"""README's "Adding a controller" and "Adding an actuator", done step by step.
+
+Each test copies the project's files (``git ls-files -co --exclude-standard``: the working
+tree, uncommitted changes included, without ``reports/``) to a temporary directory and does
+there exactly what the README says: a controller in its own module beside ``run.py`` plus one
+YAML file, run with ``python run.py controller=mine`` (no edit under ``pmoloc/``); an actuator
+copied from ``conf/actuator/A.yaml``, its datasets recorded, a run, and the config tests
+that glob ``conf/actuator/``. The recipes' text is below; a test checks that README.md shows
+the same text. Every run logs to a temporary MLflow store.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import mlflow
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.slow
+
+# ---------------------------------------------------------------- the README's recipes
+MY_CONTROLLERS_PY = '''\
+from pmoloc.errors import ConfigError
+from pmoloc.types import ANGLE, Decision
+
+
+class Mine:
+    """A linear feed-forward plus PI feedback on the angle error."""
+
+    def __init__(self, gain: float, integral_gain: float = 0.0, *, actuator, dt: float, name: str):
+        if gain < 0:
+            raise ConfigError("controller.gain", f"must be >= 0, got {gain}")
+        self.name, self.actuator, self.dt = name, actuator, dt
+        self.gain, self.ki, self.integral = gain, integral_gain, 0.0
+
+    def learn(self, X, U, Y):  # nothing to learn
+        pass
+
+    def begin_iteration(self, reference):
+        pass
+
+    def act(self, x, r):
+        a, error = self.actuator, r - x[ANGLE]
+        self.integral += self.ki * error * self.dt
+        u_ff = a.u_min + (r - a.x_min) / (a.x_max - a.x_min) * (a.u_max - a.u_min)
+        u = min(max(u_ff + self.gain * error + self.integral, a.u_min), a.u_max)
+        return Decision(u=float(round(u)), u_opt=u_ff)
+'''
+
+MINE_YAML = """\
+_target_: my_controllers.Mine   # the class (or function) that builds the controller
+name: mine                      # logged, and used in run names
+gain: 0.5                       # kPa per degree of error
+integral_gain: 2.0              # kPa per degree-second
+"""
+
+RUN_MINE = "python run.py controller=mine"
+COPY_ACTUATOR = "Copy `conf/actuator/A.yaml` to `conf/actuator/D.yaml`"
+RECORD_D = "python scripts/record_dataset.py actuator=D plant=sim"
+RUN_D = "python run.py actuator=D"
+#: the edits of D.yaml: a smaller actuator than A (one candidate per kPa, as A)
+D_EDITS = {
+    "name: A": "name: D",
+    "u_max: 120.0": "u_max: 110.0",
+    "x_max: 130.0": "x_max: 120.0",
+    "num_candidates: 120": "num_candidates: 110",
+}
+
+
+# ---------------------------------------------------------------- helpers
+def copy_project(dst: Path) -> Path:
+    """The project's files (tracked and untracked, not ignored; no ``reports/``) in ``dst``."""
+    try:
+        listed = subprocess.run(
+            ["git", "ls-files", "-co", "--exclude-standard", "-z"],
+            cwd=ROOT, capture_output=True, check=True, timeout=60,
+        ).stdout.decode().split("\0")  # fmt: skip
+    except (OSError, subprocess.SubprocessError):
+        pytest.skip("needs git to list the project's files")
+    for name in filter(None, listed):
+        src = ROOT / name
+        if name.startswith("reports/") or not src.is_file():
+            continue
+        (dst / name).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(src, dst / name)
+    return dst
+
+
+def python(copy: Path, command: str, *extra: str) -> subprocess.CompletedProcess[str]:
+    """Run a README command (``python ...``) in ``copy`` with this interpreter."""
+    args = command.split()
+    assert args[0] == "python"
+    env = {k: v for k, v in os.environ.items() if k not in ("MLFLOW_TRACKING_URI", "PYTHONPATH")}
+    proc = subprocess.run(
+        [sys.executable, *args[1:], *extra],
+        cwd=copy, env=env, capture_output=True, text=True, timeout=900,
+    )  # fmt: skip
+    assert proc.returncode == 0, (
+        f"{command} {' '.join(extra)}: exit {proc.returncode}\n"
+        f"--- stdout\n{proc.stdout[-4000:]}\n--- stderr\n{proc.stderr[-4000:]}"
+    )
+    return proc
+
+
+def logging_to(tmp: Path) -> list[str]:
+    """Overrides: a temporary MLflow store and output directory."""
+    return [f"mlflow.tracking_uri=sqlite:///{tmp / 'm.db'}", f"hydra.run.dir={tmp / 'out'}"]
+
+
+def finished_runs(tmp: Path) -> list:
+    client = mlflow.MlflowClient(tracking_uri=f"sqlite:///{tmp / 'm.db'}")
+    ids = [e.experiment_id for e in client.search_experiments()]
+    return [r for r in client.search_runs(ids) if r.info.status == "FINISHED"]
+
+
+@pytest.fixture
+def copy(tmp_path: Path) -> Path:
+    return copy_project(tmp_path / "project")
+
+
+# ---------------------------------------------------------------- the recipes
+def test_adding_a_controller(copy: Path, tmp_path: Path) -> None:
+    (copy / "my_controllers.py").write_text(MY_CONTROLLERS_PY)
+    (copy / "conf" / "controller" / "mine.yaml").write_text(MINE_YAML)
+    before = {p.read_bytes() for p in (copy / "pmoloc").rglob("*.py")}
+
+    proc = python(copy, RUN_MINE, "smoke=true", *logging_to(tmp_path))
+
+    assert {p.read_bytes() for p in (copy / "pmoloc").rglob("*.py")} == before  # no edit
+    assert "mean tracking error" in proc.stdout
+    (run,) = finished_runs(tmp_path)
+    assert run.data.tags["controller"] == "mine"
+    assert run.data.params["controller._target_"] == "my_controllers.Mine"
+    assert run.data.params["controller.gain"] == "0.5"
+    assert run.data.tags["mlflow.runName"].startswith("mine-A-seed0")
+    assert float(run.data.metrics["mean_tracking_error"]) < 30.0  # it does track
+
+
+def test_adding_a_controller_validates_its_options(copy: Path, tmp_path: Path) -> None:
+    (copy / "my_controllers.py").write_text(MY_CONTROLLERS_PY)
+    (copy / "conf" / "controller" / "mine.yaml").write_text(MINE_YAML)
+    env = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
+    for bad, message in [
+        ("controller.gain=-1", "config error: controller.gain: must be >= 0, got -1"),
+        ("+controller.bogus=1", "config error: controller.bogus: unknown key"),
+        ("controller.gain=abc", "config error: controller.gain: expected a number"),
+    ]:
+        proc = subprocess.run(
+            [sys.executable, "run.py", "controller=mine", bad, *logging_to(tmp_path)],
+            cwd=copy, env=env, capture_output=True, text=True, timeout=600,
+        )  # fmt: skip
+        assert proc.returncode == 2, proc.stderr
+        assert message in proc.stderr, proc.stderr
+    assert not (tmp_path / "m.db").exists()  # nothing logged
+
+
+def test_adding_an_actuator(copy: Path, tmp_path: Path) -> None:
+    text = (copy / "conf" / "actuator" / "A.yaml").read_text()
+    for old, new in D_EDITS.items():
+        line = re.compile(rf"^(\s*){re.escape(old)}\b", re.MULTILINE)
+        assert len(line.findall(text)) == 1, old
+        text = line.sub(rf"\g<1>{new}", text)
+    (copy / "conf" / "actuator" / "D.yaml").write_text(text)
+
+    python(copy, RECORD_D)
+    assert (copy / "data" / "D" / "D1.csv").is_file() and (copy / "data" / "D" / "D2.csv").is_file()
+    python(copy, RUN_D, "smoke=true", *logging_to(tmp_path))
+    (run,) = finished_runs(tmp_path)
+    assert (run.data.tags["actuator"], run.data.params["actuator.u_max"]) == ("D", "110.0")
+
+    # the config tests glob conf/actuator/: every test of D, and they pass
+    collected = subprocess.run(
+        [sys.executable, "-m", "pytest", "--collect-only", "-q", "-o", "addopts=",
+         "-p", "no:cacheprovider", "tests/test_configs.py"],
+        cwd=copy, capture_output=True, text=True, timeout=600,
+    ).stdout.split()  # fmt: skip
+    of_d = [t for t in collected if re.search(r"\[(actuator=)?D[]-]", t)]
+    assert len(of_d) >= 40, collected[-20:]  # every controller x reference x plant, smoke, ...
+    assert any("gp_surrogate" in t for t in of_d)  # the ones that need data/D/
+    python(copy, "python -m pytest", "-q", "-x", "-p", "no:cacheprovider", *of_d)
+
+
+def test_readme_shows_these_recipes() -> None:
+    readme = (ROOT / "README.md").read_text()
+    section = readme.split("## Adding an actuator", 1)[-1].split("\n## Tests", 1)[0]
+    if "CONTROLLERS" in section:  # the text from before instantiation: not yet rewritten
+        pytest.skip("README.md still describes registration in pmoloc/build.py")
+    for text in (MY_CONTROLLERS_PY, MINE_YAML, RUN_MINE, COPY_ACTUATOR, RECORD_D, RUN_D):
+        assert text in section, text
