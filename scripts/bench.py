@@ -24,10 +24,12 @@ Suites:
   and 1000), random and grid; ratio rows M=1200/M=12 (random) and random/grid at M = 120;
 * ``sklearn``: the same decision (N = 1200, M = 1200) and the same whole run with a
   hand-written scikit-learn PMOLOC that refits every iteration, as speed-ups (scikit-learn
-  comes with MLflow's dependencies).
+  comes with MLflow's dependencies);
+* ``startup`` (:mod:`bench_startup`): in fresh interpreters, ``import pmoloc.runner``, the wall
+  time of ``python run.py smoke=true`` and a multirun job's overhead beyond its compute.
 
 Timings are wall-clock medians over ``--repeats`` (after a warm-up), so imports and one-time
-library initialisation are excluded.
+library initialisation are excluded -- except in ``startup``, which measures exactly those.
 """
 
 from __future__ import annotations
@@ -52,6 +54,9 @@ from pmoloc.loop import LoopConfig, run_closed_loop  # noqa: E402
 from pmoloc.models.gp import GPConfig, GPDynamicsModel  # noqa: E402
 from pmoloc.plants.sim import ACTUATORS, SoftActuatorSim  # noqa: E402
 from pmoloc.references import RandomSteps  # noqa: E402
+
+sys.path.insert(0, str(ROOT / "scripts"))
+from bench_startup import suite_startup  # noqa: E402
 
 
 def a_controller(
@@ -365,6 +370,7 @@ SUITES = {  # "online" first: its peak memory is then the process's (ru_maxrss)
     "budget": suite_budget,
     "sklearn": suite_sklearn,
     "candidates": suite_candidates,
+    "startup": suite_startup,  # fresh interpreters: import, smoke run, multirun job overhead
 }
 
 

@@ -334,3 +334,36 @@ def test_quadratic_controller_uses_the_quadratic_cost(data) -> None:
     # out of reach (at most ~66 deg from here): w (Δ/130)² ~ 17, where the saturating is < 1
     u_far, cost_far = controller.optimal_action(x, 120.0)
     assert u_far > 115.0 and cost_far > 10.0
+
+
+@pytest.mark.parametrize("cost", ["saturating", "quadratic"])
+def test_latent_variance_is_the_model_uncertainty_without_the_noise(data, cost: str) -> None:
+    """``variance="latent"``: the cost sees ``sf² − k*ᵀK⁻¹k*`` (computed here from the kernel
+    and ``K⁻¹`` directly), not the total ``+ σn²``; the pick is that cost's argmin."""
+    import torch
+
+    total = make_controller(data, cost=cost)
+    latent = make_controller(data, cost=cost, variance="latent")
+    x, r = np.array([50.0, 40.0]), 55.0
+    model, span = latent.model, 130.0
+    Z = torch.as_tensor(model.normalise_inputs(np.tile(x, (len(GRID), 1)), GRID[:, None]))
+    ks = model.kernel(Z, ANGLE)
+    var_f = (model.signal_var[ANGLE] - ((ks @ model.K_inv[ANGLE]) * ks).sum(1)).numpy()
+    mean, var = model.predict(x, GRID[:, None], outputs=(ANGLE,))
+    # sf² − k*ᵀK⁻¹k* through K⁻¹ loses ~1e-10 (normalised) to cancellation; the latent
+    # variance is 2e-7..1e-6 here, below the noise σn² ~ 6e-6 (dense data: the point of it)
+    assert var_f.min() > 1e-7 and var_f.max() < float(model.noise_var[ANGLE])
+    np.testing.assert_allclose(var[:, 0] / span**2 - float(model.noise_var[ANGLE]), var_f,
+                               rtol=1e-5, atol=1e-9)  # fmt: skip
+    fn = expected_saturating_cost if cost == "saturating" else expected_quadratic_cost
+    expected = fn(mean[:, 0] / span, np.maximum(var_f, 0.0), r / span, 0.1)
+    u_opt, cost_opt = latent.optimal_action(x, r)
+    assert cost_opt == pytest.approx(expected.min(), rel=1e-6, abs=1e-9)
+    assert u_opt == GRID[int(np.argmin(expected))]
+    # the total variance's cost is larger at the same candidate (the noise adds to E[C])
+    assert total.optimal_action(x, r)[1] > cost_opt
+
+
+def test_variance_option_is_validated() -> None:
+    with pytest.raises(ConfigError, match="controller.variance.*'noise'"):
+        PmolocConfig(**BOUNDS, variance="noise")

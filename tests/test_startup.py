@@ -72,6 +72,22 @@ def test_a_pmoloc_experiment_does_not_load_pilco() -> None:
     assert not loaded & {"pmoloc.controllers.pilco", "pmoloc.controllers.pilco_mm", "mlflow"}
 
 
+def test_learning_a_gp_model_does_not_load_torchs_compiler_stack() -> None:
+    """The GP's hyperparameters are fitted with SciPy (a torch optimiser imports
+    ``torch._dynamo`` on first use, ~1.1 s)."""
+    code = (
+        "import numpy as np\n"
+        "from pmoloc.models.gp import GPDynamicsModel\n"
+        "rng = np.random.default_rng(0)\n"
+        "X, U = rng.uniform(0, 100, (40, 2)), rng.uniform(0, 100, (40, 1))\n"
+        "model = GPDynamicsModel.for_actuator(0, 100, 0, 100)\n"
+        "model.fit(X, U, 0.9 * X + 0.1 * U)\n"
+        "assert np.isfinite(model.last_nll)\n"
+    )
+    loaded = loaded_after(code)
+    assert "scipy.optimize" in loaded and "torch._dynamo" not in loaded
+
+
 # ---------------------------------------------------------------- --help
 def test_help_prints_the_groups_the_main_keys_and_examples() -> None:
     proc = python("run.py", "--help")

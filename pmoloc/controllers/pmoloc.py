@@ -25,6 +25,9 @@ from pmoloc.models.gp import GPConfig, GPDynamicsModel
 from pmoloc.types import ANGLE, Decision
 
 
+VARIANCES = ("total", "latent")  #: what the predictive variance in the cost includes
+
+
 @dataclass(frozen=True)
 class PmolocConfig:
     """Options of :class:`PmolocController` (DESIGN §4, Table I).
@@ -37,6 +40,12 @@ class PmolocConfig:
         num_candidates: M.
         candidates: ``"grid"`` (M evenly spaced pressures) or ``"random"`` (M uniform draws).
         cost: ``"saturating"`` or ``"quadratic"``.
+        variance: the predictive variance ``s²`` in the expected cost: ``"total"`` (the
+            model's uncertainty plus the learned observation noise σn², DESIGN §4) or
+            ``"latent"`` (the model's uncertainty only, the variance of the GP's latent
+            function as in PILCO's ``gp0``, which the paper's eqs. 4-5 take over). The noise
+            is the same for every candidate, so ``"latent"`` is the one that lets the cost
+            tell well-modelled candidates from poorly modelled ones.
         resolution: the valve's resolution, kPa (commands are rounded to it; 0 = no rounding).
         virtual_limit: bound of |v| in normalised control units (anti-windup).
         online_updates: add every new transition to the GP posterior as it arrives (a
@@ -55,6 +64,7 @@ class PmolocConfig:
     num_candidates: int = 120
     candidates: str = "grid"
     cost: str = "saturating"
+    variance: str = "total"
     resolution: float = 1.0
     virtual_limit: float = 1.0
     online_updates: bool = False
@@ -77,6 +87,10 @@ class PmolocConfig:
             )
         if self.cost not in COSTS:
             raise ConfigError("controller.cost", f"expected one of {COSTS}, got {self.cost!r}")
+        if self.variance not in VARIANCES:
+            raise ConfigError(
+                "controller.variance", f"expected one of {VARIANCES}, got {self.variance!r}"
+            )
         if not self.resolution >= 0:
             raise ConfigError("controller.resolution", f"must be >= 0, got {self.resolution}")
         if not self.virtual_limit >= 0:
@@ -162,6 +176,8 @@ class PmolocController:
         U = self.candidates()
         mean, var = self.model.predict(x, U[:, None], outputs=(ANGLE,))
         mu, s2 = mean[:, 0], var[:, 0]
+        if c.variance == "latent":  # remove the observation noise σn² (physical units)
+            s2 = np.maximum(s2 - float(self.model.noise_var[ANGLE]) * self._x_scale**2, 0.0)
         cost = self._cost(
             (mu - c.x_min) / self._x_scale,
             s2 / self._x_scale**2,

@@ -36,7 +36,6 @@ from dataclasses import dataclass
 import gpytorch
 import numpy as np
 import torch
-import torch._dynamo  # noqa: F401  torch.optim imports it lazily on first use (~1.5 s): pay it here
 from scipy.linalg.lapack import dpotri
 from threadpoolctl import threadpool_limits
 
@@ -389,41 +388,45 @@ class GPDynamicsModel:
         )
 
     def _optimise(self, h0: Hypers, iters: int) -> tuple[Hypers, float]:
-        """Minimise the penalised negative log marginal likelihood from ``h0``."""
-        theta = h0.flat().clone().requires_grad_(True)
-        opt = torch.optim.LBFGS(
-            [theta],
-            lr=1.0,
-            max_iter=max(iters, 1),
-            line_search_fn="strong_wolfe",
-            tolerance_grad=1e-6,
-            tolerance_change=1e-10,
-        )
+        """Minimise the penalised negative log marginal likelihood from ``h0``.
+
+        SciPy's L-BFGS-B (unbounded) with at most ``iters`` iterations and ``1.25 * iters``
+        objective evaluations, stopping at a largest gradient component below 1e-6. (Not
+        ``torch.optim.LBFGS``: every torch optimiser imports ``torch._dynamo`` on first use,
+        ~1.1 s of a 4 s smoke run.) The best point evaluated is returned, also when the
+        search stops on an error (:class:`ModelError`, a failed factorisation).
+        """
+        from scipy.optimize import minimize
+
         objective = (
             self._objective_analytic
             if self.config.trainer == "analytic"
             else (self._objective_gpytorch)
         )
-        best = [math.inf, theta.detach().clone()]
+        theta0 = h0.flat().detach().clone()
+        best = [math.inf, theta0]
 
-        def closure():
-            opt.zero_grad()
-            val, grad = objective(theta.detach())
+        def fun(x: np.ndarray) -> tuple[float, np.ndarray]:
+            theta = torch.from_numpy(np.array(x, dtype=np.float64))
+            val, grad = objective(theta)
             if not math.isfinite(val):  # steer the line search away from a bad region
-                val, grad = 1e10, torch.zeros_like(theta)
-            elif val < best[0]:
-                best[0], best[1] = val, theta.detach().clone()
-            theta.grad = grad
-            return torch.tensor(val, dtype=_DT)
+                return 1e10, np.zeros_like(x)
+            if val < best[0]:
+                best[0], best[1] = val, theta.clone()
+            return val, grad.detach().numpy().astype(np.float64, copy=True)
 
         if iters > 0:
             try:
-                opt.step(closure)
+                minimize(
+                    fun, theta0.numpy(), jac=True, method="L-BFGS-B",
+                    options={"maxiter": iters, "maxfun": max(iters * 5 // 4, 1),
+                             "gtol": 1e-6, "ftol": 1e-12, "maxcor": 20},
+                )  # fmt: skip
             except ModelError:
                 pass  # keep the best point the line search visited
         if not math.isfinite(best[0]):
-            val, _ = objective(theta.detach())
-            best = [val, theta.detach().clone()]
+            val, _ = objective(theta0)
+            best = [val, theta0]
         return Hypers.unflat(best[1], self.E, self.D), best[0]
 
     def _penalty(self, h: Hypers) -> tuple[torch.Tensor, Hypers]:
