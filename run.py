@@ -13,6 +13,14 @@ Prints a per-iteration table and the summary; logs everything to MLflow (the emb
 otherwise) and writes ``summary.json``, ``timeseries.csv`` and ``tracking.png`` to the Hydra
 output directory. In a multirun every console line of a job starts with ``[job N] ``.
 
+Exit status: 0; 2 for a bad config value (one line naming the key, nothing logged); 1 for
+another error before the run starts (a store, an output directory: one line) or a failed run;
+130 when interrupted (SIGINT, SIGTERM, SIGHUP, ...: :mod:`pmoloc.signals`; the plant vents, the
+run is KILLED). A multirun runs every job whatever happens to the others -- a failed one is a
+FAILED child run with its reason -- and exits 1 after the last if one failed, with one summary
+line; a signal ends it with its parent run and running children KILLED
+(:mod:`pmoloc.hydra_callbacks`).
+
 Controllers, plants and references are built from their config's ``_target_``
 (:mod:`pmoloc.build`): a module beside this file (``my_controllers.py``) is importable as
 ``_target_: my_controllers.Mine``.
@@ -23,8 +31,8 @@ from __future__ import annotations
 import contextlib
 import gc
 import os
-import signal
 import sys
+import traceback
 from collections.abc import Iterator, Mapping
 from typing import Any, TextIO
 
@@ -34,9 +42,12 @@ from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from pmoloc.errors import ConfigError
-from pmoloc.hydra_callbacks import parent_run_id, sweep_child_name
+from pmoloc import hydra_callbacks as sweep
+from pmoloc import signals
+from pmoloc.build import check_finite
+from pmoloc.errors import ConfigError, PmolocError, one_line
 from pmoloc.runner import ConsoleTable, run_experiment
+from pmoloc.smoke import check_smoke
 
 
 def cores() -> int:
@@ -161,21 +172,15 @@ def preload(config: Mapping[str, Any]) -> None:
         gc.enable()
 
 
-def _terminate(signum: int, frame: Any) -> None:
-    raise KeyboardInterrupt(f"signal {signal.Signals(signum).name}")
-
-
-def task_overrides() -> str:
-    """The job's task overrides joined by spaces, without ``mlflow.*``/``hydra.*`` keys.
-
-    Tagged on every run as ``pmoloc.overrides``: :mod:`pmoloc.aggregate` groups runs by it.
-    """
-    keep = []
-    for override in HydraConfig.get().overrides.task:
-        key = override.lstrip("~+").split("=", 1)[0]
-        if key.replace("/", ".").split(".")[0] not in ("mlflow", "hydra"):
-            keep.append(override)
-    return " ".join(keep)[:5000]
+def resolve(cfg: DictConfig) -> dict[str, Any]:
+    """The composed config as a plain ``dict``; a failed interpolation is a :class:`ConfigError`
+    naming its key."""
+    try:
+        return OmegaConf.to_container(cfg, resolve=True)  # type: ignore[return-value]
+    except OmegaConfBaseException as exc:
+        lines = str(exc).strip().splitlines()
+        key = getattr(exc, "full_key", None) or "config"
+        raise ConfigError(key, lines[0] if lines else "") from None
 
 
 register_resolvers()
@@ -183,37 +188,99 @@ register_launchers()
 
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="config")
-def main(cfg: DictConfig) -> float:
-    """Run one experiment from the composed config; exit 2 on a config error, 1 on a failure."""
+def main(cfg: DictConfig) -> float | None:
+    """Run one experiment from the composed config (:func:`run_job`)."""
     register_resolvers()  # again: a joblib worker runs this function, not the module
-    # SIGTERM ends a run like Ctrl-C: the plant vents and closes, every sample recorded so
-    # far is kept, and the MLflow run is marked KILLED.
-    signal.signal(signal.SIGTERM, _terminate)
+    signals.install()  # and its own signal handlers (pmoloc.signals): every signal is Ctrl-C
     with job_console(job_prefix()):
-        try:
-            config = OmegaConf.to_container(cfg, resolve=True)
-        except OmegaConfBaseException as exc:
-            print(f"config error: {str(exc).splitlines()[0]}", file=sys.stderr)
-            sys.exit(2)
+        return run_job(cfg)
+
+
+def run_job(cfg: DictConfig) -> float | None:
+    """One run; what happens when it cannot finish depends on the mode.
+
+    A single run exits 2 on a config error, 1 on another error of this package (one line,
+    no traceback) or a failed run, 130 when killed. A multirun job returns ``None`` instead
+    and the sweep goes on: the job is a FAILED child run with its reason
+    (:func:`pmoloc.hydra_callbacks.record_failed_job`); an unexpected exception prints its
+    traceback too. Only a signal ends the sweep: a job killed in the sweep's own process
+    (the sequential launcher) raises ``KeyboardInterrupt``.
+
+    Returns:
+        The mean tracking error of a finished run (Hydra's job return value), else ``None``.
+    """
+    multirun = sweep.in_multirun()
+    try:
+        config = resolve(cfg)
+        check_smoke(config)
+        check_finite(config)  # before the imports of preload: a typo costs a second, not five
         preload(config)
-        try:
-            outcome = run_experiment(
-                config,
-                output_dir=HydraConfig.get().runtime.output_dir,
-                callbacks=[ConsoleTable()],
-                parent_run_id=(parent := parent_run_id()),
-                run_name=sweep_child_name() if parent else None,
-                tags={"pmoloc.overrides": task_overrides()},
-            )
-        except ConfigError as exc:
-            print(exc, file=sys.stderr)
-            sys.exit(2)
-        outcome.print_summary()
-        if outcome.result.status != "FINISHED":
-            print(f"run {outcome.result.status}: {outcome.result.reason}", file=sys.stderr)
-            sys.exit(130 if outcome.result.status == "KILLED" else 1)
-        return outcome.result.metrics.mean_tracking_error
+        tags = {sweep.OVERRIDES_TAG: sweep.task_overrides()}
+        if multirun:
+            tags[sweep.JOB_TAG] = sweep.job_number() or ""
+        outcome = run_experiment(
+            config,
+            output_dir=HydraConfig.get().runtime.output_dir,
+            callbacks=[ConsoleTable()],
+            parent_run_id=(parent := sweep.parent_run_id()),
+            run_name=sweep.sweep_child_name() if parent else None,
+            tags=tags,
+        )
+    except PmolocError as exc:  # a bad value, a bad store or output directory: one line
+        print(one_line(exc), file=sys.stderr)
+        if not multirun:
+            sys.exit(2 if isinstance(exc, ConfigError) else 1)
+        return failed_job(one_line(exc))
+    except Exception as exc:
+        if not multirun:
+            raise
+        traceback.print_exc()
+        return failed_job(one_line(exc))
+    outcome.print_summary()
+    result = outcome.result
+    if outcome.interrupted:  # a signal while the results were saved: they are; now stop
+        print(f"{outcome.interrupted} received while saving the results: saved, stopping",
+              file=sys.stderr)  # fmt: skip
+        if not multirun:
+            sys.exit(130)
+        if sweep.launched_here():
+            raise KeyboardInterrupt(f"interrupted ({outcome.interrupted})")
+    if result.status == "FINISHED":
+        return result.metrics.mean_tracking_error
+    print(f"run {result.status}: {result.reason}", file=sys.stderr)
+    if not multirun:
+        sys.exit(130 if result.status == "KILLED" else 1)
+    if result.status == "KILLED" and sweep.launched_here():
+        raise KeyboardInterrupt(result.reason)
+    return None
+
+
+def failed_job(reason: str) -> None:
+    """Record the current multirun job as a FAILED child run (if it has none yet)."""
+    try:
+        sweep.record_failed_job(reason)
+    except Exception as exc:  # the store is unreachable: the sweep's summary will lack it
+        print(f"cannot record the failed job: {one_line(exc)}", file=sys.stderr)
+
+
+def cli() -> int:
+    """``python run.py ...``: Hydra's command line, then the exit status.
+
+    0, or the single run's status (:func:`run_job`); 1 for a multirun with a failed job (after
+    every job ran); 130 on a signal, the sweep's parent run and its running children KILLED.
+    """
+    signals.install()  # SIGTERM, SIGHUP, ... are Ctrl-C from here on, between jobs too
+    try:
+        main()
+    except KeyboardInterrupt as exc:
+        why = str(exc) or "SIGINT"  # a signal's name, or a killed job's reason
+        reason = why if why.startswith("interrupted") else f"interrupted ({why})"
+        if not sweep.end_open_sweeps("KILLED", reason):
+            print(reason, file=sys.stderr)
+        return 130
+    summary = sweep.last_summary
+    return 1 if summary is not None and summary.status != "FINISHED" else 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(cli())

@@ -6,7 +6,7 @@ defaults:
   - plant: sim
   - reference: random_steps
   - mlflow: default
-  - optional sweep: null
+  - sweep: null   # a named sweep (conf/sweep/); not optional: an unknown name is an error
   - _self_
   - override hydra/help: pmoloc   # python run.py --help (conf/hydra/help/pmoloc.yaml)
 

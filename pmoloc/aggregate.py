@@ -28,9 +28,12 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from pmoloc import diagnostics, stats
+from pmoloc import diagnostics
+
+if TYPE_CHECKING:  # imported where used: scipy loads when aggregating, not on import
+    from pmoloc import stats
 
 OVERRIDES_TAG = "pmoloc.overrides"
 #: metrics logged per iteration (their latest value is no run-level number)
@@ -108,25 +111,42 @@ def _int(text: Any, default: int | None = None) -> int | None:
         return default
 
 
-def _split(overrides: str) -> list[str]:
-    """Space-joined overrides as a list; a token without ``=`` continues the one before."""
+def split_overrides(overrides: str, sep: str | None = None) -> list[str]:
+    """Joined overrides as a list: split at ``sep`` (default: whitespace), and a piece without
+    ``=`` (nor a leading ``~``, a deletion) continues the one before -- the rest of a value
+    that holds ``sep`` itself: ``"reference.values=[50, 70]"`` (space-joined, the
+    ``pmoloc.overrides`` tag) and ``"reference.values=[50,70],seed=1"`` (comma-joined, Hydra's
+    ``override_dirname``) each give their two overrides."""
+    glue = " " if sep is None else sep
     out: list[str] = []
-    for token in overrides.split():
-        if out and "=" not in token and not token.startswith("~"):
-            out[-1] += " " + token
+    for piece in overrides.split(sep):
+        if not piece:
+            continue
+        if out and "=" not in piece and not piece.startswith("~"):
+            out[-1] += glue + piece
         else:
-            out.append(token)
+            out.append(piece)
     return out
+
+
+def override_key(override: str) -> str:
+    """The key of an override: ``"+controller.sigma_c=0.2"`` -> ``"controller.sigma_c"``."""
+    return override.lstrip("~+").split("=", 1)[0]
+
+
+def is_bookkeeping(override: str) -> bool:
+    """Whether an override says where or how a run is logged (``mlflow.*``, ``hydra.*``,
+    ``hydra/launcher=...``), not what runs: left out of ``pmoloc.overrides`` and of groups."""
+    return override_key(override).replace("/", ".").split(".")[0] in ("mlflow", "hydra")
 
 
 def group_of(overrides: str) -> tuple[str, int | None]:
     """The group key (sorted overrides without seed, mlflow, hydra) and the seed override."""
     keep, seed = [], None
-    for item in _split(overrides):
-        key = item.lstrip("~+").split("=", 1)[0]
-        if key == "seed":
+    for item in split_overrides(overrides):
+        if override_key(item) == "seed":
             seed = _int(item.split("=", 1)[-1])
-        elif key.replace("/", ".").split(".")[0] not in ("mlflow", "hydra"):
+        elif not is_bookkeeping(item):
             keep.append(item)
     return " ".join(sorted(keep)), seed
 
@@ -139,7 +159,7 @@ def _name_group(name: str) -> tuple[str, int | None]:
     (a `` (smoke)`` mark is dropped)."""
     name = name.removesuffix(" (smoke)").replace(" | ", ",").replace(", ", ",")
     if "=" in name:
-        return group_of(" ".join(re.split(r",(?=[^,=]+=)", name)))
+        return group_of(" ".join(split_overrides(name, ",")))
     match = _NAME_SEED.search(name)
     return _NAME_SEED.sub("", name).strip(), _int(match.group(1)) if match else None
 
@@ -167,6 +187,24 @@ def _search(client: Any, experiment_ids: list[str], filter_string: str = "") -> 
             return out
 
 
+def child_runs(client: Any, parent_run_id: str) -> list:
+    """The runs nested under ``parent_run_id`` (``mlflow.entities.Run``): in the parent's
+    experiment, else in any (jobs may log to other experiments).
+
+    Raises:
+        AggregateError: no such run.
+    """
+    try:
+        parent = client.get_run(parent_run_id)
+    except Exception as exc:
+        raise AggregateError(f"no run with id {parent_run_id!r}") from exc
+    where = f"tags.mlflow.parentRunId = '{parent_run_id}'"
+    runs = _search(client, [parent.info.experiment_id], where)
+    if not runs:
+        runs = _search(client, [e.experiment_id for e in client.search_experiments()], where)
+    return runs
+
+
 def collect(
     client: Any, parent_run_id: str | None = None, experiment: str | None = None
 ) -> list[RunRecord]:
@@ -183,14 +221,7 @@ def collect(
     if (parent_run_id is None) == (experiment is None):
         raise ValueError("give exactly one of parent_run_id and experiment")
     if parent_run_id is not None:
-        try:
-            parent = client.get_run(parent_run_id)
-        except Exception as exc:
-            raise AggregateError(f"no run with id {parent_run_id!r}") from exc
-        where = f"tags.mlflow.parentRunId = '{parent_run_id}'"
-        runs = _search(client, [parent.info.experiment_id], where)
-        if not runs:  # jobs may log to other experiments
-            runs = _search(client, [e.experiment_id for e in client.search_experiments()], where)
+        runs = child_runs(client, parent_run_id)
         empty = f"run {parent_run_id} has no child runs to aggregate"
     else:
         exp = client.get_experiment_by_name(experiment)
@@ -220,11 +251,13 @@ def aggregate(records: list[RunRecord], min_pairs: int = 2) -> AggregateResult:
     Returns:
         The :class:`AggregateResult`, groups sorted by key; ``a`` of a pair sorts first.
     """
+    from pmoloc import stats
+
     by_group: dict[str, list[RunRecord]] = {}
     for r in sorted(records, key=lambda r: r.start_time or 0):
         by_group.setdefault(r.group, []).append(r)
     keys = sorted(by_group)
-    parts = {k: _split(k) for k in keys}
+    parts = {k: split_overrides(k) for k in keys}
     common = set.intersection(*map(set, parts.values())) if len(keys) > 1 else set()
     groups = []
     for k in keys:
@@ -257,6 +290,8 @@ def _num(value: float, digits: int = 4) -> str:
 
 def _ci(result: stats.Summary | stats.Comparison) -> str:
     """:func:`pmoloc.stats.fmt_ci` with about three significant digits."""
+    from pmoloc import stats
+
     scale = abs(getattr(result, "mean", getattr(result, "mean_diff", 0.0)))
     ok = math.isfinite(scale) and scale > 0
     return stats.fmt_ci(result, min(6, max(2, 2 - math.floor(math.log10(scale)))) if ok else 2)

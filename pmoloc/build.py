@@ -52,6 +52,13 @@ from pmoloc.references import Reference
 from pmoloc.types import Controller, Plant
 
 TARGET = "_target_"  #: the config key naming what builds a section
+#: The most candidate actions M of a PMOLOC decision (``controller.num_candidates``). Measured
+#: (actuator A, ``learn`` on 150 transitions, then one ``act``): the GP's decision cache takes
+#: about 650 bytes per candidate -- a grid's basis at every fit, random candidates' at every
+#: decision -- so 100 000 candidates take ~65 MB (1e7 took 7 GB, then failed to allocate), and
+#: a decision ~0.03 s (grid) to ~0.09 s (random) on one core: about the 0.1 s control period,
+#: beyond which no decision is made in time. The paper's largest M is 1200 (Fig. 9b).
+MAX_CANDIDATES = 100_000
 PROTOCOLS: dict[str, type] = {"controller": Controller, "plant": Plant, "reference": Reference}
 
 
@@ -114,6 +121,29 @@ def _coerce(value: Any, hint: Any, key: str) -> Any:
     if hint is str and not isinstance(value, str):
         raise ConfigError(key, f"expected a string, got {value!r}")
     return value
+
+
+def check_finite(value: Any, key: str = "") -> None:
+    """Refuse NaN and ±inf anywhere in a config: every number a run uses must be finite.
+
+    Args:
+        value: a resolved config, a section or a value (mappings and lists are walked).
+        key: the config path of ``value`` (``""`` for the whole config).
+
+    Raises:
+        ConfigError: naming the first key with a non-finite number (``controller.sigma_c``;
+            ``reference.values`` for an element of a list).
+    """
+    if isinstance(value, Mapping):
+        for k, v in value.items():
+            check_finite(v, f"{key}.{k}" if key else str(k))
+    elif isinstance(value, list | tuple):
+        for item in value:
+            if isinstance(item, float) and not math.isfinite(item):
+                raise ConfigError(key, f"expected finite numbers, got {list(value)!r}")
+            check_finite(item, key)
+    elif isinstance(value, float) and not math.isfinite(value):
+        raise ConfigError(key, f"expected a finite number, got {value!r}")
 
 
 def _section(cfg: Mapping[str, Any], key: str) -> dict[str, Any]:
@@ -421,6 +451,13 @@ def build_pmoloc(section: Mapping[str, Any], actuator: Actuator) -> Controller:
 
     c = dict(section)
     c.pop(TARGET, None)
+    m = c.get("num_candidates")
+    if isinstance(m, int | float) and not isinstance(m, bool) and m > MAX_CANDIDATES:
+        raise ConfigError(
+            "controller.num_candidates",
+            f"expected at most {MAX_CANDIDATES} candidates (~650 bytes and ~1 us of a decision "
+            f"each, see pmoloc.build.MAX_CANDIDATES), got {m:g}",
+        )
     model = from_section(GPConfig, c.pop("model", {}) or {}, "controller.model")
     name = c.pop("name", "pmoloc")
     bounds = {k: getattr(actuator, k) for k in ("u_min", "u_max", "x_min", "x_max")}
@@ -455,6 +492,13 @@ def build_sim(section: Mapping[str, Any], actuator: Actuator) -> Plant:
     kwargs = _check_kwargs(SoftActuatorSim, p, "plant", exclude=("physics", "name"))
     if kwargs.get("seed", 0) < 0:
         raise ConfigError("plant.seed", f"expected an integer >= 0, got {kwargs['seed']}")
+    block = kwargs.get("block_angle")
+    if block is not None and not actuator.x_min <= block <= actuator.x_max:
+        raise ConfigError(
+            "plant.block_angle",
+            f"expected null or an angle in the actuator's range [x_min, x_max] = "
+            f"[{actuator.x_min:g}, {actuator.x_max:g}] deg, got {block:g}",
+        )
     physics = actuator.physics if unit is None else actuator.physics.unit(unit)
     name = f"sim:{actuator.name}" + ("" if unit is None else f"/unit{unit}")
     return SoftActuatorSim(physics, name=name, **kwargs)
@@ -488,8 +532,10 @@ def build_experiment(cfg: Mapping[str, Any]) -> Experiment:
         The built experiment: the controller has been given the plant's control period.
 
     Raises:
-        ConfigError: naming the first bad key, before anything runs.
+        ConfigError: naming the first bad key, before anything runs: a non-finite number
+            anywhere (:func:`check_finite`), then the sections' own checks.
     """
+    check_finite(cfg)
     act = Actuator.from_config(_section(cfg, "actuator"))
     plant_cfg = _section(cfg, "plant")
     dt = _number(plant_cfg.get("dt", 0.1), "plant.dt")

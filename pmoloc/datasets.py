@@ -23,11 +23,13 @@ holds ``n − 1`` transitions ``(x_k, u_k, x_{k+1})``, ``k = 0 .. n−2``
 (:meth:`ActuatorDataset.transitions`); the last row's command has no recorded consequence.
 This is the closed loop's own order: measure, decide, apply (``pmoloc.loop``).
 
-Reading is strict -- a dataset trains the "true model" of a simulated plant, so a bad row is
-an error, never skipped: :func:`load_dataset` raises :class:`DatasetError` naming the file and
-the line (1-based, the header is line 1) for a wrong header, a wrong column count, a blank
-line inside the file, a non-numeric cell, NaN or inf, a time that does not increase, too few
-rows, or a value outside the actuator's range (when :class:`DatasetBounds` are given).
+Reading is strict -- only a regular file of at most :data:`MAX_BYTES` is read (not a device
+such as ``/dev/zero``, a FIFO or a directory), and a dataset trains the "true model" of a
+simulated plant, so a bad row is an error, never skipped: :func:`load_dataset` raises
+:class:`DatasetError` naming the file and the line (1-based, the header is line 1) for a wrong
+header, a wrong column count, a blank line inside the file, a non-numeric cell, NaN or inf, a
+time that does not increase, too few rows, or a value outside the actuator's range (when
+:class:`DatasetBounds` are given).
 
 Writing is loss-free: :func:`save_dataset` writes a temporary file beside the target and
 renames it over the target (atomic on POSIX and Windows), and :class:`DatasetWriter` streams
@@ -52,6 +54,10 @@ from pmoloc.errors import PmolocError
 
 COLUMNS = ("t_s", "u_kPa", "pressure_kPa", "angle_deg")
 HEADER = ",".join(COLUMNS)
+#: The largest dataset file read, bytes: 64 MiB. A row is ~30 bytes (:func:`format_row`), so
+#: this is ~2 million samples, 62 hours at 10 Hz -- a thousand times the paper's D1 (1200 rows,
+#: ~40 kB) -- and reading it holds ~0.4 GB at most (the bytes, the text, its lines, the array).
+MAX_BYTES = 64 * 2**20
 _UMASK = os.umask(0)  # read the process umask (the only portable way) and restore it
 os.umask(_UMASK)
 
@@ -185,9 +191,24 @@ def load_dataset(
     """
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8-sig")  # tolerate a spreadsheet's BOM
+        info = path.stat()
     except FileNotFoundError:
         raise DatasetError(path, None, "no such file") from None
+    except OSError as exc:
+        raise DatasetError(path, None, f"cannot be read: {exc}") from None
+    if not stat.S_ISREG(info.st_mode):
+        raise DatasetError(path, None, f"expected a regular file, got {_file_kind(info.st_mode)}")
+    if info.st_size > MAX_BYTES:
+        raise DatasetError(
+            path, None, f"expected at most {MAX_BYTES // 2**20} MiB (pmoloc.datasets.MAX_BYTES), "
+            f"got {info.st_size / 2**20:.0f} MiB",
+        )  # fmt: skip
+    try:
+        with open(path, "rb") as f:
+            data = f.read(MAX_BYTES + 1)  # no more than the limit, should the file grow
+        if len(data) > MAX_BYTES:
+            raise DatasetError(path, None, f"expected at most {MAX_BYTES // 2**20} MiB, it grew")
+        text = data.decode("utf-8-sig")  # tolerate a spreadsheet's BOM
     except (OSError, UnicodeDecodeError) as exc:
         raise DatasetError(path, None, f"cannot be read as UTF-8 text: {exc}") from None
     lines = text.splitlines()
@@ -218,6 +239,13 @@ def load_dataset(
         _check_row(path, lineno, rows[k], rows[k - 1, 0] if k else None, bounds)
     _check_length(path, len(rows), min_rows)
     return ActuatorDataset(*rows.T, path=path)
+
+
+def _file_kind(mode: int) -> str:
+    kinds = ((stat.S_ISDIR, "a directory"), (stat.S_ISCHR, "a character device"),
+             (stat.S_ISBLK, "a block device"), (stat.S_ISFIFO, "a FIFO"),
+             (stat.S_ISSOCK, "a socket"))  # fmt: skip
+    return next((name for test, name in kinds if test(mode)), "not a regular file")
 
 
 def _check_row(

@@ -14,7 +14,9 @@
         metrics of iteration i -> callbacks
 
 The loop knows no plant or controller in particular; the tracker and the console table are
-callbacks. Every sample is kept in :class:`Timeseries` (the init samples with iteration −1).
+callbacks. Every sample is kept in :class:`Timeseries` (the init samples with iteration −1),
+with ``late_ms``: how late the plant's step was (a real-time plant's ``last_late_ms``: its
+missed deadline, 0 on time; always 0 for a simulator).
 
 Model diagnostics (:mod:`pmoloc.diagnostics`): a controller whose ``model`` has
 ``predict(X, U) -> (mean, var)`` (PMOLOC, PILCO) gets, per iteration, the scores of that
@@ -32,6 +34,9 @@ the prediction is outside the timed model and policy time. Without such a model 
 
 from __future__ import annotations
 
+import contextlib
+import errno
+import os
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -39,12 +44,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pmoloc import diagnostics
+from pmoloc import diagnostics, signals
 from pmoloc import metrics as M
-from pmoloc.errors import ConfigError
+from pmoloc.errors import ConfigError, warn
 from pmoloc.types import ANGLE, PRESSURE, Controller, Decision, Plant
 
-TIMESERIES_COLUMNS = ("t", "iteration", "reference", "angle", "pressure", "u", "u_opt", "v")
+TIMESERIES_COLUMNS = (
+    "t", "iteration", "reference", "angle", "pressure", "u", "u_opt", "v", "late_ms",
+)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -117,38 +124,88 @@ class Timeseries:
     """Every sample of a run; columns as in :data:`TIMESERIES_COLUMNS`.
 
     Args:
-        path: if given, every row is also appended to this CSV file and flushed at once, so
-            a crash or Ctrl-C loses no sample (used by the runner for ``timeseries.csv``).
+        path: if given, every row is also appended to this CSV file at once (one ``write``
+            of the whole line, unbuffered), so a crash or Ctrl-C loses no sample (used by
+            the runner for ``timeseries.csv``). If a write fails (a full disk), streaming
+            stops: a partly written line is cut off again, the file ends with the last whole
+            row, :attr:`error` says why, and every row stays in :attr:`rows`.
+
+    Raises:
+        OSError: ``path`` cannot be created, or its header written.
     """
 
     def __init__(self, path=None) -> None:
         self.rows: list[tuple[float, ...]] = []
         self.path = path
+        self.error: str | None = None  #: why streaming to ``path`` stopped, if it did
         self._file = None
+        self._size = 0  # bytes of whole lines in the file
         if path is not None:
-            self._file = open(path, "w", buffering=1)  # noqa: SIM115  (closed by close())
-            self._file.write(",".join(TIMESERIES_COLUMNS) + "\n")
+            self._file = open(path, "wb", buffering=0)  # noqa: SIM115  (closed by close())
+            header = (",".join(TIMESERIES_COLUMNS) + "\n").encode()
+            try:
+                if self._file.write(header) != len(header):
+                    raise OSError(errno.ENOSPC, "short write of the header")
+            except OSError:
+                self._file.close()
+                raise
+            self._size = len(header)
 
     def append(self, *row: float) -> None:
         values = tuple(float(v) for v in row)
         self.rows.append(values)
         if self._file is not None:
-            self._file.write(_csv_row(values))
+            self._write(_csv_row(values))
+
+    def _write(self, line: str) -> None:
+        data = line.encode()
+        try:
+            written = self._file.write(data)
+            if written != len(data):  # a full disk takes part of the line, then refuses
+                raise OSError(errno.ENOSPC, f"short write, {written} of {len(data)} bytes")
+            self._size += written
+        except OSError as exc:
+            self._stop(exc)
+
+    def _stop(self, exc: OSError) -> None:
+        rows = len(self.rows) - 1  # the row being written is not in the file
+        self.error = f"{self.path}: {exc.strerror or exc} (streaming stopped after {rows} rows)"
+        file, self._file = self._file, None
+        with contextlib.suppress(OSError):
+            os.ftruncate(file.fileno(), self._size)  # no half row at the end
+        with contextlib.suppress(OSError):
+            file.close()
+        warn(f"{self.error}; every sample is kept in memory")
 
     def close(self) -> None:
-        if self._file is not None:
-            self._file.flush()
-            self._file.close()
-            self._file = None
+        """Close the file; never raises (a failure is :attr:`error`). Idempotent."""
+        file, self._file = self._file, None
+        if file is not None:
+            try:
+                file.close()
+            except OSError as exc:
+                self.error = self.error or f"{self.path}: {exc.strerror or exc}"
 
     def as_arrays(self) -> dict[str, np.ndarray]:
         data = np.array(self.rows, dtype=float).reshape(-1, len(TIMESERIES_COLUMNS))
         return {name: data[:, j] for j, name in enumerate(TIMESERIES_COLUMNS)}
 
     def write_csv(self, path) -> None:
-        with open(path, "w") as f:
-            f.write(",".join(TIMESERIES_COLUMNS) + "\n")
-            f.writelines(_csv_row(row) for row in self.rows)
+        """Write every row to ``path``, replacing it only once the whole file is written.
+
+        Raises:
+            OSError: the file could not be written (``path`` is then as it was).
+        """
+        partial = f"{path}.partial"
+        try:
+            with open(partial, "w") as f:
+                f.write(",".join(TIMESERIES_COLUMNS) + "\n")
+                f.writelines(_csv_row(row) for row in self.rows)
+            os.replace(partial, path)
+        except OSError:
+            with contextlib.suppress(OSError):
+                os.remove(partial)
+            raise
 
 
 def _csv_row(values: tuple[float, ...]) -> str:
@@ -205,9 +262,8 @@ def collect_initial_data(
         t0 = -n * plant.dt
         for k in range(n):
             data.append(X[k], float(U[k, 0]), Y[k])
-            series.append(
-                t0 + (k + 1) * plant.dt, -1, np.nan, Y[k, ANGLE], Y[k, PRESSURE], U[k, 0], np.nan, 0
-            )
+            series.append(t0 + (k + 1) * plant.dt, -1, np.nan, Y[k, ANGLE], Y[k, PRESSURE],
+                          U[k, 0], np.nan, 0.0, 0.0)  # fmt: skip
         return plant.reset()
     rng = np.random.default_rng(config.seed)
     x = plant.reset()
@@ -218,7 +274,8 @@ def collect_initial_data(
             u = float(np.round(u / resolution) * resolution)
         y = plant.step(u)
         data.append(x, u, y)
-        series.append(t0 + (k + 1) * plant.dt, -1, np.nan, y[ANGLE], y[PRESSURE], u, np.nan, 0.0)
+        series.append(t0 + (k + 1) * plant.dt, -1, np.nan, y[ANGLE], y[PRESSURE], u, np.nan, 0.0,
+                      _late_ms(plant))  # fmt: skip
         x = y
     return x
 
@@ -235,7 +292,10 @@ def run_closed_loop(
     """Run Algorithm 1 and return every sample, iteration and the summary metrics.
 
     An exception or Ctrl-C ends the run early: the plant is closed, and the partial result
-    comes back with ``status`` ``"FAILED"`` or ``"KILLED"`` and the ``reason``.
+    comes back with ``status`` ``"FAILED"`` or ``"KILLED"`` and the ``reason``. Closing the
+    plant and the series is :func:`pmoloc.signals.shielded`: a second Ctrl-C does not cut it
+    short. A series whose file could not be written to the end (:attr:`Timeseries.error`)
+    fails the run with that reason; its rows are all in the result.
 
     Args:
         plant: the actuator.
@@ -259,16 +319,26 @@ def run_closed_loop(
                 cb(res)
             if config.stop_on_converge and res.relative_error < config.tolerance:
                 break
-    except KeyboardInterrupt:
-        status, reason = "KILLED", "interrupted (SIGINT/SIGTERM)"
+    except KeyboardInterrupt as exc:  # Ctrl-C, or a signal of pmoloc.signals (its name)
+        status, reason = "KILLED", f"interrupted ({str(exc) or 'SIGINT'})"
     except Exception as exc:  # keep every sample recorded so far; the caller reports
         status, reason = "FAILED", f"{type(exc).__name__}: {exc}"
     finally:
-        try:
-            plant.close()
-        finally:
-            series.close()
+        with signals.shielded("closing the plant"):
+            try:
+                plant.close()
+            finally:
+                series.close()
+    if series.error is not None:
+        message = f"{series.error}; every sample is kept in the result"
+        reason = f"{reason}; {message}" if reason else message
+        status = "FAILED" if status == "FINISHED" else status
     return RunResult(results, series, summarize_run(results, config.tolerance), status, reason)
+
+
+def _late_ms(plant: Plant) -> float:
+    """How late the plant's last step was, ms (``plant.last_late_ms``; 0 without one)."""
+    return float(getattr(plant, "last_late_ms", 0.0))
 
 
 class _Learner:
@@ -339,7 +409,7 @@ def _iteration(plant, controller, config, data, series, i, ref, x, t):
             observe(x, d.u, y)
             update_time += time.perf_counter() - tic
         t += plant.dt
-        series.append(t, i, r, y[ANGLE], y[PRESSURE], d.u, d.u_opt, d.v)
+        series.append(t, i, r, y[ANGLE], y[PRESSURE], d.u, d.u_opt, d.v, _late_ms(plant))
         angles[k] = y[ANGLE]
         x = y
     model_time = learner.wait() + update_time

@@ -2,10 +2,19 @@
 
 Simulated and recorded runs share one code path: every function takes plain arrays (or
 floats) and returns floats, with NaN where a quantity is undefined, in the manner of
-python-control's ``step_info``.
+python-control's ``step_info`` (``null`` in ``summary.json``, which is strict JSON). Two
+quantities need a floor to be defined everywhere:
+
+* a **zero-size step** -- a command less than :data:`MIN_STEP_DEG` (2°) from the angle where
+  the actuator is (ten steps at the same angle: every step after the first) -- has no rise
+  time, settling time or overshoot (NaN): below 2° the "step" is the residual tracking error
+  and the sensor noise (sd 0.25° on the simulated actuators), and percentages of it measure
+  noise (a 0.48° "step" gave a 300.9 % overshoot);
+* the **relative error** divides by the reference's magnitude floored at
+  :data:`REFERENCE_FLOOR_DEG` (1°): a reference at 0° gives ``e_i / 1°``, not infinity.
 
 * :func:`iteration_error` -- eq. 12, the RMS error of one iteration;
-* :func:`relative_error` -- ``e_i / |r_i|_inf``;
+* :func:`relative_error` -- ``e_i / max(|r_i|_inf, 1°)``;
 * :func:`converged_iteration` -- the first iteration whose relative error is below ``ε``
   (the paper's definition: Algorithm 1's stopping rule);
 * :func:`sustained_iteration` -- the first iteration from which it stays below ``ε``;
@@ -24,7 +33,8 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 _INTEGER_METRICS = ("converged_iteration", "sustained_iteration", "converged")
-_TINY_STEP = 1e-9  #: a step smaller than this (deg) has no defined rise/settle/overshoot
+MIN_STEP_DEG = 2.0  #: a step smaller than this (deg) has no rise, settling or overshoot
+REFERENCE_FLOOR_DEG = 1.0  #: the least magnitude a relative error divides by (deg)
 
 
 def _as_1d(name: str, values: np.ndarray | Sequence[float]) -> np.ndarray:
@@ -65,20 +75,24 @@ def iteration_error(
     return float(np.sqrt(np.mean((r - theta) ** 2)))
 
 
-def relative_error(error: float, reference: np.ndarray | Sequence[float] | float) -> float:
-    """Relative error ``e_i / |r_i|_inf`` (DESIGN §8).
+def relative_error(
+    error: float,
+    reference: np.ndarray | Sequence[float] | float,
+    floor: float = REFERENCE_FLOOR_DEG,
+) -> float:
+    """Relative error ``e_i / max(|r_i|_inf, floor)`` (DESIGN §8).
 
     Args:
         error: the iteration error ``e_i`` (deg), e.g. from :func:`iteration_error`.
         reference: the iteration's reference angles (deg), or the step command as a scalar.
+        floor: the least magnitude divided by (deg, > 0): a reference at (or within 1° of)
+            0° has a finite relative error, ``e_i / 1°`` by default.
 
     Returns:
-        ``error / max|r|``. For an all-zero reference the ratio is undefined; it is then
-        ``inf`` if ``error > 0`` (never converged) and ``0.0`` if ``error == 0`` (perfectly
-        tracked). A NaN error gives NaN.
+        ``error / max(max|r|, floor)``; a NaN error gives NaN.
 
     Raises:
-        ValueError: if ``reference`` is empty.
+        ValueError: if ``reference`` is empty or ``floor`` not positive.
     """
     r = np.atleast_1d(np.asarray(reference, dtype=float))
     if r.size == 0:
@@ -86,10 +100,9 @@ def relative_error(error: float, reference: np.ndarray | Sequence[float] | float
     error = float(error)
     if math.isnan(error):
         return math.nan
-    scale = float(np.max(np.abs(r)))
-    if scale == 0.0:
-        return math.inf if error > 0.0 else 0.0
-    return error / scale
+    if not floor > 0.0:
+        raise ValueError(f"floor must be positive, got {floor}")
+    return error / max(float(np.max(np.abs(r))), float(floor))
 
 
 def converged_iteration(
@@ -159,6 +172,7 @@ def step_info(
     target: float,
     rise: tuple[float, float] = (0.1, 0.9),
     settle: float = 0.05,
+    min_step: float = MIN_STEP_DEG,
 ) -> StepInfo:
     """Rise time, settling time and overshoot of a sampled step response.
 
@@ -184,9 +198,12 @@ def step_info(
         target: the commanded angle (deg).
         rise: lower and upper rise fractions, ``0 ≤ rise[0] < rise[1] ≤ 1``.
         settle: half-width of the settling band as a fraction of ``|Δ|``.
+        min_step: the least ``|Δ|`` (deg) of a step; a smaller one is a zero-size step (see
+            the module docstring).
 
     Returns:
-        A :class:`StepInfo`; all NaN if ``|Δ| < 1e-9`` or an input is NaN.
+        A :class:`StepInfo`; all NaN (undefined) for a zero-size step, ``|Δ| < min_step``,
+        or if an input is NaN.
 
     Raises:
         ValueError: for mismatched, empty or non-increasing ``t``/``y``, or invalid
@@ -202,8 +219,10 @@ def step_info(
         raise ValueError(f"rise must satisfy 0 <= rise[0] < rise[1] <= 1, got {rise}")
     if not settle > 0.0:
         raise ValueError(f"settle must be positive, got {settle}")
+    if not min_step >= 0.0:
+        raise ValueError(f"min_step must be >= 0, got {min_step}")
     delta = float(target) - float(y0)
-    if not abs(delta) >= _TINY_STEP or np.isnan(y_arr).any():
+    if not abs(delta) >= min_step or np.isnan(y_arr).any():
         return StepInfo()
 
     progress = (y_arr - float(y0)) / delta

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import copy
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -15,20 +15,27 @@ from typing import Any
 import numpy as np
 import yaml
 
+from pmoloc import signals
 from pmoloc.build import build_experiment
+from pmoloc.errors import OutputError, one_line
 from pmoloc.loop import IterationCallback, IterationResult, RunResult, Timeseries, run_closed_loop
-from pmoloc.smoke import apply_smoke
+from pmoloc.smoke import apply_smoke, check_smoke
 
 
 @dataclass
 class Outcome:
-    """What a run produced: the result, the summary written, and where it went."""
+    """What a run produced: the result, the summary written, and where it went.
+
+    ``interrupted``: the signal that arrived while the results were being saved (absorbed
+    until they were; ``""`` if none) -- the run is complete, but the user asked to stop.
+    """
 
     result: RunResult
     summary: dict[str, Any]
     run_id: str
     tracking_uri: str
     output_dir: Path
+    interrupted: str = ""
 
     def print_summary(self) -> None:
         m = self.result.metrics
@@ -89,6 +96,13 @@ def run_experiment(
 ) -> Outcome:
     """Build, run and log one closed-loop experiment.
 
+    What was measured is kept first: after the loop, ``summary.json``, ``timeseries.csv`` and
+    the run metrics, then the figures (a figure that fails is a warning and the MLflow tag
+    ``figure_error``, not a failed run), then the end of the MLflow run; all of it
+    :func:`pmoloc.signals.shielded` (a second Ctrl-C does not cut it short). The outcome's
+    status is the run's final one (:meth:`pmoloc.tracking.RunTracker.end`: an output that lost
+    a measurement fails it).
+
     Args:
         config: the resolved config (nested ``dict``), as composed by ``conf/config.yaml``;
             stored (after ``smoke`` shrinking) as the ``config.yaml`` artifact.
@@ -100,15 +114,17 @@ def run_experiment(
 
     Raises:
         ConfigError: a bad config value, before anything runs or is logged.
+        OutputError: ``output_dir`` (or a file in it) cannot be written, before the loop.
+        StoreError: the MLflow store cannot be used, before anything runs or is logged.
     """
     config = copy.deepcopy(dict(config))
-    if config.get("smoke"):
+    if check_smoke(config):  # a boolean, or a ConfigError naming smoke
         apply_smoke(config)
     exp = build_experiment(config)  # raises ConfigError before anything is logged
     from pmoloc.tracking import RunTracker  # here: MLflow loads on first use, not on import
 
     ml = exp.mlflow
-    tracker = RunTracker(
+    tracker = RunTracker(  # raises OutputError, StoreError before anything is logged
         output_dir,
         experiment=ml.experiment,
         run_name=smoke_marked(run_name or ml.run_name or exp.controller.name, config),
@@ -135,32 +151,74 @@ def run_experiment(
             exp.segments,
             exp.loop,
             callbacks=[tracker.log_iteration, *callbacks],
-            series=Timeseries(Path(output_dir) / "timeseries.csv"),
+            series=open_timeseries(Path(output_dir) / "timeseries.csv"),
         )
-        timing = getattr(exp.plant, "timing_stats", None)
-        if callable(timing):  # real-time plants: period jitter and deadline misses
-            stats = {f"rt_{k}": v for k, v in timing().items()}
-            tracker.log_metrics(stats)
-            extra["realtime"] = stats
-        fig = figure_of(result, title_of(exp.controller.name, exp.plant.name))
-        tracker.log_figure(fig, "tracking.png")
-        fig.clf()
-        from pmoloc import diagnostics  # the model's one-step scores: run means, model.png
-
-        per_iteration = [r.model_scores for r in result.iterations]
-        model_means = diagnostics.run_means(per_iteration)  # None without a model: not logged
-        tracker.log_metrics(model_means)
-        extra.update(model_means)
-        fig = diagnostics.figure([r.index for r in result.iterations], per_iteration,
-                                 title_of(exp.controller.name, exp.plant.name))  # fmt: skip
-        if fig is not None:
-            tracker.log_figure(fig, "model.png")
-            fig.clf()
-        summary = tracker.finish(result, extra=extra)
+        with signals.shielded("saving the results") as shield:
+            summary = save_results(tracker, exp, result, extra)
     except BaseException as exc:
-        tracker.end("KILLED" if isinstance(exc, KeyboardInterrupt) else "FAILED", repr(exc))
+        with signals.shielded("ending the MLflow run"):
+            tracker.end("KILLED" if isinstance(exc, KeyboardInterrupt) else "FAILED", repr(exc))
         raise
-    return Outcome(result, summary, tracker.run_id, tracker.tracking_uri, Path(output_dir))
+    return Outcome(result, summary, tracker.run_id, tracker.tracking_uri, Path(output_dir),
+                   interrupted=shield.received[0] if shield.received else "")  # fmt: skip
+
+
+def open_timeseries(path: Path) -> Timeseries:
+    """A :class:`Timeseries` streaming to ``path``.
+
+    Raises:
+        OutputError: naming ``path``, if it cannot be created.
+    """
+    try:
+        return Timeseries(path)
+    except OSError as exc:
+        raise OutputError(path, f"cannot be written ({exc.strerror or exc})") from exc
+
+
+def save_results(tracker, exp, result: RunResult, extra: dict[str, Any]) -> dict[str, Any]:
+    """Keep what the run measured, then draw; end the run. Returns the summary.
+
+    In this order: ``summary.json`` and ``timeseries.csv`` (:meth:`RunTracker.save`), the run
+    metrics (real-time stats ``rt_*`` of a plant with ``timing_stats``, the model's run means),
+    the figures ``tracking.png`` and ``model.png`` (see :func:`log_figure`), the end of the
+    MLflow run; ``result.status``/``reason`` become the final ones.
+    """
+    from pmoloc import diagnostics  # the model's one-step scores: run means, model.png
+
+    timing = getattr(exp.plant, "timing_stats", None)
+    stats = {f"rt_{k}": v for k, v in timing().items()} if callable(timing) else {}
+    if stats:  # real-time plants: period jitter and deadline misses
+        extra["realtime"] = stats
+    per_iteration = [r.model_scores for r in result.iterations]
+    model_means = diagnostics.run_means(per_iteration)  # None without a model: not logged
+    extra.update(model_means)
+    tracker.save(result, extra)
+    tracker.log_metrics(stats)
+    tracker.log_metrics(model_means)
+    title = title_of(exp.controller.name, exp.plant.name)
+    log_figure(tracker, "tracking.png", lambda: figure_of(result, title))
+    indices = [r.index for r in result.iterations]
+    log_figure(tracker, "model.png", lambda: diagnostics.figure(indices, per_iteration, title))
+    result.status, result.reason = tracker.end(result.status, result.reason)
+    return tracker.summary
+
+
+def log_figure(tracker, name: str, draw: Callable[[], Any]) -> None:
+    """Draw a figure (``draw()``; ``None``: no figure) and log it as ``name``.
+
+    A figure is not a measurement: any failure (a full disk, a plotting error) is one warning
+    line and the MLflow tag ``figure_error``; the run goes on.
+    """
+    try:
+        fig = draw()
+        if fig is None:
+            return
+        try:
+            tracker.log_figure(fig, name)
+        finally:
+            fig.clf()
+    except Exception as exc:
+        tracker.problem("figure_error", f"{name}: {one_line(exc)}")
 
 
 SMOKE_MARK = " (smoke)"

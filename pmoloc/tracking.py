@@ -5,26 +5,54 @@ One :class:`RunTracker` per run. It writes, as the run goes:
 * MLflow (explicit tracking URI; the embedded default is ``sqlite:///<project>/mlflow.db``):
   params flattened from the resolved config, the config as ``config.yaml``, per-iteration
   metrics (``tracking_error``, ``relative_error`` at ``step=i``), the per-run metrics of
-  DESIGN §8, ``summary.json``, ``timeseries.csv`` and the tracking figure (``log_figure``);
+  DESIGN §8, ``summary.json``, ``timeseries.csv`` and the figures;
 * the same files in the output directory (Hydra's run dir for ``run.py``).
 
 It talks to MLflow through an :class:`mlflow.MlflowClient` (no global "active run"), so a
-parent run with nested child runs is just a ``parent_run_id`` tag.
+parent run with nested child runs is just a ``parent_run_id`` tag; the store side (locks,
+retries, the queue; :class:`RetryingClient` is also importable from here) is in
+:mod:`pmoloc.store`.
+
+**The control loop never waits on the store.** The run is created before the loop starts
+(a bad, read-only, corrupt or locked store is a :class:`~pmoloc.errors.StoreError` then);
+after that every MLflow call goes through a queue that one background thread drains, in
+order, so the per-iteration callback only enqueues. A store locked by another process (SQLite
+allows one writer at a time) is retried for up to :data:`RETRY_BUDGET_S` seconds, with one
+line on stderr per lock episode; meanwhile the run goes on and every sample is in
+``timeseries.csv``. :meth:`RunTracker.end` waits for the queue to drain, at most
+:data:`DRAIN_TIMEOUT_S` seconds. If the store does not come back (or a call fails), MLflow
+misses some of the run: the run ends FAILED with the reason, in ``summary.json`` and, when the
+store can still be written, as the MLflow tag ``tracking_error``.
+
+**Files first.** ``summary.json`` and ``timeseries.csv`` are written before anything else is
+logged at the end; a problem with an output (a full disk, a figure that cannot be drawn) is one
+warning line and an MLflow tag (``summary_error``, ``timeseries_error``, ``figure_error``), and
+only a lost measurement (not a lost figure) fails the run.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
+import tempfile
 import time
 from collections.abc import Mapping
 from importlib import import_module
 from pathlib import Path
 from typing import Any
 
+from pmoloc.errors import OutputError, StoreError, one_line, warn
 from pmoloc.loop import IterationResult, RunResult
 from pmoloc.provenance import PROJECT_ROOT, run_tags
+from pmoloc.store import (
+    RETRY_BUDGET_S,
+    QueuedCalls,
+    RetryingClient,
+    sqlite_path,
+    store_creation_lock,
+)
 
 
 class _Lazy:
@@ -55,6 +83,12 @@ Metric, Param, RunStatus = (_Lazy("mlflow.entities", n) for n in ("Metric", "Par
 MLFLOW_RUN_NAME = "mlflow.runName"  # mlflow.utils.mlflow_tags' values, without importing MLflow
 MLFLOW_PARENT_RUN_ID = "mlflow.parentRunId"
 
+#: how long :meth:`RunTracker.end` waits for the queue to drain, s (a call in flight may retry
+#: for RETRY_BUDGET_S, plus SQLite's own 20 s busy wait inside its last attempt)
+DRAIN_TIMEOUT_S = RETRY_BUDGET_S + 60.0
+#: output problems that lose a measurement: they fail a run that otherwise finished
+FATAL_PROBLEMS = ("summary_error", "timeseries_error", "tracking_error")
+
 
 def default_tracking_uri(root: Path = PROJECT_ROOT) -> str:
     """``$MLFLOW_TRACKING_URI`` if set, else the embedded SQLite store at the project root."""
@@ -73,40 +107,22 @@ def flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, str]:
     return out
 
 
-class RetryingClient:
-    """An ``MlflowClient`` whose calls retry while the SQLite store is locked.
+def check_writable(directory: Path) -> None:
+    """Create ``directory`` (and parents) and check that files can be written in it.
 
-    Parallel jobs (joblib, SLURM) share one SQLite file; SQLite allows one writer at a time
-    and a busy writer makes the others fail with "database is locked". Each call is retried
-    with exponential backoff (up to ~60 s in all) so that no run or metric is lost.
+    Raises:
+        OutputError: naming the directory, if not.
     """
-
-    def __init__(self, client: mlflow.MlflowClient, attempts: int = 12) -> None:
-        self._client, self._attempts = client, attempts
-
-    def __getattr__(self, name: str):
-        if name.startswith("_"):  # no proxying of private/dunder lookups (pickling, copying)
-            raise AttributeError(name)
-        fn = getattr(self._client, name)
-        if not callable(fn):
-            return fn
-
-        def call(*args, **kwargs):
-            delay = 0.05
-            for attempt in range(self._attempts):
-                try:
-                    return fn(*args, **kwargs)
-                except Exception as exc:  # MlflowException wrapping sqlite3.OperationalError
-                    if "locked" not in str(exc).lower() or attempt == self._attempts - 1:
-                        raise
-                    time.sleep(delay)
-                    delay = min(2 * delay, 10.0)
-
-        return call
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=directory):
+            pass
+    except OSError as exc:
+        raise OutputError(directory, f"cannot write there ({exc.strerror or exc})") from exc
 
 
 class RunTracker:
-    """Log one run to MLflow and to ``output_dir``.
+    """Log one run to MLflow and to ``output_dir`` (see the module docstring).
 
     Args:
         output_dir: where ``summary.json``, ``timeseries.csv`` and figures are written.
@@ -116,6 +132,12 @@ class RunTracker:
         parent_run_id: make this run a nested child of that run.
         tags: extra MLflow tags, on top of the code identity of :func:`pmoloc.provenance.run_tags`
             (git commit, dirty flag, command line, user, package version).
+        retry_budget_s: how long an MLflow call retries while the store is locked, s.
+
+    Raises:
+        OutputError: ``output_dir`` cannot be written (before anything is logged).
+        StoreError: the store cannot be used (a bad URI; a read-only, corrupt or locked
+            database); no MLflow run is left behind.
     """
 
     def __init__(
@@ -126,16 +148,31 @@ class RunTracker:
         tracking_uri: str | None = None,
         parent_run_id: str | None = None,
         tags: Mapping[str, str] | None = None,
+        retry_budget_s: float = RETRY_BUDGET_S,
     ) -> None:
         self.output_dir = Path(output_dir)
-        self.output_dir.mkdir(parents=True, exist_ok=True)
+        check_writable(self.output_dir)
         self.tracking_uri = tracking_uri or default_tracking_uri()
-        self.client = RetryingClient(mlflow.MlflowClient(tracking_uri=self.tracking_uri))
-        self.experiment_id = get_or_create_experiment(self.client, experiment, self.tracking_uri)
+        #: output problems, MLflow tag -> one line (tagged, and in summary.json, by end())
+        self.problems: dict[str, str] = {}
+        self.summary: dict[str, Any] | None = None  #: what summary.json holds (after save())
+        self.status, self.reason = "RUNNING", ""  #: how the run ended (after end())
         all_tags = {**run_tags(), MLFLOW_RUN_NAME: run_name, **(tags or {})}
         if parent_run_id:
             all_tags[MLFLOW_PARENT_RUN_ID] = parent_run_id
-        self.run_id = self.client.create_run(self.experiment_id, tags=all_tags).info.run_id
+        try:
+            with store_creation_lock(self.tracking_uri):
+                client = mlflow.MlflowClient(tracking_uri=self.tracking_uri)
+                self.client = RetryingClient(client, retry_budget_s, self.tracking_uri)
+                self.experiment_id = get_or_create_experiment(
+                    self.client, experiment, self.tracking_uri
+                )
+            self.run_id = self.client.create_run(self.experiment_id, tags=all_tags).info.run_id
+        except StoreError:
+            raise
+        except Exception as exc:  # MLflow's and SQLAlchemy's errors: one line naming the URI
+            raise StoreError(self.tracking_uri, f"cannot be used: {one_line(exc)}") from exc
+        self._writer = QueuedCalls(self.client, self._tracking_failed)
         self.ended = False
 
     # ---------------------------------------------------------------- during the run
@@ -144,29 +181,37 @@ class RunTracker:
 
         Only the values a run uses become params: ``actuator.tuning`` (the actuator's defaults,
         interpolated into ``controller.*``, where they are logged) is left out.
+
+        Raises:
+            OutputError: ``config.yaml`` cannot be written to ``output_dir``.
         """
         used = {**config, "actuator": {k: v for k, v in dict(config.get("actuator") or {}).items()
                                        if k != "tuning"}}  # fmt: skip
         params = [Param(k, v[:6000]) for k, v in flatten(used).items()]
+        path = self.output_dir / "config.yaml"
+        try:
+            path.write_text(config_yaml)
+        except OSError as exc:
+            raise OutputError(path, f"cannot be written ({exc.strerror or exc})") from exc
         for i in range(0, len(params), 100):
-            self.client.log_batch(self.run_id, params=params[i : i + 100])
-        (self.output_dir / "config.yaml").write_text(config_yaml)
-        self.client.log_text(self.run_id, config_yaml, "config.yaml")
+            self._writer.call("log_batch", self.run_id, params=params[i : i + 100])
+        self.log_text(config_yaml, "config.yaml")
 
-    def log_metrics(self, metrics: Mapping[str, float], step: int = 0) -> None:
+    def log_metrics(self, metrics: Mapping[str, float | None], step: int = 0) -> None:
         """Log ``metrics`` at ``step``, rounded to :data:`METRIC_DIGITS` significant digits
         (the UI shows stored values as they are; ``summary.json`` keeps full precision).
-        ``None`` (undefined) is not logged."""
+        ``None`` (undefined) and ±inf are not logged (MLflow would store inf as ±1.8e308);
+        NaN is (MLflow keeps it as NaN: "a step that never settles"). Queued: returns at once."""
         now = int(time.time() * 1000)
         batch = [Metric(k, _significant(float(v)), now, step) for k, v in metrics.items()
-                 if v is not None]  # fmt: skip
+                 if v is not None and not math.isinf(float(v))]  # fmt: skip
         if batch:
-            self.client.log_batch(self.run_id, metrics=batch)
+            self._writer.call("log_batch", self.run_id, metrics=batch)
 
     def log_iteration(self, res: IterationResult) -> None:
         """Per-iteration metrics at ``step = i``: the names of DESIGN §8, timings and the
         model's one-step scores (``model_nlpd``, ``model_rmse_deg``, ``model_coverage95``, ...,
-        :mod:`pmoloc.diagnostics`; not logged when the controller has no model)."""
+        :mod:`pmoloc.diagnostics`; not logged when the controller has no model). Queued."""
         self.log_metrics(
             {
                 "tracking_error": res.tracking_error,
@@ -183,41 +228,132 @@ class RunTracker:
         )
 
     def log_figure(self, figure, name: str) -> None:
-        """Save ``figure`` as ``name`` in ``output_dir`` and log it to MLflow."""
-        figure.savefig(self.output_dir / name, dpi=120)
-        self.client.log_figure(self.run_id, figure, name)
+        """Save ``figure`` as ``name`` in ``output_dir`` (drawn once) and log that file.
+
+        Raises:
+            OSError: the file cannot be written (the caller decides: see
+                :func:`pmoloc.runner.run_experiment`).
+        """
+        path = self.output_dir / name
+        try:
+            figure.savefig(path, dpi=120)
+        except BaseException:
+            with contextlib.suppress(OSError):
+                path.unlink(missing_ok=True)  # no half-written image
+            raise
+        self.log_file(path)
 
     def log_file(self, path: Path) -> None:
-        self.client.log_artifact(self.run_id, str(path))
+        """Log the file ``path`` as an artifact. Queued."""
+        self._writer.call("log_artifact", self.run_id, str(path))
+
+    def log_text(self, text: str, name: str) -> None:
+        """Log ``text`` as the artifact ``name``. Queued."""
+        self._writer.call("log_text", self.run_id, text, name)
+
+    def set_tag(self, key: str, value: str) -> None:
+        """Set the MLflow tag ``key`` of the run. Queued."""
+        self._writer.call("set_tag", self.run_id, key, str(value)[:5000])
+
+    def problem(self, tag: str, message: str) -> None:
+        """Record an output problem: one warning line now, the tag ``tag`` (and a key of
+        ``summary.json``) at :meth:`end`; one of :data:`FATAL_PROBLEMS` fails the run."""
+        warn(message)
+        previous = self.problems.get(tag)
+        self.problems[tag] = f"{previous}; {message}" if previous else message
+
+    def _tracking_failed(self, error: str) -> None:
+        warn(f"MLflow logging failed ({error}); the run goes on, everything is written to "
+             f"{self.output_dir}")  # fmt: skip
 
     # ---------------------------------------------------------------- at the end
     def finish(self, result: RunResult, extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
-        """Write ``summary.json`` and ``timeseries.csv``, log per-run metrics, end the run."""
-        summary = summary_dict(result, extra)
-        self.log_metrics(result.metrics.to_dict())
-        self.write_files(result, summary)
+        """:meth:`save`, then :meth:`end` with the result's status; returns the summary."""
+        self.save(result, extra)
         self.end(result.status, result.reason)
-        return summary
+        return self.summary or summary_dict(result, extra)
 
-    def write_files(self, result: RunResult, summary: Mapping[str, Any]) -> None:
+    def save(self, result: RunResult, extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
+        """Files first: write ``summary.json`` and ``timeseries.csv``, then log (queued) the
+        per-run metrics and both files. A file that cannot be written is a problem
+        (``summary_error``, ``timeseries_error``), not an exception. Returns the summary."""
+        self.summary = summary_dict(result, extra)
         summary_path = self.output_dir / "summary.json"
-        summary_path.write_text(strict_json(summary))
+        try:
+            summary_path.write_text(strict_json(self.summary))
+        except OSError as exc:
+            self.problem("summary_error", f"{summary_path}: {exc.strerror or exc}")
         series_path = self.output_dir / "timeseries.csv"
-        if result.timeseries.path is None or Path(result.timeseries.path) != series_path:
-            result.timeseries.write_csv(series_path)  # not streamed there during the run
-        for path in (summary_path, series_path):
-            self.log_file(path)
+        ts = result.timeseries
+        if ts.path is None or Path(ts.path) != series_path or ts.error:
+            try:  # not streamed there during the run, or the stream stopped (a full disk)
+                ts.write_csv(series_path)
+            except OSError as exc:
+                self.problem("timeseries_error", f"{series_path}: {exc.strerror or exc}")
+        self.log_metrics(result.metrics.to_dict())
+        for tag, path in (("summary_error", summary_path), ("timeseries_error", series_path)):
+            if tag not in self.problems:
+                self.log_file(path)
+        return self.summary
 
-    def end(self, status: str = "FINISHED", reason: str = "") -> None:
-        """End the MLflow run with ``status`` (FINISHED, FAILED, KILLED). Idempotent."""
+    def end(self, status: str = "FINISHED", reason: str = "") -> tuple[str, str]:
+        """End the MLflow run with ``status`` (FINISHED, FAILED, KILLED); idempotent.
+
+        Waits for the queued calls, at most :data:`DRAIN_TIMEOUT_S` s. A fatal problem (see
+        :data:`FATAL_PROBLEMS`: a file or MLflow missing a measurement) turns FINISHED into
+        FAILED with the reason; the problems become tags and, if :meth:`save` ran, keys of
+        ``summary.json`` (rewritten with the final status).
+
+        Returns:
+            The final ``(status, reason)``, also in :attr:`status` and :attr:`reason`.
+        """
         if self.ended:
-            return
-        if reason:
-            self.client.set_tag(self.run_id, "failure_reason", reason[:5000])
-        self.client.set_terminated(
-            self.run_id, status=RunStatus.to_string(RunStatus.from_string(status))
-        )
+            return self.status, self.reason
         self.ended = True
+        status, reason = self._final(status, reason)
+        self._queue_end(status, reason)
+        drained = self._writer.close(DRAIN_TIMEOUT_S)
+        if not drained:
+            late = f"the store did not catch up within {DRAIN_TIMEOUT_S:.0f} s"
+            self.problem("tracking_error", f"MLflow logging incomplete: {late}")
+        elif self._writer.error is not None:  # its warning has been printed
+            error, failed = self._writer.error, f"{self._writer.dropped} call(s) not made"
+            self.problems["tracking_error"] = f"MLflow logging incomplete ({failed}): {error}"
+        if "tracking_error" in self.problems:
+            status, reason = self._final(status, reason)
+            if drained:  # once more, directly and without retrying: the tags and the status
+                with contextlib.suppress(Exception):
+                    self._end_run(self.client.without_retries, status, reason)
+        if self.summary is not None and self.problems:
+            self.summary.update(status=status, reason=reason, **self.problems)
+            with contextlib.suppress(OSError):
+                (self.output_dir / "summary.json").write_text(strict_json(self.summary))
+        self.status, self.reason = status, reason
+        return status, reason
+
+    def _final(self, status: str, reason: str) -> tuple[str, str]:
+        fatal = [self.problems[t] for t in FATAL_PROBLEMS if t in self.problems]
+        if status == "FINISHED" and fatal:
+            return "FAILED", "; ".join(fatal)
+        return status, reason
+
+    def _queue_end(self, status: str, reason: str) -> None:
+        for tag, message in self.problems.items():
+            self.set_tag(tag, message)
+        if reason:
+            self.set_tag("failure_reason", reason)
+        self._writer.call("set_terminated", self.run_id, status=_status(status))
+
+    def _end_run(self, client: Any, status: str, reason: str) -> None:
+        for tag, message in self.problems.items():
+            client.set_tag(self.run_id, tag, message[:5000])
+        if reason:
+            client.set_tag(self.run_id, "failure_reason", reason[:5000])
+        client.set_terminated(self.run_id, status=_status(status))
+
+
+def _status(status: str) -> str:
+    return RunStatus.to_string(RunStatus.from_string(status))
 
 
 METRIC_DIGITS = 6  #: significant digits of MLflow metric values
@@ -281,16 +417,19 @@ def get_or_create_experiment(client: mlflow.MlflowClient, name: str, tracking_ur
     exp = client.get_experiment_by_name(name)
     if exp is None:
         location = None
-        if tracking_uri.startswith("sqlite:///"):
-            db = Path(tracking_uri[len("sqlite:///") :])
+        db = sqlite_path(tracking_uri)
+        if db is not None:
             location = (db.parent / "mlartifacts").resolve().as_uri()
+        error = None
         try:
             client.create_experiment(name, artifact_location=location)
-        except mlflow.exceptions.MlflowException:  # created concurrently by a parallel job
-            pass
+        except mlflow.exceptions.MlflowException as exc:  # created concurrently by a parallel job?
+            error = exc
         exp = client.get_experiment_by_name(name)
-        if exp is None:
-            raise mlflow.exceptions.MlflowException(f"could not create experiment {name!r}")
+        if exp is None:  # no: the store refused (read-only, ...)
+            raise error or mlflow.exceptions.MlflowException(
+                f"could not create experiment {name!r}"
+            )
     if exp.tags.get(EXPERIMENT_KIND[0]) != EXPERIMENT_KIND[1]:
         client.set_experiment_tag(exp.experiment_id, *EXPERIMENT_KIND)
     return exp.experiment_id

@@ -19,7 +19,7 @@ from scipy import stats as st
 from test_run_cli import ROOT, Cli, _describe, run_cli
 
 from pmoloc import aggregate as agg
-from pmoloc.hydra_callbacks import aggregate_sweep
+from pmoloc.hydra_callbacks import aggregate_sweep, child_run_name
 
 
 def rec(group: str, seed: int | None, status: str = "FINISHED", t: int = 0, **metrics: float):
@@ -39,6 +39,22 @@ def test_group_key_drops_seed_mlflow_and_hydra_and_ignores_order() -> None:
     assert agg.group_of("controller=pmoloc smoke=true seed=4") == (key, 4)
     assert agg.group_of("seed=1") == ("", 1)
     assert agg.group_of("+x=1 reference.values=[1, 2]") == ("+x=1 reference.values=[1, 2]", None)
+
+
+def test_one_splitting_of_joined_overrides_for_tags_and_run_names() -> None:
+    """A value holding the separator stays whole, whether space-joined (the overrides tag) or
+    comma-joined (Hydra's override_dirname, the child run names); a deletion is its own."""
+    assert agg.split_overrides("reference.values=[50, 70] seed=1 ~plant.unit") == [
+        "reference.values=[50, 70]", "seed=1", "~plant.unit"]  # fmt: skip
+    assert agg.split_overrides("reference.values=[50,70],seed=1,~plant.unit", ",") == [
+        "reference.values=[50,70]", "seed=1", "~plant.unit"]  # fmt: skip
+    assert agg.split_overrides("") == [] and agg.split_overrides(",a=1,", ",") == ["a=1"]
+    assert child_run_name("reference.values=[50,70],seed=1,smoke=True", ["seed"]) == (
+        "seed=1 | reference.values=[50,70], smoke=True")  # fmt: skip
+    assert child_run_name("a=1,b=2", []) == "a=1, b=2"
+    keep = ["mlflow.tracking_uri=x", "hydra.sweep.dir=y", "hydra/launcher=joblib", "+seed=1",
+            "~mlflow.experiment", "controller=pilco"]  # fmt: skip
+    assert [o for o in keep if not agg.is_bookkeeping(o)] == ["+seed=1", "controller=pilco"]
 
 
 def fake_run(name: str, tags: dict, params: dict, metrics: dict, status: str = "FINISHED"):

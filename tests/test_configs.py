@@ -7,7 +7,9 @@ Table I of the paper; bad values must raise :class:`pmoloc.errors.ConfigError` n
 
 from __future__ import annotations
 
+import copy
 import itertools
+import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -18,13 +20,13 @@ from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException, MissingConfigException
 from omegaconf import DictConfig, OmegaConf
 
-from pmoloc.build import Experiment, build_experiment, import_target
+from pmoloc.build import MAX_CANDIDATES, Experiment, build_experiment, import_target
 from pmoloc.controllers.pmoloc import PmolocController
 from pmoloc.errors import ConfigError
 from pmoloc.plants.hardware import HardwarePlant
 from pmoloc.plants.sim import ACTUATORS, SoftActuatorSim
 from pmoloc.references import RandomSteps, Steps, Varying
-from pmoloc.smoke import SMOKE_INIT_SAMPLES, SMOKE_NUM_STEPS, apply_smoke
+from pmoloc.smoke import SMOKE_INIT_SAMPLES, SMOKE_NUM_STEPS, apply_smoke, check_smoke
 from pmoloc.types import Controller, Plant
 
 CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
@@ -348,6 +350,17 @@ BAD_VALUES: list[tuple[list[str], str]] = [
     (["loop.stop_on_converge=maybe"], "loop.stop_on_converge"),
     (["controller.num_candidates=true"], "controller.num_candidates"),
     (["controller.sigma_c=abc"], "controller.sigma_c"),
+    (["controller.num_candidates=1e7"], "controller.num_candidates"),
+    (["controller.num_candidates=100001"], "controller.num_candidates"),
+    (["controller=pmoloc_quadratic", "controller.num_candidates=1e6"], "controller.num_candidates"),
+    (["plant.block_angle=-50"], "plant.block_angle"),
+    (["plant.block_angle=131"], "plant.block_angle"),
+    (["actuator=C", "plant.block_angle=161"], "plant.block_angle"),
+    (["controller.sigma_c=inf"], "controller.sigma_c"),
+    (["controller.error_gain=nan"], "controller.error_gain"),
+    (["reference=steps", "reference.values=[50,-inf]"], "reference.values"),
+    (["reference.num_steps=2.5"], "reference.num_steps"),
+    (["reference.num_steps=abc"], "reference.num_steps"),
 ]
 
 
@@ -416,6 +429,7 @@ def test_bad_value_is_a_config_error_naming_the_key(overrides: list[str], key: s
         (["reference=nope"], MissingConfigException),
         (["plant=nope"], MissingConfigException),
         (["mlflow=nope"], MissingConfigException),
+        (["sweep=nope"], MissingConfigException),  # not "optional": an unknown sweep is an error
         (["controller.sigmac=0.2"], ConfigCompositionException),  # a typo'd key
     ],
     ids=lambda v: " ".join(v) if isinstance(v, list) else v.__name__,
@@ -427,7 +441,91 @@ def test_unknown_option_or_key_fails_at_compose_time(overrides: list[str], error
     assert name in str(excinfo.value)
 
 
+# ---------------------------------------------------------------- non-finite numbers, bounds
+def numeric_leaves(cfg: Any, key: str = "") -> list[str]:
+    """The config paths of every number (not bool) in a resolved config, lists as one key."""
+    if isinstance(cfg, dict):
+        return [p for k, v in cfg.items() for p in numeric_leaves(v, f"{key}.{k}" if key else k)]
+    if isinstance(cfg, list):
+        return [key] if any(isinstance(v, int | float) and not isinstance(v, bool)
+                            for v in cfg) else []  # fmt: skip
+    return [key] if isinstance(cfg, int | float) and not isinstance(cfg, bool) else []
+
+
+def set_key(cfg: dict[str, Any], key: str, value: Any) -> None:
+    *parents, leaf = key.split(".")
+    for part in parents:
+        cfg = cfg[part]
+    cfg[leaf] = [value] * len(cfg[leaf]) if isinstance(cfg[leaf], list) else value
+
+
+NON_FINITE_CASES = [
+    pytest.param(o, id=" ".join(o) or "default")
+    for o in ([], ["controller=pilco"], ["controller=ilmpc"], ["reference=varying"],
+              ["reference=steps", "plant.block_angle=30", "plant.unit=1"])
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("overrides", NON_FINITE_CASES)
+@pytest.mark.parametrize("value", [math.inf, -math.inf, math.nan], ids=["inf", "-inf", "nan"])
+def test_every_number_of_the_config_must_be_finite(overrides: list[str], value: float) -> None:
+    """inf or nan in any numeric value of any section is a ConfigError naming that key."""
+    cfg = resolved(overrides)
+    keys = numeric_leaves(cfg)
+    assert {"controller.seed", "plant.dt", "loop.tolerance", "actuator.physics.p0"} <= set(keys)
+    for key in keys:
+        bad = copy.deepcopy(cfg)
+        set_key(bad, key, value)
+        with pytest.raises(ConfigError) as excinfo:
+            build_experiment(bad)
+        assert excinfo.value.key == key, key
+
+
+def test_num_candidates_up_to_the_bound_builds() -> None:
+    assert MAX_CANDIDATES == 100_000
+    exp = build([f"controller.num_candidates={MAX_CANDIDATES}", "controller.candidates=random"])
+    assert exp.controller.config.num_candidates == MAX_CANDIDATES
+
+
+def test_block_angle_within_the_actuators_range_builds() -> None:
+    for angle in (0, 30, 130):
+        assert build([f"plant.block_angle={angle}"]).plant is not None
+
+
 # ---------------------------------------------------------------- smoke=true
+@pytest.mark.parametrize("value", ["no", "yes", "1", "0", "null", "abc"])
+def test_smoke_must_be_a_boolean(value: str) -> None:
+    cfg = resolved([f"smoke={value}"])
+    with pytest.raises(ConfigError) as excinfo:
+        check_smoke(cfg)
+    assert excinfo.value.key == "smoke"
+    with pytest.raises(ConfigError):
+        apply_smoke(cfg)
+    assert check_smoke(resolved(["smoke=true"])) is True
+    assert check_smoke(resolved(["smoke=false"])) is False
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [("reference.num_steps=abc", "expected an integer"), ("reference.num_steps=2.5", "integer"),
+     ("reference.step_duration_s=abc", "expected a number"),
+     ("loop.num_init_samples=many", "expected an integer")],
+)  # fmt: skip
+def test_smoke_leaves_a_bad_value_to_the_build(override: str, message: str) -> None:
+    """Smoke's arithmetic takes validated values only: a bad one is refused naming its key."""
+    cfg = resolved([override, "smoke=true"])
+    apply_smoke(cfg)  # no TypeError/ValueError, the value is left as it is
+    key = override.split("=")[0]
+    with pytest.raises(ConfigError, match=message) as excinfo:
+        build_experiment(cfg)
+    assert excinfo.value.key == key
+
+
+def test_smoke_shrinks_integral_floats_too() -> None:
+    cfg = apply_smoke(resolved(["reference.num_steps=10.0", "smoke=true"]))
+    assert cfg["reference"]["num_steps"] == SMOKE_NUM_STEPS
+
+
 SMOKE_CASES = [
     pytest.param(
         a,

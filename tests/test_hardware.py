@@ -5,6 +5,7 @@ calibration logic with a fake ``nidaqmx``, and the real-time schedule's timing."
 from __future__ import annotations
 
 import math
+import signal
 import subprocess
 import sys
 import time
@@ -17,6 +18,7 @@ import pytest
 from pmoloc.controllers.pmoloc import PmolocConfig, PmolocController
 from pmoloc.errors import ConfigError, PlantFault
 from pmoloc.loop import LoopConfig, run_closed_loop
+from pmoloc.plants import hardware
 from pmoloc.plants.emulator import Emulator, load_physics
 from pmoloc.plants.hardware import HardwareOptions, HardwarePlant, RigBackend, build_hardware
 from pmoloc.plants.nidaq_rig import LinearCalibration, NidaqConfig, NidaqRig, physical_channel
@@ -46,7 +48,7 @@ def emulator():
 
 
 def bare_plant(rig: RigBackend) -> HardwarePlant:
-    """A plant on a fake backend with Table I bounds: no settling wait, no idle watchdog."""
+    """A plant on a fake backend with Table I bounds: no settling wait, no idle monitor."""
     opts = HardwareOptions(settle_s=0.0, watch_idle=False)
     return HardwarePlant(rig, u_min=0, u_max=120, x_min=0, x_max=130, options=opts)
 
@@ -179,13 +181,13 @@ def test_a_fault_latches_until_reset(emulator) -> None:
     plant.close()
 
 
-def test_the_watchdog_vents_while_the_loop_is_away(emulator) -> None:
+def test_the_idle_monitor_vents_while_the_loop_is_away(emulator) -> None:
     emu, port = emulator(nan_after=8)
     plant = plant_on(port)
     plant.reset()  # requests 1-3
     plant.step(50), plant.step(50)  # 4-7
-    time.sleep(0.6)  # "learning": the watchdog's READ 9 gets a NaN angle and vents
-    assert "VENT" in emu.received[8:]
+    time.sleep(0.6)  # "learning": the monitor re-sends SET 50 (8), its READ 9 gets a NaN angle
+    assert emu.received[7] == "SET 50" and "VENT" in emu.received[8:]
     with pytest.raises(PlantFault, match="while idle between steps: .*invalid reading"):
         plant.step(50)
     plant.close()
@@ -464,24 +466,49 @@ def test_three_seconds_at_10_hz_keep_the_schedule(emulator) -> None:
     assert elapsed >= 2.95  # it keeps the 10 Hz schedule: 30 periods take at least 3 s
 
 
-def test_a_late_step_counts_its_missed_deadlines(emulator) -> None:
-    _, port = emulator()
-    plant = plant_on(port)
+class FakeClock:
+    """``time.monotonic`` and ``time.sleep`` of a clock that moves only when told (or slept)."""
+
+    def __init__(self) -> None:
+        self.now = 1000.0
+
+    def monotonic(self) -> float:
+        return self.now
+
+    def sleep(self, seconds: float) -> None:
+        self.now += max(0.0, seconds)
+
+
+def test_a_late_step_counts_its_missed_deadlines_and_says_how_late(monkeypatch) -> None:
+    clock = FakeClock()
+    monkeypatch.setattr(hardware, "time", clock)  # the schedule on a clock of its own
+    rig = FakeRig([(0.0, 0.0)] + [(30.0, 25.0)] * 3)
+    plant = bare_plant(rig)
     plant.reset()
     plant.step(30)
-    time.sleep(0.35)  # the caller is late by ~0.25 s: 3 ticks have passed
-    t = time.monotonic()
+    assert plant.last_late_ms == 0.0  # on time
+    clock.now += 0.35  # the caller is away 0.35 s: its tick passed 0.25 s ago, 3 ticks missed
+    t = clock.now
     plant.step(30)
-    assert time.monotonic() - t >= 0.099  # re-anchored: the command is still held one period
+    assert plant.last_late_ms == pytest.approx(250.0)  # the loop's late_ms column
+    assert clock.now - t == pytest.approx(0.1)  # re-anchored: the command still held one period
     plant.step(30)
+    assert plant.last_late_ms == 0.0
     stats = plant.timing_stats()
     plant.close()
-    assert (stats["deadline_misses"], stats["late_steps"]) == (3, 1)
-    assert stats["max_late_ms"] >= 240  # at least as late as the caller made it
+    assert (stats["steps"], stats["deadline_misses"], stats["late_steps"]) == (3, 3, 1)
+    assert stats["max_late_ms"] == pytest.approx(250.0)
 
 
 # ---------------------------------------------------------------- run.py on the emulator
 ROOT = Path(__file__).resolve().parent.parent
+
+
+def default_signals() -> None:
+    """In the child: the signals the tests send at their default action, whatever the test
+    process inherited (a shell without job control starts background jobs ignoring SIGINT)."""
+    for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT):
+        signal.signal(signum, signal.SIG_DFL)
 
 
 def run_py_on_emulator(tmp_path: Path, port: str, *extra: str) -> subprocess.Popen:
@@ -490,7 +517,7 @@ def run_py_on_emulator(tmp_path: Path, port: str, *extra: str) -> subprocess.Pop
             f"mlflow.tracking_uri=sqlite:///{tmp_path}/mlflow.db",
             f"hydra.run.dir={tmp_path}/out", *extra]  # fmt: skip
     return subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)  # fmt: skip
+                            text=True, preexec_fn=default_signals)  # fmt: skip
 
 
 def mlflow_run(tmp_path: Path):
@@ -518,7 +545,7 @@ def test_sigterm_mid_run_vents_keeps_the_samples_and_marks_the_run_killed(
     assert proc.returncode == 130, (out, err)
     assert "KILLED" in err and "SIGTERM" in err
     rows = series.read_text().splitlines()
-    assert rows[0] == "t,iteration,reference,angle,pressure,u,u_opt,v" and len(rows) > 30
+    assert rows[0].startswith("t,iteration,reference,angle,pressure,u,u_opt,v") and len(rows) > 30
     assert "VENT" in emu.received
     run = mlflow_run(tmp_path)
     assert run.info.status == "KILLED"

@@ -69,6 +69,29 @@ def test_bookkeeping_every_sample_is_kept() -> None:
     it = ts["iteration"] >= 0
     u, u_opt, v = ts["u"][it], ts["u_opt"][it], ts["v"][it]
     np.testing.assert_allclose(u, np.clip(np.round(u_opt + v), 0, 120), atol=1e-9)
+    assert (ts["late_ms"] == 0).all()  # a simulator is never late
+
+
+class LatePlant(SoftActuatorSim):
+    """The simulator reporting every third step late by 30 ms (a real-time plant's
+    ``last_late_ms``)."""
+
+    def __init__(self) -> None:
+        super().__init__(ACTUATORS["A"], seed=0)
+        self.count, self.last_late_ms = 0, 0.0
+
+    def step(self, u: float) -> np.ndarray:
+        self.count += 1
+        self.last_late_ms = 30.0 if self.count % 3 == 0 else 0.0
+        return super().step(u)
+
+
+def test_a_late_step_shows_in_the_timeseries() -> None:
+    loop = LoopConfig(num_init_samples=15, init_high=120.0)
+    res = run_closed_loop(LatePlant(), controller_for("A"), Steps([40], 1.0).segments(0.1), loop)
+    late = res.timeseries.as_arrays()["late_ms"]
+    expected = [30.0 if k % 3 == 0 else 0.0 for k in range(1, 15 + 10 + 1)]
+    np.testing.assert_array_equal(late, expected)  # init and tracking steps alike
 
 
 class FailingPlant(SoftActuatorSim):

@@ -10,6 +10,8 @@ import pytest
 from contract import SECTION8_METRICS
 
 from pmoloc.metrics import (
+    MIN_STEP_DEG,
+    REFERENCE_FLOOR_DEG,
     RunMetrics,
     StepInfo,
     converged_iteration,
@@ -47,9 +49,19 @@ def test_iteration_error_rejects_bad_shapes():
 def test_relative_error():
     assert relative_error(2.0, [-40.0, 10.0]) == pytest.approx(0.05)
     assert relative_error(2.0, 40.0) == pytest.approx(0.05)
-    assert relative_error(1.0, [0.0, 0.0]) == math.inf
-    assert relative_error(0.0, [0.0]) == 0.0
     assert math.isnan(relative_error(math.nan, [10.0]))
+
+
+def test_relative_error_of_a_zero_reference_divides_by_the_floor():
+    """A reference at (or near) 0° is divided by REFERENCE_FLOOR_DEG = 1°, never by 0."""
+    assert REFERENCE_FLOOR_DEG == 1.0
+    assert relative_error(0.5, [0.0, 0.0]) == 0.5  # 0.5° / 1°
+    assert relative_error(0.5, [0.0, 0.25]) == 0.5
+    assert relative_error(0.0, [0.0]) == 0.0
+    assert relative_error(0.5, [0.0], floor=0.5) == 1.0
+    assert relative_error(3.0, [2.0]) == 1.5  # above the floor: e / |r|
+    with pytest.raises(ValueError, match="floor"):
+        relative_error(1.0, [0.0], floor=0.0)
 
 
 def test_converged_iteration():
@@ -101,8 +113,8 @@ def test_first_order_discrete_response():
 def test_slow_first_order_rise_starts_after_ten_percent():
     # progress 1 - 0.95^k: below 10 % for k <= 2 (0.0975), >= 90 % first at k = 45
     t = DT * np.arange(1, 101)
-    y = 1 - 0.95 ** np.arange(1, 101)
-    info = step_info(t, y, y0=0.0, target=1.0)
+    y = 40.0 * (1 - 0.95 ** np.arange(1, 101))
+    info = step_info(t, y, y0=0.0, target=40.0)
     assert info.rise_time_s == pytest.approx(4.5 - 0.2)
 
 
@@ -152,9 +164,27 @@ def test_never_reaching_rise_level():
     assert info.overshoot_pct == 0.0
 
 
+def undefined(info: StepInfo) -> bool:
+    return all(math.isnan(v) for v in (info.rise_time_s, info.settling_time_s, info.overshoot_pct))
+
+
 def test_tiny_step_is_undefined():
-    info = step_info(T, np.full(T.size, 5.0), y0=5.0, target=5.0 + 1e-12)
-    assert all(math.isnan(v) for v in (info.rise_time_s, info.settling_time_s, info.overshoot_pct))
+    assert undefined(step_info(T, np.full(T.size, 5.0), y0=5.0, target=5.0 + 1e-12))
+
+
+def test_a_zero_size_step_is_undefined_not_a_huge_overshoot():
+    """The same command again, 0.48° from where the actuator is (the issue's 300.9 %): below
+    MIN_STEP_DEG = 2° no rise, settling or overshoot; from 2° on, defined again."""
+    assert MIN_STEP_DEG == 2.0
+    rng = np.random.default_rng(0)
+    y = 80.0 + rng.normal(0.0, 0.5, T.size)  # noise around the target, 0.48° below it at t=0
+    assert undefined(step_info(T, y, y0=79.52, target=80.0))
+    assert undefined(step_info(T, y, y0=81.9, target=80.0))  # downwards alike
+    defined = step_info(T, y, y0=78.0, target=80.0)  # |Δ| = 2°: a step
+    assert not math.isnan(defined.overshoot_pct)
+    assert not undefined(step_info(T, y, y0=79.52, target=80.0, min_step=0.1))  # the keyword
+    with pytest.raises(ValueError, match="min_step"):
+        step_info(T, y, y0=0.0, target=80.0, min_step=-1.0)
 
 
 def test_step_info_rejects_bad_input():

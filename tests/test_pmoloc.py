@@ -367,3 +367,11 @@ def test_latent_variance_is_the_model_uncertainty_without_the_noise(data, cost: 
 def test_variance_option_is_validated() -> None:
     with pytest.raises(ConfigError, match="controller.variance.*'noise'"):
         PmolocConfig(**BOUNDS, variance="noise")
+
+
+def test_num_candidates_bounded_also_when_built_in_code() -> None:
+    from pmoloc.build import MAX_CANDIDATES
+
+    PmolocConfig(**BOUNDS, num_candidates=MAX_CANDIDATES)
+    with pytest.raises(ConfigError, match="controller.num_candidates.*at most"):
+        PmolocConfig(**BOUNDS, num_candidates=MAX_CANDIDATES + 1)

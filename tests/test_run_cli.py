@@ -22,7 +22,8 @@ from contract import OPTIONAL_METRICS, SECTION8_METRICS
 from omegaconf import OmegaConf
 
 ROOT = Path(__file__).resolve().parents[1]
-TIMESERIES_HEADER = ["t", "iteration", "reference", "angle", "pressure", "u", "u_opt", "v"]
+TIMESERIES_HEADER = ["t", "iteration", "reference", "angle", "pressure", "u", "u_opt", "v",
+                     "late_ms"]  # fmt: skip
 ARTIFACTS = {"tracking.png", "config.yaml", "summary.json", "timeseries.csv"}
 TABLE_HEADER = ("iter", "ref (deg)", "error (deg)", "rel. err")
 

@@ -6,6 +6,7 @@ error_gain: ${actuator.tuning.error_gain}        # λ, virtual-action gain
 num_candidates: ${actuator.tuning.num_candidates} # M
 candidates: grid                                 # grid | random
 cost: saturating                                 # saturating | quadratic
+variance: total                                  # in E[C]: total (model + noise) | latent (model)
 resolution: 1.0                                  # valve resolution, kPa
 virtual_limit: 1.0                               # |v| bound, normalised control units
 online_updates: false                            # add each new sample to the GP at once

@@ -12,6 +12,9 @@ port: null               # required for backend=serial: /dev/ttyACM0, /dev/ttyUS
 baudrate: 115200
 timeout_s: 0.5           # longest wait for one reply; a timeout vents and fails the run
 boot_s: 2.5              # keep retrying HELLO this long after opening (boards reset on open)
+watchdog_ms: 0           # board watchdog: the rig vents by itself when no SET arrives for this
+                         # long, ms -- what vents it after kill -9 or a crash. 0 = off (not sent);
+                         # else >= 5 periods (500 at dt 0.1); needs firmware with WATCHDOG (serial)
 
 # safety (every backend): vent (0 kPa) and fail the run when
 safety_margin_deg: 10.0    # ... the angle leaves [x_min - margin, x_max + margin]

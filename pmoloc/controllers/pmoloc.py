@@ -24,7 +24,6 @@ from pmoloc.errors import ConfigError
 from pmoloc.models.gp import GPConfig, GPDynamicsModel
 from pmoloc.types import ANGLE, Decision
 
-
 VARIANCES = ("total", "latent")  #: what the predictive variance in the cost includes
 
 
@@ -80,6 +79,13 @@ class PmolocConfig:
             raise ConfigError(
                 "controller.num_candidates",
                 f"must be a positive integer, got {self.num_candidates}",
+            )
+        from pmoloc.build import MAX_CANDIDATES  # the memory-derived bound, stated there
+
+        if self.num_candidates > MAX_CANDIDATES:
+            raise ConfigError(
+                "controller.num_candidates",
+                f"expected at most {MAX_CANDIDATES}, got {self.num_candidates:g}",
             )
         if self.candidates not in ("grid", "random"):
             raise ConfigError(

@@ -17,10 +17,20 @@ flag                        effect
 ``--stuck-valve``           ``SET``/``VENT`` are acknowledged but the valve does not move
 ``--disconnect-after N``    after answering N requests, close the pty master and exit
 ``--version V``             announce protocol version V in the ``HELLO`` reply
+``--no-watchdog``           answer ``WATCHDOG`` with ``ERR``, as firmware without the watchdog
 ==========================  =================================================================
 
+The board watchdog (``WATCHDOG <ms>``, see :mod:`pmoloc.plants.serial_rig`) runs on wall-clock
+time in the serving loop, checked at least every 50 ms: a command above 0 kPa not refreshed by a
+``SET`` within the period is vented, noted in ``events`` (and on stderr with ``-v``), and
+reported to the next ``SET``/``READ`` as ``ERR watchdog: ...``.
+
 In-process (tests): ``emu = Emulator(ACTUATORS["A"]); port = emu.start(); ...; emu.stop()``;
-``emu.received`` lists every request line.
+``emu.received`` lists every request line, ``emu.events`` what the device did by itself,
+``emu.command`` is the valve's command now (kPa).
+
+Bad arguments end in one line naming the argument (``... error: argument --speed: expected a
+number > 0, got '0'``) and exit status 2.
 """
 
 from __future__ import annotations
@@ -42,29 +52,55 @@ from pmoloc.plants.sim import ACTUATORS, ActuatorPhysics, SoftActuatorSim
 SUBSTEP = 0.005  #: simulated time step, s
 MAX_CATCH_UP = 2000  #: at most this many steps (10 s) are simulated per request; older is skipped
 GARBAGE = b"#~\xff\xfeG@RB4GE\x07\n"
+WATCHDOG_POLL = 0.05  #: the serving loop's longest wait, so the watchdog's resolution, s
+MAX_YAML_BYTES = 1_000_000  #: an actuator yaml larger than this is not one
 
 
 def load_physics(spec: str, unit: int | None = None) -> ActuatorPhysics:
     """Physics of actuator ``spec``: a name of :data:`~pmoloc.plants.sim.ACTUATORS` or the path
     of an actuator yaml (``conf/actuator/*.yaml``, its ``physics`` section); ``unit`` draws a
-    fabrication unit."""
+    fabrication unit.
+
+    Raises:
+        ConfigError: one line naming the key: not a name or a regular file, unreadable, not
+            YAML, no ``physics`` section, a bad physics value.
+    """
     if spec in ACTUATORS:
         physics = ACTUATORS[spec]
-    elif Path(spec).is_file():
-        import yaml
-
-        section = (yaml.safe_load(Path(spec).read_text()) or {}).get("physics")
-        if not isinstance(section, dict):
-            raise ConfigError("actuator.physics", f"{spec} has no physics section")
-        try:
-            physics = ActuatorPhysics(**section)
-        except TypeError as exc:
-            raise ConfigError("actuator.physics", f"{spec}: {exc}") from None
     else:
-        raise ConfigError(
-            "actuator", f"expected one of {sorted(ACTUATORS)} or a yaml file, got {spec!r}"
-        )
+        physics = _physics_file(Path(spec))
     return physics if unit is None else physics.unit(unit)
+
+
+def _physics_file(path: Path) -> ActuatorPhysics:
+    import yaml
+
+    if not path.is_file():
+        what = "a directory" if path.is_dir() else "no such file" if not path.exists() else ""
+        raise ConfigError(
+            "actuator", f"expected one of {sorted(ACTUATORS)} or an actuator yaml file, got "
+            f"{str(path)!r}" + (f" ({what})" if what else " (not a regular file)"),
+        )  # fmt: skip
+    try:
+        if path.stat().st_size > MAX_YAML_BYTES:
+            raise ConfigError("actuator", f"{path}: larger than {MAX_YAML_BYTES} bytes: not an "
+                              "actuator yaml")  # fmt: skip
+        doc = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        why = " ".join(str(exc).split())  # one line
+        raise ConfigError("actuator", f"{path}: cannot be read as YAML: {why}") from None
+    section = doc.get("physics") if isinstance(doc, dict) else None
+    if not isinstance(section, dict):
+        raise ConfigError(
+            "actuator.physics", f"{path} has no physics section (expected an actuator yaml "
+            "like conf/actuator/A.yaml)",
+        )  # fmt: skip
+    try:
+        return ActuatorPhysics(**section)
+    except TypeError as exc:
+        raise ConfigError("actuator.physics", f"{path}: {exc}") from None
+    except ConfigError as exc:
+        raise ConfigError(exc.key, f"{path}: {exc.message}") from None
 
 
 class Emulator:
@@ -75,12 +111,16 @@ class Emulator:
         name: the rig name in the ``HELLO`` reply.
         seed: sensor-noise seed.
         drop_every, garbage_every, nan_after, disconnect_after: fault injection (0 = off).
-        stuck_valve: the valve ignores ``SET`` and ``VENT``.
+        stuck_valve: the valve ignores ``SET``, ``VENT`` and the watchdog's vent.
         version: the protocol version announced.
         speed: simulated seconds per wall-clock second.
+        watchdog: the device has the board watchdog (``False``: ``WATCHDOG`` is unknown).
 
     Attributes:
         received: every request line, in order.
+        events: what the device did by itself (``"watchdog: no SET for 500 ms, vented"``).
+        watchdog_ms: the watchdog's period, ms (0 = off; set by ``WATCHDOG``, reset by
+            ``HELLO``).
         port: the slave's path once started.
     """
 
@@ -97,6 +137,7 @@ class Emulator:
         disconnect_after: int = 0,
         version: int | str = PROTOCOL_VERSION,
         speed: float = 1.0,
+        watchdog: bool = True,
     ) -> None:
         if not (math.isfinite(speed) and speed > 0):
             raise ValueError(f"speed must be > 0, got {speed}")
@@ -106,6 +147,9 @@ class Emulator:
         self.nan_after, self.disconnect_after = int(nan_after), int(disconnect_after)
         self.stuck_valve = bool(stuck_valve)
         self.received: list[str] = []
+        self.events: list[str] = []
+        self.has_watchdog, self.watchdog_ms = bool(watchdog), 0
+        self._armed, self._set_at, self._tripped = False, 0.0, ""
         self.port: str | None = None
         self.disconnected = False
         self._cmd, self._meas = 0.0, self.sim.reset()
@@ -131,8 +175,12 @@ class Emulator:
 
     def _answer(self, line: str, n: int) -> str:
         cmd, _, arg = line.strip().partition(" ")
-        if cmd == "HELLO":
+        if cmd == "HELLO":  # a new session: watchdog off, nothing latched
+            self.watchdog_ms, self._armed, self._tripped = 0, False, ""
             return f"RIG {self.version} {self.name}"
+        if cmd in ("SET", "READ") and self._tripped:  # report the watchdog's vent, once
+            why, self._tripped = self._tripped, ""
+            return f"ERR watchdog: {why}"
         if cmd == "SET":
             try:
                 kpa = float(arg)
@@ -143,6 +191,7 @@ class Emulator:
             applied = min(max(math.floor(kpa + 0.5), 0.0), self.sim.physics.p_max)
             if not self.stuck_valve:
                 self._cmd = applied
+            self._armed, self._set_at = applied > 0, time.monotonic()
             return f"OK {applied:g}"
         if cmd == "READ":
             angle, pressure = float(self._meas[0]), float(self._meas[1])
@@ -152,8 +201,46 @@ class Emulator:
         if cmd == "VENT":
             if not self.stuck_valve:
                 self._cmd = 0.0
+            self._armed = False
             return "OK 0"
+        if cmd == "WATCHDOG" and self.has_watchdog:
+            try:
+                ms = int(arg)
+            except ValueError:
+                ms = -1
+            if ms < 0:
+                return f"ERR WATCHDOG expects a period in ms >= 0 (0 = off), got {arg.strip()!r}"
+            self.watchdog_ms, self._set_at = ms, time.monotonic()  # counts from now
+            return f"OK {ms}"
         return f"ERR unknown command {line.strip()!r}" if line.strip() else "ERR empty request"
+
+    # ------------------------------------------------------------------ board watchdog
+    @property
+    def command(self) -> float:
+        """The valve's command now, kPa (0 after ``VENT`` or the watchdog's vent)."""
+        return self._cmd
+
+    @property
+    def watchdog_deadline(self) -> float | None:
+        """The ``time.monotonic()`` at which the watchdog vents; ``None`` while it is off or
+        has nothing to vent (no pressurising ``SET`` since the last vent)."""
+        if not (self.watchdog_ms and self._armed):
+            return None
+        return self._set_at + self.watchdog_ms / 1e3
+
+    def poll_watchdog(self, now: float | None = None) -> bool:
+        """Vent if the watchdog's period has run out at ``now`` (default: the clock's now);
+        True if it did. Called by the serving loop."""
+        deadline = self.watchdog_deadline
+        if deadline is None or (time.monotonic() if now is None else now) < deadline:
+            return False
+        self._advance()  # the valve held the command until now
+        if not self.stuck_valve:
+            self._cmd = 0.0
+        self._armed = False
+        self._tripped = f"no SET for {self.watchdog_ms} ms, vented"
+        self.events.append(f"watchdog: {self._tripped}")
+        return True
 
     def _advance(self) -> None:
         """Simulate the wall time elapsed since the last request (times ``speed``)."""
@@ -204,7 +291,8 @@ class Emulator:
         buf = b""
         try:
             while not self._stop.is_set():
-                ready, _, _ = select.select([self._master], [], [], 0.05)
+                self.poll_watchdog()
+                ready, _, _ = select.select([self._master], [], [], WATCHDOG_POLL)
                 if not ready:
                     continue
                 try:
@@ -226,28 +314,64 @@ class Emulator:
                 self._close_fds()  # its next read or write fails: a pulled cable
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, but an error is one line (no usage block) and exit status 2."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def _count(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        n = -1
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
+    return n
+
+
+def _speed(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
+    return v
+
+
+def _token(text: str) -> str:
+    if not text or text.split() != [text] or not text.isascii():
+        raise argparse.ArgumentTypeError(f"expected one ASCII word, got {text!r}")
+    return text
+
+
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="python -m pmoloc.plants.emulator",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--actuator", required=True, help="A, B, C or an actuator yaml file")
-    p.add_argument("--unit", type=int, default=None, help="fabrication unit (default: nominal)")
-    p.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
-    p.add_argument("--drop-every", type=int, default=0, metavar="N")
-    p.add_argument("--garbage-every", type=int, default=0, metavar="N")
-    p.add_argument("--nan-after", type=int, default=0, metavar="N")
+    p.add_argument("--unit", type=_count, default=None, help="fabrication unit (default: nominal)")
+    p.add_argument("--seed", type=_count, default=0, help="sensor-noise seed")
+    p.add_argument("--drop-every", type=_count, default=0, metavar="N")
+    p.add_argument("--garbage-every", type=_count, default=0, metavar="N")
+    p.add_argument("--nan-after", type=_count, default=0, metavar="N")
     p.add_argument("--stuck-valve", action="store_true")
-    p.add_argument("--disconnect-after", type=int, default=0, metavar="N")
-    p.add_argument("--version", default=str(PROTOCOL_VERSION), help="protocol version announced")
-    p.add_argument("--speed", type=float, default=1.0, help="simulated s per wall-clock s")
+    p.add_argument("--disconnect-after", type=_count, default=0, metavar="N")
+    p.add_argument("--version", type=_token, default=str(PROTOCOL_VERSION),
+                   help="protocol version announced")  # fmt: skip
+    p.add_argument("--no-watchdog", action="store_true", help="a rig without the watchdog")
+    p.add_argument("--speed", type=_speed, default=1.0, help="simulated s per wall-clock s")
     p.add_argument("-v", "--verbose", action="store_true", help="echo requests to stderr")
     a = p.parse_args(argv)
     try:
         physics = load_physics(a.actuator, a.unit)
     except ConfigError as exc:
-        p.error(str(exc))
+        key = "" if exc.key == "actuator" else f"{exc.key}: "
+        p.error(f"argument --actuator: {key}{exc.message}")
     emu = Emulator(
         physics,
         name=f"emulator-{Path(a.actuator).stem}",
@@ -259,16 +383,24 @@ def main(argv: list[str] | None = None) -> int:
         disconnect_after=a.disconnect_after,
         version=a.version,
         speed=a.speed,
+        watchdog=not a.no_watchdog,
     )
-    print(f"PTY {emu.start()}", flush=True)
-    seen = 0
+    try:
+        port = emu.start()
+    except OSError as exc:
+        print(f"{p.prog}: error: cannot open a pseudo-terminal: {exc}", file=sys.stderr)
+        return 1
+    print(f"PTY {port}", flush=True)
+    seen = events = 0
     try:
         while True:
             done = emu.wait(0.2)
             if a.verbose:
                 for line in emu.received[seen:]:
                     print(f"< {line}", file=sys.stderr, flush=True)
-                seen = len(emu.received)
+                for event in emu.events[events:]:
+                    print(f"! {event}", file=sys.stderr, flush=True)
+                seen, events = len(emu.received), len(emu.events)
             if done:
                 break
     except KeyboardInterrupt:

@@ -16,9 +16,13 @@ Real time. ``step(u)`` sends ``u`` at once, sleeps until the tick ``t0 + k·dt``
 ``time.monotonic`` schedule (no drift accumulates) and reads the sensors there. A ``step``
 called after its tick has passed (learning between iterations, a slow policy) is late: the
 missed periods are counted and logged and the schedule re-anchors at ``now``, so the command
-is still held for one full period. :meth:`HardwarePlant.timing_stats` reports tick jitter
-(actual − ideal, ms) and misses. While the caller is away between steps, a watchdog thread
-keeps sampling at ``dt`` with the same safety checks (``watch_idle``).
+is still held for one full period; :attr:`HardwarePlant.last_late_ms` says by how much the
+last step was late (0.0 on time; the loop writes it to the ``late_ms`` column of
+``timeseries.csv``, so a stall is visible where ``t``, the ideal time, hides it).
+:meth:`HardwarePlant.timing_stats` reports tick jitter (actual − ideal, ms) and misses. While
+the caller is away between steps, an idle monitor thread keeps the command held (re-sending
+it, so a board watchdog sees it refreshed) and keeps sampling at ``dt`` with the same safety
+checks (``watch_idle``).
 
 Safety, the same for every backend. An angle outside ``[x_min − m, x_max + m]``
 (``m = safety_margin_deg``), a pressure above ``u_max + pressure_margin_kpa``, a non-finite
@@ -27,10 +31,32 @@ not followed the command for more than ``stuck_steps`` periods (by ``stuck_toler
 an exception or Ctrl-C: vent (0 kPa) at once, then raise :class:`~pmoloc.errors.PlantFault`
 with one line naming the value, the limit and the port. The fault latches until ``reset()``.
 ``close()`` always vents first, never raises, and is idempotent.
+
+Every way out vents. A fault or an exception inside ``step`` vents at once; Ctrl-C too, and
+the loop's ``finally`` calls ``close()``, whose vent a second Ctrl-C or SIGTERM cannot cut
+short (:func:`pmoloc.signals.shielded`: absorbed, one line, the vent finishes). SIGTERM,
+SIGHUP (an SSH drop), SIGQUIT and every other catchable termination signal end a run as
+Ctrl-C does once ``run.py`` has called :func:`pmoloc.signals.install`. An interpreter exit
+without ``close()`` (an uncaught exception elsewhere, ``sys.exit`` in a script) still vents:
+the first ``reset()`` registers an ``atexit`` hook, ``close()`` removes it.
+
+What SIGKILL can and cannot do. ``kill -9`` (the OOM killer, a batch system past the job's
+time limit, ``kill -KILL``) ends the process with no line of its code running: nothing of
+this module can vent, the MLflow run stays RUNNING and there is no ``summary.json``; the
+samples streamed so far are kept in ``timeseries.csv`` (one flushed line per sample). The
+same holds for a crash of the interpreter (SIGSEGV, SIGABRT) and, until it resumes, for a
+stopped process (SIGSTOP, Ctrl-Z): the valve holds its last command. Only the rig can vent
+itself then: a serial rig with the board watchdog (``plant.watchdog_ms=T``, the ``WATCHDOG``
+request of :mod:`pmoloc.plants.serial_rig`) vents when no ``SET`` has arrived for T ms, and
+the next request of a resumed process fails with the watchdog's reason. The NI USB-6009
+(``nidaqmx``) has no watchdog: its analog output holds the last voltage after a kill, so a
+rig on it needs one in hardware (a relay on the valve's supply fed by a heartbeat, a normally
+open dump valve).
 """
 
 from __future__ import annotations
 
+import atexit
 import logging
 import math
 import threading
@@ -41,6 +67,7 @@ from typing import Any, NoReturn, Protocol, TypeVar, runtime_checkable
 
 import numpy as np
 
+from pmoloc import signals
 from pmoloc.errors import ConfigError, PlantFault
 
 log = logging.getLogger(__name__)
@@ -79,7 +106,8 @@ class HardwareOptions:
         stuck_steps: a valve whose pressure misses the command for more than this many
             consecutive periods is stuck (0 disables the check).
         stuck_tolerance_kpa: the miss that counts, ``|pressure − applied command|``, kPa.
-        watch_idle: keep sampling (and checking) at ``dt`` while the caller is away.
+        watch_idle: keep the command held (re-sent) and sampling (and checking) at ``dt``
+            while the caller is away.
     """
 
     dt: float = 0.1
@@ -133,14 +161,16 @@ class HardwarePlant:
         self.fault: str | None = None  #: the latched fault message, cleared by ``reset()``
         self.vent_error: str | None = None  #: why the last vent failed, if it did
         self.last_tick = math.nan  #: ``time.monotonic()`` of the last step's sensor tick
+        self.last_late_ms = 0.0  #: how late the last step was called after its tick, ms
         self._lock = threading.RLock()  # one backend transaction at a time
         self._opened = self._busy = False
         self._t0, self._k, self._last_exit, self._stuck = 0.0, 0, 0.0, 0
+        self._held = 0.0  # the command the valve holds (0 after a vent), re-sent while idle
         self._jitter: list[float] = []
         self._misses = self._late = 0
         self._max_late = 0.0
         self._stop = threading.Event()
-        self._watchdog: threading.Thread | None = None
+        self._monitor: threading.Thread | None = None
 
     @property
     def u_bounds(self) -> tuple[float, float]:
@@ -160,15 +190,16 @@ class HardwarePlant:
         if not self._opened:
             self._call("open", self.backend.open, vent=False)
             self._opened, self._last_exit = True, time.monotonic()
-        self._start_watchdog()
-        self._busy = True
+            atexit.register(self._vent_at_exit)
+        self._start_monitor()
+        self._busy, self._held = True, 0.0
         try:
             self._call("VENT", self.backend.vent)
             time.sleep(self.options.settle_s)
             x = self._read()
         finally:
             self._busy, self._last_exit = False, time.monotonic()
-        self._t0, self._k, self._stuck = time.monotonic(), 0, 0
+        self._t0, self._k, self._stuck, self.last_late_ms = time.monotonic(), 0, 0, 0.0
         return x
 
     def step(self, u: float) -> np.ndarray:
@@ -192,52 +223,68 @@ class HardwarePlant:
         try:
             now, dt = time.monotonic(), self.dt
             deadline = self._t0 + (self._k + 1) * dt
+            self.last_late_ms = 0.0
             if now > deadline:  # called after its tick: count the missed periods, re-anchor
                 late = now - deadline
                 missed = int(late // dt) + 1
                 self._misses, self._late = self._misses + missed, self._late + 1
                 self._max_late = max(self._max_late, late)
+                self.last_late_ms = 1e3 * late
                 msg = "%s: step %d late by %.1f ms: %d deadline(s) missed"
                 log.warning(msg, self.name, len(self._jitter) + 1, 1e3 * late, missed)
                 self._t0, self._k, deadline = now, 0, now + dt
             applied = self._call("SET", self.backend.set_pressure, cmd)
+            self._held = cmd
             if not (isinstance(applied, (int, float)) and math.isfinite(applied)):
                 self._fault(f"{self.name}: SET {cmd:g} kPa acknowledged with {applied!r}")
             remaining = deadline - time.monotonic()
             if remaining > 0:
                 time.sleep(remaining)
             self.last_tick = time.monotonic()
-            self._jitter.append(self.last_tick - deadline)
             self._k += 1
             x = self._read()
             self._check_valve(cmd, float(applied), float(x[1]))
+            self._jitter.append(self.last_tick - deadline)  # a step that returned a sample
         finally:
             self._busy, self._last_exit = False, time.monotonic()
         return x
 
     def close(self) -> None:
-        """Vent, then release the rig. Idempotent; never raises (failures are logged)."""
-        self._stop.set()
-        if self._watchdog is not None:
-            self._watchdog.join(timeout=5.0)
-            self._watchdog = None
-        if not self._opened:
-            return
-        self._opened = False
-        err = self._vent_quietly()
-        if err:
-            log.error("%s: VENT FAILED on close (%s): check the rig", self.name, err)
-        try:
-            with self._lock:
-                self.backend.close()
-        except Exception as exc:
-            log.error("%s: closing the device failed: %s", self.name, exc)
+        """Vent, then release the rig. Idempotent; never raises (failures are logged).
+
+        SIGINT and the termination signals are absorbed until the rig is vented and released
+        (one line each on stderr); the caller's shield, if any, records them too.
+        """
+        with signals.shielded("venting the rig"):
+            self._stop.set()
+            if self._monitor is not None:
+                self._monitor.join(timeout=5.0)
+                self._monitor = None
+            if not self._opened:
+                return
+            self._opened = False
+            atexit.unregister(self._vent_at_exit)
+            err = self._vent_quietly()
+            if err:
+                log.error("%s: VENT FAILED on close (%s): check the rig", self.name, err)
+            try:
+                with self._lock:
+                    self.backend.close()
+            except Exception as exc:
+                log.error("%s: closing the device failed: %s", self.name, exc)
+
+    def _vent_at_exit(self) -> None:
+        """The ``atexit`` hook: the interpreter exits with the rig open -- vent and close it."""
+        if self._opened:
+            log.warning("%s: exiting without close(): venting the rig", self.name)
+            self.close()
 
     def timing_stats(self) -> dict[str, float | int]:
         """Jitter of the ticks (actual − ideal; ms: p50, p99, max) and deadline misses.
 
         Returns:
-            ``steps``; ``jitter_p50_ms``, ``jitter_p99_ms``, ``jitter_max_ms`` (NaN before
+            ``steps`` (the steps that returned a sample: as many as the loop recorded);
+            ``jitter_p50_ms``, ``jitter_p99_ms``, ``jitter_max_ms`` (NaN before
             the first step); ``deadline_misses`` (missed periods); ``late_steps`` (steps
             called after their tick); ``max_late_ms`` (the latest of them).
         """
@@ -306,9 +353,10 @@ class HardwarePlant:
         raise PlantFault(message) from cause
 
     def _vent_quietly(self) -> str:
-        """Vent; return ``""`` or why it failed (never raises an Exception)."""
+        """Vent; return ``""`` or why it failed (never raises an Exception; a signal waits)."""
+        self._held = 0.0
         try:
-            with self._lock:
+            with signals.shielded("venting the rig"), self._lock:
                 self.backend.vent()
             self.vent_error = None
             return ""
@@ -318,18 +366,17 @@ class HardwarePlant:
             )
             return self.vent_error
 
-    # ------------------------------------------------------------------ idle watchdog
-    def _start_watchdog(self) -> None:
-        if not self.options.watch_idle or (self._watchdog and self._watchdog.is_alive()):
+    # ------------------------------------------------------------------ idle monitor
+    def _start_monitor(self) -> None:
+        if not self.options.watch_idle or (self._monitor and self._monitor.is_alive()):
             return
         self._stop.clear()
-        self._watchdog = threading.Thread(
-            target=self._watch, name=f"{self.name}-watchdog", daemon=True
-        )
-        self._watchdog.start()
+        self._monitor = threading.Thread(target=self._watch, name=f"{self.name}-idle", daemon=True)
+        self._monitor.start()
 
     def _watch(self) -> None:
-        """While the caller is away (> 1.5 dt since the last step), sample and check at dt."""
+        """While the caller is away (> 1.5 dt since the last step): every dt, re-send the held
+        command (a board watchdog sees it refreshed), then sample and check."""
         dt = self.dt
         while not self._stop.wait(dt):
             if self._busy or self.fault is not None or not self._opened:
@@ -338,14 +385,19 @@ class HardwarePlant:
                 continue
             try:
                 with self._lock:
-                    if self._busy or self._stop.is_set():
+                    if self._busy or self._stop.is_set() or self.fault is not None:
                         continue
+                    if self._held > 0:
+                        self._call("SET", self.backend.set_pressure, self._held)
                     self._read()
             except PlantFault as exc:  # vented already; the next step() raises it
                 self.fault = f"while idle between steps: {exc}"
 
 
 # ---------------------------------------------------------------- builder (config -> plant)
+WATCHDOG_PERIODS = 5  #: the shortest ``plant.watchdog_ms`` allowed, in control periods
+
+
 def build_hardware(section: Mapping[str, Any], actuator: Any) -> HardwarePlant:
     """Build ``plant=hardware`` from its config section (see ``conf/plant/hardware.yaml``).
 
@@ -357,7 +409,9 @@ def build_hardware(section: Mapping[str, Any], actuator: Any) -> HardwarePlant:
 
     Raises:
         ConfigError: naming the key: an unknown key or backend, a missing ``plant.port`` for
-            ``backend=serial``, a bad calibration, nidaqmx not installed.
+            ``backend=serial``, a ``plant.watchdog_ms`` shorter than
+            :data:`WATCHDOG_PERIODS` periods (or set for nidaqmx), a bad calibration, nidaqmx
+            not installed.
     """
     from pmoloc.plants import nidaq_rig, serial_rig
 
@@ -377,6 +431,18 @@ def build_hardware(section: Mapping[str, Any], actuator: Any) -> HardwarePlant:
     backend: RigBackend
     if backend_name == "serial":
         backend = serial_rig.SerialRig.from_config(serial_cfg, "plant")
+        shortest = 1e3 * WATCHDOG_PERIODS * options.dt
+        if 0 < backend.watchdog_ms < shortest:
+            raise ConfigError(
+                "plant.watchdog_ms", f"expected 0 (off) or at least {WATCHDOG_PERIODS} periods, "
+                f"{shortest:g} ms at dt={options.dt:g} s (shorter, the board would vent between "
+                f"ordinary steps), got {backend.watchdog_ms}",
+            )  # fmt: skip
+    elif backend_name == "nidaqmx" and serial_cfg.get("watchdog_ms"):
+        raise ConfigError(
+            "plant.watchdog_ms", "the nidaqmx backend has no board watchdog (the USB-6009 holds "
+            "its last output): set 0, and give the rig a hardware one",
+        )  # fmt: skip
     elif backend_name == "nidaqmx":
         config = nidaq_rig.NidaqConfig.from_config(nidaq_cfg, "plant.nidaqmx")
         try:

@@ -16,6 +16,12 @@ A calibration is given as ``{gain, offset}`` or by two points ``{volts: [v0, v1]
 y1]}``. The channel and calibration logic (:class:`LinearCalibration`, :class:`NidaqConfig`,
 :func:`physical_channel`) is pure Python and needs no device; ``nidaqmx`` is imported only when
 the rig opens (install with ``pip install "pmoloc[nidaq]"`` plus NI's NI-DAQmx driver).
+
+No board watchdog: the USB-6009's analog output keeps its last voltage when this process dies
+(``kill -9``, a crash) or stops, so the valve keeps its pressure; every catchable ending vents
+(:mod:`pmoloc.plants.hardware`), but for the others such a rig needs a watchdog in hardware
+(a relay on the valve's supply fed by a heartbeat output, a normally open dump valve).
+``plant.watchdog_ms`` is refused with this backend.
 """
 
 from __future__ import annotations

@@ -11,23 +11,43 @@ request             reply                               meaning
 ``READ``            ``DATA <pressure_kPa> <angle_deg>`` sample the pressure feedback and the flex
                                                         sensor now
 ``VENT``            ``OK 0``                            0 kPa at once
+``WATCHDOG <ms>``   ``OK <ms>``                         the board watchdog: vent by itself when no
+                                                        ``SET`` arrives for ``<ms>`` (0 = off)
 anything wrong      ``ERR <message>``                   e.g. ``ERR unknown command 'FOO'``
 ==================  ==================================  ==========================================
 
+The board watchdog (optional; a rig that lacks it answers ``ERR``) is what vents the rig when
+nothing of the host runs any more: ``kill -9``, a crash, a suspended process, a pulled cable.
+``HELLO`` starts a session with it off. ``WATCHDOG <ms>`` (an integer, ``0`` = off) arms it for
+every later pressurising ``SET``: while the valve's command is above 0 kPa, if no ``SET``
+arrives for ``<ms>`` milliseconds the board commands 0 kPa by itself and latches the event;
+``VENT`` and ``SET 0`` disarm it (nothing to hold). The latched event is reported once, to the
+next ``SET`` or ``READ``, which is answered ``ERR watchdog: <why>`` instead of being carried out
+(a host that comes back learns that the rig vented under it); ``VENT`` is carried out as usual.
+:class:`SerialRig` sends ``WATCHDOG <watchdog_ms>`` after the handshake when
+``plant.watchdog_ms`` > 0, and :class:`~pmoloc.plants.hardware.HardwarePlant` re-sends the held
+command while the loop is away between steps, so the watchdog trips only when the host is gone
+or stopped (with ``watch_idle: false``, a pause between steps longer than the period vents the
+rig and fails the run). Choose the period above the longest request round trip plus 2.5
+control periods; ``plant=hardware`` refuses less than 5 periods.
+
 Every reply has a timeout (``timeout_s``); stale input is flushed before each request, so a
 reply that arrives late cannot be taken for the answer to the next request. Failures raise
-:class:`~pmoloc.errors.PlantFault` (:class:`RigTimeout`, :class:`RigError`, :class:`RigGarbage`,
-:class:`RigDisconnected`) whose
-message names the port, the request and what came back; :class:`~pmoloc.plants.hardware.
-HardwarePlant` turns them into a vent and a failed run.
+:class:`~pmoloc.errors.PlantFault` (:class:`RigTimeout`, :class:`RigError` and its
+:class:`RigWatchdog`, :class:`RigGarbage`, :class:`RigDisconnected`) whose message names the
+port, the request and what came back; :class:`~pmoloc.plants.hardware.HardwarePlant` turns them
+into a vent and a failed run.
 
 Firmware sketch (Arduino): ``Serial.begin(115200)``; read a line; ``HELLO`` ->
 ``Serial.println("RIG 1 my-rig")``; ``SET`` -> write the valve DAC, reply the value written;
-``READ`` -> ``analogRead`` both sensors, convert to kPa and degrees, reply; ``VENT`` -> DAC 0.
+``READ`` -> ``analogRead`` both sensors, convert to kPa and degrees, reply; ``VENT`` -> DAC 0;
+``WATCHDOG`` -> store the period, reply it; in ``loop()``, ``if (period && dac > 0 && millis() -
+last_set > period) { dac = 0; tripped = true; }``.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from collections import deque
 from collections.abc import Mapping
@@ -41,7 +61,8 @@ except ImportError:  # Windows
     _TermiosError = OSError
 
 PROTOCOL_VERSION = 1  #: the version of the line protocol above that this module speaks
-CONFIG_KEYS = ("port", "baudrate", "timeout_s", "boot_s")  #: its keys in ``plant=hardware``
+#: its keys in ``plant=hardware``
+CONFIG_KEYS = ("port", "baudrate", "timeout_s", "boot_s", "watchdog_ms")
 
 
 class RigTimeout(PlantFault):
@@ -60,6 +81,10 @@ class RigDisconnected(PlantFault):
     """The port failed: the device was unplugged or its end of the line closed."""
 
 
+class RigWatchdog(RigError):
+    """The rig's board watchdog vented it (``ERR watchdog: ...``): no ``SET`` for too long."""
+
+
 class SerialRig:
     """A rig on a serial port (or any pyserial URL, e.g. ``socket://host:port``).
 
@@ -71,6 +96,8 @@ class SerialRig:
         timeout_s: the longest wait for one reply, s.
         boot_s: how long the handshake keeps retrying ``HELLO`` after opening (many boards
             reset when the port opens and need ~2 s to boot), s.
+        watchdog_ms: the board watchdog's period, sent as ``WATCHDOG <ms>`` after the
+            handshake, ms; 0 (the default) sends nothing and leaves it off.
 
     Attributes:
         name: ``"serial <port>"``, used in every message.
@@ -79,10 +106,12 @@ class SerialRig:
     """
 
     def __init__(
-        self, port: str, *, baudrate: int = 115200, timeout_s: float = 0.5, boot_s: float = 2.0
-    ) -> None:
+        self, port: str, *, baudrate: int = 115200, timeout_s: float = 0.5, boot_s: float = 2.0,
+        watchdog_ms: int = 0,
+    ) -> None:  # fmt: skip
         self.port, self.baudrate = str(port), int(baudrate)
         self.timeout_s, self.boot_s = float(timeout_s), float(boot_s)
+        self.watchdog_ms = int(watchdog_ms)
         self.name = f"serial {self.port}"
         self.rig_name = ""
         self.history: deque[str] = deque(maxlen=64)
@@ -91,7 +120,8 @@ class SerialRig:
 
     @classmethod
     def from_config(cls, section: Mapping[str, Any], prefix: str = "plant") -> SerialRig:
-        """From ``{port, baudrate, timeout_s, boot_s}``; a bad value is a ConfigError."""
+        """From ``{port, baudrate, timeout_s, boot_s, watchdog_ms}``; a bad value is a
+        ConfigError naming its key."""
         port = section.get("port")
         if not isinstance(port, str) or not port:
             raise ConfigError(
@@ -100,7 +130,13 @@ class SerialRig:
             )  # fmt: skip
         kwargs = {k: section[k] for k in CONFIG_KEYS[1:] if section.get(k) is not None}
         for key, v in kwargs.items():
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
+            number = not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
+            if key == "watchdog_ms":
+                if not (number and v >= 0 and v == int(v)):
+                    raise ConfigError(
+                        f"{prefix}.{key}", f"expected an integer >= 0 (ms; 0 = off), got {v!r}"
+                    )
+            elif not (number and v > 0):
                 raise ConfigError(f"{prefix}.{key}", f"expected a number > 0, got {v!r}")
         if kwargs.get("baudrate", 1) != int(kwargs.get("baudrate", 1)):
             raise ConfigError(
@@ -128,6 +164,8 @@ class SerialRig:
         except (serial.SerialException, OSError, ValueError) as exc:
             raise PlantFault(f"{self.name}: cannot open the port: {exc}") from None
         self._handshake()
+        if self.watchdog_ms:
+            self._arm_watchdog()
 
     def set_pressure(self, kpa: float) -> float:
         """Send ``SET <kPa>``; return the pressure the rig applied, kPa."""
@@ -195,6 +233,12 @@ class SerialRig:
         except UnicodeDecodeError:
             raise RigGarbage(f"{self.name}: garbage reply to {line!r}: {raw!r}") from None
         head, _, rest = text.partition(" ")
+        if head == "ERR" and rest.startswith("watchdog"):
+            raise RigWatchdog(
+                f"{self.name}: rig error on {line!r}: {rest.strip()} -- the board watchdog vented "
+                f"the rig: no SET reached it for plant.watchdog_ms={self.watchdog_ms} ms (this "
+                f"process was stopped or stalled)"
+            )
         if head == "ERR":
             raise RigError(f"{self.name}: rig error on {line!r}: {rest.strip() or '(no message)'}")
         if head != expect:
@@ -236,3 +280,23 @@ class SerialRig:
                 f"pmoloc speaks version {PROTOCOL_VERSION}; update the rig's firmware or pmoloc"
             )
         self.rig_name = name.strip()
+
+    def _arm_watchdog(self) -> None:
+        request = f"WATCHDOG {self.watchdog_ms}"
+        try:
+            applied = self._numbers(request, self.request(request, "OK"), 1)[0]
+        except RigError as exc:
+            self.close()
+            raise PlantFault(
+                f"{exc} -- this rig has no board watchdog: set plant.watchdog_ms=0, or update its "
+                f"firmware (the WATCHDOG request of the pmoloc protocol)"
+            ) from None
+        except PlantFault:
+            self.close()
+            raise
+        if applied != self.watchdog_ms:
+            self.close()
+            raise PlantFault(
+                f"{self.name}: the rig set its watchdog to {applied:g} ms, not "
+                f"plant.watchdog_ms={self.watchdog_ms}: choose a period the rig supports"
+            )

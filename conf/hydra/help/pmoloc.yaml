@@ -22,15 +22,16 @@ template: |
 
   == Main keys (key=value) ==
   seed                        feeds the reference, sensor noise, initial actions, candidates
-  smoke                       true: a shrunken run (3 short steps, 40 initial samples)
+  smoke                       true | false: a shrunken run (3 short steps, 40 initial samples)
   actuator.{u_min,u_max}      safe command range, kPa
   actuator.{x_min,x_max}      safe angle range, deg
   actuator.physics.*          the simulator's physics (p0, theta_max, curve, tau_valve, ...)
   controller.sigma_c          PMOLOC: saturating-cost width σc (normalised angle)
   controller.error_gain       PMOLOC: virtual-action gain λ
-  controller.num_candidates   PMOLOC: candidate actions M
+  controller.num_candidates   PMOLOC: candidate actions M (1 to 100000)
   controller.candidates       PMOLOC: grid | random
   controller.cost             PMOLOC: saturating | quadratic
+  controller.variance         PMOLOC: s² in E[C]: total (model + noise) | latent (model only)
   controller._target_         what builds the controller (an import path: my_module.MyClass)
   loop.num_init_samples       N, random actions before the first learning
   loop.tolerance              ε, relative error counted as converged
@@ -41,11 +42,22 @@ template: |
   reference.values            steps: the commanded angles, e.g. [66.3,114.6,25.9]
   plant.dt                    control period, s (the controller gets it too)
   plant.unit                  sim: fabrication unit (null = the nominal design)
-  plant.block_angle           sim: blocking contact angle, deg (Fig. 8)
+  plant.block_angle           sim: blocking contact angle, deg, within [x_min, x_max] (Fig. 8)
   plant.port                  hardware: the rig's serial port
+  plant.watchdog_ms           hardware: board watchdog, vents without a SET for this long (0 off)
   plant.dataset               gp_surrogate: D1, the true model's data (data/<actuator>/D1.csv)
   mlflow.tracking_uri         the MLflow store (default sqlite:///<project>/mlflow.db)
   mlflow.experiment           the MLflow experiment (default: runs)
+
+  Every number must be finite (inf and nan are refused, naming the key, before anything runs).
+
+  == Exit status ==
+  0 done; 2 a bad config value (one line naming the key; nothing logged); 1 another error
+  before the run (the MLflow store, the output directory: one line), or a failed run; 130
+  interrupted (Ctrl-C, SIGTERM, SIGHUP: the plant vents, the run is KILLED). A multirun runs
+  every job whatever the others do (a failed job is a FAILED child run with its reason) and
+  exits 1 after the last if a job failed, with one summary line; a signal ends the sweep, its
+  parent run KILLED.
 
   == Examples ==
   python run.py                                         # PMOLOC on simulated actuator A

@@ -1,0 +1,143 @@
+"""How a run ends on a signal: every catchable termination signal is Ctrl-C, and the shutdown
+itself cannot be interrupted.
+
+* :func:`install` (called by ``run.py`` at the start of every job) makes SIGTERM, SIGHUP (an
+  SSH drop, a closed terminal), SIGQUIT, SIGXCPU, SIGUSR1/2 and every other signal whose
+  default action ends the process (:data:`TERMINATING`: SIGALRM, SIGVTALRM, SIGPROF, SIGPOLL,
+  SIGPWR, the real-time signals, ...) raise :class:`KeyboardInterrupt` in the main thread, as
+  SIGINT does: the closed loop ends, the plant vents and closes, every sample recorded so far
+  is kept, the MLflow run is marked KILLED. A signal this process inherited as *ignored* stays
+  ignored (``nohup python run.py ...`` survives the hangup, as ``nohup`` promises).
+* :func:`shielded` wraps the shutdown (venting, writing ``summary.json``, ending the MLflow
+  run): a signal that arrives inside it is recorded, one line says it is absorbed, and the
+  block finishes; :attr:`Shield.received` lists what arrived (in every shield entered at the
+  time: an outer block sees what an inner one absorbed). A signal handler can only run in the
+  main thread, so off the main thread the shield is a no-op.
+
+What no handler can do: SIGKILL and SIGSTOP cannot be caught, and a fault of the process itself
+(SIGSEGV, SIGABRT, SIGBUS, ...) ends it at once. After ``kill -9`` nothing of this process runs:
+only a board-side watchdog can vent the rig -- see ``WATCHDOG`` in
+:mod:`pmoloc.plants.serial_rig` and ``plant.watchdog_ms``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import sys
+import threading
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+
+def _terminating() -> tuple[int, ...]:
+    names = ("SIGTERM", "SIGHUP", "SIGQUIT", "SIGXCPU", "SIGUSR1", "SIGUSR2", "SIGALRM",
+             "SIGVTALRM", "SIGPROF", "SIGPOLL", "SIGPWR", "SIGSTKFLT")  # fmt: skip
+    found = {int(getattr(signal, n)) for n in names if hasattr(signal, n)}
+    if hasattr(signal, "SIGRTMIN"):  # default action: terminate
+        found.update(range(signal.SIGRTMIN, signal.SIGRTMAX + 1))
+    return tuple(sorted(found))
+
+
+#: the signals that end a run like Ctrl-C (those that exist on this platform)
+TERMINATING = _terminating()
+_active: list[Shield] = []  # the shields entered in the main thread, innermost last
+
+
+def signal_name(signum: int) -> str:
+    """``15`` -> ``"SIGTERM"``; ``signal.SIGRTMIN + 2`` -> ``"SIGRTMIN+2"``."""
+    try:
+        return signal.Signals(signum).name
+    except ValueError:
+        if hasattr(signal, "SIGRTMIN") and signal.SIGRTMIN < signum < signal.SIGRTMAX:
+            return f"SIGRTMIN+{signum - signal.SIGRTMIN}"
+        return f"signal {signum}"
+
+
+def _interrupt(signum: int, frame: Any) -> None:
+    name = signal_name(signum)
+    if not _active:
+        raise KeyboardInterrupt(name)
+    _absorb(name)
+
+
+def _absorb(name: str) -> None:
+    """Inside a shutdown: record ``name`` in every shield entered, say so in one line."""
+    for shield in _active:
+        shield.received.append(name)
+    line = f"{name} received while {_active[-1].what}: finishing that first\n"
+    try:
+        sys.stderr.write(line)
+        sys.stderr.flush()
+    except (RuntimeError, OSError, ValueError):  # the signal interrupted a write to stderr
+        with contextlib.suppress(OSError):
+            os.write(2, line.encode(errors="replace"))
+
+
+def _in_main_thread() -> bool:
+    return threading.current_thread() is threading.main_thread()
+
+
+def install() -> None:
+    """Make every signal of :data:`TERMINATING` behave as Ctrl-C, except those inherited as
+    ignored. Idempotent; main thread only (elsewhere nothing happens: Python delivers signals
+    to the main thread)."""
+    if not _in_main_thread():
+        return
+    for signum in TERMINATING:
+        with contextlib.suppress(ValueError, OSError):
+            if signal.getsignal(signum) != signal.SIG_IGN:
+                signal.signal(signum, _interrupt)
+
+
+@dataclass(eq=False)  # one shield is one block: compared by identity
+class Shield:
+    """What arrived while a :func:`shielded` block ran.
+
+    Attributes:
+        what: what the block does (``"venting the rig"``).
+        received: the names of the signals absorbed, in order (``["SIGINT"]``).
+    """
+
+    what: str
+    received: list[str] = field(default_factory=list)
+
+
+@contextlib.contextmanager
+def shielded(what: str = "shutting down") -> Iterator[Shield]:
+    """Run the block with SIGINT and :data:`TERMINATING` absorbed (see the module docstring).
+
+    On leaving, the previous handlers are restored (a signal arriving from then on is theirs).
+    Nested blocks are fine: the innermost prints the line, every one records the signal.
+
+    Args:
+        what: what the block does, for the one line printed when a signal is absorbed
+            (``"venting the rig"``, ``"saving the results"``).
+    """
+    shield = Shield(what)
+    if not _in_main_thread():
+        yield shield
+        return
+    previous: dict[int, Any] = {}
+    while True:  # set up; a signal that lands during the set-up is absorbed as well
+        try:
+            if shield not in _active:
+                _active.append(shield)
+            for signum in (signal.SIGINT, *TERMINATING):
+                if signum not in previous:
+                    with contextlib.suppress(ValueError, OSError):
+                        previous[signum] = signal.signal(signum, _interrupt)
+            break
+        except KeyboardInterrupt as exc:  # from a handler not swapped yet
+            _absorb(str(exc) or "SIGINT")
+    try:
+        yield shield
+    finally:
+        try:
+            for signum, handler in previous.items():
+                if handler is not None:  # None: set outside Python, cannot be put back
+                    signal.signal(signum, handler)
+        finally:  # a signal from a handler already put back is the caller's
+            _active.remove(shield)
