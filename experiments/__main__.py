@@ -1,8 +1,8 @@
-"""Reproduce the paper's figures over seeds.
+"""Reproduce the paper's figures over seeds, and study the claims that do not reproduce.
 
-usage: python -m experiments <figure id ...> | all [seeds=K] [jobs=J] [--out DIR]
+usage: python -m experiments <figure or study id ...> | all [seeds=K] [jobs=J] [--out DIR]
                              [--update-reports [--allow-dirty]] [hydra overrides ...]
-       python -m experiments list            the figure ids and what each shows
+       python -m experiments list            the figure and study ids and what each shows
        python -m experiments check-reports   are the committed reports/ from HEAD's code?
 
   seeds=K           run every run of a figure for seeds 0..K-1 (default: the figure's own count,
@@ -17,8 +17,10 @@ usage: python -m experiments <figure id ...> | all [seeds=K] [jobs=J] [--out DIR
 
 Each figure logs a parent MLflow run (experiment figure-<id>) with its runs nested under it, and
 writes <id>.md (tables over seeds with 95 % CIs, the claim's tests and verdict), <id>/<id>.png
-and .pdf, and summary.md. Exit status: 0 if every figure finished, 1 if a run failed, 2 for a
-usage error or a refused --update-reports.
+and .pdf, and summary.md. A study (study-<name>: a claim's test over a grid of conditions)
+logs to experiment study-<name> and draws a heatmap of the conditions; its report ends in a
+finding generated from the CIs. "all" runs every figure and study. Exit status: 0 if every
+figure finished, 1 if a run failed, 2 for a usage error or a refused --update-reports.
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ import sys
 import time
 from pathlib import Path
 
-from experiments.figures import FIGURES
+from experiments.studies import ENTRIES
 
 USAGE = __doc__.split("\n\n", 1)[1]
 CODE_DIRS_TEXT = "pmoloc/ experiments/ conf/ data/"
@@ -56,10 +58,10 @@ def check_reports_main() -> int:
     for fid, why in stale:
         print(f"stale: {fid}: {why}")
     if stale:
-        print(f"{len(stale)} of {len(FIGURES)} reports in {REPORTS} are stale; regenerate with "
+        print(f"{len(stale)} of {len(ENTRIES)} reports in {REPORTS} are stale; regenerate with "
               "`python -m experiments all --update-reports`")  # fmt: skip
         return 1
-    print(f"all {len(FIGURES)} reports in {REPORTS} were generated from HEAD's code")
+    print(f"all {len(ENTRIES)} reports in {REPORTS} were generated from HEAD's code")
     return 0
 
 
@@ -68,8 +70,8 @@ def main(argv: list[str]) -> int:
         print(USAGE)
         return 0 if argv else 2
     if argv == ["list"]:
-        for fid, fig in FIGURES.items():
-            print(f"{fid:6}  {fig.title} ({len(fig.runs)} runs x {fig.seeds} seeds)")
+        for fid, fig in ENTRIES.items():
+            print(f"{fid:16}  {fig.title} ({len(fig.runs)} runs x {fig.seeds} seeds)")
         return 0
     if argv == ["check-reports"]:
         return check_reports_main()
@@ -98,12 +100,12 @@ def main(argv: list[str]) -> int:
     if any(o.split("=", 1)[0].lstrip("+~") == "seed" for o in overrides):
         return _error("seed= is set per run by the seeds machinery; use seeds=K (seeds 0..K-1)")
     if not ids:
-        return _error("no figure id given; expected one of: all " + " ".join(FIGURES))
+        return _error("no figure id given; expected one of: all " + " ".join(ENTRIES))
     if ids == ["all"]:
-        ids = list(FIGURES)
-    unknown = [i for i in ids if i not in FIGURES]
+        ids = list(ENTRIES)
+    unknown = [i for i in ids if i not in ENTRIES]
     if unknown:
-        return _error(f"unknown figure id {unknown[0]!r}; expected one of: all {' '.join(FIGURES)}")
+        return _error(f"unknown figure id {unknown[0]!r}; expected one of: all {' '.join(ENTRIES)}")
     update = "--update-reports" in flags
     if "--allow-dirty" in flags and not update:
         return _error("--allow-dirty goes with --update-reports")
@@ -129,7 +131,7 @@ def main(argv: list[str]) -> int:
     print(summary_of_results(results))
     print(f"wrote {out_dir.resolve()} ({wall / 60:.1f} min)")
     if update:
-        update_reports(results, out_dir, all_wall_s=wall if set(ids) == set(FIGURES) else None)
+        update_reports(results, out_dir, all_wall_s=wall if set(ids) == set(ENTRIES) else None)
         print(f"updated {REPORTS} for {' '.join(r.figure.id for r in results if r.report)}")
     return 1 if any(r.claim is None for r in results) else 0
 

@@ -13,6 +13,7 @@ both sides of a comparison use the same seeds: tests are paired by seed.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 from collections.abc import Callable, Sequence
@@ -64,9 +65,12 @@ class Claim:
     statement: str
     tests: tuple[Test, ...]
     note: str = ""
+    finding: Any = None  #: a study's :class:`experiments.studies.Finding` (its verdict rules)
 
     @property
     def verdict(self) -> str:
+        if self.finding is not None:
+            return self.finding.verdict
         return stats.combine([t.result.verdict for t in self.tests if t.primary])
 
 
@@ -85,6 +89,8 @@ class Figure:
         claim: ``rows -> Claim``, judged on the runs over seeds.
         plot: extra options of :func:`pmoloc.plots.seeds_figure` (``pressure``,
             ``blocked_above``).
+        study: the :class:`experiments.studies.Study` this figure runs (``None`` for the
+            paper's figures).
     """
 
     id: str
@@ -96,6 +102,7 @@ class Figure:
     layout: str = "overlay"
     claim: Callable[[Rows], Claim] | None = None
     plot: dict[str, Any] = field(default_factory=dict)
+    study: Any = None
 
 
 # ---------------------------------------------------------------- reading rows
@@ -153,7 +160,7 @@ def _trend_tests(rows: Rows, key: str, expect: str, log_x: bool, what: str, prim
     """The trend of ``key`` over all the figure's parameter values (it decides), and each
     adjacent step as a paired comparison beside it (where a trend holds, where it flattens)."""
     labels = list(rows)
-    params = [float(label.split("=")[1]) for label in labels]
+    params = [float(label.split("=")[1].split(",")[0]) for label in labels]
     grid = np.stack([values(rows, label, key) for label in labels])
     name = labels[0].split("=")[0]
     tests = [Test(f"{what} {expect} with {name} over {', '.join(labels)}",
@@ -246,14 +253,36 @@ def _claim_better(a: str, b: str, extra: Sequence[str] = ()):
 
 
 def _claim_candidates(rows: Rows) -> Claim:
+    """The paper's trade-off judged on its random candidates; the grid rows beside it."""
+    random = {label: r for label, r in rows.items() if label.endswith(", random")}
+    grid = {label: r for label, r in rows.items() if label.endswith(", grid")}
+    tests = [*_trend_tests(random, "mean_tracking_error", "decreasing", True,
+                           "mean tracking error (°)"),
+             *_trend_tests(random, "compute_time_s", "increasing", True, "compute time (s)",
+                           primary=False, timing=True)[:1]]  # fmt: skip
+    tests += [dataclasses.replace(t, primary=False, name=t.name + " (grid, project's variant)")
+              for t in _trend_tests(grid, "mean_tracking_error", "decreasing", True,
+                                    "mean tracking error (°)")[:1]]  # fmt: skip
+    for r, g in zip(random, grid, strict=True):
+        tests.append(Test(f"{r} − {g}, mean tracking error (°)",
+                          stats.paired(values(rows, r, "mean_tracking_error"),
+                                       values(rows, g, "mean_tracking_error")), False))  # fmt: skip
+    tests += [
+        dataclasses.replace(t, name=t.name + " (grid)")
+        for t in _trend_tests(
+            grid, "compute_time_s", "increasing", True, "compute time (s)", False, True
+        )[:1]
+    ]
     return Claim(
         "more candidates M track better (error decreases with M), at a compute cost growing "
         "with M.",
-        (*_trend_tests(rows, "mean_tracking_error", "decreasing", True, "mean tracking error (°)"),
-         *_trend_tests(rows, "compute_time_s", "increasing", True, "compute time (s)",
-                       primary=False, timing=True)[:1]),
-        note="slopes per seed against log10 M. The grid candidate factor is compressed once per "
-        "fit, so compute hardly grows with M here (the paper: 37× from M = 12 to 1200).",
+        tuple(tests),
+        note="judged on the paper's random candidates (M uniform draws per decision, seeded); "
+        "the evenly spaced grid, the project's default, is reported beside (not deciding): "
+        "at small M the grid covers the input range evenly where random draws leave gaps. "
+        "Slopes per seed against log10 M. The decision cache makes a candidate cheap "
+        "(O(r) per candidate after one solve per fit), for random candidates too, so compute "
+        "hardly grows with M here (the paper: 37× from M = 12 to 1200).",
     )  # fmt: skip
 
 
@@ -293,37 +322,43 @@ def _claim_fig9e(rows: Rows) -> Claim:
     )  # fmt: skip
 
 
+#: the paper's protocol for PMOLOC runs: M random candidates per decision (seeded; Section III
+#: "M candidate actions are randomly generated") and the latent variance in the expected cost
+#: (eqs. 4-5 are PILCO's, whose predictive variance is the latent function's). Only on
+#: PMOLOC runs: the PILCO and ILMPC configs have neither key.
+PAPER = ("++controller.candidates=random", "++controller.variance=latent")
 SIM_A = ("actuator=A",)
 SURROGATE_A = ("actuator=A", "plant=gp_surrogate")  # Section IV: the GP "true model" from D1
 FIGURES: dict[str, Figure] = {
     f.id: f
     for f in [
-        Figure("fig3a", "Simulation (GP surrogate of A), Table I", (("PMOLOC", ()),), SURROGATE_A,
+        Figure("fig3a", "Simulation (GP surrogate of A), Table I", (("PMOLOC", ()),),
+               (*SURROGATE_A, *PAPER),
                paper={"PMOLOC": {"settling_time_s": 1.0, "overshoot_pct": 2.4}},
                claim=_claim_fig3a),
         Figure("fig3b", "Effect of the cost width σc", tuple(
             (f"σc={s}", (f"controller.sigma_c={s}",)) for s in (0.01, 0.05, 0.1, 0.3, 1.0)),
-            SURROGATE_A, claim=_claim_sigma),
+            (*SURROGATE_A, *PAPER), claim=_claim_sigma),
         Figure("fig3c", "Effect of the virtual-action gain λ", tuple(
             (f"λ={g}", (f"controller.error_gain={g}",)) for g in (0.01, 0.1, 0.3)),
-            SURROGATE_A, claim=_claim_lambda),
+            (*SURROGATE_A, *PAPER), claim=_claim_lambda),
         Figure("fig5", "Actuators A, B, C (Fig. 5d/e/f)", (
-            ("A", ("actuator=A",)), ("B", ("actuator=B",)), ("C", ("actuator=C",))), (),
+            ("A", ("actuator=A",)), ("B", ("actuator=B",)), ("C", ("actuator=C",))), PAPER,
             paper={"A": {"rise_time_s": 0.1, "settling_time_s": 1.5, "overshoot_pct": 4.5},
                    "B": {"rise_time_s": 0.1, "settling_time_s": 2.0, "overshoot_pct": 5.0},
                    "C": {"rise_time_s": 0.1, "settling_time_s": 1.5, "overshoot_pct": 0.2}},
             layout="panels", claim=_claim_all_converge),
         Figure("fig6", "Three fabricated units of design A", tuple(
-            (f"unit {u}", (f"plant.unit={u}",)) for u in (0, 1, 2)), SIM_A,
+            (f"unit {u}", (f"plant.unit={u}",)) for u in (0, 1, 2)), (*SIM_A, *PAPER),
             claim=_claim_all_converge),
         Figure("fig7", "Varying reference on actuator C", (("C varying", ()),),
-               ("actuator=C", "reference=varying"), claim=_claim_fig7),
+               ("actuator=C", "reference=varying", *PAPER), claim=_claim_fig7),
         Figure("fig8", "Actuator A blocked at 30°", (("blocked at 30°", ()),),
                ("actuator=A", "plant.block_angle=30", "reference=steps",
-                "reference.values=[50,70,50,70,50,70]"), claim=_claim_fig8,
+                "reference.values=[50,70,50,70,50,70]", *PAPER), claim=_claim_fig8,
                plot={"pressure": True, "blocked_above": 30.0}),
         # The third run is a sensitivity check, not in the paper: PILCO with a 10x wider cost.
-        Figure("fig9a", "PMOLOC vs PILCO", (("PMOLOC", ("controller=pmoloc",)),
+        Figure("fig9a", "PMOLOC vs PILCO", (("PMOLOC", ("controller=pmoloc", *PAPER)),
                                            ("PILCO", ("controller=pilco",)),
                                            ("PILCO, cost width 0.1 (not in the paper)",
                                             ("controller=pilco", "controller.cost_width=0.1"))),
@@ -332,20 +367,24 @@ FIGURES: dict[str, Figure] = {
                       "PILCO": {"mean_tracking_error": 10.18, "compute_time_s": 32.96}},
                claim=_claim_better("PMOLOC", "PILCO",
                                    extra=("PILCO, cost width 0.1 (not in the paper)",))),
+        # The paper's random candidates decide; the grid rows are the project's variant.
         Figure("fig9b", "Number of candidate actions M", tuple(
-            (f"M={m}", (f"controller.num_candidates={m}",)) for m in (12, 120, 1200)), SIM_A,
-            paper={"M=12": {"mean_tracking_error": 10.09, "compute_time_s": 0.65},
-                   "M=120": {"mean_tracking_error": 3.59, "compute_time_s": 2.61},
-                   "M=1200": {"mean_tracking_error": 2.42, "compute_time_s": 24.47}},
+            (f"M={m}, {kind}", (f"controller.num_candidates={m}",
+                                f"++controller.candidates={kind}"))
+            for kind in ("random", "grid") for m in (12, 120, 1200)),
+            (*SIM_A, "++controller.variance=latent"),
+            paper={"M=12, random": {"mean_tracking_error": 10.09, "compute_time_s": 0.65},
+                   "M=120, random": {"mean_tracking_error": 3.59, "compute_time_s": 2.61},
+                   "M=1200, random": {"mean_tracking_error": 2.42, "compute_time_s": 24.47}},
             claim=_claim_candidates),
-        Figure("fig9c", "PMOLOC vs ILMPC", (("PMOLOC", ("controller=pmoloc",)),
+        Figure("fig9c", "PMOLOC vs ILMPC", (("PMOLOC", ("controller=pmoloc", *PAPER)),
                                            ("ILMPC (reconstruction)", ("controller=ilmpc",))),
                SIM_A, claim=_claim_iterations),
         Figure("fig9d", "Saturating vs quadratic cost", (
             ("saturating", ("controller=pmoloc",)), ("quadratic", ("controller=pmoloc_quadratic",))),
-            SIM_A, claim=_claim_better("saturating", "quadratic")),
+            (*SIM_A, *PAPER), claim=_claim_better("saturating", "quadratic")),
         Figure("fig9e", "Online learning from 10 samples in 0-60°", (
             ("10 samples in 0-60°", ("loop.num_init_samples=10", "loop.init_high=70")),),
-            ("actuator=A", "reference.num_steps=8"), claim=_claim_fig9e),
+            ("actuator=A", "reference.num_steps=8", *PAPER), claim=_claim_fig9e),
     ]
 }  # fmt: skip

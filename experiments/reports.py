@@ -1,5 +1,9 @@
 """A figure's report: tables over seeds, the claim's tests and verdict, where it came from.
 
+A study's report (:mod:`experiments.studies`) has the same header and freshness machinery; its
+summary block is the finding (``**Finding (<verdict>).** <sentence>``) and its body the grid
+of conditions (each condition's deciding test, estimate [95 % CI] and verdict) and a heatmap.
+
 Every report starts with machine-readable lines (``source:`` the git tree ids of
 :data:`pmoloc.provenance.CODE_DIRS` at generation, ``seeds:``, ``generated:``, ``dirty:``,
 ``smoke:``) so that :func:`check_reports` can tell whether ``reports/`` still describes HEAD's
@@ -22,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from experiments.figures import FIGURES, Claim, Figure, Test, slug, values
+from experiments.studies import ENTRIES, STUDIES
 from pmoloc import stats
 from pmoloc.provenance import CODE_DIRS, PROJECT_ROOT, command_line, dirty_paths, tree_ids
 
@@ -139,8 +144,59 @@ def provenance_lines(seeds: Sequence[int], wall_s: float, n_runs: int, smoke: bo
     ]  # fmt: skip
 
 
+def conditions_table(fig: Figure, claim: Claim) -> str:
+    """A study's conditions as a grid: the deciding test's estimate [95 % CI] and verdict."""
+    study, found = fig.study, claim.finding
+    head = [f"{study.row_name} \\ {study.col_name}", *(c for c, _ in study.cols)]
+    lines = ["| " + " | ".join(head) + " |", "|---" * len(head) + "|"]
+    for i, (row, _) in enumerate(study.rows):
+        cells = [row]
+        for j in range(len(study.cols)):
+            cells.append(f"{_num(found.estimate[i, j])} [{_num(found.ci_low[i, j])}, "
+                         f"{_num(found.ci_high[i, j])}] **{found.verdicts[i][j]}**")  # fmt: skip
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def render_study(fig: Figure, result, lines: list[str]) -> str:
+    """The markdown report of a finished study."""
+    study, claim = fig.study, result.claim
+    k = len(result.seeds)
+    summary = [SUMMARY_START, f"**Finding ({claim.verdict}).** {claim.finding.sentence}",
+               SUMMARY_END]  # fmt: skip
+    return "\n".join([
+        f"## {fig.id}: {fig.title}", "", *(line + "  " for line in lines), "", *summary, "",
+        f"Explains: {study.figures}. {study.question}", "",
+        *((f"**Also tested on the same runs (reported beside, not deciding).** {claim.note}", "")
+          if claim.note else ()),
+        "Verdict rule: *reproduced* if the claim's 95 % CI lies on the claimed side under at "
+        "least one condition, *contradicted* if under none it does and under some it lies on "
+        "the other side, else *inconclusive*. The CIs are per condition, not adjusted for the "
+        f"{len(study.rows) * len(study.cols)} conditions: a lone condition on either side is "
+        "weaker evidence than its CI alone suggests.", "",
+        f"### Conditions: {study.test_name} — estimate [95 % CI] over seeds "
+        f"{seed_range(result.seeds)} (n = {k})", "",
+        conditions_table(fig, claim), "",
+        *(line for a, b, same in study.identical_columns(result.rows) for line in (
+            f"Identical runs: “{a}” and “{b}” give the same mean tracking error in every arm "
+            f"and seed of {'every row' if len(same) == len(study.rows) else '; '.join(same)} — "
+            "there that option changed no decision.", "")),
+        f"![{fig.id}]({fig.id}/{fig.id}.png)", "",
+        "### Tests (one deciding test per condition; the others reported beside)", "",
+        tests_table(claim), "",
+        f"### Runs: mean ± std [95 % CI] over seeds {seed_range(result.seeds)} (n = {k})", "",
+        runs_table(fig, result.rows), "",
+        "### Compute (wall time on the generating machine; not part of the reproducible "
+        "numbers)", "",
+        runs_table(fig, result.rows, TIMES), "",
+        f"Reproduce: `python -m experiments {fig.id} seeds={k}` (prints where it wrote).", "",
+    ])  # fmt: skip
+
+
 def render(fig: Figure, result, lines: list[str]) -> str:
-    """The markdown report of a finished figure."""
+    """The markdown report of a finished figure (or study)."""
+    if fig.study is not None:
+        return render_study(fig, result, lines)
     claim = result.claim
     k = len(result.seeds)
     summary = [SUMMARY_START,
@@ -188,7 +244,7 @@ def finish_figure(fig: Figure, records, errors: list[str], parent, out_root: Pat
                   wall_s: float, smoke: bool):  # fmt: skip
     """Judge, draw, write and log one figure whose runs have all ended."""
     from experiments.runner import FigureResult
-    from pmoloc.plots import seeds_figure
+    from pmoloc.plots import heatmap_figure, seeds_figure
 
     order = {label: i for i, (label, _) in enumerate(fig.runs)}
     records = sorted(records, key=lambda r: (order[r.task.label], r.task.seed))
@@ -202,10 +258,18 @@ def finish_figure(fig: Figure, records, errors: list[str], parent, out_root: Pat
         return result
     result.claim = fig.claim(rows)
     out_dir = out_root / fig.id
-    errs = {label: _padded([[it["tracking_error"] for it in r["iterations"]] for r in rs])
-            for label, rs in rows.items()}  # fmt: skip
-    mpl = seeds_figure(series, errs, title=f"{fig.title}: {len(seeds)} seeds",
-                       panels=fig.layout == "panels", **fig.plot)  # fmt: skip
+    if fig.study is not None:
+        st, found = fig.study, result.claim.finding
+        mpl = heatmap_figure([r for r, _ in st.rows], [c for c, _ in st.cols], found.estimate,
+                             found.ci_low, found.ci_high, found.verdicts,
+                             title=f"{fig.id}: {st.title}, {len(seeds)} seeds",
+                             what=f"{st.test_name} [95 % CI]", row_name=st.row_name,
+                             col_name=st.col_name, favourable=st.favourable)  # fmt: skip
+    else:
+        errs = {label: _padded([[it["tracking_error"] for it in r["iterations"]] for r in rs])
+                for label, rs in rows.items()}  # fmt: skip
+        mpl = seeds_figure(series, errs, title=f"{fig.title}: {len(seeds)} seeds",
+                           panels=fig.layout == "panels", **fig.plot)  # fmt: skip
     mpl.savefig(out_dir / f"{fig.id}.png", dpi=110)
     mpl.savefig(out_dir / f"{fig.id}.pdf")
     report = render(fig, result, provenance_lines(seeds, wall_s, len(records), smoke))
@@ -282,6 +346,20 @@ def write_summary(directory: Path, all_wall_s: float | None = None) -> Path:
         for key in ("dirty", "smoke"):
             if head.get(key, "no") != "no":
                 entries[-2:-2] = [f"{key}: {head[key]}", ""]
+    studies = ["| study | explains | verdict | seeds | finding |", "|---|---|---|---|---|"]
+    for sid, study in STUDIES.items():
+        path = directory / f"{sid}.md"
+        if not path.is_file():
+            continue
+        text = path.read_text()
+        head = parse_header(text)
+        block = text.split(SUMMARY_START, 1)[-1].split(SUMMARY_END, 1)[0].strip()
+        m = re.search(r"\*\*Finding \((\w+)\)\.\*\* (.*)", block)
+        verdict, sentence = (m.group(1), m.group(2)) if m else ("?", "")
+        flags = "".join(f" (**{key}**: see its report)" for key in ("dirty", "smoke")
+                        if head.get(key, "no") != "no")  # fmt: skip
+        studies.append(f"| [{sid}]({sid}.md): {study.title} | {study.figures} | **{verdict}** | "
+                       f"{head.get('seeds', '?')} | {sentence}{flags} |")  # fmt: skip
     previous = directory / "summary.md"
     last_all = _last_all_line(previous.read_text() if previous.is_file() else "")
     if all_wall_s is not None:
@@ -297,7 +375,14 @@ def write_summary(directory: Path, all_wall_s: float | None = None) -> Path:
         "",
     ]
     text += [last_all, ""] if last_all else []
-    text += [*table, "", *entries]
+    text += [*table, ""]
+    if len(studies) > 2:
+        text += ["## Mechanism studies", "",
+                 "Each claim that does not reproduce, tested over a grid of conditions that "
+                 "plausibly decide it: under which conditions does it hold? Every finding is "
+                 "generated from the conditions' 95 % CIs (the reports give the grid).", "",
+                 *studies, ""]  # fmt: skip
+    text += entries
     out = directory / "summary.md"
     out.write_text("\n".join(text))
     return out
@@ -324,10 +409,11 @@ def update_reports(results, out_root: Path, reports: Path = REPORTS,
 
 
 def check_reports(reports: Path = REPORTS) -> list[tuple[str, str]]:
-    """``(figure id, why)`` for every committed report that does not describe HEAD's code."""
+    """``(figure or study id, why)`` for every committed report that does not describe HEAD's
+    code."""
     head = tree_ids()
     stale = []
-    for fid in FIGURES:
+    for fid in ENTRIES:
         path = reports / f"{fid}.md"
         if not path.is_file():
             stale.append((fid, "no report"))

@@ -1,6 +1,7 @@
 """Run figures over seeds: compose each run through Hydra, run the runs of every figure in a
 process pool (one worker per core), nest them under one MLflow parent run per figure, then
-judge the figure's claim, draw it and write its report (:mod:`experiments.reports`).
+judge the figure's claim, draw it and write its report (:mod:`experiments.reports`). A study
+(:mod:`experiments.studies`) runs as a figure whose runs are its conditions × arms.
 
 A run is one ``(figure, label, seed)``; the worker composes its config, runs it with
 :func:`pmoloc.runner.run_experiment` (its MLflow child run, ``summary.json``,
@@ -23,7 +24,8 @@ from typing import Any
 
 import numpy as np
 
-from experiments.figures import FIGURES, Claim, Figure, slug
+from experiments.figures import Claim, Figure, slug
+from experiments.studies import ENTRIES
 from pmoloc.provenance import PROJECT_ROOT, command_line, export_command
 
 CONF_DIR = PROJECT_ROOT / "conf"
@@ -79,22 +81,28 @@ def compose_run(overrides: Sequence[str]) -> dict:
     return OmegaConf.to_container(cfg, resolve=True)
 
 
+def experiment_name(fid: str) -> str:
+    """The MLflow experiment of a figure (``figure-<id>``) or a study (its id, ``study-...``)."""
+    return fid if fid.startswith("study-") else f"figure-{fid}"
+
+
 def run_task(task: Task) -> Record:
     """Run one task (in a worker process or in-process) and return its record."""
     tic = time.perf_counter()
+    import yaml
+
     from pmoloc.runner import run_experiment
-    from pmoloc.smoke import apply_smoke
 
     cfg = compose_run(task.overrides)
-    cfg["mlflow"]["experiment"] = f"figure-{task.fig_id}"
+    cfg["mlflow"]["experiment"] = experiment_name(task.fig_id)
     smoke = " (smoke)" if cfg.get("smoke") else ""
     outcome = run_experiment(
         cfg, task.out_dir, parent_run_id=task.parent_run_id,
         run_name=f"{task.fig_id} {task.label} seed{task.seed}{smoke}",
         tags={"figure": task.fig_id, "label": task.label, "seed": str(task.seed)},
     )  # fmt: skip
-    shrunk = apply_smoke(cfg) if cfg.get("smoke") else cfg
-    duration = float(shrunk["reference"].get("step_duration_s", 3.0))
+    ran = yaml.safe_load((Path(task.out_dir) / "config.yaml").read_text())  # after smoke
+    duration = float(ran["reference"].get("step_duration_s", 3.0))
     summary = {**outcome.summary, "seed": task.seed, "step_duration_s": duration}
     series = None
     if task.keep_series:
@@ -156,7 +164,7 @@ def run_figures(
     """Run figures ``ids`` over seeds and write their reports to ``out_root``.
 
     Args:
-        ids: figure ids of :data:`experiments.figures.FIGURES`.
+        ids: figure and study ids of :data:`experiments.studies.ENTRIES`.
         overrides: Hydra overrides applied to every run (not ``seed``: use ``seeds``).
         out_root: the output directory (reports, figures, every run's files).
         seeds: seeds ``0..seeds-1`` for every figure; default: each figure's own count.
@@ -179,10 +187,10 @@ def run_figures(
     tasks: list[Task] = []
     counts: dict[str, int] = {}
     for fid in ids:
-        fig = FIGURES[fid]
+        fig = ENTRIES[fid]
         k = seeds or fig.seeds
         parents[fid] = RunTracker(
-            out_root / fid, experiment=f"figure-{fid}",
+            out_root / fid, experiment=experiment_name(fid),
             run_name=f"{fid}: {fig.title}, seeds 0-{k - 1}{' (smoke)' if smoke else ''}",
             tracking_uri=uri, tags={"figure": fid, "overrides": " ".join(overrides),
                                     "seeds": str(k), "smoke": str(smoke).lower()},
@@ -192,7 +200,7 @@ def run_figures(
                 tasks.append(Task(
                     fid, label, (*fig.common, *run_overrides, *overrides, f"seed={seed}"), seed,
                     str(out_root / fid / "runs" / slug(label) / f"seed{seed}"),
-                    parents[fid].run_id, keep_series=seed == 0,
+                    parents[fid].run_id, keep_series=seed == 0 and fig.study is None,
                 ))  # fmt: skip
         counts[fid] = len(fig.runs) * k
     tasks.sort(key=lambda t: "pilco" not in " ".join(t.overrides))  # longest first
@@ -213,7 +221,7 @@ def run_figures(
             ended[fid] += 1
             if ended[fid] == counts[fid]:
                 results[fid] = finish_figure(
-                    FIGURES[fid], records[fid], errors[fid], parents[fid], out_root,
+                    ENTRIES[fid], records[fid], errors[fid], parents[fid], out_root,
                     wall_s=sum(r.wall_s for r in records[fid]), smoke=smoke,
                 )  # fmt: skip
     except BaseException as exc:
@@ -224,6 +232,6 @@ def run_figures(
     finally:
         print(file=sys.stderr)
     ordered = [results[fid] for fid in ids]
-    everything = set(ids) == set(FIGURES)
+    everything = set(ids) == set(ENTRIES)
     write_summary(out_root, time.perf_counter() - tic if everything else None)
     return ordered

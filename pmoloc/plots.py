@@ -23,6 +23,7 @@ if "matplotlib.pyplot" not in sys.modules:  # do not switch a backend that is al
     matplotlib.use("Agg")
 
 import functools  # noqa: E402
+import textwrap  # noqa: E402
 
 import numpy as np  # noqa: E402
 from cycler import cycler  # noqa: E402
@@ -304,4 +305,74 @@ def model_figure(
         _outside_legend(ax)
     if title:
         fig.suptitle(title)
+    return fig
+
+
+@styled
+def heatmap_figure(
+    rows: Sequence[str],
+    cols: Sequence[str],
+    estimate: ArrayLike,
+    ci_low: ArrayLike,
+    ci_high: ArrayLike,
+    verdicts: Sequence[Sequence[str]],
+    *,
+    title: str = "",
+    what: str = "",
+    row_name: str = "",
+    col_name: str = "",
+    favourable: str = "less",
+) -> Figure:
+    """A study's conditions: one cell per (row, column) condition, coloured by the estimate
+    of its test (faded where its 95 % CI includes no effect), annotated with the estimate,
+    its CI and the verdict.
+
+    Args:
+        rows, cols: the condition labels of the two swept axes (``R`` and ``C``).
+        estimate, ci_low, ci_high: shape ``(R, C)``: the test's estimate and 95 % CI per
+            condition (NaN: no estimate, drawn grey).
+        verdicts: ``R x C`` verdict words (``reproduced`` / ``contradicted`` / ...).
+        title: figure title; what: the estimate in words with units (the colour bar's label).
+        row_name, col_name: the axes' names.
+        favourable: the sign of the estimate under which the claim holds (``"less"``: below
+            0); that side is drawn blue, the other red, so a reader sees where it holds.
+    """
+    from matplotlib.colors import TwoSlopeNorm
+
+    est = np.asarray(estimate, dtype=float)
+    lo, hi = np.asarray(ci_low, dtype=float), np.asarray(ci_high, dtype=float)
+    if est.shape != (len(rows), len(cols)) or lo.shape != est.shape or hi.shape != est.shape:
+        raise ValueError(f"estimate and CIs must have shape ({len(rows)}, {len(cols)})")
+    fig = Figure(figsize=(1.9 * len(cols) + 3.2, 0.75 * len(rows) + 1.8), layout="constrained")
+    ax = fig.subplots()
+    span = np.nanmax(np.abs(est)) if np.isfinite(est).any() else 1.0
+    span = span if span > 0 else 1.0
+    cmap = matplotlib.colormaps["RdBu_r" if favourable == "less" else "RdBu"].with_extremes(
+        bad="0.85"
+    )
+    decided = np.array([[v in ("reproduced", "contradicted") for v in row] for row in verdicts])
+    image = ax.imshow(np.ma.masked_invalid(est), cmap=cmap, aspect="auto",
+                      norm=TwoSlopeNorm(0.0, -span, span),
+                      alpha=np.where(decided, 1.0, 0.35))  # fmt: skip
+    marks = {"reproduced": "claim holds", "contradicted": "reversed"}
+    for i in range(len(rows)):
+        for j in range(len(cols)):
+            if not np.isfinite(est[i, j]):
+                text = "–"
+            else:
+                text = f"{est[i, j]:.2f}\n[{lo[i, j]:.2f}, {hi[i, j]:.2f}]"
+                mark = marks.get(verdicts[i][j])
+                text += f"\n{mark}" if mark else ""
+            strong = decided[i, j] and abs(est[i, j]) > 0.6 * span
+            ax.text(j, i, text, ha="center", va="center", fontsize=7.5,
+                    color="white" if strong else "black",
+                    fontweight="bold" if verdicts[i][j] in marks else "normal")  # fmt: skip
+    ax.set_xticks(range(len(cols)), list(cols))
+    ax.set_yticks(range(len(rows)), list(rows))
+    ax.set_xlabel(col_name)
+    ax.set_ylabel(row_name)
+    ax.grid(False)
+    fig.colorbar(image, ax=ax, label=textwrap.fill(what, 40), shrink=0.9)
+    if title:
+        fig.suptitle(textwrap.fill(title, 80))
     return fig

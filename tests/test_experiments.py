@@ -24,6 +24,7 @@ from experiments.reports import (
     write_summary,
 )
 from experiments.runner import CONF_DIR, run_figures
+from experiments.studies import ENTRIES, STUDIES
 from pmoloc.build import build_experiment
 from pmoloc.provenance import CODE_DIRS, tree_ids
 from pmoloc.stats import VERDICTS
@@ -146,25 +147,30 @@ def test_update_reports_is_refused_with_uncommitted_code(tmp_path: Path) -> None
 
 
 def _fake_report(fid: str, source: dict[str, str], dirty: str = "no", smoke: str = "no") -> str:
+    verdict = (f"**Finding (inconclusive).** Nowhere: the claim of {fid}." if fid in STUDIES else
+               f"**Verdict: inconclusive.** Claim tested: the claim of {fid}.")  # fmt: skip
     return "\n".join([
-        f"## {fid}: {FIGURES[fid].title}", "",
+        f"## {fid}: {ENTRIES[fid].title}", "",
         "source: " + " ".join(f"{d}={source[d]}" for d in CODE_DIRS), "seeds: 0-9",
         "generated: now", f"dirty: {dirty}", f"smoke: {smoke}", "", "<!-- summary -->",
-        f"**Verdict: inconclusive.** Claim tested: the claim of {fid}.", "<!-- /summary -->", "",
+        verdict, "<!-- /summary -->", "",
     ])  # fmt: skip
 
 
 def test_check_reports_names_stale_dirty_smoke_and_missing_reports(tmp_path: Path) -> None:
     head = tree_ids()
-    for fid in FIGURES:
+    for fid in ENTRIES:
         (tmp_path / f"{fid}.md").write_text(_fake_report(fid, head))
     assert check_reports(tmp_path) == []
     (tmp_path / "fig3a.md").write_text(_fake_report("fig3a", {**head, "conf": "0" * 40}))
     (tmp_path / "fig5.md").write_text(_fake_report("fig5", head, dirty="yes (pmoloc/x.py)"))
     (tmp_path / "fig6.md").write_text(_fake_report("fig6", head, smoke="yes"))
     (tmp_path / "fig9e.md").unlink()
+    (tmp_path / "study-cost.md").write_text(_fake_report("study-cost", {**head, "pmoloc": "0"}))
+    (tmp_path / "study-ilmpc.md").unlink()
     stale = dict(check_reports(tmp_path))
-    assert set(stale) == {"fig3a", "fig5", "fig6", "fig9e"}
+    assert set(stale) == {"fig3a", "fig5", "fig6", "fig9e", "study-cost", "study-ilmpc"}
+    assert "pmoloc/" in stale["study-cost"] and stale["study-ilmpc"] == "no report"
     assert "conf/" in stale["fig3a"] and "pmoloc/" not in stale["fig3a"]
     assert "uncommitted" in stale["fig5"] and "smoke" in stale["fig6"]
     assert stale["fig9e"] == "no report"
@@ -182,7 +188,7 @@ def test_updating_one_report_keeps_the_other_summary_entries(tmp_path: Path) -> 
     reports.mkdir()
     (out / "fig9d").mkdir(parents=True)
     head = tree_ids()
-    for fid in FIGURES:
+    for fid in ENTRIES:
         (reports / f"{fid}.md").write_text(_fake_report(fid, head))
     write_summary(reports, all_wall_s=600.0)
     assert "10.0 min" in (reports / "summary.md").read_text()
@@ -195,8 +201,11 @@ def test_updating_one_report_keeps_the_other_summary_entries(tmp_path: Path) -> 
 
     update_reports([Result()], out, reports)
     summary = (reports / "summary.md").read_text()
-    assert all(f"the claim of {fid}." in summary for fid in FIGURES)
-    assert "| **reproduced** |" in summary and summary.count("| **inconclusive** |") == 11
+    assert all(f"the claim of {fid}." in summary for fid in ENTRIES)
+    assert "| **reproduced** |" in summary
+    assert summary.count("| **inconclusive** |") == len(ENTRIES) - 1
+    studies = summary.split("## Mechanism studies", 1)[1]
+    assert all(f"[{sid}]({sid}.md)" in studies for sid in STUDIES)
     assert "10.0 min" in summary  # the last full run's time is kept
     assert (reports / "fig9d.md").read_text() == new
 
@@ -217,6 +226,8 @@ def test_usage_errors(capsys: pytest.CaptureFixture[str]) -> None:
     assert experiments_main(["fig9d", "--allow-dirty"]) == 2
     assert experiments_main(["list"]) == 0
     assert "fig9e" in capsys.readouterr().out
+    assert experiments_main(["study-nothing"]) == 2
+    assert "study-cost" in capsys.readouterr().err  # the studies are among the choices
     assert experiments_main(["--help"]) == 0
     assert "check-reports" in capsys.readouterr().out
 

@@ -1,0 +1,381 @@
+"""Mechanism studies: under which conditions does a claim of the paper hold?
+
+Each claim that does not reproduce in ``reports/`` (Fig. 3a, 3b, 3c, 9c, 9d, 9e) gets a
+:class:`Study`: the claim's test, repeated over a grid of conditions (two swept axes, e.g.
+initial data × predictive variance) that plausibly decide it. A study is run by the figures'
+machinery (:func:`Study.figure` is a :class:`~experiments.figures.Figure` whose runs are
+conditions × arms and whose claim function judges every condition), and ends in one sentence
+generated from the conditions' CIs (:func:`finding`): where the claim holds, where it is
+reversed, and that the rest include no effect.
+
+A study's verdict answers "does any tried condition give the claim?": ``reproduced`` if at
+least one condition's 95 % CI lies on the claimed side, ``contradicted`` if none does and at
+least one lies on the other side, else ``inconclusive``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from experiments.figures import (
+    FIGURES,
+    PAPER,
+    Claim,
+    Figure,
+    Rows,
+    Test,
+    iterations_to,
+    per_seed,
+    values,
+)
+from pmoloc import stats
+
+Level = tuple[str, tuple[str, ...]]  #: a value of a swept axis: (label, Hydra overrides)
+Result = stats.Comparison | stats.Trend | stats.Rate
+SEP = " · "  #: joins row, column and arm in a run's label
+
+
+def estimate(result: Result) -> float:
+    """The number a test is about: mean difference, mean slope or rate."""
+    if isinstance(result, stats.Comparison):
+        return result.mean_diff
+    if isinstance(result, stats.Trend):
+        return result.mean_slope
+    return result.rate
+
+
+@dataclass(frozen=True)
+class Finding:
+    """A study's conclusion over its conditions (``R x C`` grids, row-major)."""
+
+    verdict: str  #: reproduced / contradicted / inconclusive (see the module docstring)
+    sentence: str  #: the one sentence a reader can trust, generated from the CIs
+    verdicts: tuple[tuple[str, ...], ...]
+    estimate: np.ndarray
+    ci_low: np.ndarray
+    ci_high: np.ndarray
+
+
+def _where(cells: Sequence[tuple[str, Result]], unit: str) -> str:
+    return "; ".join(f"{label} ({estimate(r):+.2f}{unit} [{r.ci_low:+.2f}, {r.ci_high:+.2f}])"
+                     for label, r in cells)  # fmt: skip
+
+
+def finding(claim: str, test: str, cells: Sequence[Sequence[tuple[str, Result]]],
+            unit: str = "") -> Finding:  # fmt: skip
+    """Conclude a study from its conditions' tests.
+
+    Args:
+        claim: the paper's claim, as a clause ("the saturating cost tracks better than the
+            quadratic one").
+        test: what each condition's test estimates, with its claimed side ("saturating −
+            quadratic, mean tracking error, < 0").
+        cells: ``R x C`` of ``(condition label, test result)``; the result's ``verdict``
+            (reproduced / contradicted / inconclusive) decides.
+        unit: appended to the estimates in the sentence.
+    """
+    flat = [c for row in cells for c in row]
+    holds = [c for c in flat if c[1].verdict == "reproduced"]
+    against = [c for c in flat if c[1].verdict == "contradicted"]
+    n, rest = len(flat), len(flat) - len(holds) - len(against)
+    head = f"The paper's claim that {claim}"
+    ci = f"95 % CI of {test}"
+    if holds:
+        text = f"{head} holds under {len(holds)} of the {n} tried conditions ({ci}): " \
+               f"{_where(holds, unit)}"  # fmt: skip
+        if against:
+            text += f"; it is reversed under {_where(against, unit)}"
+        verdict = "reproduced"
+    elif against:
+        text = f"{head} holds under none of the {n} tried conditions ({ci}); it is reversed " \
+               f"under {_where(against, unit)}"  # fmt: skip
+        verdict = "contradicted"
+    else:
+        biggest = max(flat, key=lambda c: abs(estimate(c[1])) if math.isfinite(
+            estimate(c[1])) else -1.0)  # fmt: skip
+        low = min((r.ci_low for _, r in flat), default=math.nan)
+        high = max((r.ci_high for _, r in flat), default=math.nan)
+        text = f"{head} holds under none of the {n} tried conditions ({ci}), nor does its " \
+               f"opposite: every CI includes no effect, all within [{low:+.2f}, {high:+.2f}]" \
+               f"{unit} (largest estimate: {_where([biggest], unit)})"  # fmt: skip
+        verdict = "inconclusive"
+    if rest and (holds or against):
+        text += f"; the other {rest} include no effect"
+    grid = [[c[1] for c in row] for row in cells]
+    return Finding(
+        verdict, text + ".",
+        tuple(tuple(r.verdict for r in row) for row in grid),
+        np.array([[estimate(r) for r in row] for row in grid], dtype=float),
+        np.array([[r.ci_low for r in row] for row in grid], dtype=float),
+        np.array([[r.ci_high for r in row] for row in grid], dtype=float),
+    )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Study:
+    """A claim's test over a grid of conditions.
+
+    Attributes:
+        id: the command-line id (``study-cost`` ...).
+        title: what it studies.
+        claim: the paper's claim as a clause (it goes into the finding's sentence).
+        figures: the figure(s) whose claim it explains.
+        question: why these conditions, in a few sentences (the report's first paragraph).
+        rows, cols: the two swept axes, ``(label, overrides)`` each; a condition is one of
+            each.
+        row_name, col_name: the axes' names.
+        arms: the runs compared within a condition (``(label, overrides)``).
+        test: ``(rows of one condition, arm label -> seeds) -> result``: the claim's test,
+            deciding per condition.
+        test_name: what ``test`` estimates, with its claimed side and units.
+        unit: the estimate's unit.
+        favourable: the estimate's claimed sign (``less`` / ``greater``), for the heatmap.
+        extra: more tests per condition (``name, result``), reported, never deciding.
+        common: overrides shared by every run.
+        seeds: seeds of the committed report.
+        also: a second claim judged on the same runs, ``(claim clause, test name, unit,
+            test)``: its tests are reported beside (never deciding the study) and its own
+            finding is the report's second sentence (``Claim.note``).
+    """
+
+    id: str
+    title: str
+    claim: str
+    figures: str
+    question: str
+    rows: tuple[Level, ...]
+    cols: tuple[Level, ...]
+    row_name: str
+    col_name: str
+    arms: tuple[Level, ...]
+    test: Callable[[Rows], Result]
+    test_name: str
+    unit: str = ""
+    favourable: str = "less"
+    extra: Callable[[Rows], list[tuple[str, Result]]] = lambda rows: []
+    common: tuple[str, ...] = ()
+    seeds: int = 5
+    also: tuple[str, str, str, Callable[[Rows], Result]] | None = None
+
+    def label(self, row: str, col: str, arm: str) -> str:
+        return SEP.join((row, col, arm))
+
+    def identical_columns(self, rows: Rows) -> list[tuple[str, str, list[str]]]:
+        """Pairs of columns whose runs are identical in every arm and seed of some rows (the
+        swept option changed no decision there): ``(column, column, [row, ...])``."""
+
+        def key(row: str, c: str) -> list:
+            return [[r.get("mean_tracking_error") for r in rows[self.label(row, c, a)]]
+                    for a, _ in self.arms]  # fmt: skip
+
+        cols, out = [c for c, _ in self.cols], []
+        for i, a in enumerate(cols):
+            for b in cols[i + 1 :]:
+                same = [row for row, _ in self.rows if key(row, a) == key(row, b)]
+                if same:
+                    out.append((a, b, same))
+        return out
+
+    def figure(self) -> Figure:
+        """The study as a :class:`Figure` the runner executes: every condition × arm."""
+        runs = tuple(
+            (self.label(r, c, a), (*r_ov, *c_ov, *a_ov))
+            for r, r_ov in self.rows for c, c_ov in self.cols for a, a_ov in self.arms
+        )  # fmt: skip
+        return Figure(self.id, self.title, runs, self.common, self.seeds, claim=self.judge,
+                      study=self)  # fmt: skip
+
+    def judge(self, rows: Rows) -> Claim:
+        """Every condition's test (primary) and extras, and the :class:`Finding`."""
+        cells, also, tests = [], [], []
+        for r, _ in self.rows:
+            line, also_line = [], []
+            for c, _ in self.cols:
+                sub = {a: rows[self.label(r, c, a)] for a, _ in self.arms}
+                result = self.test(sub)
+                line.append((f"{r}, {c}", result))
+                tests.append(Test(f"{r}, {c}: {self.test_name}", result))
+                if self.also is not None:
+                    also_line.append((f"{r}, {c}", self.also[3](sub)))
+                    tests.append(Test(f"{r}, {c}: {self.also[1]}", also_line[-1][1], False))
+                tests += [Test(f"{r}, {c}: {name}", res, primary=False)
+                          for name, res in self.extra(sub)]  # fmt: skip
+            cells.append(line)
+            also.append(also_line)
+        found = finding(self.claim, self.test_name, cells, self.unit)
+        note = "" if self.also is None else finding(*self.also[:2], also, self.also[2]).sentence
+        return Claim(self.claim, tuple(tests), note=note, finding=found)
+
+
+# ---------------------------------------------------------------- the conditions
+def _init(n: int, high: float | None) -> tuple[str, ...]:
+    """``n`` random initial actions, in ``[0, high]`` kPa (``None``: the full input range)."""
+    return (f"loop.num_init_samples={n}",) + (() if high is None else (f"loop.init_high={high}",))
+
+
+LOW = 70  #: kPa: actuator A's initial actions below it cover 0-60° (Fig. 9e's protocol)
+LATENT, TOTAL = "++controller.variance=latent", "++controller.variance=total"
+RANDOM, GRID = "++controller.candidates=random", "++controller.candidates=grid"
+SURROGATE_RANDOM_INIT = ("plant=gp_surrogate", "plant.init_dataset=null")  # N random actions
+
+
+def _mean_error_diff(a: str, b: str) -> Callable[[Rows], Result]:
+    def test(rows: Rows) -> Result:
+        return stats.paired(values(rows, a, "mean_tracking_error"),
+                            values(rows, b, "mean_tracking_error"), "less")  # fmt: skip
+
+    return test
+
+
+def _cost_extra(rows: Rows) -> list[tuple[str, Result]]:
+    return [("saturating − quadratic, overshoot (%)",
+             stats.paired(values(rows, "saturating", "overshoot_pct"),
+                          values(rows, "quadratic", "overshoot_pct")))]  # fmt: skip
+
+
+SIGMAS = (0.01, 0.1, 1.0)
+
+
+def _sigma_test(rows: Rows) -> Result:
+    grid = np.stack([values(rows, f"σc={s}", "overshoot_pct") for s in SIGMAS])
+    return stats.trend(SIGMAS, grid, "increasing", log_x=True)
+
+
+def _sigma_extra(rows: Rows) -> list[tuple[str, Result]]:
+    grid = np.stack([values(rows, f"σc={s}", "mean_tracking_error") for s in SIGMAS])
+    return [("mean tracking error (°) vs log10 σc", stats.trend(SIGMAS, grid, None, log_x=True))]
+
+
+def _lambda_test(rows: Rows) -> Result:
+    return stats.paired(values(rows, "λ=0.01", "final_tracking_error"),
+                        values(rows, "λ=0.1", "final_tracking_error"), "greater")  # fmt: skip
+
+
+def _lambda_extra(rows: Rows) -> list[tuple[str, Result]]:
+    return [("λ=0.01 − λ=0.1, mean tracking error (°)",
+             stats.paired(values(rows, "λ=0.01", "mean_tracking_error"),
+                          values(rows, "λ=0.1", "mean_tracking_error")))]  # fmt: skip
+
+
+def _ilmpc_test(rows: Rows) -> Result:
+    its = iterations_to("converged_iteration")
+    return stats.paired(per_seed(rows, "PMOLOC", its), per_seed(rows, "ILMPC", its), "less")
+
+
+def _ilmpc_extra(rows: Rows) -> list[tuple[str, Result]]:
+    its = iterations_to("sustained_iteration")
+    return [("PMOLOC − ILMPC, iterations to sustained ε",
+             stats.paired(per_seed(rows, "PMOLOC", its), per_seed(rows, "ILMPC", its))),
+            ("PMOLOC − ILMPC, mean tracking error (°)",
+             stats.paired(values(rows, "PMOLOC", "mean_tracking_error"),
+                          values(rows, "ILMPC", "mean_tracking_error")))]  # fmt: skip
+
+
+def _first_last(row: dict) -> tuple[float, float]:
+    errs = [it["tracking_error"] for it in row["iterations"]]
+    return float(np.mean(errs[-3:])), float(np.mean(errs[:2]))
+
+
+def _small_data_test(rows: Rows) -> Result:
+    last_first = np.array([_first_last(r) for r in rows["PMOLOC"]])
+    return stats.paired(last_first[:, 0], last_first[:, 1], "less")
+
+
+def _overshoot_below_5(rows: Rows) -> Result:
+    return stats.one_sample(values(rows, "PMOLOC", "overshoot_pct"), 5.0, "less")
+
+
+def _steps(low: float, high: float, n: int = 8) -> str:
+    return "reference.values=[" + ",".join(str(low if k % 2 == 0 else high) for k in range(n)) + "]"
+
+
+STUDY_LIST = [
+    Study(
+        "study-cost", "Saturating vs quadratic cost: initial data, variance, candidates",
+        "the saturating cost tracks better than the quadratic one", "fig9d",
+        "With dense initial data the one-step predictive variance is nearly the same for every "
+        "candidate, so both expected costs have the argmin of |μ − r| and the two controllers "
+        "act alike. The costs differ only where the variance differs between candidates: "
+        "little or one-sided initial data (N random actions in the full input range or in "
+        "0-70 kPa, i.e. 0-60°), the model's own (latent) variance rather than the total one "
+        "with the observation noise, random rather than grid candidates (the paper's), and "
+        "the GP surrogate (Section IV), whose sampled noise is larger than the simulator's.",
+        (("sim, N=10, 0–60°", _init(10, LOW)), ("sim, N=10, full", _init(10, None)),
+         ("sim, N=120, full", _init(120, None)),
+         ("GP surrogate, N=10, 0–60°", (*SURROGATE_RANDOM_INIT, *_init(10, LOW)))),
+        (("latent, random", (LATENT, RANDOM)), ("total, random", (TOTAL, RANDOM)),
+         ("latent, grid", (LATENT, GRID))),
+        "plant, initial data (N, range)", "variance in the cost, candidates",
+        (("saturating", ("controller=pmoloc",)), ("quadratic", ("controller=pmoloc_quadratic",))),
+        _mean_error_diff("saturating", "quadratic"),
+        "saturating − quadratic, mean tracking error (°), < 0", "°", "less", _cost_extra,
+        ("actuator=A",), seeds=10),
+    Study(
+        "study-sigma", "The cost width σc: initial data and variance",
+        "a larger cost width σc gives more overshoot", "fig3b",
+        "σc only matters when the predictive variance differs between candidates (the "
+        "expected saturating cost's dependence on σc is through σc² + s²). The study repeats "
+        "Fig. 3b's trend test on the GP surrogate of A with the paper's D2 initial data "
+        "(N = 120) and with 10 random initial actions in 0-60°, each with the latent and the "
+        "total variance in the cost (random candidates).",
+        (("N=10, 0–60°", (*SURROGATE_RANDOM_INIT, *_init(10, LOW))),
+         ("N=120 (D2)", ("plant=gp_surrogate",))),
+        (("latent", (LATENT,)), ("total", (TOTAL,))),
+        "initial data", "variance in the cost",
+        tuple((f"σc={s}", (f"controller.sigma_c={s}",)) for s in SIGMAS),
+        _sigma_test, "slope of overshoot (%) per decade of σc, > 0", " %/decade", "greater",
+        _sigma_extra, ("actuator=A", RANDOM), seeds=5),
+    Study(
+        "study-lambda", "The virtual-action gain λ: model bias and step size",
+        "λ = 0.01 misses the reference (larger final error than λ = 0.1)", "fig3c",
+        "The virtual action corrects the bias of the model online, at the rate λ. Where the "
+        "model has little bias (the GP surrogate: the plant is itself a GP fitted to similar "
+        "data) λ cannot matter; the study adds bias the learned one-step model does not "
+        "capture: the physical simulator (hysteresis), and its creep tripled (slow dynamics "
+        "outside the model's state), at small (55°↔65°) and large (35°↔95°) alternating steps.",
+        (("GP surrogate", ("plant=gp_surrogate",)), ("simulator", ()),
+         ("simulator, 3× creep", ("actuator.physics.creep_fraction=0.18",))),
+        (("steps ±10°", ("reference=steps", _steps(55, 65))),
+         ("steps ±60°", ("reference=steps", _steps(35, 95)))),
+        "plant (model bias)", "reference step size",
+        (("λ=0.01", ("controller.error_gain=0.01",)), ("λ=0.1", ("controller.error_gain=0.1",))),
+        _lambda_test, "λ=0.01 − λ=0.1, final tracking error (°), > 0", "°", "greater",
+        _lambda_extra, ("actuator=A", *PAPER), seeds=5),
+    Study(
+        "study-ilmpc", "PMOLOC vs ILMPC over actuators and fabrication units",
+        "ILMPC needs more iterations than PMOLOC to reach ε", "fig9c",
+        "Fig. 9c compares the two on one actuator. The ILMPC baseline is a reconstruction "
+        "(its paper is not available), and how many iterations either needs depends on how "
+        "well its model fits the actuator: the study repeats the comparison on the three "
+        "designs A, B, C, nominal and a fabricated unit (plant.unit=1).",
+        (("A", ("actuator=A",)), ("B", ("actuator=B",)), ("C", ("actuator=C",))),
+        (("nominal", ()), ("unit 1", ("plant.unit=1",))),
+        "actuator", "fabrication",
+        (("PMOLOC", ("controller=pmoloc", *PAPER)), ("ILMPC", ("controller=ilmpc",))),
+        _ilmpc_test, "PMOLOC − ILMPC, iterations to ε (first hit; never = run length + 1), < 0",
+        " iterations", "less", _ilmpc_extra, (), seeds=10),
+    Study(
+        "study-small-data", "Learning from little data on the GP surrogate: data size, noise",
+        "the first steps are poor and online learning makes the last ones good (last three "
+        "commands tracked better than the first two)", "fig9e, fig3a",
+        "Fig. 9e starts from 10 samples in 0-60° and expects poor first steps; on the GP "
+        "surrogate (Fig. 3a) the plant's sampled noise also drives the overshoot. The study "
+        "varies the initial data (N random actions in 0-60°) and the surrogate's noise "
+        "(sampled as the paper's protocol, or the GP mean: noise-free), on 8 random steps; "
+        "Fig. 3a's overshoot claim is judged on the same runs (the second finding).",
+        (("N=10", _init(10, LOW)), ("N=30", _init(30, LOW)), ("N=120", _init(120, LOW))),
+        (("sampled noise", ()), ("GP mean (no noise)", ("plant.sample=false",))),
+        "initial data (0–60°)", "surrogate's noise",
+        (("PMOLOC", ()),),
+        _small_data_test, "mean error of the last three − first two commands (°), < 0", "°",
+        "less", common=("actuator=A", *SURROGATE_RANDOM_INIT, "reference.num_steps=8", *PAPER),
+        also=("the final step overshoots by less than 5 % (Fig. 3a; paper: 2.4 %)",
+              "overshoot of the final step (%) − 5, < 0", " %", _overshoot_below_5), seeds=10),
+]  # fmt: skip
+STUDIES: dict[str, Study] = {s.id: s for s in STUDY_LIST}
+#: every entry of ``python -m experiments``: the figures, then the studies
+ENTRIES: dict[str, Figure] = {**FIGURES, **{s.id: s.figure() for s in STUDY_LIST}}

@@ -1,0 +1,165 @@
+"""The mechanism studies (experiments/studies.py) and the paper's protocol of the figures:
+listed entries, the finding's sentence on synthetic results, a smoke run of every study, Fig. 9b's
+random and grid rows."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from experiments.__main__ import main as experiments_main
+from experiments.figures import FIGURES, PAPER
+from experiments.reports import parse_header
+from experiments.runner import compose_run, run_figures
+from experiments.studies import ENTRIES, STUDIES, finding
+from pmoloc import stats
+from pmoloc.stats import VERDICTS
+
+
+def test_studies_are_entries_of_the_command_line(capsys: pytest.CaptureFixture[str]) -> None:
+    assert experiments_main(["list"]) == 0
+    out = capsys.readouterr().out
+    assert {"study-cost", "study-sigma", "study-lambda", "study-ilmpc", "study-small-data"} <= set(
+        STUDIES
+    )
+    for sid, study in STUDIES.items():
+        assert sid in out and sid in ENTRIES and ENTRIES[sid].study is study
+        assert study.seeds >= 5
+    assert list(ENTRIES)[: len(FIGURES)] == list(FIGURES)
+
+
+def _cmp(diff: float, spread: float = 0.1) -> stats.Comparison:
+    """A paired comparison over 8 seeds whose mean difference is ``diff``."""
+    noise = np.linspace(-spread, spread, 8)
+    return stats.paired(diff + noise, np.zeros(8), "less")
+
+
+def test_finding_says_where_the_claim_holds_where_it_is_reversed_and_the_rest() -> None:
+    cells = [[("N=10, latent", _cmp(-1.0)), ("N=10, total", _cmp(0.0, 2.0))],
+             [("N=120, latent", _cmp(0.8)), ("N=120, total", _cmp(0.01, 1.0))]]  # fmt: skip
+    f = finding("the saturating cost tracks better", "sat − quad, error (°), < 0", cells, "°")
+    assert f.verdict == "reproduced"
+    assert f.verdicts == (("reproduced", "inconclusive"), ("contradicted", "inconclusive"))
+    s = f.sentence
+    assert s.startswith("The paper's claim that the saturating cost tracks better holds under 1 "
+                        "of the 4 tried conditions (95 % CI of sat − quad, error (°), < 0): "
+                        "N=10, latent (-1.00°")  # fmt: skip
+    assert "reversed under N=120, latent (+0.80°" in s and "the other 2 include no effect" in s
+    assert "N=10, total" not in s and s.endswith(".")
+    np.testing.assert_allclose(f.estimate, [[-1.0, 0.0], [0.8, 0.01]], atol=1e-12)
+    assert np.all(f.ci_low <= f.estimate) and np.all(f.estimate <= f.ci_high)
+
+
+def test_finding_when_the_claim_is_only_reversed_or_nowhere_decided() -> None:
+    f = finding("X", "t", [[("a", _cmp(0.5)), ("b", _cmp(0.0, 1.0))]])
+    assert f.verdict == "contradicted"
+    assert "holds under none of the 2 tried conditions" in f.sentence
+    assert "reversed under a (+0.50" in f.sentence and "the other 1 include no effect" in f.sentence
+    f = finding("X", "t", [[("a", _cmp(0.3, 2.0)), ("b", _cmp(-0.1, 1.0))]])
+    assert f.verdict == "inconclusive"
+    lo, hi = f.ci_low.min(), f.ci_high.max()
+    assert "holds under none of the 2 tried conditions (95 % CI of t), nor does its opposite: " \
+           f"every CI includes no effect, all within [{lo:+.2f}, {hi:+.2f}] (largest " \
+           "estimate: a (+0.30" in f.sentence  # fmt: skip
+    assert "reversed" not in f.sentence
+
+
+def _row(err: float, overshoot: float = 3.0) -> dict:
+    return {"mean_tracking_error": err, "overshoot_pct": overshoot, "final_tracking_error": err,
+            "iterations": [{"tracking_error": err}] * 5}  # fmt: skip
+
+
+def test_study_cost_judges_every_condition_from_its_own_runs() -> None:
+    """Synthetic rows: the saturating cost is better in one condition only; the finding names
+    exactly that condition."""
+    study = STUDIES["study-cost"]
+    rng = np.random.default_rng(0)
+    rows = {}
+    for r, _ in study.rows:
+        for c, _ in study.cols:
+            base = 3.0 + rng.normal(0, 0.5, 6)
+            better = (r, c) == (study.rows[0][0], study.cols[0][0])
+            rows[study.label(r, c, "quadratic")] = [_row(b) for b in base]
+            rows[study.label(r, c, "saturating")] = [
+                _row(b - (1.0 if better else 0.0) + 0.05 * (-1) ** k) for k, b in enumerate(base)
+            ]
+    claim = study.judge(rows)
+    assert claim.verdict == "reproduced"
+    where = f"{study.rows[0][0]}, {study.cols[0][0]} (-1.00°"
+    assert f"holds under 1 of the {len(study.rows) * len(study.cols)}" in claim.finding.sentence
+    assert where in claim.finding.sentence
+    assert sum(t.primary for t in claim.tests) == len(study.rows) * len(study.cols)
+    assert study.identical_columns(rows) == []
+    (c0, _), (c1, _) = study.cols[:2]
+    for r, _ in study.rows:  # the second column a copy of the first: it changed nothing
+        for a, _ in study.arms:
+            rows[study.label(r, c1, a)] = rows[study.label(r, c0, a)]
+    assert study.identical_columns(rows) == [(c0, c1, [r for r, _ in study.rows])]
+
+
+def _mini(sid: str):
+    """The study on its first row and column (the full grid is the committed report's)."""
+    study = STUDIES[sid]
+    return dataclasses.replace(study, rows=study.rows[:1], cols=study.cols[:1]).figure()
+
+
+@pytest.mark.parametrize("sid", list(STUDIES))
+def test_every_study_runs_in_smoke_mode_and_writes_report_heatmap_and_finding(
+    sid: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setitem(ENTRIES, sid, _mini(sid))
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    (res,) = run_figures([sid], ["smoke=true", f"mlflow.tracking_uri={uri}"], tmp_path / "out",
+                         seeds=2, jobs=1)  # fmt: skip
+    assert res.claim is not None and res.claim.verdict in VERDICTS, res.failed
+    assert res.claim.finding.sentence.startswith("The paper's claim that ")
+    report = (tmp_path / "out" / f"{sid}.md").read_text()
+    assert f"**Finding ({res.claim.verdict}).** {res.claim.finding.sentence}" in report
+    assert parse_header(report)["seeds"] == "0-1" and parse_header(report)["smoke"] != "no"
+    assert "### Conditions" in report and "[95 % CI]" in report
+    if STUDIES[sid].also is not None:  # a second claim on the same runs: its own sentence
+        also = "**Also tested on the same runs (reported beside, not deciding).** "
+        assert also + res.claim.note in report and res.claim.note.startswith("The paper's claim")
+    assert (tmp_path / "out" / sid / f"{sid}.png").stat().st_size > 5000
+    summary = (tmp_path / "out" / "summary.md").read_text()
+    assert "## Mechanism studies" in summary and f"[{sid}]({sid}.md)" in summary
+    assert res.claim.finding.sentence in summary
+
+
+def test_pmoloc_runs_of_the_figures_use_the_papers_protocol_and_baselines_are_untouched() -> None:
+    for fig in FIGURES.values():
+        for label, overrides in fig.runs:
+            cfg = compose_run([*fig.common, *overrides])["controller"]
+            if cfg["name"] in ("pilco", "ilmpc"):
+                assert "candidates" not in cfg and "variance" not in cfg, (fig.id, label)
+                continue
+            assert cfg["variance"] == "latent", (fig.id, label)
+            expected = "grid" if label.endswith(", grid") else "random"
+            assert cfg["candidates"] == expected, (fig.id, label)
+    assert set(PAPER) == {"++controller.candidates=random", "++controller.variance=latent"}
+
+
+def _m_rows(random_err, grid_err) -> dict:
+    rows = {}
+    for kind, errs in (("random", random_err), ("grid", grid_err)):
+        for m, e in zip((12, 120, 1200), errs, strict=True):
+            rows[f"M={m}, {kind}"] = [{"mean_tracking_error": e + 0.1 * np.sin(s),
+                                       "compute_time_s": 1.0 + s} for s in range(6)]  # fmt: skip
+    return rows
+
+
+def test_fig9b_has_random_and_grid_rows_and_the_claim_is_judged_on_the_random_ones() -> None:
+    fig = FIGURES["fig9b"]
+    labels = [label for label, _ in fig.runs]
+    assert labels == [f"M={m}, {k}" for k in ("random", "grid") for m in (12, 120, 1200)]
+    assert set(fig.paper) == {"M=12, random", "M=120, random", "M=1200, random"}
+    holds = fig.claim(_m_rows((10.0, 4.0, 2.5), (3.0, 3.0, 3.0)))
+    assert holds.verdict == "reproduced"
+    flat = fig.claim(_m_rows((3.0, 3.0, 3.0), (10.0, 4.0, 2.5)))
+    assert flat.verdict == "inconclusive"
+    grid_tests = [t for t in flat.tests if "grid" in t.name]
+    assert grid_tests and not any(t.primary for t in grid_tests)
+    assert any(t.result.verdict == "reproduced" for t in grid_tests)  # reported beside
