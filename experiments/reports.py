@@ -322,6 +322,14 @@ def parse_header(text: str) -> dict[str, str]:
     return out
 
 
+def summary_block(path: Path) -> tuple[dict[str, str], str] | None:
+    """A report's header fields and its summary block, or ``None`` if there is no report."""
+    if not path.is_file():
+        return None
+    text = path.read_text()
+    return parse_header(text), text.split(SUMMARY_START, 1)[-1].split(SUMMARY_END, 1)[0].strip()
+
+
 def write_summary(directory: Path, all_wall_s: float | None = None) -> Path:
     """Rebuild ``directory/summary.md`` from the figure reports in ``directory``.
 
@@ -332,12 +340,9 @@ def write_summary(directory: Path, all_wall_s: float | None = None) -> Path:
     """
     entries, table = [], ["| figure | verdict | seeds | claim tested |", "|---|---|---|---|"]
     for fid, fig in FIGURES.items():
-        path = directory / f"{fid}.md"
-        if not path.is_file():
+        if (found := summary_block(directory / f"{fid}.md")) is None:
             continue
-        text = path.read_text()
-        head = parse_header(text)
-        block = text.split(SUMMARY_START, 1)[-1].split(SUMMARY_END, 1)[0].strip()
+        head, block = found
         m = re.search(r"\*\*Verdict: (\w+)\.\*\* Claim tested: (.*)", block)
         verdict, claim = (m.group(1), m.group(2)) if m else ("?", "")
         table.append(f"| [{fid}]({fid}.md): {fig.title} | **{verdict}** | "
@@ -348,12 +353,9 @@ def write_summary(directory: Path, all_wall_s: float | None = None) -> Path:
                 entries[-2:-2] = [f"{key}: {head[key]}", ""]
     studies = ["| study | explains | verdict | seeds | finding |", "|---|---|---|---|---|"]
     for sid, study in STUDIES.items():
-        path = directory / f"{sid}.md"
-        if not path.is_file():
+        if (found := summary_block(directory / f"{sid}.md")) is None:
             continue
-        text = path.read_text()
-        head = parse_header(text)
-        block = text.split(SUMMARY_START, 1)[-1].split(SUMMARY_END, 1)[0].strip()
+        head, block = found
         m = re.search(r"\*\*Finding \((\w+)\)\.\*\* (.*)", block)
         verdict, sentence = (m.group(1), m.group(2)) if m else ("?", "")
         flags = "".join(f" (**{key}**: see its report)" for key in ("dirty", "smoke")

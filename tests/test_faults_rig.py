@@ -42,21 +42,6 @@ def handlers():
             signal.signal(s, h)
 
 
-@pytest.fixture
-def emulator():
-    """Factory: ``emulator(cls=Emulator, **options) -> (emulator, port)``, stopped after."""
-    started: list[Emulator] = []
-
-    def start(cls: type[Emulator] = Emulator, **kwargs) -> tuple[Emulator, str]:
-        emu = cls(ACTUATORS["A"], **kwargs)
-        started.append(emu)
-        return emu, emu.start()
-
-    yield start
-    for emu in started:
-        emu.stop()
-
-
 def wait_for(condition: Callable[[], object], timeout: float = 30.0) -> bool:
     """Poll ``condition`` until it holds (True) or ``timeout`` s pass (False)."""
     deadline = time.monotonic() + timeout

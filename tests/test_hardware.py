@@ -32,21 +32,6 @@ ACT = SimpleNamespace(name="A", u_min=0.0, u_max=120.0, x_min=0.0, x_max=130.0)
 FAST = HardwareOptions(settle_s=0.2)
 
 
-@pytest.fixture
-def emulator():
-    """Factory: ``emulator(**faults) -> (Emulator, port)``; every emulator is stopped after."""
-    started: list[Emulator] = []
-
-    def start(**kwargs) -> tuple[Emulator, str]:
-        emu = Emulator(ACTUATORS["A"], **kwargs)
-        started.append(emu)
-        return emu, emu.start()
-
-    yield start
-    for emu in started:
-        emu.stop()
-
-
 def bare_plant(rig: RigBackend) -> HardwarePlant:
     """A plant on a fake backend with Table I bounds: no settling wait, no idle monitor."""
     opts = HardwareOptions(settle_s=0.0, watch_idle=False)
