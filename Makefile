@@ -10,8 +10,14 @@ PIP := $(PY) -m pip
 STAMP := $(VENV)/.installed
 TORCH_INDEX ?=
 ARGS ?=
+# `make server`: a shared MLflow tracking server (README, "A shared tracking server")
+HOST ?= 127.0.0.1
+PORT ?= 5000
+BACKEND ?= sqlite:///$(CURDIR)/mlflow-server.db
+ARTIFACTS ?= $(CURDIR)/mlartifacts-server
+WORKERS ?= 4
 
-.PHONY: venv run test test-fast bench ui lint clean
+.PHONY: venv run test test-fast bench ui server lint clean
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -41,6 +47,14 @@ bench: venv
 ## the MLflow UI on the embedded store: http://127.0.0.1:5000
 ui: venv
 	$(VENV)/bin/mlflow ui --backend-store-uri sqlite:///$(CURDIR)/mlflow.db $(ARGS)
+
+## a shared MLflow tracking server, http://$(HOST):$(PORT): runs and metrics in $(BACKEND)
+## (a SQLAlchemy URI: SQLite file or postgresql://...), artifacts proxied by the server into
+## $(ARTIFACTS); jobs log to it with MLFLOW_TRACKING_URI=http://$(HOST):$(PORT)
+server: venv
+	$(VENV)/bin/mlflow server --host $(HOST) --port $(PORT) --workers $(WORKERS) \
+		--backend-store-uri $(BACKEND) \
+		--serve-artifacts --artifacts-destination $(ARTIFACTS) $(ARGS)
 
 lint: venv
 	$(VENV)/bin/ruff check . && $(VENV)/bin/ruff format --check .

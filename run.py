@@ -65,25 +65,34 @@ def register_resolvers() -> None:
 
 
 def register_launchers() -> None:
-    """``hydra/launcher=joblib``: Hydra's joblib launcher with one job per core.
+    """``hydra/launcher=joblib``: Hydra's joblib launcher with one job per core;
+    ``submitit_local`` and ``submitit_slurm`` (``slurm``): submitit's launchers with a dead
+    job recorded instead of raised (:mod:`hydra_plugins.pmoloc_launchers`).
 
-    The plugin's own default is ``n_jobs: -1``; this replaces its ConfigStore node by the
-    same dataclass with ``n_jobs: ${pmoloc.cores:}`` (a YAML file of the same name would be
-    "automatically schema-matched" against the node, deprecated in Hydra 1.1 and a warning in
-    every job). Hydra's plugin scan re-executes the plugin's config module, so the scan is run
-    first (it is a singleton: Hydra reuses it). Without the plugin, nothing happens.
+    The joblib plugin's own default is ``n_jobs: -1``; this replaces the plugins' ConfigStore
+    nodes by the same dataclasses with ``n_jobs: ${pmoloc.cores:}``, and the submitit ones with
+    this project's ``_target_`` (a YAML file of the same name would be "automatically
+    schema-matched" against the node, deprecated in Hydra 1.1 and a warning in every job).
+    Hydra's plugin scan re-executes the plugins' config modules, so the scan is run first (it
+    is a singleton: Hydra reuses it). Without a plugin, its launcher is left alone.
     """
-    try:
-        from hydra.core.config_store import ConfigStore
-        from hydra.core.plugins import Plugins
-        from hydra_plugins.hydra_joblib_launcher.config import JobLibLauncherConf
-    except ImportError:
-        return
+    from hydra.core.config_store import ConfigStore
+    from hydra.core.plugins import Plugins
+
     Plugins.instance()
-    node = JobLibLauncherConf(n_jobs="${pmoloc.cores:}")  # type: ignore[arg-type]
-    ConfigStore.instance().store(
-        group="hydra/launcher", name="joblib", node=node, provider="pmoloc"
-    )
+    store = ConfigStore.instance().store
+    with contextlib.suppress(ImportError):
+        from hydra_plugins.hydra_joblib_launcher.config import JobLibLauncherConf
+
+        node = JobLibLauncherConf(n_jobs="${pmoloc.cores:}")  # type: ignore[arg-type]
+        store(group="hydra/launcher", name="joblib", node=node, provider="pmoloc")
+    with contextlib.suppress(ImportError):
+        from hydra_plugins.hydra_submitit_launcher.config import LocalQueueConf, SlurmQueueConf
+
+        ours = "hydra_plugins.pmoloc_launchers."
+        for name, conf in (("submitit_local", LocalQueueConf), ("submitit_slurm", SlurmQueueConf)):
+            node = conf(_target_=ours + conf._target_.rsplit(".", 1)[1])  # type: ignore[call-arg]
+            store(group="hydra/launcher", name=name, node=node, provider="pmoloc")
 
 
 class Prefixed:

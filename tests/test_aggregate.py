@@ -9,8 +9,10 @@ import io
 import logging
 import math
 import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -294,3 +296,148 @@ def test_other_launchers_aggregate_too(launcher: str, tmp_path: Path) -> None:
     children = [r for r in cli.runs() if r.data.tags.get("mlflow.parentRunId")]
     assert len(children) == 2 and all(r.info.status == "FINISHED" for r in children)
     assert all(f"hydra/launcher={launcher}" in r.data.tags["command"] for r in children)
+
+
+# ---------------------------------------------------------------- submitit, really run (issue 16)
+SUBMITIT = ("hydra/launcher=submitit_local", "hydra.launcher.timeout_min=10")
+
+
+def children_of(cli: Cli, parent) -> list:
+    kids = [r for r in cli.runs() if r.data.tags.get("mlflow.parentRunId") == parent.info.run_id]
+    return sorted(kids, key=lambda r: int(r.data.tags["pmoloc.job"]))
+
+
+def submitit_jobs(sweep_dir: Path) -> dict[str, str]:
+    """submitit job id (the local executor: the job's process id) -> that job's stdout."""
+    folder = sweep_dir / ".submitit"
+    return {d.name: (d / f"{d.name}_0_log.out").read_text()
+            for d in folder.iterdir() if d.name.isdigit()}  # fmt: skip
+
+
+def test_a_submitit_job_that_fails_is_a_failed_child_and_the_rest_aggregate(
+    tmp_path: Path,
+) -> None:
+    """submitit's local executor (each job its own process, as on SLURM): the invalid job is a
+    FAILED child with its reason, the parent FAILED with the counts, the aggregate over the
+    job that finished, exit 1 with one summary line."""
+    cli = run_cli(tmp_path, "-m", "controller.sigma_c=0.1,-1", "smoke=true", *SUBMITIT,
+                  out_key="hydra.sweep.dir")  # fmt: skip
+    assert cli.proc.returncode == 1, _describe(cli)
+    jobs = submitit_jobs(cli.out)  # two processes, each printed its own job's lines
+    assert len(jobs) == 2, jobs
+    assert sorted("[job 0]" in out for out in jobs.values()) == [False, True]  # job 1: refused
+    parent = parent_of(cli)
+    children = children_of(cli, parent)
+    assert [r.data.tags["pmoloc.job"] for r in children] == ["0", "1"]
+    assert [r.info.status for r in children] == ["FINISHED", "FAILED"]
+    assert "controller.sigma_c: must be > 0" in children[1].data.tags["failure_reason"]
+    assert children[1].data.tags["pmoloc.overrides"].startswith("controller.sigma_c=-1")
+    assert all("hydra/launcher=submitit_local" in r.data.tags["command"] for r in children)
+    assert parent.info.status == "FAILED"
+    m = parent.data.metrics
+    assert (m["jobs"], m["jobs_finished"], m["jobs_failed"], m["jobs_killed"]) == (2, 1, 1, 0)
+    assert parent.data.tags["sweep_summary"].startswith("1 of 2 jobs finished, 1 failed: job 1 ")
+    assert "aggregate_error" not in parent.data.tags
+    got = Path(cli.client().download_artifacts(parent.info.run_id, "aggregate.csv", str(tmp_path)))
+    rows = {r["group"].split()[0]: r for r in csv.DictReader(io.StringIO(got.read_text()))}
+    assert {g: (r["runs"], r["failed"], r["mean_tracking_error.n"]) for g, r in rows.items()} == {
+        "controller.sigma_c=0.1": ("1", "0", "1"),
+        "controller.sigma_c=-1": ("1", "1", "0"),
+    }
+    assert [ln for ln in cli.proc.stderr.splitlines() if "jobs finished" in ln] == [
+        parent.data.tags["sweep_summary"]]  # fmt: skip
+    assert "Traceback" not in cli.proc.stderr
+
+
+STALL = '''
+import os
+import time
+from pathlib import Path
+
+
+class Stall:
+    """A controller that, at its first decision, writes its process id to $STALL_PID_FILE and
+    waits: a job hung mid-run, for the test to kill."""
+
+    def __init__(self, name="stall", **options):
+        self.name = name
+
+    def learn(self, X, U, Y):
+        pass
+
+    def begin_iteration(self, reference):
+        pass
+
+    def act(self, x, r):
+        path = Path(os.environ["STALL_PID_FILE"])
+        path.with_suffix(".tmp").write_text(str(os.getpid()))
+        path.with_suffix(".tmp").rename(path)
+        time.sleep(600)
+        return 0.0
+'''
+
+
+@pytest.mark.slow
+def test_a_submitit_job_killed_mid_run_is_never_left_running(tmp_path: Path) -> None:
+    """SIGKILL of a job's process mid-run (what a SLURM time limit or OOM killer does).
+
+    Job 0 runs normally; job 1 stalls at its first decision and is killed once job 0's run has
+    finished (so the order of events is fixed). submitit's own launcher would raise
+    ``UncompletedJobError`` for the dead job and Hydra would skip ``on_multirun_end``; the
+    project's launchers (:mod:`hydra_plugins.pmoloc_launchers`) record it: one warning line,
+    the killed job's child run ends FAILED with a reason, not RUNNING; the parent FAILED with
+    the counts and the aggregate of the job that finished; no run left RUNNING; no traceback.
+    """
+    import mlflow
+
+    (tmp_path / "stall.py").write_text(STALL)
+    pid_file, db, sweep = tmp_path / "job.pid", tmp_path / "m.db", tmp_path / "sweep"
+    drop = ("MLFLOW_TRACKING_URI", "HYDRA_FULL_ERROR")
+    env = {k: v for k, v in os.environ.items() if k not in drop}
+    env.update(PYTHONPATH=str(tmp_path), STALL_PID_FILE=str(pid_file))
+    cmd = [sys.executable, "run.py", "-m",
+           "controller._target_=pmoloc.build.build_pmoloc,stall.Stall", "smoke=true", *SUBMITIT,
+           f"mlflow.tracking_uri=sqlite:///{db}", f"hydra.sweep.dir={sweep}"]  # fmt: skip
+    with open(tmp_path / "stdout", "w") as fo, open(tmp_path / "stderr", "w") as fe:
+        proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=fo, stderr=fe, text=True)
+    try:
+        deadline = time.monotonic() + 300
+
+        def job0_finished() -> bool:
+            if not db.exists():
+                return False
+            client = mlflow.MlflowClient(f"sqlite:///{db}")
+            try:
+                runs = client.search_runs([e.experiment_id for e in client.search_experiments()])
+            except Exception:  # the schema is still being created
+                return False
+            return any(r.data.tags.get("pmoloc.job") == "0" and r.info.status == "FINISHED"
+                       for r in runs)  # fmt: skip
+
+        while not (pid_file.exists() and job0_finished()):
+            assert proc.poll() is None and time.monotonic() < deadline, (
+                tmp_path / "stderr").read_text()  # fmt: skip
+            time.sleep(0.5)
+        job_pid = int(pid_file.read_text())
+        assert job_pid != proc.pid  # the job runs in a process of its own
+        os.kill(job_pid, signal.SIGKILL)
+        proc.wait(timeout=300)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    err = (tmp_path / "stderr").read_text()
+    cli = Cli(subprocess.CompletedProcess(cmd, proc.returncode, "", err), tmp_path, db, sweep)
+    assert proc.returncode == 1, _describe(cli)
+    parent = parent_of(cli)
+    children = children_of(cli, parent)
+    assert [r.info.status for r in children] == ["FINISHED", "FAILED"], _describe(cli)
+    assert children[1].data.tags["failure_reason"].strip()
+    assert [r for r in cli.runs() if r.info.status in ("RUNNING", "SCHEDULED")] == []
+    assert parent.info.status == "FAILED"
+    m = parent.data.metrics
+    assert (m["jobs"], m["jobs_finished"], m["jobs_failed"]) == (2, 1, 1)
+    summary = [ln for ln in err.splitlines() if "jobs finished" in ln]
+    assert summary and summary[-1].startswith("1 of 2 jobs finished, 1 failed: job 1 "), err
+    assert "ended without a result" in err and "Traceback" not in err, err
+    assert "aggregate.csv" in {a.path for a in cli.client().list_artifacts(parent.info.run_id)}
