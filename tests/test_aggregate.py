@@ -18,7 +18,7 @@ from types import SimpleNamespace
 
 import pytest
 from scipy import stats as st
-from test_run_cli import ROOT, Cli, _describe, run_cli
+from test_run_cli import ROOT, Cli, _describe, controller_module, run_cli
 
 from pmoloc import aggregate as agg
 from pmoloc.hydra_callbacks import aggregate_sweep, child_run_name
@@ -349,32 +349,19 @@ def test_a_submitit_job_that_fails_is_a_failed_child_and_the_rest_aggregate(
     assert "Traceback" not in cli.proc.stderr
 
 
-STALL = '''
-import os
-import time
-from pathlib import Path
-
-
-class Stall:
-    """A controller that, at its first decision, writes its process id to $STALL_PID_FILE and
-    waits: a job hung mid-run, for the test to kill."""
-
-    def __init__(self, name="stall", **options):
-        self.name = name
-
-    def learn(self, X, U, Y):
-        pass
-
-    def begin_iteration(self, reference):
-        pass
-
-    def act(self, x, r):
-        path = Path(os.environ["STALL_PID_FILE"])
-        path.with_suffix(".tmp").write_text(str(os.getpid()))
-        path.with_suffix(".tmp").rename(path)
-        time.sleep(600)
-        return 0.0
-'''
+#: a controller that, at its first decision, writes its process id to $STALL_PID_FILE and
+#: waits: a job hung mid-run, for the test to kill
+STALL = controller_module(
+    "Stall",
+    imports="import os\nimport time\nfrom pathlib import Path",
+    act="""
+path = Path(os.environ["STALL_PID_FILE"])
+path.with_suffix(".tmp").write_text(str(os.getpid()))
+path.with_suffix(".tmp").rename(path)
+time.sleep(600)
+return 0.0
+""",
+)
 
 
 @pytest.mark.slow

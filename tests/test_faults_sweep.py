@@ -26,7 +26,7 @@ import time
 from pathlib import Path
 
 import pytest
-from test_run_cli import ROOT, Cli, _describe, run_cli
+from test_run_cli import ROOT, Cli, _describe, controller_module, run_cli
 
 from pmoloc.datasets import MAX_BYTES, DatasetError, load_dataset
 from pmoloc.hydra_callbacks import JOB_TAG, SweepSummary
@@ -103,25 +103,9 @@ def test_the_aggregate_covers_the_jobs_that_finished(bad_job_sweep: Cli, tmp_pat
     }
 
 
-BOOM = """
-from pmoloc.errors import PlantFault
-
-
-class Boom:
-    \"\"\"A controller whose valve sticks at its first decision (a rig's failure).\"\"\"
-
-    def __init__(self, name="boom", **options):
-        self.name = name
-
-    def learn(self, X, U, Y):
-        pass
-
-    def begin_iteration(self, reference):
-        pass
-
-    def act(self, x, r):
-        raise PlantFault("valve stuck at 40 kPa")
-"""
+#: a controller whose valve sticks at its first decision (a rig's failure)
+BOOM = controller_module("Boom", imports="from pmoloc.errors import PlantFault",
+                         act='raise PlantFault("valve stuck at 40 kPa")')  # fmt: skip
 
 
 def test_a_failed_run_is_a_failed_child_and_the_sweep_goes_on(

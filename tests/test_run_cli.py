@@ -257,3 +257,26 @@ def test_every_run_carries_its_code_identity(smoke: Cli, multirun: Cli) -> None:
         assert tags["command"].startswith("python ") and "run.py" in tags["command"]
         assert "smoke=true" in tags["command"]
     assert smoke.runs()[0].data.tags["mlflow.source.name"] == "run.py"
+
+
+def controller_module(cls: str, act: str, imports: str = "") -> str:
+    """The source of a user's controller module (for ``controller._target_=<module>.<cls>``
+    with ``PYTHONPATH`` at its directory): a controller that learns nothing and whose
+    ``act(self, x, r)`` has the body ``act`` (indented by 8 spaces, e.g. a fault)."""
+    body = "\n".join("        " + line for line in act.strip().splitlines())
+    return f"""{imports.strip()}
+
+
+class {cls}:
+    def __init__(self, name="{cls.lower()}", **options):
+        self.name = name
+
+    def learn(self, X, U, Y):
+        pass
+
+    def begin_iteration(self, reference):
+        pass
+
+    def act(self, x, r):
+{body}
+"""
