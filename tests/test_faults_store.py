@@ -517,6 +517,27 @@ def test_a_second_ctrl_c_while_saving_is_absorbed_and_the_run_is_killed_with_its
     assert "Traceback" not in err
 
 
+def test_a_ctrl_c_while_a_finished_run_saves_keeps_it_finished_and_says_so(
+    tmp_path: Path, smoke_config: dict, monkeypatch, capfd: pytest.CaptureFixture[str]
+) -> None:
+    """The run is complete when the signal arrives: it stays FINISHED, everything is saved,
+    and the outcome names the signal (``run.py`` then exits 130 and a sweep stops)."""
+    save = RunTracker.save
+
+    def ctrl_c(self, *args, **kwargs):
+        os.kill(os.getpid(), signal.SIGINT)
+        return save(self, *args, **kwargs)
+
+    monkeypatch.setattr(RunTracker, "save", ctrl_c)
+    db, out = tmp_path / "mlflow.db", tmp_path / "out"
+    outcome = run_experiment(config_for(smoke_config, sqlite_uri(db)), out)
+    assert outcome.result.status == "FINISHED" and outcome.interrupted == "SIGINT"
+    assert json.loads((out / "summary.json").read_text())["status"] == "FINISHED"
+    assert mlflow_run(sqlite_uri(db), outcome.run_id).info.status == "FINISHED"
+    assert (out / "tracking.png").is_file()  # the saving went on to the end
+    assert "Traceback" not in capfd.readouterr().err
+
+
 class ClosingPlant(SoftActuatorSim):
     """The simulator receiving a Ctrl-C while it closes (venting, on a rig)."""
 
