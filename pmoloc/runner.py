@@ -224,7 +224,8 @@ def log_figure(tracker, name: str, draw: Callable[[], Any]) -> None:
 SMOKE_MARK = " (smoke)"
 #: how controllers and plants are named in figure titles
 CONTROLLER_TITLES = {"pmoloc": "PMOLOC", "pmoloc_quadratic": "PMOLOC, quadratic cost",
-                     "pilco": "PILCO", "ilmpc": "ILMPC (reconstruction)"}  # fmt: skip
+                     "pilco": "PILCO", "pilco_fast": "PILCO, fast settings",
+                     "ilmpc": "ILMPC (reconstruction)"}  # fmt: skip
 PLANT_TITLES = {"sim": "simulated actuator", "gp_surrogate": "GP surrogate of actuator",
                 "hardware": "rig"}  # fmt: skip
 

@@ -18,7 +18,6 @@ from pmoloc.controllers.pilco import PilcoConfig, PilcoController, RBFPolicy, bu
 from pmoloc.controllers.pilco_mm import (
     POLICY_VAR_JITTER,
     SEPosterior,
-    _WeightedExpSum,
     gp_moments,
     policy_moments,
     propagate,
@@ -152,15 +151,95 @@ def test_gp_moment_matching_matches_monte_carlo(dyn_model, case: str) -> None:
     assert torch.allclose(V, V.T) and (torch.linalg.eigvalsh(V) > 0).all()
 
 
-def test_weighted_exp_sum_gradients() -> None:
-    A = torch.randn(2, 5, 3, generator=gen(5), dtype=DT, requires_grad=True)
-    B = torch.randn(2, 4, 3, generator=gen(6), dtype=DT, requires_grad=True)
-    W = torch.randn(2, 5, 4, generator=gen(7), dtype=DT)
-    assert torch.autograd.gradcheck(lambda a, b: _WeightedExpSum.apply(a, b, W), (A, B))
-    W.requires_grad_(True)
-    assert torch.autograd.gradcheck(_WeightedExpSum.apply, (A, B, W))
-    ref = (W * torch.exp(A @ B.transpose(1, 2))).sum((1, 2))
-    assert torch.allclose(_WeightedExpSum.apply(A, B, W), ref)
+def plain_moments(post: SEPosterior, m: torch.Tensor, S: torch.Tensor):
+    """The moments of :func:`gp_moments` written term by term (Deisenroth's thesis, eqs.
+    2.43-2.55), every pair ``(a, b)`` and every ``Q`` entry by plain tensor algebra: the
+    autograd oracle of the fused node's hand-written gradient."""
+    X, beta, ls, sf2 = post.inputs, post.beta, post.lengthscales, post.signal_var
+    E, D = ls.shape
+    nu = X - m
+    I = torch.eye(D, dtype=DT)
+    M, C = [], []
+    for a in range(E):
+        La = torch.diag(ls[a] ** 2)
+        iSL = torch.linalg.inv(S + La)
+        q = sf2[a] * torch.sqrt(torch.det(La) / torch.det(S + La)) * torch.exp(
+            -0.5 * ((nu @ iSL) * nu).sum(1))
+        M.append((beta[a] * q).sum())
+        C.append(((nu @ iSL) * (beta[a] * q)[:, None]).sum(0))
+    M = torch.stack(M)
+    V = torch.zeros(E, E, dtype=DT)
+    for a in range(E):
+        for b in range(E):
+            iLa, iLb = torch.diag(ls[a] ** -2), torch.diag(ls[b] ** -2)
+            R = S @ (iLa + iLb) + I
+            ka = torch.log(sf2[a]) - 0.5 * ((nu @ iLa) * nu).sum(1)
+            kb = torch.log(sf2[b]) - 0.5 * ((nu @ iLb) * nu).sum(1)
+            z = (nu @ iLa)[:, None, :] + (nu @ iLb)[None, :, :]  # N x N x D
+            quad = 0.5 * ((z @ torch.linalg.solve(R, S)) * z).sum(-1)
+            Q = torch.exp(ka[:, None] + kb[None, :] + quad) / torch.sqrt(torch.det(R))
+            Wab = beta[a][:, None] * beta[b][None, :]
+            extra = 0.0
+            if a == b:
+                if post.K_inv is not None:
+                    Wab = Wab - post.K_inv[a]
+                    extra = sf2[a]
+                else:
+                    extra = POLICY_VAR_JITTER
+            V = V.index_put((torch.tensor(a), torch.tensor(b)), (Wab * Q).sum() + extra - M[a] * M[b])
+    return M, V, torch.stack(C, 1)
+
+
+def two_output_policy() -> SEPosterior:
+    """A mean-of-GP with two outputs (two controls): the pair ``(0, 1)`` has its own terms."""
+    X = torch.rand(12, 2, generator=gen(27), dtype=DT)
+    beta = torch.randn(2, 12, generator=gen(28), dtype=DT)
+    ls = torch.tensor([[0.3, 0.5], [0.6, 0.2]], dtype=DT)
+    return SEPosterior(X, beta, ls, torch.ones(2, dtype=DT))
+
+
+def test_fused_moments_and_their_gradient_match_plain_autograd(dyn_model, policy) -> None:
+    """:func:`gp_moments`' one-node forward and closed-form gradient against autograd of
+    :func:`plain_moments`: the dynamics GP (E = 2, D = 3, full GP; gradients in the input
+    mean and covariance) and policies (mean-of-GP, E = 1 and E = 2 with its cross pair;
+    gradients in every input: mean, covariance, centres, weights, lengthscales)."""
+    dyn = SEPosterior.from_model(dyn_model)
+    for post, m0, S0 in (
+        (dyn, torch.tensor([0.4, 0.5, 0.6], dtype=DT), random_cov(3, 0.1, seed=21)),
+        (policy, torch.tensor([0.45, 0.55], dtype=DT), random_cov(2, 0.2, seed=22)),
+        (two_output_policy(), torch.tensor([0.5, 0.3], dtype=DT), random_cov(2, 0.1, seed=26)),
+    ):
+        params = post.K_inv is None  # a full GP's data are constants (its K⁻¹ is given)
+        leaves = [post.inputs, post.beta, post.lengthscales]
+        outs = []
+        for fn in (gp_moments, plain_moments):
+            X, beta, ls = (t.detach().clone().requires_grad_(params) for t in leaves)
+            p = SEPosterior(X, beta, ls, post.signal_var, post.K_inv, post.noise_var)
+            m, S = m0.clone().requires_grad_(True), S0.clone().requires_grad_(True)
+            M, V, C = fn(p, m, S)
+            g = torch.randn(M.numel() + V.numel() + C.numel(), generator=gen(23), dtype=DT)
+            loss = (torch.cat([M.reshape(-1), V.reshape(-1), C.reshape(-1)]) * g).sum()
+            grads = torch.autograd.grad(loss, (m, S, X, beta, ls) if params else (m, S))
+            grads = list(grads)
+            grads[1] = 0.5 * (grads[1] + grads[1].T)  # the function of a symmetric S
+            outs.append(([M, V, C], grads))
+        for ours, ref in zip(outs[0][0] + outs[0][1], outs[1][0] + outs[1][1], strict=True):
+            scale = float(ref.detach().abs().max())
+            assert float((ours - ref).abs().max()) <= 1e-7 * max(scale, 1.0)  # rounding: ~1e-9
+
+
+def test_fused_moments_gradcheck() -> None:
+    """``gradcheck`` (finite differences) of the fused node on a small random policy."""
+    X = torch.rand(6, 2, generator=gen(24), dtype=DT)
+    beta = torch.randn(1, 6, generator=gen(25), dtype=DT)
+    ls = torch.tensor([[0.3, 0.5]], dtype=DT)
+
+    def f(m, A, X, beta, ls):
+        S = A @ A.T + 0.01 * torch.eye(2, dtype=DT)
+        return gp_moments(SEPosterior(X, beta, ls, torch.ones(1, dtype=DT)), m, S)
+
+    args = (torch.tensor([0.4, 0.6], dtype=DT), 0.2 * torch.eye(2, dtype=DT), X, beta, ls)
+    assert torch.autograd.gradcheck(f, tuple(a.clone().requires_grad_(True) for a in args))
 
 
 # ----------------------------------------------------------------------------- policy
@@ -304,7 +383,8 @@ def test_propagation_matches_monte_carlo_rollouts(dyn_model) -> None:
 
 
 def test_gradients_flow_to_every_policy_parameter(dyn_model) -> None:
-    cfg = PilcoConfig(0.0, 120.0, 0.0, 130.0, horizon=5, num_basis=20, init_lengthscale=1.0)
+    cfg = PilcoConfig(0.0, 120.0, 0.0, 130.0, horizon=5, num_basis=20, init_centres="sobol",
+                      init_lengthscale=1.0)  # fmt: skip
     ctrl = PilcoController(cfg)
     ctrl._dynamics = SEPosterior.from_model(dyn_model)
     theta = ctrl.theta.clone().requires_grad_(True)
@@ -341,7 +421,7 @@ def test_pilco_drives_a_toy_linear_plant_to_the_target() -> None:
         U.append([u])
         Y.append(plant.step(u))
     cfg = PilcoConfig(0.0, 120.0, 0.0, 130.0, horizon=15, num_basis=30, max_evals=30,
-                      init_lengthscale=1.0)  # fmt: skip
+                      init_centres="sobol", init_lengthscale=1.0)  # fmt: skip
     ctrl = PilcoController(cfg, GPConfig(noise_floor=1e-6))
     assert isinstance(ctrl, Controller)
     ctrl.learn(np.array(X), np.array(U), np.array(Y))
@@ -358,7 +438,7 @@ def test_pilco_drives_a_toy_linear_plant_to_the_target() -> None:
 
 
 def test_failed_optimisation_keeps_the_previous_policy(dyn_model, monkeypatch) -> None:
-    ctrl = PilcoController(PilcoConfig(0.0, 120.0, 0.0, 130.0, horizon=3, num_basis=10))
+    ctrl = PilcoController(PilcoConfig(0.0, 120.0, 0.0, 130.0, horizon=3, num_basis=9))
     ctrl._dynamics = SEPosterior.from_model(dyn_model)
     before = ctrl.theta.clone()
 
@@ -375,6 +455,57 @@ def test_begin_iteration_needs_a_model() -> None:
     ctrl = PilcoController(PilcoConfig(0.0, 120.0, 0.0, 130.0))
     with pytest.raises(ModelError):
         ctrl.begin_iteration(np.full(5, 50.0))
+
+
+def test_a_non_finite_cost_stops_the_search_and_says_so(dyn_model, monkeypatch, capsys) -> None:
+    """A NaN cost at the third evaluation ends the optimisation there: status ``stopped``,
+    the reason names the evaluation, one ``warning:`` line, the best policy seen is kept."""
+    ctrl = PilcoController(PilcoConfig(0.0, 120.0, 0.0, 130.0, horizon=4, num_basis=9))
+    ctrl._dynamics = SEPosterior.from_model(dyn_model)
+    real, calls, seen = ctrl.objective, [0], []
+
+    def flaky(theta, m0, S0, target):
+        calls[0] += 1
+        loss, J = real(theta, m0, S0, target)
+        seen.append((float(loss.detach()), theta.detach().clone()))
+        return (loss * math.nan, J) if calls[0] == 3 else (loss, J)
+
+    monkeypatch.setattr(ctrl, "objective", flaky)
+    result = ctrl.optimise(np.array([50.0, 40.0]), 60.0)
+    assert result.status == "stopped" and result.evaluations == 3, result
+    assert "evaluation 3: non-finite expected cost" in result.reason
+    best_loss, best_theta = min(seen[:2], key=lambda p: p[0])
+    assert torch.equal(ctrl.theta, best_theta)
+    err = capsys.readouterr().err
+    assert err.count("warning: PILCO policy search") == 1 and "evaluation 3" in err
+
+
+@pytest.mark.parametrize(("objective", "noise"), [("linear", False), ("log", True)])
+def test_fused_policy_evaluation_matches_autograd_through_propagate(
+    dyn_model, objective: str, noise: bool
+) -> None:
+    """The policy search's fused value and gradient (:mod:`pilco_value`) equal autograd
+    through the torch moment matching (:meth:`PilcoController.predict_trajectory`), with and
+    without the policy-input noise, for both objectives."""
+    cfg = PilcoConfig(0.0, 120.0, 0.0, 130.0, horizon=12, num_basis=25, objective=objective,
+                      policy_input_noise=noise, init_lengthscale=0.3, cost_width=0.05)  # fmt: skip
+    ctrl = PilcoController(cfg)
+    ctrl._dynamics = SEPosterior.from_model(dyn_model)
+    m0, S0 = ctrl.initial_distribution(np.array([40.0, 30.0]))
+    target = 0.4
+    theta = ctrl.theta.clone().requires_grad_(True)
+    means, covs, costs = ctrl.predict_trajectory(theta, m0, S0, target)
+    w2 = cfg.cost_width**2
+    lq = torch.stack([-0.5 * (m[0] - target) ** 2 / (w2 + S[0, 0]) - 0.5 * torch.log1p(S[0, 0] / w2)
+                      for m, S in zip(means, covs, strict=True)])  # fmt: skip
+    ref = costs.sum() if objective == "linear" else -torch.logsumexp(lq, 0)
+    (g_ref,) = torch.autograd.grad(ref, theta)
+    theta2 = ctrl.theta.clone().requires_grad_(True)
+    loss, J = ctrl.objective(theta2, m0, S0, target)
+    loss.backward()
+    assert float(loss) == pytest.approx(float(ref), rel=1e-10)
+    assert float(J) == pytest.approx(float(costs.sum()), rel=1e-10)
+    assert float((theta2.grad - g_ref).abs().max()) <= 1e-8 * float(g_ref.abs().max())
 
 
 # ----------------------------------------------------------------------------- config
@@ -401,15 +532,40 @@ def test_config_file_builds() -> None:
     cfg = OmegaConf.create({"seed": 7, "controller": OmegaConf.load(conf)})
     section = OmegaConf.to_container(cfg, resolve=True)["controller"]
     ctrl = build_pilco(section, Act())
-    c = ctrl.config
+    c, g = ctrl.config, ctrl.model.config
     assert (c.horizon, c.num_basis, c.cost_width, c.seed) == (30, 100, 0.01, 7)
-    assert ctrl.model.config.noise_floor >= 1e-4
+    # pilco-matlab's settings (DESIGN §5): minimize.m's budget, the grid policy, train.m's
+    # effort and hypCurb weighting, no noise floor beyond a guard below what fits learn
+    assert (c.line_searches, c.evals_per_line_search, c.eval_budget) == (75, 30, 2250)
+    assert (c.init_centres, c.init_lengthscale, c.policy_input_noise) == ("grid", 0.15, False)
+    assert (g.first_iters, g.refit_iters, g.curb_weight, g.hyper_points) == (300, 300, "total", None)
+    assert g.noise_floor <= 1e-6
+
+
+def test_the_fast_variant_composes_through_hydra() -> None:
+    """``controller=pilco_fast``: the faster, weaker settings over pilco.yaml's."""
+    from pathlib import Path
+
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    conf = Path(__file__).resolve().parents[1] / "conf"
+    with initialize_config_dir(config_dir=str(conf), version_base=None):
+        cfg = compose("config", overrides=["controller=pilco_fast"])
+    section = OmegaConf.to_container(cfg, resolve=True)["controller"]
+    ctrl = build_pilco(section, Act())
+    c = ctrl.config
+    assert ctrl.name == "pilco_fast" and c.eval_budget == 10 and c.init_centres == "sobol"
+    assert (c.horizon, c.num_basis, c.cost_width) == (30, 100, 0.01)
+    assert ctrl.model.config.noise_floor == 1e-4
 
 
 @pytest.mark.parametrize(
     ("key", "value"),
-    [("horizon", 0), ("num_basis", 2.5), ("cost_width", -1.0), ("max_evals", 0),
-     ("squash", "tanh"), ("init_state_std", 0.0), ("objective", "cubic"), ("bogus", 1)],
+    [("horizon", 0), ("num_basis", 2.5), ("num_basis", 50), ("cost_width", -1.0),
+     ("max_evals", 0), ("line_searches", 0), ("evals_per_line_search", 1.5),
+     ("squash", "tanh"), ("init_state_std", 0.0), ("init_centres", "random"),
+     ("objective", "cubic"), ("bogus", 1)],
 )  # fmt: skip
 def test_builder_names_the_bad_key(key: str, value) -> None:
     with pytest.raises(ConfigError, match=f"controller.{key}"):

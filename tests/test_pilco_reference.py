@@ -19,9 +19,8 @@ Conventions mapped here (pilco-matlab -> this project):
 * ``congp``'s policy (``policy.p.inputs``, ``.targets``, ``.hyp(1:D)``) is
   ``RBFPolicy.posterior([centres row-major, targets, log ell])``; ``congp``'s moments are
   :func:`gp_moments` of that posterior (its ``+1e-6`` jitter included).
-* ``conCat(@congp, @gSat|@gSin)`` with amplitude ``maxU`` returns ``u' in [-maxU, maxU]``;
-  :func:`policy_moments` returns ``u_n = (1 + u'/maxU) / 2 in [0, 1]``, so
-  ``M' = maxU (2 M - 1)``, ``S' = 4 maxU^2 S``, ``C' = 2 maxU C``.
+* ``conCat(@congp, @gSat|@gSin)`` with amplitude ``maxU`` is :func:`squashed_moments`
+  (``maxU = 1``) scaled by ``maxU``: ``maxU M``, ``maxU^2 S``, ``maxU C``.
 * ``lossSat`` with ``W = diag([1 0]) / width^2``, ``z = [target; 0]`` is
   :func:`saturating_cost(m, s, target, width)`; ``dLdm``, ``dLds`` are its autograd gradients
   (``dLds`` entry-wise, unsymmetrised, as pilco-matlab returns it).
@@ -43,11 +42,12 @@ import numpy as np
 import pytest
 import torch
 
+from pmoloc.controllers.pilco_value import PolicyValue, TrajectoryValue
 from pmoloc.controllers.pilco_mm import (
     RBFPolicy,
     SEPosterior,
     gp_moments,
-    policy_moments,
+    squashed_moments,
     propagate,
     sat_moments,
     saturating_cost,
@@ -62,24 +62,16 @@ FACTOR = {
     "soft-actuator": 100.0,
     "stress": 100.0,
 }
+WELL_CONDITIONED = 1e-9  # and never looser than this where pilco-matlab is accurate
+#: per (family, regime): the largest difference from pilco-matlab, our largest error against
+#: the 80-bit reference, pilco-matlab's own largest error (printed with ``pytest -s``)
+ACHIEVED: dict[tuple[str, str], tuple[float, float, float]] = {}
 _DT = torch.float64
 
-# Cases left out because the current implementation disagrees with pilco-matlab beyond the
-# tolerance (issue 15). Remove an entry once the defect is fixed and the case passes.
-_NAN = "S is NaN: e^lambda * expm1(V) is 0 * inf once a squash input variance exceeds ~709"
-EXCLUDED: dict[str, str] = {
-    "gsin-09": _NAN + " (v = 1000)",
-    "gsin-10": _NAN + " (v = 100, 1000)",
-    "gsin-11": _NAN + " (v = 1e-8, 1, 1000)",
-    "gsat-08": _NAN + " (gSat uses 9 v = 900)",
-    "gsat-09": _NAN + " (9 v = 9000)",
-    "gsat-10": _NAN + " (9 v = 900, 9000)",
-    "gsat-11": _NAN + " (9 v = 9000)",
-    "policy_congp_gsat-08-nb50-mixed": _NAN + " (pre-squash variance 84, 9 v = 756); and M = 0"
-    " exactly instead of -2.5e-19: policy_moments' 0.5 + 0.5 M absorbs the tiny mean",
-    "policy_congp_gsin-08-nb50-mixed": "M = 0 exactly instead of 2.4e-46: policy_moments'"
-    " 0.5 + 0.5 M absorbs the tiny mean (the squash itself gets it to 1e-8 relative)",
-}
+# Cases left out because the implementation disagrees with pilco-matlab beyond the tolerance;
+# remove an entry once the defect is fixed and the case passes. (None today: the squash
+# moments are finite and accurate for any variance, the policy's tiny means are kept.)
+EXCLUDED: dict[str, str] = {}
 
 
 @functools.cache
@@ -106,8 +98,20 @@ def check(case: dict, got: dict) -> None:
         scale = np.max(np.abs(ref))
         diff = np.max(np.abs(ours - ref)) / (scale if scale > 0 else 1.0)
         tol = max(FLOOR, FACTOR[case["regime"]] * case["reference_error"][key])
+        if case["regime"] == "well-conditioned":
+            tol = min(tol, WELL_CONDITIONED)
         if not diff <= tol:  # also catches NaN
             bad.append(f"{key}: rel. diff {diff:.3g} > tol {tol:.3g}")
+        family = case["id"].split("-")[0]
+        k = (family, case["regime"])
+        own = ACHIEVED.get(k, (0.0, 0.0, 0.0))
+        err80 = math.nan  # our own error: against the 80-bit evaluation of the same formulas
+        if key in case.get("outputs_float80", {}):
+            ref80 = np.asarray(case["outputs_float80"][key], dtype=np.float64).reshape(ref.shape)
+            s80 = np.max(np.abs(ref80))
+            err80 = float(np.max(np.abs(ours - ref80)) / (s80 if s80 > 0 else 1.0))
+        ACHIEVED[k] = (max(own[0], float(diff)), max(own[1], err80) if err80 == err80 else own[1],
+                       max(own[2], case["reference_error"][key]))  # fmt: skip
     assert not bad, f"{case['id']}: " + "; ".join(bad)
 
 
@@ -148,8 +152,8 @@ def dynamics_posterior(case: dict) -> SEPosterior:
 
 
 def to_pilco_control(M, S, C, maxU: float):
-    """Moments of ``u_n in [0, 1]`` -> of pilco-matlab's ``u' = maxU (2 u_n - 1)``."""
-    return maxU * (2.0 * M - 1.0), 4.0 * maxU**2 * S, 2.0 * maxU * C
+    """Moments of ``y in [-1, 1]`` (:func:`squashed_moments`) -> of ``u' = maxU y``."""
+    return maxU * M, maxU**2 * S, maxU * C
 
 
 # ---------------------------------------------------------------------------- families
@@ -193,7 +197,7 @@ def test_policy(cid: str) -> None:
     i = case["inputs"]
     post, m, s = policy_posterior(case), t(i["m"]), t(i["s"])
     Mz, Sz, Cz = gp_moments(post, m, s)
-    M, S, C = to_pilco_control(*policy_moments(post, m, s, case["squash"]), i["maxU"][0])
+    M, S, C = to_pilco_control(*squashed_moments(post, m, s, case["squash"]), i["maxU"][0])
     check(case, {"M": M, "S": S, "C": C, "congp_M": Mz, "congp_S": Sz, "congp_C": Cz})
 
 
@@ -203,14 +207,25 @@ def test_propagate(cid: str) -> None:
     i = case["inputs"]
     pol, m, s = policy_posterior(case), t(i["m"]), t(i["s"])
     M, S = propagate(m, s, pol, dynamics_posterior(case), case["squash"], None)
-    pM, pS, pC = to_pilco_control(*policy_moments(pol, m, s, case["squash"]), i["maxU"][0])
+    pM, pS, pC = to_pilco_control(*squashed_moments(pol, m, s, case["squash"]), i["maxU"][0])
     check(case, {"M": M, "S": S, "policy_M": pM, "policy_S": pS, "policy_C": pC})
+
+
+def _dJdp(g: torch.Tensor, nb: int, D: int) -> torch.Tensor:
+    """The project's gradient ``[centres row-major, targets, log ell]`` in pilco-matlab's
+    ``unwrap(policy.p)`` order (``[log ell; log sf; log sn; centres col-major; targets]``)."""
+    g_c, g_w, g_ell = g[: nb * D].reshape(nb, D), g[nb * D : nb * (D + 1)], g[nb * (D + 1) :]
+    return torch.cat([g_ell, torch.zeros(2, dtype=_DT), g_c.T.reshape(-1), g_w])
 
 
 @pytest.mark.parametrize("cid", cases("trajectory"))
 def test_trajectory(cid: str) -> None:
+    """30 steps: the torch moment matching's ``Mt``, ``St``, ``Lt`` and ``J`` (autograd
+    gradient), and the policy search's fused evaluation (:mod:`pilco_value`, closed-form
+    gradient) against ``value.m`` (``J``, and ``J_grad``/``dJdp`` of its derivative path)."""
     case = _load("trajectory")[cid]
     i = case["inputs"]
+    nb, D = np.shape(i["policy_inputs"])
     theta = policy_theta(case).requires_grad_(True)
     pol, dyn = policy_posterior(case, theta), dynamics_posterior(case)
     m, S = t(i["m0"]), t(i["S0"])
@@ -222,8 +237,56 @@ def test_trajectory(cid: str) -> None:
         Lt.append(saturating_cost(m, S, case["target"], case["width"]))
     J = torch.stack(Lt).sum()
     (g,) = torch.autograd.grad(J, theta)
-    nb, D = np.shape(i["policy_inputs"])
-    g_c, g_w, g_ell = g[: nb * D].reshape(nb, D), g[nb * D : nb * (D + 1)], g[nb * (D + 1) :]
-    dJdp = torch.cat([g_ell, torch.zeros(2, dtype=_DT), g_c.T.reshape(-1), g_w])
     got = {"Mt": torch.stack(Mt), "St": torch.stack(St), "Lt": torch.stack(Lt), "J": J}
-    check(case, got | {"J_grad": J, "dJdp": dJdp})
+    check(case, got | {"J_grad": J, "dJdp": _dJdp(g, nb, D)})
+
+    engine = TrajectoryValue(dyn, i["H"], case.get("squash", "gsat"), case["width"], "linear")
+    theta = policy_theta(case).requires_grad_(True)
+    pol = policy_posterior(case, theta)
+    m0, S0 = np.asarray(i["m0"], float), np.asarray(i["S0"], float)
+    loss, J = PolicyValue.apply(pol.inputs, pol.beta, pol.lengthscales, engine, m0, S0,
+                                case["target"])  # fmt: skip
+    loss.backward()
+    check(case, {"J": J, "J_grad": loss, "dJdp": _dJdp(theta.grad, nb, D)})
+
+
+def test_the_grid_policy_is_pilco_matlabs() -> None:
+    """``init_centres="grid"`` places the centres exactly where the fixtures' ``grid``
+    policies (pilco-matlab's runs on this problem) have them, in MATLAB's order."""
+    grids = [c for c in _load("trajectory").values() if c["id"].endswith("grid")]
+    assert grids
+    for case in grids:
+        ref = np.asarray(case["inputs"]["policy_inputs"])
+        theta = RBFPolicy(*ref.shape).initial(0, 0.15, "grid")
+        centres, _, log_ell = RBFPolicy(*ref.shape).unpack(theta)
+        assert np.abs(centres.numpy() - ref).max() <= 1e-15
+        assert np.allclose(log_ell.numpy(), case["inputs"]["policy_hyp"][:2], rtol=0, atol=1e-15)
+
+
+def test_no_stress_case_gives_nan() -> None:
+    """Every stress case of every family is finite here (pilco-matlab's are)."""
+    stress = [(f, c) for f in ("gsin", "gsat", "policy_congp_gsat", "policy_congp_gsin",
+                                "losssat", "propagate") for c in _load(f).values()
+              if c["regime"] == "stress"]  # fmt: skip
+    assert len(stress) >= 15
+    for family, case in stress:
+        i = case["inputs"]
+        if family in ("gsin", "gsat"):
+            out = (sin_moments(t(i["m"]), t(i["v"]), t(i["e"])) if family == "gsin"
+                   else sat_moments(t(i["m"]), t(i["v"])))  # fmt: skip
+        elif family == "losssat":
+            out = (saturating_cost(t(i["m"]), t(i["s"]), case["target"], case["width"]),)
+        elif family == "propagate":
+            out = propagate(t(i["m"]), t(i["s"]), policy_posterior(case),
+                            dynamics_posterior(case), case["squash"], None)  # fmt: skip
+        else:
+            out = squashed_moments(policy_posterior(case), t(i["m"]), t(i["s"]), case["squash"])
+        assert all(bool(torch.isfinite(o).all()) for o in out), case["id"]
+
+
+def test_zz_report_achieved_agreement() -> None:
+    """Print, per family and regime, the largest relative difference from pilco-matlab,
+    our own error (against the 80-bit reference) and pilco-matlab's (``pytest -s``)."""
+    print(f"\n{'family':18s} {'regime':17s} {'vs pilco':>9s} {'ours':>9s} {'pilco':>9s}")
+    for (family, regime), (diff, ours, theirs) in sorted(ACHIEVED.items()):
+        print(f"{family:18s} {regime:17s} {diff:9.1e} {ours:9.1e} {theirs:9.1e}")

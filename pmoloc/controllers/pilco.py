@@ -6,16 +6,24 @@ Per iteration (one reference step):
    SE-ARD GP as PMOLOC, hyperparameters by marginal likelihood with PILCO's ``hypCurb``);
 2. ``begin_iteration`` + first ``act``: re-optimise the policy for the segment's target
    ``r = reference[0]``: ``x_0 ~ N(x_now, diag(init_state_std²))`` is propagated ``H`` steps
-   by moment matching through the policy and the GP (:func:`pilco_mm.propagate`), and the
-   expected saturating cost ``J = Σ_{t=1..H} E[C(x_t)]`` (width ``cost_width`` on the
-   normalised angle, pilco's ``lossSat``) is minimised over the policy parameters with L-BFGS
-   (strong Wolfe) through autograd, warm-started from the previous policy;
+   by moment matching through the policy and the GP, and the expected saturating cost
+   ``J = Σ_{t=1..H} E[C(x_t)]`` (width ``cost_width`` on the normalised angle, pilco's
+   ``lossSat``) is minimised over the policy parameters with L-BFGS, warm-started from the
+   previous policy (the evaluation and its gradient: :mod:`pmoloc.controllers.pilco_value`);
 3. ``act``: the squashed policy mean at the measured state, rounded to the valve's resolution.
 
 The policy is an RBF network -- the mean of a GP on ``num_basis`` pseudo-inputs in the
 normalised state box, unit signal variance and noise standard deviation 0.01 (pilco's
 ``congp``) -- with trainable centres, targets and lengthscales, squashed into
 ``[u_min, u_max]`` by ``gsat`` (``(9 sin z + sin 3z)/8``) or ``gsin``.
+
+Settings (``conf/controller/pilco.yaml``; each key names the pilco-matlab setting it mirrors)
+are pilco-matlab's as the paper ran it: ``minimize.m``'s budget (75 line searches of at most
+30 evaluations), centres on a 10 x 10 grid with lengthscale 0.15, ``train.m``'s effort (300
+iterations per fit, every fit, warm-started) with ``hypCurb`` added to the full negative log
+marginal likelihood, no noise floor beyond a numerical guard, and HEAD's policy input (no
+added noise). ``controller=pilco_fast`` keeps the project's earlier fast settings (10
+evaluations, Sobol centres with lengthscale 1.0, ...) for quick looks; it is not a baseline.
 
 Design choices (see also :class:`PilcoConfig`):
 
@@ -25,26 +33,22 @@ Design choices (see also :class:`PilcoConfig`):
 * Objective. ``objective="log"`` (default) minimises ``−log(H − J)``, a strictly increasing
   function of ``J``, hence with the same minimisers. With the paper's width 0.01 a target
   more than ~0.3 (normalised) away from the predicted states gives ``1 − E[C] ≈ e^{−450}``
-  per step: ``J`` rounds to ``H`` in float64, its gradient (~1e-200) is below L-BFGS's
-  curvature threshold, and the policy does not learn. ``log(H − J)`` is computed by
-  ``logsumexp`` of the per-step log-terms and keeps its gradient at any distance.
-  ``objective="linear"`` minimises ``J`` itself, as pilco-matlab does.
-* Evaluation budget. L-BFGS stops after ``max_evals`` evaluations of ``J`` and its gradient
-  (tolerances 0), which bounds the compute time of a run; the best point seen is kept, and a
-  failed optimisation (non-finite values, a factorisation failure) keeps the previous policy.
-* Policy initialisation: centres by a scrambled Sobol draw over the state box ``[0, 1]²``
-  (drawn from the tight initial-state Gaussian they make a singular Gram matrix), targets
-  ``0.1 · N(0, 1)`` (pilco's), lengthscales ``init_lengthscale`` (1.0: the state range, as
-  pilco's scenarios use the state scale).
+  per step: ``J`` rounds to ``H`` in float64 and its gradient to 0 (pilco-matlab's own
+  ``value.m`` returns exactly that, ``J = 30``, ``dJ/dθ = 0``: the fixture
+  ``trajectory-06``), and the search cannot start. ``log(H − J)`` is a ``logsumexp`` of the
+  per-step log-terms and keeps its gradient at any distance. ``objective="linear"``
+  minimises ``J`` itself, as pilco-matlab does; Fig. 9a's report shows both.
+* Optimiser. SciPy's L-BFGS-B with ``line_searches`` iterations, ``evals_per_line_search``
+  evaluations per line search and no tolerance-based stop (``minimize.m`` stops only on its
+  budget or a failed line search). A non-finite cost or gradient, or a failed
+  factorisation, stops the search with its reason (a ``warning:`` line); the best policy
+  evaluated is kept, the previous one if no evaluation was finite.
 * One optimisation per iteration: a reference that varies inside a segment uses the policy
   optimised for its first sample (PILCO plans for a fixed target).
 * Cost width: the paper's 0.01 (1.3° of sim A's range) makes a policy that switches between
   the pressure limits every period on the simulator (a limit cycle); ``cost_width=0.1``
-  tracks far better with the same budget. Both are runs of Fig. 9a, whose report
-  (``reports/fig9a.md``) gives their errors over seeds. The default stays the paper's.
-* Dynamics-model noise: ``model.noise_floor`` is a variance (``GPConfig``); the default
-  config sets 1e-4 (noise standard deviation ≥ 0.01 normalised), which satisfies DESIGN's
-  "noise floor ≥ 1e-4" whether read as a variance or a standard deviation.
+  tracks better. Both are runs of Fig. 9a, whose report (``reports/fig9a.md``) gives their
+  errors over seeds. The default stays the paper's.
 """
 
 from __future__ import annotations
@@ -67,36 +71,52 @@ from pmoloc.controllers.pilco_mm import (
     saturating_cost,
     squash_point,
 )
-from pmoloc.errors import ConfigError, ModelError
+from pmoloc.controllers.pilco_value import PolicyValue, TrajectoryValue
+from pmoloc.errors import ConfigError, ModelError, warn
 from pmoloc.models.gp import GPConfig, GPDynamicsModel
 from pmoloc.types import NX, Decision
 
 _DT = torch.float64
-OBJECTIVES = ("log", "linear")
+OBJECTIVES = ("linear", "log")
+CENTRES = ("grid", "sobol")
 
 
 @dataclass(frozen=True)
 class PilcoConfig:
-    """Options of :class:`PilcoController` (DESIGN §5).
+    """Options of :class:`PilcoController` (DESIGN §5). The defaults are pilco-matlab's as
+    the paper ran it (V0.9 code base at commit a0b48b7; the pilco-matlab name in brackets).
 
     Attributes:
-        u_min, u_max: control bounds, kPa (the squashing range).
+        u_min, u_max: control bounds, kPa (the squashing range) [``policy.maxU``].
         x_min, x_max: angle bounds, degrees (the normalisation range of the angle).
-        horizon: H, prediction steps of 0.1 s (30 = 3 s).
-        num_basis: RBF centres of the policy.
-        cost_width: width of the saturating cost on the normalised angle.
-        max_evals: evaluations of the cost and its gradient per policy optimisation.
-        squash: ``"gsat"`` or ``"gsin"``.
-        init_state_std: standard deviation of the initial state distribution (normalised).
-        init_lengthscale: initial RBF lengthscales (normalised state units).
+        horizon: H, prediction steps of 0.1 s (30 = 3 s) [``H``].
+        num_basis: RBF centres of the policy [``nc``, 100].
+        cost_width: width of the saturating cost on the normalised angle [``cost.width``].
+        line_searches: (L-)BFGS iterations of one policy optimisation, one line search each
+            [``opt.length = 75`` of ``minimize.m``].
+        evals_per_line_search: the most evaluations of one line search [``opt.MFEPLS = 30``].
+        max_evals: a cap on the evaluations of one optimisation (``None``:
+            ``line_searches * evals_per_line_search``, i.e. no cap beyond minimize.m's).
+        squash: ``"gsat"`` ((9 sin z + sin 3z)/8) [``@gSat``] or ``"gsin"`` [``@gSin``].
+        init_state_std: standard deviation of the initial state distribution (normalised)
+            [``S0 = 0.01² I``].
+        init_centres: ``"grid"`` (a ``k x k`` grid over ``[0.05, 0.95]²``, pilco-matlab's runs
+            on this problem) or ``"sobol"`` (scrambled Sobol points over ``[0, 1]²``).
+        init_lengthscale: initial RBF lengthscales, normalised state units
+            [``policy.p.hyp = log(0.15)``].
         policy_input_noise: add half the learned noise variances to the policy's input
-            covariance (pilco-matlab V0.9's "noisy state measurement" in ``propagate.m``).
-        objective: ``"log"`` (``−log(H − J)``) or ``"linear"`` (``J``); same minimisers.
+            covariance (V0.9's ``propagate.m``; HEAD, whose numbers the tests check,
+            comments it out: ``false``).
+        objective: ``"log"`` (``−log(H − J)``: the same minimisers as ``J``, and a gradient
+            where ``J`` saturates) or ``"linear"`` (``J`` itself, pilco-matlab's ``value.m``;
+            from a target more than ~0.3 away ``J`` rounds to ``H`` and its gradient to 0, so
+            the search never starts -- the one default that is not pilco-matlab's, see the
+            module's notes and Fig. 9a's report).
         resolution: the valve's resolution, kPa (commands are rounded to it; 0 = no rounding).
         threads: torch threads during model learning and policy search (0 = leave torch's
             setting). Both are many small operations: one thread avoids OpenMP spin-waiting,
             10-50x faster on a 2-core machine shared with other processes.
-        seed: seed of the policy's initial centres and targets.
+        seed: seed of the policy's initial targets (and Sobol centres).
     """
 
     u_min: float
@@ -106,11 +126,14 @@ class PilcoConfig:
     horizon: int = 30
     num_basis: int = 100
     cost_width: float = 0.01
-    max_evals: int = 10
+    line_searches: int = 75
+    evals_per_line_search: int = 30
+    max_evals: int | None = None
     squash: str = "gsat"
     init_state_std: float = 0.01
-    init_lengthscale: float = 1.0
-    policy_input_noise: bool = True
+    init_centres: str = "grid"
+    init_lengthscale: float = 0.15
+    policy_input_noise: bool = False
     objective: str = "log"
     resolution: float = 1.0
     threads: int = 1
@@ -118,8 +141,11 @@ class PilcoConfig:
 
     def __post_init__(self) -> None:
         check_bounds(self.u_min, self.u_max, self.x_min, self.x_max)
-        for key in ("horizon", "num_basis", "max_evals"):
+        for key in ("horizon", "num_basis", "line_searches", "evals_per_line_search",
+                    "max_evals"):  # fmt: skip
             value = getattr(self, key)
+            if key == "max_evals" and value is None:
+                continue
             if isinstance(value, bool) or int(value) != value or value < 1:
                 raise ConfigError(f"controller.{key}", f"must be a positive integer, got {value}")
         for key in ("cost_width", "init_state_std", "init_lengthscale"):
@@ -134,10 +160,29 @@ class PilcoConfig:
             raise ConfigError(
                 "controller.objective", f"expected one of {OBJECTIVES}, got {self.objective!r}"
             )
+        if self.init_centres not in CENTRES:
+            raise ConfigError(
+                "controller.init_centres",
+                f"expected one of {CENTRES}, got {self.init_centres!r}",
+            )
+        if self.init_centres == "grid":
+            k = round(self.num_basis ** (1.0 / NX))
+            if k**NX != self.num_basis:
+                raise ConfigError(
+                    "controller.num_basis",
+                    f"init_centres=grid needs a square number of centres (k x k), got "
+                    f"{self.num_basis}; use {k * k} or init_centres=sobol",
+                )
         if isinstance(self.threads, bool) or int(self.threads) != self.threads or self.threads < 0:
             raise ConfigError("controller.threads", f"must be an integer >= 0, got {self.threads}")
         if not (math.isfinite(self.resolution) and self.resolution >= 0):
             raise ConfigError("controller.resolution", f"must be >= 0, got {self.resolution}")
+
+    @property
+    def eval_budget(self) -> int:
+        """The most evaluations of one policy optimisation."""
+        full = self.line_searches * self.evals_per_line_search
+        return full if self.max_evals is None else min(self.max_evals, full)
 
 
 @dataclass(frozen=True)
@@ -145,13 +190,15 @@ class PolicyOptimisation:
     """The outcome of one policy optimisation.
 
     Attributes:
-        status: ``"optimised"``, ``"failed"`` (the previous policy is kept) or ``"flat"``
-            (zero gradient at the start: nothing to do).
+        status: ``"optimised"``; ``"stopped"`` (a non-finite cost or gradient, or a failed
+            factorisation, ended the search: the best policy seen is kept); ``"failed"``
+            (no finite evaluation: the previous policy is kept); or ``"flat"`` (zero gradient
+            at the start: nothing to do).
         target: the normalised target angle.
         evaluations: evaluations of the cost and its gradient.
         initial_cost, final_cost: expected cumulative cost ``J`` before and after.
         time_s: wall time.
-        reason: why it failed, else empty.
+        reason: why it stopped or failed, else empty.
     """
 
     status: str
@@ -161,6 +208,10 @@ class PolicyOptimisation:
     final_cost: float
     time_s: float
     reason: str = ""
+
+
+class _Stop(Exception):
+    """Ends a policy optimisation (a non-finite value, a failed factorisation)."""
 
 
 @contextlib.contextmanager
@@ -194,10 +245,11 @@ class PilcoController:
         self._x_low = np.array([c.x_min, c.u_min])
         self._x_scale = np.array([c.x_max - c.x_min, c.u_max - c.u_min])
         self.policy = RBFPolicy(c.num_basis, NX)
-        self.theta = self.policy.initial(c.seed, c.init_lengthscale)
+        self.theta = self.policy.initial(c.seed, c.init_lengthscale, c.init_centres)
         with torch.no_grad():
             self._policy_post = self.policy.posterior(self.theta)
         self._dynamics: SEPosterior | None = None
+        self._value: TrajectoryValue | None = None
         self._pending_target: float | None = None
         self.history: list[PolicyOptimisation] = []
 
@@ -207,6 +259,7 @@ class PilcoController:
         with _torch_threads(self.config.threads):
             self.model.fit(X, U, Y)
         self._dynamics = SEPosterior.from_model(self.model)
+        self._value = None  # the fused evaluation of the new model (built on first use)
 
     def begin_iteration(self, reference: np.ndarray) -> None:
         """Schedule the policy optimisation for the target ``reference[0]``.
@@ -248,7 +301,9 @@ class PilcoController:
     def predict_trajectory(
         self, theta: torch.Tensor, m0: torch.Tensor, S0: torch.Tensor, target: float
     ) -> tuple[list[torch.Tensor], list[torch.Tensor], torch.Tensor]:
-        """Propagate ``H`` steps; returns the means, covariances and per-step expected costs."""
+        """Propagate ``H`` steps with the torch moment matching (:func:`pilco_mm.propagate`,
+        autograd-differentiable); returns the means, covariances and per-step expected
+        costs. For inspection and tests; the policy search uses :meth:`objective`."""
         if self._dynamics is None:
             raise ModelError("the dynamics model has not been learned yet")
         c, dyn = self.config, self._dynamics
@@ -263,76 +318,88 @@ class PilcoController:
             costs.append(saturating_cost(m, S, target, c.cost_width))
         return means, covs, torch.stack(costs)
 
+    def _engine(self) -> TrajectoryValue:
+        if self._dynamics is None:
+            raise ModelError("the dynamics model has not been learned yet")
+        if self._value is None:
+            c, dyn = self.config, self._dynamics
+            noise = (dyn.noise_var / 2.0).numpy() if c.policy_input_noise else None
+            self._value = TrajectoryValue(
+                dyn, c.horizon, c.squash, c.cost_width, c.objective, noise
+            )
+        return self._value
+
     def objective(
         self, theta: torch.Tensor, m0: torch.Tensor, S0: torch.Tensor, target: float
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(loss, J)``: the minimised loss (``J`` or ``−log(H − J)``) and ``J``."""
-        means, covs, costs = self.predict_trajectory(theta, m0, S0, target)
-        J = costs.sum()
-        if self.config.objective == "linear":
-            return J, J
-        w2 = self.config.cost_width**2
-        log_q = torch.stack(
-            [
-                -0.5 * (m[0] - target) ** 2 / (w2 + S[0, 0]) - 0.5 * torch.log1p(S[0, 0] / w2)
-                for m, S in zip(means, covs, strict=True)
-            ]
-        )
-        return -torch.logsumexp(log_q, 0), J
+        """``(loss, J)``: the minimised loss (``J`` or ``−log(H − J)``) and ``J``, by the
+        fused evaluation (:mod:`pmoloc.controllers.pilco_value`); ``loss`` is
+        differentiable in ``theta`` (one autograd node for the ``H`` steps)."""
+        pol = self.policy.posterior(theta)
+        return PolicyValue.apply(
+            pol.inputs, pol.beta, pol.lengthscales, self._engine(),
+            m0.detach().numpy(), S0.detach().numpy(), float(target),
+        )  # fmt: skip
 
     def optimise(self, x0: np.ndarray, r: float) -> PolicyOptimisation:
         """Minimise the expected cost over the policy parameters from ``N(x0, S0)``, target
-        angle ``r`` (deg); keeps the previous policy on failure."""
+        angle ``r`` (deg), warm-started from the current policy.
+
+        SciPy's L-BFGS-B (unbounded; memory 100 pairs) with pilco-matlab's budget:
+        ``line_searches`` iterations of one line search of at most
+        ``evals_per_line_search`` evaluations each, at most :attr:`PilcoConfig.eval_budget`
+        evaluations in total, and no other stopping rule (``minimize.m`` has none but a
+        failed line search). A non-finite cost or gradient, or a failed factorisation, stops
+        the search (status ``"stopped"``, one ``warning:`` line naming the evaluation);
+        the best policy evaluated is kept, the previous one if none was finite.
+        """
+        from scipy.optimize import minimize
+
         c = self.config
         tic = time.perf_counter()
         target = (r - c.x_min) / (c.x_max - c.x_min)
         m0, S0 = self.initial_distribution(x0)
-        theta = self.theta.clone().requires_grad_(True)
         best = {"loss": math.inf, "J": math.inf, "theta": self.theta.clone()}
-        first = {"J": math.nan}
+        first = {"J": math.nan, "flat": False}
         count = [0]
 
-        def closure() -> torch.Tensor:
+        def fun(x: np.ndarray) -> tuple[float, np.ndarray]:
             count[0] += 1
-            if theta.grad is not None:
-                theta.grad = None
+            theta = torch.from_numpy(np.array(x, dtype=np.float64)).requires_grad_(True)
             try:
                 loss, J = self.objective(theta, m0, S0, target)
-                if not bool(torch.isfinite(loss)):
-                    raise ModelError("non-finite expected cost")
                 loss.backward()
-                if not bool(torch.isfinite(theta.grad).all()):
-                    raise ModelError("non-finite gradient")
-            except (RuntimeError, ModelError):  # LinAlgError is a RuntimeError
-                theta.grad = torch.zeros_like(theta)
-                return torch.tensor(1e10, dtype=_DT)  # steer the line search away
-            val = float(loss.detach())
-            if math.isnan(first["J"]):
-                first["J"] = float(J.detach())
+            except (RuntimeError, ModelError) as exc:  # LinAlgError is a RuntimeError
+                raise _Stop(f"evaluation {count[0]}: {type(exc).__name__}: {exc}") from exc
+            val, grad = float(loss), theta.grad.numpy().copy()
+            if not (math.isfinite(val) and np.isfinite(grad).all()):
+                what = "expected cost" if not math.isfinite(val) else "gradient"
+                raise _Stop(f"evaluation {count[0]}: non-finite {what} ({val})")
+            if count[0] == 1:
+                first.update(J=float(J), flat=not grad.any())
             if val < best["loss"]:
-                best.update(loss=val, J=float(J.detach()), theta=theta.detach().clone())
-            return loss.detach()
+                best.update(loss=val, J=float(J), theta=theta.detach().clone())
+            return val, grad
 
-        opt = torch.optim.LBFGS(
-            [theta],
-            lr=1.0,
-            max_iter=c.max_evals,
-            max_eval=c.max_evals,
-            tolerance_grad=0.0,
-            tolerance_change=0.0,
-            history_size=50,
-            line_search_fn="strong_wolfe",
-        )
         status, reason = "optimised", ""
         try:
             with _torch_threads(c.threads):
-                opt.step(closure)
-        except (RuntimeError, ModelError) as exc:
-            status, reason = "failed", f"{type(exc).__name__}: {exc}"
+                self._last_result = minimize(
+                    fun, self.theta.numpy(), jac=True, method="L-BFGS-B",
+                    options={"maxiter": c.line_searches, "maxls": c.evals_per_line_search,
+                             "maxfun": c.eval_budget, "maxcor": 100, "gtol": 0.0,
+                             "ftol": 0.0},
+                )  # fmt: skip
+        except _Stop as stop:
+            status, reason = "stopped", str(stop)
         if not math.isfinite(best["loss"]):
             status, reason = "failed", reason or "no finite evaluation"
-        elif count[0] == 1 and theta.grad is not None and not bool(theta.grad.any()):
+        elif first["flat"] and count[0] == 1:
             status = "flat"
+        if status in ("stopped", "failed"):
+            kept = "the previous policy" if status == "failed" else "the best policy seen"
+            warn(f"PILCO policy search for target {r:.1f} deg {status} at {reason}; keeping "
+                 f"{kept}")  # fmt: skip
         if status != "failed":
             self.theta = best["theta"]
             with torch.no_grad():

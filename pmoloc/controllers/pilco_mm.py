@@ -17,7 +17,8 @@ function                  pilco-matlab            what
 :func:`sin_moments`       ``gSin``                ``e · sin(z)``
 :func:`sat_moments`       ``gSat``                ``(9 sin z + sin 3z) / 8``
 :class:`RBFPolicy`        ``congp``               the RBF network's parameters
-:func:`policy_moments`    ``conCat(congp, ·)``    RBF network, then squashing
+:func:`squashed_moments`  ``conCat(congp, ·)``    RBF network, then squashing
+:func:`policy_moments`    (mapping)               the same in the control box ``[0, 1]``
 :func:`propagate`         ``propagate``           one step of the joint state–action law
 :func:`saturating_cost`   ``lossSat``             expected saturating cost (angle only)
 ========================  ======================  ======================================
@@ -29,6 +30,7 @@ import functools
 import math
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from pmoloc.errors import ModelError
@@ -77,101 +79,269 @@ class SEPosterior:
         return _Prepared.of(self)
 
 
-@dataclass(frozen=True)
-class _Prepared:
-    """Input-independent terms of :func:`gp_moments` for the ``P = E(E+1)/2`` output pairs
-    ``(a, b)``, ordered ``(0,0) … (E−1,E−1)`` then ``a < b``."""
-
-    ls2: torch.Tensor  # E x D, Λ diagonals
-    iell2: torch.Tensor  # E x D, Λ⁻¹ diagonals
-    c0: torch.Tensor  # E, σf² |Λ|^½
-    a: torch.Tensor  # P
-    b: torch.Tensor  # P
-    sqrt_p: torch.Tensor  # P x D, (Λa⁻¹ + Λb⁻¹)^½
-    wa: torch.Tensor  # P x D, Λa⁻¹ (Λa⁻¹ + Λb⁻¹)^-½
-    wb: torch.Tensor  # P x D
-    log_sf2_ab: torch.Tensor  # 2P, [log σf_a², log σf_b²]
-    half_iell2_ab: torch.Tensor  # 2P x D, [Λa⁻¹; Λb⁻¹] / 2
-    ones: torch.Tensor  # P x N x 1
-    eye: torch.Tensor  # D x D
-    W: torch.Tensor  # P x N x N, β_a β_bᵀ − [a = b] K_a⁻¹
-    offset: torch.Tensor  # P, σf_a² (full GP) or POLICY_VAR_JITTER (mean-of-GP) where a = b
-    scatter: torch.Tensor  # E² x P, pair values -> symmetric E x E
-
-    @staticmethod
-    def of(post: SEPosterior) -> _Prepared:
-        ls, sf2, beta = post.lengthscales, post.signal_var, post.beta
-        E = ls.shape[0]
-        off = torch.triu_indices(E, E, 1)
-        a = torch.cat([torch.arange(E), off[0]])
-        b = torch.cat([torch.arange(E), off[1]])
-        ls2 = ls * ls
-        iell2 = 1.0 / ls2
-        p = iell2[a] + iell2[b]
-        sqrt_p = torch.sqrt(p)
-        W = beta[a][:, :, None] * beta[b][:, None, :]
-        if post.K_inv is not None:
-            W = torch.cat([W[:E] - post.K_inv, W[E:]])
-            diag = sf2
-        else:
-            diag = torch.full((E,), POLICY_VAR_JITTER, dtype=_DT)
-        offset = torch.cat([diag, torch.zeros(len(a) - E, dtype=_DT)])
-        scatter = torch.zeros(E * E, len(a), dtype=_DT)
-        scatter[a * E + b, torch.arange(len(a))] = 1.0
-        scatter[b * E + a, torch.arange(len(a))] = 1.0
-        return _Prepared(
-            ls2=ls2,
-            iell2=iell2,
-            c0=sf2 * torch.prod(ls, -1),
-            a=a,
-            b=b,
-            sqrt_p=sqrt_p,
-            wa=iell2[a] / sqrt_p,
-            wb=iell2[b] / sqrt_p,
-            log_sf2_ab=torch.log(sf2)[torch.cat([a, b])],
-            half_iell2_ab=0.5 * iell2[torch.cat([a, b])],
-            ones=torch.ones(len(a), post.inputs.shape[0], 1, dtype=_DT),
-            eye=torch.eye(ls.shape[1], dtype=_DT),
-            W=W,
-            offset=offset,
-            scatter=scatter,
-        )
-
-
-class _WeightedExpSum(torch.autograd.Function):
-    """``s_p = Σ_nm W_pnm exp((A_p B_pᵀ)_nm)`` for ``P x N x K`` and ``P x M x K`` factors.
-
-    The ``P x N x N`` matrices of :func:`gp_moments` dominate its cost at large ``N``; this
-    fuses them (one product, one in-place ``exp``, one in-place weighting) and keeps a single
-    ``N x N`` matrix per pair for the backward pass, ``∂s/∂A = (W ⊙ e^{ABᵀ}) B``.
-    """
-
-    @staticmethod
-    def forward(ctx, A: torch.Tensor, B: torch.Tensor, W: torch.Tensor) -> torch.Tensor:
-        Q = torch.bmm(A, B.transpose(1, 2)).exp_()
-        if W.requires_grad:  # a policy: ∂s/∂W = e^{ABᵀ} is needed too
-            G = W * Q
-            ctx.save_for_backward(A, B, G, Q)
-        else:
-            G = Q.mul_(W)
-            ctx.save_for_backward(A, B, G)
-        return G.sum((1, 2))
-
-    @staticmethod
-    def backward(ctx, g: torch.Tensor):
-        A, B, G, *Q = ctx.saved_tensors
-        g3 = g[:, None, None]
-        gA = g3 * torch.bmm(G, B) if ctx.needs_input_grad[0] else None
-        gB = g3 * torch.bmm(G.transpose(1, 2), A) if ctx.needs_input_grad[1] else None
-        gW = g3 * Q[0] if Q and ctx.needs_input_grad[2] else None
-        return gA, gB, gW
-
-
 def symmetrise(S: torch.Tensor, min_var: float = 1e-12) -> torch.Tensor:
     """``(S + Sᵀ)/2`` with the diagonal clamped below at ``min_var`` (differentiably)."""
     S = 0.5 * (S + S.transpose(-1, -2))
     d = S.diagonal(dim1=-2, dim2=-1)
     return S + torch.diag_embed(torch.relu(min_var - d))
+
+
+@dataclass(frozen=True)
+class _Prepared:
+    """What the moments of one posterior need that does not depend on the test input, for
+    the ``P = E(E+1)/2`` output pairs ``(a, b)``, ordered ``(0,0) … (E−1,E−1)`` then
+    ``a < b`` (numpy arrays; ``W`` a torch tensor).
+
+    A full GP carries ``W = β_a β_bᵀ − [a = b] K_a⁻¹`` (a constant); a mean-of-GP
+    (``W is None``) has the rank-one ``W = β_a β_bᵀ``, never formed: ``W ⊙ Q`` products are
+    ``β_a ⊙ Q (β_b ⊙ ·)``, and the gradient reaches ``β`` through them.
+    """
+
+    a: np.ndarray  # P
+    b: np.ndarray  # P
+    ls: np.ndarray  # E x D lengthscales
+    ls2: np.ndarray  # E x D, Λ diagonals
+    iell2: np.ndarray  # E x D, Λ⁻¹ diagonals
+    il_a: np.ndarray  # P x D, Λa⁻¹ per pair
+    il_b: np.ndarray  # P x D
+    sp: np.ndarray  # P x D, (Λa⁻¹ + Λb⁻¹)^½
+    spsp: np.ndarray  # P x D x D, sp sp ᵀ
+    al_a: np.ndarray  # P x D, Λa⁻¹ (Λa⁻¹ + Λb⁻¹)^-½
+    al_b: np.ndarray  # P x D
+    c0: np.ndarray  # E, σf² Π ℓ
+    ka0: np.ndarray  # P x 1, log σf_a²
+    kb0: np.ndarray  # P x 1, log σf_b²
+    eye: np.ndarray  # D x D
+    W: torch.Tensor | None  # P x N x N (full GP), None (mean-of-GP)
+    offset: np.ndarray  # P, σf_a² (full GP) or POLICY_VAR_JITTER (mean-of-GP) where a = b
+    scatter: np.ndarray  # E² x P, pair values -> symmetric E x E
+    left: np.ndarray  # P x N x (D+2) work arrays of the exponent's factors
+    right: np.ndarray
+    vx: np.ndarray  # P x N x (D+1): [v, 1]
+    ux: np.ndarray  # P x N x (D+1): [u, 1]
+
+    @property
+    def mean(self) -> bool:
+        return self.W is None
+
+    @staticmethod
+    def of(post: SEPosterior) -> _Prepared:
+        E, D = post.lengthscales.shape
+        N = post.inputs.shape[0]
+        off = np.triu_indices(E, 1)
+        a = np.concatenate([np.arange(E), off[0]])
+        b = np.concatenate([np.arange(E), off[1]])
+        P = len(a)
+        sf2 = post.signal_var.detach().numpy().astype(float)
+        W = None
+        if post.K_inv is not None:
+            beta, ta, tb = post.beta.detach(), torch.from_numpy(a), torch.from_numpy(b)
+            W = beta[ta][:, :, None] * beta[tb][:, None, :]
+            W = torch.cat([W[:E] - post.K_inv.detach(), W[E:]]).contiguous()
+            diag = sf2
+        else:
+            diag = np.full(E, POLICY_VAR_JITTER)
+        scatter = np.zeros((E * E, P))
+        scatter[a * E + b, np.arange(P)] = 1.0
+        scatter[b * E + a, np.arange(P)] = 1.0
+        ls = np.array(post.lengthscales.detach().numpy(), dtype=float)
+        ls2 = ls * ls
+        iell2 = 1.0 / ls2
+        il_a, il_b = iell2[a], iell2[b]
+        sp = np.sqrt(il_a + il_b)
+        log_sf2 = np.log(sf2)
+        left, right = np.ones((P, N, D + 2)), np.ones((P, N, D + 2))
+        return _Prepared(
+            a=a, b=b, ls=ls, ls2=ls2, iell2=iell2, il_a=il_a, il_b=il_b, sp=sp,
+            spsp=sp[:, :, None] * sp[:, None, :], al_a=il_a / sp, al_b=il_b / sp,
+            c0=sf2 * np.prod(ls, -1), ka0=log_sf2[a][:, None], kb0=log_sf2[b][:, None],
+            eye=np.eye(D), W=W, offset=np.concatenate([diag, np.zeros(P - E)]),
+            scatter=scatter, left=left, right=right,
+            vx=np.ones((P, N, D + 1)), ux=np.ones((P - E, N, D + 1)),
+        )  # fmt: skip
+
+
+_sum = np.add.reduce  # ndarray.sum without its Python wrapper (many small calls here)
+
+
+def _sym(A: np.ndarray) -> np.ndarray:
+    return 0.5 * (A + np.swapaxes(A, -1, -2))
+
+
+def _bmm(A, B) -> np.ndarray:
+    """Batched product, in torch (several times numpy's speed for these shapes)."""
+    A = A if torch.is_tensor(A) else torch.from_numpy(A)
+    return torch.bmm(A, B if torch.is_tensor(B) else torch.from_numpy(B)).numpy()
+
+
+def se_moments_forward(m, S, X, beta, pre: _Prepared, work=None, keep_into=None):
+    """The moments of :func:`gp_moments` in numpy (the ``N x N`` work in torch), and what
+    :func:`se_moments_backward` needs.
+
+    The ``N x N`` work is three passes for every pair: the exponent (one batched product),
+    its ``exp``, and one product ``(W ⊙ Q) [v, 1]`` that gives the second moment and,
+    saved, the gradient's ``Σ_k (W ⊙ Q)_nk v_k``; for the pairs ``a = b`` the matrix is
+    symmetric and the gradient needs no further pass.
+
+    Args:
+        m: ``D`` mean, S: ``D x D`` symmetric covariance of the input; X: ``N x D`` inputs;
+        beta: ``E x N``; pre: ``_Prepared.of`` the posterior (its lengthscales);
+        work: an optional ``P x N x N`` float64 tensor for ``Q`` (reused storage: a fresh
+        multi-megabyte array per call costs page faults); keep_into: an optional
+        ``(P − E) x N x N`` tensor that receives what the gradient needs (else a view of
+        ``work``: valid until it is reused).
+
+    Returns:
+        ``(M, V, C, cache)``: ``E``, ``E x E``, ``D x E`` arrays and the saved intermediates.
+    """
+    a, b = pre.a, pre.b
+    E, D = pre.ls.shape
+    nu = X - m  # N x D
+    SL = S + pre.ls2[:, :, None] * pre.eye  # E x D x D, S + Λa
+    iSL = np.linalg.inv(SL)
+    tL = nu @ iSL  # E x N x D: t_an = (S + Λa)⁻¹ ν_n
+    e = np.exp(-0.5 * _sum(nu * tL, -1))  # E x N
+    c = pre.c0 / np.sqrt(np.linalg.det(SL))
+    w = c[:, None] * beta * e  # E x N
+    M = _sum(w, -1)
+    Ct = _sum(w[:, :, None] * tL, 1)  # E x D
+
+    G = pre.spsp * S + pre.eye  # P x D x D, P^½ S P^½ + I
+    Gi = np.linalg.inv(G)
+    rdet = 1.0 / np.sqrt(np.linalg.det(G))
+    T = 0.5 * (pre.eye - Gi)
+    U, Vv = nu * pre.al_a[:, None, :], nu * pre.al_b[:, None, :]  # P x N x D
+    UT, VT = U @ T, Vv @ T
+    nu2 = nu * nu
+    left, right, vx = pre.left, pre.right, pre.vx
+    left[:, :, :D] = 2.0 * UT
+    left[:, :, D] = pre.ka0 - 0.5 * (pre.il_a @ nu2.T) + _sum(UT * U, -1)  # log k_a + uTu
+    right[:, :, :D] = vx[:, :, :D] = Vv
+    right[:, :, D + 1] = pre.kb0 - 0.5 * (pre.il_b @ nu2.T) + _sum(VT * Vv, -1)
+    Q = torch.bmm(torch.from_numpy(left), torch.from_numpy(right).transpose(1, 2), out=work)
+    Q.exp_()
+    if pre.mean:  # (β_a β_bᵀ ⊙ Q) x = β_a ⊙ Q (β_b ⊙ x)
+        R = _bmm(Q, beta[b][:, :, None] * vx)
+        Qb = R[:, :, D]  # Q β_b
+        R = beta[a][:, :, None] * R
+        keep = Q[E:]
+    else:
+        WQ = Q.mul_(pre.W)
+        R = _bmm(WQ, vx)
+        Qb, keep = None, WQ[E:]
+    if keep_into is not None and keep.shape[0]:
+        keep = keep_into.copy_(keep)
+    GV0, rs = R[:, :, :D], R[:, :, D]  # Σ_k (W ⊙ Q)_nk v_k, row sums
+    ssum = _sum(rs, 1)
+    V = (pre.scatter @ (rdet * ssum + pre.offset)).reshape(E, E) - M[:, None] * M[None, :]
+    cache = (pre, S, nu, nu2, beta, iSL, tL, e, c, w, M, Ct, Gi, rdet, T, U, Vv, GV0, rs,
+             ssum, keep, Qb)  # fmt: skip
+    return M, V, Ct.T, cache
+
+
+def se_moments_backward(cache, gM, gV, gC, params: bool = True):
+    """Vector-Jacobian product of :func:`se_moments_forward` (closed form).
+
+    Returns:
+        ``(gm, gS, gX, gbeta, gls)``, ``gS`` symmetrised; the last three ``None`` unless
+        ``params`` (a mean-of-GP only: a full GP's ``W`` holds ``K⁻¹``, a constant here).
+    """
+    (pre, S, nu, nu2, beta, iSL, tL, e, c, w, M, Ct, Gi, rdet, T, U, Vv, GV0, rs,
+     ssum, keep, Qb) = cache  # fmt: skip
+    a, b = pre.a, pre.b
+    E, D = pre.ls.shape
+    sp, al_a, al_b = pre.sp, pre.al_a, pre.al_b
+    # V = scatter(second + offset) − M Mᵀ: the pair adjoints and the means' share.
+    gs = (pre.scatter.T @ gV.reshape(-1)) * rdet  # P: (gV_aa or gV_ab + gV_ba) |G|^-½
+    gM = gM - (gV + gV.T) @ M
+
+    # second_p = |G|^-½ Σ_nk W_nk Q_nk, log Q_nk = ka_n + kb_k + (u_n + v_k)ᵀ T (u_n + v_k),
+    # u = ν ⊙ Λa⁻¹ P^-½, v = ν ⊙ Λb⁻¹ P^-½ (rows of U, Vv), T = ½ (I − G⁻¹). With
+    # Gm = gs W ⊙ Q (the adjoint of log Q): r, cc its row and column sums, GV = Gm v,
+    # GtU = Gmᵀ u; for a = b, Gm is symmetric and u = v: GtU = GV, cc = r.
+    g3 = gs[:, None, None]
+    GV, r = g3 * GV0, gs[:, None] * rs
+    GtU, cc = GV.copy(), r.copy()
+    Qta = None
+    if len(a) > E:  # pairs a < b: one more pass, (W ⊙ Q)ᵀ [u, 1]
+        ux = pre.ux
+        ux[:, :, :D] = U[E:]
+        if pre.mean:
+            R2 = _bmm(keep.transpose(1, 2), beta[a[E:]][:, :, None] * ux)
+            Qta = R2[:, :, D]  # Qᵀ β_a
+            R2 = beta[b[E:]][:, :, None] * R2
+        else:
+            R2 = _bmm(keep.transpose(1, 2), ux)
+        GtU[E:], cc[E:] = g3[E:] * R2[:, :, :D], gs[E:, None] * R2[:, :, D]
+    rU, cV = r[:, :, None] * U, cc[:, :, None] * Vv
+    gU = 2.0 * (rU + GV) @ T
+    gVv = 2.0 * (cV + GtU) @ T
+    Ut, Vt = np.swapaxes(U, 1, 2), np.swapaxes(Vv, 1, 2)
+    UGV = Ut @ GV
+    gT = Ut @ rU + Vt @ cV + UGV + np.swapaxes(UGV, 1, 2)
+    # T = ½ (I − G⁻¹): dT = ½ G⁻¹ dG G⁻¹; |G|^-½: −½ |G|^-½ G⁻¹; G = P^½ S P^½ + I
+    gG = 0.5 * Gi @ gT @ Gi - 0.5 * (gs * ssum)[:, None, None] * Gi
+    gS = _sum(pre.spsp * gG, 0)
+    gnu = _sum(al_a[:, None, :] * gU + al_b[:, None, :] * gVv, 0)
+    gnu -= (r.T @ pre.il_a + cc.T @ pre.il_b) * nu
+
+    # M_a = Σ_n w_an, C_a = Σ_n w_an t_an; w_an = c_a β_an e_an, c_a = σf² Π ℓ |S + Λa|^-½,
+    # e_an = exp(−½ ν_nᵀ t_an), t_an = (S + Λa)⁻¹ ν_n.
+    gCt = gC.T  # E x D
+    h = gM[:, None] + (tL @ gCt[:, :, None])[:, :, 0]  # E x N
+    wh = w * h
+    phi = _sum(wh, -1)
+    iSLgC = (iSL @ gCt[:, :, None])[:, :, 0]  # E x D
+    gnu += _sum(w[:, :, None] * iSLgC[:, None, :] - wh[:, :, None] * tL, 0)
+    gSL = _sym(-0.5 * phi[:, None, None] * iSL + 0.5 * np.swapaxes(tL, 1, 2) @ (wh[:, :, None] * tL)
+               - iSLgC[:, :, None] * Ct[:, None, :])  # fmt: skip
+    gS = _sym(gS + _sum(gSL, 0))
+    gm = -_sum(gnu, 0)
+    if not params:
+        return gm, gS, None, None, None
+    if not pre.mean:
+        raise ModelError("gradients with respect to a full GP's data are not implemented")
+    ls, iell2 = pre.ls, pre.iell2
+    g_ala, g_alb = _sum(nu * gU, 1), _sum(nu * gVv, 1)  # P x D
+    g_sp = _sum(2.0 * (gG * S) * sp[:, None, :], 2) - (g_ala * al_a + g_alb * al_b) / sp
+    g_il = np.zeros_like(iell2)
+    np.add.at(g_il, a, -0.5 * (r @ nu2) + g_ala / sp + g_sp / (2.0 * sp))
+    np.add.at(g_il, b, -0.5 * (cc @ nu2) + g_alb / sp + g_sp / (2.0 * sp))
+    gls = 2.0 * ls * np.diagonal(gSL, axis1=-2, axis2=-1) + phi[:, None] / ls
+    gls = gls - 2.0 * g_il * iell2 / ls
+    # W = β_a β_bᵀ: ∂/∂β_a = gs Q β_b, ∂/∂β_b = gs Qᵀ β_a (twice for a = b, Q symmetric)
+    gbeta = c[:, None] * e * h
+    np.add.at(gbeta, a[:E], 2.0 * gs[:E, None] * Qb[:E])
+    if Qta is not None:
+        np.add.at(gbeta, a[E:], gs[E:, None] * Qb[E:])
+        np.add.at(gbeta, b[E:], gs[E:, None] * Qta)
+    return gm, gS, gnu, gbeta, gls
+
+
+def _np(x: torch.Tensor) -> np.ndarray:
+    return x.detach().numpy()
+
+
+class _GPMoments(torch.autograd.Function):
+    """:func:`gp_moments` as one autograd node: :func:`se_moments_forward` and its
+    closed-form gradient :func:`se_moments_backward` (checked against autograd of the plain
+    formulas and by ``gradcheck`` in ``tests/test_pilco.py``). Autograd through the ~60 small
+    operations of the moments costs more than their arithmetic. Gradients reach ``m``,
+    ``S`` (symmetrised: callers pass symmetric matrices) and, for a mean-of-GP (a policy),
+    its inputs, weights ``beta`` and lengthscales ``ls`` (the values are ``pre``'s, taken from
+    the same posterior); not the signal variances.
+    """
+
+    @staticmethod
+    def forward(ctx, m, S, X, beta, ls, pre: _Prepared):  # noqa: D102 (see the class)
+        M, V, C, ctx.cache = se_moments_forward(_np(m), _np(S), _np(X), _np(beta), pre)
+        return torch.from_numpy(M), torch.from_numpy(V), torch.from_numpy(np.ascontiguousarray(C))
+
+    @staticmethod
+    def backward(ctx, gM, gV, gC):  # noqa: D102
+        params = any(ctx.needs_input_grad[2:5])
+        out = se_moments_backward(ctx.cache, _np(gM), _np(gV), _np(gC), params)
+        return (*(None if x is None else torch.from_numpy(x) for x in out), None)
 
 
 def gp_moments(
@@ -195,37 +365,27 @@ def gp_moments(
     Computed stably as ``|R| = |G|``, ``½ R⁻¹S = ½ P^(−½) (I − G⁻¹) P^(−½)`` with
     ``P = Λ_a⁻¹ + Λ_b⁻¹`` and ``G = P^½ S P^½ + I`` (symmetric, eigenvalues ≥ 1 for any
     positive semi-definite ``S``, so a singular joint state–action covariance is harmless).
+    The ``P x N x N`` matrices ``Q`` are one batched product and one ``exp``; the gradient is
+    in closed form (:class:`_GPMoments`).
 
     Args:
         post: the GP; ``post.inputs`` is ``N x D``.
         m: ``D`` input mean.
-        S: ``D x D`` input covariance.
+        S: ``D x D`` input covariance (symmetric).
 
     Returns:
         ``(M, V, C)``: ``E`` mean, ``E x E`` covariance, ``D x E`` ``S⁻¹ cov(z, f)``.
     """
-    pre = post.pre
-    E, P = pre.ls2.shape[0], pre.a.shape[0]
-    eye = pre.eye
-    nu = post.inputs - m  # N x D
-    SL = S + torch.diag_embed(pre.ls2)  # E x D x D
-    tL = nu @ torch.linalg.inv(SL)  # E x N x D, ν (S + Λ)⁻¹
-    lb = torch.exp(-0.5 * (nu * tL).sum(-1)) * post.beta  # E x N
-    c = pre.c0 / torch.sqrt(torch.linalg.det(SL))
-    M = c * lb.sum(-1)
-    C = (tL.transpose(-1, -2) @ lb[:, :, None])[:, :, 0].T * c  # D x E
+    return _GPMoments.apply(m, S, post.inputs, post.beta, post.lengthscales, post.pre)
 
-    k = (pre.log_sf2_ab - (nu * nu) @ pre.half_iell2_ab.T).T  # 2P x N: log k_a, log k_b
-    G = pre.sqrt_p[:, :, None] * S * pre.sqrt_p[:, None, :] + eye  # P x D x D
-    T = 0.5 * (eye - torch.linalg.inv(G))
-    wa, wb = nu * pre.wa[:, None, :], nu * pre.wb[:, None, :]  # P x N x D
-    waT = wa @ T
-    ones = pre.ones
-    left = torch.cat([2.0 * waT, (k[:P] + (waT * wa).sum(-1))[:, :, None], ones], -1)
-    right = torch.cat([wb, ones, (k[P:] + ((wb @ T) * wb).sum(-1))[:, :, None]], -1)
-    second = _WeightedExpSum.apply(left, right, pre.W) / torch.sqrt(torch.linalg.det(G))
-    V = (pre.scatter @ (second + pre.offset)).reshape(E, E) - M[:, None] * M[None, :]
-    return M, V, C
+
+def _exp_expm1(lam: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """``e^λ expm1(x)`` without overflow: ``e^(λ + x⁺) (expm1(x⁻) − expm1(−x⁺))`` with
+    ``x⁺ = max(x, 0)``, ``x⁻ = x − x⁺``; finite whenever ``λ + x⁺`` is (in the squashings
+    ``λ ± V_ij ≤ 0`` for any covariance), accurate for tiny ``x`` (no ``e^(λ+x) − e^λ``
+    cancellation), and with the right derivative at ``x = 0``."""
+    xp = torch.relu(x)
+    return torch.exp(lam + xp) * (torch.expm1(x - xp) - torch.expm1(-xp))
 
 
 def sin_moments(
@@ -237,17 +397,19 @@ def sin_moments(
     ``cov(y_i, y_j) = e_i e_j / 2 [(e^{λ_ij + V_ij} − e^{λ_ij}) cos(m_i − m_j)
     − (e^{λ_ij − V_ij} − e^{λ_ij}) cos(m_i + m_j)]``, ``λ_ij = −(V_ii + V_jj)/2``;
     ``V⁻¹ cov(z, y) = diag(e exp(−V_ii/2) cos m)`` (exact for any Gaussian ``z``).
+    The differences ``e^{λ ± V} − e^{λ}`` are :func:`_exp_expm1` (finite and accurate for
+    any variance, tiny or huge).
 
     Returns:
         ``(M, S, C)``: ``K`` mean, ``K x K`` covariance, ``K x K`` ``V⁻¹ cov(z, y)``.
     """
     v = V.diagonal()
     M = e * torch.exp(-v / 2) * torch.sin(m)
-    q = torch.exp(-(v[:, None] + v[None, :]) / 2)  # e^{λ}; e^{λ ± V} − e^{λ} = e^{λ} expm1(±V)
-    S = torch.expm1(V) * torch.cos(m[:, None] - m[None, :]) - torch.expm1(-V) * torch.cos(
-        m[:, None] + m[None, :]
-    )
-    S = (e[:, None] * e[None, :] / 2) * q * S
+    lam = -(v[:, None] + v[None, :]) / 2
+    S = _exp_expm1(lam, V) * torch.cos(m[:, None] - m[None, :]) - _exp_expm1(
+        lam, -V
+    ) * torch.cos(m[:, None] + m[None, :])
+    S = (e[:, None] * e[None, :] / 2) * S
     C = torch.diag(e * torch.exp(-v / 2) * torch.cos(m))
     return M, S, C
 
@@ -284,22 +446,33 @@ def squash_point(z: torch.Tensor, squash: str) -> torch.Tensor:
     return (9.0 * torch.sin(z) + torch.sin(3.0 * z)) / 8.0 if squash == "gsat" else torch.sin(z)
 
 
+def squashed_moments(
+    policy: SEPosterior, m: torch.Tensor, S: torch.Tensor, squash: str = "gsat"
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """RBF-network policy followed by squashing into ``[−1, 1]`` (pilco's
+    ``conCat(@congp, @gSat)`` with ``maxU = 1``). ``S⁻¹ cov(x, y) = C_π C_squash``
+    (``cov(x, y) = cov(x, z) V_z⁻¹ cov(z, y)`` for a Gaussian ``(x, z)``, as ``conCat``
+    chains it).
+
+    Returns:
+        ``(M, V, C)``: ``nu`` mean, ``nu x nu`` covariance, ``nx x nu`` ``S⁻¹ cov(x, y)``.
+    """
+    Mz, Vz, Cz = gp_moments(policy, m, S)
+    Ms, Vs, Cs = SQUASHES[squash](Mz, Vz)
+    return Ms, Vs, Cz @ Cs
+
+
 def policy_moments(
     policy: SEPosterior, m: torch.Tensor, S: torch.Tensor, squash: str = "gsat"
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """RBF-network policy followed by squashing into the normalised control box ``[0, 1]``.
-
-    ``u = ½ + ½ squash(π(x))`` with ``π`` the mean of the GP ``policy`` (pilco's
-    ``conCat(@congp, @gSat)`` with the symmetric ``maxU`` mapped to ``[u_min, u_max]``).
-    ``S⁻¹ cov(x, u) = C_π · C_squash / 2`` (``cov(x, y) = cov(x, z) V_z⁻¹ cov(z, y)`` for a
-    Gaussian ``(x, z)``, as ``conCat`` chains it).
+    """The normalised control ``u = ½ + ½ y`` in ``[0, 1]`` of :func:`squashed_moments`
+    (the symmetric ``maxU`` mapped to ``[u_min, u_max]``).
 
     Returns:
         ``(M, V, C)``: ``nu`` mean, ``nu x nu`` covariance, ``nx x nu`` ``S⁻¹ cov(x, u)``.
     """
-    Mz, Vz, Cz = gp_moments(policy, m, S)
-    Ms, Vs, Cs = SQUASHES[squash](Mz, Vz)
-    return 0.5 + 0.5 * Ms, 0.25 * Vs, 0.5 * (Cz @ Cs)
+    Ms, Vs, Cs = squashed_moments(policy, m, S, squash)
+    return 0.5 + 0.5 * Ms, 0.25 * Vs, 0.5 * Cs
 
 
 class RBFPolicy:
@@ -312,15 +485,32 @@ class RBFPolicy:
     def __init__(self, num_basis: int, nx: int, nu: int = 1) -> None:
         self.num_basis, self.nx, self.nu = num_basis, nx, nu
 
-    def initial(self, seed: int, lengthscale: float) -> torch.Tensor:
-        """Centres spread over the normalised state box ``[0, 1]^nx`` (scrambled Sobol),
-        targets ``0.1 · N(0, 1)`` (pilco's initialisation), lengthscales ``lengthscale``."""
-        sobol = torch.quasirandom.SobolEngine(self.nx, scramble=True, seed=seed)
-        centres = sobol.draw(self.num_basis, dtype=_DT)
+    def initial(self, seed: int, lengthscale: float, centres: str = "sobol") -> torch.Tensor:
+        """Centres spread over the normalised state box, targets ``0.1 · N(0, 1)`` (pilco's
+        initialisation, seeded), lengthscales ``lengthscale``.
+
+        ``centres="grid"``: a regular grid of ``k^nx = num_basis`` points over
+        ``[0.05, 0.95]^nx`` in MATLAB's ``meshgrid``/``(:)`` order (pilco-matlab's runs on
+        this problem, and the fixtures' ``grid`` policies); ``"sobol"``: a scrambled Sobol
+        draw over ``[0, 1]^nx``. (Drawn from the tight initial-state Gaussian instead, the
+        centres would make a singular Gram matrix.)
+        """
+        if centres == "grid":
+            k = round(self.num_basis ** (1.0 / self.nx))
+            if k**self.nx != self.num_basis:
+                raise ModelError(
+                    f"a grid of centres needs num_basis = k^{self.nx}, got {self.num_basis}"
+                )
+            axes = torch.meshgrid(*[torch.linspace(0.05, 0.95, k, dtype=_DT)] * self.nx,
+                                  indexing="xy")  # fmt: skip
+            points = torch.stack([g.T.reshape(-1) for g in axes], 1)  # MATLAB's g(:)
+        else:
+            sobol = torch.quasirandom.SobolEngine(self.nx, scramble=True, seed=seed)
+            points = sobol.draw(self.num_basis, dtype=_DT)
         gen = torch.Generator().manual_seed(seed)
         targets = 0.1 * torch.randn(self.num_basis, self.nu, generator=gen, dtype=_DT)
         log_ls = torch.full((self.nx,), math.log(lengthscale), dtype=_DT)
-        return torch.cat([centres.reshape(-1), targets.reshape(-1), log_ls])
+        return torch.cat([points.reshape(-1), targets.reshape(-1), log_ls])
 
     def unpack(self, theta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         n, nx, nu = self.num_basis, self.nx, self.nu

@@ -68,6 +68,9 @@ class GPConfig:
         lengthscale_curb: lengthscales are kept within this factor of the input spread.
         snr_curb: signal-to-noise ratios (``sf / sn``) are kept below this value.
         curb_power: steepness of the curb penalty (PILCO's ``hypCurb`` uses 30).
+        curb_weight: ``"per_point"``: the curb is added to the negative log marginal
+            likelihood per point, ``NLL / N`` (PMOLOC's default); ``"total"``: to the full
+            ``NLL``, as pilco-matlab's ``hypCurb.m`` does (N times lighter).
         trainer: ``"analytic"`` (closed-form gradients) or ``"gpytorch"`` (autograd
             through GPyTorch's ``ExactMarginalLogLikelihood``).
         max_points: data budget: with more transitions, the GP is fitted on the newest half
@@ -88,6 +91,7 @@ class GPConfig:
     lengthscale_curb: float = 100.0
     snr_curb: float = 1000.0
     curb_power: int = 30
+    curb_weight: str = "per_point"
     trainer: str = "analytic"
     max_points: int | None = 1000
     hyper_points: int | None = 150
@@ -111,6 +115,11 @@ class GPConfig:
         if self.hyper_points is not None and self.hyper_points < 10:
             raise ConfigError(
                 "model.hyper_points", f"must be null or >= 10, got {self.hyper_points}"
+            )
+        if self.curb_weight not in ("per_point", "total"):
+            raise ConfigError(
+                "model.curb_weight",
+                f"expected 'per_point' or 'total', got {self.curb_weight!r}",
             )
         if self.trainer not in ("analytic", "gpytorch"):
             raise ConfigError(
@@ -431,14 +440,16 @@ class GPDynamicsModel:
 
     def _penalty(self, h: Hypers) -> tuple[torch.Tensor, Hypers]:
         """PILCO's ``hypCurb``: a steep wall keeping lengthscales within ``lengthscale_curb``
-        of the input spread and the signal-to-noise ratio below ``snr_curb``."""
+        of the input spread and the signal-to-noise ratio below ``snr_curb``, weighted for
+        the per-point objective ``NLL / N`` (``curb_weight``)."""
         c, p = self.config, self.config.curb_power
         a = (h.log_ls - self._log_spread) / math.log(c.lengthscale_curb)
         sn2 = c.noise_floor + torch.exp(h.log_sn2)
         b = 0.5 * (h.log_sf2 - torch.log(sn2)) / math.log(c.snr_curb)
-        val = (a**p).sum() + (b**p).sum()
-        g_ls = p * a ** (p - 1) / math.log(c.lengthscale_curb)
-        g_b = p * b ** (p - 1) * 0.5 / math.log(c.snr_curb)
+        w = 1.0 / self._T.shape[1] if c.curb_weight == "total" else 1.0  # of NLL / N
+        val = w * ((a**p).sum() + (b**p).sum())
+        g_ls = w * p * a ** (p - 1) / math.log(c.lengthscale_curb)
+        g_b = w * p * b ** (p - 1) * 0.5 / math.log(c.snr_curb)
         g_sn = -g_b * torch.exp(h.log_sn2) / sn2
         return val, Hypers(g_ls, g_b, g_sn)
 
