@@ -1,3 +1,7 @@
+# hydra-optuna-sweeper 1.3.0 (the last release) pins optuna<3, whose SQLite storage fails under
+# SQLAlchemy 2 (which MLflow 3 installs); it runs on optuna 4-5 (pyproject.toml), so it is
+# installed without its pins (--no-deps; `pip check` reports that one conflict).
+#
 # The README's two commands: `make run` and `make test`. Each creates/updates .venv first.
 #
 # torch is pinned to the CPU build 2.13.0 (constraints.txt): a plain `torch` requirement would
@@ -24,6 +28,7 @@ $(STAMP): pyproject.toml constraints.txt
 	$(PIP) install --quiet --upgrade pip
 	$(PIP) install --quiet $(TORCH_INDEX) -c constraints.txt torch
 	$(PIP) install --quiet -c constraints.txt -e ".[dev]"
+	$(PIP) install --quiet --no-deps -c constraints.txt hydra-optuna-sweeper
 	touch $(STAMP)
 
 venv: $(STAMP)
