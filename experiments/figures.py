@@ -130,9 +130,12 @@ def iterations_to(key: str) -> Callable[[Row], float]:
 
 def settling_or_window(row: Row) -> float:
     """Settling time of the final step; a step that never settles counts as its whole window
-    (a lower bound of the true settling time)."""
-    s = row.get("settling_time_s")
-    return row["step_duration_s"] if s is None or not math.isfinite(s) else s
+    (a lower bound of the true settling time); a zero-size step (< 2°: its overshoot is
+    undefined too, ``pmoloc.metrics``) has none and is left out (NaN)."""
+    s, over = row.get("settling_time_s"), row.get("overshoot_pct")
+    if s is not None and math.isfinite(s):
+        return s
+    return math.nan if over is None or not math.isfinite(over) else row["step_duration_s"]
 
 
 def slug(label: str) -> str:
@@ -235,7 +238,7 @@ def _claim_fig8(rows: Rows) -> Claim:
     )  # fmt: skip
 
 
-def _claim_better(a: str, b: str, extra: Sequence[str] = ()):
+def _claim_better(a: str, b: str, extra: Sequence[str] = (), note: str = ""):
     def claim(rows: Rows) -> Claim:
         def diff(x: str, key: str, expect: str | None, primary: bool) -> Test:
             timing = key == "compute_time_s"
@@ -247,7 +250,8 @@ def _claim_better(a: str, b: str, extra: Sequence[str] = ()):
         tests = [diff(a, "mean_tracking_error", "less", True),
                  diff(a, "compute_time_s", "less", False)]  # fmt: skip
         tests += [diff(x, "mean_tracking_error", None, False) for x in extra]
-        return Claim(f"{a} tracks better than {b} (lower mean tracking error).", tuple(tests))
+        return Claim(f"{a} tracks better than {b} (lower mean tracking error).", tuple(tests),
+                     note)  # fmt: skip
 
     return claim
 
@@ -260,19 +264,18 @@ def _claim_candidates(rows: Rows) -> Claim:
                            "mean tracking error (°)"),
              *_trend_tests(random, "compute_time_s", "increasing", True, "compute time (s)",
                            primary=False, timing=True)[:1]]  # fmt: skip
-    tests += [dataclasses.replace(t, primary=False, name=t.name + " (grid, project's variant)")
-              for t in _trend_tests(grid, "mean_tracking_error", "decreasing", True,
-                                    "mean tracking error (°)")[:1]]  # fmt: skip
+
+    def grid_trend(key: str, direction: str, what: str, suffix: str, timing: bool) -> Test:
+        (t, *_) = _trend_tests(grid, key, direction, True, what, False, timing)
+        return dataclasses.replace(t, name=t.name + suffix)
+
+    tests.append(grid_trend("mean_tracking_error", "decreasing", "mean tracking error (°)",
+                            " (grid, project's variant)", False))  # fmt: skip
     for r, g in zip(random, grid, strict=True):
         tests.append(Test(f"{r} − {g}, mean tracking error (°)",
                           stats.paired(values(rows, r, "mean_tracking_error"),
                                        values(rows, g, "mean_tracking_error")), False))  # fmt: skip
-    tests += [
-        dataclasses.replace(t, name=t.name + " (grid)")
-        for t in _trend_tests(
-            grid, "compute_time_s", "increasing", True, "compute time (s)", False, True
-        )[:1]
-    ]
+    tests.append(grid_trend("compute_time_s", "increasing", "compute time (s)", " (grid)", True))
     return Claim(
         "more candidates M track better (error decreases with M), at a compute cost growing "
         "with M.",
@@ -327,6 +330,8 @@ def _claim_fig9e(rows: Rows) -> Claim:
 #: (eqs. 4-5 are PILCO's, whose predictive variance is the latent function's). Only on
 #: PMOLOC runs: the PILCO and ILMPC configs have neither key.
 PAPER = ("++controller.candidates=random", "++controller.variance=latent")
+PILCO_J = "PILCO, objective J (pilco-matlab's value.m)"
+PILCO_FAST = "PILCO, fast settings (not a baseline)"
 SIM_A = ("actuator=A",)
 SURROGATE_A = ("actuator=A", "plant=gp_surrogate")  # Section IV: the GP "true model" from D1
 FIGURES: dict[str, Figure] = {
@@ -357,16 +362,25 @@ FIGURES: dict[str, Figure] = {
                ("actuator=A", "plant.block_angle=30", "reference=steps",
                 "reference.values=[50,70,50,70,50,70]", *PAPER), claim=_claim_fig8,
                plot={"pressure": True, "blocked_above": 30.0}),
-        # The third run is a sensitivity check, not in the paper: PILCO with a 10x wider cost.
+        # PILCO at pilco-matlab's settings decides (conf/controller/pilco.yaml, issue 15); beside
+        # it, pilco-matlab's own objective J (the default minimises -log(H - J), the same
+        # minimisers) and the project's earlier fast settings (10 evaluations per search).
         Figure("fig9a", "PMOLOC vs PILCO", (("PMOLOC", ("controller=pmoloc", *PAPER)),
                                            ("PILCO", ("controller=pilco",)),
-                                           ("PILCO, cost width 0.1 (not in the paper)",
-                                            ("controller=pilco", "controller.cost_width=0.1"))),
+                                           (PILCO_J, ("controller=pilco",
+                                                      "controller.objective=linear")),
+                                           (PILCO_FAST, ("controller=pilco_fast",))),
                SIM_A,
                paper={"PMOLOC": {"mean_tracking_error": 3.59, "compute_time_s": 2.61},
                       "PILCO": {"mean_tracking_error": 10.18, "compute_time_s": 32.96}},
-               claim=_claim_better("PMOLOC", "PILCO",
-                                   extra=("PILCO, cost width 0.1 (not in the paper)",))),
+               claim=_claim_better("PMOLOC", "PILCO", extra=(PILCO_J, PILCO_FAST), note=(
+                   "The comparison uses PILCO at pilco-matlab's settings (controller=pilco: "
+                   "minimize.m's 75 line searches per reference step, a 10 x 10 grid of centres "
+                   "with lengthscale 0.15, train.m's 300 iterations per fit with hypCurb on the "
+                   "full NLML, no binding noise floor), minimising -log(H - J), which has J's "
+                   "minimisers and keeps a gradient where J saturates at H. The row 'objective "
+                   "J' minimises J itself, as pilco-matlab does; 'fast settings' is "
+                   "controller=pilco_fast (10 evaluations per search), never the baseline."))),
         # The paper's random candidates decide; the grid rows are the project's variant.
         Figure("fig9b", "Number of candidate actions M", tuple(
             (f"M={m}, {kind}", (f"controller.num_candidates={m}",

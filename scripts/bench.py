@@ -2,7 +2,7 @@
 
     python scripts/bench.py                  # every suite
     python scripts/bench.py --suite run      # whole-run compute of the Fig. 9a/9b workloads
-    python scripts/bench.py --repeats 7 --json reports/bench.json
+    python scripts/bench.py --repeats 7 --json reports/bench.json   # refresh the committed record
 
 Suites:
 
@@ -25,6 +25,13 @@ Suites:
 * ``sklearn``: the same decision (N = 1200, M = 1200) and the same whole run with a
   hand-written scikit-learn PMOLOC that refits every iteration, as speed-ups (scikit-learn
   comes with MLflow's dependencies);
+* ``pilco``: one PILCO policy evaluation (H = 30 steps of moment matching, the expected cost
+  and its gradient in all 302 policy parameters) on N = 120, 200, 300 transitions of sim A
+  (the dynamics GP at ``controller=pilco``'s settings, the grid policy), by autograd through
+  the torch moment matching (``pilco_mm.propagate``) and by the fused evaluation the policy
+  search uses (``pilco_value``); and whole runs of issue 15's workload (sim A, steps 66.3,
+  114.6, 25.9, 114.4, 44.3, 56.6) at ``controller=pilco`` and ``controller=pilco_fast``
+  (compute time, evaluations, mean tracking error; ``min(repeats, 3)`` runs each);
 * ``startup`` (:mod:`bench_startup`): in fresh interpreters, ``import pmoloc.runner``, the wall
   time of ``python run.py smoke=true`` and a multirun job's overhead beyond its compute.
 
@@ -362,6 +369,73 @@ def suite_sklearn(repeats: int) -> list[dict]:
     return rows
 
 
+PILCO_STEPS = [66.3, 114.6, 25.9, 114.4, 44.3, 56.6]  #: issue 15's reference steps (deg)
+
+
+def pilco_experiment(controller: str):
+    """Issue 15's workload composed through Hydra: ``python run.py controller=<controller>
+    reference=steps 'reference.values=[66.3, ...]'`` (sim A, seed 0)."""
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from pmoloc.build import build_experiment
+
+    values = "[" + ",".join(map(str, PILCO_STEPS)) + "]"
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base=None):
+        cfg = compose("config", overrides=[f"controller={controller}", "reference=steps",
+                                           f"reference.values={values}"])  # fmt: skip
+    return build_experiment(OmegaConf.to_container(cfg, resolve=True))
+
+
+def suite_pilco(repeats: int) -> list[dict]:
+    from pmoloc.controllers.pilco_mm import SEPosterior, propagate, saturating_cost
+
+    rows = []
+    for N in (120, 200, 300):
+        ctrl = pilco_experiment("pilco").controller
+        X, U, Y = random_data(N)
+        ctrl.learn(X, U, Y)
+        c, dyn = ctrl.config, SEPosterior.from_model(ctrl.model)
+        m0, S0 = ctrl.initial_distribution(X[-1])
+        target = 0.5
+
+        def by_autograd() -> None:
+            theta = ctrl.theta.clone().requires_grad_(True)
+            pol, m, S, J = ctrl.policy.posterior(theta), m0, S0, 0.0
+            for _ in range(c.horizon):
+                m, S = propagate(m, S, pol, dyn, c.squash, None)
+                J = J + saturating_cost(m, S, target, c.cost_width)
+            J.backward()
+
+        def fused() -> None:
+            theta = ctrl.theta.clone().requires_grad_(True)
+            loss, _ = ctrl.objective(theta, m0, S0, target)
+            loss.backward()
+
+        t_ref, t_fused = median_time(by_autograd, repeats), median_time(fused, repeats)
+        rows.append({"suite": "pilco", "case": f"evaluation + gradient, N={N}",
+                     "autograd_ms": 1e3 * t_ref, "fused_ms": 1e3 * t_fused,
+                     "speed-up": t_ref / t_fused})  # fmt: skip
+    for name in ("pilco", "pilco_fast"):
+        runs = []
+        for _ in range(min(repeats, 3)):
+            ex = pilco_experiment(name)
+            res = run_closed_loop(ex.plant, ex.controller, ex.segments, ex.loop)
+            evals = sum(h.evaluations for h in ex.controller.history)
+            runs.append((res.metrics, evals))
+        m = [r[0] for r in runs]
+        rows.append({
+            "suite": "pilco", "case": f"run controller={name}",
+            "compute_s": statistics.median(x.compute_time_s for x in m),
+            "policy_s": statistics.median(x.policy_time_s for x in m),
+            "evaluations": int(statistics.median(r[1] for r in runs)),
+            "ms_per_evaluation": 1e3 * statistics.median(x.policy_time_s / r[1]
+                                                          for x, r in zip(m, runs)),
+            "mean_error_deg": m[0].mean_tracking_error,
+        })  # fmt: skip
+    return rows
+
+
 SUITES = {  # "online" first: its peak memory is then the process's (ru_maxrss)
     "online": suite_online,
     "run": suite_run,
@@ -370,6 +444,7 @@ SUITES = {  # "online" first: its peak memory is then the process's (ru_maxrss)
     "budget": suite_budget,
     "sklearn": suite_sklearn,
     "candidates": suite_candidates,
+    "pilco": suite_pilco,
     "startup": suite_startup,  # fresh interpreters: import, smoke run, multirun job overhead
 }
 
@@ -378,12 +453,13 @@ def print_table(rows: list[dict]) -> None:
     suites = dict.fromkeys(r["suite"] for r in rows)
     for s in suites:
         sub = [r for r in rows if r["suite"] == s]
-        cols = [c for c in sub[0] if c != "suite"]
+        cols = list(dict.fromkeys(c for r in sub for c in r if c != "suite"))
         print(f"\n## {s}")
         print("| " + " | ".join(cols) + " |")
         print("|" + "---|" * len(cols))
         for r in sub:
-            cells = [f"{r[c]:.3f}" if isinstance(r[c], float) else str(r[c]) for c in cols]
+            cells = [f"{r[c]:.3f}" if isinstance(r.get(c), float) else str(r.get(c, ""))
+                     for c in cols]  # fmt: skip
             print("| " + " | ".join(cells) + " |")
 
 
@@ -391,7 +467,9 @@ def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--suite", choices=[*SUITES, "all"], default="all")
     p.add_argument("--repeats", type=int, default=5)
-    p.add_argument("--json", type=Path, default=ROOT / "reports" / "bench.json")
+    p.add_argument("--json", type=Path, default=ROOT / "outputs" / "bench.json",
+                   help="where the rows go (reports/bench.json, the committed record, only "
+                        "when asked)")  # fmt: skip
     p.add_argument("--minutes", type=float, default=60.0, help="length of the online run")
     args = p.parse_args(argv)
     names = list(SUITES) if args.suite == "all" else [args.suite]

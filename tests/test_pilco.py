@@ -480,6 +480,26 @@ def test_a_non_finite_cost_stops_the_search_and_says_so(dyn_model, monkeypatch, 
     assert err.count("warning: PILCO policy search") == 1 and "evaluation 3" in err
 
 
+def test_the_policy_search_gives_the_same_bits_on_one_or_two_threads() -> None:
+    """``controller.threads`` changes speed only: the optimised policy is bit for bit the same
+    (what lets ``threads=0`` pick the thread count from the machine's load). 200 points:
+    the ``N x N`` kernels are above torch's grain size, so two threads do split them."""
+    rng = np.random.default_rng(3)
+    X = rng.uniform(X_LOW, X_HIGH, (200, 2))
+    U = rng.uniform(0.0, 120.0, (200, 1))
+    dyn_model = GPDynamicsModel(X_LOW, X_HIGH, [0.0], [120.0], GPConfig(noise_floor=1e-6))
+    dyn_model.fit(X, U, smooth_next(X, U) + rng.normal(0.0, 0.5, (200, 2)))
+    results = []
+    for threads in (1, 2):
+        cfg = PilcoConfig(0.0, 120.0, 0.0, 130.0, horizon=8, num_basis=16, line_searches=6,
+                          threads=threads)  # fmt: skip
+        ctrl = PilcoController(cfg)
+        ctrl._dynamics = SEPosterior.from_model(dyn_model)
+        opt = ctrl.optimise(np.array([40.0, 30.0]), 70.0)
+        results.append((ctrl.theta.clone(), opt.final_cost, opt.evaluations))
+    assert torch.equal(results[0][0], results[1][0]) and results[0][1:] == results[1][1:]
+
+
 @pytest.mark.parametrize(("objective", "noise"), [("linear", False), ("log", True)])
 def test_fused_policy_evaluation_matches_autograd_through_propagate(
     dyn_model, objective: str, noise: bool

@@ -133,7 +133,7 @@ def test_pmoloc_runs_of_the_figures_use_the_papers_protocol_and_baselines_are_un
     for fig in FIGURES.values():
         for label, overrides in fig.runs:
             cfg = compose_run([*fig.common, *overrides])["controller"]
-            if cfg["name"] in ("pilco", "ilmpc"):
+            if cfg["name"] in ("pilco", "pilco_fast", "ilmpc"):
                 assert "candidates" not in cfg and "variance" not in cfg, (fig.id, label)
                 continue
             assert cfg["variance"] == "latent", (fig.id, label)

@@ -55,6 +55,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
 import time
 from dataclasses import dataclass
 
@@ -78,6 +79,7 @@ from pmoloc.types import NX, Decision
 
 _DT = torch.float64
 OBJECTIVES = ("linear", "log")
+LOG_LS_BOUND = 10.0  #: |log ℓ| of the policy's lengthscales stays below this (PilcoController._bounds)
 CENTRES = ("grid", "sobol")
 
 
@@ -113,9 +115,13 @@ class PilcoConfig:
             the search never starts -- the one default that is not pilco-matlab's, see the
             module's notes and Fig. 9a's report).
         resolution: the valve's resolution, kPa (commands are rounded to it; 0 = no rounding).
-        threads: torch threads during model learning and policy search (0 = leave torch's
-            setting). Both are many small operations: one thread avoids OpenMP spin-waiting,
-            10-50x faster on a 2-core machine shared with other processes.
+        threads: torch threads of the policy search (model learning always runs on one:
+            its factorisations' rounding depends on the thread count). ``0`` (default):
+            every core the process may use while the machine is otherwise idle (1-minute load
+            average), else one -- OpenMP threads competing with other processes spin and can
+            be 10-25x slower. The search's results do not depend on it: its multi-threaded
+            operations (batched products, ``exp``, element-wise) give the same bits on any
+            number of threads (tested).
         seed: seed of the policy's initial targets (and Sobol centres).
     """
 
@@ -136,7 +142,7 @@ class PilcoConfig:
     policy_input_noise: bool = False
     objective: str = "log"
     resolution: float = 1.0
-    threads: int = 1
+    threads: int = 0
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -214,9 +220,32 @@ class _Stop(Exception):
     """Ends a policy optimisation (a non-finite value, a failed factorisation)."""
 
 
+def search_threads(n: int) -> int:
+    """``n``, or for ``0``: one thread where the environment asks for it (``OMP_NUM_THREADS=1``:
+    joblib's workers, the figure runner's), else every core this process may use if the rest
+    of the machine is idle (the 1-minute load average, this process included, leaves a core
+    free), else one. (The rest of the package runs on one thread: ``pmoloc.models.gp``.)"""
+    if n > 0:
+        return n
+    try:
+        if int(os.environ.get("OMP_NUM_THREADS", "0")) == 1:
+            return 1
+    except ValueError:
+        pass
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        cores = os.cpu_count() or 1
+    try:
+        busy = os.getloadavg()[0]
+    except OSError:
+        return 1
+    return cores if cores > 1 and busy <= cores - 0.8 else 1
+
+
 @contextlib.contextmanager
 def _torch_threads(n: int):
-    """Run the block with ``n`` torch threads (``0``: unchanged), then restore the setting."""
+    """Run the block with ``n`` torch threads, then restore the setting."""
     before = torch.get_num_threads()
     if n > 0 and n != before:
         torch.set_num_threads(n)
@@ -256,7 +285,7 @@ class PilcoController:
     # ------------------------------------------------------------------ Controller protocol
     def learn(self, X: np.ndarray, U: np.ndarray, Y: np.ndarray) -> None:
         """Re-fit the dynamics GP on all data (``N x nx``, ``N x nu``, ``N x nx``)."""
-        with _torch_threads(self.config.threads):
+        with _torch_threads(1):
             self.model.fit(X, U, Y)
         self._dynamics = SEPosterior.from_model(self.model)
         self._value = None  # the fused evaluation of the new model (built on first use)
@@ -345,7 +374,8 @@ class PilcoController:
         """Minimise the expected cost over the policy parameters from ``N(x0, S0)``, target
         angle ``r`` (deg), warm-started from the current policy.
 
-        SciPy's L-BFGS-B (unbounded; memory 100 pairs) with pilco-matlab's budget:
+        SciPy's L-BFGS-B (memory 100 pairs; the lengthscales boxed, :meth:`_bounds`) with
+        pilco-matlab's budget:
         ``line_searches`` iterations of one line search of at most
         ``evals_per_line_search`` evaluations each, at most :attr:`PilcoConfig.eval_budget`
         evaluations in total, and no other stopping rule (``minimize.m`` has none but a
@@ -383,9 +413,10 @@ class PilcoController:
 
         status, reason = "optimised", ""
         try:
-            with _torch_threads(c.threads):
-                self._last_result = minimize(
+            with _torch_threads(search_threads(c.threads)):
+                minimize(
                     fun, self.theta.numpy(), jac=True, method="L-BFGS-B",
+                    bounds=self._bounds(),
                     options={"maxiter": c.line_searches, "maxls": c.evals_per_line_search,
                              "maxfun": c.eval_budget, "maxcor": 100, "gtol": 0.0,
                              "ftol": 0.0},
@@ -413,6 +444,15 @@ class PilcoController:
             time_s=time.perf_counter() - tic,
             reason=reason,
         )
+
+    def _bounds(self) -> list[tuple[float | None, float | None]]:
+        """L-BFGS-B's box: the log lengthscales within ``±LOG_LS_BOUND`` (``ℓ`` from 4.5e-5
+        to 2.2e4 state ranges: outside, the network is constant or a set of spikes, never a
+        minimiser), centres and targets free. Without it, a long trial step of the line
+        search (log ℓ ≈ 350 was seen) overflows ``ℓ²`` and the cost is NaN -- where
+        pilco-matlab's ``minimize.m`` bisects back, SciPy's line search cannot."""
+        n = self.policy.num_basis * (self.policy.nx + self.policy.nu)
+        return [(None, None)] * n + [(-LOG_LS_BOUND, LOG_LS_BOUND)] * self.policy.nx
 
     def control_moments(
         self, m: torch.Tensor, S: torch.Tensor

@@ -197,18 +197,17 @@ def se_moments_forward(m, S, X, beta, pre: _Prepared, work=None, keep_into=None)
     a, b = pre.a, pre.b
     E, D = pre.ls.shape
     nu = X - m  # N x D
-    SL = S + pre.ls2[:, :, None] * pre.eye  # E x D x D, S + Λa
-    iSL = np.linalg.inv(SL)
+    # S + Λa (E x D x D) and G = P^½ S P^½ + I (P x D x D): one inverse, one determinant
+    both = np.concatenate([S + pre.ls2[:, :, None] * pre.eye, pre.spsp * S + pre.eye])
+    inv, isd = np.linalg.inv(both), 1.0 / np.sqrt(np.linalg.det(both))
+    iSL, Gi, rdet = inv[:E], inv[E:], isd[E:]
     tL = nu @ iSL  # E x N x D: t_an = (S + Λa)⁻¹ ν_n
     e = np.exp(-0.5 * _sum(nu * tL, -1))  # E x N
-    c = pre.c0 / np.sqrt(np.linalg.det(SL))
+    c = pre.c0 * isd[:E]
     w = c[:, None] * beta * e  # E x N
     M = _sum(w, -1)
     Ct = _sum(w[:, :, None] * tL, 1)  # E x D
 
-    G = pre.spsp * S + pre.eye  # P x D x D, P^½ S P^½ + I
-    Gi = np.linalg.inv(G)
-    rdet = 1.0 / np.sqrt(np.linalg.det(G))
     T = 0.5 * (pre.eye - Gi)
     U, Vv = nu * pre.al_a[:, None, :], nu * pre.al_b[:, None, :]  # P x N x D
     UT, VT = U @ T, Vv @ T
@@ -218,19 +217,31 @@ def se_moments_forward(m, S, X, beta, pre: _Prepared, work=None, keep_into=None)
     left[:, :, D] = pre.ka0 - 0.5 * (pre.il_a @ nu2.T) + _sum(UT * U, -1)  # log k_a + uTu
     right[:, :, :D] = vx[:, :, :D] = Vv
     right[:, :, D + 1] = pre.kb0 - 0.5 * (pre.il_b @ nu2.T) + _sum(VT * Vv, -1)
-    Q = torch.bmm(torch.from_numpy(left), torch.from_numpy(right).transpose(1, 2), out=work)
-    Q.exp_()
+    tl, tr = torch.from_numpy(left), torch.from_numpy(right).transpose(1, 2)
+    if keep_into is not None and len(a) > E and not pre.mean:
+        # the pairs a < b straight into the caller's storage (no copy of an N x N matrix)
+        Qs = (torch.bmm(tl[:E], tr[:E], out=None if work is None else work[:E]),
+              torch.bmm(tl[E:], tr[E:], out=keep_into))  # fmt: skip
+    else:
+        Qs = (torch.bmm(tl, tr, out=work),)
+    for q in Qs:
+        q.exp_()
+    Q = Qs[0]
     if pre.mean:  # (β_a β_bᵀ ⊙ Q) x = β_a ⊙ Q (β_b ⊙ x)
         R = _bmm(Q, beta[b][:, :, None] * vx)
         Qb = R[:, :, D]  # Q β_b
         R = beta[a][:, :, None] * R
-        keep = Q[E:]
+        keep = Q[E:] if keep_into is None else keep_into.copy_(Q[E:])
     else:
-        WQ = Q.mul_(pre.W)
-        R = _bmm(WQ, vx)
-        Qb, keep = None, WQ[E:]
-    if keep_into is not None and keep.shape[0]:
-        keep = keep_into.copy_(keep)
+        Qb = None
+        if len(Qs) == 2:
+            Qs[0].mul_(pre.W[:E])
+            keep = Qs[1].mul_(pre.W[E:])
+            R = np.concatenate([_bmm(Qs[0], vx[:E]), _bmm(keep, vx[E:])])
+        else:
+            WQ = Q.mul_(pre.W)
+            R = _bmm(WQ, vx)
+            keep = WQ[E:] if keep_into is None else keep_into.copy_(WQ[E:])
     GV0, rs = R[:, :, :D], R[:, :, D]  # Σ_k (W ⊙ Q)_nk v_k, row sums
     ssum = _sum(rs, 1)
     V = (pre.scatter @ (rdet * ssum + pre.offset)).reshape(E, E) - M[:, None] * M[None, :]

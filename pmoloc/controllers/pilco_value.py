@@ -58,45 +58,46 @@ class _Squash:
 
     def __init__(self, squash: str) -> None:
         k, amp = _SQUASH_TERMS[squash]
-        self.k, self.amp = k, amp
-        self.kd = k[:, None] - k[None, :]
-        self.ks = k[:, None] + k[None, :]
-        self.kk = k[:, None] * k[None, :]
-        self.k2 = (k[:, None] ** 2 + k[None, :] ** 2) / 2
-        self.aa = amp[:, None] * amp[None, :] / 2
+        self.k, self.amp = [float(x) for x in k], [float(x) for x in amp]
 
     def forward(self, mu: float, v: float):
-        k, amp = self.k, self.amp
-        Ei = np.exp(-0.5 * k * k * v)
-        si, ci = np.sin(k * mu), np.cos(k * mu)
-        M = float((amp * Ei * si).sum())
-        C = float((amp * k * Ei * ci).sum())
-        lam = -self.k2 * v
-        Vk = self.kk * v
-        eA, eB = np.exp(lam + Vk), np.exp(lam)
-        A = -eA * np.expm1(-Vk)
-        B = eB * np.expm1(-Vk)
-        cd, cs = np.cos(self.kd * mu), np.cos(self.ks * mu)
-        V = float((self.aa * (A * cd - B * cs)).sum())
-        cache = (mu, v, Ei, si, ci, A, B, eA, eB, cd, cs, V > 0.0)
-        return M, max(V, 0.0), C, cache
+        """``(M, V, C, cache)`` at ``z ~ N(mu, v)`` (Python floats: these are scalars)."""
+        E = [math.exp(-0.5 * k * k * v) for k in self.k]
+        s = [math.sin(k * mu) for k in self.k]
+        co = [math.cos(k * mu) for k in self.k]
+        amp, k = self.amp, self.k
+        n = len(k)
+        M = sum(amp[i] * E[i] * s[i] for i in range(n))
+        C = sum(amp[i] * k[i] * E[i] * co[i] for i in range(n))
+        V, terms = 0.0, []
+        for i in range(n):
+            for j in range(n):
+                kd, ks, k2 = k[i] - k[j], k[i] + k[j], (k[i] ** 2 + k[j] ** 2) / 2
+                Vk = k[i] * k[j] * v
+                eA, eB = math.exp(-k2 * v + Vk), math.exp(-k2 * v)
+                A, B = -eA * math.expm1(-Vk), eB * math.expm1(-Vk)  # e^λ expm1(±V), stable
+                cd, cs = math.cos(kd * mu), math.cos(ks * mu)
+                aa = amp[i] * amp[j] / 2
+                V += aa * (A * cd - B * cs)
+                terms.append((aa, kd, ks, k2, A, B, eA, eB, cd, cs))
+        return M, max(V, 0.0), C, (mu, v, E, s, co, terms, V > 0.0)
 
     def backward(self, cache, gM: float, gV: float, gC: float) -> tuple[float, float]:
-        mu, v, Ei, si, ci, A, B, eA, eB, cd, cs, positive = cache
-        k, amp = self.k, self.amp
+        """``(∂/∂μ, ∂/∂v)`` of ``gM M + gV V + gC C``."""
+        mu, v, E, s, co, terms, positive = cache
+        amp, k = self.amp, self.k
         gV = gV if positive else 0.0
-        kd, ks = self.kd, self.ks
-        dA = -0.5 * kd * kd * eA + self.k2 * eB  # A = e^{−kd² v/2} − e^{λ}
-        dB = -0.5 * ks * ks * np.exp(-0.5 * ks * ks * v) + self.k2 * eB
-        dV_dmu = (self.aa * (-A * kd * np.sin(kd * mu) + B * ks * np.sin(ks * mu))).sum()
-        dV_dv = (self.aa * (dA * cd - dB * cs)).sum()
-        g_mu = gM * (amp * k * Ei * ci).sum() - gC * (amp * k * k * Ei * si).sum() + gV * dV_dmu
-        g_v = (
-            -0.5 * gM * (amp * k * k * Ei * si).sum()
-            - 0.5 * gC * (amp * k**3 * Ei * ci).sum()
-            + gV * dV_dv
-        )
-        return float(g_mu), float(g_v)
+        g_mu = g_v = 0.0
+        for i in range(len(k)):
+            a, kk, e = amp[i], k[i], E[i]
+            g_mu += gM * a * kk * e * co[i] - gC * a * kk * kk * e * s[i]
+            g_v -= 0.5 * gM * a * kk * kk * e * s[i] + 0.5 * gC * a * kk**3 * e * co[i]
+        for aa, kd, ks, k2, A, B, eA, eB, cd, cs in terms:
+            dA = -0.5 * kd * kd * eA + k2 * eB  # A = e^{−kd² v/2} − e^{λ}
+            dB = -0.5 * ks * ks * math.exp(-0.5 * ks * ks * v) + k2 * eB
+            g_mu += gV * aa * (-A * kd * math.sin(kd * mu) + B * ks * math.sin(ks * mu))
+            g_v += gV * aa * (dA * cd - dB * cs)
+        return g_mu, g_v
 
 
 class TrajectoryValue:
