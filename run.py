@@ -115,6 +115,8 @@ class Prefixed:
             out.append(piece)
             self._line_start = piece.endswith(("\n", "\r"))
         self.stream.write("".join(out))
+        if "\n" in text:  # whole lines leave in one write(): parallel jobs share the pipe,
+            self.stream.flush()  # and a block-buffered flush could split a line between them
         return len(text)
 
     def __getattr__(self, name: str) -> Any:  # flush, isatty, encoding, fileno, ...

@@ -101,8 +101,7 @@ def run_task(task: Task) -> Record:
         run_name=f"{task.fig_id} {task.label} seed{task.seed}{smoke}",
         tags={"figure": task.fig_id, "label": task.label, "seed": str(task.seed)},
     )  # fmt: skip
-    ran = yaml.safe_load((Path(task.out_dir) / "config.yaml").read_text())  # after smoke
-    duration = float(ran["reference"].get("step_duration_s", 3.0))
+    duration = float(outcome.config["reference"].get("step_duration_s", 3.0))  # after smoke
     summary = {**outcome.summary, "seed": task.seed, "step_duration_s": duration}
     series = None
     if task.keep_series:
@@ -115,6 +114,7 @@ def run_task(task: Task) -> Record:
 
 def _init_worker(command: str) -> None:
     export_command(command)  # the worker's runs carry the command that started the figure
+    os.environ["OMP_NUM_THREADS"] = "1"  # one core per worker (PILCO's search_threads reads it)
 
 
 def _execute(tasks: Sequence[Task], jobs: int) -> Iterator[tuple[Task, Record | BaseException]]:

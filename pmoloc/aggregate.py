@@ -450,15 +450,14 @@ def main(argv: list[str] | None = None) -> int:
     add("--no-log", action="store_true", help="do not log the aggregate to the parent run")
     args = parser.parse_args(argv)
 
-    import mlflow
-
-    from pmoloc.tracking import RetryingClient, default_tracking_uri
+    from pmoloc.store import client as store_client
+    from pmoloc.tracking import default_tracking_uri
 
     uri, run_id = args.tracking_uri or default_tracking_uri(), None
     try:
         if uri.startswith("sqlite:///") and not Path(uri[len("sqlite:///") :]).is_file():
             raise AggregateError(f"no MLflow store at {uri}")
-        client = RetryingClient(mlflow.MlflowClient(tracking_uri=uri))
+        client = store_client(uri)
         if re.fullmatch(r"[0-9a-f]{32}", args.target):
             try:
                 run_id = client.get_run(args.target).info.run_id

@@ -138,11 +138,9 @@ class MlflowSweepCallback(Callback):
 
 
 def _client(tracking_uri: str) -> Any:
-    import mlflow
+    from pmoloc.store import client
 
-    from pmoloc.tracking import RetryingClient
-
-    return RetryingClient(mlflow.MlflowClient(tracking_uri))
+    return client(tracking_uri)
 
 
 def _end_quietly(tracking_uri: str, run_id: str, status: str, reason: str) -> None:
@@ -279,13 +277,15 @@ def aggregate_sweep(client_or_uri: Any, run_id: str) -> None:
 
 
 def swept_keys(config: DictConfig) -> list[str]:
-    """The keys a multirun varies: its command-line overrides with a choice (``a=1,2``,
-    ``range(...)``, ``choice(...)``) and the sweeper's ``params`` (a ``sweep=`` config's)."""
+    """The keys a multirun varies: its command-line overrides that Hydra's parser reads as a
+    sweep (``a=1,2``, ``range(...)``, ``choice(...)``, ``interval(...)``, ``glob(...)``; a list
+    value ``a=[1,2]`` is one value) and the sweeper's ``params`` (a ``sweep=`` config's)."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
     keys = []
-    for override in config.hydra.overrides.task:
-        key, _, value = override.lstrip("~+").partition("=")
-        if "," in value or value.startswith(("range(", "choice(", "interval(", "glob(")):
-            keys.append(key)
+    for override in OverridesParser.create().parse_overrides(list(config.hydra.overrides.task)):
+        if override.is_sweep_override():
+            keys.append(override.key_or_group)
     params = OmegaConf.select(config, "hydra.sweeper.params") or {}
     return keys + [k for k in params if k not in keys]
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 import copy
 import math
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +28,7 @@ class Outcome:
 
     ``interrupted``: the signal that arrived while the results were being saved (absorbed
     until they were; ``""`` if none) -- the run is complete, but the user asked to stop.
+    ``config``: the configuration the run used (after ``smoke`` shrinking; ``config.yaml``).
     """
 
     result: RunResult
@@ -36,6 +37,7 @@ class Outcome:
     tracking_uri: str
     output_dir: Path
     interrupted: str = ""
+    config: dict[str, Any] = field(default_factory=dict)
 
     def print_summary(self) -> None:
         m = self.result.metrics
@@ -160,7 +162,8 @@ def run_experiment(
             tracker.end("KILLED" if isinstance(exc, KeyboardInterrupt) else "FAILED", repr(exc))
         raise
     return Outcome(result, summary, tracker.run_id, tracker.tracking_uri, Path(output_dir),
-                   interrupted=shield.received[0] if shield.received else "")  # fmt: skip
+                   interrupted=shield.received[0] if shield.received else "",
+                   config=config)  # fmt: skip
 
 
 def open_timeseries(path: Path) -> Timeseries:
@@ -193,8 +196,7 @@ def save_results(tracker, exp, result: RunResult, extra: dict[str, Any]) -> dict
     model_means = diagnostics.run_means(per_iteration)  # None without a model: not logged
     extra.update(model_means)
     tracker.save(result, extra)
-    tracker.log_metrics(stats)
-    tracker.log_metrics(model_means)
+    tracker.log_metrics({**stats, **model_means})
     title = title_of(exp.controller.name, exp.plant.name)
     log_figure(tracker, "tracking.png", lambda: figure_of(result, title))
     indices = [r.index for r in result.iterations]

@@ -52,6 +52,14 @@ class _QuietSqlErrors(logging.Filter):
 _QUIET = _QuietSqlErrors()
 
 
+def client(tracking_uri: str, budget_s: float | None = None) -> RetryingClient:
+    """An ``MlflowClient`` of ``tracking_uri`` with retries (:class:`RetryingClient`)."""
+    import mlflow
+
+    return RetryingClient(mlflow.MlflowClient(tracking_uri=tracking_uri),
+                          RETRY_BUDGET_S if budget_s is None else budget_s)  # fmt: skip
+
+
 class RetryingClient:
     """An ``MlflowClient`` whose calls retry while the SQLite store is locked.
 

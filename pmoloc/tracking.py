@@ -271,7 +271,7 @@ class RunTracker:
         """:meth:`save`, then :meth:`end` with the result's status; returns the summary."""
         self.save(result, extra)
         self.end(result.status, result.reason)
-        return self.summary or summary_dict(result, extra)
+        return self.summary
 
     def save(self, result: RunResult, extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
         """Files first: write ``summary.json`` and ``timeseries.csv``, then log (queued) the
