@@ -79,7 +79,7 @@ from pmoloc.types import NX, Decision
 
 _DT = torch.float64
 OBJECTIVES = ("linear", "log")
-LOG_LS_BOUND = 10.0  #: |log ℓ| of the policy's lengthscales stays below this (PilcoController._bounds)
+LOG_LS_BOUND = math.log(1000.0)  #: |log ℓ| of the policy's lengthscales (PilcoController._bounds)
 CENTRES = ("grid", "sobol")
 
 
@@ -397,8 +397,9 @@ class PilcoController:
             count[0] += 1
             theta = torch.from_numpy(np.array(x, dtype=np.float64)).requires_grad_(True)
             try:
-                loss, J = self.objective(theta, m0, S0, target)
-                loss.backward()
+                with np.errstate(all="ignore"):  # a non-finite value is handled below
+                    loss, J = self.objective(theta, m0, S0, target)
+                    loss.backward()
             except (RuntimeError, ModelError) as exc:  # LinAlgError is a RuntimeError
                 raise _Stop(f"evaluation {count[0]}: {type(exc).__name__}: {exc}") from exc
             val, grad = float(loss), theta.grad.numpy().copy()
@@ -446,10 +447,11 @@ class PilcoController:
         )
 
     def _bounds(self) -> list[tuple[float | None, float | None]]:
-        """L-BFGS-B's box: the log lengthscales within ``±LOG_LS_BOUND`` (``ℓ`` from 4.5e-5
-        to 2.2e4 state ranges: outside, the network is constant or a set of spikes, never a
+        """L-BFGS-B's box: the lengthscales within a factor 1000 of the state range (``ℓ``
+        from 0.001 to 1000: beyond, the network is a set of spikes or a constant, never a
         minimiser), centres and targets free. Without it, a long trial step of the line
-        search (log ℓ ≈ 350 was seen) overflows ``ℓ²`` and the cost is NaN -- where
+        search (log ℓ ≈ 350 was seen) overflows ``ℓ²``, and near ``ℓ ≈ 1e-4`` the moments'
+        rounding in a nearly singular state covariance gives a NaN cost -- where
         pilco-matlab's ``minimize.m`` bisects back, SciPy's line search cannot."""
         n = self.policy.num_basis * (self.policy.nx + self.policy.nu)
         return [(None, None)] * n + [(-LOG_LS_BOUND, LOG_LS_BOUND)] * self.policy.nx
