@@ -402,14 +402,14 @@ class PilcoController:
                     loss.backward()
             except (RuntimeError, ModelError) as exc:  # LinAlgError is a RuntimeError
                 raise _Stop(f"evaluation {count[0]}: {type(exc).__name__}: {exc}") from exc
-            val, grad = float(loss), theta.grad.numpy().copy()
+            val, grad = float(loss.detach()), theta.grad.numpy().copy()
             if not (math.isfinite(val) and np.isfinite(grad).all()):
                 what = "expected cost" if not math.isfinite(val) else "gradient"
                 raise _Stop(f"evaluation {count[0]}: non-finite {what} ({val})")
             if count[0] == 1:
-                first.update(J=float(J), flat=not grad.any())
+                first.update(J=float(J.detach()), flat=not grad.any())
             if val < best["loss"]:
-                best.update(loss=val, J=float(J), theta=theta.detach().clone())
+                best.update(loss=val, J=float(J.detach()), theta=theta.detach().clone())
             return val, grad
 
         status, reason = "optimised", ""
