@@ -225,7 +225,7 @@ def test_fused_moments_and_their_gradient_match_plain_autograd(dyn_model, policy
             outs.append(([M, V, C], grads))
         for ours, ref in zip(outs[0][0] + outs[0][1], outs[1][0] + outs[1][1], strict=True):
             scale = float(ref.detach().abs().max())
-            assert float((ours - ref).abs().max()) <= 1e-7 * max(scale, 1.0)  # rounding: ~1e-9
+            assert float((ours - ref).detach().abs().max()) <= 1e-7 * max(scale, 1.0)  # ~1e-9
 
 
 def test_fused_moments_gradcheck() -> None:
