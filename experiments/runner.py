@@ -89,7 +89,6 @@ def experiment_name(fid: str) -> str:
 def run_task(task: Task) -> Record:
     """Run one task (in a worker process or in-process) and return its record."""
     tic = time.perf_counter()
-    import yaml
 
     from pmoloc.runner import run_experiment
 

@@ -430,7 +430,7 @@ def suite_pilco(repeats: int) -> list[dict]:
             "policy_s": statistics.median(x.policy_time_s for x in m),
             "evaluations": int(statistics.median(r[1] for r in runs)),
             "ms_per_evaluation": 1e3 * statistics.median(x.policy_time_s / r[1]
-                                                          for x, r in zip(m, runs)),
+                                                          for x, r in zip(m, runs, strict=True)),
             "mean_error_deg": m[0].mean_tracking_error,
         })  # fmt: skip
     return rows

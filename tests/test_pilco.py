@@ -163,8 +163,11 @@ def plain_moments(post: SEPosterior, m: torch.Tensor, S: torch.Tensor):
     for a in range(E):
         La = torch.diag(ls[a] ** 2)
         iSL = torch.linalg.inv(S + La)
-        q = sf2[a] * torch.sqrt(torch.det(La) / torch.det(S + La)) * torch.exp(
-            -0.5 * ((nu @ iSL) * nu).sum(1))
+        q = (
+            sf2[a]
+            * torch.sqrt(torch.det(La) / torch.det(S + La))
+            * torch.exp(-0.5 * ((nu @ iSL) * nu).sum(1))
+        )
         M.append((beta[a] * q).sum())
         C.append(((nu @ iSL) * (beta[a] * q)[:, None]).sum(0))
     M = torch.stack(M)
@@ -186,7 +189,8 @@ def plain_moments(post: SEPosterior, m: torch.Tensor, S: torch.Tensor):
                     extra = sf2[a]
                 else:
                     extra = POLICY_VAR_JITTER
-            V = V.index_put((torch.tensor(a), torch.tensor(b)), (Wab * Q).sum() + extra - M[a] * M[b])
+            value = (Wab * Q).sum() + extra - M[a] * M[b]
+            V = V.index_put((torch.tensor(a), torch.tensor(b)), value)
     return M, V, torch.stack(C, 1)
 
 
@@ -558,7 +562,8 @@ def test_config_file_builds() -> None:
     # effort and hypCurb weighting, no noise floor beyond a guard below what fits learn
     assert (c.line_searches, c.evals_per_line_search, c.eval_budget) == (75, 30, 2250)
     assert (c.init_centres, c.init_lengthscale, c.policy_input_noise) == ("grid", 0.15, False)
-    assert (g.first_iters, g.refit_iters, g.curb_weight, g.hyper_points) == (300, 300, "total", None)
+    assert (g.first_iters, g.refit_iters, g.curb_weight) == (300, 300, "total")
+    assert g.hyper_points is None
     assert g.noise_floor <= 1e-6
 
 

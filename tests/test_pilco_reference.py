@@ -42,17 +42,17 @@ import numpy as np
 import pytest
 import torch
 
-from pmoloc.controllers.pilco_value import PolicyValue, TrajectoryValue
 from pmoloc.controllers.pilco_mm import (
     RBFPolicy,
     SEPosterior,
     gp_moments,
-    squashed_moments,
     propagate,
     sat_moments,
     saturating_cost,
     sin_moments,
+    squashed_moments,
 )
+from pmoloc.controllers.pilco_value import PolicyValue, TrajectoryValue
 
 DATA = Path(__file__).parent / "data" / "pilco_matlab"
 FLOOR = 1e-10

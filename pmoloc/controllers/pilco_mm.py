@@ -79,7 +79,10 @@ class SEPosterior:
         return _Prepared.of(self)
 
 
-def symmetrise(S: torch.Tensor, min_var: float = 1e-12) -> torch.Tensor:
+MIN_VAR = 1e-12  #: the floor of a propagated state variance (:func:`symmetrise`)
+
+
+def symmetrise(S: torch.Tensor, min_var: float = MIN_VAR) -> torch.Tensor:
     """``(S + Sᵀ)/2`` with the diagonal clamped below at ``min_var`` (differentiably)."""
     S = 0.5 * (S + S.transpose(-1, -2))
     d = S.diagonal(dim1=-2, dim2=-1)
@@ -417,9 +420,9 @@ def sin_moments(
     v = V.diagonal()
     M = e * torch.exp(-v / 2) * torch.sin(m)
     lam = -(v[:, None] + v[None, :]) / 2
-    S = _exp_expm1(lam, V) * torch.cos(m[:, None] - m[None, :]) - _exp_expm1(
-        lam, -V
-    ) * torch.cos(m[:, None] + m[None, :])
+    S = _exp_expm1(lam, V) * torch.cos(m[:, None] - m[None, :]) - _exp_expm1(lam, -V) * torch.cos(
+        m[:, None] + m[None, :]
+    )
     S = (e[:, None] * e[None, :] / 2) * S
     C = torch.diag(e * torch.exp(-v / 2) * torch.cos(m))
     return M, S, C

@@ -32,6 +32,7 @@ import numpy as np
 import torch
 
 from pmoloc.controllers.pilco_mm import (
+    MIN_VAR,
     SEPosterior,
     _Prepared,
     se_moments_backward,
@@ -43,7 +44,7 @@ _SQUASH_TERMS = {
     "gsin": (np.array([1.0]), np.array([1.0])),
     "gsat": (np.array([1.0, 3.0]), np.array([9.0, 1.0]) / 8.0),
 }
-_MIN_VAR = 1e-12  # the state variances' floor (pilco_mm.symmetrise)
+_MIN_VAR = MIN_VAR  # the state variances' floor, as pilco_mm.symmetrise
 
 
 class _Squash:
@@ -161,9 +162,7 @@ class TrajectoryValue:
             Mj = np.append(m, Mu)
             Sj = np.empty((nx + 1, nx + 1))
             Sj[:nx, :nx], Sj[:nx, nx], Sj[nx, :nx], Sj[nx, nx] = S, q, q, Vu
-            Md, Vd, Cd, dc = se_moments_forward(
-                Mj, Sj, Xd, bd, pd, self._work, self._keep[t]
-            )
+            Md, Vd, Cd, dc = se_moments_forward(Mj, Sj, Xd, bd, pd, self._work, self._keep[t])
             SjCd = Sj @ Cd
             qd = SjCd[:nx]
             A = S + Vd + qd + qd.T
@@ -230,8 +229,9 @@ class PolicyValue(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, X, beta, ls, engine: TrajectoryValue, m0, S0, target: float):  # noqa: D102
-        post = SEPosterior(X.detach(), beta.detach(), ls.detach(), torch.ones(1, dtype=X.dtype))
-        policy = (X.detach().numpy(), beta.detach().numpy(), ls.detach().numpy(), _Prepared.of(post))
+        X, beta, ls = X.detach(), beta.detach(), ls.detach()
+        post = SEPosterior(X, beta, ls, torch.ones(1, dtype=X.dtype))
+        policy = (X.numpy(), beta.numpy(), ls.numpy(), _Prepared.of(post))
         loss, J, gX, gb, gl = engine(policy, np.asarray(m0, float), np.asarray(S0, float), target)
         ctx.grads = (torch.from_numpy(gX), torch.from_numpy(gb), torch.from_numpy(gl))
         return torch.tensor(loss, dtype=X.dtype), torch.tensor(J, dtype=X.dtype)
