@@ -527,8 +527,8 @@ def test_fused_policy_evaluation_matches_autograd_through_propagate(
     theta2 = ctrl.theta.clone().requires_grad_(True)
     loss, J = ctrl.objective(theta2, m0, S0, target)
     loss.backward()
-    assert float(loss) == pytest.approx(float(ref), rel=1e-10)
-    assert float(J) == pytest.approx(float(costs.sum()), rel=1e-10)
+    assert float(loss.detach()) == pytest.approx(float(ref.detach()), rel=1e-10)
+    assert float(J.detach()) == pytest.approx(float(costs.sum().detach()), rel=1e-10)
     assert float((theta2.grad - g_ref).abs().max()) <= 1e-8 * float(g_ref.abs().max())
 
 
