@@ -141,23 +141,41 @@ def predictor_of(controller: Any):
     return model if callable(getattr(model, "predict", None)) else None
 
 
+def history_of(model: Any) -> int:
+    """The number of past steps in the model's input (``GPConfig.history``; 0 without)."""
+    return int(getattr(model, "history", 0) or 0)
+
+
 def predict_transitions(
-    model: Any, X: np.ndarray, U: np.ndarray
+    model: Any, X: np.ndarray, U: np.ndarray, Y: np.ndarray | None = None, start: int = 0
 ) -> tuple[np.ndarray, np.ndarray] | None:
     """One batched prediction of the next states of ``T`` transitions.
 
     Args:
         model: a model as returned by :func:`predictor_of`.
-        X: ``T x nx`` states, U: ``T x nu`` controls.
+        X: ``N x nx`` states, U: ``N x nu`` controls, in order; rows ``start:`` are predicted.
+        Y: ``N x nx`` next states: needed by a model with history (``model.history > 0``,
+            a NARX GP), whose inputs include the past states and commands of each row,
+            built from the rows before it (``model.augment``, trajectory breaks detected by
+            ``X[t] != Y[t-1]``): pass the rows before ``start`` that the lags reach (all
+            data, or at least the ``history`` rows before ``start``).
+        start: the first row to predict (the rows before it only provide lags).
 
     Returns:
-        ``T x nx`` predictive means and variances, or ``None`` if the model is not fitted
-        (:class:`~pmoloc.errors.ModelError`) or ``T`` is 0.
+        ``T x nx`` predictive means and variances (``T = N - start``), or ``None`` if the
+        model is not fitted (:class:`~pmoloc.errors.ModelError`) or ``T`` is 0.
     """
-    if len(X) == 0:
+    if len(X) - start <= 0:
         return None
+    X, U = np.asarray(X, float), np.asarray(U, float).reshape(len(X), -1)
     try:
-        mean, var = model.predict(np.asarray(X, float), np.asarray(U, float).reshape(len(X), -1))
+        if history_of(model):
+            if Y is None:
+                raise ValueError("a model with history needs the next states Y for its lags")
+            S = model.augment(X, U, np.asarray(Y, float))
+            mean, var = model.predict(S[start:], U[start:])
+        else:
+            mean, var = model.predict(X[start:], U[start:])
     except ModelError:
         return None
     return np.asarray(mean, float), np.asarray(var, float)
@@ -174,13 +192,16 @@ def normalisation_of(model: Any, nx: int) -> np.ndarray | None:
 
 
 def score_transitions(
-    model: Any, X: np.ndarray, U: np.ndarray, Y: np.ndarray
+    model: Any, X: np.ndarray, U: np.ndarray, Y: np.ndarray, start: int = 0
 ) -> dict[str, float] | None:
-    """:data:`METRICS` of ``model``'s one-step predictions of ``T`` transitions
-    ``X --U--> Y`` (``T x nx``, ``T x nu``, ``T x nx``); ``None`` if it cannot predict them."""
-    pred = predict_transitions(model, X, U)
+    """:data:`METRICS` of ``model``'s one-step predictions of transitions ``X --U--> Y``
+    (``N x nx``, ``N x nu``, ``N x nx``), rows ``start:`` (the rows before only provide the
+    lags of a model with history, see :func:`predict_transitions`); ``None`` if it cannot
+    predict them."""
+    pred = predict_transitions(model, X, U, Y, start)
     if pred is None:
         return None
+    Y = np.asarray(Y, float)[start:]
     return metrics_of_predictions(Y, *pred, scale=normalisation_of(model, np.shape(Y)[1]))
 
 

@@ -401,7 +401,7 @@ def _iteration(plant, controller, config, data, series, i, ref, x, t):
         y = plant.step(d.u)
         data.append(x, d.u, y)
         if prequential:  # the model as it is now, before it sees this transition
-            pred = _predict_one(controller, x, d.u)
+            pred = _predict_one(controller, x, d.u, data)
             if pred is not None:
                 pred_mean[k], pred_var[k] = pred
         if observe is not None:
@@ -429,12 +429,20 @@ def _updates_online(controller: Controller) -> bool:
 
 
 def _predict_one(
-    controller: Controller, x: np.ndarray, u: float
+    controller: Controller, x: np.ndarray, u: float, data: Dataset | None = None
 ) -> tuple[np.ndarray, np.ndarray] | None:
     """The current model's predicted next state ``(mean, var)`` (``(nx,)`` each) of one
-    transition, or ``None`` (no model, or not fitted yet)."""
+    transition, or ``None`` (no model, or not fitted yet). A model with history takes the
+    transition's lags from ``data``, whose last row is the transition."""
     model = diagnostics.predictor_of(controller)
-    pred = None if model is None else diagnostics.predict_transitions(model, x[None], [[u]])
+    if model is None:
+        return None
+    k = diagnostics.history_of(model)
+    if k and data is not None:
+        X, U, Y = (a[max(data.n - k - 1, 0) :] for a in data.arrays())  # its k rows before
+        pred = diagnostics.predict_transitions(model, X, U, Y, start=len(X) - 1)
+    else:
+        pred = diagnostics.predict_transitions(model, x[None], [[u]])
     return None if pred is None else (pred[0][0], pred[1][0])
 
 
@@ -452,6 +460,11 @@ def _model_scores(
     model = diagnostics.predictor_of(controller)
     if model is None:
         return None
+    k = diagnostics.history_of(model)
+    if not prequential and k:  # the lags of row n0 reach k rows back
+        w = max(n0 - k, 0)
+        X, U, Y = (a[w:] for a in data.arrays())
+        return diagnostics.score_transitions(model, X, U, Y, start=n0 - w)
     X, U, Y = (a[n0:] for a in data.arrays())
     if not prequential:
         return diagnostics.score_transitions(model, X, U, Y)

@@ -18,3 +18,4 @@ model:                                           # the GP dynamics model (pmoloc
   trainer: analytic                              # analytic | gpytorch
   max_points: 1000                               # data budget of long runs (null: all data)
   hyper_points: 150                              # hyperparameters learned on this many (null: all)
+  history: 0                                     # NARX: past (angle, pressure, u) in the input, 0-5

@@ -9,11 +9,26 @@ Each decision:
 3. the virtual action (eqs. 10–11), in normalised units and kept across iterations:
    ``v ← v + λ (r − θ_t)``; ``u_t = clip(u_opt + v, u_min, u_max)`` rounded to the valve's
    resolution.
+
+With a history-aware model (``controller.model.history: k``, a NARX GP, see
+:class:`~pmoloc.models.gp.GPConfig`) the controller keeps the last ``k`` states and applied
+commands (:meth:`PmolocController.model_state`): each decision predicts from
+``[x_t, x_{t-1}, u_{t-1}, …, x_{t-k}, u_{t-k}]`` and the candidate ``u_t``. The buffer is
+updated in :meth:`~PmolocController.act` (the state and the applied command) and
+:meth:`~PmolocController.observe` (a transition that did not come from ``act``; and the next
+state, against which the next decision's state is checked); it continues across iterations,
+which run back to back on one plant trajectory. A state that does not continue the last
+observed transition starts a new trajectory (the buffer is emptied), as in the training data
+(:func:`~pmoloc.models.gp.lag_features`); the first ``learn`` seeds the buffer from the end of
+its data. Lags reaching before the start of the trajectory repeat its first state and
+command; at its very first step they are the current state and the candidate command (no
+factorisation then: one direct prediction).
 """
 
 from __future__ import annotations
 
 import threading
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,7 +36,7 @@ import numpy as np
 from pmoloc.controllers import check_bounds
 from pmoloc.controllers.costs import COSTS, expected_cost_fn
 from pmoloc.errors import ConfigError
-from pmoloc.models.gp import GPConfig, GPDynamicsModel
+from pmoloc.models.gp import GPConfig, GPDynamicsModel, lag_features
 from pmoloc.types import ANGLE, Decision
 
 VARIANCES = ("total", "latent")  #: what the predictive variance in the cost includes
@@ -127,6 +142,11 @@ class PmolocController:
         self.v = 0.0  # virtual action, normalised control units (v_0 = 0, kept across iterations)
         self._lock = threading.Lock()  # learn() may run in a background thread
         self._observed: list[tuple[np.ndarray, float, np.ndarray]] = []
+        # history (NARX model): the last k (state, applied command), most recent first
+        self._history = self.model.history
+        self._lags: deque[tuple[np.ndarray, float]] = deque(maxlen=max(self._history, 1))
+        self._lag_next: np.ndarray | None = None  # the state the next decision should be in
+        self._lag_pending: tuple[np.ndarray, float, np.ndarray] | None = None  # from act
 
     # ------------------------------------------------------------------ Controller protocol
     def learn(self, X: np.ndarray, U: np.ndarray, Y: np.ndarray) -> None:
@@ -136,32 +156,54 @@ class PmolocController:
         decision cache prepared (the control expansion, and the grid's basis), and swapped in
         when ready, so ``act`` may run concurrently with the old model.
         """
+        first = self.model.hypers is None  # no decision has used the buffer yet
         model = self.model.spawn()
         model.fit(X, U, Y)
         grid = self._grid[:, None] if self.config.candidates == "grid" else None
         model.prepare_candidates(grid, outputs=(ANGLE,))  # random: drawn anew, any set
         with self._lock:  # replay the transitions observed after the data's last row
-            seen = self._observed
+            if self._history and first:
+                self._seed_lags(X, U, Y)
+            seen = self._observed  # (model state, u, next state); its first nx: the state
+            nx = X.shape[1]
             last = next(
                 (k for k in range(len(seen) - 1, -1, -1)
-                 if seen[k][1] == U[-1, 0] and np.array_equal(seen[k][0], X[-1])
+                 if seen[k][1] == U[-1, 0] and np.array_equal(seen[k][0][:nx], X[-1])
                  and np.array_equal(seen[k][2], Y[-1])),
                 -1,
             )  # fmt: skip
-            for x, u, y in seen[last + 1 :]:
+            replay = seen[last + 1 :]
+            if self._history and replay:  # their lags as the next fit will build them
+                k = self._history
+                rx = np.array([p[0][:nx] for p in replay])
+                ru = np.array([[p[1]] for p in replay])
+                ry = np.array([p[2] for p in replay])
+                XX, UU, YY = (
+                    np.vstack([X[-k:], rx]),
+                    np.vstack([U[-k:], ru]),
+                    np.vstack([Y[-k:], ry]),
+                )
+                S = lag_features(XX, UU, YY, k)[-len(replay) :]
+                replay = list(zip(S, ru[:, 0], ry, strict=True))
+            for x, u, y in replay:
                 model.append(x, np.array([u]), y)
             seen.clear()
             self.model = model
 
     def observe(self, x: np.ndarray, u: float, y: np.ndarray) -> None:
         """A new transition ``x --u--> y``: added to the posterior if ``online_updates``
-        (kept for the model being fitted in the background, if any, to take over)."""
+        (kept for the model being fitted in the background, if any, to take over). With
+        history it also advances the lag buffer (see the module docstring)."""
+        s = x
+        if self._history:
+            with self._lock:
+                s = self._observe_lags(np.array(x, float), float(u), np.array(y, float))
         if not self.config.online_updates:
             return
         with self._lock:
-            self._observed.append((np.array(x, float), float(u), np.array(y, float)))
+            self._observed.append((np.array(s, float), float(u), np.array(y, float)))
             if self.model.hypers is not None:
-                self.model.append(x, np.array([u]), y)
+                self.model.append(s, np.array([u]), y)
 
     def begin_iteration(self, reference: np.ndarray) -> None:
         """Nothing to prepare: PMOLOC decides one step ahead."""
@@ -180,7 +222,10 @@ class PmolocController:
         """
         c = self.config
         U = self.candidates()
-        mean, var = self.model.predict(x, U[:, None], outputs=(ANGLE,))
+        if self._history:
+            mean, var = self._predict_with_lags(x, U)
+        else:
+            mean, var = self.model.predict(x, U[:, None], outputs=(ANGLE,))
         mu, s2 = mean[:, 0], var[:, 0]
         if c.variance == "latent":  # remove the observation noise σn² (physical units)
             s2 = np.maximum(s2 - float(self.model.noise_var[ANGLE]) * self._x_scale**2, 0.0)
@@ -200,12 +245,97 @@ class PmolocController:
     def act(self, x: np.ndarray, r: float) -> Decision:
         """One decision: optimal action plus virtual action, clipped and rounded."""
         c = self.config
+        if self._history:
+            self._check_continuity(x)
         u_opt, cost = self.optimal_action(x, r)
         v = self.v  # eq. 11: u_t = u_opt + v_t
         u = float(np.clip(u_opt + v * self._u_scale, c.u_min, c.u_max))
         if c.resolution > 0:
             u = float(np.clip(np.round(u / c.resolution) * c.resolution, c.u_min, c.u_max))
+        if self._history:
+            self._push_lag(np.array(x, float), u)
         # eq. 10: v_{t+1} = v_t + λ (r − x_t)
         self.v += c.error_gain * (r - float(x[ANGLE])) / self._x_scale
         self.v = float(np.clip(self.v, -c.virtual_limit, c.virtual_limit))
         return Decision(u=u, u_opt=u_opt, v=v * self._u_scale, expected_cost=cost)
+
+    # ------------------------------------------------------------------ history (NARX)
+    def model_state(self, x: np.ndarray, u: float | np.ndarray | None = None) -> np.ndarray:
+        """The model's state input at state ``x`` with the lag buffer as it is:
+        ``[x_t, x_{t-1}, u_{t-1}, …, x_{t-k}, u_{t-k}]`` (``(ns,)``; ``x`` itself without
+        history). Lags before the start of the trajectory repeat its first state and command;
+        with an empty buffer (the trajectory's first step) they are ``x`` and the command
+        ``u`` (required then; an array of ``M`` commands gives ``M x ns``)."""
+        x = np.asarray(x, float)
+        k = self._history
+        if not k:
+            return x
+        lags = list(self._lags)
+        if lags:
+            lags += [lags[-1]] * (k - len(lags))
+            return np.concatenate([x] + [np.append(xl, ul) for xl, ul in lags[:k]])
+        if u is None:
+            raise ValueError("the lag buffer is empty: the command u is needed")
+        u = np.asarray(u, float)
+        if u.ndim == 0:
+            return np.concatenate([x] + [np.append(x, u)] * k)
+        S = np.empty((len(u), self.model.ns))
+        S[:, : x.size] = x
+        for j in range(k):
+            o = x.size + j * (x.size + 1)
+            S[:, o : o + x.size] = x
+            S[:, o + x.size] = u
+        return S
+
+    def _predict_with_lags(self, x: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The angle's predictive distribution for candidates ``U`` from the NARX state:
+        through the decision cache (one solve) when the buffer has lags, else (the first step
+        of a trajectory: the lag commands are the candidates) one direct prediction."""
+        if self._lags:
+            return self.model.predict(self.model_state(x), U[:, None], outputs=(ANGLE,))
+        return self.model.predict(self.model_state(x, U), U[:, None], outputs=(ANGLE,))
+
+    def _check_continuity(self, x: np.ndarray) -> None:
+        """A state other than the last observed next state starts a new trajectory."""
+        nxt = self._lag_next
+        if nxt is not None and not np.array_equal(np.asarray(x, float), nxt):
+            self._lags.clear()
+        self._lag_next = None
+
+    def _push_lag(self, x: np.ndarray, u: float) -> None:
+        """After a decision: remember ``(x, u)`` (and the model state of the transition, for
+        ``observe``)."""
+        s = self.model_state(x, u)
+        self._lags.appendleft((x, float(u)))
+        self._lag_pending = (x, float(u), s)
+
+    def _observe_lags(self, x: np.ndarray, u: float, y: np.ndarray) -> np.ndarray:
+        """Advance the buffer with transition ``x --u--> y`` (unless ``act`` already did) and
+        return the transition's model state."""
+        p = self._lag_pending
+        self._lag_pending = None
+        if p is not None and p[1] == u and np.array_equal(p[0], x):
+            s = p[2]
+        else:  # a step that did not come from act (e.g. a command held while learning)
+            self._check_continuity(x)
+            s = self.model_state(x, u)
+            self._lags.appendleft((x, u))
+        self._lag_next = y
+        return s
+
+    def _seed_lags(self, X: np.ndarray, U: np.ndarray, Y: np.ndarray) -> None:
+        """At the first ``learn``: fill the buffer from the end of the data (the last rows of
+        its trajectory, most recent first), as if the next decision continued its last
+        transition. Transitions observed while it was learning (commands held, in the
+        background) stay in front if they continue the data."""
+        lags = self._lags
+        if lags and not np.array_equal(lags[-1][0], Y[-1]):
+            return  # they started a trajectory of their own
+        if not lags:
+            self._lag_next = np.array(Y[-1], float)
+        for t in range(len(X) - 1, -1, -1):
+            if len(lags) == self._history:
+                break
+            lags.append((np.array(X[t], float), float(U[t, 0])))
+            if t == 0 or not np.array_equal(X[t], Y[t - 1]):
+                break

@@ -4,7 +4,9 @@ A decision asks the GP (:class:`~pmoloc.models.gp.GPDynamicsModel`) for the next
 state ``x`` under ``M`` candidate controls ``u_m``. The SE-ARD kernel factorises,
 ``k([x, u], z_i) = sf² a_i(x) b_i(u)``, and for a scalar control every
 ``b_i(u) = exp(−(u − u_i)² / 2ℓ²)`` is a smooth function on the normalised control range
-``[0, 1]``. Once per fit and output, :class:`ControlExpansion` expands it for all ``N``
+``[0, 1]``. (With history, ``GPConfig.history``, the lagged states and commands are known at
+decision time: they belong to the state factor ``a_i``, and only ``u_t`` is the control.)
+Once per fit and output, :class:`ControlExpansion` expands it for all ``N``
 fitted points at once::
 
     b_i(u) ≈ Σ_{j<n} A_ji T_j(2u − 1),   A ≈ W Q,   so   b(U) ≈ P(U) Q,   P(U) = T(U) W,
@@ -204,8 +206,10 @@ class DecisionCache:
     ) -> None:
         self._model = weakref.ref(model)
         self.tol, self.max_degree = tol, max_degree
-        self.nx, self.nu = model.nx, model.nu
-        self._x_low, self._x_scale = model.x_low, model.x_scale
+        # the "state" factor covers the first ns input columns: the state and, with
+        # history (a NARX model), the lagged states and commands, all known at decision time
+        self.nx, self.nu = model.ns, model.nu
+        self._x_low, self._x_scale = model.s_low, model.s_scale
         self._u_low, self._u_scale = model.u_low, model.u_scale
         self._L, self._beta = model._L, model._beta[..., 0].numpy()  # E x N x N, E x N
         self._Z = model._Zp.numpy()  # N x D
@@ -292,7 +296,8 @@ class DecisionCache:
         torch's.
 
         Args:
-            x: ``(nx,)`` state, physical units.
+            x: ``(ns,)`` state, physical units (with history: the NARX state, see
+                ``GPDynamicsModel.augment``).
             U: ``M x nu`` candidate controls, physical units.
             outputs: which outputs to compute.
 

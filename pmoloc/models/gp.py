@@ -52,6 +52,37 @@ _THREADS = int(os.environ.get("PMOLOC_TORCH_THREADS", "1"))
 torch.set_num_threads(_THREADS)
 threadpool_limits(_THREADS, user_api="blas")
 _DT = torch.float64
+MAX_HISTORY = 5
+"""The largest ``GPConfig.history``: each past step adds ``nx + nu`` input dimensions."""
+
+
+def lag_features(X: np.ndarray, U: np.ndarray, Y: np.ndarray, k: int) -> np.ndarray:
+    """The NARX "state" of each transition: ``[x_t, x_{t-1}, u_{t-1}, …, x_{t-k}, u_{t-k}]``.
+
+    ``X`` (``N x nx``), ``U`` (``N x nu``), ``Y`` (``N x nx``) are transitions in order,
+    possibly several trajectories concatenated (the initial random samples, then the
+    iterations): row ``t`` continues row ``t-1`` when ``X[t] == Y[t-1]``, else it starts a
+    trajectory. A row's lags come from the previous rows of its trajectory; lags reaching
+    before its start repeat the trajectory's first row ``(x_s, u_s)`` (the plant taken as at
+    rest in that state under that command before it; for the first row itself, its own state
+    and command). ``k = 0`` returns ``X`` itself.
+
+    Returns:
+        ``N x (nx + k (nx + nu))``.
+    """
+    if k == 0:
+        return X
+    X, U, Y = (np.asarray(a, float) for a in (X, U, Y))
+    N = len(X)
+    rows = np.arange(N)
+    breaks = np.ones(N, bool)
+    breaks[1:] = ~(X[1:] == Y[:-1]).all(1)
+    start = np.maximum.accumulate(np.where(breaks, rows, 0))  # first row of each trajectory
+    cols = [X]
+    for j in range(1, k + 1):
+        src = np.maximum(rows - j, start)
+        cols += [X[src], U[src]]
+    return np.hstack(cols)
 
 
 @dataclass(frozen=True)
@@ -81,6 +112,13 @@ class GPConfig:
             :func:`stable_sample`); the posterior is then factorised on all of them (``None``:
             learn on all). The objective and its gradient cost ``O(N³)`` per evaluation, and a
             few hundred points pin down the 5 hyperparameters of each output.
+        history: ``k``, the number of past steps in the input (a NARX model, for the
+            actuators' hysteresis; ``0``: the input is ``[x_t, u_t]``, as in the paper). With
+            ``k > 0`` the input is ``[x_t, x_{t-1}, u_{t-1}, …, x_{t-k}, u_{t-k}, u_t]``
+            (:func:`lag_features`; past states normalised like ``x``, past commands like
+            ``u``), the target is still the one-step change of ``x``, and the control stays
+            the last column, so the decision cache's factorisation stays exact (the lags
+            belong to its "state" factor). An integer in ``[0, MAX_HISTORY]``.
     """
 
     noise_floor: float = 1e-6
@@ -95,9 +133,19 @@ class GPConfig:
     trainer: str = "analytic"
     max_points: int | None = 1000
     hyper_points: int | None = 150
+    history: int = 0
 
     def __post_init__(self) -> None:
         from pmoloc.errors import ConfigError
+
+        h = self.history
+        if isinstance(h, bool) or not isinstance(h, int | float) or h != int(h):
+            raise ConfigError("controller.model.history", f"expected an integer, got {h!r}")
+        if not 0 <= h <= MAX_HISTORY:
+            raise ConfigError(
+                "controller.model.history", f"expected 0 <= history <= {MAX_HISTORY}, got {h:g}"
+            )
+        object.__setattr__(self, "history", int(h))
 
         if not self.noise_floor > 0:
             raise ConfigError("model.noise_floor", f"must be > 0, got {self.noise_floor}")
@@ -284,7 +332,16 @@ class GPDynamicsModel:
         if np.any(self.x_scale <= 0) or np.any(self.u_scale <= 0):
             raise ModelError("state and control ranges must have high > low")
         self.nx, self.nu = self.x_scale.size, self.u_scale.size
-        self.E, self.D = self.nx, self.nx + self.nu
+        self.history = k = self.config.history
+        # the "state" part of the input (the current state and, with history, the lags),
+        # normalised like x (states) and u (commands); the control u_t is the last column
+        self.ns = self.nx + k * (self.nx + self.nu)
+        self.s_low = self.x_low
+        self.s_scale = self.x_scale
+        if k:
+            self.s_low = np.concatenate([self.x_low] + [self.x_low, self.u_low] * k)
+            self.s_scale = np.concatenate([self.x_scale] + [self.x_scale, self.u_scale] * k)
+        self.E, self.D = self.nx, self.ns + self.nu
         self.hypers: Hypers | None = None
         self._decision_cache = None
         self._archive = None  # the data budget's older rows kept by the last fit
@@ -313,8 +370,14 @@ class GPDynamicsModel:
 
     # ----------------------------------------------------------------- normalisation
     def normalise_inputs(self, X: np.ndarray, U: np.ndarray) -> np.ndarray:
-        """``N x nx`` states and ``N x nu`` controls -> ``N x D`` normalised inputs."""
-        return np.hstack([(X - self.x_low) / self.x_scale, (U - self.u_low) / self.u_scale])
+        """``N x ns`` states (with history: the NARX states of :meth:`augment`) and
+        ``N x nu`` controls -> ``N x D`` normalised inputs."""
+        return np.hstack([(X - self.s_low) / self.s_scale, (U - self.u_low) / self.u_scale])
+
+    def augment(self, X: np.ndarray, U: np.ndarray, Y: np.ndarray) -> np.ndarray:
+        """The model's "state" input of transitions in order (``N x ns``): ``X`` itself
+        without history, else :func:`lag_features`."""
+        return lag_features(X, U, Y, self.history)
 
     # ----------------------------------------------------------------- learning
     def fit(self, X: np.ndarray, U: np.ndarray, Y: np.ndarray) -> None:
@@ -337,7 +400,7 @@ class GPDynamicsModel:
             raise ModelError(f"need >= 2 aligned samples; got {shapes}")
         if not (np.isfinite(X).all() and np.isfinite(U).all() and np.isfinite(Y).all()):
             raise ModelError("training data contain NaN or inf")
-        Zn = self.normalise_inputs(X, U)
+        Zn = self.normalise_inputs(self.augment(X, U, Y), U)
         keep = self._budget_indices(Zn)
         if keep is not None:
             Zn, X, Y = Zn[keep], X[keep], Y[keep]
@@ -622,6 +685,9 @@ class GPDynamicsModel:
     def append(self, x: np.ndarray, u: np.ndarray, y: np.ndarray) -> bool:
         """Add one transition to the posterior without re-learning (a rank-one update).
 
+        ``x`` is the model's state input (``ns``: with history, the NARX state
+        ``[x_t, x_{t-1}, u_{t-1}, …]``; its first ``nx`` entries are ``x_t``).
+
         The Cholesky factor of the fit stays untouched; the appended points form a block,
         ``chol(K_all) = [[L, 0], [Wᵀ, S]]`` with ``W = L⁻¹ K(Z, Z_new)`` (``N x k``) and the
         Schur factor ``S`` (``k x k``), extended by one row per point in ``O(N² + N k)``.
@@ -634,10 +700,12 @@ class GPDynamicsModel:
         if self.hypers is None:
             raise ModelError("the model has not been fitted yet")
         x, u, y = (np.asarray(a, float).reshape(-1) for a in (x, u, y))
+        if x.size != self.ns:
+            raise ModelError(self._state_size_message(x.size))
         if not (np.isfinite(x).all() and np.isfinite(u).all() and np.isfinite(y).all()):
             return False
         z = torch.as_tensor(self.normalise_inputs(x[None], u[None]), dtype=_DT)  # 1 x D
-        t = torch.as_tensor((y - x) / self.x_scale, dtype=_DT)  # E
+        t = torch.as_tensor((y - x[: self.nx]) / self.x_scale, dtype=_DT)  # E
         blk = self._block
         Zb = z if blk is None else torch.cat([blk["Z"], z])
         ls = self.lengthscales[:, None, :]
@@ -745,7 +813,9 @@ class GPDynamicsModel:
         """Distribution of the next state in physical units.
 
         Args:
-            x: ``(nx,)`` current state, or ``M x nx`` states.
+            x: ``(ns,)`` current state, or ``M x ns`` states: without history ``ns = nx``;
+                with history ``k`` the NARX state ``[x_t, x_{t-1}, u_{t-1}, …, u_{t-k}]``
+                (see :meth:`augment`).
             U: ``M x nu`` candidate controls.
             outputs: state dimensions to predict (default all).
 
@@ -755,14 +825,24 @@ class GPDynamicsModel:
         U = np.asarray(U, float).reshape(-1, self.nu)
         x = np.asarray(x, float)
         outputs = tuple(range(self.E)) if outputs is None else outputs
+        if x.shape[-1] != self.ns:
+            raise ModelError(self._state_size_message(x.shape[-1]))
         if x.ndim == 1:
             m, v = self.predict_at_state(x, U, outputs)
             X = x[None, :]
         else:
-            X = np.broadcast_to(x, (len(U), self.nx))
+            X = np.broadcast_to(x, (len(U), self.ns))
             m, v = self.predict_normalised(self.normalise_inputs(X, U), outputs)
         scale = self.x_scale[list(outputs)]
         return X[:, list(outputs)] + m * scale, v * scale**2
+
+    def _state_size_message(self, n: int) -> str:
+        if self.history:
+            return (
+                f"this model has history {self.history}: its state input has {self.ns} values "
+                f"[x_t, x_t-1, u_t-1, ...] (GPDynamicsModel.augment), got {n}"
+            )
+        return f"expected a state of {self.ns} values, got {n}"
 
     @property
     def decisions(self) -> DecisionCache:

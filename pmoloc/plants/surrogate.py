@@ -163,6 +163,10 @@ class GPSurrogatePlant:
             for a in (X, U, Y):
                 a.setflags(write=False)
             self.initial_data = (X, U, Y)
+        if gp_config is not None and gp_config.history:
+            raise ModelError(
+                "the GP surrogate plant needs a model without history (GPConfig.history = 0)"
+            )
         tic = time.perf_counter()
         ranges = (self.x_min, self.x_max, self.u_min, self.u_max)
         self.model, self.model_source = _fitted_model(
@@ -311,6 +315,8 @@ def _cache_key(X, U, Y, ranges, config: GPConfig) -> dict[str, Any]:
     for name in ("max_points", "hyper_points"):  # all data: as before these options existed
         if options.get(name) is None:
             options.pop(name, None)
+    if not options.get("history"):  # no history (the only kind supported): as before it
+        options.pop("history", None)
     return {
         "format": CACHE_FORMAT,
         "training_data_sha256": h.hexdigest(),
