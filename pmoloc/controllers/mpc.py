@@ -1,0 +1,449 @@
+"""Receding-horizon PMOLOC: the paper's future work (Section VI-C) built (issue 14).
+
+The same GP, saturating cost and virtual action as :mod:`pmoloc.controllers.pmoloc`; the
+decision optimises a sequence of ``H`` pressures instead of one:
+
+    J(u_0 … u_{H−1}) = Σ_h E[C(x_{t+h+1}; r_{t+h})] + ρ Σ_h (Δu_h / (u_max − u_min))²
+
+applies ``u_0`` (plus the virtual action, as PMOLOC) and keeps the sequence, shifted by one
+step, as the next decision's warm start. The reference's future values are used when the
+loop gave the iteration's reference (``begin_iteration``); else the current target is held.
+
+**Predictions over the horizon** (``propagation``), all from the measured state:
+
+* ``mm``: moment matching through the GP (PILCO's
+  :func:`~pmoloc.controllers.pilco_mm.se_moments_forward`, one implementation for both
+  controllers): the state's mean and covariance, with the state–change cross-covariance,
+  carried exactly from step to step (Deisenroth 2010);
+* ``mean``: the mean trajectory through the GP mean, each step's cost with the one-step
+  predictive variance at it (no accumulated uncertainty; the cheap baseline);
+* ``particles``: ``P`` trajectories per sequence, each step sampled from the GP's predictive
+  distribution at the particle (common random numbers, seeded per decision, so sequences
+  are compared on the same draws).
+
+The first step from a known state is the GP's exact prediction (the decision cache, as
+PMOLOC): at ``H = 1`` the decision is PMOLOC's, decision for decision (tested). With
+``input_uncertainty`` the measured state enters as ``N(x, Σ_in)`` (``Σ_in`` the GP's learned
+noise, or ``input_noise``) and the first step is moment-matched at that uncertain input.
+
+**Sequence search** (``search``), in normalised control units ``s = (u − u_min)/(u_max − u_min)``:
+
+* ``cem``: the cross-entropy method: ``iterations`` rounds of ``samples`` sequences drawn
+  around the current mean, refitted to the ``elites`` best;
+* ``mppi``: the MPPI update of pytorch_mppi (Williams et al. 2017): the mean becomes the
+  cost-weighted average ``Σ w_k s_k``, ``w_k ∝ exp(−(J_k − min J) / temperature)``, the
+  sampling spread stays fixed;
+* ``shooting``: the paper's sampling, over sequences: the ``M`` candidates
+  (``num_candidates``, grid or random as PMOLOC's) held for the whole horizon.
+
+Every search also evaluates the warm start and the sequence holding the one-step optimum (so
+it never returns a sequence worse, by its own cost, than holding PMOLOC's choice); then the
+move that is applied is polished: the ``elites`` candidates of best one-step cost as first
+move, each followed by the best sequence's tail (the search's samples perturb every move at
+once, and a good tail can carry a poor first move). The decision is the best sequence
+evaluated. Feasibility is PMOLOC's rule over the horizon: sequences whose predicted mean
+angle stays within ``[x_min, x_max]`` first, else the least violating. A ``move_rate`` bound
+limits ``|u_{h+1} − u_h|`` within a sequence (kPa per step).
+
+At ``H = 1`` the choice is one pressure, and PMOLOC's ``M`` candidates already cover it at the
+valve's resolution: the search is then PMOLOC's evaluation, whatever ``search`` says.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from pmoloc.controllers.pmoloc import PmolocConfig, PmolocController
+from pmoloc.errors import ConfigError
+from pmoloc.types import ANGLE, PRESSURE
+
+SEARCHES = ("cem", "mppi", "shooting")
+PROPAGATIONS = ("mm", "mean", "particles")
+MAX_HORIZON = 50  #: the longest horizon accepted (5 s at 10 Hz)
+
+
+@dataclass(frozen=True)
+class MpcConfig(PmolocConfig):
+    """Options of :class:`PmolocMpcController`: PMOLOC's (:class:`PmolocConfig`) and
+
+    Attributes:
+        horizon: ``H``, decision steps optimised (1 = PMOLOC).
+        search: ``"cem"``, ``"mppi"`` or ``"shooting"`` (see the module docstring).
+        samples: sequences drawn per search iteration (CEM, MPPI).
+        iterations: search iterations (CEM, MPPI).
+        elites: the best sequences a CEM iteration refits to.
+        init_std: the sampling spread of the first iteration, normalised control units.
+        min_std: CEM's smallest spread (it stops collapsing there).
+        temperature: MPPI's temperature, in units of the cost (a sum of ``H`` terms ≤ 1).
+        move_rate: the largest ``|u_{h+1} − u_h|`` within a sequence, kPa per step
+            (``None``: unbounded).
+        move_penalty: ``ρ``, weight of the squared normalised moves (the first move counts
+            from the last command).
+        propagation: ``"mm"``, ``"mean"`` or ``"particles"``.
+        particles: ``P``, trajectories per sequence (``propagation: particles``).
+        preview: use the reference's future values over the horizon (else the current target
+            is held for the whole horizon).
+        input_uncertainty: the measured state enters the first prediction as a Gaussian.
+        input_noise_angle, input_noise_pressure: its variances, deg² and kPa² (``None``: the
+            GP's learned noise variance of that output).
+    """
+
+    horizon: int = 5
+    search: str = "cem"
+    samples: int = 64
+    iterations: int = 3
+    elites: int = 8
+    init_std: float = 0.2
+    min_std: float = 0.01
+    temperature: float = 0.05
+    move_rate: float | None = None
+    move_penalty: float = 0.0
+    propagation: str = "mean"
+    particles: int = 16
+    preview: bool = True
+    input_uncertainty: bool = False
+    input_noise_angle: float | None = None
+    input_noise_pressure: float | None = None
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+
+        def positive_int(key: str, value: Any, low: int = 1, high: int | None = None) -> None:
+            ok = isinstance(value, int) and not isinstance(value, bool) and value >= low
+            if not ok or (high is not None and value > high):
+                bound = f"an integer in [{low}, {high}]" if high else f"an integer >= {low}"
+                raise ConfigError(f"controller.{key}", f"expected {bound}, got {value!r}")
+
+        positive_int("horizon", self.horizon, 1, MAX_HORIZON)
+        positive_int("samples", self.samples, 2)
+        positive_int("iterations", self.iterations, 1)
+        positive_int("elites", self.elites, 1, self.samples)
+        positive_int("particles", self.particles, 1)
+        if self.search not in SEARCHES:
+            raise ConfigError(
+                "controller.search", f"expected one of {SEARCHES}, got {self.search!r}"
+            )
+        if self.propagation not in PROPAGATIONS:
+            raise ConfigError(
+                "controller.propagation",
+                f"expected one of {PROPAGATIONS}, got {self.propagation!r}",
+            )
+        for key in ("init_std", "min_std", "temperature"):
+            if not getattr(self, key) > 0:
+                raise ConfigError(f"controller.{key}", f"must be > 0, got {getattr(self, key)}")
+        if not self.move_penalty >= 0:
+            raise ConfigError("controller.move_penalty", f"must be >= 0, got {self.move_penalty}")
+        for key in ("move_rate", "input_noise_angle", "input_noise_pressure"):
+            value = getattr(self, key)
+            number = isinstance(value, int | float) and not isinstance(value, bool)
+            if value is not None and not (number and value > 0):
+                raise ConfigError(f"controller.{key}", f"must be null or > 0, got {value!r}")
+
+
+class PmolocMpcController(PmolocController):
+    """Receding-horizon PMOLOC (see the module docstring).
+
+    Args:
+        config: the options.
+        model_config: GP options.
+        name: the name shown in logs.
+    """
+
+    def __init__(self, config: MpcConfig, model_config=None, name: str = "pmoloc_mpc") -> None:
+        super().__init__(config, model_config, name)
+        self._search_rng = np.random.default_rng([config.seed, 0x4D5043])  # "MPC"
+        self._plan: np.ndarray | None = None  # the last optimal sequence (kPa)
+        self._reference: np.ndarray | None = None
+        self._k = 0  # steps into the iteration's reference
+        self._decisions = 0  # decisions made (seeds the particles' draws)
+        self._last_u: float | None = None
+        self._posterior = None  # (model, SEPosterior, work) for moment matching
+        self._mean_cache = None  # (model, size, arrays) for the mean trajectory
+
+    # ------------------------------------------------------------------ Controller protocol
+    def learn(self, X: np.ndarray, U: np.ndarray, Y: np.ndarray) -> None:
+        """As PMOLOC, and the pressure output's control expansion prepared too (``H > 1``)."""
+        super().learn(X, U, Y)
+        if self.config.horizon > 1 or self.config.input_uncertainty:
+            self.model.prepare_candidates(None, outputs=(PRESSURE,))
+
+    def begin_iteration(self, reference: np.ndarray) -> None:
+        """Remember the iteration's reference (the horizon's future targets)."""
+        self._reference = np.asarray(reference, float).reshape(-1)
+        self._k = 0
+
+    def act(self, x: np.ndarray, r: float):
+        """PMOLOC's ``act`` with the sequence search's first move as ``u_opt``."""
+        d = super().act(x, r)
+        self._k += 1
+        self._decisions += 1
+        self._last_u = d.u
+        return d
+
+    # ------------------------------------------------------------------ the decision
+    def targets(self, r: float) -> np.ndarray:
+        """The ``H`` target angles of the next decision: the reference from now on (its last
+        value past its end), or ``r`` held when there is no preview."""
+        H, ref, k = self.config.horizon, self._reference, self._k
+        if not self.config.preview or ref is None or k >= len(ref) or ref[k] != r:
+            return np.full(H, float(r))
+        return ref[np.minimum(np.arange(k, k + H), len(ref) - 1)]
+
+    def optimal_action(self, x: np.ndarray, r: float) -> tuple[float, float]:
+        """The first move of the best sequence and that sequence's cost ``J``."""
+        c = self.config
+        x = np.asarray(x, float)
+        targets = self.targets(r)
+        first = self.candidates()[:, None]  # PMOLOC's M candidates, held over the horizon
+        if c.horizon == 1:
+            U = first
+        else:
+            J1, viol1 = self.evaluate(x, first[:, :1], targets[:1])
+            u1 = float(first[_best(J1, viol1), 0])
+            U = np.repeat(first, c.horizon, axis=1) if c.search == "shooting" else None
+            U, J, viol = self._search(x, targets, u1, U)
+            # the move that is applied, polished given the best tail: the `elites` candidates
+            # with the best one-step costs as first moves
+            tail = U[_best(J, viol), 1:]
+            top = first[np.lexsort((J1, viol1 > 0))[: c.elites]]
+            P = self._bounded(np.hstack([top, np.broadcast_to(tail, (len(top), len(tail)))]))
+            JP, violP = self.evaluate(x, P, targets)
+            return self._finish(np.vstack([U, P]), np.append(J, JP), np.append(viol, violP))
+        return self._finish(U, *self.evaluate(x, U, targets))
+
+    def _finish(self, U: np.ndarray, J: np.ndarray, viol: np.ndarray) -> tuple[float, float]:
+        best = _best(J, viol)
+        self._plan = U[best].copy()
+        return float(U[best, 0]), float(J[best])
+
+    def _search(
+        self, x: np.ndarray, targets: np.ndarray, u1: float, shooting: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Every sequence the search evaluated (``K x H``, kPa), their costs and violations."""
+        c = self.config
+        H, lo, span = c.horizon, c.u_min, self._u_scale
+        seeds = [np.full(H, u1)]
+        if self._plan is not None:
+            seeds.append(np.append(self._plan[1:], self._plan[-1]))  # the warm start
+        seeds = np.array(seeds)
+        if shooting is not None:
+            U = self._bounded(np.vstack([seeds, shooting]))
+            return (U, *self.evaluate(x, U, targets))
+        mean = (seeds[-1] - lo) / span
+        std = np.full(H, c.init_std)
+        pool_U, pool_J, pool_v = [], [], []
+        for it in range(c.iterations):
+            S = np.clip(mean + std * self._search_rng.standard_normal((c.samples, H)), 0.0, 1.0)
+            U = lo + span * S
+            if it == 0:
+                U = np.vstack([seeds, U])
+            U = self._bounded(U)
+            J, viol = self.evaluate(x, U, targets)
+            pool_U.append(U), pool_J.append(J), pool_v.append(viol)
+            S = (U - lo) / span
+            if c.search == "cem":
+                elite = np.lexsort((J, viol > 0))[: c.elites]
+                mean, std = S[elite].mean(0), np.maximum(S[elite].std(0), c.min_std)
+            else:  # mppi: cost-weighted mean, fixed spread; infeasible sequences weigh ~0
+                score = J + 1e3 * (viol > 0) + viol / self._x_scale
+                w = np.exp(-(score - score.min()) / c.temperature)
+                mean = (w[:, None] * S).sum(0) / w.sum()
+        return np.vstack(pool_U), np.concatenate(pool_J), np.concatenate(pool_v)
+
+    def _bounded(self, U: np.ndarray) -> np.ndarray:
+        """``U`` within the control bounds and the move-rate bound (kPa)."""
+        c = self.config
+        U = np.clip(U, c.u_min, c.u_max)
+        if c.move_rate is not None:
+            for h in range(1, U.shape[1]):
+                U[:, h] = np.clip(U[:, h], U[:, h - 1] - c.move_rate, U[:, h - 1] + c.move_rate)
+        return U
+
+    # ------------------------------------------------------------------ predictions
+    def evaluate(
+        self, x: np.ndarray, U: np.ndarray, targets: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Costs ``J`` and bound violations (deg, summed over the horizon) of sequences
+        ``U`` (``B x H``, kPa) from state ``x``, ``B`` each."""
+        c = self.config
+        B, H = U.shape
+        J = np.zeros(B)
+        viol = np.zeros(B)
+        if c.move_penalty > 0:
+            prev = np.full((B, 1), U[0, 0] if self._last_u is None else self._last_u)
+            moves = np.diff(np.hstack([prev, U]), axis=1) / self._u_scale
+            J += c.move_penalty * (moves**2).sum(1)
+        outputs = (ANGLE,) if H == 1 and not c.input_uncertainty else (ANGLE, PRESSURE)
+        for h, (mu, s2) in enumerate(self._trajectory(x, U, outputs)):
+            cost, v = self._step_cost(mu, s2, targets[h])
+            J += cost
+            viol += v
+        return J, viol
+
+    def _step_cost(self, mu: np.ndarray, s2: np.ndarray, r: float) -> tuple[np.ndarray, np.ndarray]:
+        """PMOLOC's expected cost and bound violation of predicted angles ``N(mu, s2)``
+        (deg, deg²; any shape; for particles, averaged over the last axis)."""
+        c = self.config
+        if c.variance == "latent":  # remove the observation noise σn² (physical units)
+            s2 = np.maximum(s2 - float(self.model.noise_var[ANGLE]) * self._x_scale**2, 0.0)
+        cost = self._cost(
+            (mu - c.x_min) / self._x_scale, s2 / self._x_scale**2,
+            (r - c.x_min) / self._x_scale, c.sigma_c,
+        )  # fmt: skip
+        if cost.ndim == 2:  # particles: the expected cost over them, violation of their mean
+            cost, mu = cost.mean(1), mu.mean(1)
+        return cost, np.maximum(c.x_min - mu, 0.0) + np.maximum(mu - c.x_max, 0.0)
+
+    def _trajectory(self, x: np.ndarray, U: np.ndarray, outputs: tuple[int, ...]):
+        """Yield the predicted angle ``(mean, var)`` (deg, deg²) of each step, ``B`` each
+        (``B x P`` for particles)."""
+        c = self.config
+        B, H = U.shape
+        model = self.model
+        if c.input_uncertainty:
+            Sx = np.broadcast_to(self._input_cov(), (B, 2, 2))
+            m, S = self._mm_step(np.broadcast_to(x, (B, 2)), Sx, U[:, 0])
+        else:
+            mean, var = model.predict(x, U[:, :1], outputs=outputs)
+            if len(outputs) == 1:
+                yield mean[:, 0], var[:, 0]
+                return
+            m, S = mean, var[:, :, None] * np.eye(2)
+        if c.propagation == "particles":
+            rng = np.random.default_rng([c.seed, self._decisions])
+            eps = rng.standard_normal((H, c.particles, 2))
+            S = S + 1e-12 * np.eye(2)  # (diagonal without input uncertainty)
+            P = m[:, None, :] + eps[0] @ np.linalg.cholesky(S).transpose(0, 2, 1)  # B x P x 2
+            yield (
+                np.repeat(m[:, None, ANGLE], c.particles, 1),
+                np.repeat(S[:, None, ANGLE, ANGLE], c.particles, 1),
+            )
+            for h in range(1, H):
+                mean, var = model.predict(
+                    P.reshape(-1, 2), np.repeat(U[:, h], c.particles)[:, None]
+                )
+                mean, var = mean.reshape(B, -1, 2), var.reshape(B, -1, 2)
+                yield mean[..., ANGLE], var[..., ANGLE]
+                P = mean + np.sqrt(var) * eps[h]
+            return
+        yield m[:, ANGLE], S[:, ANGLE, ANGLE]
+        for h in range(1, H):
+            if c.propagation == "mean":
+                m, s2 = self._mean_step(m, U[:, h])
+                yield m[:, ANGLE], s2
+                continue
+            m, S = self._mm_step(m, S, U[:, h])
+            yield m[:, ANGLE], S[:, ANGLE, ANGLE]
+
+    def _mean_step(self, m: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """One step of the mean trajectory: the GP's mean next state at states ``m`` (``B x 2``)
+        under commands ``u`` (``B``), and the angle's predictive variance there (deg²). Only
+        the angle needs a variance (one triangular solve), the pressure only its mean."""
+        import torch
+
+        model = self.model
+        L, alpha, Xs, sq, sf2 = self._mean_posterior()
+        Z = torch.from_numpy(model.normalise_inputs(m, np.asarray(u, float)[:, None]))
+        Zs = Z[None] / model.lengthscales[:, None, :]  # E x B x D, scaled inputs
+        d = torch.bmm(Zs, Xs.mT).mul_(-2.0).add_(sq[:, None, :]).add_((Zs * Zs).sum(-1)[..., None])
+        K = d.clamp_min_(0.0).mul_(-0.5).exp_().mul_(sf2[:, None, None])  # E x B x N
+        V = torch.linalg.solve_triangular(L[ANGLE], K[ANGLE].T, upper=False)
+        d_angle, d_pressure = (K @ alpha[:, :, None])[:, :, 0].numpy()
+        var = float(sf2[ANGLE]) - (V * V).sum(0).numpy()
+        var = np.maximum(var, 0.0) + float(model.noise_var[ANGLE])
+        step = np.column_stack([d_angle, d_pressure]) * model.x_scale
+        return m + step, var * model.x_scale[ANGLE] ** 2
+
+    def _input_cov(self) -> np.ndarray:
+        """``Σ_in`` (deg², kPa²): configured, or the GP's learned noise variances."""
+        c = self.config
+        learned = self.model.noise_var.numpy() * self.model.x_scale**2
+        return np.diag([
+            learned[ANGLE] if c.input_noise_angle is None else c.input_noise_angle,
+            learned[PRESSURE] if c.input_noise_pressure is None else c.input_noise_pressure,
+        ])  # fmt: skip
+
+    def _mm_step(
+        self, m: np.ndarray, S: np.ndarray, u: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """One moment-matched step for ``B`` Gaussian states ``N(m_b, S_b)`` (deg/kPa,
+        ``B x 2``, ``B x 2 x 2``) under commands ``u`` (``B``): the next state's mean and
+        covariance, observation noise included (the next decision's input is measured)."""
+        from pmoloc.controllers.pilco_mm import se_moments_forward
+
+        model = self.model
+        post, work = self._moments_posterior()
+        scale, low = model.x_scale, model.x_low
+        mn = (m - low) / scale
+        Sn = S / np.outer(scale, scale)
+        un = (np.asarray(u, float) - model.u_low[0]) / model.u_scale[0]
+        X, beta, pre = post
+        noise = model.noise_var.numpy()
+        out_m, out_S = np.empty_like(mn), np.empty_like(Sn)
+        Sz = np.zeros((3, 3))
+        for b in range(len(mn)):
+            Sz[:2, :2] = Sn[b]
+            M, V, C, _ = se_moments_forward(np.append(mn[b], un[b]), Sz, X, beta, pre, work=work)
+            q = (Sz @ C)[:2]  # cov(x, Δ)
+            out_m[b] = mn[b] + M
+            Sb = Sn[b] + V + q + q.T
+            out_S[b] = 0.5 * (Sb + Sb.T) + np.diag(noise)
+        return low + scale * out_m, out_S * np.outer(scale, scale)
+
+    def _mean_posterior(self):
+        """What :meth:`_mean_step` needs of the current model (cached per model and size)."""
+        model, cached = self.model, self._mean_cache
+        if cached is None or cached[0] is not model or cached[1] != model.num_points:
+            L, alpha = model.chol, model.alpha  # (points appended online folded in)
+            Xs = model.train_inputs[None] / model.lengthscales[:, None, :]  # E x N x D
+            self._mean_cache = cached = (
+                model,
+                model.num_points,
+                (L, alpha, Xs, (Xs * Xs).sum(-1), model.signal_var),
+            )
+        return cached[2]
+
+    def _moments_posterior(self):
+        """The current model's posterior as moment matching needs it (cached per model)."""
+        import torch
+
+        from pmoloc.controllers.pilco_mm import SEPosterior
+
+        cached = self._posterior
+        if cached is None or cached[0] is not self.model or cached[3] != self.model.num_points:
+            post = SEPosterior.from_model(self.model)
+            arrays = (post.inputs.numpy(), post.beta.numpy(), post.pre)
+            N = arrays[0].shape[0]
+            work = torch.empty(len(post.pre.a), N, N, dtype=torch.float64)
+            self._posterior = cached = (self.model, arrays, work, self.model.num_points)
+        return cached[1], cached[2]
+
+
+def _best(J: np.ndarray, viol: np.ndarray) -> int:
+    """PMOLOC's rule: the cheapest feasible sequence, else the least violating one."""
+    if viol.min() > 0.0:
+        return int(np.argmin(viol))
+    return int(np.argmin(np.where(viol > 0.0, np.inf, J)))
+
+
+def build_pmoloc_mpc(section: Mapping[str, Any], actuator) -> PmolocMpcController:
+    """``conf/controller/pmoloc_mpc.yaml``: PMOLOC's keys, the MPC's and a ``model`` section."""
+    from pmoloc.build import TARGET, from_section
+    from pmoloc.models.gp import GPConfig
+
+    c = dict(section)
+    c.pop(TARGET, None)
+    model = from_section(GPConfig, c.pop("model", {}) or {}, "controller.model")
+    name = c.pop("name", "pmoloc_mpc")
+    bounds = {k: getattr(actuator, k) for k in ("u_min", "u_max", "x_min", "x_max")}
+    if getattr(model, "history", 0):
+        raise ConfigError(
+            "controller.model.history",
+            "the receding-horizon controller predicts from [angle, pressure] only; "
+            "use controller=pmoloc for a history model",
+        )
+    return PmolocMpcController(from_section(MpcConfig, c, "controller", **bounds), model, name)

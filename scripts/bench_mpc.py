@@ -1,0 +1,96 @@
+"""Decision latency of receding-horizon PMOLOC (``controller=pmoloc_mpc``, issue 14).
+
+    python scripts/bench_mpc.py                     # 5 repeats, a table
+    python scripts/bench.py --suite mpc             # the same rows in bench.py's table
+
+One decision (``act``) of a controller fitted on ``N`` transitions of sim A under random
+actions, median over ``repeats`` decisions (each from a new state), one thread: PMOLOC
+(H = 1) beside the MPC at the issue's setting, H = 10 with CEM over 64 sequences × 3
+iterations, for the three propagations. A moment-matched step costs ``E (E + 1) / 2 = 3``
+``N x N`` exponentials per sequence; the row ``mm, one step`` times
+:func:`pmoloc.controllers.pilco_mm.se_moments_forward` alone (what every sequence and step
+of ``mm`` pays).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from pmoloc.controllers.mpc import MpcConfig, PmolocMpcController  # noqa: E402
+from pmoloc.loop import Dataset, LoopConfig, Timeseries, collect_initial_data  # noqa: E402
+from pmoloc.plants.sim import ACTUATORS, SoftActuatorSim  # noqa: E402
+
+BOUNDS = dict(u_min=0.0, u_max=120.0, x_min=0.0, x_max=130.0)
+
+
+def _data(N: int, seed: int = 0):
+    """``N`` transitions of sim A under the loop's random initial actions."""
+    data = Dataset()
+    config = LoopConfig(num_init_samples=N, seed=seed, init_low=0.0, init_high=120.0)
+    collect_initial_data(SoftActuatorSim(ACTUATORS["A"], seed=seed), config, data, Timeseries())
+    return data.arrays()
+
+
+def _decision_ms(ctrl: PmolocMpcController, X: np.ndarray, repeats: int) -> float:
+    ctrl.begin_iteration(np.full(100, 60.0))
+    ctrl.act(X[0], 60.0)  # warm-up (the decision cache, the moments' posterior)
+    times = []
+    for k in range(repeats):
+        tic = time.perf_counter()
+        ctrl.act(X[1 + k], 60.0)
+        times.append(time.perf_counter() - tic)
+    return 1e3 * statistics.median(times)
+
+
+def suite_mpc(repeats: int) -> list[dict]:
+    """Rows ``suite, case, N, time_ms`` (median decision time)."""
+    from pmoloc.controllers.pilco_mm import SEPosterior, se_moments_forward
+
+    rows = []
+    N = 300
+    data = _data(N)
+    cases = [("PMOLOC (H = 1)", dict(horizon=1))] + [
+        (f"H = 10, CEM 64 × 3, {p}", dict(horizon=10, samples=64, iterations=3, propagation=p))
+        for p in ("mean", "particles", "mm")
+    ]
+    for label, options in cases:
+        ctrl = PmolocMpcController(MpcConfig(**BOUNDS, **options))
+        ctrl.learn(*data)
+        reps = repeats if options.get("propagation") != "mm" else max(3, repeats // 2)
+        rows.append({"suite": "mpc", "case": label, "N": ctrl.model.num_points,
+                     "time_ms": _decision_ms(ctrl, data[0], reps)})  # fmt: skip
+    post = SEPosterior.from_model(ctrl.model)
+    X, beta, pre = post.inputs.numpy(), post.beta.numpy(), post.pre
+    m, S = np.array([0.4, 0.4, 0.5]), np.diag([1e-4, 1e-4, 0.0])
+    times = []
+    for _ in range(max(repeats, 5) * 40):
+        tic = time.perf_counter()
+        se_moments_forward(m, S, X, beta, pre)
+        times.append(time.perf_counter() - tic)
+    rows.append({"suite": "mpc", "case": "mm, one step of one sequence", "N": N,
+                 "time_ms": 1e3 * statistics.median(times)})  # fmt: skip
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--repeats", type=int, default=5)
+    args = parser.parse_args()
+    rows = suite_mpc(args.repeats)
+    width = max(len(r["case"]) for r in rows)
+    print(f"{'case':<{width}}  {'N':>4}  {'decision (ms)':>13}")
+    for r in rows:
+        print(f"{r['case']:<{width}}  {r['N']:>4}  {r['time_ms']:>13.2f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,168 @@
+"""Tests of receding-horizon PMOLOC (``pmoloc.controllers.mpc``, issue 14).
+
+* ``H = 1`` is PMOLOC, decision for decision, on a seeded closed-loop run of the simulator;
+* moment-matched ``H``-step predictions against Monte-Carlo rollouts of the same GP (the
+  particles propagation with many particles): exact at one uncertain step, close over five;
+* the sequence search: bounds, the move-rate bound, the warm start, determinism;
+* configuration errors name their key.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_configs import build
+from test_pmoloc import BOUNDS, plant_next
+
+from pmoloc.controllers.mpc import MpcConfig, PmolocMpcController
+from pmoloc.errors import ConfigError
+from pmoloc.loop import run_closed_loop
+from pmoloc.types import ANGLE
+
+
+@pytest.fixture(scope="module")
+def data() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(3)
+    n = 200
+    X = np.column_stack([rng.uniform(0, 130, n), rng.uniform(0, 120, n)])
+    U = rng.uniform(0, 120, (n, 1))
+    Y = plant_next(X, U) + rng.normal(0.0, [1.0, 1.0], (n, 2))
+    return X, U, Y
+
+
+def mpc(data, **changes) -> PmolocMpcController:
+    controller = PmolocMpcController(MpcConfig(**{**BOUNDS, **changes}))
+    controller.learn(*data)
+    return controller
+
+
+def _run(overrides):
+    e = build(["reference.num_steps=4", *overrides])
+    result = run_closed_loop(e.plant, e.controller, e.segments, e.loop)
+    assert result.status == "FINISHED", result.reason
+    return result.timeseries.as_arrays()
+
+
+def test_horizon_one_is_pmoloc_decision_for_decision():
+    """The same seeded run with PMOLOC and with the MPC at H = 1: every command, optimal
+    action and virtual action equal, bit for bit (the search is then PMOLOC's evaluation)."""
+    a = _run(["controller=pmoloc"])
+    for search in ("cem", "shooting"):
+        b = _run(["controller=pmoloc_mpc", "controller.horizon=1", f"controller.search={search}"])
+        for key in ("u", "u_opt", "v", "angle"):
+            np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+
+
+def _particles_moments(data, x, U, particles):
+    c = mpc(data, horizon=U.shape[1], propagation="particles", particles=particles)
+    steps = list(c._trajectory(x, U, (0, 1)))
+    # the angle's mean and variance per step: mean of means; mean variance + variance of means
+    return [(mu.mean(), s2.mean() + mu.var()) for mu, s2 in steps]
+
+
+def test_moment_matching_against_monte_carlo_rollouts(data):
+    """Five steps of a fixed sequence: the moment-matched mean and variance of the angle
+    against 20 000 rollouts of the same GP (each step sampled from its predictive at the
+    particle). Step 1 from a known state is exact in both; afterwards moment matching is the
+    Gaussian approximation, here within 3 % of the Monte-Carlo variance and a small fraction
+    of the standard deviation in the mean."""
+    x = np.array([40.0, 50.0])
+    U = np.array([[80.0, 80.0, 30.0, 30.0, 100.0]])
+    c = mpc(data, horizon=5, propagation="mm")
+    mm = [(float(m[0]), float(v[0])) for m, v in c._trajectory(x, U, (0, 1))]
+    mc = _particles_moments(data, x, U, 20000)
+    for h, ((m1, v1), (m2, v2)) in enumerate(zip(mm, mc, strict=True)):
+        se = np.sqrt(v2 / 20000)
+        assert abs(m1 - m2) < 4 * se + 0.02 * np.sqrt(v2), (h, m1, m2, v2)
+        assert abs(v1 - v2) < 0.03 * v2 + 1e-9, (h, v1, v2)
+    assert mm[-1][1] > 2 * mm[0][1]  # the uncertainty does accumulate over the horizon
+
+
+def test_input_uncertainty_first_step_is_exact(data):
+    """One step at an uncertain input: moment matching gives the exact mean and variance of
+    the GP's prediction (checked against 200 000 draws of the input), and a vanishing input
+    noise gives the prediction at the known state."""
+    x, u = np.array([60.0, 40.0]), np.array([[70.0]])
+    c = mpc(data, horizon=1, input_uncertainty=True, input_noise_angle=9.0,
+            input_noise_pressure=16.0)  # fmt: skip
+    (m, v), = c._trajectory(x, u, (0, 1))  # fmt: skip
+    rng = np.random.default_rng(1)
+    xs = x + rng.normal(0.0, [3.0, 4.0], (200000, 2))
+    mean, var = c.model.predict(xs, np.full((len(xs), 1), 70.0))
+    mu, s2 = mean[:, ANGLE], var[:, ANGLE]
+    se = mu.std() / np.sqrt(len(mu))
+    assert abs(m[0] - mu.mean()) < 4 * se
+    assert v[0] == pytest.approx(s2.mean() + mu.var(), rel=0.01)
+    tiny = mpc(data, horizon=1, input_uncertainty=True, input_noise_angle=1e-12,
+               input_noise_pressure=1e-12)  # fmt: skip
+    (m0, v0), = tiny._trajectory(x, u, (0, 1))  # fmt: skip
+    mean, var = tiny.model.predict(x, u)
+    assert m0[0] == pytest.approx(mean[0, ANGLE], rel=1e-9)
+    assert v0[0] == pytest.approx(var[0, ANGLE], rel=1e-6)
+
+
+@pytest.mark.parametrize("search", ["cem", "mppi", "shooting"])
+def test_search_respects_bounds_and_warm_starts(data, search):
+    c = mpc(data, horizon=6, search=search, propagation="mean", move_rate=5.0, samples=16,
+            iterations=2, num_candidates=30)  # fmt: skip
+    x = np.array([20.0, 10.0])
+    c.begin_iteration(np.full(30, 90.0))
+    d1 = c.act(x, 90.0)
+    plan = c._plan.copy()
+    assert plan.shape == (6,)
+    assert np.all((plan >= 0.0) & (plan <= 120.0))
+    assert np.all(np.abs(np.diff(plan)) <= 5.0 + 1e-9)
+    assert d1.u_opt == plan[0]
+    # the next decision evaluates the shifted plan: its cost is never worse than the shift's
+    shifted = np.append(plan[1:], plan[-1])[None]
+    y = np.array([25.0, 15.0])
+    targets = c.targets(90.0)
+    J_shift, viol = c.evaluate(y, shifted, targets)
+    assert viol[0] == 0.0
+    c.act(y, 90.0)
+    J_best, _ = c.evaluate(y, c._plan[None], targets)
+    assert J_best[0] <= J_shift[0] + 1e-12
+
+
+def test_search_is_deterministic(data):
+    x = np.array([50.0, 30.0])
+    plans = []
+    for _ in range(2):
+        c = mpc(data, horizon=4, propagation="particles", particles=8, samples=16, iterations=2)
+        c.act(x, 70.0)
+        plans.append(c._plan)
+    np.testing.assert_array_equal(*plans)
+
+
+def test_preview_uses_the_future_reference(data):
+    c = mpc(data, horizon=4, propagation="mean")
+    ref = np.array([10.0, 10.0, 20.0, 30.0, 40.0])
+    c.begin_iteration(ref)
+    np.testing.assert_array_equal(c.targets(10.0), [10.0, 10.0, 20.0, 30.0])
+    c._k = 3
+    np.testing.assert_array_equal(c.targets(30.0), [30.0, 40.0, 40.0, 40.0])
+    assert np.all(c.targets(55.0) == 55.0)  # not the reference's value: the target held
+    flat = mpc(data, horizon=4, propagation="mean", preview=False)
+    flat.begin_iteration(ref)
+    assert np.all(flat.targets(10.0) == 10.0)
+
+
+@pytest.mark.parametrize(
+    ("key", "value"),
+    [("horizon", 0), ("horizon", 51), ("samples", 1), ("elites", 100), ("search", "bfgs"),
+     ("propagation", "ukf"), ("init_std", 0.0), ("move_rate", -1.0), ("move_rate", "fast"),
+     ("move_penalty", -0.1), ("input_noise_angle", 0.0), ("particles", 0)],
+)  # fmt: skip
+def test_bad_options_name_their_key(key, value):
+    with pytest.raises(ConfigError) as err:
+        MpcConfig(**{**BOUNDS, key: value})
+    assert err.value.key == f"controller.{key}"
+
+
+def test_closed_loop_on_the_simulator_tracks():
+    """H = 3 with moment matching on simulated A: finishes and tracks (seeded)."""
+    a = _run(["controller=pmoloc_mpc", "controller.horizon=3", "controller.samples=16",
+              "controller.iterations=2", "controller.propagation=mm"])  # fmt: skip
+    last = a["iteration"] == a["iteration"].max()
+    err = np.sqrt(np.mean((a["angle"][last] - a["reference"][last]) ** 2))
+    assert err < 6.0, err
