@@ -27,6 +27,7 @@ import numpy as np
 from experiments.figures import Claim, Figure, slug
 from experiments.studies import ENTRIES
 from pmoloc.provenance import PROJECT_ROOT, command_line, export_command
+from pmoloc.system import usable_cores
 
 CONF_DIR = PROJECT_ROOT / "conf"
 
@@ -150,7 +151,8 @@ def progress(done: int, total: int, text: str) -> None:
 
 
 def default_jobs() -> int:
-    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1)
+    """One worker per usable core."""
+    return usable_cores()
 
 
 def run_figures(

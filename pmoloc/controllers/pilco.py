@@ -75,6 +75,7 @@ from pmoloc.controllers.pilco_mm import (
 from pmoloc.controllers.pilco_value import PolicyValue, TrajectoryValue
 from pmoloc.errors import ConfigError, ModelError, warn
 from pmoloc.models.gp import GPConfig, GPDynamicsModel
+from pmoloc.system import usable_cores
 from pmoloc.types import NX, Decision
 
 _DT = torch.float64
@@ -232,10 +233,7 @@ def search_threads(n: int) -> int:
             return 1
     except ValueError:
         pass
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        cores = os.cpu_count() or 1
+    cores = usable_cores()
     try:
         busy = os.getloadavg()[0]
     except OSError:
@@ -479,6 +477,10 @@ def build_pilco(section: dict, actuator) -> PilcoController:
 
     c = dict(section)
     model = from_section(GPConfig, c.pop("model", None) or {}, "controller.model")
+    if model.history:
+        raise ConfigError(
+            "controller.model.history", "PILCO's moment matching needs a model without history (0)"
+        )
     name = c.pop("name", "pilco")
     if not isinstance(name, str):
         raise ConfigError("controller.name", f"expected a string, got {name!r}")
