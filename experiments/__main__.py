@@ -70,8 +70,9 @@ def main(argv: list[str]) -> int:
         print(USAGE)
         return 0 if argv else 2
     if argv == ["list"]:
+        width = max(map(len, ENTRIES))
         for fid, fig in ENTRIES.items():
-            print(f"{fid:16}  {fig.title} ({len(fig.runs)} runs x {fig.seeds} seeds)")
+            print(f"{fid:{width}}  {fig.title} ({len(fig.runs)} runs x {fig.seeds} seeds)")
         return 0
     if argv == ["check-reports"]:
         return check_reports_main()

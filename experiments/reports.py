@@ -166,7 +166,8 @@ def render_study(fig: Figure, result, lines: list[str]) -> str:
                SUMMARY_END]  # fmt: skip
     return "\n".join([
         f"## {fig.id}: {fig.title}", "", *(line + "  " for line in lines), "", *summary, "",
-        f"Explains: {study.figures}. {study.question}", "",
+        f"{'Beyond the paper' if study.beyond else 'Explains'}: {study.figures}. "
+        f"{study.question}", "",
         *((f"**Also tested on the same runs (reported beside, not deciding).** {claim.note}", "")
           if claim.note else ()),
         "Verdict rule: *reproduced* if the claim's 95 % CI lies on the claimed side under at "
@@ -351,7 +352,8 @@ def write_summary(directory: Path, all_wall_s: float | None = None) -> Path:
         for key in ("dirty", "smoke"):
             if head.get(key, "no") != "no":
                 entries[-2:-2] = [f"{key}: {head[key]}", ""]
-    studies = ["| study | explains | verdict | seeds | finding |", "|---|---|---|---|---|"]
+    head_row = ["| study | explains | verdict | seeds | finding |", "|---|---|---|---|---|"]
+    studies, beyond = list(head_row), list(head_row)
     for sid, study in STUDIES.items():
         if (found := summary_block(directory / f"{sid}.md")) is None:
             continue
@@ -360,8 +362,9 @@ def write_summary(directory: Path, all_wall_s: float | None = None) -> Path:
         verdict, sentence = (m.group(1), m.group(2)) if m else ("?", "")
         flags = "".join(f" (**{key}**: see its report)" for key in ("dirty", "smoke")
                         if head.get(key, "no") != "no")  # fmt: skip
-        studies.append(f"| [{sid}]({sid}.md): {study.title} | {study.figures} | **{verdict}** | "
-                       f"{head.get('seeds', '?')} | {sentence}{flags} |")  # fmt: skip
+        (beyond if study.beyond else studies).append(
+            f"| [{sid}]({sid}.md): {study.title} | {study.figures} | **{verdict}** | "
+            f"{head.get('seeds', '?')} | {sentence}{flags} |")  # fmt: skip
     previous = directory / "summary.md"
     last_all = _last_all_line(previous.read_text() if previous.is_file() else "")
     if all_wall_s is not None:
@@ -384,6 +387,12 @@ def write_summary(directory: Path, all_wall_s: float | None = None) -> Path:
                  "plausibly decide it: under which conditions does it hold? Every finding is "
                  "generated from the conditions' 95 % CIs (the reports give the grid).", "",
                  *studies, ""]  # fmt: skip
+    if len(beyond) > 2:
+        text += ["## Beyond the paper: its future work (Section VI-C)", "",
+                 "Multi-step decisions, uncertainty over the horizon and a model with input "
+                 "history, each tested as a hypothesis over plants and references, paired by "
+                 "seed; the verdicts read as above (*reproduced*: the hypothesis holds under "
+                 "some condition).", "", *beyond, ""]  # fmt: skip
     text += entries
     out = directory / "summary.md"
     out.write_text("\n".join(text))

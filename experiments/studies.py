@@ -66,7 +66,7 @@ def _where(cells: Sequence[tuple[str, Result]], unit: str) -> str:
 
 
 def finding(claim: str, test: str, cells: Sequence[Sequence[tuple[str, Result]]],
-            unit: str = "") -> Finding:  # fmt: skip
+            unit: str = "", source: str = "The paper's claim") -> Finding:  # fmt: skip
     """Conclude a study from its conditions' tests.
 
     Args:
@@ -77,12 +77,14 @@ def finding(claim: str, test: str, cells: Sequence[Sequence[tuple[str, Result]]]
         cells: ``R x C`` of ``(condition label, test result)``; the result's ``verdict``
             (reproduced / contradicted / inconclusive) decides.
         unit: appended to the estimates in the sentence.
+        source: whose claim it is, the sentence's subject ("The hypothesis" for the studies
+            that go beyond the paper).
     """
     flat = [c for row in cells for c in row]
     holds = [c for c in flat if c[1].verdict == "reproduced"]
     against = [c for c in flat if c[1].verdict == "contradicted"]
     n, rest = len(flat), len(flat) - len(holds) - len(against)
-    head = f"The paper's claim that {claim}"
+    head = f"{source} that {claim}"
     ci = f"95 % CI of {test}"
     if holds:
         text = f"{head} holds under {len(holds)} of the {n} tried conditions ({ci}): " \
@@ -160,6 +162,11 @@ class Study:
     common: tuple[str, ...] = ()
     seeds: int = 5
     also: tuple[str, str, str, Callable[[Rows], Result]] | None = None
+    beyond: bool = False  #: a question beyond the paper (its future work), not a claim of it
+
+    @property
+    def source(self) -> str:
+        return "The hypothesis" if self.beyond else "The paper's claim"
 
     def label(self, row: str, col: str, arm: str) -> str:
         return SEP.join((row, col, arm))
@@ -206,8 +213,9 @@ class Study:
                           for name, res in self.extra(sub)]  # fmt: skip
             cells.append(line)
             also.append(also_line)
-        found = finding(self.claim, self.test_name, cells, self.unit)
-        note = "" if self.also is None else finding(*self.also[:2], also, self.also[2]).sentence
+        found = finding(self.claim, self.test_name, cells, self.unit, self.source)
+        note = "" if self.also is None else finding(*self.also[:2], also, self.also[2],
+                                                    self.source).sentence  # fmt: skip
         return Claim(self.claim, tuple(tests), note=note, finding=found)
 
 
@@ -293,6 +301,155 @@ def _steps(low: float, high: float, n: int = 8) -> str:
     return "reference.values=[" + ",".join(str(low if k % 2 == 0 else high) for k in range(n)) + "]"
 
 
+# ---------------------------------------------------------------- beyond the paper
+# Section VI-C's future work (issue 14): multi-step decisions, uncertainty propagation, and a
+# model with input history. The plants: the three designs, and three variants of A whose
+# physics a one-step model of [angle, pressure] captures less well.
+PLANTS: tuple[Level, ...] = (
+    ("A", ("actuator=A",)),
+    ("B", ("actuator=B",)),
+    ("C", ("actuator=C",)),
+    ("A, creep-heavy", ("actuator=A", "actuator.physics.creep_fraction=0.3",
+                        "actuator.physics.tau_creep=2.0")),
+    ("A, strongly hysteretic", ("actuator=A",
+                                "actuator.physics.hysteresis_weights=[0.25,0.25,0.25]",
+                                "actuator.physics.hysteresis_thresholds=[5.0,12.0,25.0]")),
+    ("A, slow (τ valve 0.4 s, τ bend 0.3 s)", ("actuator=A", "actuator.physics.tau_valve=0.4",
+                                               "actuator.physics.tau_mech=0.3")),
+    ("A, very slow (τ valve 1 s, τ bend 1 s)", ("actuator=A", "actuator.physics.tau_valve=1.0",
+                                                "actuator.physics.tau_mech=1.0")),
+)  # fmt: skip
+TRACKS: tuple[Level, ...] = (
+    ("sines", ("reference=varying", "reference.num_steps=0", "reference.num_sines=4",
+               "reference.num_ramps=0")),
+    ("ramps", ("reference=varying", "reference.num_steps=0", "reference.num_sines=0",
+               "reference.num_ramps=6")),
+    ("steps", ("reference=random_steps", "reference.num_steps=6")),
+)  # fmt: skip
+HORIZONS = (1, 3, 5, 10)
+HISTORIES = (0, 1, 2)
+MPC = ("controller=pmoloc_mpc", "controller.propagation=mean")
+
+
+def _over(levels: Sequence[float], name: str, key: str, expect: str | None, log_x: bool
+          ) -> Callable[[Rows], Result]:  # fmt: skip
+    def test(rows: Rows) -> Result:
+        grid = np.stack([values(rows, f"{name}={v}", key) for v in levels])
+        return stats.trend(levels, grid, expect, log_x=log_x)
+
+    return test
+
+
+def _against_first(levels: Sequence[int], name: str, keys: Sequence[tuple[str, str]]):
+    """Paired differences of every level against the first, for each ``(key, what)``."""
+
+    def extra(rows: Rows) -> list[tuple[str, Result]]:
+        base = f"{name}={levels[0]}"
+        return [(f"{name}={v} − {base}, {what}",
+                 stats.paired(values(rows, f"{name}={v}", key), values(rows, base, key)))
+                for key, what in keys for v in levels[1:]]  # fmt: skip
+
+    return extra
+
+
+def ms_per_decision(row: dict) -> float:
+    """A run's decision compute per decision, ms (its segments are of equal length: the
+    decisions of one iteration are the data rows it added)."""
+    its = row.get("iterations") or []
+    if len(its) < 2 or row.get("policy_time_s") is None:
+        return math.nan
+    per_iteration = its[1]["num_data"] - its[0]["num_data"]
+    return 1e3 * float(row["policy_time_s"]) / (per_iteration * len(its))
+
+
+def _costs_more(a: str, b: str) -> Callable[[Rows], Result]:
+    def test(rows: Rows) -> Result:
+        return stats.paired(per_seed(rows, a, ms_per_decision), per_seed(rows, b, ms_per_decision),
+                            "greater")  # fmt: skip
+
+    return test
+
+
+ERROR_KEYS = (("mean_tracking_error", "mean tracking error (°)"),
+              ("final_tracking_error", "final iteration's tracking error (°)"),
+              ("overshoot_pct", "overshoot (%, steps)"),
+              ("settling_time_s", "settling time (s, steps)"))  # fmt: skip
+
+BEYOND_LIST = [
+    Study(
+        "study-horizon", "Receding horizon: does deciding H steps ahead track better?",
+        "a longer horizon tracks better than the one-step decision", "Section VI-C (future "
+        "work: multi-step prediction)",
+        "PMOLOC decides one step ahead. `controller=pmoloc_mpc` optimises H pressures with the "
+        "same GP, cost and virtual action (CEM, 64 sequences × 3 iterations, the reference's "
+        "future values as targets, the mean trajectory through the GP with each step's "
+        "predictive variance in the cost) and applies the first; H = 1 is PMOLOC decision for "
+        "decision. A horizon can only help where the next angle does not settle within one "
+        "control period (0.1 s): the three designs (valve and bending lags of 0.02-0.04 s), "
+        "creep and hysteresis (slow or path-dependent states the model does not see), and "
+        "two slow variants of A (lags of 3-4 and of 10 control periods), on sines and ramps "
+        "(where the future targets differ from the present one) and random steps (where "
+        "overshoot and settling are defined).",
+        PLANTS, TRACKS, "plant", "reference",
+        tuple((f"H={h}", (*MPC, f"controller.horizon={h}")) for h in HORIZONS),
+        _over(HORIZONS, "H", "mean_tracking_error", "decreasing", True),
+        "slope of mean tracking error (°) per decade of H, < 0", " °/decade", "less",
+        _against_first(HORIZONS, "H", ERROR_KEYS), seeds=5, beyond=True,
+        also=("H = 10 costs more compute per decision than H = 1",
+              "H=10 − H=1, compute per decision (ms), > 0", " ms", _costs_more("H=10", "H=1"))),
+    Study(
+        "study-propagation", "Uncertainty over the horizon: moment matching, mean, particles",
+        "propagating the uncertainty by moment matching tracks better than the mean trajectory",
+        "Section VI-C (future work: \"random sampling may be insufficient for long-term "
+        "predictions\")",
+        "Over a horizon the predicted state becomes uncertain; moment matching (PILCO's, the "
+        "same code) carries its mean and covariance exactly from step to step, the mean "
+        "trajectory ignores the accumulated uncertainty, particles sample it (16 per "
+        "sequence). Uncertainty can only change a decision where the predicted spread is not "
+        "small against the cost's width: the table's σc = 0.1 (13° on A) and a narrow "
+        "σc = 0.02 (2.6°). H = 3, CEM with 16 sequences × 2 iterations for all three (moment "
+        "matching costs ~0.8 ms per sequence and step at N = 300), on A and its very slow "
+        "variant, where the horizon matters (study-horizon), tracking sines.",
+        (PLANTS[0], PLANTS[-1]),
+        (("sines, σc = 0.1", ("controller.sigma_c=0.1",)),
+         ("sines, σc = 0.02", ("controller.sigma_c=0.02",))), "plant", "reference, cost width",
+        tuple((p, ("controller=pmoloc_mpc", f"controller.propagation={p}"))
+              for p in ("mean", "mm", "particles")),
+        _mean_error_diff("mm", "mean"), "mm − mean, mean tracking error (°), < 0", "°", "less",
+        lambda rows: [("particles − mean, mean tracking error (°)",
+                       stats.paired(values(rows, "particles", "mean_tracking_error"),
+                                    values(rows, "mean", "mean_tracking_error"))),
+                      ("mm − mean, compute per decision (ms)",
+                       stats.paired(per_seed(rows, "mm", ms_per_decision),
+                                    per_seed(rows, "mean", ms_per_decision)))],
+        (*TRACKS[0][1], "controller.horizon=3", "controller.samples=16",
+         "controller.iterations=2"),
+        seeds=5, beyond=True),
+    Study(
+        "study-history", "A hysteresis-aware model: the last k angles, pressures and commands",
+        "a GP with input history (NARX, k past steps) tracks better than the one of [angle, "
+        "pressure, u]", "Section VI-C (the actuators are hysteretic; the model's input is the "
+        "present state only)",
+        "Hysteresis and creep make the next angle depend on the path, not only on the present "
+        "angle and pressure. `controller.model.history: k` adds the last k angles, pressures "
+        "and commands to the GP's input (PMOLOC, one-step decisions, everything else as "
+        "Table I). The model's one-step error on each iteration's new transitions "
+        "(`model_rmse_deg`) is reported beside.",
+        PLANTS, TRACKS, "plant", "reference",
+        tuple((f"k={k}", ("controller=pmoloc", f"controller.model.history={k}"))
+              for k in HISTORIES),
+        _over(HISTORIES, "k", "mean_tracking_error", "decreasing", False),
+        "slope of mean tracking error (°) per step of history, < 0", " °/step", "less",
+        _against_first(HISTORIES, "k", (*ERROR_KEYS,
+                                        ("model_rmse_deg_mean", "model one-step RMSE (°)"),
+                                        ("model_time_s", "model learning (s per run)"))),
+        seeds=5, beyond=True,
+        also=("k = 2 lowers the model's one-step error", "k=2 − k=0, model one-step RMSE (°), "
+              "< 0", "°", lambda rows: stats.paired(values(rows, "k=2", "model_rmse_deg_mean"),
+                                                    values(rows, "k=0", "model_rmse_deg_mean"),
+                                                    "less"))),
+]  # fmt: skip
+
 STUDY_LIST = [
     Study(
         "study-cost", "Saturating vs quadratic cost: initial data, variance, candidates",
@@ -376,6 +533,7 @@ STUDY_LIST = [
         also=("the final step overshoots by less than 5 % (Fig. 3a; paper: 2.4 %)",
               "overshoot of the final step (%) − 5, < 0", " %", _overshoot_below_5), seeds=10),
 ]  # fmt: skip
+STUDY_LIST += BEYOND_LIST
 STUDIES: dict[str, Study] = {s.id: s for s in STUDY_LIST}
 #: every entry of ``python -m experiments``: the figures, then the studies
 ENTRIES: dict[str, Figure] = {**FIGURES, **{s.id: s.figure() for s in STUDY_LIST}}

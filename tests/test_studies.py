@@ -115,17 +115,19 @@ def test_every_study_runs_in_smoke_mode_and_writes_report_heatmap_and_finding(
     (res,) = run_figures([sid], ["smoke=true", f"mlflow.tracking_uri={uri}"], tmp_path / "out",
                          seeds=2, jobs=1)  # fmt: skip
     assert res.claim is not None and res.claim.verdict in VERDICTS, res.failed
-    assert res.claim.finding.sentence.startswith("The paper's claim that ")
+    source = STUDIES[sid].source  # "The paper's claim", or "The hypothesis" beyond the paper
+    assert res.claim.finding.sentence.startswith(f"{source} that ")
     report = (tmp_path / "out" / f"{sid}.md").read_text()
     assert f"**Finding ({res.claim.verdict}).** {res.claim.finding.sentence}" in report
     assert parse_header(report)["seeds"] == "0-1" and parse_header(report)["smoke"] != "no"
     assert "### Conditions" in report and "[95 % CI]" in report
     if STUDIES[sid].also is not None:  # a second claim on the same runs: its own sentence
         also = "**Also tested on the same runs (reported beside, not deciding).** "
-        assert also + res.claim.note in report and res.claim.note.startswith("The paper's claim")
+        assert also + res.claim.note in report and res.claim.note.startswith(source)
     assert (tmp_path / "out" / sid / f"{sid}.png").stat().st_size > 5000
     summary = (tmp_path / "out" / "summary.md").read_text()
-    assert "## Mechanism studies" in summary and f"[{sid}]({sid}.md)" in summary
+    section = "## Beyond the paper" if STUDIES[sid].beyond else "## Mechanism studies"
+    assert section in summary and f"[{sid}]({sid}.md)" in summary
     assert res.claim.finding.sentence in summary
 
 
