@@ -51,11 +51,10 @@ from pmoloc.smoke import check_smoke
 
 
 def cores() -> int:
-    """The CPU cores this process may run on (its affinity mask; ``os.cpu_count()`` elsewhere)."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
+    """The CPU cores this process may run on (:func:`pmoloc.system.usable_cores`)."""
+    from pmoloc.system import usable_cores
+
+    return usable_cores()
 
 
 def register_resolvers() -> None:
@@ -74,13 +73,20 @@ def register_launchers() -> None:
     this project's ``_target_`` (a YAML file of the same name would be "automatically
     schema-matched" against the node, deprecated in Hydra 1.1 and a warning in every job).
     Hydra's plugin scan re-executes the plugins' config modules, so the scan is run first (it
-    is a singleton: Hydra reuses it). Without a plugin, its launcher is left alone.
+    is a singleton: Hydra reuses it). Without a plugin, its launcher is left alone. And
+    ``hydra/sweeper=basic`` is Hydra's basic sweeper composing each job's config once, not
+    twice (:mod:`hydra_plugins.pmoloc_sweeper`).
     """
     from hydra.core.config_store import ConfigStore
     from hydra.core.plugins import Plugins
 
     Plugins.instance()
     store = ConfigStore.instance().store
+    with contextlib.suppress(ImportError):  # each job's config composed once, not twice
+        from hydra._internal.core_plugins.basic_sweeper import BasicSweeperConf
+
+        node = BasicSweeperConf(_target_="hydra_plugins.pmoloc_sweeper.BasicSweeper")
+        store(group="hydra/sweeper", name="basic", node=node, provider="pmoloc")
     with contextlib.suppress(ImportError):
         from hydra_plugins.hydra_joblib_launcher.config import JobLibLauncherConf
 
@@ -149,6 +155,9 @@ def job_prefix() -> str:
 SQL_SCHEMES = ("sqlite", "postgresql", "mysql", "mssql")  #: MLflow stores behind SQLAlchemy
 
 
+_preloaded = False  #: whether :func:`preload` ran in this process
+
+
 def preload(config: Mapping[str, Any]) -> None:
     """Import what the run will use with the cyclic garbage collector paused, once a process.
 
@@ -159,8 +168,10 @@ def preload(config: Mapping[str, Any]) -> None:
     the few MB of import-time garbage among them stay). An import that fails is left to
     :func:`pmoloc.build.build_experiment`, which reports it naming the key.
     """
-    if gc.get_freeze_count():  # done in this process (a multirun's later jobs, a joblib worker)
-        return
+    global _preloaded
+    if _preloaded:  # done in this process (a multirun's later jobs, a joblib worker); not
+        return  # gc.get_freeze_count(), which walks the ~1e6 frozen objects (40 ms a job)
+    _preloaded = True
     gc.disable()
     try:
         from pmoloc.build import preload_target
@@ -293,5 +304,28 @@ def cli() -> int:
     return 1 if summary is not None and summary.status != "FINISHED" else 0
 
 
+def exit_fast(status: int) -> None:
+    """Exit with ``status`` as ``sys.exit`` would, without tearing the interpreter down.
+
+    After a run every file is closed and every MLflow call made (the run has ended); what is
+    left is freeing the ~1e6 objects of torch, MLflow and matplotlib one by one (~0.15 s of a
+    smoke run). The first steps of the interpreter's own exit still run, in its order: waiting
+    for the non-daemon threads (and ``threading``'s exit hooks: a joblib pool's shutdown), the
+    ``atexit`` hooks (logging's flush, an open sweep's end), then the standard streams' flush.
+    """
+    import atexit
+    import threading
+
+    shutdown = getattr(threading, "_shutdown", None)
+    if shutdown is None or sys.getprofile() or sys.gettrace():  # another interpreter, or
+        sys.exit(status)  # under a profiler or a debugger: they write their results after this
+    shutdown()
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    os._exit(status)
+
+
 if __name__ == "__main__":
-    sys.exit(cli())
+    exit_fast(cli())  # a SystemExit (a bad value, a failed single run) leaves the usual way

@@ -105,6 +105,12 @@ class MlflowSweepCallback(Callback):
         from pmoloc.provenance import export_command
         from pmoloc.tracking import RunTracker
 
+        try:
+            uri = OmegaConf.select(config, "mlflow.tracking_uri")
+        except Exception:  # a bad interpolation: reported below, by the tracker
+            uri = None
+        _import_mlflow(uri)
+
         global _atexit_registered
         export_command()  # jobs in worker processes (joblib) tag the sweep's command line
         sweep_dir = Path(config.hydra.sweep.dir)
@@ -135,6 +141,31 @@ class MlflowSweepCallback(Callback):
         if self.parent is not None:
             summary = close_sweep(*self.parent)
             print(summary.line(), file=sys.stderr, flush=True)
+
+
+def _import_mlflow(tracking_uri: str | None) -> None:
+    """Import MLflow (and its SQL store for a database URI) with the cyclic garbage collector
+    paused, then freeze what they allocated (as ``run.py``'s ``preload`` does for a job: the
+    parent run is the sweep's first MLflow call, and the collector would traverse MLflow's
+    ~300,000 import-time objects again and again, ~0.3 s)."""
+    import gc
+
+    from pmoloc.tracking import default_tracking_uri
+
+    if "mlflow" in sys.modules:
+        return
+    scheme = str(tracking_uri or default_tracking_uri()).split(":", 1)[0].split("+", 1)[0]
+    gc.disable()
+    try:
+        import mlflow  # noqa: F401
+
+        if scheme in ("sqlite", "postgresql", "mysql", "mssql"):
+            import mlflow.store.tracking.sqlalchemy_store  # noqa: F401
+    except ImportError:  # RunTracker reports it
+        pass
+    finally:
+        gc.freeze()
+        gc.enable()
 
 
 def _client(tracking_uri: str) -> Any:

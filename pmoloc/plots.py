@@ -9,6 +9,10 @@ global figure manager, and never show them: the caller logs a figure with
 ``mlflow.log_figure`` (or ``fig.savefig``) and closes it (``plt.close(fig)`` is harmless).
 Importing this module selects the non-interactive Agg backend unless pyplot is already in
 use, so an interactive session keeps its own backend.
+
+A run's figures (:func:`tracking_figure`, :func:`model_figure`: two in every run, ~0.2 s each
+with constrained layout) are laid out once, when built (:func:`_column_layout`), for
+:data:`SAVE_DPI`; the figures over seeds and the heatmaps keep ``layout="constrained"``.
 """
 
 from __future__ import annotations
@@ -93,6 +97,77 @@ def _outside_legend(ax: Axes) -> None:
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
 
 
+SAVE_DPI = 120  #: the dpi of a run's figures (:meth:`pmoloc.tracking.RunTracker.log_figure`)
+PAD_PT = 3.0  #: space at the figure's edges and around decorations, points (as constrained's)
+ROW_GAP = 0.01  #: extra space between two rows, a fraction of the figure height (likewise)
+
+
+def _column_layout(fig: Figure, axes: Sequence[Axes], ratios: Sequence[float],
+                   title: Any = None) -> None:  # fmt: skip
+    """Place one column of axes (heights in ``ratios``), their decorations and the legends
+    right of them inside the figure, as ``layout="constrained"`` would, in one measuring pass.
+
+    Constrained layout measures every artist twice at each draw and ``savefig`` draws twice
+    with it (~2/3 of a figure's cost, ~0.2 s a run); this measures what sets the margins once,
+    when the figure is built: the legends (right), the y tick labels and labels at the axes'
+    final heights (left: the y ticks made here are the ones drawn), the x labels, the title and
+    one line of tick labels (heights). The axes share their width (aligned like a gridspec
+    column). Call it once everything is drawn on the axes; the positions are figure fractions,
+    so a figure saved at another dpi keeps them.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.text import Text
+
+    width, height = fig.bbox.width, fig.bbox.height
+    if not isinstance(fig.canvas, FigureCanvasAgg):
+        FigureCanvasAgg(fig)  # its renderer, kept: a PNG at this dpi reuses it (and its text sizes)
+    renderer = fig.canvas.get_renderer()
+    pt = fig.dpi / 72.0
+    pad = PAD_PT * pt
+    sample = Text(0, 0, "0123456789", fontsize=matplotlib.rcParams["xtick.labelsize"])
+    sample.set_figure(fig)
+    tick_h = sample.get_window_extent(renderer).height
+    tick_len = max(matplotlib.rcParams["xtick.major.size"], 0.0) * pt
+
+    def below(ax: Axes) -> float:  # x ticks, their labels and the x label under the axes
+        size = tick_len
+        if ax.xaxis.get_tick_params(which="major").get("labelbottom", True):
+            size += matplotlib.rcParams["xtick.major.pad"] * pt + tick_h
+        if ax.get_xlabel():
+            label = ax.xaxis.label.get_window_extent(renderer).height
+            size += matplotlib.rcParams["axes.labelpad"] * pt + label
+        return size
+
+    top = pad + tick_h / 2  # the top y tick label reaches above its axes by half its height
+    if title is not None:
+        title.set_y(1.0 - pad / height)
+        title.set_va("top")
+        top += title.get_window_extent(renderer).height + pad
+    gaps = [below(ax) for ax in axes]
+    between = 2 * pad + ROW_GAP * height + tick_h / 2
+    free = height - top - sum(gaps) - pad - between * (len(axes) - 1)
+    heights = [free * r / sum(ratios) for r in ratios]
+    # provisional widths (the default subplot margins); only the heights set the y ticks
+    left, right = 0.125 * width, 0.1 * width
+    y = height - top
+    for ax, h, gap in zip(axes, heights, gaps, strict=True):
+        ax.set_position([left / width, (y - h) / height, 1 - (left + right) / width, h / height])
+        y -= h + gap + between
+    need_left, need_right = pad, pad
+    for ax in axes:
+        x0, x1 = ax.bbox.x0, ax.bbox.x1
+        need_left = max(need_left, x0 - ax.yaxis.get_tightbbox(renderer).x0 + pad)
+        legend = ax.get_legend()
+        if legend is not None:
+            need_right = max(need_right, legend.get_window_extent(renderer).x1 - x1 + pad)
+        else:
+            need_right = max(need_right, tick_h + pad)  # half an x tick label beyond the axes
+    for ax in axes:
+        box = ax.get_position()
+        ax.set_position([need_left / width, box.y0, 1 - (need_left + need_right) / width,
+                         box.height])  # fmt: skip
+
+
 @styled
 def tracking_figure(
     t: ArrayLike,
@@ -129,12 +204,15 @@ def tracking_figure(
     p, u_arr = _series("pressure", pressure, n), _series("u", u, n)
     e = _series("errors", errors)
 
-    fig = Figure(figsize=(9.0, 8.0), layout="constrained")
-    ax_angle, ax_p, ax_e = fig.subplots(3, 1, gridspec_kw={"height_ratios": [3, 2, 2]})
+    fig = Figure(figsize=(9.0, 8.0), dpi=SAVE_DPI)
+    ratios = [3, 2, 2]
+    ax_angle, ax_p, ax_e = fig.subplots(3, 1, gridspec_kw={"height_ratios": ratios})
     ax_p.sharex(ax_angle)
-    for x in _iteration_starts(t_arr, iteration):
+    starts = _iteration_starts(t_arr, iteration)
+    if starts.size:  # one collection per panel, not a line per iteration (a long run has 100s)
         for ax in (ax_angle, ax_p):
-            ax.axvline(x, color="0.8", linewidth=0.8, zorder=0)
+            ax.vlines(starts, 0, 1, transform=ax.get_xaxis_transform(), colors="0.8",
+                      linewidth=0.8, zorder=0)  # fmt: skip
 
     ax_angle.plot(t_arr, r, "k--", linewidth=1.2, label="reference", zorder=3)
     ax_angle.plot(t_arr, theta, color=colour(0), linewidth=1.4, label="measured angle")
@@ -152,8 +230,7 @@ def tracking_figure(
     ax_e.set_ylim(bottom=0.0)
     _outside_legend(ax_e)
 
-    if title:
-        fig.suptitle(title)
+    _column_layout(fig, [ax_angle, ax_p, ax_e], ratios, fig.suptitle(title) if title else None)
     return fig
 
 
@@ -280,7 +357,7 @@ def model_figure(
     def _colour(k: int) -> str:  # explicit: a "Ck" colour would resolve at draw time
         return PALETTE[k % len(PALETTE)]
 
-    fig = Figure(figsize=(9.0, 7.5), layout="constrained")
+    fig = Figure(figsize=(9.0, 7.5), dpi=SAVE_DPI)
     ax_c, ax_r, ax_n = fig.subplots(3, 1, sharex=True)
     ax_c.axhline(nominal, color="k", linestyle="--", linewidth=1.0,
                  label=f"nominal {100 * nominal:g} %")  # fmt: skip
@@ -303,8 +380,7 @@ def model_figure(
     ax_n.xaxis.set_major_locator(MaxNLocator(integer=True))
     for ax in (ax_c, ax_r, ax_n):
         _outside_legend(ax)
-    if title:
-        fig.suptitle(title)
+    _column_layout(fig, [ax_c, ax_r, ax_n], [1, 1, 1], fig.suptitle(title) if title else None)
     return fig
 
 

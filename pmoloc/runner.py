@@ -195,8 +195,7 @@ def save_results(tracker, exp, result: RunResult, extra: dict[str, Any]) -> dict
     per_iteration = [r.model_scores for r in result.iterations]
     model_means = diagnostics.run_means(per_iteration)  # None without a model: not logged
     extra.update(model_means)
-    tracker.save(result, extra)
-    tracker.log_metrics({**stats, **model_means})
+    tracker.save(result, extra, metrics={**stats, **model_means})  # one batch with the run's
     title = title_of(exp.controller.name, exp.plant.name)
     log_figure(tracker, "tracking.png", lambda: figure_of(result, title))
     indices = [r.index for r in result.iterations]
@@ -227,7 +226,8 @@ SMOKE_MARK = " (smoke)"
 #: how controllers and plants are named in figure titles
 CONTROLLER_TITLES = {"pmoloc": "PMOLOC", "pmoloc_quadratic": "PMOLOC, quadratic cost",
                      "pilco": "PILCO", "pilco_fast": "PILCO, fast settings",
-                     "ilmpc": "ILMPC (reconstruction)"}  # fmt: skip
+                     "ilmpc": "ILMPC (reconstruction)",
+                     "pmoloc_mpc": "PMOLOC, receding horizon"}  # fmt: skip
 PLANT_TITLES = {"sim": "simulated actuator", "gp_surrogate": "GP surrogate of actuator",
                 "hardware": "rig"}  # fmt: skip
 

@@ -195,7 +195,7 @@ class RunTracker:
             raise OutputError(path, f"cannot be written ({exc.strerror or exc})") from exc
         for i in range(0, len(params), 100):
             self._writer.call("log_batch", self.run_id, params=params[i : i + 100])
-        self.log_text(config_yaml, "config.yaml")
+        self.log_file(path)  # the file just written (log_text would write a temporary copy)
 
     def log_metrics(self, metrics: Mapping[str, float | None], step: int = 0) -> None:
         """Log ``metrics`` at ``step``, rounded to :data:`METRIC_DIGITS` significant digits
@@ -273,10 +273,16 @@ class RunTracker:
         self.end(result.status, result.reason)
         return self.summary
 
-    def save(self, result: RunResult, extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    def save(
+        self,
+        result: RunResult,
+        extra: Mapping[str, Any] | None = None,
+        metrics: Mapping[str, float | None] | None = None,
+    ) -> dict[str, Any]:
         """Files first: write ``summary.json`` and ``timeseries.csv``, then log (queued) the
-        per-run metrics and both files. A file that cannot be written is a problem
-        (``summary_error``, ``timeseries_error``), not an exception. Returns the summary."""
+        per-run metrics (with ``metrics``, more of them, in the same batch) and both files. A
+        file that cannot be written is a problem (``summary_error``, ``timeseries_error``),
+        not an exception. Returns the summary."""
         self.summary = summary_dict(result, extra)
         summary_path = self.output_dir / "summary.json"
         try:
@@ -290,7 +296,7 @@ class RunTracker:
                 ts.write_csv(series_path)
             except OSError as exc:
                 self.problem("timeseries_error", f"{series_path}: {exc.strerror or exc}")
-        self.log_metrics(result.metrics.to_dict())
+        self.log_metrics({**result.metrics.to_dict(), **(metrics or {})})
         for tag, path in (("summary_error", summary_path), ("timeseries_error", series_path)):
             if tag not in self.problems:
                 self.log_file(path)

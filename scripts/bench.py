@@ -32,6 +32,9 @@ Suites:
   search uses (``pilco_value``); and whole runs of issue 15's workload (sim A, steps 66.3,
   114.6, 25.9, 114.4, 44.3, 56.6) at ``controller=pilco`` and ``controller=pilco_fast``
   (compute time, evaluations, mean tracking error; ``min(repeats, 3)`` runs each);
+* ``mpc`` (:mod:`bench_mpc`): one decision of receding-horizon PMOLOC at N = 300, H = 10,
+  CEM 64 x 3, for the mean, particles and moment-matching propagations, beside PMOLOC, and one
+  moment-matched step of one sequence;
 * ``startup`` (:mod:`bench_startup`): in fresh interpreters, ``import pmoloc.runner``, the wall
   time of ``python run.py smoke=true`` and a multirun job's overhead beyond its compute.
 
@@ -63,6 +66,7 @@ from pmoloc.plants.sim import ACTUATORS, SoftActuatorSim  # noqa: E402
 from pmoloc.references import RandomSteps  # noqa: E402
 
 sys.path.insert(0, str(ROOT / "scripts"))
+from bench_mpc import suite_mpc  # noqa: E402
 from bench_startup import suite_startup  # noqa: E402
 
 
@@ -445,6 +449,7 @@ SUITES = {  # "online" first: its peak memory is then the process's (ru_maxrss)
     "sklearn": suite_sklearn,
     "candidates": suite_candidates,
     "pilco": suite_pilco,
+    "mpc": suite_mpc,  # receding-horizon PMOLOC's decision latency
     "startup": suite_startup,  # fresh interpreters: import, smoke run, multirun job overhead
 }
 
