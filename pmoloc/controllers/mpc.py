@@ -57,7 +57,7 @@ from typing import Any
 
 import numpy as np
 
-from pmoloc.controllers.pmoloc import PmolocConfig, PmolocController
+from pmoloc.controllers.pmoloc import PmolocConfig, PmolocController, best_index
 from pmoloc.errors import ConfigError
 from pmoloc.types import ANGLE, PRESSURE
 
@@ -203,12 +203,12 @@ class PmolocMpcController(PmolocController):
             U = first
         else:
             J1, viol1 = self.evaluate(x, first[:, :1], targets[:1])
-            u1 = float(first[_best(J1, viol1), 0])
+            u1 = float(first[best_index(J1, viol1), 0])
             U = np.repeat(first, c.horizon, axis=1) if c.search == "shooting" else None
             U, J, viol = self._search(x, targets, u1, U)
             # the move that is applied, polished given the best tail: the `elites` candidates
             # with the best one-step costs as first moves
-            tail = U[_best(J, viol), 1:]
+            tail = U[best_index(J, viol), 1:]
             top = first[np.lexsort((J1, viol1 > 0))[: c.elites]]
             P = self._bounded(np.hstack([top, np.broadcast_to(tail, (len(top), len(tail)))]))
             JP, violP = self.evaluate(x, P, targets)
@@ -216,7 +216,7 @@ class PmolocMpcController(PmolocController):
         return self._finish(U, *self.evaluate(x, U, targets))
 
     def _finish(self, U: np.ndarray, J: np.ndarray, viol: np.ndarray) -> tuple[float, float]:
-        best = _best(J, viol)
+        best = best_index(J, viol)
         self._plan = U[best].copy()
         return float(U[best, 0]), float(J[best])
 
@@ -285,18 +285,12 @@ class PmolocMpcController(PmolocController):
         return J, viol
 
     def _step_cost(self, mu: np.ndarray, s2: np.ndarray, r: float) -> tuple[np.ndarray, np.ndarray]:
-        """PMOLOC's expected cost and bound violation of predicted angles ``N(mu, s2)``
-        (deg, deg²; any shape; for particles, averaged over the last axis)."""
-        c = self.config
-        if c.variance == "latent":  # remove the observation noise σn² (physical units)
-            s2 = np.maximum(s2 - float(self.model.noise_var[ANGLE]) * self._x_scale**2, 0.0)
-        cost = self._cost(
-            (mu - c.x_min) / self._x_scale, s2 / self._x_scale**2,
-            (r - c.x_min) / self._x_scale, c.sigma_c,
-        )  # fmt: skip
-        if cost.ndim == 2:  # particles: the expected cost over them, violation of their mean
-            cost, mu = cost.mean(1), mu.mean(1)
-        return cost, np.maximum(c.x_min - mu, 0.0) + np.maximum(mu - c.x_max, 0.0)
+        """PMOLOC's expected cost and bound violation of predicted angles ``N(mu, s2)``; for
+        particles (``B x P``) the expected cost over them and the violation of their mean."""
+        cost, violation = self.predicted_costs(mu, s2, r)
+        if cost.ndim == 2:
+            return cost.mean(1), self.bound_violation(mu.mean(1))
+        return cost, violation
 
     def _trajectory(self, x: np.ndarray, U: np.ndarray, outputs: tuple[int, ...]):
         """Yield the predicted angle ``(mean, var)`` (deg, deg²) of each step, ``B`` each
@@ -421,13 +415,6 @@ class PmolocMpcController(PmolocController):
             work = torch.empty(len(post.pre.a), N, N, dtype=torch.float64)
             self._posterior = cached = (self.model, arrays, work, self.model.num_points)
         return cached[1], cached[2]
-
-
-def _best(J: np.ndarray, viol: np.ndarray) -> int:
-    """PMOLOC's rule: the cheapest feasible sequence, else the least violating one."""
-    if viol.min() > 0.0:
-        return int(np.argmin(viol))
-    return int(np.argmin(np.where(viol > 0.0, np.inf, J)))
 
 
 def build_pmoloc_mpc(section: Mapping[str, Any], actuator) -> PmolocMpcController:

@@ -119,6 +119,14 @@ class PmolocConfig:
         object.__setattr__(self, "num_candidates", int(self.num_candidates))
 
 
+def best_index(cost: np.ndarray, violation: np.ndarray) -> int:
+    """The cheapest candidate whose predicted angle stays within the bounds; when none does,
+    the least violating one."""
+    if violation.min() > 0.0:
+        return int(np.argmin(violation))
+    return int(np.argmin(np.where(violation > 0.0, np.inf, cost)))
+
+
 class PmolocController:
     """The PMOLOC controller: GP model + sampling-based optimal action + virtual action.
 
@@ -220,13 +228,21 @@ class PmolocController:
         Returns:
             ``(u_opt, expected cost of u_opt)``.
         """
-        c = self.config
         U = self.candidates()
         if self._history:
             mean, var = self._predict_with_lags(x, U)
         else:
             mean, var = self.model.predict(x, U[:, None], outputs=(ANGLE,))
-        mu, s2 = mean[:, 0], var[:, 0]
+        cost, violation = self.predicted_costs(mean[:, 0], var[:, 0], r)
+        best = best_index(cost, violation)
+        return float(U[best]), float(cost[best])
+
+    def predicted_costs(
+        self, mu: np.ndarray, s2: np.ndarray, r: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Expected cost (eq. 9's ``E[C]``) and bound violation (deg) of predicted angles
+        ``N(mu, s2)`` (deg, deg², any shape) for the target ``r``."""
+        c = self.config
         if c.variance == "latent":  # remove the observation noise σn² (physical units)
             s2 = np.maximum(s2 - float(self.model.noise_var[ANGLE]) * self._x_scale**2, 0.0)
         cost = self._cost(
@@ -235,12 +251,12 @@ class PmolocController:
             (r - c.x_min) / self._x_scale,
             c.sigma_c,
         )
-        violation = np.maximum(c.x_min - mu, 0.0) + np.maximum(mu - c.x_max, 0.0)
-        if violation.min() > 0.0:  # nothing feasible: least violation
-            best = int(np.argmin(violation))
-        else:
-            best = int(np.argmin(np.where(violation > 0.0, np.inf, cost)))
-        return float(U[best]), float(cost[best])
+        return cost, self.bound_violation(mu)
+
+    def bound_violation(self, mu: np.ndarray) -> np.ndarray:
+        """How far predicted angles ``mu`` lie outside ``[x_min, x_max]``, deg (0 inside)."""
+        c = self.config
+        return np.maximum(c.x_min - mu, 0.0) + np.maximum(mu - c.x_max, 0.0)
 
     def act(self, x: np.ndarray, r: float) -> Decision:
         """One decision: optimal action plus virtual action, clipped and rounded."""
