@@ -48,6 +48,7 @@ from pmoloc.build import check_finite
 from pmoloc.errors import ConfigError, PmolocError, one_line
 from pmoloc.runner import ConsoleTable, run_experiment
 from pmoloc.smoke import check_smoke
+from pmoloc.store import import_mlflow
 
 
 def cores() -> int:
@@ -152,9 +153,6 @@ def job_prefix() -> str:
     return f"[job {hc.job.num}] " if hc.mode == RunMode.MULTIRUN else ""
 
 
-SQL_SCHEMES = ("sqlite", "postgresql", "mysql", "mssql")  #: MLflow stores behind SQLAlchemy
-
-
 _preloaded = False  #: whether :func:`preload` ran in this process
 
 
@@ -184,10 +182,7 @@ def preload(config: Mapping[str, Any]) -> None:
                     preload_target(section.get("_target_"), f"{key}._target_")
         uri = (config.get("mlflow") or {}).get("tracking_uri") or default_tracking_uri()
         with contextlib.suppress(ImportError):
-            import mlflow  # noqa: F401
-
-            if str(uri).split(":", 1)[0].split("+", 1)[0] in SQL_SCHEMES:
-                import mlflow.store.tracking.sqlalchemy_store  # noqa: F401
+            import_mlflow(uri)
         import pmoloc.plots  # noqa: F401  matplotlib
     finally:
         gc.freeze()

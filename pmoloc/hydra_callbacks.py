@@ -150,17 +150,14 @@ def _import_mlflow(tracking_uri: str | None) -> None:
     ~300,000 import-time objects again and again, ~0.3 s)."""
     import gc
 
+    from pmoloc.store import import_mlflow
     from pmoloc.tracking import default_tracking_uri
 
     if "mlflow" in sys.modules:
         return
-    scheme = str(tracking_uri or default_tracking_uri()).split(":", 1)[0].split("+", 1)[0]
     gc.disable()
     try:
-        import mlflow  # noqa: F401
-
-        if scheme in ("sqlite", "postgresql", "mysql", "mssql"):
-            import mlflow.store.tracking.sqlalchemy_store  # noqa: F401
+        import_mlflow(tracking_uri or default_tracking_uri())
     except ImportError:  # RunTracker reports it
         pass
     finally:

@@ -20,6 +20,19 @@ from typing import Any
 
 from pmoloc.errors import StoreError, one_line, warn
 
+SQL_SCHEMES = ("sqlite", "postgresql", "mysql", "mssql")  #: MLflow stores behind SQLAlchemy
+
+
+def import_mlflow(tracking_uri: str) -> None:
+    """Import MLflow, and its SQL store for a database URI (``sqlite:///…``, ``postgresql+…``)
+    -- what a run's first MLflow call would import (start-up code imports it with the
+    garbage collector paused). Raises ``ImportError`` as the import does."""
+    import mlflow  # noqa: F401
+
+    if str(tracking_uri).split(":", 1)[0].split("+", 1)[0] in SQL_SCHEMES:
+        import mlflow.store.tracking.sqlalchemy_store  # noqa: F401
+
+
 try:
     import fcntl
 except ImportError:  # not on POSIX: no creation lock
