@@ -47,6 +47,7 @@ from pmoloc.controllers.pilco_mm import (
     SEPosterior,
     gp_moments,
     propagate,
+    se_moments_batch,
     sat_moments,
     saturating_cost,
     sin_moments,
@@ -163,6 +164,30 @@ def test_gp0(cid: str) -> None:
     i = case["inputs"]
     M, S, V = gp_moments(gp_posterior(i["X"], i["Y"], i["hyp"]), t(i["m"]), t(i["s"]))
     check(case, {"M": M, "S": S, "V": V})
+
+
+@pytest.mark.parametrize("cid", cases("gp0"))
+def test_gp0_batched(cid: str) -> None:
+    """The receding-horizon controller's batched moments (:func:`se_moments_batch`) against
+    pilco-matlab's ``gp0``: the case's input in a batch of three (itself, then the mean moved
+    and the covariance halved), each row as the single-input call gives it (within the
+    case's tolerance: on the ill-conditioned soft-actuator posteriors both implementations
+    are ~1e-4 from the 80-bit evaluation, as pilco-matlab itself is)."""
+    case = _load("gp0")[cid]
+    i = case["inputs"]
+    post = gp_posterior(i["X"], i["Y"], i["hyp"])
+    m, s = np.asarray(i["m"], float).reshape(-1), np.asarray(i["s"], float)
+    ms, Ss = np.stack([m, m + 0.1, m]), np.stack([s, s, 0.5 * s])
+    X, beta = post.inputs.numpy(), post.beta.numpy()
+    M, V, C = se_moments_batch(ms, Ss, X, beta, post.pre)
+    check(case, {"M": M[0], "S": V[0], "V": C[0]})
+    for b in (1, 2):  # the other rows as gp_moments gives them, within the case's tolerance
+        single = gp_moments(post, t(ms[b]), t(Ss[b]))
+        for key, ours, theirs in zip("MSV", (M[b], V[b], C[b]), single, strict=True):
+            theirs = theirs.numpy()
+            tol = max(FLOOR, FACTOR[case["regime"]] * case["reference_error"][key])
+            scale = max(np.abs(theirs).max(), 1e-300)
+            assert np.abs(ours - theirs).max() / scale <= tol, (key, b)
 
 
 @pytest.mark.parametrize("cid", cases("gsin") + cases("gsat"))
