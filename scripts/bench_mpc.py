@@ -6,10 +6,12 @@
 One decision (``act``) of a controller fitted on ``N`` transitions of sim A under random
 actions, median over ``repeats`` decisions (each from a new state), one thread: PMOLOC
 (H = 1) beside the MPC at the issue's setting, H = 10 with CEM over 64 sequences × 3
-iterations, for the three propagations. A moment-matched step costs ``E (E + 1) / 2 = 3``
-``N x N`` exponentials per sequence; the row ``mm, one step`` times
-:func:`pmoloc.controllers.pilco_mm.se_moments_forward` alone (what every sequence and step
-of ``mm`` pays).
+iterations, for the three propagations, moment matching both through the exact GP and
+through its FITC approximation (``controller.inducing``). A moment-matched step costs
+``E (E + 1) / 2 = 3`` ``N x N`` exponentials per sequence (``m x m`` with ``m`` inducing
+inputs); the two ``mm, one step`` rows time that step for 64 sequences, one
+:func:`~pmoloc.controllers.pilco_mm.se_moments_forward` per sequence (PILCO's call) and all in
+one :func:`~pmoloc.controllers.pilco_mm.se_moments_batch` (the MPC's).
 """
 
 from __future__ import annotations
@@ -53,31 +55,43 @@ def _decision_ms(ctrl: PmolocMpcController, X: np.ndarray, repeats: int) -> floa
 
 def suite_mpc(repeats: int) -> list[dict]:
     """Rows ``suite, case, N, time_ms`` (median decision time)."""
-    from pmoloc.controllers.pilco_mm import SEPosterior, se_moments_forward
+    from pmoloc.controllers.pilco_mm import SEPosterior, se_moments_batch, se_moments_forward
 
     rows = []
     N = 300
     data = _data(N)
-    cases = [("PMOLOC (H = 1)", dict(horizon=1))] + [
-        (f"H = 10, CEM 64 × 3, {p}", dict(horizon=10, samples=64, iterations=3, propagation=p))
-        for p in ("mean", "particles", "mm")
+    issue = dict(horizon=10, samples=64, iterations=3)
+    cases = [("PMOLOC (H = 1)", dict(horizon=1))]
+    cases += [
+        (f"H = 10, CEM 64 × 3, {p}", dict(issue, propagation=p)) for p in ("mean", "particles")
     ]
+    cases += [("H = 10, CEM 64 × 3, mm (exact GP)", dict(issue, propagation="mm"))]
+    cases += [(f"H = 10, CEM 64 × 3, mm (FITC, m = {m})", dict(issue, propagation="mm", inducing=m))
+              for m in (12, 20)]  # fmt: skip
     for label, options in cases:
         ctrl = PmolocMpcController(MpcConfig(**BOUNDS, **options))
         ctrl.learn(*data)
-        reps = repeats if options.get("propagation") != "mm" else max(3, repeats // 2)
+        exact = options.get("propagation") == "mm" and "inducing" not in options
         rows.append({"suite": "mpc", "case": label, "N": ctrl.model.num_points,
-                     "time_ms": _decision_ms(ctrl, data[0], reps)})  # fmt: skip
+                     "time_ms": _decision_ms(ctrl, data[0], max(3, repeats // 2) if exact else repeats)})  # fmt: skip
     post = SEPosterior.from_model(ctrl.model)
     X, beta, pre = post.inputs.numpy(), post.beta.numpy(), post.pre
-    m, S = np.array([0.4, 0.4, 0.5]), np.diag([1e-4, 1e-4, 0.0])
-    times = []
-    for _ in range(max(repeats, 5) * 40):
-        tic = time.perf_counter()
-        se_moments_forward(m, S, X, beta, pre)
-        times.append(time.perf_counter() - tic)
-    rows.append({"suite": "mpc", "case": "mm, one step of one sequence", "N": N,
-                 "time_ms": 1e3 * statistics.median(times)})  # fmt: skip
+    rng = np.random.default_rng(0)
+    m = np.column_stack([rng.uniform(0.2, 0.8, (64, 2)), rng.uniform(0, 1, 64)])
+    S = np.zeros((64, 3, 3))
+    S[:, :2, :2] = [[1e-3, 5e-4], [5e-4, 2e-3]]
+    for label, step in (
+        ("mm, one step of 64 sequences, looped", lambda: [se_moments_forward(m[b], S[b], X, beta, pre) for b in range(64)]),
+        ("mm, one step of 64 sequences, batched", lambda: se_moments_batch(m, S, X, beta, pre)),
+    ):  # fmt: skip
+        times = []
+        for _ in range(max(repeats, 5)):
+            tic = time.perf_counter()
+            step()
+            times.append(time.perf_counter() - tic)
+        rows.append(
+            {"suite": "mpc", "case": label, "N": N, "time_ms": 1e3 * statistics.median(times)}
+        )
     return rows
 
 

@@ -151,7 +151,8 @@ def test_preview_uses_the_future_reference(data):
     ("key", "value"),
     [("horizon", 0), ("horizon", 51), ("samples", 1), ("elites", 100), ("search", "bfgs"),
      ("propagation", "ukf"), ("init_std", 0.0), ("move_rate", -1.0), ("move_rate", "fast"),
-     ("move_penalty", -0.1), ("input_noise_angle", 0.0), ("particles", 0)],
+     ("move_penalty", -0.1), ("input_noise_angle", 0.0), ("particles", 0), ("inducing", 1),
+     ("inducing", 2.5)],
 )  # fmt: skip
 def test_bad_options_name_their_key(key, value):
     with pytest.raises(ConfigError) as err:
@@ -163,6 +164,21 @@ def test_closed_loop_on_the_simulator_tracks():
     """H = 3 with moment matching on simulated A: finishes and tracks (seeded)."""
     a = _run(["controller=pmoloc_mpc", "controller.horizon=3", "controller.samples=16",
               "controller.iterations=2", "controller.propagation=mm"])  # fmt: skip
+    last = a["iteration"] == a["iteration"].max()
+    err = np.sqrt(np.mean((a["angle"][last] - a["reference"][last]) ** 2))
+    assert err < 6.0, err
+
+
+def test_closed_loop_with_sparse_moment_matching():
+    """The same run through FITC moment matching (``controller.inducing``): finishes, tracks,
+    and did use the inducing inputs (the data outnumber them)."""
+    e = build(["reference.num_steps=4", "controller=pmoloc_mpc", "controller.horizon=3",
+               "controller.samples=16", "controller.iterations=2", "controller.propagation=mm",
+               "controller.inducing=8"])  # fmt: skip
+    result = run_closed_loop(e.plant, e.controller, e.segments, e.loop)
+    assert result.status == "FINISHED", result.reason
+    assert e.controller._inducing is not None and e.controller._inducing[1].shape == (8, 3)
+    a = result.timeseries.as_arrays()
     last = a["iteration"] == a["iteration"].max()
     err = np.sqrt(np.mean((a["angle"][last] - a["reference"][last]) ** 2))
     assert err < 6.0, err

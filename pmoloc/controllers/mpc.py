@@ -11,10 +11,14 @@ loop gave the iteration's reference (``begin_iteration``); else the current targ
 
 **Predictions over the horizon** (``propagation``), all from the measured state:
 
-* ``mm``: moment matching through the GP (PILCO's
-  :func:`~pmoloc.controllers.pilco_mm.se_moments_forward`, one implementation for both
-  controllers): the state's mean and covariance, with the state–change cross-covariance,
-  carried exactly from step to step (Deisenroth 2010);
+* ``mm``: moment matching through the GP (PILCO's moment matching,
+  :mod:`pmoloc.controllers.pilco_mm`, in its batched form
+  :func:`~pmoloc.controllers.pilco_mm.se_moments_batch`: all sequences of a search
+  iteration take each step together): the state's mean and covariance, with the
+  state–change cross-covariance, carried exactly from step to step (Deisenroth 2010). Each
+  step costs ``3 N²`` exponentials per sequence; with ``inducing: m`` the GP is replaced by
+  its FITC approximation on ``m`` inducing inputs fitted once per model
+  (:mod:`pmoloc.models.fitc`, pilco-matlab's ``gp1``), ``3 m²``;
 * ``mean``: the mean trajectory through the GP mean, each step's cost with the one-step
   predictive variance at it (no accumulated uncertainty; the cheap baseline);
 * ``particles``: ``P`` trajectories per sequence, each step sampled from the GP's predictive
@@ -90,6 +94,9 @@ class MpcConfig(PmolocConfig):
         input_uncertainty: the measured state enters the first prediction as a Gaussian.
         input_noise_angle, input_noise_pressure: its variances, deg² and kPa² (``None``: the
             GP's learned noise variance of that output).
+        inducing: ``None``: moment matching through the exact GP; ``m``: through its FITC
+            approximation on ``m`` inducing inputs (:mod:`pmoloc.models.fitc`, pilco-matlab's
+            ``gp1``), when the data outnumber them: ``m²`` instead of ``N²`` per step.
     """
 
     horizon: int = 5
@@ -108,6 +115,7 @@ class MpcConfig(PmolocConfig):
     input_uncertainty: bool = False
     input_noise_angle: float | None = None
     input_noise_pressure: float | None = None
+    inducing: int | None = None
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -123,6 +131,8 @@ class MpcConfig(PmolocConfig):
         positive_int("iterations", self.iterations, 1)
         positive_int("elites", self.elites, 1, self.samples)
         positive_int("particles", self.particles, 1)
+        if self.inducing is not None:
+            positive_int("inducing", self.inducing, 2)
         if self.search not in SEARCHES:
             raise ConfigError(
                 "controller.search", f"expected one of {SEARCHES}, got {self.search!r}"
@@ -161,15 +171,20 @@ class PmolocMpcController(PmolocController):
         self._k = 0  # steps into the iteration's reference
         self._decisions = 0  # decisions made (seeds the particles' draws)
         self._last_u: float | None = None
-        self._posterior = None  # (model, SEPosterior, work) for moment matching
+        self._posterior = None  # (model, size, arrays) for moment matching
+        self._inducing = None  # (model, inducing inputs) for sparse moment matching
         self._mean_cache = None  # (model, size, arrays) for the mean trajectory
 
     # ------------------------------------------------------------------ Controller protocol
     def learn(self, X: np.ndarray, U: np.ndarray, Y: np.ndarray) -> None:
-        """As PMOLOC, and the pressure output's control expansion prepared too (``H > 1``)."""
+        """As PMOLOC, and the pressure output's control expansion prepared too (``H > 1``),
+        and a sparse model's inducing inputs fitted."""
         super().learn(X, U, Y)
-        if self.config.horizon > 1 or self.config.input_uncertainty:
+        c = self.config
+        if c.horizon > 1 or c.input_uncertainty:
             self.model.prepare_candidates(None, outputs=(PRESSURE,))
+        if c.inducing is not None and (c.input_uncertainty or c.propagation == "mm"):
+            self._moments_posterior()  # the inducing inputs fitted now, not in a decision
 
     def begin_iteration(self, reference: np.ndarray) -> None:
         """Remember the iteration's reference (the horizon's future targets)."""
@@ -325,13 +340,12 @@ class PmolocMpcController(PmolocController):
                 P = mean + np.sqrt(var) * eps[h]
             return
         yield m[:, ANGLE], S[:, ANGLE, ANGLE]
+        if c.propagation == "mm":
+            yield from self._mm_rollout(m, S, U[:, 1:])
+            return
         for h in range(1, H):
-            if c.propagation == "mean":
-                m, s2 = self._mean_step(m, U[:, h])
-                yield m[:, ANGLE], s2
-                continue
-            m, S = self._mm_step(m, S, U[:, h])
-            yield m[:, ANGLE], S[:, ANGLE, ANGLE]
+            m, s2 = self._mean_step(m, U[:, h])
+            yield m[:, ANGLE], s2
 
     def _mean_step(self, m: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """One step of the mean trajectory: the GP's mean next state at states ``m`` (``B x 2``)
@@ -366,27 +380,54 @@ class PmolocMpcController(PmolocController):
     ) -> tuple[np.ndarray, np.ndarray]:
         """One moment-matched step for ``B`` Gaussian states ``N(m_b, S_b)`` (deg/kPa,
         ``B x 2``, ``B x 2 x 2``) under commands ``u`` (``B``): the next state's mean and
-        covariance, observation noise included (the next decision's input is measured)."""
-        from pmoloc.controllers.pilco_mm import se_moments_forward
-
+        covariance (see :meth:`_mm_rollout`)."""
         model = self.model
-        post, work = self._moments_posterior()
-        scale, low = model.x_scale, model.x_low
-        mn = (m - low) / scale
-        Sn = S / np.outer(scale, scale)
-        un = (np.asarray(u, float) - model.u_low[0]) / model.u_scale[0]
-        X, beta, pre = post
-        noise = model.noise_var.numpy()
-        out_m, out_S = np.empty_like(mn), np.empty_like(Sn)
-        Sz = np.zeros((3, 3))
-        for b in range(len(mn)):
-            Sz[:2, :2] = Sn[b]
-            M, V, C, _ = se_moments_forward(np.append(mn[b], un[b]), Sz, X, beta, pre, work=work)
-            q = (Sz @ C)[:2]  # cov(x, Δ)
-            out_m[b] = mn[b] + M
-            Sb = Sn[b] + V + q + q.T
-            out_S[b] = 0.5 * (Sb + Sb.T) + np.diag(noise)
-        return low + scale * out_m, out_S * np.outer(scale, scale)
+        scale = model.x_scale
+        outer = scale[:, None] * scale
+        z, Sz = self._normalised(m, S, u)
+        self._moments_step(z, Sz)
+        return model.x_low + scale * z[:, :2], Sz[:, :2, :2] * outer
+
+    def _mm_rollout(self, m: np.ndarray, S: np.ndarray, U: np.ndarray):
+        """Moment matching from states ``N(m_b, S_b)`` (deg/kPa) under the commands ``U``
+        (``B x H'``): yield each step's angle ``(mean, var)`` (deg, deg²). The state is carried
+        in the GP's normalised units; each step is :meth:`_moments_step`."""
+        model = self.model
+        z, Sz = self._normalised(m, S, U[:, 0])
+        un = (U - model.u_low[0]) / model.u_scale[0]
+        low, scale = model.x_low[ANGLE], model.x_scale[ANGLE]
+        for h in range(U.shape[1]):
+            z[:, 2] = un[:, h]
+            self._moments_step(z, Sz)
+            yield low + scale * z[:, ANGLE], Sz[:, ANGLE, ANGLE] * scale**2
+
+    def _normalised(self, m: np.ndarray, S: np.ndarray, u: np.ndarray):
+        """The GP input ``z = [x, u]`` (``B x 3``) and its covariance (``B x 3 x 3``, the
+        command known) in normalised units."""
+        model = self.model
+        scale = model.x_scale
+        z = np.empty((len(m), 3))
+        z[:, :2] = (m - model.x_low) / scale
+        z[:, 2] = (u - model.u_low[0]) / model.u_scale[0]
+        Sz = np.zeros((len(m), 3, 3))
+        Sz[:, :2, :2] = S / (scale[:, None] * scale)
+        return z, Sz
+
+    def _moments_step(self, z: np.ndarray, Sz: np.ndarray) -> None:
+        """One moment-matched step, in place: the state part of ``z``, ``Sz`` (normalised)
+        becomes the next state's mean and covariance, observation noise included (the next
+        decision's input is measured). All ``B`` states in one
+        :func:`~pmoloc.controllers.pilco_mm.se_moments_batch`; the state changes by
+        ``Δ ~ N(M, V)`` with ``cov(x, Δ) = Σ_x C`` (the command is known)."""
+        from pmoloc.controllers.pilco_mm import se_moments_batch
+
+        M, V, C = se_moments_batch(z, Sz, *self._moments_posterior())
+        Sx = Sz[:, :2, :2]
+        q = Sx @ C[:, :2]
+        Sn = Sx + V + q + q.swapaxes(1, 2)
+        Sx[:] = 0.5 * (Sn + Sn.swapaxes(1, 2))
+        Sx[:, [0, 1], [0, 1]] += self.model.noise_var.numpy()
+        z[:, :2] += M
 
     def _mean_posterior(self):
         """What :meth:`_mean_step` needs of the current model (cached per model and size)."""
@@ -402,19 +443,26 @@ class PmolocMpcController(PmolocController):
         return cached[2]
 
     def _moments_posterior(self):
-        """The current model's posterior as moment matching needs it (cached per model)."""
-        import torch
-
+        """The current model's posterior as moment matching needs it, ``(X, β, prepared)``:
+        the exact GP, or with ``inducing`` its FITC approximation on inducing inputs fitted
+        once per model (:mod:`pmoloc.models.fitc`) and refreshed as points are appended."""
         from pmoloc.controllers.pilco_mm import SEPosterior
+        from pmoloc.models.fitc import fit_inducing, fitc_posterior
 
+        model, m = self.model, self.config.inducing
         cached = self._posterior
-        if cached is None or cached[0] is not self.model or cached[3] != self.model.num_points:
-            post = SEPosterior.from_model(self.model)
+        if cached is None or cached[0] is not model or cached[1] != model.num_points:
+            sparse = m is not None and model.num_points > m
+            if sparse and (self._inducing is None or self._inducing[0] is not model):
+                self._inducing = (model, fit_inducing(model, m))
+            post = (
+                fitc_posterior(model, self._inducing[1])
+                if sparse
+                else SEPosterior.from_model(model)
+            )
             arrays = (post.inputs.numpy(), post.beta.numpy(), post.pre)
-            N = arrays[0].shape[0]
-            work = torch.empty(len(post.pre.a), N, N, dtype=torch.float64)
-            self._posterior = cached = (self.model, arrays, work, self.model.num_points)
-        return cached[1], cached[2]
+            self._posterior = cached = (model, model.num_points, arrays)
+        return cached[2]
 
 
 def build_pmoloc_mpc(section: Mapping[str, Any], actuator) -> PmolocMpcController:
