@@ -218,6 +218,7 @@ class DecisionCache:
         self._state: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self._expansion: dict[int, ControlExpansion | None] = {}
         self._candidates: dict | None = None
+        self._at: tuple[bytes, dict] | None = None  # the last state's solves (_state_solve)
 
     def prepare(self, outputs: tuple[int, ...], U: np.ndarray | None = None) -> None:
         """Build the expansions of ``outputs`` (and the basis of a fixed candidate array
@@ -285,6 +286,21 @@ class DecisionCache:
         cand["b"][e] = np.exp(-0.5 * (d * d).sum(-1))
         return "direct", cand["b"][e]
 
+    def _state_solve(
+        self, xn: np.ndarray, e: int, a: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``Vc = L⁻¹ (Q diag(a))ᵀ``, ``Vcᵀ β`` and ``Vcᵀ Vc`` of output ``e`` at the
+        normalised state ``xn``: they depend on the state only, so the last state's are kept
+        (a receding-horizon decision asks about one state for several candidate sets)."""
+        key = xn.tobytes()
+        if self._at is None or self._at[0] != key:
+            self._at = (key, {})
+        solved = self._at[1]
+        if e not in solved:
+            Vc = trsm(self._L[e], (self._expansion[e].Q * a).T)  # N x r
+            solved[e] = (Vc, Vc.T @ self._beta[e], Vc.T @ Vc)
+        return solved[e]
+
     def predict(
         self, x: np.ndarray, U: np.ndarray, outputs: tuple[int, ...]
     ) -> tuple[np.ndarray, np.ndarray]:
@@ -318,9 +334,9 @@ class DecisionCache:
             L, beta = self._L[e], self._beta[e]
             kind, F = self._factor(cand, e)
             if kind == "expansion":  # ks ≈ P (Q diag(a)); L⁻¹ ksᵀ ≈ Vc Pᵀ
-                Vc = trsm(L, (self._expansion[e].Q * a).T)  # N x r
-                mu = F @ (Vc.T @ beta)
-                quad = np.einsum("ij,ij->i", F @ (Vc.T @ Vc), F)
+                Vc, Vcb, VcVc = self._state_solve(xn, e, a)
+                mu = F @ Vcb
+                quad = np.einsum("ij,ij->i", F @ VcVc, F)
                 WV = None if blk is None else (blk["W"][e].numpy().T @ Vc) @ F.T  # k x M
             else:
                 V1 = trsm(L, (F * a).T)  # N x M
