@@ -329,6 +329,7 @@ TRACKS: tuple[Level, ...] = (
 HORIZONS = (1, 3, 5, 10)
 HISTORIES = (0, 1, 2)
 MPC = ("controller=pmoloc_mpc", "controller.propagation=mean")
+FITC = "mm, FITC m=20"  #: moment matching through the GP's sparse approximation
 
 
 def _over(levels: Sequence[float], name: str, key: str, expect: str | None, log_x: bool
@@ -405,23 +406,30 @@ BEYOND_LIST = [
         "Over a horizon the predicted state becomes uncertain; moment matching (PILCO's, the "
         "same code) carries its mean and covariance exactly from step to step, the mean "
         "trajectory ignores the accumulated uncertainty, particles sample it (16 per "
-        "sequence). Uncertainty can only change a decision where the predicted spread is not "
-        "small against the cost's width: the table's σc = 0.1 (13° on A) and a narrow "
-        "σc = 0.02 (2.6°). H = 3, CEM with 16 sequences × 2 iterations for all three (moment "
-        "matching costs ~0.8 ms per sequence and step at N = 300), on A and its very slow "
-        "variant, where the horizon matters (study-horizon), tracking sines.",
+        "sequence). Moment matching through the exact GP costs 3 N × N exponentials per "
+        "sequence and step; through its FITC approximation on 20 fitted inducing inputs "
+        "(`controller.inducing=20`, pilco-matlab's gp1) 3 × 20 × 20, and the fourth arm asks "
+        "whether that approximation changes the closed loop. Uncertainty can only change a "
+        "decision where the predicted spread is not small against the cost's width: the "
+        "table's σc = 0.1 (13° on A) and a narrow σc = 0.02 (2.6°). H = 3, CEM with 16 "
+        "sequences × 2 iterations for all, on A and its very slow variant, where the horizon "
+        "matters (study-horizon), tracking sines.",
         (PLANTS[0], PLANTS[-1]),
         (("sines, σc = 0.1", ("controller.sigma_c=0.1",)),
          ("sines, σc = 0.02", ("controller.sigma_c=0.02",))), "plant", "reference, cost width",
-        tuple((p, ("controller=pmoloc_mpc", f"controller.propagation={p}"))
-              for p in ("mean", "mm", "particles")),
+        (*((p, ("controller=pmoloc_mpc", f"controller.propagation={p}"))
+           for p in ("mean", "mm", "particles")),
+         (FITC, ("controller=pmoloc_mpc", "controller.propagation=mm",
+                 "controller.inducing=20"))),
         _mean_error_diff("mm", "mean"), "mm − mean, mean tracking error (°), < 0", "°", "less",
-        lambda rows: [("particles − mean, mean tracking error (°)",
-                       stats.paired(values(rows, "particles", "mean_tracking_error"),
-                                    values(rows, "mean", "mean_tracking_error"))),
-                      ("mm − mean, compute per decision (ms)",
-                       stats.paired(per_seed(rows, "mm", ms_per_decision),
-                                    per_seed(rows, "mean", ms_per_decision)))],
+        lambda rows: [*((f"{a} − {b}, mean tracking error (°)",
+                         stats.paired(values(rows, a, "mean_tracking_error"),
+                                      values(rows, b, "mean_tracking_error")))
+                        for a, b in (("particles", "mean"), (FITC, "mm"))),
+                      *((f"{a} − mean, compute per decision (ms)",
+                         stats.paired(per_seed(rows, a, ms_per_decision),
+                                      per_seed(rows, "mean", ms_per_decision)))
+                        for a in ("mm", FITC))],
         (*TRACKS[0][1], "controller.horizon=3", "controller.samples=16",
          "controller.iterations=2"),
         seeds=5, beyond=True),
