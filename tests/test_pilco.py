@@ -527,8 +527,11 @@ def test_fused_policy_evaluation_matches_autograd_through_propagate(
     theta2 = ctrl.theta.clone().requires_grad_(True)
     loss, J = ctrl.objective(theta2, m0, S0, target)
     loss.backward()
-    assert float(loss.detach()) == pytest.approx(float(ref.detach()), rel=1e-10)
-    assert float(J.detach()) == pytest.approx(float(costs.sum().detach()), rel=1e-10)
+    # to 1e-9: the two paths sum the same terms in different orders through 12 steps, and
+    # K⁻¹'s large entries amplify the rounding (measured 1.8e-10 on one CPU, below 1e-10 on
+    # another: BLAS kernels differ)
+    assert float(loss.detach()) == pytest.approx(float(ref.detach()), rel=1e-9)
+    assert float(J.detach()) == pytest.approx(float(costs.sum().detach()), rel=1e-9)
     assert float((theta2.grad - g_ref).abs().max()) <= 1e-8 * float(g_ref.abs().max())
 
 
