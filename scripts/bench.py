@@ -132,8 +132,9 @@ def suite_decision(repeats: int) -> list[dict]:
         for M in (12, 120, 1200):
             ctrl = a_controller(M, model)
             ctrl.learn(X, U, Y)
-            x = X[N // 2]
-            t = median_time(lambda: [ctrl.act(x, 60.0) for _ in range(20)], repeats) / 20
+            xs = X[N // 2 : N // 2 + 20]  # a new state each decision, as in a loop (the
+            # decision cache keeps the last state's solves: one state repeated would skip them)
+            t = median_time(lambda: [ctrl.act(x, 60.0) for x in xs], repeats) / 20
             case = f"N={N}, M={M}" + (" (exact, max_points=None)" if model else "")
             rows.append({"suite": "decision", "case": case, "points": ctrl.model.num_points,
                          "time_ms": 1e3 * t})  # fmt: skip
@@ -178,8 +179,9 @@ def suite_candidates(repeats: int) -> list[dict]:
         for kind, M in [("random", m) for m in (12, 120, 1200, 5000)] + [("grid", 120)]:
             ctrl = a_controller(M, candidates=kind)
             ctrl.learn(X, U, Y)
-            x = X[N // 2]
-            t = median_time(lambda: [ctrl.act(x, 60.0) for _ in range(20)], repeats) / 20
+            xs = X[N // 2 : N // 2 + 20]  # a new state each decision, as in a loop (the
+            # decision cache keeps the last state's solves: one state repeated would skip them)
+            t = median_time(lambda: [ctrl.act(x, 60.0) for x in xs], repeats) / 20
             rows.append({"suite": "candidates", "case": f"decision N={N}, {kind} M={M}",
                          "compute_s": float("nan"), "model_s": float("nan"),
                          "policy_s": float("nan"), "decision_ms": 1e3 * t,
