@@ -72,18 +72,23 @@ def suite_mpc(repeats: int) -> list[dict]:
         ctrl = PmolocMpcController(MpcConfig(**BOUNDS, **options))
         ctrl.learn(*data)
         exact = options.get("propagation") == "mm" and "inducing" not in options
+        reps = max(3, repeats // 2) if exact else repeats
         rows.append({"suite": "mpc", "case": label, "N": ctrl.model.num_points,
-                     "time_ms": _decision_ms(ctrl, data[0], max(3, repeats // 2) if exact else repeats)})  # fmt: skip
+                     "time_ms": _decision_ms(ctrl, data[0], reps)})  # fmt: skip
     post = SEPosterior.from_model(ctrl.model)
     X, beta, pre = post.inputs.numpy(), post.beta.numpy(), post.pre
     rng = np.random.default_rng(0)
     m = np.column_stack([rng.uniform(0.2, 0.8, (64, 2)), rng.uniform(0, 1, 64)])
     S = np.zeros((64, 3, 3))
     S[:, :2, :2] = [[1e-3, 5e-4], [5e-4, 2e-3]]
+
+    def looped():
+        return [se_moments_forward(m[b], S[b], X, beta, pre) for b in range(64)]
+
     for label, step in (
-        ("mm, one step of 64 sequences, looped", lambda: [se_moments_forward(m[b], S[b], X, beta, pre) for b in range(64)]),
+        ("mm, one step of 64 sequences, looped", looped),
         ("mm, one step of 64 sequences, batched", lambda: se_moments_batch(m, S, X, beta, pre)),
-    ):  # fmt: skip
+    ):
         times = []
         for _ in range(max(repeats, 5)):
             tic = time.perf_counter()

@@ -42,7 +42,10 @@ def test_nlml_equals_the_dense_formula():
     sf2, sn2 = torch.tensor([0.8, 1.3], dtype=DT), torch.tensor([0.05, 0.02], dtype=DT)
     total = 0.0
     for e in range(2):
-        k = lambda A, B: sf2[e] * torch.exp(-0.5 * torch.cdist(A / ls[e], B / ls[e]) ** 2)  # noqa: E731
+
+        def k(A, B, e=e):
+            return sf2[e] * torch.exp(-0.5 * torch.cdist(A / ls[e], B / ls[e]) ** 2)
+
         Kmm, Kmn = k(Z, Z), k(Z, X)
         Qnn = Kmn.T @ torch.linalg.solve(Kmm, Kmn)
         cov = Qnn + torch.diag(sf2[e] - Qnn.diagonal()) + sn2[e] * torch.eye(N, dtype=DT)

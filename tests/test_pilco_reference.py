@@ -47,9 +47,9 @@ from pmoloc.controllers.pilco_mm import (
     SEPosterior,
     gp_moments,
     propagate,
-    se_moments_batch,
     sat_moments,
     saturating_cost,
+    se_moments_batch,
     sin_moments,
     squashed_moments,
 )
