@@ -1,4 +1,4 @@
-"""One closed-loop experiment (DESIGN.md §11).
+"""One closed-loop experiment (docs/command-line.md).
 
     python run.py                                   # PMOLOC on simulated actuator A
     python run.py actuator=B controller=pmoloc      # another actuator

@@ -1,4 +1,4 @@
-# One closed-loop experiment (DESIGN.md §11). Compose with overrides, e.g.
+# One closed-loop experiment (docs/command-line.md). Compose with overrides, e.g.
 #   python run.py actuator=B controller=pmoloc reference.num_steps=5
 defaults:
   - actuator: A

@@ -24,7 +24,7 @@ import numpy as np
 
 from pmoloc import stats
 
-Row = dict  #: a run's summary.json (metrics of DESIGN §8, per-iteration rows) + ``step_duration_s``
+Row = dict  #: a run's summary.json (metrics of docs/metrics.md, per-iteration rows) + ``step_duration_s``
 Rows = dict[str, list[Row]]  #: label -> one row per seed, aligned by seed across labels
 
 
@@ -362,9 +362,9 @@ FIGURES: dict[str, Figure] = {
                ("actuator=A", "plant.block_angle=30", "reference=steps",
                 "reference.values=[50,70,50,70,50,70]", *PAPER), claim=_claim_fig8,
                plot={"pressure": True, "blocked_above": 30.0}),
-        # PILCO at pilco-matlab's settings decides (conf/controller/pilco.yaml, issue 15); beside
+        # PILCO at pilco-matlab's settings decides (conf/controller/pilco.yaml), as the paper ran it; beside
         # it, pilco-matlab's own objective J (the default minimises -log(H - J), the same
-        # minimisers) and the project's earlier fast settings (10 evaluations per search).
+        # minimisers) and controller=pilco_fast (10 evaluations per search, much weaker).
         Figure("fig9a", "PMOLOC vs PILCO", (("PMOLOC", ("controller=pmoloc", *PAPER)),
                                            ("PILCO", ("controller=pilco",)),
                                            (PILCO_J, ("controller=pilco",

@@ -302,7 +302,7 @@ def _steps(low: float, high: float, n: int = 8) -> str:
 
 
 # ---------------------------------------------------------------- beyond the paper
-# Section VI-C's future work (issue 14): multi-step decisions, uncertainty propagation, and a
+# Section VI-C's future work: multi-step decisions, uncertainty propagation, and a
 # model with input history. The plants: the three designs, and three variants of A whose
 # physics a one-step model of [angle, pressure] captures less well.
 PLANTS: tuple[Level, ...] = (

@@ -205,7 +205,7 @@ class Actuator:
 
 @dataclass(frozen=True)
 class MlflowSettings:
-    """The ``mlflow`` config section (DESIGN §10)."""
+    """The ``mlflow`` config section (docs/conventions.md)."""
 
     tracking_uri: str | None = None
     experiment: str = "runs"

@@ -1,4 +1,4 @@
-"""Recorded actuator datasets (DESIGN §6.2): CSV reading, writing and validation.
+"""Recorded actuator datasets (docs/plants.md): CSV reading, writing and validation.
 
 A dataset is a CSV file with a header and one row per sample period ``dt``::
 

@@ -88,7 +88,7 @@ def load_actuator(actuator: str | ActuatorPhysics) -> tuple[str, ActuatorPhysics
 
 
 class SoftActuatorEnv(gym.Env[np.ndarray, np.ndarray]):
-    """Track a reference angle with a soft pneumatic actuator (the DESIGN §6.1 simulator).
+    """Track a reference angle with a soft pneumatic actuator (the simulator of docs/plants.md).
 
     ## Action Space
 

@@ -1,4 +1,4 @@
-"""The closed loop of Algorithm 1 (DESIGN.md §2), the same for every plant and controller.
+"""The closed loop of Algorithm 1 (docs/architecture.md), the same for every plant and controller.
 
 ::
 
@@ -214,7 +214,7 @@ def _csv_row(values: tuple[float, ...]) -> str:
 
 @dataclass
 class RunResult:
-    """A whole run: iterations, every sample, and the summary metrics (DESIGN §8)."""
+    """A whole run: iterations, every sample, and the summary metrics (docs/metrics.md)."""
 
     iterations: list[IterationResult]
     timeseries: Timeseries
@@ -481,7 +481,7 @@ def _step_of(ref: np.ndarray, angles: np.ndarray, y0: float, dt: float) -> M.Ste
 
 
 def summarize_run(results: Sequence[IterationResult], tolerance: float) -> M.RunMetrics:
-    """The per-run metrics of DESIGN §8 (step response of the final iteration)."""
+    """The per-run metrics of docs/metrics.md (step response of the final iteration)."""
     return M.summarize(
         [r.tracking_error for r in results],
         [r.relative_error for r in results],

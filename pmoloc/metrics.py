@@ -1,4 +1,4 @@
-"""Tracking metrics as pure functions of numpy arrays (DESIGN §8).
+"""Tracking metrics as pure functions of numpy arrays (docs/metrics.md).
 
 Simulated and recorded runs share one code path: every function takes plain arrays (or
 floats) and returns floats, with NaN where a quantity is undefined, in the manner of
@@ -21,7 +21,7 @@ quantities need a floor to be defined everywhere:
 * :func:`step_info` -- rise time, settling time and overshoot of one step response;
 * :func:`summarize` -- the per-run numbers logged to MLflow and ``summary.json``.
 
-The field names of :class:`RunMetrics` are the MLflow metric names of DESIGN §8.
+The field names of :class:`RunMetrics` are the MLflow metric names of docs/metrics.md.
 """
 
 from __future__ import annotations
@@ -80,7 +80,7 @@ def relative_error(
     reference: np.ndarray | Sequence[float] | float,
     floor: float = REFERENCE_FLOOR_DEG,
 ) -> float:
-    """Relative error ``e_i / max(|r_i|_inf, floor)`` (DESIGN §8).
+    """Relative error ``e_i / max(|r_i|_inf, floor)`` (docs/metrics.md).
 
     Args:
         error: the iteration error ``e_i`` (deg), e.g. from :func:`iteration_error`.
@@ -249,7 +249,7 @@ def step_info(
 
 @dataclass(frozen=True)
 class RunMetrics:
-    """The per-run metrics of DESIGN §8; field names are the MLflow metric names.
+    """The per-run metrics of docs/metrics.md; field names are the MLflow metric names.
 
     Attributes:
         mean_tracking_error: mean of the iteration errors ``e_i`` (deg), the paper's Fig. 9.

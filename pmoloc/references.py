@@ -1,4 +1,4 @@
-"""Reference trajectories (DESIGN §7): one segment of reference angles per iteration.
+"""Reference trajectories (docs/references.md): one segment of reference angles per iteration.
 
 A reference yields its iterations as a list of 1-D arrays, one array per iteration and one
 value (deg) per control step of period ``dt``:

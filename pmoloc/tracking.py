@@ -1,11 +1,13 @@
-"""Experiment tracking: MLflow runs plus plain files in the run's output directory (DESIGN §10).
+"""Experiment tracking: MLflow runs plus plain files in the run's output directory.
+
+The conventions (names, nesting, artifacts) are in docs/conventions.md.
 
 One :class:`RunTracker` per run. It writes, as the run goes:
 
 * MLflow (explicit tracking URI; the embedded default is ``sqlite:///<project>/mlflow.db``):
   params flattened from the resolved config, the config as ``config.yaml``, per-iteration
   metrics (``tracking_error``, ``relative_error`` at ``step=i``), the per-run metrics of
-  DESIGN §8, ``summary.json``, ``timeseries.csv`` and the figures;
+  docs/metrics.md, ``summary.json``, ``timeseries.csv`` and the figures;
 * the same files in the output directory (Hydra's run dir for ``run.py``).
 
 It talks to MLflow through an :class:`mlflow.MlflowClient` (no global "active run"), so a
@@ -209,7 +211,7 @@ class RunTracker:
             self._writer.call("log_batch", self.run_id, metrics=batch)
 
     def log_iteration(self, res: IterationResult) -> None:
-        """Per-iteration metrics at ``step = i``: the names of DESIGN §8, timings and the
+        """Per-iteration metrics at ``step = i``: the names of docs/metrics.md, timings and the
         model's one-step scores (``model_nlpd``, ``model_rmse_deg``, ``model_coverage95``, ...,
         :mod:`pmoloc.diagnostics`; not logged when the controller has no model). Queued."""
         self.log_metrics(

@@ -7,7 +7,7 @@
 Suites:
 
 * ``run``: PMOLOC on sim A (Table I: 120 initial samples, 10 random steps of 3 s, seed 0),
-  M = 12, 120, 1200 -- compute time = model learning + policy search (DESIGN §8), plus the
+  M = 12, 120, 1200 -- compute time = model learning + policy search (docs/metrics.md), plus the
   run's mean tracking error;
 * ``decision``: one PMOLOC action for M x N grid of candidates / data points (N = 5000 with
   the default data budget, and exactly, ``max_points=None``);
@@ -29,7 +29,7 @@ Suites:
   and its gradient in all 302 policy parameters) on N = 120, 200, 300 transitions of sim A
   (the dynamics GP at ``controller=pilco``'s settings, the grid policy), by autograd through
   the torch moment matching (``pilco_mm.propagate``) and by the fused evaluation the policy
-  search uses (``pilco_value``); and whole runs of issue 15's workload (sim A, steps 66.3,
+  search uses (``pilco_value``); and whole runs of the Fig. 9a workload (sim A, steps 66.3,
   114.6, 25.9, 114.4, 44.3, 56.6) at ``controller=pilco`` and ``controller=pilco_fast``
   (compute time, evaluations, mean tracking error; ``min(repeats, 3)`` runs each);
 * ``mpc`` (:mod:`bench_mpc`): one decision of receding-horizon PMOLOC at N = 300, H = 10,
@@ -375,11 +375,11 @@ def suite_sklearn(repeats: int) -> list[dict]:
     return rows
 
 
-PILCO_STEPS = [66.3, 114.6, 25.9, 114.4, 44.3, 56.6]  #: issue 15's reference steps (deg)
+PILCO_STEPS = [66.3, 114.6, 25.9, 114.4, 44.3, 56.6]  #: the PILCO benchmark's reference steps (deg)
 
 
 def pilco_experiment(controller: str):
-    """Issue 15's workload composed through Hydra: ``python run.py controller=<controller>
+    """The PILCO benchmark workload composed through Hydra: ``python run.py controller=<controller>
     reference=steps 'reference.values=[66.3, ...]'`` (sim A, seed 0)."""
     from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf

@@ -1,11 +1,11 @@
-"""Decision latency of receding-horizon PMOLOC (``controller=pmoloc_mpc``, issue 14).
+"""Decision latency of receding-horizon PMOLOC (``controller=pmoloc_mpc``).
 
     python scripts/bench_mpc.py                     # 5 repeats, a table
     python scripts/bench.py --suite mpc             # the same rows in bench.py's table
 
 One decision (``act``) of a controller fitted on ``N`` transitions of sim A under random
 actions, median over ``repeats`` decisions (each from a new state), one thread: PMOLOC
-(H = 1) beside the MPC at the issue's setting, H = 10 with CEM over 64 sequences × 3
+(H = 1) beside the MPC at its benchmark setting, H = 10 with CEM over 64 sequences × 3
 iterations, for the three propagations, moment matching both through the exact GP and
 through its FITC approximation (``controller.inducing``). A moment-matched step costs
 ``E (E + 1) / 2 = 3`` ``N x N`` exponentials per sequence (``m x m`` with ``m`` inducing

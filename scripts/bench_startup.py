@@ -5,7 +5,7 @@
 
 ``scripts/bench.py`` can take the suite as ``"startup": suite_startup`` (same row format:
 ``suite``, ``case``, then values). Every case runs in fresh interpreters, so imports and
-one-time initialisation are what is measured (goals on this 2-core machine, unloaded:
+one-time initialisation are what is measured (goals on an unloaded 2-core machine:
 ``import pmoloc.runner`` <= 1.5 s, ``python run.py smoke=true`` <= 4 s wall, a multirun job
 <= 0.5 s beyond its compute):
 

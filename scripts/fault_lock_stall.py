@@ -15,8 +15,8 @@ Prints, per run: the rig's real-time figures (``summary.json``'s ``realtime``, f
 :meth:`pmoloc.plants.hardware.HardwarePlant.timing_stats`: missed deadlines, the latest step,
 tick jitter), the largest ``late_ms`` of ``timeseries.csv`` (where it has the column), the
 retry lines and tracebacks on stderr, and whether MLflow got every iteration's metrics.
-``--root`` runs another checkout's ``run.py`` and emulator with this environment, e.g. the
-code before issue 12: ``git archive <commit> | tar -x -C /tmp/old``.
+``--root`` runs another checkout's ``run.py`` and emulator with this environment, e.g. an
+older commit's code: ``git archive <commit> | tar -x -C /tmp/old``.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Record the datasets D1 and D2 (DESIGN §6.2) from any plant the config can build.
+"""Record the datasets D1 and D2 (docs/plants.md) from any plant the config can build.
 
     python scripts/record_dataset.py                          # actuator A, the simulator
     python scripts/record_dataset.py actuator=B plant=sim     # Hydra overrides, as for run.py
@@ -139,7 +139,7 @@ def summary(path: Path, actuator: Any) -> str:
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(
-        description="Record datasets D1 and D2 from a plant (DESIGN §6.2).",
+        description="Record datasets D1 and D2 from a plant (docs/plants.md).",
         epilog="Overrides are Hydra's, as for run.py: actuator=B plant=hardware plant.port=...",
     )
     p.add_argument("overrides", nargs="*", help="config overrides, e.g. actuator=B plant=sim")

@@ -1,7 +1,7 @@
-"""Names the user's scripts rely on (DESIGN.md §8, §10), written out here on purpose: the tests
-check the code against this list, not against the code's own definitions."""
+"""Names the user's scripts rely on (docs/metrics.md, docs/conventions.md), written out here
+on purpose: the tests check the code against this list, not against the code's own definitions."""
 
-#: the per-run metric names of DESIGN §8 (summary.json keys; in MLflow all but the two
+#: the per-run metric names of docs/metrics.md (summary.json keys; in MLflow all but the two
 #: iteration indices when never reached, see OPTIONAL_METRICS)
 SECTION8_METRICS = (
     "mean_tracking_error",

@@ -298,7 +298,7 @@ def test_other_launchers_aggregate_too(launcher: str, tmp_path: Path) -> None:
     assert all(f"hydra/launcher={launcher}" in r.data.tags["command"] for r in children)
 
 
-# ---------------------------------------------------------------- submitit, really run (issue 16)
+# ---------------------------------------------------------------- submitit, really run
 SUBMITIT = ("hydra/launcher=submitit_local", "hydra.launcher.timeout_min=10")
 
 

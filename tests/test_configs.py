@@ -1,4 +1,6 @@
-"""Tests of the Hydra configs in ``conf/`` (DESIGN §10-11) through Hydra's compose API.
+"""Tests of the Hydra configs in ``conf/`` through Hydra's compose API.
+
+The conventions they check are in docs/conventions.md and docs/command-line.md.
 
 Every option of every config group is discovered from ``conf/<group>/*.yaml``, composed,
 resolved and built with :func:`pmoloc.build.build_experiment`; the defaults are checked against
@@ -228,7 +230,7 @@ def test_actuator_b() -> None:
     assert (exp.actuator.x_min, exp.actuator.x_max) == (0.0, 160.0)
 
 
-# Public keys of DESIGN §11 with a valid new value each.
+# Public keys of docs/command-line.md with a valid new value each.
 PUBLIC_KEYS: dict[str, Any] = {
     "actuator.name": "A",
     "actuator.u_min": 5.0,

@@ -1,4 +1,4 @@
-"""Issue 12, the rig side: every way a rig run can end vents the rig, nothing is lost.
+"""Faults, the rig side: every way a rig run can end vents the rig, nothing is lost.
 
 Real signals to a real ``python run.py plant=hardware`` on the pseudo-terminal emulator (SIGHUP,
 SIGQUIT, SIGTERM, SIGINT, a second SIGINT during the vent), ``kill -9`` and SIGSTOP with and

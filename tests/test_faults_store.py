@@ -1,4 +1,4 @@
-"""Faults of the store and the outputs (issue 12): nothing measured is lost.
+"""Faults of the store and the outputs: nothing measured is lost.
 
 Real components: real SQLite stores, a second process holding the store locked
 (``BEGIN EXCLUSIVE``), four processes creating one new store at once, real signals. A full

@@ -1,4 +1,4 @@
-"""Faults of sweeps and bad values (issue 12): real ``python run.py`` subprocesses, real Hydra
+"""Faults of sweeps and bad values: real ``python run.py`` subprocesses, real Hydra
 multiruns (the sequential and the joblib launcher), real signals, a temporary SQLite store.
 
 * a sweep with an invalid job (``controller.sigma_c=0.1,-1,0.3``) runs every job: the invalid

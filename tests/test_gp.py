@@ -1,4 +1,4 @@
-"""Tests of the GP dynamics model (``pmoloc.models.gp``, DESIGN §3-4).
+"""Tests of the GP dynamics model (``pmoloc.models.gp``, docs/method.md).
 
 The model is checked against a known smooth plant, against GPyTorch (objective, gradient,
 trainer and predictive distribution), against finite differences, and on degenerate data.

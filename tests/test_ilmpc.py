@@ -1,4 +1,4 @@
-"""Tests of the ILMPC baseline (a reconstruction, DESIGN §5): ARX fit, exact QP, the P-type
+"""Tests of the ILMPC baseline (a reconstruction, docs/baselines.md): ARX fit, exact QP, the P-type
 learning law, constraints in closed loop, config validation."""
 
 from __future__ import annotations

@@ -173,7 +173,8 @@ def test_tiny_step_is_undefined():
 
 
 def test_a_zero_size_step_is_undefined_not_a_huge_overshoot():
-    """The same command again, 0.48° from where the actuator is (the issue's 300.9 %): below
+    """The same command again, 0.48° from where the actuator is (it once gave a
+    300.9 % overshoot): below
     MIN_STEP_DEG = 2° no rise, settling or overshoot; from 2° on, defined again."""
     assert MIN_STEP_DEG == 2.0
     rng = np.random.default_rng(0)

@@ -1,4 +1,4 @@
-"""Tests of receding-horizon PMOLOC (``pmoloc.controllers.mpc``, issue 14).
+"""Tests of receding-horizon PMOLOC (``pmoloc.controllers.mpc``).
 
 * ``H = 1`` is PMOLOC, decision for decision, on a seeded closed-loop run of the simulator;
 * moment-matched ``H``-step predictions against Monte-Carlo rollouts of the same GP (the

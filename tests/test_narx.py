@@ -1,7 +1,7 @@
 """The history-aware (NARX) GP model, ``controller.model.history: k`` (``GPConfig.history``).
 
 With ``k > 0`` the GP's input is ``[x_t, x_{t-1}, u_{t-1}, …, x_{t-k}, u_{t-k}, u_t]``: these
-tests check that ``k = 0`` is today's model bit for bit, that the lags let the model predict
+tests check that ``k = 0`` is the plain model bit for bit, that the lags let the model predict
 a plant with memory, that the decision cache stays exact, that lags are built right at
 trajectory breaks (in the data and in the controller's buffer), that bad values are refused
 naming the key, and that a smoke run with ``history=2`` finishes with finite metrics.
@@ -57,7 +57,7 @@ def memory_plant(n: int, seed: int, noise: float = 0.05):
     return X, u[:, None], Y
 
 
-# ---------------------------------------------------------------- (a) history 0 is today's
+# ---------------------------------------------------------------- (a) history 0 is the plain model
 def test_history_zero_decides_bit_for_bit_as_without_the_key() -> None:
     section = {"name": "pmoloc", "num_candidates": 120, "seed": 0, "model": {"max_points": 1000}}
     plain = build_pmoloc(section, ACT_A)

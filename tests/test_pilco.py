@@ -1,4 +1,4 @@
-"""Tests of PILCO (``pmoloc.controllers.pilco``, ``pilco_mm``; DESIGN §5).
+"""Tests of PILCO (``pmoloc.controllers.pilco``, ``pilco_mm``; docs/baselines.md).
 
 Every closed form is checked against Monte-Carlo sampling (seeded; tolerance ``K_SE`` standard
 errors of the Monte-Carlo estimate plus a small absolute slack), the fused kernel sum against
@@ -561,7 +561,7 @@ def test_config_file_builds() -> None:
     ctrl = build_pilco(section, Act())
     c, g = ctrl.config, ctrl.model.config
     assert (c.horizon, c.num_basis, c.cost_width, c.seed) == (30, 100, 0.01, 7)
-    # pilco-matlab's settings (DESIGN §5): minimize.m's budget, the grid policy, train.m's
+    # pilco-matlab's settings (docs/baselines.md): minimize.m's budget, the grid policy, train.m's
     # effort and hypCurb weighting, no noise floor beyond a guard below what fits learn
     assert (c.line_searches, c.evals_per_line_search, c.eval_budget) == (75, 30, 2250)
     assert (c.init_centres, c.init_lengthscale, c.policy_input_noise) == ("grid", 0.15, False)

@@ -70,7 +70,7 @@ ACHIEVED: dict[tuple[str, str], tuple[float, float, float]] = {}
 _DT = torch.float64
 
 # Cases left out because the implementation disagrees with pilco-matlab beyond the tolerance;
-# remove an entry once the defect is fixed and the case passes. (None today: the squash
+# remove an entry once the defect is fixed and the case passes. (None at present: the squash
 # moments are finite and accurate for any variance, the policy's tiny means are kept.)
 EXCLUDED: dict[str, str] = {}
 

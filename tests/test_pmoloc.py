@@ -1,4 +1,4 @@
-"""Tests of the PMOLOC controller (``pmoloc.controllers.pmoloc``, DESIGN §4).
+"""Tests of the PMOLOC controller (``pmoloc.controllers.pmoloc``, docs/method.md).
 
 The GP is fitted on seeded random transitions of a simple known plant,
 ``angle' = 0.8 angle + 0.2 f(u)`` with ``f`` monotone (no simulator needed); the optimiser is
@@ -236,7 +236,7 @@ def test_command_rounded_to_the_valve_resolution(fitted, resolution: float) -> N
 
 
 def test_applied_virtual_action_is_v_t_with_v_0_zero(fitted) -> None:
-    """DESIGN §4: ``u_t = clip(u_opt + v_t)`` and ``v_{t+1} = v_t + λ (r − x_t)``, ``v_0 = 0``:
+    """docs/method.md: ``u_t = clip(u_opt + v_t)`` and ``v_{t+1} = v_t + λ (r − x_t)``, ``v_0 = 0``:
     the error measured at ``t`` first acts at ``t + 1``."""
     c = PmolocController(PmolocConfig(**BOUNDS, error_gain=0.1))
     c.model = fitted.model

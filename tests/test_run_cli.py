@@ -1,4 +1,4 @@
-"""The real command line (DESIGN §11): ``python run.py ...`` in subprocesses.
+"""The real command line (docs/command-line.md): ``python run.py ...`` in subprocesses.
 
 Every run writes to a temporary MLflow store (``mlflow.tracking_uri=sqlite:///<tmp>/mlflow.db``)
 and a temporary Hydra output directory, so nothing is written in the repository. Each
@@ -163,7 +163,8 @@ def test_smoke_run_is_logged_to_mlflow(smoke: Cli) -> None:
 def check_every_section8_metric(
     request: pytest.FixtureRequest, runs: list, summaries: list[dict]
 ) -> None:
-    """Every run has every §8 metric in MLflow, NaN ones included (a step that never settles);
+    """Every run has every metric of docs/metrics.md in MLflow, NaN ones included (a step that
+    never settles);
     the iteration indices exactly when they are defined (no sentinel for "never")."""
     for run, summary in zip(runs, summaries, strict=True):
         missing = [n for n in SECTION8_METRICS if n not in run.data.metrics]

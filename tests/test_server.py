@@ -1,4 +1,4 @@
-"""A shared MLflow tracking server (issue 16): a real ``mlflow server`` process, started by the
+"""A shared MLflow tracking server: a real ``mlflow server`` process, started by the
 test exactly as ``make server`` starts it (the command of ``make -n server``) on a free loopback
 port, with a SQLite backend and proxied artifacts in a temporary directory.
 

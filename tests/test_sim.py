@@ -1,4 +1,4 @@
-"""Tests of the physical simulator (``pmoloc.plants.sim``, DESIGN §6.1)."""
+"""Tests of the physical simulator (``pmoloc.plants.sim``, docs/plants.md)."""
 
 from __future__ import annotations
 

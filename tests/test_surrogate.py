@@ -1,4 +1,4 @@
-"""Datasets, their recording script and the GP surrogate plant (DESIGN §6.2).
+"""Datasets, their recording script and the GP surrogate plant (docs/plants.md).
 
 The surrogate tests use the committed ``data/A`` files (copied to a temporary directory with
 their hyperparameter cache, so nothing under ``data/`` is written); the cache tests fit a
@@ -124,7 +124,8 @@ def test_malformed_dataset_is_refused_naming_file_and_line(tmp_path: Path, case:
 
 
 def test_well_formed_variants_are_accepted(tmp_path: Path) -> None:
-    """Spaces after commas (DESIGN writes the header so), CRLF, a BOM, trailing blank lines."""
+    """Spaces after commas (as docs/plants.md writes the header), CRLF, a BOM, trailing blank
+    lines."""
     path = tmp_path / "ok.csv"
     text = "\r\n".join(line.replace(",", ", ") for line in GOOD) + "\r\n\r\n"
     path.write_bytes(b"\xef\xbb\xbf" + text.encode())

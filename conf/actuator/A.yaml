@@ -11,7 +11,7 @@ tuning:
   error_gain: 0.1
   num_candidates: 120      # every feasible pressure at 1 kPa resolution
   num_init_samples: 120
-# The simulator's physics (DESIGN §6.1), used by plant=sim.
+# The simulator's physics (docs/plants.md), used by plant=sim.
 physics:
   p_max: 120.0
   p0: 8.0

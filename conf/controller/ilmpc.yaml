@@ -1,6 +1,6 @@
-# ILMPC, the authors' earlier iterative-learning MPC (Fig. 9c's baseline, DESIGN §5).
+# ILMPC, the authors' earlier iterative-learning MPC (Fig. 9c's baseline, docs/baselines.md).
 # A documented RECONSTRUCTION (its paper is not available): see pmoloc/controllers/ilmpc.py.
-# Paper values: learning_gain, feedforward_gain; DESIGN §5: delay, horizon, control_horizon.
+# Paper values: learning_gain, feedforward_gain; docs/baselines.md: delay, horizon, control_horizon.
 # Everything else is a reconstruction choice.
 _target_: pmoloc.controllers.ilmpc.build_ilmpc  # what builds this section (pmoloc/build.py)
 name: ilmpc

@@ -1,5 +1,5 @@
 # PILCO (Deisenroth & Rasmussen; pilco-matlab V0.9, commit a0b48b7), the Fig. 9a baseline,
-# at pilco-matlab's settings as the paper ran it (DESIGN §5); [name] = the pilco-matlab
+# at pilco-matlab's settings as the paper ran it (docs/baselines.md); [name] = the pilco-matlab
 # setting each key mirrors. The policy is re-optimised once per reference step, for its target.
 # A faster, weaker variant for quick looks: controller=pilco_fast (not a baseline).
 _target_: pmoloc.controllers.pilco.build_pilco  # what builds this section (pmoloc/build.py)

@@ -1,4 +1,4 @@
-# PILCO with this project's earlier fast settings: 10 cost evaluations per optimisation,
+# PILCO with fast, weaker settings: 10 cost evaluations per optimisation,
 # Sobol centres with lengthscale 1.0, V0.9's policy-input noise, the log objective, a binding
 # noise floor and short GP training. Minutes faster and much weaker than controller=pilco
 # (see reports/fig9a.md): for quick looks and smoke tests, never the paper's baseline.

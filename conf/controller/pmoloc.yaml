@@ -1,4 +1,4 @@
-# PMOLOC (the paper's method, DESIGN §4) with the saturating cost.
+# PMOLOC (the paper's method, docs/method.md) with the saturating cost.
 _target_: pmoloc.build.build_pmoloc  # what builds this section (pmoloc/build.py)
 name: pmoloc
 sigma_c: ${actuator.tuning.sigma_c}              # σc, cost width (normalised angle)

@@ -1,4 +1,4 @@
-# Receding-horizon PMOLOC (issue 14; pmoloc/controllers/mpc.py): PMOLOC's GP, cost and
+# Receding-horizon PMOLOC (the paper's future work; pmoloc/controllers/mpc.py): PMOLOC's GP, cost and
 # virtual action, deciding a sequence of `horizon` pressures. horizon: 1 is PMOLOC.
 defaults:
   - pmoloc

@@ -1,4 +1,4 @@
-# MLflow tracking (DESIGN §10). null: $MLFLOW_TRACKING_URI, else sqlite:///<project>/mlflow.db
+# MLflow tracking (docs/conventions.md). null: $MLFLOW_TRACKING_URI, else sqlite:///<project>/mlflow.db
 tracking_uri: null
 experiment: runs
 run_name: ${controller.name}-${actuator.name}-seed${seed}

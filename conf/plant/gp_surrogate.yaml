@@ -1,4 +1,4 @@
-# The paper's simulation protocol (DESIGN §6.2, Section IV): a GP "true model" fitted on D1
+# The paper's simulation protocol (docs/plants.md, Section IV): a GP "true model" fitted on D1
 # steps by sampling x_{t+1} ~ N(mu(x_t, u), Sigma); the controller's initial data come from D2.
 # Record the datasets first (data/README.md):
 #   python scripts/record_dataset.py actuator=A plant=sim        # -> data/A/D1.csv, D2.csv

@@ -1,4 +1,4 @@
-# A real rig (DESIGN §6.3). Without one, start the emulator and give its port:
+# A real rig (docs/plants.md). Without one, start the emulator and give its port:
 #   python -m pmoloc.plants.emulator --actuator A        # prints "PTY /dev/pts/N"
 #   python run.py plant=hardware plant.port=/dev/pts/N
 _target_: pmoloc.plants.hardware.build_hardware  # what builds this section (pmoloc/build.py)

@@ -1,4 +1,4 @@
-# The physical simulator (DESIGN §6.1).
+# The physical simulator (docs/plants.md).
 _target_: pmoloc.build.build_sim  # what builds this section (pmoloc/build.py)
 name: sim
 unit: null             # fabrication unit: null = nominal design, 0, 1, 2, ... = seeded draws

@@ -1,4 +1,4 @@
-"""Expected costs of a Gaussian state (paper Section III, DESIGN.md §4).
+"""Expected costs of a Gaussian state (paper Section III, docs/method.md).
 
 The target penalises the angle only: ``W = diag(1, 0) / sigma_c²`` in normalised units, and
 the predictive covariance is diagonal, so both expectations reduce to the angle's mean ``μ``
@@ -8,7 +8,7 @@ and variance ``s²`` (normalised):
   ``E[C] = 1 − (1 + s² w)^(−½) · exp(−½ w (μ − r)² / (1 + s² w))``;
 * quadratic, ``C = w (x − r)²``: ``E[C] = w (μ − r)² + w s²``.
 
-Both are the general formulas of DESIGN §4 with ``det(I + ΣW) = 1 + s² w`` and
+Both are the general formulas of docs/method.md with ``det(I + ΣW) = 1 + s² w`` and
 ``W (I + ΣW)⁻¹ = diag(w / (1 + s² w), 0)``. ``tests/test_costs.py`` checks them against
 Monte-Carlo sampling.
 """

@@ -1,7 +1,7 @@
-"""ILMPC: the authors' earlier iterative-learning MPC (Fig. 9c's baseline; DESIGN.md §5).
+"""ILMPC: the authors' earlier iterative-learning MPC (Fig. 9c's baseline; docs/baselines.md).
 
 **This is a documented reconstruction.** The ILMPC paper (the PMOLOC paper's ref. [26]) is not
-available; what is known is the structure in DESIGN §5 and the two gains the PMOLOC paper
+available; what is known is the structure in docs/baselines.md and the two gains the PMOLOC paper
 quotes (learning step size 0.1, feed-forward gain 10). Everything else below is a choice made
 here and labelled as such; results carry :attr:`IlmpcController.label`,
 ``"ILMPC (reconstruction)"``.
@@ -10,7 +10,8 @@ Per iteration ``j`` (one reference segment) and step ``k`` (angle ``θ`` in deg,
 
 1. Prediction model ``θ(k+1) = a θ(k) + b u(k) + d``, fitted by least squares on the angle of
    the data given to ``learn`` (choice: on all data at every iteration, ``fit_data: all``;
-   ``initial`` keeps the fit of the first call, the initial random data, as DESIGN §5 words it).
+   ``initial`` keeps the fit of the first call, the initial random data, as
+   docs/baselines.md words it).
 2. Offset correction at every step from the last one-step prediction error (choice: a
    first-order filter ``d ← d + α (θ_meas − θ_pred)``, ``α = offset_gain``, default 1, i.e. the
    last residual); a refit resets ``d`` to the fitted value.
@@ -64,7 +65,7 @@ LABEL = "ILMPC (reconstruction)"
 
 @dataclass(frozen=True)
 class IlmpcConfig:
-    """Options of :class:`IlmpcController` (DESIGN §5; the non-paper values are choices).
+    """Options of :class:`IlmpcController` (docs/baselines.md; the non-paper values are choices).
 
     Attributes:
         u_min, u_max: control bounds, kPa.

@@ -1,4 +1,4 @@
-"""Receding-horizon PMOLOC: the paper's future work (Section VI-C) built (issue 14).
+"""Receding-horizon PMOLOC: the paper's future work (Section VI-C).
 
 The same GP, saturating cost and virtual action as :mod:`pmoloc.controllers.pmoloc`; the
 decision optimises a sequence of ``H`` pressures instead of one:

@@ -1,4 +1,4 @@
-"""PILCO (Deisenroth & Rasmussen; pilco-matlab V0.9), the paper's Fig. 9a baseline (DESIGN §5).
+"""PILCO (Deisenroth & Rasmussen; pilco-matlab V0.9), the Fig. 9a baseline (docs/baselines.md).
 
 Per iteration (one reference step):
 
@@ -22,7 +22,7 @@ are pilco-matlab's as the paper ran it: ``minimize.m``'s budget (75 line searche
 30 evaluations), centres on a 10 x 10 grid with lengthscale 0.15, ``train.m``'s effort (300
 iterations per fit, every fit, warm-started) with ``hypCurb`` added to the full negative log
 marginal likelihood, no noise floor beyond a numerical guard, and HEAD's policy input (no
-added noise). ``controller=pilco_fast`` keeps the project's earlier fast settings (10
+added noise). ``controller=pilco_fast`` is a fast, much weaker variant (10
 evaluations, Sobol centres with lengthscale 1.0, ...) for quick looks; it is not a baseline.
 
 Design choices (see also :class:`PilcoConfig`):
@@ -86,7 +86,7 @@ CENTRES = ("grid", "sobol")
 
 @dataclass(frozen=True)
 class PilcoConfig:
-    """Options of :class:`PilcoController` (DESIGN §5). The defaults are pilco-matlab's as
+    """Options of :class:`PilcoController` (docs/baselines.md). The defaults are pilco-matlab's as
     the paper ran it (V0.9 code base at commit a0b48b7; the pilco-matlab name in brackets).
 
     Attributes:

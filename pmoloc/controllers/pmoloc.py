@@ -1,4 +1,4 @@
-"""PMOLOC: the paper's controller (Sections II–III, Algorithm 1; DESIGN.md §4).
+"""PMOLOC: the paper's controller (Sections II–III, Algorithm 1; docs/method.md).
 
 Each decision:
 
@@ -44,7 +44,7 @@ VARIANCES = ("total", "latent")  #: what the predictive variance in the cost inc
 
 @dataclass(frozen=True)
 class PmolocConfig:
-    """Options of :class:`PmolocController` (DESIGN §4, Table I).
+    """Options of :class:`PmolocController` (docs/method.md, Table I).
 
     Attributes:
         u_min, u_max: control bounds, kPa.
@@ -55,7 +55,7 @@ class PmolocConfig:
         candidates: ``"grid"`` (M evenly spaced pressures) or ``"random"`` (M uniform draws).
         cost: ``"saturating"`` or ``"quadratic"``.
         variance: the predictive variance ``s²`` in the expected cost: ``"total"`` (the
-            model's uncertainty plus the learned observation noise σn², DESIGN §4) or
+            model's uncertainty plus the learned observation noise σn², docs/method.md) or
             ``"latent"`` (the model's uncertainty only, the variance of the GP's latent
             function as in PILCO's ``gp0``, which the paper's eqs. 4-5 take over). The noise
             is the same for every candidate, so ``"latent"`` is the one that lets the cost

@@ -1,4 +1,4 @@
-"""The decision cache: GP predictions for one state and ``M`` candidate controls (DESIGN §4).
+"""The decision cache: GP predictions for one state and ``M`` candidate controls (docs/method.md).
 
 A decision asks the GP (:class:`~pmoloc.models.gp.GPDynamicsModel`) for the next state at one
 state ``x`` under ``M`` candidate controls ``u_m``. The SE-ARD kernel factorises,

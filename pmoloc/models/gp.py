@@ -1,4 +1,4 @@
-"""Gaussian-process dynamics model (paper Section II, DESIGN.md §4).
+"""Gaussian-process dynamics model (paper Section II, docs/method.md).
 
 One GP per state dimension, batched over the ``E = nx`` outputs, on the normalised input
 ``z = [x, u]`` (``N x D``, ``D = nx + nu``) with the normalised one-step change ``Δx`` as
@@ -11,7 +11,7 @@ maximises *the same* objective -- the exact log marginal likelihood plus a PILCO
 hyperparameter curb -- with closed-form gradients, which avoids back-propagating through the
 Cholesky factorisation (about 5x faster here; ``tests/test_gp.py`` checks both agree).
 
-Normalisation: each input and target is divided by its physical range (DESIGN §3), so
+Normalisation: each input and target is divided by its physical range (docs/method.md), so
 lengthscales, the noise floor, ``sigma_c`` and ``lambda`` mean the same on every actuator.
 
 After every fit the posterior is factorised once (Cholesky factor ``L`` and ``β = L⁻¹ y``)
@@ -46,8 +46,8 @@ torch.set_default_dtype(torch.float64)
 # One intra-op thread by default ($PMOLOC_TORCH_THREADS overrides), for torch and for the
 # BLAS behind numpy/scipy. The matrices here are small (N <= a few thousand): with one
 # spinning worker per core, a second busy process (a parallel sweep job, a background
-# learner, another user) makes the workers fight for the cores, and a run that takes 0.6 s
-# took 24 s (measured here, 2 cores); one thread costs at most ~10 % on an idle machine.
+# learner, another user) makes the workers fight for the cores and can slow a run by an order
+# of magnitude; one thread costs at most ~10 % on an idle machine.
 _THREADS = int(os.environ.get("PMOLOC_TORCH_THREADS", "1"))
 torch.set_num_threads(_THREADS)
 threadpool_limits(_THREADS, user_api="blas")
@@ -246,8 +246,8 @@ def _exp_neg_half_(d: torch.Tensor) -> torch.Tensor:
 
 def _cholesky_inverse(L: torch.Tensor) -> torch.Tensor:
     """``(L Lᵀ)⁻¹`` for a batch of lower Cholesky factors (``E x N x N``), by LAPACK's
-    ``potri``: 2-5x faster here than ``torch.cholesky_inverse`` (measured on this CPU, which
-    torch's MKL serves slowly for this call), same arithmetic."""
+    ``potri``: same arithmetic, and 2-5x faster than ``torch.cholesky_inverse`` on CPUs where
+    torch's MKL serves this call slowly."""
     out = torch.empty_like(L)
     for e in range(L.shape[0]):
         # L in C order is Lᵀ (the upper factor) in Fortran order: LAPACK reads it without a copy

@@ -1,4 +1,6 @@
-"""A rig without a rig: the §6.1 simulator behind a pseudo-terminal, speaking the serial protocol.
+"""A rig without a rig: the simulator behind a pseudo-terminal, speaking the serial protocol.
+
+The simulator and the protocol are described in docs/plants.md.
 
 Run ``python -m pmoloc.plants.emulator --actuator A``; the first line of stdout is ``PTY
 /dev/pts/N``, the port to give ``plant=hardware plant.port=/dev/pts/N``. The emulator answers

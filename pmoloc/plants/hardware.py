@@ -1,4 +1,6 @@
-"""A real rig behind the :class:`~pmoloc.types.Plant` interface (DESIGN §6.3, ``plant=hardware``).
+"""``plant=hardware``: a real rig behind the :class:`~pmoloc.types.Plant` interface.
+
+The rig, its backends and its serial protocol are described in docs/plants.md.
 
 One plant, two backends (:class:`RigBackend`): ``serial`` (a microcontroller speaking the line
 protocol of :mod:`pmoloc.plants.serial_rig`; :mod:`pmoloc.plants.emulator` is one without a rig)

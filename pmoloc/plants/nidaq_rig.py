@@ -1,4 +1,4 @@
-"""NI-DAQmx backend of ``plant=hardware`` (DESIGN §6.3): the paper's rig.
+"""NI-DAQmx backend of ``plant=hardware`` (docs/plants.md): the paper's rig.
 
 An NI DAQ (the paper's USB-6009) drives a proportional pressure valve (SMC ITV2050) through one
 analog output and reads two analog inputs, the valve's pressure monitor and a flex sensor, all

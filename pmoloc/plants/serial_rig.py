@@ -1,4 +1,4 @@
-"""Serial backend of ``plant=hardware`` (DESIGN §6.3): a microcontroller rig over pyserial.
+"""Serial backend of ``plant=hardware`` (docs/plants.md): a microcontroller rig over pyserial.
 
 The rig speaks an ASCII line protocol, ``\\n``-terminated (a trailing ``\\r`` is tolerated),
 exactly one reply per request:

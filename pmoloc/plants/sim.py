@@ -1,4 +1,4 @@
-"""Physical simulator of a soft pneumatic bending actuator (DESIGN §6.1, ``plant=sim``).
+"""Physical simulator of a soft pneumatic bending actuator (docs/plants.md, ``plant=sim``).
 
 A proportional valve feeds a soft actuator whose bending angle is read by a flex sensor. The
 plant is driven at a fixed period ``dt`` (default 0.1 s, 10 Hz) with a zero-order hold; inside
@@ -37,7 +37,7 @@ Equations (``h`` = substep, each lag integrated as ``x += (target - x)(1 - exp(-
    ``reset()``.
 
 Parameters are the fields of :class:`ActuatorPhysics`; :data:`ACTUATORS` holds the nominal
-actuators A, B and C of DESIGN §6.1, and :meth:`ActuatorPhysics.unit` draws a fabrication unit.
+actuators A, B and C of docs/plants.md, and :meth:`ActuatorPhysics.unit` draws a fabrication unit.
 """
 
 from __future__ import annotations
@@ -132,7 +132,7 @@ class ActuatorPhysics:
                 raise ConfigError(_KEY + name, f"expected {expected}, got {getattr(self, name)!r}")
 
     def unit(self, k: int) -> ActuatorPhysics:
-        """Draw fabrication unit ``k`` (DESIGN §6.1, Fig. 6); reproducible by ``k``.
+        """Draw fabrication unit ``k`` (docs/plants.md, Fig. 6); reproducible by ``k``.
 
         Uniform perturbations, in this order: ``theta_max`` ×(1 ± 7 %), ``p0`` ± 3 kPa
         (clipped to ``>= 0``), ``curve`` ± 0.2, each weight ×(1 ± 20 %), ``tau_valve``,
@@ -165,13 +165,14 @@ class ActuatorPhysics:
 
 
 class SoftActuatorSim:
-    """The DESIGN §6.1 simulator; implements :class:`pmoloc.types.Plant`.
+    """The simulator of docs/plants.md; implements :class:`pmoloc.types.Plant`.
 
     Args:
         physics: the actuator's parameters.
         name: plant name for logs.
         dt: control period, s; an integer multiple of ``substep``.
-        substep: internal integration step, s (DESIGN asks ``<= 0.005``).
+        substep: internal integration step, s (default 0.005, a sixth of the fastest time
+            constant of the actuators in ``conf/actuator/``, 0.03 s).
         block_angle: angle ``θ_b`` of a blocking obstacle, deg; ``None`` for free bending.
         block_stiffness: contact stiffness relative to the actuator's, ``κ >= 0``. The default
             1.0 halves the slope above the block: actuator A blocked at 30° reaches about 78.6°
@@ -343,4 +344,4 @@ ACTUATORS: dict[str, ActuatorPhysics] = {
         angle_noise=0.3, pressure_noise=0.3,
     ),
 }  # fmt: skip
-"""Nominal parameters of DESIGN §6.1's actuators A, B and C (sensor gain and bias 0)."""
+"""Nominal parameters of the actuators A, B and C of docs/plants.md (sensor gain and bias 0)."""

@@ -1,4 +1,4 @@
-"""GP surrogate plant ``plant=gp_surrogate``: the paper's simulation protocol (DESIGN §6.2).
+"""GP surrogate plant ``plant=gp_surrogate``: the paper's simulation protocol (docs/plants.md).
 
 The paper simulated its actuator with a "true model": a GP trained on a dataset D1 of 1200
 samples from the real system; the controller started from a second dataset D2 of 120 samples.

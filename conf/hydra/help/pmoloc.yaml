@@ -12,7 +12,7 @@ header: |
 footer: |
   More: python run.py --cfg job (the composed config), --cfg job --resolve (resolved),
   --hydra-help (Hydra's own options); README.md ("Commands", "Adding a controller",
-  "Adding an actuator"); DESIGN.md §11 (the command-line contract).
+  "Adding an actuator"); docs/command-line.md (the command-line contract).
 template: |
   ${hydra.help.header}
   == Config groups (group=option) ==
