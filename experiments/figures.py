@@ -362,9 +362,10 @@ FIGURES: dict[str, Figure] = {
                ("actuator=A", "plant.block_angle=30", "reference=steps",
                 "reference.values=[50,70,50,70,50,70]", *PAPER), claim=_claim_fig8,
                plot={"pressure": True, "blocked_above": 30.0}),
-        # PILCO at pilco-matlab's settings decides (conf/controller/pilco.yaml), as the paper ran it; beside
-        # it, pilco-matlab's own objective J (the default minimises -log(H - J), the same
-        # minimisers) and controller=pilco_fast (10 evaluations per search, much weaker).
+        # PILCO at pilco-matlab's settings, as the paper ran it, decides (conf/controller/
+        # pilco.yaml); beside it, pilco-matlab's own objective J (the default minimises
+        # -log(H - J), the same minimisers) and controller=pilco_fast (10 evaluations per
+        # search, much weaker).
         Figure("fig9a", "PMOLOC vs PILCO", (("PMOLOC", ("controller=pmoloc", *PAPER)),
                                            ("PILCO", ("controller=pilco",)),
                                            (PILCO_J, ("controller=pilco",
