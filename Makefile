@@ -66,3 +66,8 @@ lint: venv
 
 clean:
 	rm -rf outputs multirun .pytest_cache .ruff_cache
+
+## the documentation site (docs/ and the docstrings; MkDocs + mkdocstrings, strict) in site/
+.PHONY: docs
+docs: venv
+	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict --site-dir site $(ARGS)
