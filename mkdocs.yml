@@ -5,6 +5,8 @@ site_description: Learning-based control of soft pneumatic actuators (PMOLOC, PI
 docs_dir: docs
 site_dir: site
 strict: true
+hooks:
+  - scripts/mkdocs_hooks.py   # Sphinx roles in docstrings shown as code
 theme:
   name: material
   features:

@@ -37,6 +37,9 @@ def test_the_docs_site_builds_strictly(tmp_path: Path) -> None:
     api = (site / "api" / "loop" / "index.html").read_text()
     assert "run_closed_loop" in api and "LoopConfig" in api
     assert "PmolocController" in (site / "api" / "pmoloc" / "index.html").read_text()
+    # the docstrings' Sphinx roles (:class:`~a.B`) are shown as code, not as literal text
+    roles = re.compile(r":(class|func|meth|mod|attr|data):<code>")
+    assert not [p for p in (site / "api").rglob("*.html") if roles.search(p.read_text())]
 
 
 def test_every_relative_link_of_the_readme_names_a_file() -> None:
