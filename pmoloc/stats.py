@@ -6,7 +6,11 @@ A claim is decided by a confidence interval (CI) excluding 0, never by a p-value
 * :func:`paired` / :func:`one_sample` -- ``a - b`` paired by seed (or ``values - bound``);
 * :func:`trend` -- a monotone trend of a metric over a parameter, paired by seed;
 * :func:`rate` -- a proportion over seeds (e.g. "converged"), exact Clopper-Pearson CI;
-* :func:`verdict` / :func:`combine` -- the words of :data:`VERDICTS`.
+* :func:`verdict` / :func:`combine` -- the words of :data:`VERDICTS`;
+* :func:`degenerate` -- data that decide nothing (``n < 3`` or rounding-level spread).
+
+Multiplicity control, equivalence, power, robust deciders and censored data are in
+:mod:`pmoloc.verdicts`.
 
 NaN, inf and ``None`` are dropped and ``n`` says how many values were used. Arithmetic is
 float64 and the bootstrap has a fixed seed, so every result is deterministic. ``to_dict``
@@ -29,6 +33,12 @@ BOOT_SEED = 20240611  #: fixed bootstrap seed
 _SIGNS = ("less", "greater", None)  #: claimed sign of a quantity ("less" = below 0)
 _TRENDS = {"increasing": "greater", "decreasing": "less", None: None}  #: trend -> slope sign
 _DESCRIPTIVE = ("less", "greater", "increasing", "decreasing")  #: verdict words of expect=None
+MIN_N = 3  #: fewer values than this decide nothing (the spread itself is not estimated)
+#: A spread below ``ROUNDING * eps * magnitude`` is rounding, not variation: two float64
+#: metrics of magnitude m computed along different paths differ by a few eps * m per
+#: operation, and numpy's pairwise sums over thousands of samples add ~log2(T) eps * m; 128
+#: covers that with margin while any spread a measurement can resolve stays far above it.
+ROUNDING = 128
 
 
 def _plain(value: object) -> object:
@@ -97,6 +107,21 @@ def describe(values: Iterable[float | None], confidence: float = 0.95) -> Summar
         return Summary(n, mean, std, math.nan, math.nan)
     half = float(st.t.ppf(0.5 + confidence / 2, n - 1)) * std / math.sqrt(n)
     return Summary(n, mean, std, mean - half, mean + half)
+
+
+def degenerate(d: np.ndarray, magnitude: float) -> str:
+    """Why ``d`` (finite, shape ``(n,)``) cannot decide a claim, or ``""`` if it can.
+
+    ``n < MIN_N``, or a sample std at or below ``ROUNDING * eps * magnitude`` (``magnitude``:
+    the largest absolute value the differences were computed from). A t interval of such data
+    has width ~0 and would turn rounding into certainty.
+    """
+    if d.size < MIN_N:
+        return f"n = {d.size} < {MIN_N}"
+    floor = ROUNDING * np.finfo(float).eps * max(float(magnitude), float(np.max(np.abs(d))))
+    if float(np.std(d, ddof=1)) <= floor:
+        return f"spread at rounding level (std ≤ {floor:.2g})"
+    return ""
 
 
 def verdict(ci_low: float, ci_high: float, expect: str | None) -> str:
@@ -180,18 +205,24 @@ def paired(
     x, y = _vector("a", a), _vector("b", b)
     if x.shape != y.shape:
         raise ValueError(f"a and b must have equal length (by seed), got {x.size} and {y.size}")
-    d = (x - y)[np.isfinite(x) & np.isfinite(y)]
+    keep = np.isfinite(x) & np.isfinite(y)
+    d = (x - y)[keep]
     s = describe(d, confidence)
     boot = _bootstrap(d, confidence) if s.n >= 2 else (math.nan, math.nan)
     test = (
         f"paired t {_pct(confidence)} CI of mean(a − b) over n = {s.n} seeds; "
         "Wilcoxon signed-rank p reported"
     )
+    magnitude = float(np.max(np.abs(np.r_[x[keep], y[keep]]))) if s.n else 0.0
+    why = degenerate(d, magnitude)
+    word = verdict(s.ci_low, s.ci_high, expect)
+    if why and word != "inconclusive":
+        word, test = "inconclusive", test + f"; inconclusive: {why}"
     return Comparison(
         n=s.n, mean_diff=s.mean, std_diff=s.std, ci_low=s.ci_low, ci_high=s.ci_high,
         boot_low=boot[0], boot_high=boot[1], p_value=_wilcoxon(d),
         wins=int(np.sum(d < 0)), losses=int(np.sum(d > 0)), expect=expect,
-        verdict=verdict(s.ci_low, s.ci_high, expect), test=test,
+        verdict=word, test=test,
     )  # fmt: skip
 
 
@@ -212,7 +243,8 @@ def one_sample(
         f"one-sample t {_pct(confidence)} CI of mean − bound (bound = {bound:g}) over "
         f"n = {c.n} seeds; Wilcoxon signed-rank p reported"
     )
-    return dataclasses.replace(c, test=test)
+    why = c.test.partition("; inconclusive: ")[2]
+    return dataclasses.replace(c, test=test + (f"; inconclusive: {why}" if why else ""))
 
 
 @dataclass(frozen=True)
@@ -230,6 +262,44 @@ class Trend(_ToDict):
     expect: str | None  #: "increasing", "decreasing" or None
     verdict: str
     test: str  #: one line saying exactly what decided the verdict
+
+
+def _slopes(
+    params: Sequence[float], values: Sequence[Sequence[float | None]] | np.ndarray, log_x: bool
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
+    """``(params, x, kept values (P, n), per-seed LS slopes (n,), their rounding magnitude)``."""
+    p = _vector("params", params)
+    if p.size < 2 or not np.all(np.isfinite(p)) or not np.all(np.diff(p) > 0):
+        raise ValueError(f"params must be >= 2 finite, increasing values, got {p.tolist()}")
+    if log_x and not np.all(p > 0):
+        raise ValueError(f"log_x needs params > 0, got {p.tolist()}")
+    y = np.asarray(values, dtype=float)
+    if y.ndim != 2 or y.shape[0] != p.size:
+        raise ValueError(f"values must have shape (P, S) = ({p.size}, S), got {y.shape}")
+    y = y[:, np.all(np.isfinite(y), axis=0)]  # (P, n)
+    x = np.log10(p) if log_x else p
+    xc = x - x.mean()
+    slopes = xc @ (y - y.mean(axis=0)) / (xc @ xc)  # (n,)
+    # rounding of y (~eps * max|y|) moves a slope by up to ~eps * max|y| * sum|xc| / (xc @ xc)
+    magnitude = (float(np.max(np.abs(y))) if y.size else 0.0) * float(
+        np.sum(np.abs(xc)) / (xc @ xc)
+    )
+    return p, x, y, slopes, magnitude
+
+
+def seed_slopes(
+    params: Sequence[float],
+    values: Sequence[Sequence[float | None]] | np.ndarray,
+    log_x: bool = False,
+) -> tuple[np.ndarray, float]:
+    """The per-seed least-squares slopes :func:`trend` averages, and their rounding magnitude.
+
+    Same arguments as :func:`trend`; returns ``(slopes (n,), magnitude)`` for
+    :func:`pmoloc.verdicts.t_evidence` (``magnitude`` is the size of a slope's rounding
+    error per eps, for :func:`degenerate`).
+    """
+    _, _, _, slopes, magnitude = _slopes(params, values, log_x)
+    return slopes, magnitude
 
 
 def trend(
@@ -260,18 +330,8 @@ def trend(
         ValueError: for bad shapes, params or ``expect``.
     """
     _check("expect", expect, _TRENDS)
-    p = _vector("params", params)
-    if p.size < 2 or not np.all(np.isfinite(p)) or not np.all(np.diff(p) > 0):
-        raise ValueError(f"params must be >= 2 finite, increasing values, got {p.tolist()}")
-    if log_x and not np.all(p > 0):
-        raise ValueError(f"log_x needs params > 0, got {p.tolist()}")
-    y = np.asarray(values, dtype=float)
-    if y.ndim != 2 or y.shape[0] != p.size:
-        raise ValueError(f"values must have shape (P, S) = ({p.size}, S), got {y.shape}")
-    y = y[:, np.all(np.isfinite(y), axis=0)]  # (P, n)
-    x = np.log10(p) if log_x else p
-    xc = x - x.mean()
-    slopes = xc @ (y - y.mean(axis=0)) / (xc @ xc)  # (n,)
+    p, _, y, slopes, magnitude = _slopes(params, values, log_x)
+    why = degenerate(slopes, magnitude)
     ry = st.rankdata(y, axis=0) - (p.size + 1) / 2  # centred ranks of each seed's metric
     rx = np.arange(p.size) - (p.size - 1) / 2  # centred ranks of the (increasing) params
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -283,6 +343,8 @@ def trend(
         word = {"less": "decreasing", "greater": "increasing"}.get(word, word)
     xname = "log10(param)" if log_x else "param"
     test = f"t {_pct(confidence)} CI of the mean per-seed LS slope vs {xname}, n = {s.n} seeds"
+    if why and word != "inconclusive":
+        word, test = "inconclusive", test + f"; inconclusive: {why}"
     if word == "reproduced":  # the monotonicity guard
         against = "less" if expect == "increasing" else "greater"
         for i in range(p.size - 1):

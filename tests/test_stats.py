@@ -355,3 +355,26 @@ def test_fmt_ci():
     assert fmt_ci(rate([1] * 10)) == "1.00 [0.69, 1.00], n = 10"
     with pytest.raises(TypeError):
         fmt_ci(1.0)
+
+
+# --- degenerate data decide nothing --------------------------------------------------------
+
+
+def test_zero_or_rounding_level_spread_or_n_below_3_is_inconclusive():
+    # zero spread made a t interval of width 0: "certainly above the bound"
+    assert one_sample([3, 3], 2, "less").verdict == "inconclusive"
+    assert one_sample([3.0, 3.0, 3.0], 2, "less").verdict == "inconclusive"
+    assert "n = 2 < 3" in one_sample([3, 3], 2, "less").test
+    # differences at the last bit of values ~1 are rounding, not an effect
+    ulps = np.array([4, 4, 5, 4, 4, 5, 4, 4])
+    tiny = paired(1.0 + ulps * 2**-52, np.ones(8), "greater")
+    assert tiny.ci_low > 0 and tiny.verdict == "inconclusive", tiny
+    assert "rounding level" in tiny.test
+    assert paired([5.5e-17, 5.5e-17], [0.0, 0.0], "greater").verdict == "inconclusive"
+    # the same spread relative to values of its own size is a real (if small) effect
+    real = paired([1.0e-15, 1.1e-15, 1.2e-15], [0.0, 0.0, 0.0], "greater")
+    assert real.verdict == "reproduced", real
+    # a trend whose seeds all have exactly the same slope
+    y = np.array([[1.0, 2.0, 3.0], [2.0, 3.0, 4.0], [3.0, 4.0, 5.0]])
+    flat_spread = trend([1.0, 2.0, 3.0], y, "increasing")
+    assert flat_spread.verdict == "inconclusive" and "rounding level" in flat_spread.test
