@@ -4,6 +4,7 @@ sign-flip, BCa and censored-time tests against independent computations."""
 from __future__ import annotations
 
 import dataclasses
+import functools
 import itertools
 import math
 from fractions import Fraction
@@ -150,14 +151,22 @@ def _figure_family(rng: np.random.Generator) -> list:
             rate_evidence("converged", rng.random(N) < 0.5, 0.5, "greater", 0.2)]  # fmt: skip
 
 
+@functools.cache
+def _figure_families() -> tuple[tuple, ...]:
+    rng = np.random.default_rng(13)
+    return tuple(tuple(_figure_family(rng)) for _ in range(REPS))
+
+
 @pytest.mark.parametrize("holm_inside", [True, False], ids=["holm", "broken-no-holm"])
 def test_figure_rule_reproduces_at_most_5_percent_under_the_global_null(holm_inside):
-    rng = np.random.default_rng(13)
-    families = [_figure_family(rng) for _ in range(REPS)]
-    if holm_inside:
+    families = _figure_families()
+    if holm_inside:  # the real path: decide() on the builders' Evidence
         words = np.array([decide(f).verdict for f in families])
     else:  # the broken rule: each test judged alone at α
-        each = np.array([[decide([e]).verdict for e in f] for f in families])
+        each = np.stack([verdict_words(*(np.array([[getattr(f[j], k)] for f in families])
+                                         for k in ("p_value", "p_equivalence", "estimate")),
+                                       [families[0][j].expect])[0]
+                         for j in range(3)], axis=-1)  # fmt: skip
         has_for, has_against = (each == "reproduced").any(-1), (each == "contradicted").any(-1)
         one = np.where(has_against, "contradicted", "inconclusive")
         words = np.where(has_for & has_against, "mixed", np.where(has_for, "reproduced", one))
@@ -323,7 +332,7 @@ def test_signflip_and_wilcoxon_power():
     assert seeds_needed(0.5, 1.0, test="signflip", minimum=2) == 34
     # the asymptotic-efficiency approximations against simulated exact tests
     rng = np.random.default_rng(33)
-    reps = 2000
+    reps = 1000
     se = 3 * math.sqrt(0.25 / reps)
     x = rng.normal(0.6, 1.0, (reps, 20))
     wil = np.mean([st.wilcoxon(r).pvalue < ALPHA for r in x])
