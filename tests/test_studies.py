@@ -145,10 +145,10 @@ def test_pmoloc_runs_of_the_figures_use_the_papers_protocol_and_baselines_are_un
 
 
 def _m_rows(random_err, grid_err) -> dict:
-    rows = {}
+    rows = {}  # noise varies with M too: equal slopes in every seed would decide nothing
     for kind, errs in (("random", random_err), ("grid", grid_err)):
         for m, e in zip((12, 120, 1200), errs, strict=True):
-            rows[f"M={m}, {kind}"] = [{"mean_tracking_error": e + 0.1 * np.sin(s),
+            rows[f"M={m}, {kind}"] = [{"mean_tracking_error": e + 0.1 * np.sin(s + m),
                                        "compute_time_s": 1.0 + s} for s in range(6)]  # fmt: skip
     return rows
 
