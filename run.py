@@ -42,8 +42,8 @@ from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
+from pmoloc import console, signals
 from pmoloc import hydra_callbacks as sweep
-from pmoloc import signals
 from pmoloc.build import check_finite
 from pmoloc.errors import ConfigError, PmolocError, one_line
 from pmoloc.runner import ConsoleTable, run_experiment
@@ -287,6 +287,7 @@ def cli() -> int:
     every job ran); 130 on a signal, the sweep's parent run and its running children KILLED.
     """
     signals.install()  # SIGTERM, SIGHUP, ... are Ctrl-C from here on, between jobs too
+    console.guard()  # a closed stdout (| head, a dropped SSH) drops output, not the run
     try:
         main()
     except KeyboardInterrupt as exc:

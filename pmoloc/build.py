@@ -60,6 +60,13 @@ TARGET = "_target_"  #: the config key naming what builds a section
 #: beyond which no decision is made in time. The paper's largest M is 1200 (Fig. 9b).
 MAX_CANDIDATES = 100_000
 PROTOCOLS: dict[str, type] = {"controller": Controller, "plant": Plant, "reference": Reference}
+BOUND_KEYS = frozenset({"u_min", "u_max", "x_min", "x_max"})  #: the actuator's, given to builders
+#: The shortest control period ``plant.dt``, s: the simulator's internal integration step
+#: (:class:`~pmoloc.plants.sim.SoftActuatorSim`'s ``substep``, DESIGN §6.1), of which every period
+#: is a multiple. Checked before the reference is sampled at ``dt`` (a period of 1e-9 s would ask
+#: for 4e10 samples, allocated in one call no signal can interrupt). A rig's is longer
+#: (:data:`pmoloc.plants.hardware.MIN_DT_S`), checked by its builder.
+MIN_DT = 0.005
 
 
 def from_section(cls: type, section: Mapping[str, Any], prefix: str, **extra: Any) -> Any:
@@ -67,7 +74,9 @@ def from_section(cls: type, section: Mapping[str, Any], prefix: str, **extra: An
 
     Unknown keys, missing values and values that are not of the field's type (``float``,
     ``int``, ``bool``, ``str``) raise :class:`ConfigError` naming ``prefix.key``; value checks
-    are the dataclass's own ``__post_init__``. A ``_target_`` key is ignored.
+    are the dataclass's own ``__post_init__``. A ``_target_`` key is ignored. The fields given
+    in ``extra`` are not the section's: a section that sets one is refused (a controller's
+    ``u_max`` is the actuator's; it would otherwise be accepted, logged and ignored).
 
     Args:
         cls: the dataclass.
@@ -83,9 +92,16 @@ def from_section(cls: type, section: Mapping[str, Any], prefix: str, **extra: An
     """
     fields = {f.name: f for f in dataclasses.fields(cls)}
     section = {k: v for k, v in section.items() if k != TARGET}
-    unknown = sorted(set(section) - set(fields))
+    own = sorted(set(fields) - set(extra))
+    unknown = sorted(set(section) - set(own))
     if unknown:
-        expected = f"unknown key (expected one of {sorted(fields)})"
+        given = sorted(set(unknown) & set(extra))
+        if given and set(given) <= BOUND_KEYS:
+            raise ConfigError(
+                f"{prefix}.{given[0]}", f"not a {prefix} key: the bounds are the actuator's (set "
+                f"actuator.{given[0]} to change them; expected one of {own})",
+            )  # fmt: skip
+        expected = f"unknown key (expected one of {own})"
         raise ConfigError(f"{prefix}.{unknown[0]}", expected)
     kwargs = {**section, **extra}
     hints = typing.get_type_hints(cls)
@@ -539,8 +555,11 @@ def build_experiment(cfg: Mapping[str, Any]) -> Experiment:
     act = Actuator.from_config(_section(cfg, "actuator"))
     plant_cfg = _section(cfg, "plant")
     dt = _number(plant_cfg.get("dt", 0.1), "plant.dt")
-    if dt <= 0:
-        raise ConfigError("plant.dt", f"expected a positive control period, got {dt:g}")
+    if not dt >= MIN_DT:
+        raise ConfigError(
+            "plant.dt", f"expected a control period >= {MIN_DT:g} s (the simulator's integration "
+            f"step, pmoloc.build.MIN_DT), got {dt:g}",
+        )  # fmt: skip
     reference = build_reference(_section(cfg, "reference"), act, dt)
     reference.validate(act.x_min, act.x_max)
     segments = reference.segments(dt)

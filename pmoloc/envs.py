@@ -20,6 +20,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from pmoloc.build import MIN_DT
 from pmoloc.controllers.costs import expected_saturating_cost
 from pmoloc.errors import ConfigError
 from pmoloc.metrics import iteration_error, relative_error
@@ -198,6 +199,16 @@ class SoftActuatorEnv(gym.Env[np.ndarray, np.ndarray]):
                 raise ConfigError(key, f"expected None or an integer >= 0, got {value!r}")
         if render_mode is not None:
             raise ConfigError("render_mode", f"no render modes are supported, got {render_mode!r}")
+        # the checks of run.py's plant=sim (pmoloc.build.build_sim): types, then ranges
+        if block_angle is not None:
+            lo, hi = bounds["x_min"], bounds["x_max"]
+            block_angle = _real(
+                "block_angle", block_angle, f"None or an angle in the actuator's range [x_min, "
+                f"x_max] = [{lo:g}, {hi:g}] deg", lambda v: lo <= v <= hi,
+            )  # fmt: skip
+        block_stiffness = _real("block_stiffness", block_stiffness, "a number >= 0",
+                                lambda v: v >= 0)  # fmt: skip
+        dt = _real("dt", dt, f"a control period >= {MIN_DT:g} s", lambda v: v >= MIN_DT)
         physics = physics if unit is None else physics.unit(int(unit))  # as pmoloc.build does
         try:
             self.plant = SoftActuatorSim(
@@ -289,7 +300,10 @@ class SoftActuatorEnv(gym.Env[np.ndarray, np.ndarray]):
         """Hold the pressure command for ``dt``; see the class docstring for the returns."""
         if self._done:
             raise RuntimeError("call reset() before step() and after an episode ended")
-        a = np.asarray(action, dtype=float).ravel()
+        raw = np.asarray(action)
+        if raw.dtype.kind not in "iuf":  # "50", True, 1j, objects: not a pressure
+            raise ValueError(f"action: expected one finite pressure (kPa), got {action!r}")
+        a = raw.astype(float).ravel()
         if a.size != 1 or not np.isfinite(a[0]):
             raise ValueError(f"action: expected one finite pressure (kPa), got {action!r}")
         lo, hi = self.bounds["u_min"], self.bounds["u_max"]

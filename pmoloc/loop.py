@@ -16,7 +16,16 @@
 The loop knows no plant or controller in particular; the tracker and the console table are
 callbacks. Every sample is kept in :class:`Timeseries` (the init samples with iteration −1),
 with ``late_ms``: how late the plant's step was (a real-time plant's ``last_late_ms``: its
-missed deadline, 0 on time; always 0 for a simulator).
+missed deadline, 0 on time; always 0 for a simulator), and ``u_applied``: the pressure the
+plant says it applied (``plant.last_applied``: the rig's echo of ``SET``, the simulator's
+rounded and clipped command; NaN for a plant that does not say, and for recorded data).
+
+Caps that bind. Every command the loop sends -- the random initial actions and every decision --
+is clipped to the tightest of the bounds it is given (the actuator's ``[u_min, u_max]``), the
+plant's ``u_bounds`` and the controller's ``config.u_min``/``u_max``
+(:func:`command_bounds`): ``u`` in ``timeseries.csv`` is what was sent, and no command exceeds
+the cap whatever a controller returns. A plant that ends with :attr:`danger` set (a rig whose
+vent could not be verified, :mod:`pmoloc.plants.hardware`) fails the run with that reason.
 
 Model diagnostics (:mod:`pmoloc.diagnostics`): a controller whose ``model`` has
 ``predict(X, U) -> (mean, var)`` (PMOLOC, PILCO) gets, per iteration, the scores of that
@@ -36,6 +45,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import math
 import os
 import threading
 import time
@@ -50,7 +60,7 @@ from pmoloc.errors import ConfigError, warn
 from pmoloc.types import ANGLE, PRESSURE, Controller, Decision, Plant
 
 TIMESERIES_COLUMNS = (
-    "t", "iteration", "reference", "angle", "pressure", "u", "u_opt", "v", "late_ms",
+    "t", "iteration", "reference", "angle", "pressure", "u", "u_opt", "v", "late_ms", "u_applied",
 )  # fmt: skip
 
 
@@ -247,14 +257,62 @@ class Dataset:
 IterationCallback = Callable[[IterationResult], None]
 
 
+def command_bounds(
+    plant: Plant, controller: Controller | None = None, bounds: Sequence[float] | None = None
+) -> tuple[float, float]:
+    """The tightest command range ``(lo, hi)``, kPa: the intersection of ``bounds`` (the
+    actuator's), ``plant.u_bounds`` and the controller's ``config.u_min``/``config.u_max``
+    (each where it exists).
+
+    Raises:
+        ConfigError: naming ``actuator.u_max`` if the ranges do not overlap.
+    """
+    los, his = [-np.inf], [np.inf]
+    config = getattr(controller, "config", None)
+    sources = (bounds, getattr(plant, "u_bounds", None),
+               (getattr(config, "u_min", None), getattr(config, "u_max", None)))  # fmt: skip
+    for pair in sources:
+        if pair is None:
+            continue
+        lo, hi = pair
+        if lo is not None:
+            los.append(float(lo))
+        if hi is not None:
+            his.append(float(hi))
+    lo, hi = max(los), min(his)
+    if not lo <= hi:
+        raise ConfigError("actuator.u_max", f"no command satisfies every bound: [{lo:g}, {hi:g}]")
+    return lo, hi
+
+
+def _cap(u: float, cap: tuple[float, float]) -> float:
+    """``u`` clipped to ``cap``; NaN stays NaN (the plant refuses it as a fault)."""
+    u = float(u)
+    return u if math.isnan(u) else min(max(u, cap[0]), cap[1])
+
+
+def _applied(plant: Plant) -> float:
+    """The pressure the plant applied at its last step (``plant.last_applied``; NaN if unknown)."""
+    try:
+        return float(getattr(plant, "last_applied", math.nan))
+    except (TypeError, ValueError):
+        return math.nan
+
+
 def collect_initial_data(
-    plant: Plant, config: LoopConfig, data: Dataset, series: Timeseries, resolution: float = 1.0
+    plant: Plant,
+    config: LoopConfig,
+    data: Dataset,
+    series: Timeseries,
+    resolution: float = 1.0,
+    cap: tuple[float, float] = (-np.inf, np.inf),
 ) -> np.ndarray:
     """Algorithm 1's init: ``N`` random actions on the plant, recorded; returns the state.
 
     A plant that carries recorded initial data (``plant.initial_data = (X, U, Y)``, e.g. the
     GP surrogate's D2) provides its first ``N`` transitions instead (the paper's protocol).
-    """
+    Every action is clipped to ``cap`` (:func:`command_bounds`).
+    """  # fmt: skip
     init = getattr(plant, "initial_data", None)
     if init is not None:
         X, U, Y = init
@@ -263,7 +321,7 @@ def collect_initial_data(
         for k in range(n):
             data.append(X[k], float(U[k, 0]), Y[k])
             series.append(t0 + (k + 1) * plant.dt, -1, np.nan, Y[k, ANGLE], Y[k, PRESSURE],
-                          U[k, 0], np.nan, 0.0, 0.0)  # fmt: skip
+                          U[k, 0], np.nan, 0.0, 0.0, np.nan)  # fmt: skip
         return plant.reset()
     rng = np.random.default_rng(config.seed)
     x = plant.reset()
@@ -272,10 +330,11 @@ def collect_initial_data(
         u = rng.uniform(config.init_low, config.init_high)
         if resolution > 0:
             u = float(np.round(u / resolution) * resolution)
+        u = _cap(u, cap)
         y = plant.step(u)
         data.append(x, u, y)
         series.append(t0 + (k + 1) * plant.dt, -1, np.nan, y[ANGLE], y[PRESSURE], u, np.nan, 0.0,
-                      _late_ms(plant))  # fmt: skip
+                      _late_ms(plant), _applied(plant))  # fmt: skip
         x = y
     return x
 
@@ -288,6 +347,7 @@ def run_closed_loop(
     callbacks: Sequence[IterationCallback] = (),
     resolution: float = 1.0,
     series: Timeseries | None = None,
+    u_bounds: Sequence[float] | None = None,
 ) -> RunResult:
     """Run Algorithm 1 and return every sample, iteration and the summary metrics.
 
@@ -305,15 +365,22 @@ def run_closed_loop(
         callbacks: called with each :class:`IterationResult` as soon as it is known.
         resolution: valve resolution used to round the random initial actions, kPa.
         series: where samples go (e.g. a :class:`Timeseries` streaming to a CSV file).
+        u_bounds: the actuator's command range ``(u_min, u_max)``, kPa; composed with the
+            plant's and the controller's into the cap every command is clipped to
+            (:func:`command_bounds`).
+
+    Raises:
+        ConfigError: the bounds do not overlap (before the plant is touched).
     """
     data, series = Dataset(), series if series is not None else Timeseries()
     results: list[IterationResult] = []
     status, reason = "FINISHED", ""
+    cap = command_bounds(plant, controller, u_bounds)
     try:
-        x = collect_initial_data(plant, config, data, series, resolution)
+        x = collect_initial_data(plant, config, data, series, resolution, cap)
         t = 0.0
         for i, ref in enumerate(segments):
-            res, x, t = _iteration(plant, controller, config, data, series, i, ref, x, t)
+            res, x, t = _iteration(plant, controller, config, data, series, i, ref, x, t, cap)
             results.append(res)
             for cb in callbacks:
                 cb(res)
@@ -329,6 +396,10 @@ def run_closed_loop(
                 plant.close()
             finally:
                 series.close()
+    danger = getattr(plant, "danger", None)
+    if danger:  # a vent that was not verified outweighs any other ending
+        reason = reason if danger in reason else f"{danger}; {reason}" if reason else danger
+        status = "FAILED"
     if series.error is not None:
         message = f"{series.error}; every sample is kept in the result"
         reason = f"{reason}; {message}" if reason else message
@@ -376,7 +447,7 @@ class _Learner:
         return self.seconds
 
 
-def _iteration(plant, controller, config, data, series, i, ref, x, t):
+def _iteration(plant, controller, config, data, series, i, ref, x, t, cap=(-np.inf, np.inf)):
     """One iteration: learn on all data so far, then track the segment ``ref``."""
     learner = _Learner(controller, data, config.background_learning)
     if learner.thread is None:
@@ -398,18 +469,20 @@ def _iteration(plant, controller, config, data, series, i, ref, x, t):
             tic = time.perf_counter()
             d = controller.act(x, float(r))
             policy_time += time.perf_counter() - tic
-        y = plant.step(d.u)
-        data.append(x, d.u, y)
+        u = _cap(d.u, cap)  # what is sent, learned from and recorded
+        y = plant.step(u)
+        data.append(x, u, y)
         if prequential:  # the model as it is now, before it sees this transition
-            pred = _predict_one(controller, x, d.u, data)
+            pred = _predict_one(controller, x, u, data)
             if pred is not None:
                 pred_mean[k], pred_var[k] = pred
         if observe is not None:
             tic = time.perf_counter()
-            observe(x, d.u, y)
+            observe(x, u, y)
             update_time += time.perf_counter() - tic
         t += plant.dt
-        series.append(t, i, r, y[ANGLE], y[PRESSURE], d.u, d.u_opt, d.v, _late_ms(plant))
+        series.append(t, i, r, y[ANGLE], y[PRESSURE], u, d.u_opt, d.v, _late_ms(plant),
+                      _applied(plant))  # fmt: skip
         angles[k] = y[ANGLE]
         x = y
     model_time = learner.wait() + update_time

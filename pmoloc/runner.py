@@ -154,6 +154,7 @@ def run_experiment(
             exp.loop,
             callbacks=[tracker.log_iteration, *callbacks],
             series=open_timeseries(Path(output_dir) / "timeseries.csv"),
+            u_bounds=(exp.actuator.u_min, exp.actuator.u_max),
         )
         with signals.shielded("saving the results") as shield:
             summary = save_results(tracker, exp, result, extra)
@@ -188,6 +189,10 @@ def save_results(tracker, exp, result: RunResult, extra: dict[str, Any]) -> dict
     """
     from pmoloc import diagnostics  # the model's one-step scores: run means, model.png
 
+    danger = getattr(exp.plant, "danger", None)
+    if danger:  # a rig whose vent was not verified: a tag of its own, and in summary.json
+        extra["danger"] = danger
+        tracker.set_tag("danger", danger)
     timing = getattr(exp.plant, "timing_stats", None)
     stats = {f"rt_{k}": v for k, v in timing().items()} if callable(timing) else {}
     if stats:  # real-time plants: period jitter and deadline misses

@@ -18,7 +18,15 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-from test_hardware import ROOT, FakeRig, bare_plant, default_signals, mlflow_run
+from test_hardware import (  # noqa: F401  (pty_port: a fixture)
+    ROOT,
+    FakeRig,
+    bare_plant,
+    default_signals,
+    mlflow_run,
+    pty_port,
+    vented_last,
+)
 from test_hardware import run_py_on_emulator as run_py
 
 from pmoloc import signals
@@ -170,7 +178,7 @@ def test_a_signal_cannot_cut_the_vent_of_close_short(handlers, capsys, signum) -
     rig.signum = signum
     with signals.shielded("saving") as outer:
         plant.close()
-    assert rig.calls[-3:] == ["vent", "vented", "close"]  # vented to the end, then closed
+    assert rig.calls[-4:] == ["vent", "vented", "read", "close"]  # vented, read back, closed
     name = signals.signal_name(signum)
     assert outer.received == [name]  # the caller learns of it
     assert f"{name} received while venting the rig: finishing that first" in capsys.readouterr().err
@@ -183,7 +191,7 @@ def test_a_signal_during_a_fault_vent_still_ends_in_the_fault(handlers) -> None:
     rig.signum = signal.SIGINT
     with pytest.raises(PlantFault, match="vented to 0 kPa"):  # the fault, not KeyboardInterrupt
         plant.step(20)
-    assert rig.calls[-2:] == ["vent", "vented"]
+    assert rig.calls[-3:] == ["vent", "vented", "read"]
     rig.signum = 0
     plant.close()
 
@@ -225,7 +233,9 @@ def test_an_interpreter_exit_without_close_still_vents(emulator, close) -> None:
     proc = subprocess.run([sys.executable, "-c", EXIT_WITHOUT_CLOSE, port, how], cwd=ROOT,
                           capture_output=True, text=True, timeout=60)  # fmt: skip
     assert proc.returncode == 1 and "forgot close()" in proc.stderr
-    assert emu.received[-3:] == ["SET 40", "READ", "VENT"]  # vented once, at exit or by close
+    last = len(emu.received) - emu.received[::-1].index("SET 40")
+    assert emu.received[last : last + 2] == ["READ", "VENT"]  # vented once, at exit or by close
+    assert vented_last(emu.received) and emu.command == 0.0  # and read back
     assert ("exiting without close(): venting the rig" in proc.stderr) is not close
 
 
@@ -236,7 +246,7 @@ def test_the_idle_monitor_holds_the_command_and_stops_at_a_fault() -> None:
     plant.reset()
     plant.step(50)  # then away: the monitor re-sends SET 50 each period, then reads
     assert wait_for(lambda: rig.calls.count("set 50") >= 3)
-    rig.readings[:] = [(300.0, 50.0)] * 100  # 300 kPa: a fault, vented by the monitor
+    rig.readings[:] = [(300.0, 50.0)]  # 300 kPa: a fault, vented (and read back) by the monitor
     assert wait_for(lambda: plant.fault is not None)
     vented = len(rig.calls)
     time.sleep(0.5)  # the monitor must not pressurise a faulted rig again
@@ -304,9 +314,9 @@ def test_a_rig_without_the_watchdog_is_a_clear_error(emulator) -> None:
     assert "SET" not in " ".join(emu.received)  # nothing was pressurised
 
 
-def test_the_watchdog_option_is_checked() -> None:
+def test_the_watchdog_option_is_checked(pty_port) -> None:  # noqa: F811  (the fixture)
     act = type("Act", (), dict(u_min=0.0, u_max=120.0, x_min=0.0, x_max=130.0))
-    base = {"name": "hardware", "backend": "serial", "port": "/dev/ttyX", "dt": 0.1}
+    base = {"name": "hardware", "backend": "serial", "port": pty_port, "dt": 0.1}
     for bad in (-1, 1.5, "500", True, float("inf"), 100):  # 100 ms < 5 periods at 10 Hz
         with pytest.raises(ConfigError) as excinfo:
             build_hardware({**base, "watchdog_ms": bad}, act)
@@ -403,7 +413,7 @@ def check_killed(tmp_path: Path, emu: Emulator, proc: subprocess.Popen, name: st
     returns its stderr."""
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, (out, err)
-    assert emu.received[-1] == "VENT"  # the last word to the rig: vented
+    assert vented_last(emu.received)  # the last word to the rig: vented, read back
     assert emu.command == 0.0
     lines = (tmp_path / "out" / "timeseries.csv").read_text().splitlines()
     width = len(lines[0].split(","))

@@ -43,6 +43,15 @@ def plant_on(port: str, options: HardwareOptions = FAST, timeout_s: float = 0.2)
     return HardwarePlant(rig, u_min=0, u_max=120, x_min=0, x_max=130, options=options)
 
 
+def vented_last(received: list[str]) -> bool:
+    """The last word to the rig was a vent, read back: ``VENT`` then only ``READ``s (at least
+    one: the vent's verification)."""
+    if "VENT" not in received:
+        return False
+    tail = received[len(received) - received[::-1].index("VENT") :]
+    return bool(tail) and all(r == "READ" for r in tail)
+
+
 def controller() -> PmolocController:
     return PmolocController(
         PmolocConfig(u_min=0.0, u_max=120.0, x_min=0.0, x_max=130.0, num_candidates=120)
@@ -118,7 +127,7 @@ def test_closed_loop_pmoloc_on_the_emulator(emulator) -> None:
     assert res.status == "FINISHED", res.reason
     assert len(res.timeseries.rows) == 40 and len(res.iterations) == 2
     assert res.metrics.final_tracking_error < 15.0, res.metrics
-    assert emu.received[-1] == "VENT"  # close() vents
+    assert vented_last(emu.received) and emu.command == 0.0  # close() vents, reads it back
     stats = plant.timing_stats()
     assert stats["steps"] == 40 and "jitter_p99_ms" in stats  # its size: the benchmark's
 
@@ -151,7 +160,9 @@ def test_each_fault_vents_and_fails_the_run_keeping_the_samples(
         assert "VENT FAILED" in res.reason and "> VENT" in plant.backend.history
     else:
         assert "vented to 0 kPa" in res.reason
-        assert emu.received[-2:] == ["VENT", "VENT"]  # at the fault, and again by close()
+        vents = [r for r in emu.received if r != "READ"][-2:]
+        assert vents == ["VENT", "VENT"]  # at the fault, and again by close()
+        assert vented_last(emu.received)  # each read back
 
 
 def test_a_fault_latches_until_reset(emulator) -> None:
@@ -189,7 +200,7 @@ def test_ctrl_c_vents_and_kills_the_run(emulator) -> None:
     ctrl = Interrupted(PmolocConfig(u_min=0.0, u_max=120.0, x_min=0.0, x_max=130.0))
     res = run_closed_loop(plant, ctrl, Steps([40], 0.5).segments(0.1), LoopConfig(10))
     assert res.status == "KILLED" and len(res.timeseries.rows) == 10
-    assert emu.received[-1] == "VENT"
+    assert vented_last(emu.received)
 
 
 class FakeRig:
@@ -209,6 +220,8 @@ class FakeRig:
 
     def read(self) -> tuple[float, float]:
         self.calls.append("read")
+        if not self.readings:  # the script is over: at rest, vented
+            return (0.0, 0.0)
         item = self.readings.pop(0)
         if isinstance(item, Exception):
             raise item
@@ -241,11 +254,12 @@ def test_safety_vents_first_then_raises_one_line(reading, message) -> None:
     plant.reset()
     with pytest.raises(PlantFault, match=message) as excinfo:
         plant.step(200.0)  # clamped to u_max
-    assert rig.calls == ["open", "vent", "read", "set 120", "read", "vent"]
-    assert str(excinfo.value).endswith("; vented to 0 kPa") and "\n" not in str(excinfo.value)
+    assert rig.calls == ["open", "vent", "read", "set 120", "read", "vent", "read"]  # read back
+    assert str(excinfo.value).endswith("; vented to 0 kPa (read back 0.0 kPa)")
+    assert "\n" not in str(excinfo.value)
     plant.close()
     plant.close()  # idempotent
-    assert rig.calls[-2:] == ["vent", "close"] and rig.calls.count("close") == 1
+    assert rig.calls[-3:] == ["vent", "read", "close"] and rig.calls.count("close") == 1
 
 
 def test_a_failed_vent_is_reported_and_close_never_raises() -> None:
@@ -292,7 +306,18 @@ def test_no_rig_on_the_port(tmp_path) -> None:
 
 
 # ---------------------------------------------------------------- builder and config
-def test_builder_checks_the_config(tmp_path) -> None:
+@pytest.fixture
+def pty_port():
+    """A real terminal device path (a pseudo-terminal's slave) for builders that check it."""
+    import os
+
+    master, slave = os.openpty()
+    yield os.ttyname(slave)
+    os.close(master)
+    os.close(slave)
+
+
+def test_builder_checks_the_config(tmp_path, pty_port) -> None:
     base = {"name": "hardware", "backend": "serial", "port": None, "dt": 0.1}
     with pytest.raises(ConfigError) as excinfo:
         build_hardware(base, ACT)
@@ -307,11 +332,11 @@ def test_builder_checks_the_config(tmp_path) -> None:
         with pytest.raises(ConfigError) as excinfo:
             build_hardware({**base, "port": "/dev/ttyX", key: value}, ACT)
         assert excinfo.value.key == f"plant.{key}"
-    plant = build_hardware({**base, "port": str(tmp_path / "tty")}, ACT)  # touches no device
+    plant = build_hardware({**base, "port": pty_port}, ACT)  # sends nothing to the device
     assert isinstance(plant, HardwarePlant) and plant.dt == 0.1
 
 
-def test_conf_plant_hardware_composes_and_builds() -> None:
+def test_conf_plant_hardware_composes_and_builds(pty_port) -> None:
     from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
@@ -319,12 +344,12 @@ def test_conf_plant_hardware_composes_and_builds() -> None:
 
     conf = Path(__file__).resolve().parents[1] / "conf"
     with initialize_config_dir(config_dir=str(conf), version_base="1.3"):
-        cfg = compose("config", overrides=["plant=hardware", "plant.port=/dev/ttyACM0"])
+        cfg = compose("config", overrides=["plant=hardware", f"plant.port={pty_port}"])
     c = OmegaConf.to_container(cfg, resolve=True)
     p = c["plant"]
     assert (p["name"], p["backend"], p["dt"]) == ("hardware", "serial", 0.1)
     plant = build_hardware(p, Actuator.from_config(c["actuator"]))
-    assert plant.name == "hardware:serial /dev/ttyACM0"
+    assert plant.name == f"hardware:serial {pty_port}"
     assert (plant.u_max, plant.angle_limits) == (120.0, (-10.0, 140.0))
     nd = dict(p["nidaqmx"], ai_angle_calibration={"volts": [1.0, 3.0], "values": [0, 90]})
     cfg = NidaqConfig.from_config(nd)
@@ -357,8 +382,10 @@ def test_calibrations() -> None:
     assert excinfo.value.key == "plant.nidaqmx.terminal"
 
 
-def fake_nidaqmx(ai_volts):
-    """A stand-in for the ``nidaqmx`` module recording channels and writes."""
+def fake_nidaqmx(ai_volts, follows: bool = False):
+    """A stand-in for the ``nidaqmx`` module recording channels and writes; ``follows``: the
+    pressure monitor's voltage follows the last AO write (an ITV that applies its command, with
+    the typical calibrations: 90 kPa/V in, 225 kPa/V above 1 V out)."""
     log = SimpleNamespace(ao=[], ai=[], writes=[], closed=0)
 
     class Task:
@@ -376,6 +403,8 @@ def fake_nidaqmx(ai_volts):
             log.writes.append(v)
 
         def read(self):
+            if follows and log.writes:
+                return [1.0 + 90.0 * log.writes[-1] / 225.0, ai_volts[1]]
             return list(ai_volts)
 
         def close(self):
@@ -394,7 +423,7 @@ def test_nidaq_rig_with_a_fake_driver() -> None:
             "terminal": "DIFF",
         }
     )
-    module, log = fake_nidaqmx([1.2, 2.0])
+    module, log = fake_nidaqmx([1.2, 2.0], follows=True)
     rig = NidaqRig(cfg, nidaqmx_module=module)
     plant = HardwarePlant(
         rig,
@@ -410,7 +439,7 @@ def test_nidaq_rig_with_a_fake_driver() -> None:
         ("Dev3/ai0", "DIFF (old name)", -10.0, 10.0),
         ("Dev3/ai1", "DIFF (old name)", -10.0, 10.0),
     ]
-    np.testing.assert_allclose(x, [45.0, 45.0])  # 2 V: 45 deg; 1.2 V: (1.2 - 1) · 225 kPa
+    np.testing.assert_allclose(x, [45.0, 0.0], atol=1e-12)  # 2 V: 45 deg; vented: 1 V, 0 kPa
     assert rig.set_pressure(60.0) == pytest.approx(60.0)
     assert log.writes[-1] == pytest.approx(60 / 90)
     assert rig.set_pressure(900.0) == pytest.approx(450.0)  # the USB-6009's AO stops at 5 V

@@ -4,7 +4,7 @@
 _target_: pmoloc.plants.hardware.build_hardware  # what builds this section (pmoloc/build.py)
 name: hardware
 backend: serial          # serial (microcontroller, line protocol) | nidaqmx (NI DAQ, needs pmoloc[nidaq])
-dt: 0.1                  # control period, s (10 Hz)
+dt: 0.1                  # control period, s (10 Hz); at least 0.02 (a SET and a READ each)
 realtime: true           # the loop learns in the background: learning never stalls control
 
 # serial backend
@@ -21,7 +21,13 @@ safety_margin_deg: 10.0    # ... the angle leaves [x_min - margin, x_max + margi
 pressure_margin_kpa: 20.0  # ... the pressure feedback exceeds u_max + margin
 stuck_steps: 10            # ... the pressure misses the command for more than this many periods
 stuck_tolerance_kpa: 15.0  #     by more than this (stuck_steps: 0 disables the check)
+applied_tolerance_kpa: 1.0 # ... the rig's echo of SET (OK <applied>) is further than this off
 settle_s: 2.0              # reset(): vent, wait this long for the actuator to relax, then read
+# every vent (a fault, the end of a run, a signal, an exit) is read back: the pressure must fall
+# to safe_pressure_kpa within vent_timeout_s, else the run ends FAILED with a "DANGER:" line
+safe_pressure_kpa: 5.0     # kPa: above the sensor's noise and offset (raise it for an ITV
+                           # monitor: about 1 % of its full scale)
+vent_timeout_s: 2.0        # s
 watch_idle: true           # keep sampling and checking while the loop learns between iterations
 
 # nidaqmx backend: the paper's NI USB-6009 driving an SMC ITV2050 proportional valve.

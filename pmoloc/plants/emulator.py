@@ -15,6 +15,9 @@ flag                        effect
 ``--garbage-every N``       every N-th reply is a garbled, non-ASCII line
 ``--nan-after N``           ``READ`` reports a NaN angle after N requests (a dead flex sensor)
 ``--stuck-valve``           ``SET``/``VENT`` are acknowledged but the valve does not move
+``--lie-vent``              ``VENT`` is answered ``OK 0`` but the valve keeps its pressure
+``--apply-fraction F``      the valve applies F times each command, and says so (``SET 14`` ->
+                            ``OK 7`` for F = 0.5)
 ``--disconnect-after N``    after answering N requests, close the pty master and exit
 ``--version V``             announce protocol version V in the ``HELLO`` reply
 ``--no-watchdog``           answer ``WATCHDOG`` with ``ERR``, as firmware without the watchdog
@@ -112,6 +115,9 @@ class Emulator:
         seed: sensor-noise seed.
         drop_every, garbage_every, nan_after, disconnect_after: fault injection (0 = off).
         stuck_valve: the valve ignores ``SET``, ``VENT`` and the watchdog's vent.
+        lie_vent: ``VENT`` is acknowledged (``OK 0``) but not carried out.
+        apply_fraction: the valve applies this fraction of every ``SET`` (rounded to 1 kPa)
+            and answers the value applied.
         version: the protocol version announced.
         speed: simulated seconds per wall-clock second.
         watchdog: the device has the board watchdog (``False``: ``WATCHDOG`` is unknown).
@@ -138,9 +144,14 @@ class Emulator:
         version: int | str = PROTOCOL_VERSION,
         speed: float = 1.0,
         watchdog: bool = True,
+        lie_vent: bool = False,
+        apply_fraction: float = 1.0,
     ) -> None:
         if not (math.isfinite(speed) and speed > 0):
             raise ValueError(f"speed must be > 0, got {speed}")
+        if not (math.isfinite(apply_fraction) and 0 <= apply_fraction <= 1):
+            raise ValueError(f"apply_fraction must be in [0, 1], got {apply_fraction}")
+        self.lie_vent, self.apply_fraction = bool(lie_vent), float(apply_fraction)
         self.sim = SoftActuatorSim(physics, name=name, dt=SUBSTEP, substep=SUBSTEP, seed=seed)
         self.name, self.version, self.speed = name, version, float(speed)
         self.drop_every, self.garbage_every = int(drop_every), int(garbage_every)
@@ -189,6 +200,7 @@ class Emulator:
             if not math.isfinite(kpa):
                 return f"ERR SET expects a pressure in kPa, got {arg.strip()!r}"
             applied = min(max(math.floor(kpa + 0.5), 0.0), self.sim.physics.p_max)
+            applied = float(math.floor(applied * self.apply_fraction + 0.5))
             if not self.stuck_valve:
                 self._cmd = applied
             self._armed, self._set_at = applied > 0, time.monotonic()
@@ -199,7 +211,7 @@ class Emulator:
                 angle = math.nan
             return f"DATA {pressure:.2f} {angle:.2f}"
         if cmd == "VENT":
-            if not self.stuck_valve:
+            if not (self.stuck_valve or self.lie_vent):
                 self._cmd = 0.0
             self._armed = False
             return "OK 0"
@@ -341,6 +353,16 @@ def _speed(text: str) -> float:
     return v
 
 
+def _fraction(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if not (math.isfinite(v) and 0 <= v <= 1):
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text!r}")
+    return v
+
+
 def _token(text: str) -> str:
     if not text or text.split() != [text] or not text.isascii():
         raise argparse.ArgumentTypeError(f"expected one ASCII word, got {text!r}")
@@ -360,6 +382,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--garbage-every", type=_count, default=0, metavar="N")
     p.add_argument("--nan-after", type=_count, default=0, metavar="N")
     p.add_argument("--stuck-valve", action="store_true")
+    p.add_argument("--lie-vent", action="store_true", help="acknowledge VENT, keep the pressure")
+    p.add_argument("--apply-fraction", type=_fraction, default=1.0, metavar="F",
+                   help="apply F times each command (and answer that)")  # fmt: skip
     p.add_argument("--disconnect-after", type=_count, default=0, metavar="N")
     p.add_argument("--version", type=_token, default=str(PROTOCOL_VERSION),
                    help="protocol version announced")  # fmt: skip
@@ -380,6 +405,8 @@ def main(argv: list[str] | None = None) -> int:
         garbage_every=a.garbage_every,
         nan_after=a.nan_after,
         stuck_valve=a.stuck_valve,
+        lie_vent=a.lie_vent,
+        apply_fraction=a.apply_fraction,
         disconnect_after=a.disconnect_after,
         version=a.version,
         speed=a.speed,

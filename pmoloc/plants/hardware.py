@@ -28,9 +28,25 @@ Safety, the same for every backend. An angle outside ``[x_min − m, x_max + m]`
 (``m = safety_margin_deg``), a pressure above ``u_max + pressure_margin_kpa``, a non-finite
 or missing reading, a reply timeout, a device error or disconnect, a valve whose pressure has
 not followed the command for more than ``stuck_steps`` periods (by ``stuck_tolerance_kpa``),
-an exception or Ctrl-C: vent (0 kPa) at once, then raise :class:`~pmoloc.errors.PlantFault`
-with one line naming the value, the limit and the port. The fault latches until ``reset()``.
-``close()`` always vents first, never raises, and is idempotent.
+a board that applies another pressure than the one commanded (its echo of ``SET``, more than
+``applied_tolerance_kpa`` off), an exception or Ctrl-C: vent (0 kPa) at once, then raise
+:class:`~pmoloc.errors.PlantFault` with one line naming the value, the limit and the port. The
+fault latches until ``reset()``. ``close()`` always vents first, never raises, and is
+idempotent.
+
+Every vent is verified. A board's ``OK 0`` says it received ``VENT``, not that the actuator is
+empty: after every vent (a fault, ``close()`` at the end of a run or on a signal, the ``atexit``
+hook, ``reset()``'s settling) the plant reads the pressure feedback back, every
+:data:`VERIFY_POLL_S` s, until it is at most ``safe_pressure_kpa``, for at most
+``vent_timeout_s``. If it never is (a valve that acknowledges and holds, an exhaust blocked, a
+sensor gone), :attr:`HardwarePlant.danger` latches a message starting ``DANGER:``, printed once
+on stderr; the loop then fails the run with it (:func:`pmoloc.loop.run_closed_loop`), the runner
+tags it (``danger``) and ``run.py`` exits non-zero. An ``atexit`` vent can only print it: an
+exit hook cannot change the exit status without skipping the hooks after it. With ``nidaqmx``
+the read-back is the ITV's pressure monitor (an analog output of the valve's own sensor); the
+echo of ``SET`` there is the pressure of the voltage actually written after the AO range's
+clipping, so it catches a command beyond the USB-6009's 0-5 V but not a valve that ignores its
+input -- that is what the monitor, the stuck check and the vent read-back see.
 
 Every way out vents. A fault or an exception inside ``step`` vents at once; Ctrl-C too, and
 the loop's ``finally`` calls ``close()``, whose vent a second Ctrl-C or SIGTERM cannot cut
@@ -59,6 +75,7 @@ from __future__ import annotations
 import atexit
 import logging
 import math
+import sys
 import threading
 import time
 from collections.abc import Callable, Mapping
@@ -72,6 +89,12 @@ from pmoloc.errors import ConfigError, PlantFault
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
+VERIFY_POLL_S = 0.05  #: how often a vent's read-back samples the pressure, s
+#: The shortest control period of a rig, s. One period is a ``SET`` and a ``READ`` round trip
+#: plus the loop's own work; on the pseudo-terminal emulator a pair takes 0.3 ms (median) to
+#: 5 ms (p99, a loaded 2-core machine), and a USB-serial adapter adds 1 ms (CDC-ACM) to 16 ms
+#: (an FTDI chip's default latency timer) per reply: below 20 ms the schedule would be missed.
+MIN_DT_S = 0.02
 
 
 @runtime_checkable
@@ -108,6 +131,12 @@ class HardwareOptions:
         stuck_tolerance_kpa: the miss that counts, ``|pressure − applied command|``, kPa.
         watch_idle: keep the command held (re-sent) and sampling (and checking) at ``dt``
             while the caller is away.
+        safe_pressure_kpa: a vent is verified when the pressure feedback reads at most this,
+            kPa (above the sensor's noise and offset: 0.3 kPa on the emulator, about 1 % of
+            full scale on an ITV monitor).
+        vent_timeout_s: how long a vent's read-back waits for ``safe_pressure_kpa``, s.
+        applied_tolerance_kpa: the largest ``|applied − commanded|`` the board's echo of
+            ``SET`` may show, kPa (the command is already rounded to the valve's 1 kPa).
     """
 
     dt: float = 0.1
@@ -117,6 +146,9 @@ class HardwareOptions:
     stuck_steps: int = 10
     stuck_tolerance_kpa: float = 15.0
     watch_idle: bool = True
+    safe_pressure_kpa: float = 5.0
+    vent_timeout_s: float = 2.0
+    applied_tolerance_kpa: float = 1.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -130,6 +162,11 @@ class HardwareOptions:
                 raise ConfigError(key, f"expected a value {'>' if f.name == 'dt' else '>='} 0: {v}")
             elif f.name == "stuck_steps" and v != int(v):
                 raise ConfigError(key, f"expected an integer, got {v!r}")
+        if self.dt < MIN_DT_S:
+            raise ConfigError(
+                "plant.dt", f"expected a control period >= {MIN_DT_S:g} s for a rig (a SET and a "
+                f"READ round trip each period: pmoloc.plants.hardware.MIN_DT_S), got {self.dt:g}",
+            )  # fmt: skip
 
 
 class HardwarePlant:
@@ -160,6 +197,10 @@ class HardwarePlant:
         self.pressure_limit = self.u_max + self.options.pressure_margin_kpa
         self.fault: str | None = None  #: the latched fault message, cleared by ``reset()``
         self.vent_error: str | None = None  #: why the last vent failed, if it did
+        #: ``"DANGER: ..."`` once a vent could not be verified (latched: the run must say so)
+        self.danger: str | None = None
+        self.last_vent_kpa = math.nan  #: the pressure the last vent's read-back saw, kPa
+        self.last_applied = math.nan  #: the pressure the rig said it applied at the last SET
         self.last_tick = math.nan  #: ``time.monotonic()`` of the last step's sensor tick
         self.last_late_ms = 0.0  #: how late the last step was called after its tick, ms
         self._lock = threading.RLock()  # one backend transaction at a time
@@ -192,11 +233,16 @@ class HardwarePlant:
             self._opened, self._last_exit = True, time.monotonic()
             atexit.register(self._vent_at_exit)
         self._start_monitor()
-        self._busy, self._held = True, 0.0
+        self._busy, self._held, self.last_applied = True, 0.0, math.nan
         try:
             self._call("VENT", self.backend.vent)
             time.sleep(self.options.settle_s)
             x = self._read()
+            if not x[1] <= self.options.safe_pressure_kpa:  # still pressurised: wait, re-read
+                danger = self._verify_vent()
+                if danger:
+                    self._fault(danger, vent=False)
+                x = self._read()
         finally:
             self._busy, self._last_exit = False, time.monotonic()
         self._t0, self._k, self._stuck, self.last_late_ms = time.monotonic(), 0, 0, 0.0
@@ -235,8 +281,7 @@ class HardwarePlant:
                 self._t0, self._k, deadline = now, 0, now + dt
             applied = self._call("SET", self.backend.set_pressure, cmd)
             self._held = cmd
-            if not (isinstance(applied, (int, float)) and math.isfinite(applied)):
-                self._fault(f"{self.name}: SET {cmd:g} kPa acknowledged with {applied!r}")
+            self._check_applied(cmd, applied)
             remaining = deadline - time.monotonic()
             if remaining > 0:
                 time.sleep(remaining)
@@ -265,7 +310,7 @@ class HardwarePlant:
             self._opened = False
             atexit.unregister(self._vent_at_exit)
             err = self._vent_quietly()
-            if err:
+            if err and not err.startswith("DANGER:"):  # a danger has been printed already
                 log.error("%s: VENT FAILED on close (%s): check the rig", self.name, err)
             try:
                 with self._lock:
@@ -328,6 +373,18 @@ class HardwarePlant:
             )
         return np.array([float(angle), float(pressure)])
 
+    def _check_applied(self, cmd: float, applied: Any) -> None:
+        """The board's echo of ``SET`` must be the command (within ``applied_tolerance_kpa``)."""
+        if not (isinstance(applied, (int, float)) and math.isfinite(applied)):
+            self._fault(f"{self.name}: SET {cmd:g} kPa acknowledged with {applied!r}")
+        self.last_applied = float(applied)
+        tol = self.options.applied_tolerance_kpa
+        if abs(applied - cmd) > tol:
+            self._fault(
+                f"{self.name}: SET {cmd:g} kPa but the rig applied {applied:g} kPa (more than "
+                f"plant.applied_tolerance_kpa={tol:g} kPa off)"
+            )
+
     def _check_valve(self, cmd: float, applied: float, pressure: float) -> None:
         o = self.options
         if o.stuck_steps <= 0:
@@ -346,25 +403,65 @@ class HardwarePlant:
         """Vent at once, latch and raise the fault (one line)."""
         if vent:
             err = self._vent_quietly()
-            ok, failed = "; vented to 0 kPa", f"; VENT FAILED ({err}): the actuator may still be"
-            message += f"{failed} pressurised, check the rig" if err else ok
+            if err.startswith("DANGER:"):
+                message += f"; {err}"
+            elif err:
+                message += f"; VENT FAILED ({err}): the actuator may still be pressurised, check "
+                message += "the rig"
+            else:
+                message += f"; vented to 0 kPa (read back {self.last_vent_kpa:.1f} kPa)"
         self.fault = message
         log.error(message)
         raise PlantFault(message) from cause
 
     def _vent_quietly(self) -> str:
-        """Vent; return ``""`` or why it failed (never raises an Exception; a signal waits)."""
+        """Vent and verify it; return ``""``, why the vent failed, or the ``DANGER:`` message
+        of a vent that did not empty the actuator (never raises an Exception; a signal waits
+        until the read-back is done)."""
         self._held = 0.0
-        try:
-            with signals.shielded("venting the rig"), self._lock:
-                self.backend.vent()
-            self.vent_error = None
-            return ""
-        except Exception as exc:
-            self.vent_error = (
-                str(exc) if isinstance(exc, PlantFault) else f"{type(exc).__name__}: {exc}"
-            )
-            return self.vent_error
+        with signals.shielded("venting the rig"):
+            try:
+                with self._lock:
+                    self.backend.vent()
+                self.vent_error = None
+            except Exception as exc:
+                self.vent_error = (
+                    str(exc) if isinstance(exc, PlantFault) else f"{type(exc).__name__}: {exc}"
+                )
+                return self.vent_error
+            return self._verify_vent()
+
+    def _verify_vent(self) -> str:
+        """Read the pressure back until it is at most ``safe_pressure_kpa`` (at most
+        ``vent_timeout_s``); ``""``, or the ``DANGER:`` message (latched in :attr:`danger`,
+        printed once on stderr)."""
+        o, why = self.options, ""
+        deadline = time.monotonic() + o.vent_timeout_s
+        while True:
+            try:
+                with self._lock:
+                    pressure = float(self.backend.read()[0])
+                self.last_vent_kpa, why = pressure, f"it reads {pressure:.1f} kPa"
+                if pressure <= o.safe_pressure_kpa:  # NaN is not
+                    return ""
+            except Exception as exc:  # no read-back is no verification
+                text = str(exc) if isinstance(exc, PlantFault) else f"{type(exc).__name__}: {exc}"
+                why = f"the pressure cannot be read back ({text})"
+            if time.monotonic() >= deadline:
+                break
+            time.sleep(VERIFY_POLL_S)
+        danger = (
+            f"DANGER: {self.name}: the vent is not verified: {why} {o.vent_timeout_s:g} s after "
+            f"VENT (plant.safe_pressure_kpa={o.safe_pressure_kpa:g}): the actuator may still "
+            f"be pressurised, vent it by hand"
+        )
+        if self.danger is None:
+            self.danger = danger
+            try:
+                print(danger, file=sys.stderr, flush=True)
+            except (OSError, ValueError):  # no console left: the run's reason still says it
+                pass
+        return danger
 
     # ------------------------------------------------------------------ idle monitor
     def _start_monitor(self) -> None:
@@ -388,7 +485,8 @@ class HardwarePlant:
                     if self._busy or self._stop.is_set() or self.fault is not None:
                         continue
                     if self._held > 0:
-                        self._call("SET", self.backend.set_pressure, self._held)
+                        applied = self._call("SET", self.backend.set_pressure, self._held)
+                        self._check_applied(self._held, applied)
                     self._read()
             except PlantFault as exc:  # vented already; the next step() raises it
                 self.fault = f"while idle between steps: {exc}"

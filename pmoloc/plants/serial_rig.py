@@ -31,8 +31,13 @@ or stopped (with ``watch_idle: false``, a pause between steps longer than the pe
 rig and fails the run). Choose the period above the longest request round trip plus 2.5
 control periods; ``plant=hardware`` refuses less than 5 periods.
 
-Every reply has a timeout (``timeout_s``); stale input is flushed before each request, so a
-reply that arrives late cannot be taken for the answer to the next request. Failures raise
+Every reply has a timeout (``timeout_s``) and a length (:data:`MAX_REPLY_BYTES`: the longest
+valid reply is some 40 bytes); stale input is flushed before each request, so a reply that
+arrives late cannot be taken for the answer to the next request. What a board sends is quoted in
+messages, the console and MLflow tags cut to :data:`QUOTE_CHARS` characters (a board streaming
+noise gives one short line, not kilobytes). The port is checked when the plant is built,
+before anything is logged (:func:`check_port`): a missing device, a regular file or a device
+that is not a terminal (``/dev/zero``) is one line naming ``plant.port``. Failures raise
 :class:`~pmoloc.errors.PlantFault` (:class:`RigTimeout`, :class:`RigError` and its
 :class:`RigWatchdog`, :class:`RigGarbage`, :class:`RigDisconnected`) whose message names the
 port, the request and what came back; :class:`~pmoloc.plants.hardware.HardwarePlant` turns them
@@ -47,7 +52,10 @@ last_set > period) { dac = 0; tripped = true; }``.
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
+import stat
 import time
 from collections import deque
 from collections.abc import Mapping
@@ -63,6 +71,50 @@ except ImportError:  # Windows
 PROTOCOL_VERSION = 1  #: the version of the line protocol above that this module speaks
 #: its keys in ``plant=hardware``
 CONFIG_KEYS = ("port", "baudrate", "timeout_s", "boot_s", "watchdog_ms")
+MAX_REPLY_BYTES = 256  #: a reply line longer than this is garbage (the valid ones are ~40 bytes)
+QUOTE_CHARS = 80  #: at most this much of what a board sent is quoted in a message
+
+
+def quote(raw: bytes | str, bare: bool = False) -> str:
+    """``repr`` of what a board sent (``bare``: the text itself), cut to :data:`QUOTE_CHARS`
+    characters (then with its length)."""
+    text = raw if bare and isinstance(raw, str) else repr(raw)
+    if len(text) <= QUOTE_CHARS:
+        return text
+    return f"{text[:QUOTE_CHARS]}... ({len(raw)} {'bytes' if isinstance(raw, bytes) else 'chars'})"
+
+
+def check_port(port: str, key: str = "plant.port") -> None:
+    """Refuse a port that cannot be a rig, before anything runs: a path that does not exist,
+    is not a character device (a regular file, a directory) or is one but not a terminal
+    (``/dev/zero``, ``/dev/null``). URLs (``socket://``, ``rfc2217://``) and Windows names
+    (``COM3``) are left to pyserial.
+
+    Raises:
+        ConfigError: naming ``key``.
+    """
+    if "://" in port or not port.startswith("/"):
+        return
+    try:
+        mode = os.stat(port).st_mode
+    except FileNotFoundError:
+        why = f"no such device {port!r} (is the rig plugged in? ls /dev/tty*)"
+        raise ConfigError(key, why) from None
+    except OSError as exc:
+        raise ConfigError(key, f"{port!r}: {exc.strerror or exc}") from None
+    if not stat.S_ISCHR(mode):
+        what = "a directory" if stat.S_ISDIR(mode) else "a regular file"
+        what = what if stat.S_ISDIR(mode) or stat.S_ISREG(mode) else "not a device"
+        raise ConfigError(key, f"{port!r} is {what}, not a serial port")
+    try:  # a terminal? open without becoming its controlling one, without waiting for carrier
+        fd = os.open(port, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+    except OSError as exc:
+        raise ConfigError(key, f"{port!r} cannot be opened: {exc.strerror or exc}") from None
+    try:
+        if not os.isatty(fd):
+            raise ConfigError(key, f"{port!r} is a device but not a serial port (not a terminal)")
+    finally:
+        os.close(fd)
 
 
 class RigTimeout(PlantFault):
@@ -142,6 +194,7 @@ class SerialRig:
             raise ConfigError(
                 f"{prefix}.baudrate", f"expected an integer, got {kwargs['baudrate']}"
             )
+        check_port(port, f"{prefix}.port")
         return cls(port, **kwargs)
 
     # ------------------------------------------------------------------ RigBackend
@@ -184,7 +237,7 @@ class SerialRig:
         except (RigTimeout, RigGarbage):
             rest = self.request("VENT", "OK")
         if self._numbers("VENT", rest, 1)[0] != 0.0:
-            raise PlantFault(f"{self.name}: VENT acknowledged with {rest!r}, expected 'OK 0'")
+            raise PlantFault(f"{self.name}: VENT acknowledged with {quote(rest)}, expected 'OK 0'")
 
     def close(self) -> None:
         """Close the port (idempotent; does not vent: the plant does that first)."""
@@ -213,7 +266,7 @@ class SerialRig:
             self.history.append(f"> {line}")
             ser.reset_input_buffer()  # a late reply to an earlier request is not ours
             ser.write(line.encode("ascii") + b"\n")
-            raw = ser.read_until(b"\n")
+            raw = ser.read_until(b"\n", MAX_REPLY_BYTES)
         except serial.SerialTimeoutException:
             raise RigTimeout(
                 f"{self.name}: could not send {line!r} within {self.timeout_s:g} s"
@@ -224,26 +277,35 @@ class SerialRig:
                 f"{self.name}: device disconnected or port failed during {line!r}: {exc}"
             ) from None
         if raw:
-            self.history.append(f"< {raw!r}")
+            self.history.append(f"< {quote(raw)}")
+        if len(raw) >= MAX_REPLY_BYTES and not raw.endswith(b"\n"):
+            with contextlib.suppress(Exception):  # the rest of the noise is not a reply either
+                ser.reset_input_buffer()
+            raise RigGarbage(
+                f"{self.name}: garbage reply to {line!r}: more than {MAX_REPLY_BYTES} bytes "
+                f"without a newline: {quote(raw)}"
+            )
         if not raw.endswith(b"\n"):
-            got = f" (got only {raw!r})" if raw else ""
+            got = f" (got only {quote(raw)})" if raw else ""
             raise RigTimeout(f"{self.name}: no reply to {line!r} within {self.timeout_s:g} s{got}")
         try:
             text = raw.decode("ascii").strip()
         except UnicodeDecodeError:
-            raise RigGarbage(f"{self.name}: garbage reply to {line!r}: {raw!r}") from None
+            raise RigGarbage(f"{self.name}: garbage reply to {line!r}: {quote(raw)}") from None
         head, _, rest = text.partition(" ")
         if head == "ERR" and rest.startswith("watchdog"):
             raise RigWatchdog(
-                f"{self.name}: rig error on {line!r}: {rest.strip()} -- the board watchdog vented "
-                f"the rig: no SET reached it for plant.watchdog_ms={self.watchdog_ms} ms (this "
-                f"process was stopped or stalled)"
+                f"{self.name}: rig error on {line!r}: {quote(rest.strip(), bare=True)} -- the "
+                f"board watchdog vented the rig: no SET reached it for "
+                f"plant.watchdog_ms={self.watchdog_ms} ms (this process was stopped or stalled)"
             )
         if head == "ERR":
-            raise RigError(f"{self.name}: rig error on {line!r}: {rest.strip() or '(no message)'}")
+            why = quote(rest.strip(), bare=True) if rest.strip() else "(no message)"
+            raise RigError(f"{self.name}: rig error on {line!r}: {why}")
         if head != expect:
             raise RigGarbage(
-                f"{self.name}: unexpected reply to {line!r}: {text!r} (expected '{expect} ...')"
+                f"{self.name}: unexpected reply to {line!r}: {quote(text)} "
+                f"(expected '{expect} ...')"
             )
         return rest.strip()
 
@@ -255,7 +317,8 @@ class SerialRig:
             return [float(p) for p in parts]
         except ValueError:
             raise RigGarbage(
-                f"{self.name}: unexpected reply to {request!r}: {rest!r} (expected {n} number(s))"
+                f"{self.name}: unexpected reply to {request!r}: {quote(rest)} (expected {n} "
+                "number(s))"
             ) from None
 
     def _handshake(self) -> None:
@@ -276,10 +339,10 @@ class SerialRig:
         if version != str(PROTOCOL_VERSION):
             self.close()
             raise PlantFault(
-                f"{self.name}: protocol version mismatch: the rig speaks version {version!r}, "
+                f"{self.name}: protocol version mismatch: the rig speaks version {quote(version)}, "
                 f"pmoloc speaks version {PROTOCOL_VERSION}; update the rig's firmware or pmoloc"
             )
-        self.rig_name = name.strip()
+        self.rig_name = name.strip()[:64]  # a name, not whatever the board streams
 
     def _arm_watchdog(self) -> None:
         request = f"WATCHDOG {self.watchdog_ms}"

@@ -226,6 +226,12 @@ class SoftActuatorSim:
         return 0.0, self.physics.p_max
 
     @property
+    def last_applied(self) -> float:
+        """The command the valve holds, kPa: the last ``step``'s, rounded to 1 kPa and clipped
+        to ``[0, p_max]`` (0 after ``reset``); the loop's ``u_applied`` column."""
+        return self._cmd
+
+    @property
     def true_angle(self) -> float:
         """The noise-free angle ``θ = θ_f + θ_c``, deg."""
         return self._tf + self._tc
