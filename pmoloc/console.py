@@ -43,7 +43,7 @@ class GuardedStream:
                 self._lose(exc)
 
     def _lose(self, exc: BaseException) -> None:
-        self.lost = f"{type(exc).__name__}: {exc}"
+        self.lost = getattr(exc, "strerror", None) or str(exc) or type(exc).__name__
         with contextlib.suppress(OSError, ValueError, AttributeError):
             fd = self.stream.fileno()
             null = os.open(os.devnull, os.O_WRONLY)

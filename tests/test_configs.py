@@ -39,8 +39,9 @@ DEFAULTS = {
     "mlflow": "default",
 }
 PLANT_TYPES: dict[str, type] = {"sim": SoftActuatorSim, "hardware": HardwarePlant}
-# Options that need a value no default can give (building a hardware plant opens no device).
-REQUIRED = {"plant=hardware": ["plant.port=/dev/ttyFAKE"]}
+# Options that need a value no default can give (building a hardware plant sends nothing; its
+# port must be a terminal: /dev/ptmx is one on every Linux, a new pseudo-terminal's master).
+REQUIRED = {"plant=hardware": ["plant.port=/dev/ptmx"]}
 CONTROLLER_TYPES: dict[str, type] = {"pmoloc": PmolocController}
 REFERENCE_TYPES: dict[str, type] = {
     "random_steps": RandomSteps,

@@ -23,7 +23,7 @@ from omegaconf import OmegaConf
 
 ROOT = Path(__file__).resolve().parents[1]
 TIMESERIES_HEADER = ["t", "iteration", "reference", "angle", "pressure", "u", "u_opt", "v",
-                     "late_ms"]  # fmt: skip
+                     "late_ms", "u_applied"]  # fmt: skip
 ARTIFACTS = {"tracking.png", "config.yaml", "summary.json", "timeseries.csv"}
 TABLE_HEADER = ("iter", "ref (deg)", "error (deg)", "rel. err")
 

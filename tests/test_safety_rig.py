@@ -33,14 +33,14 @@ from test_hardware import (
 )
 from test_hardware import run_py_on_emulator as run_py
 
-from pmoloc.build import MIN_DT, build_experiment
+from pmoloc.build import build_experiment
 from pmoloc.errors import ConfigError, PlantFault
-from pmoloc.loop import TIMESERIES_COLUMNS, LoopConfig, command_bounds, run_closed_loop
+from pmoloc.loop import TIMESERIES_COLUMNS, LoopConfig, run_closed_loop
 from pmoloc.plants import hardware
 from pmoloc.plants.emulator import Emulator
 from pmoloc.plants.hardware import HardwareOptions, HardwarePlant
 from pmoloc.plants.nidaq_rig import NidaqConfig, NidaqRig
-from pmoloc.plants.serial_rig import MAX_REPLY_BYTES, QUOTE_CHARS, SerialRig
+from pmoloc.plants.serial_rig import SerialRig
 from pmoloc.plants.sim import ACTUATORS, SoftActuatorSim
 from pmoloc.references import Steps
 from pmoloc.types import Decision
@@ -321,6 +321,8 @@ class Hostile:
 
 
 def test_no_command_exceeds_the_tightest_cap_on_the_sim_and_on_the_emulator(emulator) -> None:
+    from pmoloc.loop import command_bounds
+
     loop = LoopConfig(num_init_samples=10, init_low=0.0, init_high=200.0)  # beyond every cap
     segments = Steps([40, 60], 0.5).segments(0.1)
     col = TIMESERIES_COLUMNS.index
@@ -339,6 +341,8 @@ def test_no_command_exceeds_the_tightest_cap_on_the_sim_and_on_the_emulator(emul
 
 
 def test_the_plant_and_controller_bounds_compose_to_the_tightest() -> None:
+    from pmoloc.loop import command_bounds
+
     sim = SoftActuatorSim(ACTUATORS["C"])  # p_max 100
     ctrl = controller()  # its config: [0, 120]
     assert command_bounds(sim, ctrl, (0.0, 150.0)) == (0.0, 100.0)
@@ -409,12 +413,14 @@ def test_plant_dt_below_what_the_plant_can_do_is_refused(overrides, floor) -> No
 def test_the_smallest_period_still_builds() -> None:
     from test_configs import resolved
 
+    from pmoloc.build import MIN_DT
+
     assert build_experiment(resolved([f"plant.dt={MIN_DT}"])).plant.dt == MIN_DT
 
 
 def test_sigterm_during_a_long_rig_step_vents_and_kills_the_run(emulator, tmp_path: Path) -> None:
     emu, port = emulator()
-    proc = run_py(tmp_path, port, "plant.dt=5.0")  # each step holds its command for 5 s
+    proc = run_py(tmp_path, port, "plant.dt=5.0", "reference.step_duration_s=10")  # 5 s a step
     deadline = time.monotonic() + 120
     while not any(r.startswith("SET ") for r in emu.received):  # inside the first step
         assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
@@ -442,6 +448,8 @@ class Flood(Emulator):
 
 
 def test_board_garbage_is_quoted_short(emulator, tmp_path: Path) -> None:
+    from pmoloc.plants.serial_rig import MAX_REPLY_BYTES
+
     emu, port = emulator(cls=Flood)
     proc = run_py(tmp_path, port)
     out, err = proc.communicate(timeout=300)
@@ -454,6 +462,8 @@ def test_board_garbage_is_quoted_short(emulator, tmp_path: Path) -> None:
 
 
 def test_a_long_hello_name_is_cut(emulator) -> None:
+    from pmoloc.plants.serial_rig import QUOTE_CHARS
+
     emu, port = emulator(cls=Flood)
     rig = SerialRig(port, timeout_s=0.5, boot_s=0.5)
     rig.open()
@@ -488,7 +498,7 @@ def test_a_closed_stdout_does_not_fail_a_rig_run(emulator, tmp_path: Path) -> No
     proc.wait(timeout=300)
     assert proc.returncode == 0, err
     assert "BrokenPipeError" not in err and "Traceback" not in err, err
-    assert "warning: stdout is closed" in err
+    assert "warning: stdout is closed (Broken pipe)" in err
     run = mlflow_run(tmp_path)
     assert run.info.status == "FINISHED"
     assert vented_last(emu.received) and emu.command == 0.0
@@ -503,7 +513,7 @@ def test_a_guarded_stream_drops_what_it_cannot_write(tmp_path: Path) -> None:
     old = signal.signal(signal.SIGPIPE, signal.SIG_IGN)
     try:
         guarded = GuardedStream(stream, "stderr")
-        assert guarded.write("a line\n") == 7 and "BrokenPipeError" in guarded.lost
+        assert guarded.write("a line\n") == 7 and guarded.lost == "Broken pipe"
         guarded.write("more\n")
         guarded.flush()
         stream.close()  # the rest went to /dev/null: closing finds nothing to complain about
