@@ -448,13 +448,13 @@ class Flood(Emulator):
 
 
 def test_board_garbage_is_quoted_short(emulator, tmp_path: Path) -> None:
-    from pmoloc.plants.serial_rig import MAX_REPLY_BYTES
-
     emu, port = emulator(cls=Flood)
     proc = run_py(tmp_path, port)
     out, err = proc.communicate(timeout=300)
     assert proc.returncode == 1, (out, err)
     assert max(len(line) for line in err.splitlines()) < 1000, max(map(len, err.splitlines()))
+    from pmoloc.plants.serial_rig import MAX_REPLY_BYTES
+
     assert f"more than {MAX_REPLY_BYTES} bytes without a newline" in err
     reason = mlflow_run(tmp_path).data.tags["failure_reason"]
     assert len(reason) < 1000 and "bytes)" in reason
@@ -462,12 +462,12 @@ def test_board_garbage_is_quoted_short(emulator, tmp_path: Path) -> None:
 
 
 def test_a_long_hello_name_is_cut(emulator) -> None:
-    from pmoloc.plants.serial_rig import QUOTE_CHARS
-
     emu, port = emulator(cls=Flood)
     rig = SerialRig(port, timeout_s=0.5, boot_s=0.5)
     rig.open()
     assert rig.rig_name == "N" * 64
+    from pmoloc.plants.serial_rig import QUOTE_CHARS
+
     assert all(len(h) < QUOTE_CHARS + 40 for h in rig.history)
     rig.close()
     emu.name_chars = 5000  # longer than any reply: garbage, quoted short
@@ -504,7 +504,7 @@ def test_a_closed_stdout_does_not_fail_a_rig_run(emulator, tmp_path: Path) -> No
     assert vented_last(emu.received) and emu.command == 0.0
 
 
-def test_a_guarded_stream_drops_what_it_cannot_write(tmp_path: Path) -> None:
+def test_a_guarded_stream_drops_what_it_cannot_write() -> None:
     from pmoloc.console import GuardedStream
 
     r, w = os.pipe()
