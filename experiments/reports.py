@@ -5,9 +5,15 @@ summary block is the finding (``**Finding (<verdict>).** <sentence>``) and its b
 of conditions (each condition's deciding test, estimate [95 % CI] and verdict) and a heatmap.
 
 Every report starts with machine-readable lines (``source:`` the git tree ids of
-:data:`pmoloc.provenance.CODE_DIRS` at generation, ``seeds:``, ``generated:``, ``dirty:``,
-``smoke:``) so that :func:`check_reports` can tell whether ``reports/`` still describes HEAD's
-code. ``summary.md`` is rebuilt from the reports present in its directory (the block between
+:data:`pmoloc.provenance.CODE_DIRS` at generation, ``depends:`` the hash of its dependency
+record, ``seeds:``, ``generated:``, ``dirty:``, ``smoke:``). The dependency record
+``<id>/depends.json`` lists what the report's runs rest on: every run's identity
+(:mod:`pmoloc.runcache`), the normalised hashes of the modules, config files and data files
+those identities are made of, the code that writes the report, and the figure's definition.
+:func:`check_reports` calls a report fresh when all of these hash the same in the working tree
+(no Hydra composition: a few seconds for every report), names what changed when not, and checks
+that the report is complete (its tables, a non-empty PNG). ``summary.md`` is rebuilt from
+the reports present in its directory (the block between
 ``<!-- summary -->`` markers of each), so updating one figure keeps the others' entries.
 """
 
@@ -15,6 +21,8 @@ from __future__ import annotations
 
 import csv
 import datetime as dt
+import hashlib
+import json
 import math
 import re
 import shutil
@@ -41,6 +49,7 @@ TIMES = (("compute_time_s", "compute (s)", 2), ("model_time_s", "model (s)", 2),
 MODEL = (("model_coverage95_mean", "95 % coverage", 3), ("model_nlpd_mean", "NLPD (nats)", 2),
          ("model_rmse_deg_mean", "angle RMSE (°)", 2))  # fmt: skip
 SUMMARY_START, SUMMARY_END = "<!-- summary -->", "<!-- /summary -->"
+DEPENDS = "depends.json"  #: a report's dependency record, in its figure directory
 
 
 def _num(x: float | None, digits: int = 2) -> str:
@@ -129,14 +138,17 @@ def tests_table(claim: Claim, timing: bool = False) -> str:
 
 
 # ---------------------------------------------------------------- a figure's report
-def provenance_lines(seeds: Sequence[int], wall_s: float, n_runs: int, smoke: bool) -> list[str]:
+def provenance_lines(seeds: Sequence[int], wall_s: float, n_runs: int, smoke: bool,
+                     depends: str = "", hits: int = 0) -> list[str]:  # fmt: skip
     ids = tree_ids()
     dirty = dirty_paths(CODE_DIRS) or []
     now = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    cached = f"; {hits} of them from the run cache" if hits else ""
     return [
         "source: " + " ".join(f"{d}={ids[d]}" for d in CODE_DIRS),
+        *([f"depends: {depends}"] if depends else []),
         f"seeds: {seed_range(seeds)}",
-        f"generated: {now}, wall time {wall_s:.0f} s (sum over its {n_runs} runs), by "
+        f"generated: {now}, wall time {wall_s:.0f} s (sum over its {n_runs} runs{cached}), by "
         f"`{command_line()}`",
         "dirty: " + ("yes (" + ", ".join(dirty[:8]) + (", …" if len(dirty) > 8 else "") + ")"
                      if dirty else "no"),
@@ -242,8 +254,10 @@ def render(fig: Figure, result, lines: list[str]) -> str:
 
 
 def finish_figure(fig: Figure, records, errors: list[str], parent, out_root: Path,
-                  wall_s: float, smoke: bool):  # fmt: skip
-    """Judge, draw, write and log one figure whose runs have all ended."""
+                  wall_s: float, smoke: bool, depends: dict | None = None,
+                  hits: int = 0):  # fmt: skip
+    """Judge, draw, write and log one figure whose runs have all ended; ``depends`` (what
+    its runs rest on, :func:`experiments.runner.new_depends`) goes to ``<id>/depends.json``."""
     from experiments.runner import FigureResult
     from pmoloc.plots import heatmap_figure, seeds_figure
 
@@ -252,7 +266,8 @@ def finish_figure(fig: Figure, records, errors: list[str], parent, out_root: Pat
     seeds = tuple(sorted({r.task.seed for r in records}))
     rows = {label: [r.summary for r in records if r.task.label == label] for label, _ in fig.runs}
     series = {r.task.label: r.series for r in records if r.series is not None}
-    result = FigureResult(fig, seeds, rows, series, None, wall_s, smoke, failed=list(errors))
+    result = FigureResult(fig, seeds, rows, series, None, wall_s, smoke, failed=list(errors),
+                          depends=depends or {}, hits=hits)  # fmt: skip
     if errors:
         print(f"\n{fig.id}: {len(errors)} run(s) failed, no report: {errors[0]}", file=sys.stderr)
         parent.end("FAILED", "; ".join(errors)[:5000])
@@ -273,12 +288,18 @@ def finish_figure(fig: Figure, records, errors: list[str], parent, out_root: Pat
                            panels=fig.layout == "panels", **fig.plot)  # fmt: skip
     mpl.savefig(out_dir / f"{fig.id}.png", dpi=110)
     mpl.savefig(out_dir / f"{fig.id}.pdf")
-    report = render(fig, result, provenance_lines(seeds, wall_s, len(records), smoke))
+    digest = ""
+    if depends:
+        text = json.dumps(depends, indent=1, sort_keys=True) + "\n"
+        (out_dir / DEPENDS).write_text(text)
+        digest = depends_digest(text)
+    report = render(fig, result, provenance_lines(seeds, wall_s, len(records), smoke, digest,
+                                                  hits))  # fmt: skip
     result.report = out_root / f"{fig.id}.md"
     result.report.write_text(report)
     _write_runs_csv(out_dir / "runs.csv", rows)
     parent.client.log_text(parent.run_id, report, f"{fig.id}.md")
-    for name in (f"{fig.id}.png", f"{fig.id}.pdf", "runs.csv"):
+    for name in (f"{fig.id}.png", f"{fig.id}.pdf", "runs.csv", *([DEPENDS] if depends else [])):
         parent.log_file(out_dir / name)
     metrics = {}
     for label in rows:
@@ -293,6 +314,7 @@ def finish_figure(fig: Figure, records, errors: list[str], parent, out_root: Pat
             )
     parent.log_metrics(metrics)
     parent.client.set_tag(parent.run_id, "claim_verdict", result.claim.verdict)
+    parent.client.set_tag(parent.run_id, "cache_hits", f"{hits} of {len(records)}")
     parent.end("FINISHED")
     return result
 
@@ -316,7 +338,7 @@ def _write_runs_csv(path: Path, rows: dict[str, list[dict]]) -> None:
 def parse_header(text: str) -> dict[str, str]:
     """The ``key: value`` lines of a report's header (source, seeds, generated, dirty, smoke)."""
     out = {}
-    for key in ("source", "seeds", "generated", "dirty", "smoke"):
+    for key in ("source", "depends", "seeds", "generated", "dirty", "smoke"):
         m = re.search(rf"^{key}: (.*?)\s*$", text, re.MULTILINE)
         if m:
             out[key] = m.group(1)
@@ -416,24 +438,143 @@ def update_reports(results, out_root: Path, reports: Path = REPORTS,
         shutil.copyfile(r.report, reports / f"{fid}.md")
         (reports / fid).mkdir(exist_ok=True)
         shutil.copyfile(out_root / fid / f"{fid}.png", reports / fid / f"{fid}.png")
+        if (out_root / fid / DEPENDS).is_file():
+            shutil.copyfile(out_root / fid / DEPENDS, reports / fid / DEPENDS)
     write_summary(reports, all_wall_s)
 
 
-def check_reports(reports: Path = REPORTS) -> list[tuple[str, str]]:
-    """``(figure or study id, why)`` for every committed report that does not describe HEAD's
-    code."""
-    head = tree_ids()
+def depends_digest(text: str) -> str:
+    """The hash of a dependency record's text, stated in its report's header."""
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _module_file(name: str, root: Path) -> str:
+    from pmoloc import runcache
+
+    path = runcache.module_path(name, root)
+    return path.relative_to(root).as_posix() if path else name.replace(".", "/") + ".py"
+
+
+def changed_dependencies(fid: str, dep: dict, root: Path = PROJECT_ROOT) -> list[str]:
+    """What changed since a report's runs were made, from its dependency record: the modules
+    (by file), config files, data files, report code or figure definition whose hash differs
+    in the tree at ``root``; empty if every run it rests on has the same identity."""
+    from experiments.runner import figure_hash
+    from pmoloc import runcache
+
+    if dep.get("format") != runcache.FORMAT:
+        return [f"its dependency record is of format {dep.get('format')!r}, not "
+                f"{runcache.FORMAT!r}"]  # fmt: skip
+    out = []
+    if dep.get("figure") != figure_hash(ENTRIES[fid]):
+        out.append(f"the runs of {fid} (experiments/figures.py or studies.py)")
+    for key in ("modules", "code"):
+        for name, h in sorted(dep.get(key, {}).items()):
+            try:
+                now = runcache.module_hash(name, root)
+            except (ValueError, OSError, SyntaxError):
+                now = "missing"
+            if now != h:
+                out.append(_module_file(name, root))
+    out += [rel for rel, h in sorted(dep.get("conf", {}).items())
+            if runcache.conf_hash(rel, root) != h]  # fmt: skip
+    out += [rel for rel, h in sorted(dep.get("data", {}).items())
+            if runcache.file_hash(rel, root) != h]  # fmt: skip
+    return sorted(set(out), key=out.index)
+
+
+def _seed_count(seeds: str) -> int:
+    """How many seeds a header's ``seeds:`` names (``0-9``: 10; ``0,2,5``: 3)."""
+    n = 0
+    for part in filter(None, seeds.split(",")):
+        lo, _, hi = part.partition("-")
+        try:
+            n += int(hi or lo) - int(lo) + 1
+        except ValueError:
+            return 0
+    return n
+
+
+def report_problems(fid: str, text: str, reports: Path) -> list[str]:
+    """What is missing from a report: its title, summary block, a row per run in its runs
+    table (with its seed count), a study's conditions grid, a non-empty PNG."""
+    fig = ENTRIES[fid]
+    problems = []
+    if not re.search(rf"^## {re.escape(fid)}: ", text, re.MULTILINE):
+        problems.append("no title")
+    block = text.split(SUMMARY_START, 1)[-1].split(SUMMARY_END, 1)
+    if SUMMARY_START not in text or len(block) < 2 or not block[0].strip():
+        problems.append("no summary block")
+    seeds = parse_header(text).get("seeds", "")
+    n_seeds = _seed_count(seeds)
+    runs = text.split("### Runs", 1)[-1].split("###", 1)[0] if "### Runs" in text else ""
+    cells = {}
+    for line in runs.splitlines():
+        parts = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(parts) > 2:
+            cells[parts[0]] = parts
+    for label, _ in fig.runs:
+        row = cells.get(label)
+        if row is None:
+            problems.append(f"no row for run {label!r} in its runs table")
+            break
+        if row[1] != str(n_seeds):
+            problems.append(f"run {label!r} has n = {row[1]}, the header states {n_seeds} seeds")
+            break
+    if fig.study is not None:
+        grid = text.split("### Conditions", 1)[-1].split("###", 1)[0] if "### Conditions" in \
+            text else ""  # fmt: skip
+        for label, _ in fig.study.rows:
+            if not re.search(rf"^\| {re.escape(label)} \|", grid, re.MULTILINE):
+                problems.append(f"no row {label!r} in its conditions grid")
+                break
+    png = reports / fid / f"{fid}.png"
+    try:
+        with open(png, "rb") as f:
+            head = f.read(8)
+        if head != b"\x89PNG\r\n\x1a\n" or png.stat().st_size < 1000:
+            problems.append(f"{fid}/{fid}.png is empty or not a PNG")
+    except OSError:
+        problems.append(f"no {fid}/{fid}.png")
+    return problems
+
+
+def check_reports(reports: Path = REPORTS, root: Path = PROJECT_ROOT,
+                  ids: Sequence[str] | None = None) -> list[tuple[str, str]]:  # fmt: skip
+    """``(figure or study id, why)`` for every report in ``reports`` that does not describe
+    the code in the tree at ``root``, is incomplete, or is marked dirty or smoke.
+
+    A report is fresh when every run it rests on has the same identity now: its dependency
+    record's hashes (modules, config files, data files, report code, figure definition) all
+    match (:func:`changed_dependencies`); a stale one names what changed."""
     stale = []
-    for fid in ENTRIES:
+    for fid in ids or ENTRIES:
         path = reports / f"{fid}.md"
         if not path.is_file():
             stale.append((fid, "no report"))
             continue
-        h = parse_header(path.read_text())
-        recorded = dict(kv.split("=", 1) for kv in h.get("source", "").split() if "=" in kv)
-        moved = [d for d in CODE_DIRS if recorded.get(d) != head[d]]
-        if moved:
-            stale.append((fid, "generated from other code in " + ", ".join(f"{d}/" for d in moved)))
+        text = path.read_text()
+        h = parse_header(text)
+        if problems := report_problems(fid, text, reports):
+            stale.append((fid, "incomplete: " + "; ".join(problems)))
+            continue
+        dep_path = reports / fid / DEPENDS
+        try:
+            dep_text = dep_path.read_text()
+            dep = json.loads(dep_text)
+        except (OSError, ValueError):
+            stale.append((fid, f"no dependency record ({fid}/{DEPENDS}): regenerate it"))
+            continue
+        if h.get("depends") != depends_digest(dep_text):
+            stale.append((fid, f"{fid}/{DEPENDS} is not the record of this report"))
+        elif changed := changed_dependencies(fid, dep, root):
+            more = f" (and {len(changed) - 4} more)" if len(changed) > 4 else ""
+            stale.append((fid, "changed since: " + ", ".join(changed[:4]) + more))
+        elif dep.get("seeds") != ENTRIES[fid].seeds:
+            stale.append((fid, f"{dep.get('seeds')} seeds, the figure states "
+                               f"{ENTRIES[fid].seeds}"))  # fmt: skip
+        elif dep.get("overrides"):
+            stale.append((fid, "generated with overrides " + " ".join(dep["overrides"])))
         elif h.get("dirty", "yes") != "no":
             stale.append((fid, "generated with uncommitted changes"))
         elif h.get("smoke", "no") != "no":

@@ -12,6 +12,7 @@ seeded by its config alone.
 
 from __future__ import annotations
 
+import dataclasses
 import multiprocessing
 import os
 import sys
@@ -34,7 +35,7 @@ CONF_DIR = PROJECT_ROOT / "conf"
 
 @dataclass(frozen=True)
 class Task:
-    """One run of a figure: a label at a seed."""
+    """One run of a figure: a label at a seed, with its resolved config and identity."""
 
     fig_id: str
     label: str
@@ -43,6 +44,9 @@ class Task:
     out_dir: str
     parent_run_id: str
     keep_series: bool  #: return the trajectory (the figure's first seed: drawn)
+    config: dict | None = None  #: the resolved config (``None``: composed by the worker)
+    identity: dict | None = None  #: :meth:`pmoloc.runcache.Identity.as_dict`
+    cache_dir: str | None = None  #: store the finished run there (``None``: no cache)
 
 
 @dataclass
@@ -55,6 +59,7 @@ class Record:
     reason: str
     wall_s: float  #: the run's wall time, set-up and logging included
     series: dict[str, np.ndarray] | None = None
+    cached: bool = False  #: read from the run cache, not computed now
 
 
 @dataclass
@@ -70,16 +75,43 @@ class FigureResult:
     smoke: bool
     report: Path | None = None
     failed: list[str] = field(default_factory=list)
+    depends: dict[str, Any] = field(default_factory=dict)  #: what its runs rest on
+    hits: int = 0  #: runs read from the cache
+
+
+def _compose(overrides: Sequence[str], hydra_config: bool = False):
+    from hydra import compose
+
+    return compose(config_name="config", overrides=list(overrides),
+                   return_hydra_config=hydra_config)  # fmt: skip
 
 
 def compose_run(overrides: Sequence[str]) -> dict:
     """The resolved config of ``conf/config.yaml`` with ``overrides`` (as ``run.py`` sees it)."""
-    from hydra import compose, initialize_config_dir
+    from hydra import initialize_config_dir
     from omegaconf import OmegaConf
 
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        cfg = compose(config_name="config", overrides=list(overrides))
+        cfg = _compose(overrides)
     return OmegaConf.to_container(cfg, resolve=True)
+
+
+def compose_seeds(overrides: Sequence[str], seeds: Sequence[int]) -> tuple[list[dict], dict]:
+    """The resolved configs of ``overrides`` at each of ``seeds`` (one composition: ``seed`` is
+    set before resolving, as ``seed=k`` would), and the config groups chosen
+    (``{"controller": "pilco", ...}``). Call inside ``initialize_config_dir``."""
+    from omegaconf import OmegaConf, open_dict
+
+    cfg = _compose(overrides, hydra_config=True)
+    choices = {k: v for k, v in OmegaConf.to_container(cfg.hydra.runtime.choices).items()
+               if not k.startswith("hydra") and v is not None}  # fmt: skip
+    with open_dict(cfg):
+        del cfg["hydra"]
+    out = []
+    for seed in seeds:
+        cfg.seed = seed
+        out.append(OmegaConf.to_container(cfg, resolve=True))
+    return out, choices
 
 
 def experiment_name(fid: str) -> str:
@@ -88,37 +120,94 @@ def experiment_name(fid: str) -> str:
 
 
 def run_task(task: Task) -> Record:
-    """Run one task (in a worker process or in-process) and return its record."""
+    """Run one task (in a worker process or in-process) and return its record; with
+    ``task.cache_dir``, a finished run is stored there under its identity."""
     tic = time.perf_counter()
 
     from pmoloc.runner import run_experiment
 
-    cfg = compose_run(task.overrides)
-    cfg["mlflow"]["experiment"] = experiment_name(task.fig_id)
+    cfg = task.config if task.config is not None else compose_run(task.overrides)
+    cfg = {**cfg, "mlflow": {**cfg["mlflow"], "experiment": experiment_name(task.fig_id)}}
     smoke = " (smoke)" if cfg.get("smoke") else ""
+    ident = task.identity or {}
     outcome = run_experiment(
         cfg, task.out_dir, parent_run_id=task.parent_run_id,
         run_name=f"{task.fig_id} {task.label} seed{task.seed}{smoke}",
-        tags={"figure": task.fig_id, "label": task.label, "seed": str(task.seed)},
+        tags={"figure": task.fig_id, "label": task.label, "seed": str(task.seed),
+              **({"run_identity": ident["key"]} if ident else {})},
+        figures=task.keep_series, extra={"identity": ident} if ident else None,
     )  # fmt: skip
     duration = float(outcome.config["reference"].get("step_duration_s", 3.0))  # after smoke
     summary = {**outcome.summary, "seed": task.seed, "step_duration_s": duration}
-    series = None
-    if task.keep_series:
-        ts = outcome.result.timeseries.as_arrays()
-        keep = ts["iteration"] >= 0
-        series = {k: v[keep] for k, v in ts.items()}
+    ts = outcome.result.timeseries.as_arrays()
+    keep = ts["iteration"] >= 0
+    series = {k: v[keep] for k, v in ts.items()}
     status, reason = outcome.result.status, outcome.result.reason
-    return Record(task, summary, status, reason, time.perf_counter() - tic, series)
+    wall = time.perf_counter() - tic
+    if task.cache_dir and ident and status == "FINISHED" and not outcome.interrupted:
+        from pmoloc.runcache import RunCache
+
+        RunCache(task.cache_dir).put(ident["key"], {
+            "summary": summary, "status": status, "reason": reason, "wall_s": wall,
+            "identity": ident, "label": task.label, "figure": task.fig_id}, series)  # fmt: skip
+    return Record(task, summary, status, reason, wall, series if task.keep_series else None)
 
 
-def _init_worker(command: str) -> None:
+def _worker_task(task: Task) -> Record:
+    """:func:`run_task` in a pool worker: an interrupted worker (Ctrl-C, SIGTERM: the run is
+    ended KILLED first) exits instead of taking the next task."""
+    try:
+        return run_task(task)
+    except KeyboardInterrupt:
+        sys.stderr.flush()
+        os._exit(130)
+
+
+def _watch_parent(parent: int) -> None:
+    """End this worker when the process that started it is gone (reparented): first as a
+    signal would (the run in progress ends KILLED), then for certain."""
+    import signal
+    import threading
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(30.0)
+        os._exit(130)
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
+def _init_worker(command: str, parent: int) -> None:
+    from pmoloc import signals
+
     export_command(command)  # the worker's runs carry the command that started the figure
     os.environ["OMP_NUM_THREADS"] = "1"  # one core per worker (PILCO's search_threads reads it)
+    signals.install()  # SIGTERM, SIGHUP, ...: the run ends KILLED, as on Ctrl-C
+    _watch_parent(parent)
+
+
+def _stop_pool(pool: ProcessPoolExecutor, grace_s: float = 10.0) -> None:
+    """End a pool's workers now: SIGTERM (each ends its run KILLED and exits), then SIGKILL
+    for any still alive after ``grace_s``."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in procs:
+        if p.is_alive():
+            p.terminate()
+    deadline = time.monotonic() + grace_s
+    for p in procs:
+        p.join(max(0.0, deadline - time.monotonic()))
+        if p.is_alive():
+            p.kill()
+            p.join(1.0)
 
 
 def _execute(tasks: Sequence[Task], jobs: int) -> Iterator[tuple[Task, Record | BaseException]]:
-    """Run ``tasks`` on ``jobs`` processes (in-process if 1), yielding as they finish."""
+    """Run ``tasks`` on ``jobs`` processes (in-process if 1), yielding as they finish. On any
+    exception (Ctrl-C, SIGTERM, an error of the caller) the workers are ended before it
+    propagates: none outlives this call."""
     if jobs <= 1:
         for task in tasks:
             try:
@@ -127,20 +216,22 @@ def _execute(tasks: Sequence[Task], jobs: int) -> Iterator[tuple[Task, Record | 
                 yield task, exc
         return
     ctx = multiprocessing.get_context("spawn")  # no fork of a process holding torch threads
-    with ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_init_worker,
-                             initargs=(command_line(),)) as pool:  # fmt: skip
-        pending: dict[Future, Task] = {pool.submit(run_task, t): t for t in tasks}
-        try:
-            while pending:
-                done, _ = wait(pending, return_when=FIRST_COMPLETED)
-                for fut in done:
-                    task = pending.pop(fut)
-                    exc = fut.exception()
-                    yield task, exc if exc is not None else fut.result()
-        except BaseException:
-            for fut in pending:
-                fut.cancel()
-            raise
+    pool = ProcessPoolExecutor(min(jobs, max(len(tasks), 1)), mp_context=ctx,
+                               initializer=_init_worker,
+                               initargs=(command_line(), os.getpid()))  # fmt: skip
+    pending: dict[Future, Task] = {}
+    try:
+        pending.update({pool.submit(_worker_task, t): t for t in tasks})
+        while pending:
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in done:
+                task = pending.pop(fut)
+                exc = fut.exception()
+                yield task, exc if exc is not None else fut.result()
+    except BaseException:
+        _stop_pool(pool)
+        raise
+    pool.shutdown(wait=True)
 
 
 def progress(done: int, total: int, text: str) -> None:
@@ -161,78 +252,207 @@ def run_figures(
     out_root: str | Path = "outputs/experiments",
     seeds: int | None = None,
     jobs: int | None = None,
+    cache: str | Path | None = None,
 ) -> list[FigureResult]:
     """Run figures ``ids`` over seeds and write their reports to ``out_root``.
+
+    Every run's identity (:func:`pmoloc.runcache.identity`) is computed first; runs of the
+    same identity (shared by several figures) are computed once, and with ``cache`` a run
+    found there is not computed at all.
 
     Args:
         ids: figure and study ids of :data:`experiments.studies.ENTRIES`.
         overrides: Hydra overrides applied to every run (not ``seed``: use ``seeds``).
         out_root: the output directory (reports, figures, every run's files).
-        seeds: seeds ``0..seeds-1`` for every figure; default: each figure's own count.
+        seeds: seeds ``0..seeds-1`` for every figure; default: each figure's own count (2
+            with ``smoke=true``, at most the figure's).
         jobs: worker processes; default: the machine's cores (1 runs in-process).
+        cache: the run cache directory (:class:`pmoloc.runcache.RunCache`); ``None``: none.
 
     Returns:
         One :class:`FigureResult` per figure; a figure with a failed run has no claim.
     """
+    from hydra import initialize_config_dir
+
     from experiments.reports import finish_figure, write_summary
+    from pmoloc import runcache
     from pmoloc.tracking import RunTracker
 
     out_root = Path(out_root)
     out_root.mkdir(parents=True, exist_ok=True)
     jobs = default_jobs() if jobs is None else jobs
     tic = time.perf_counter()
-    base = compose_run(list(overrides))
-    smoke = bool(base.get("smoke"))
-    uri = base["mlflow"].get("tracking_uri")
-    parents: dict[str, Any] = {}
+    store = runcache.RunCache(cache) if cache is not None else None
     tasks: list[Task] = []
-    counts: dict[str, int] = {}
+    depends: dict[str, dict] = {}
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        base = _resolved(_compose(list(overrides)))
+        smoke = bool(base.get("smoke"))
+        uri = base["mlflow"].get("tracking_uri")
+        for fid in ids:
+            fig = ENTRIES[fid]
+            k = seeds or (min(fig.seeds, SMOKE_SEEDS) if smoke else fig.seeds)
+            where = [o for o in overrides if not o.lstrip("+~").startswith("mlflow.")]
+            dep = depends[fid] = new_depends(fig, k, where, smoke)
+            for label, run_overrides in fig.runs:
+                ov = (*fig.common, *run_overrides, *overrides)
+                cfgs, choices = compose_seeds(ov, range(k))
+                add_conf_files(dep, choices)
+                for seed, cfg in enumerate(cfgs):
+                    ident = runcache.identity(cfg)
+                    add_identity(dep, label, ident)
+                    tasks.append(Task(
+                        fid, label, (*ov, f"seed={seed}"), seed,
+                        str(out_root / fid / "runs" / slug(label) / f"seed{seed}"), "",
+                        keep_series=seed == 0 and fig.study is None, config=cfg,
+                        identity=ident.as_dict(),
+                        cache_dir=None if store is None else str(store.directory),
+                    ))  # fmt: skip
+    parents: dict[str, Any] = {}
     for fid in ids:
-        fig = ENTRIES[fid]
-        k = seeds or fig.seeds
+        fig, k = ENTRIES[fid], depends[fid]["seeds"]
         parents[fid] = RunTracker(
             out_root / fid, experiment=experiment_name(fid),
             run_name=f"{fid}: {fig.title}, seeds 0-{k - 1}{' (smoke)' if smoke else ''}",
             tracking_uri=uri, tags={"figure": fid, "overrides": " ".join(overrides),
                                     "seeds": str(k), "smoke": str(smoke).lower()},
         )  # fmt: skip
-        for label, run_overrides in fig.runs:
-            for seed in range(k):
-                tasks.append(Task(
-                    fid, label, (*fig.common, *run_overrides, *overrides, f"seed={seed}"), seed,
-                    str(out_root / fid / "runs" / slug(label) / f"seed{seed}"),
-                    parents[fid].run_id, keep_series=seed == 0 and fig.study is None,
-                ))  # fmt: skip
-        counts[fid] = len(fig.runs) * k
-    tasks.sort(key=lambda t: "pilco" not in " ".join(t.overrides))  # longest first
+    tasks = [dataclasses.replace(t, parent_run_id=parents[t.fig_id].run_id) for t in tasks]
+    counts = {fid: sum(t.fig_id == fid for t in tasks) for fid in ids}
+    # one computation per identity: the first task of each runs, the others share its record
+    groups: dict[str, list[Task]] = {}
+    for t in tasks:
+        groups.setdefault(t.identity["key"], []).append(t)
+    hits: dict[str, Record] = {}
+    if store is not None:
+        for key, group in groups.items():
+            if (found := store.get(key)) is not None:
+                hits[key] = Record(
+                    group[0],
+                    found["summary"],
+                    found["status"],
+                    found["reason"],
+                    float(found["wall_s"]),
+                    found["series"],
+                    cached=True,
+                )
+    todo = [g[0] for key, g in groups.items() if key not in hits]
+    if any(g[0].keep_series is False and any(t.keep_series for t in g) for g in groups.values()):
+        todo = [dataclasses.replace(t, keep_series=any(u.keep_series for u in groups[
+            t.identity["key"]])) for t in todo]  # fmt: skip
+    todo.sort(key=lambda t: "pilco" not in " ".join(t.overrides))  # longest first
+    shared = len(tasks) - len(groups)
+    print(f"{len(tasks)} runs: {len(hits)} in the run cache, {len(todo)} to compute"
+          + (f", {shared} shared by several figures (computed once)" if shared else ""),
+          file=sys.stderr)  # fmt: skip
     records: dict[str, list[Record]] = {fid: [] for fid in ids}
     errors: dict[str, list[str]] = {fid: [] for fid in ids}
+    hit_counts = dict.fromkeys(ids, 0)
     results: dict[str, FigureResult] = {}
     ended = dict.fromkeys(ids, 0)
-    try:
-        for done, (task, rec) in enumerate(_execute(tasks, jobs), start=1):
-            progress(done, len(tasks), f"{task.fig_id}: {task.label}, seed {task.seed}")
-            fid = task.fig_id
+
+    def settle(key: str, rec: Record | BaseException, cached: bool) -> None:
+        for t in groups[key]:
+            fid = t.fig_id
             if isinstance(rec, BaseException):
-                errors[fid].append(f"{task.label} seed {task.seed}: {rec!r}")
+                errors[fid].append(f"{t.label} seed {t.seed}: {rec!r}")
             else:
-                records[fid].append(rec)
+                mine = dataclasses.replace(
+                    rec,
+                    task=t,
+                    series=rec.series if t.keep_series else None,
+                    cached=cached or t is not rec.task,
+                )
+                records[fid].append(mine)
+                hit_counts[fid] += mine.cached
                 if rec.status != "FINISHED":
-                    errors[fid].append(f"{task.label} seed {task.seed}: {rec.reason}")
+                    errors[fid].append(f"{t.label} seed {t.seed}: {rec.reason}")
+                elif mine.cached:
+                    _write_cached_summary(t, rec.summary)
             ended[fid] += 1
             if ended[fid] == counts[fid]:
                 results[fid] = finish_figure(
                     ENTRIES[fid], records[fid], errors[fid], parents[fid], out_root,
                     wall_s=sum(r.wall_s for r in records[fid]), smoke=smoke,
+                    depends=depends[fid], hits=hit_counts[fid],
                 )  # fmt: skip
+
+    try:
+        for key, rec in hits.items():
+            settle(key, rec, cached=True)
+        for done, (task, rec) in enumerate(_execute(todo, jobs), start=1):
+            progress(done, len(todo), f"{task.fig_id}: {task.label}, seed {task.seed}")
+            settle(task.identity["key"], rec, cached=False)
     except BaseException as exc:
         for fid, parent in parents.items():
             if fid not in results:
                 parent.end("KILLED" if isinstance(exc, KeyboardInterrupt) else "FAILED", repr(exc))
         raise
     finally:
-        print(file=sys.stderr)
+        if todo:
+            print(file=sys.stderr)
     ordered = [results[fid] for fid in ids]
     everything = set(ids) == set(ENTRIES)
     write_summary(out_root, time.perf_counter() - tic if everything else None)
     return ordered
+
+
+SMOKE_SEEDS = 2  #: a smoke figure's seeds unless ``seeds=`` says otherwise
+
+
+def _resolved(cfg) -> dict:
+    from omegaconf import OmegaConf
+
+    return OmegaConf.to_container(cfg, resolve=True)
+
+
+def _write_cached_summary(task: Task, summary: dict) -> None:
+    """A run read from the cache still leaves its ``summary.json`` where the figure's runs go."""
+    from pmoloc.tracking import strict_json
+
+    try:
+        path = Path(task.out_dir)
+        path.mkdir(parents=True, exist_ok=True)
+        (path / "summary.json").write_text(strict_json(summary))
+    except OSError:  # the figure's report does not need it
+        pass
+
+
+# ---------------------------------------------------------------- what a report rests on
+def new_depends(fig: Figure, seeds: int, overrides: list[str], smoke: bool) -> dict:
+    """The dependency record of a figure about to run (filled by :func:`add_identity`);
+    ``overrides``: those that change runs (not where they are logged, ``mlflow.*``)."""
+    from pmoloc import runcache
+
+    return {"format": runcache.FORMAT, "figure": figure_hash(fig), "seeds": seeds,
+            "overrides": overrides, "smoke": smoke, "modules": {}, "conf": {}, "data": {},
+            "code": {m: runcache.module_hash(m) for m in runcache.closure(REPORT_CODE)},
+            "runs": {}}  # fmt: skip
+
+
+#: the code that turns runs into a report (claims, tables, drawings) and composes the runs
+REPORT_CODE = ("experiments.reports", "experiments.runner", "experiments.figures",
+               "experiments.studies", "pmoloc.plots")  # fmt: skip
+
+
+def figure_hash(fig: Figure) -> str:
+    """The hash of what a figure runs: its labels and overrides (its code is in ``code``)."""
+    import hashlib
+    import json
+
+    text = json.dumps([fig.id, [list(map(str, r)) for r in fig.runs], list(fig.common)],
+                      default=str)  # fmt: skip
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def add_conf_files(dep: dict, choices: dict[str, str]) -> None:
+    from pmoloc import runcache
+
+    for rel in runcache.conf_files(choices, CONF_DIR):
+        dep["conf"][rel] = runcache.conf_hash(rel)
+
+
+def add_identity(dep: dict, label: str, ident) -> None:
+    dep["modules"].update(ident.modules)
+    dep["data"].update(ident.data)
+    dep["runs"].setdefault(label, []).append(ident.key)

@@ -95,6 +95,8 @@ def run_experiment(
     parent_run_id: str | None = None,
     tags: Mapping[str, str] | None = None,
     run_name: str | None = None,
+    figures: bool = True,
+    extra: Mapping[str, Any] | None = None,
 ) -> Outcome:
     """Build, run and log one closed-loop experiment.
 
@@ -113,6 +115,9 @@ def run_experiment(
         parent_run_id: nest the MLflow run under this run.
         run_name: the MLflow run name (default: ``mlflow.run_name`` of the config).
         tags: extra MLflow tags.
+        figures: draw ``tracking.png`` and ``model.png`` (a figure runner skips them for the
+            runs its reports do not draw: they cost more CPU than a short run's compute).
+        extra: more entries of ``summary.json`` (a figure runner's run identity).
 
     Raises:
         ConfigError: a bad config value, before anything runs or is logged.
@@ -140,10 +145,11 @@ def run_experiment(
             **(tags or {}),
         },
     )
-    extra: dict[str, Any] = {
+    summary_extra: dict[str, Any] = {
         "actuator": exp.actuator.name,
         "controller": exp.controller.name,
         "plant": exp.plant.name,
+        **(extra or {}),
     }
     try:
         tracker.log_config(config, yaml.safe_dump(config, sort_keys=False))
@@ -156,7 +162,7 @@ def run_experiment(
             series=open_timeseries(Path(output_dir) / "timeseries.csv"),
         )
         with signals.shielded("saving the results") as shield:
-            summary = save_results(tracker, exp, result, extra)
+            summary = save_results(tracker, exp, result, summary_extra, figures)
     except BaseException as exc:
         with signals.shielded("ending the MLflow run"):
             tracker.end("KILLED" if isinstance(exc, KeyboardInterrupt) else "FAILED", repr(exc))
@@ -178,7 +184,8 @@ def open_timeseries(path: Path) -> Timeseries:
         raise OutputError(path, f"cannot be written ({exc.strerror or exc})") from exc
 
 
-def save_results(tracker, exp, result: RunResult, extra: dict[str, Any]) -> dict[str, Any]:
+def save_results(tracker, exp, result: RunResult, extra: dict[str, Any],
+                 figures: bool = True) -> dict[str, Any]:  # fmt: skip
     """Keep what the run measured, then draw; end the run. Returns the summary.
 
     In this order: ``summary.json`` and ``timeseries.csv`` (:meth:`RunTracker.save`), the run
@@ -196,10 +203,11 @@ def save_results(tracker, exp, result: RunResult, extra: dict[str, Any]) -> dict
     model_means = diagnostics.run_means(per_iteration)  # None without a model: not logged
     extra.update(model_means)
     tracker.save(result, extra, metrics={**stats, **model_means})  # one batch with the run's
-    title = title_of(exp.controller.name, exp.plant.name)
-    log_figure(tracker, "tracking.png", lambda: figure_of(result, title))
-    indices = [r.index for r in result.iterations]
-    log_figure(tracker, "model.png", lambda: diagnostics.figure(indices, per_iteration, title))
+    if figures:
+        title = title_of(exp.controller.name, exp.plant.name)
+        log_figure(tracker, "tracking.png", lambda: figure_of(result, title))
+        indices = [r.index for r in result.iterations]
+        log_figure(tracker, "model.png", lambda: diagnostics.figure(indices, per_iteration, title))
     result.status, result.reason = tracker.end(result.status, result.reason)
     return tracker.summary
 

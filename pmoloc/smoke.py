@@ -16,6 +16,9 @@ from pmoloc.errors import ConfigError
 
 SMOKE_NUM_STEPS = 3
 SMOKE_INIT_SAMPLES = 40
+#: PILCO's policy search in a smoke run: line searches and evaluations per search (its fast
+#: settings' budget), so that a smoke PILCO run takes seconds, not a minute
+SMOKE_LINE_SEARCHES = 10
 
 
 def check_smoke(cfg: Mapping[str, Any]) -> bool:
@@ -52,8 +55,9 @@ def _cap_number(section: Any, key: str, cap: float) -> None:
 
 def apply_smoke(cfg: dict[str, Any]) -> dict[str, Any]:
     """Shrink a resolved config in place (and return it): at most 3 reference segments
-    (steps of 2 s; one step, sine and ramp for ``varying``), 40 initial samples, a short
-    first hyperparameter fit. Values of the wrong type are left for the build to refuse.
+    (steps of 2 s; one step, sine and ramp for ``varying``), 40 initial samples, short
+    hyperparameter fits, and PILCO's policy search capped at 10 line searches of 10
+    evaluations in all. Values of the wrong type are left for the build to refuse.
 
     Raises:
         ConfigError: naming ``smoke`` if it is there and not a boolean.
@@ -72,4 +76,10 @@ def apply_smoke(cfg: dict[str, Any]) -> dict[str, Any]:
     controller = cfg.get("controller")
     if isinstance(controller, dict):
         _cap_integer(controller.get("model"), "first_iters", 20)
+        _cap_integer(controller.get("model"), "refit_iters", 20)
+        _cap_integer(controller, "line_searches", SMOKE_LINE_SEARCHES)
+        if "max_evals" in controller:  # null is "no cap": a smoke run caps it
+            if controller["max_evals"] is None:
+                controller["max_evals"] = SMOKE_LINE_SEARCHES
+            _cap_integer(controller, "max_evals", SMOKE_LINE_SEARCHES)
     return cfg

@@ -1,0 +1,356 @@
+"""What a run depends on, as one hash, and a directory of finished runs keyed by it.
+
+A run's **identity** is the SHA-256 of three parts:
+
+- its resolved config (the seed included; the ``mlflow`` section, which only says where the
+  run is logged, left out), as canonical JSON;
+- the normalised content of every project module it can execute: the static import closure
+  (:func:`closure`) of :data:`ENTRY` (build, loop, tracking, ...) and of the modules the
+  config's ``_target_``\\ s name. A module is normalised by parsing it and dumping its syntax
+  tree without docstrings (comments are not in the tree), so an edit of prose changes nothing;
+- the content of the project files the config names (``plant.dataset: data/A/D1.csv``) and
+  their siblings of the same stem (``D1.gp.json``, the surrogate's fitted hyperparameters).
+
+The closure is computed from the source, not from ``sys.modules``: a warm worker has imported
+the modules of every run it did before, so its ``sys.modules`` would tie a PMOLOC run to PILCO.
+Every ``import`` statement counts, those inside functions too (lazy imports are how a builder
+reaches its controller), so the closure may be larger than what one run executes, never
+smaller. Modules whose only effect is a drawing (:data:`DRAWING_ONLY`) are left out: a cached
+record holds no drawing.
+
+The cache (:class:`RunCache`) is a directory of ``<id[:2]>/<id>/record.json`` (the summary,
+status, identity parts) and ``series.npz`` (the trajectory). An entry is written under a
+temporary name and renamed into place, so concurrent workers never see half an entry and the
+first of two racing writers wins.
+"""
+
+from __future__ import annotations
+
+import ast
+import functools
+import hashlib
+import json
+import os
+import shutil
+import uuid
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pmoloc.provenance import PROJECT_ROOT
+
+#: the project's packages: imports of anything else are the environment's, not hashed
+PACKAGES = ("pmoloc", "experiments")
+#: what every run executes, whatever its config: the run entry (it reaches build, loop, ...)
+ENTRY = ("pmoloc.runner",)
+#: modules that only draw figures; a cached record holds none
+DRAWING_ONLY = frozenset({"pmoloc.plots"})
+#: bump when what a cached record holds, or how a run is wrapped around the entry, changes
+FORMAT = "1"
+DEFAULT_DIR = PROJECT_ROOT / ".cache" / "runs"
+CACHE_ENV = "PMOLOC_RUN_CACHE"  #: overrides :data:`DEFAULT_DIR`
+
+
+def _sha(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+# ---------------------------------------------------------------- modules
+def module_path(name: str, root: Path = PROJECT_ROOT) -> Path | None:
+    """The source file of project module ``name`` (``pmoloc.controllers.pilco``), or ``None``
+    if it is not a project module."""
+    if name.split(".")[0] not in PACKAGES:
+        return None
+    base = root.joinpath(*name.split("."))
+    for path in (base.with_suffix(".py"), base / "__init__.py"):
+        if path.is_file():
+            return path
+    return None
+
+
+def _strip_docstrings(tree: ast.AST) -> ast.AST:
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Module | ast.ClassDef | ast.FunctionDef | ast.AsyncFunctionDef):
+            body = node.body
+            if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant) \
+                    and isinstance(body[0].value.value, str):  # fmt: skip
+                node.body = body[1:] or [ast.Pass()]
+    return tree
+
+
+@functools.lru_cache(maxsize=512)
+def _parsed(path: Path, mtime_ns: int, size: int) -> tuple[str, tuple[ast.AST, ...]]:
+    """(normalised hash, import nodes) of a source file; keyed by its stat, so an edited
+    file is read again."""
+    tree = ast.parse(path.read_bytes(), filename=str(path))
+    imports = tuple(n for n in ast.walk(tree) if isinstance(n, ast.Import | ast.ImportFrom))
+    digest = _sha(ast.dump(_strip_docstrings(tree), include_attributes=False).encode())[:16]
+    return digest, imports
+
+
+def _parse(path: Path) -> tuple[str, tuple[ast.AST, ...]]:
+    st = path.stat()
+    return _parsed(path, st.st_mtime_ns, st.st_size)
+
+
+def module_hash(name: str, root: Path = PROJECT_ROOT) -> str:
+    """The normalised hash of a project module: its syntax tree without docstrings."""
+    path = module_path(name, root)
+    if path is None:
+        raise ValueError(f"{name!r} is not a project module under {root}")
+    return _parse(path)[0]
+
+
+def _imported(name: str, path: Path, root: Path) -> set[str]:
+    """The project modules that ``import`` statements of module ``name`` name (anywhere in
+    it), with the packages a dotted import executes first."""
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    found: set[str] = set()
+    for node in _parse(path)[1]:
+        if isinstance(node, ast.Import):
+            found.update(a.name for a in node.names)
+            continue
+        base = node.module or ""
+        if node.level:  # relative: from .x import y
+            parts = package.split(".")
+            parts = parts[: len(parts) - node.level + 1]
+            base = ".".join([*parts, *([base] if base else [])])
+        found.add(base)
+        found.update(f"{base}.{a.name}" for a in node.names)  # from pkg import submodule
+    out = set()
+    for mod in found:
+        parts = mod.split(".")
+        for i in range(1, len(parts) + 1):  # importing a.b.c runs a and a.b first
+            if module_path(".".join(parts[:i]), root) is not None:
+                out.add(".".join(parts[:i]))
+    return out
+
+
+def closure(roots: Iterable[str], root: Path = PROJECT_ROOT) -> tuple[str, ...]:
+    """Every project module reachable from ``roots`` by ``import`` statements (sorted)."""
+    seen: set[str] = set()
+    todo = [r for r in roots if module_path(r, root) is not None]
+    while todo:
+        name = todo.pop()
+        if name in seen or name in DRAWING_ONLY:
+            continue
+        seen.add(name)
+        todo.extend(_imported(name, module_path(name, root), root) - seen)
+    return tuple(sorted(seen))
+
+
+def target_module(target: str, root: Path = PROJECT_ROOT) -> str | None:
+    """The project module a ``_target_`` names (``pkg.mod:attr`` or ``pkg.mod.attr``)."""
+    path = target.replace(":", ".")
+    parts = path.split(".")
+    for i in range(len(parts), 0, -1):
+        if module_path(".".join(parts[:i]), root) is not None:
+            return ".".join(parts[:i])
+    return None
+
+
+def targets(cfg: Any) -> set[str]:
+    """Every ``_target_`` string in a resolved config."""
+    found: set[str] = set()
+    if isinstance(cfg, Mapping):
+        for k, v in cfg.items():
+            if k == "_target_" and isinstance(v, str):
+                found.add(v)
+            else:
+                found |= targets(v)
+    elif isinstance(cfg, list | tuple):
+        for v in cfg:
+            found |= targets(v)
+    return found
+
+
+# ---------------------------------------------------------------- data files
+def _strings(cfg: Any) -> Iterable[str]:
+    if isinstance(cfg, Mapping):
+        for v in cfg.values():
+            yield from _strings(v)
+    elif isinstance(cfg, list | tuple):
+        for v in cfg:
+            yield from _strings(v)
+    elif isinstance(cfg, str):
+        yield cfg
+
+
+def data_files(cfg: Mapping[str, Any], root: Path = PROJECT_ROOT) -> tuple[str, ...]:
+    """Project files a config names (relative to ``root``), with their same-stem siblings."""
+    found: set[str] = set()
+    for s in _strings(cfg):
+        if "/" not in s or "\n" in s or len(s) > 4096:
+            continue
+        path = Path(s) if Path(s).is_absolute() else root / s
+        try:
+            if not path.is_file():
+                continue
+            rel = path.resolve().relative_to(root.resolve())
+        except (OSError, ValueError):  # outside the project: not the project's data
+            continue
+        stem = path.name.split(".")[0]
+        found.add(rel.as_posix())
+        found.update((rel.parent / p.name).as_posix() for p in path.parent.iterdir()
+                     if p.is_file() and p.name.split(".")[0] == stem)  # fmt: skip
+    return tuple(sorted(found))
+
+
+@functools.lru_cache(maxsize=256)
+def _file_hash(path: Path, mtime_ns: int, size: int) -> str:
+    return _sha(path.read_bytes())[:16]
+
+
+def file_hash(rel: str, root: Path = PROJECT_ROOT) -> str:
+    """The content hash of a project file (``"missing"`` if it is gone)."""
+    path = root / rel
+    try:
+        st = path.stat()
+    except OSError:
+        return "missing"
+    return _file_hash(path, st.st_mtime_ns, st.st_size)
+
+
+# ---------------------------------------------------------------- config files
+def conf_files(choices: Mapping[str, str], conf_dir: Path | None = None) -> tuple[str, ...]:
+    """The config files a composition read (project-relative): ``config.yaml``, the file of
+    each chosen group option (``{"controller": "pilco_fast"}``) and those their ``defaults``
+    lists pull in (``pilco_fast.yaml`` starts from ``pilco.yaml``)."""
+    import yaml
+
+    conf_dir = conf_dir or PROJECT_ROOT / "conf"
+    todo = [conf_dir / "config.yaml"]
+    todo += [conf_dir / group / f"{choice}.yaml" for group, choice in choices.items()]
+    seen: set[Path] = set()
+    while todo:
+        path = todo.pop()
+        if path in seen or not path.is_file():
+            continue
+        seen.add(path)
+        try:
+            defaults = (yaml.safe_load(path.read_text()) or {}).get("defaults") or []
+        except (OSError, yaml.YAMLError, AttributeError):
+            continue
+        for entry in defaults if isinstance(defaults, list) else ():
+            if isinstance(entry, str) and entry != "_self_":
+                todo.append(path.parent / f"{entry}.yaml")
+            elif isinstance(entry, dict):
+                for group, choice in entry.items():
+                    group = str(group).removeprefix("override ").lstrip("/")
+                    if isinstance(choice, str) and not group.startswith("hydra"):
+                        todo.append(conf_dir / group / f"{choice}.yaml")
+    root = conf_dir.parent
+    return tuple(sorted(p.relative_to(root).as_posix() for p in seen))
+
+
+def conf_hash(rel: str, root: Path = PROJECT_ROOT) -> str:
+    """The hash of a config file's content as YAML data (comments and layout do not count);
+    ``"missing"`` if it is gone."""
+    import yaml
+
+    try:
+        data = yaml.safe_load((root / rel).read_text())
+    except OSError:
+        return "missing"
+    except yaml.YAMLError:
+        return file_hash(rel, root)
+    return _sha(json.dumps(data, sort_keys=True, default=str).encode())[:16]
+
+
+# ---------------------------------------------------------------- identity
+def config_part(cfg: Mapping[str, Any]) -> dict[str, Any]:
+    """The part of a resolved config that decides a run's numbers (not ``mlflow``)."""
+    return {k: v for k, v in cfg.items() if k != "mlflow"}
+
+
+def config_hash(cfg: Mapping[str, Any]) -> str:
+    text = json.dumps(config_part(cfg), sort_keys=True, separators=(",", ":"), default=repr)
+    return _sha(text.encode())[:16]
+
+
+@dataclass(frozen=True)
+class Identity:
+    """A run's identity and the parts it is the hash of."""
+
+    key: str
+    config: str  #: :func:`config_hash`
+    modules: dict[str, str] = field(default_factory=dict)  #: module -> normalised hash
+    data: dict[str, str] = field(default_factory=dict)  #: project-relative path -> hash
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"key": self.key, "config": self.config, "modules": dict(self.modules),
+                "data": dict(self.data), "format": FORMAT}  # fmt: skip
+
+
+def dependencies(cfg: Mapping[str, Any], root: Path = PROJECT_ROOT) -> tuple[tuple, tuple]:
+    """(modules, data files) a resolved config's run depends on."""
+    mods = {m for t in targets(cfg) if (m := target_module(t, root)) is not None}
+    return closure((*ENTRY, *sorted(mods)), root), data_files(cfg, root)
+
+
+def combine(config: str, modules: Mapping[str, str], data: Mapping[str, str]) -> str:
+    """The identity key of its parts."""
+    text = json.dumps([FORMAT, config, sorted(modules.items()), sorted(data.items())])
+    return _sha(text.encode())
+
+
+def identity(cfg: Mapping[str, Any], root: Path = PROJECT_ROOT) -> Identity:
+    """The identity of the run of resolved config ``cfg`` with the code under ``root``."""
+    mods, files = dependencies(cfg, root)
+    modules = {m: module_hash(m, root) for m in mods}
+    data = {f: file_hash(f, root) for f in files}
+    conf = config_hash(cfg)
+    return Identity(combine(conf, modules, data), conf, modules, data)
+
+
+# ---------------------------------------------------------------- the cache
+class RunCache:
+    """Finished runs by identity in ``directory`` (see the module docstring)."""
+
+    def __init__(self, directory: str | Path | None = None) -> None:
+        self.directory = Path(directory or os.environ.get(CACHE_ENV) or DEFAULT_DIR)
+
+    def _entry(self, key: str) -> Path:
+        return self.directory / key[:2] / key
+
+    def get(self, key: str) -> dict[str, Any] | None:
+        """The record stored for ``key`` (``series`` read back as arrays), or ``None``."""
+        entry = self._entry(key)
+        try:
+            record = json.loads((entry / "record.json").read_text())
+            if record.get("identity", {}).get("key") != key:
+                return None
+            series = entry / "series.npz"
+            if series.is_file():
+                with np.load(series) as z:
+                    record["series"] = {k: z[k] for k in z.files}
+            else:
+                record["series"] = None
+        except (OSError, ValueError, KeyError, EOFError):  # absent, or a damaged entry: recompute
+            return None
+        return record
+
+    def put(self, key: str, record: Mapping[str, Any],
+            series: Mapping[str, np.ndarray] | None = None) -> bool:  # fmt: skip
+        """Store ``record`` (JSON-able) and ``series`` under ``key``; ``False`` if an entry was
+        there already (another worker stored the same run first) or the cache is unwritable."""
+        entry = self._entry(key)
+        if entry.is_dir():
+            return False
+        tmp = self.directory / f".tmp-{uuid.uuid4().hex}"
+        try:
+            tmp.mkdir(parents=True)
+            (tmp / "record.json").write_text(json.dumps(record, allow_nan=True))
+            if series is not None:
+                np.savez_compressed(tmp / "series.npz", **series)
+            entry.parent.mkdir(parents=True, exist_ok=True)
+            os.rename(tmp, entry)  # atomic; fails if entry appeared meanwhile
+            return True
+        except OSError:
+            return False
+        finally:
+            if tmp.exists():
+                shutil.rmtree(tmp, ignore_errors=True)
