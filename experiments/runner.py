@@ -60,6 +60,7 @@ class Record:
     wall_s: float  #: the run's wall time, set-up and logging included
     series: dict[str, np.ndarray] | None = None
     cached: bool = False  #: read from the run cache, not computed now
+    shared: bool = False  #: computed now for another figure's identical run
 
 
 @dataclass
@@ -361,13 +362,14 @@ def run_figures(
                     rec,
                     task=t,
                     series=rec.series if t.keep_series else None,
-                    cached=cached or t is not rec.task,
+                    cached=cached,
+                    shared=not cached and not _same_run(t, rec.task),
                 )
                 records[fid].append(mine)
                 hit_counts[fid] += mine.cached
                 if rec.status != "FINISHED":
                     errors[fid].append(f"{t.label} seed {t.seed}: {rec.reason}")
-                elif mine.cached:
+                elif mine.cached or mine.shared:
                     _write_cached_summary(t, rec.summary)
             ended[fid] += 1
             if ended[fid] == counts[fid]:
@@ -404,6 +406,10 @@ def _resolved(cfg) -> dict:
     from omegaconf import OmegaConf
 
     return OmegaConf.to_container(cfg, resolve=True)
+
+
+def _same_run(a: Task, b: Task) -> bool:
+    return (a.fig_id, a.label, a.seed) == (b.fig_id, b.label, b.seed)
 
 
 def _write_cached_summary(task: Task, summary: dict) -> None:
