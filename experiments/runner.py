@@ -15,7 +15,9 @@ from __future__ import annotations
 import dataclasses
 import multiprocessing
 import os
+import signal
 import sys
+import threading
 import time
 from collections.abc import Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -154,21 +156,36 @@ def run_task(task: Task) -> Record:
     return Record(task, summary, status, reason, wall, series if task.keep_series else None)
 
 
+_in_run = False  #: a pool worker is inside a run (a signal then ends the run first)
+
+
 def _worker_task(task: Task) -> Record:
     """:func:`run_task` in a pool worker: an interrupted worker (Ctrl-C, SIGTERM: the run is
     ended KILLED first) exits instead of taking the next task."""
+    global _in_run
+    _in_run = True
     try:
         return run_task(task)
     except KeyboardInterrupt:
         sys.stderr.flush()
         os._exit(130)
+    finally:
+        _in_run = False
+
+
+def _worker_signal(signum: int, frame: Any) -> None:
+    """A pool worker's signal handler: inside a run, as Ctrl-C (the run ends KILLED, its
+    results so far kept); between runs there is nothing to save, so the worker just exits."""
+    from pmoloc import signals
+
+    if _in_run:
+        raise KeyboardInterrupt(signals.signal_name(signum))
+    os._exit(128 + signum)
 
 
 def _watch_parent(parent: int) -> None:
     """End this worker when the process that started it is gone (reparented): first as a
     signal would (the run in progress ends KILLED), then for certain."""
-    import signal
-    import threading
 
     def watch() -> None:
         while os.getppid() == parent:
@@ -185,7 +202,9 @@ def _init_worker(command: str, parent: int) -> None:
 
     export_command(command)  # the worker's runs carry the command that started the figure
     os.environ["OMP_NUM_THREADS"] = "1"  # one core per worker (PILCO's search_threads reads it)
-    signals.install()  # SIGTERM, SIGHUP, ...: the run ends KILLED, as on Ctrl-C
+    for signum in (signal.SIGINT, *signals.TERMINATING):  # SIGINT: ignored while spawning
+        if signum == signal.SIGINT or signal.getsignal(signum) != signal.SIG_IGN:
+            signal.signal(signum, _worker_signal)
     _watch_parent(parent)
 
 
@@ -222,7 +241,15 @@ def _execute(tasks: Sequence[Task], jobs: int) -> Iterator[tuple[Task, Record | 
                                initargs=(command_line(), os.getpid()))  # fmt: skip
     pending: dict[Future, Task] = {}
     try:
-        pending.update({pool.submit(_worker_task, t): t for t in tasks})
+        # the workers start with SIGINT ignored (inherited through exec), so that a Ctrl-C
+        # while they import is not a traceback from each; their initializer takes it over
+        main = threading.current_thread() is threading.main_thread()
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+        try:
+            pending.update({pool.submit(_worker_task, t): t for t in tasks})
+        finally:
+            if main:
+                signal.signal(signal.SIGINT, previous)
         while pending:
             done, _ = wait(pending, return_when=FIRST_COMPLETED)
             for fut in done:
