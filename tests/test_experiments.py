@@ -3,8 +3,10 @@ their statistics, reports that never land in reports/ by accident, the freshness
 
 from __future__ import annotations
 
+import json
 import os
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -17,19 +19,28 @@ from omegaconf import OmegaConf
 from experiments.__main__ import main as experiments_main
 from experiments.figures import FIGURES
 from experiments.reports import (
+    DEPENDS,
     check_reports,
+    depends_digest,
     parse_header,
     provenance_lines,
     update_reports,
     write_summary,
 )
-from experiments.runner import CONF_DIR, run_figures
+from experiments.runner import CONF_DIR, figure_hash, run_figures
 from experiments.studies import ENTRIES, STUDIES
+from pmoloc import runcache
 from pmoloc.build import build_experiment
 from pmoloc.provenance import CODE_DIRS, tree_ids
 from pmoloc.stats import VERDICTS
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(autouse=True)
+def _own_run_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Processes the tests start use a run cache of their own, not the checkout's."""
+    monkeypatch.setenv(runcache.CACHE_ENV, str(tmp_path / "run-cache"))
 
 
 def _env() -> dict[str, str]:
@@ -146,34 +157,68 @@ def test_update_reports_is_refused_with_uncommitted_code(tmp_path: Path) -> None
                           capture_output=True, text=True).stdout == ""  # fmt: skip
 
 
-def _fake_report(fid: str, source: dict[str, str], dirty: str = "no", smoke: str = "no") -> str:
+def _fake_report(fid: str, source: dict[str, str], dirty: str = "no", smoke: str = "no",
+                 directory: Path | None = None, depends: dict | None = None) -> str:  # fmt: skip
+    """A complete report of ``fid`` (title, summary, a runs-table row per run); with
+    ``directory``, also its PNG and dependency record (``depends``: entries of it)."""
     verdict = (f"**Finding (inconclusive).** Nowhere: the claim of {fid}." if fid in STUDIES else
                f"**Verdict: inconclusive.** Claim tested: the claim of {fid}.")  # fmt: skip
+    fig = ENTRIES[fid]
+    digest = ""
+    if directory is not None:
+        (directory / fid).mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(ROOT / "reports" / "fig9d" / "fig9d.png", directory / fid / f"{fid}.png")
+        dep = {"format": runcache.FORMAT, "figure": figure_hash(fig), "seeds": fig.seeds,
+               "overrides": [], "modules": {}, "code": {}, "conf": {}, "data": {},
+               **(depends or {})}  # fmt: skip
+        text = json.dumps(dep)
+        (directory / fid / DEPENDS).write_text(text)
+        digest = depends_digest(text)
+    grid = (["### Conditions: x", "", "| a \\ b | c |", "|---|---|",
+             *(f"| {row} | 1 [0, 2] **inconclusive** |" for row, _ in fig.study.rows), ""]
+            if fig.study is not None else [])  # fmt: skip
     return "\n".join([
-        f"## {fid}: {ENTRIES[fid].title}", "",
-        "source: " + " ".join(f"{d}={source[d]}" for d in CODE_DIRS), "seeds: 0-9",
-        "generated: now", f"dirty: {dirty}", f"smoke: {smoke}", "", "<!-- summary -->",
-        verdict, "<!-- /summary -->", "",
+        f"## {fid}: {fig.title}", "",
+        "source: " + " ".join(f"{d}={source[d]}" for d in CODE_DIRS), f"depends: {digest}",
+        f"seeds: 0-{fig.seeds - 1}", "generated: now", f"dirty: {dirty}", f"smoke: {smoke}", "",
+        "<!-- summary -->", verdict, "<!-- /summary -->", "", *grid,
+        f"### Runs: over seeds 0-{fig.seeds - 1}", "", "| run | n | mean err (°) |",
+        "|---|---|---|",
+        *(f"| {label} | {fig.seeds} | 1.00 |" for label, _ in fig.runs), "",
     ])  # fmt: skip
 
 
 def test_check_reports_names_stale_dirty_smoke_and_missing_reports(tmp_path: Path) -> None:
     head = tree_ids()
     for fid in ENTRIES:
-        (tmp_path / f"{fid}.md").write_text(_fake_report(fid, head))
+        (tmp_path / f"{fid}.md").write_text(_fake_report(fid, head, directory=tmp_path))
     assert check_reports(tmp_path) == []
-    (tmp_path / "fig3a.md").write_text(_fake_report("fig3a", {**head, "conf": "0" * 40}))
-    (tmp_path / "fig5.md").write_text(_fake_report("fig5", head, dirty="yes (pmoloc/x.py)"))
-    (tmp_path / "fig6.md").write_text(_fake_report("fig6", head, smoke="yes"))
+    (tmp_path / "fig3a.md").write_text(
+        _fake_report(
+            "fig3a",
+            head,
+            directory=tmp_path,
+            depends={"conf": {"conf/plant/gp_surrogate.yaml": "0"}},
+        )
+    )
+    (tmp_path / "fig5.md").write_text(_fake_report("fig5", head, dirty="yes (pmoloc/x.py)",
+                                                   directory=tmp_path))  # fmt: skip
+    (tmp_path / "fig6.md").write_text(_fake_report("fig6", head, smoke="yes", directory=tmp_path))
     (tmp_path / "fig9e.md").unlink()
-    (tmp_path / "study-cost.md").write_text(_fake_report("study-cost", {**head, "pmoloc": "0"}))
+    (tmp_path / "study-cost.md").write_text(_fake_report(
+        "study-cost", head, directory=tmp_path,
+        depends={"modules": {"pmoloc.loop": runcache.module_hash("pmoloc.loop"),
+                             "pmoloc.models.gp": "0"}}))  # fmt: skip
     (tmp_path / "study-ilmpc.md").unlink()
+    (tmp_path / "fig7.md").write_text(_fake_report("fig7", head, directory=tmp_path,
+                                                   depends={"seeds": 2}))  # fmt: skip
     stale = dict(check_reports(tmp_path))
-    assert set(stale) == {"fig3a", "fig5", "fig6", "fig9e", "study-cost", "study-ilmpc"}
-    assert "pmoloc/" in stale["study-cost"] and stale["study-ilmpc"] == "no report"
-    assert "conf/" in stale["fig3a"] and "pmoloc/" not in stale["fig3a"]
+    assert set(stale) == {"fig3a", "fig5", "fig6", "fig7", "fig9e", "study-cost", "study-ilmpc"}
+    assert stale["study-cost"] == "changed since: pmoloc/models/gp.py"
+    assert stale["study-ilmpc"] == "no report" and stale["fig9e"] == "no report"
+    assert stale["fig3a"] == "changed since: conf/plant/gp_surrogate.yaml"
     assert "uncommitted" in stale["fig5"] and "smoke" in stale["fig6"]
-    assert stale["fig9e"] == "no report"
+    assert stale["fig7"] == "2 seeds, the figure states 10"
 
 
 def test_provenance_lines_record_heads_tree_ids() -> None:
