@@ -311,6 +311,7 @@ def run_figures(
     jobs = default_jobs() if jobs is None else jobs
     tic = time.perf_counter()
     store = runcache.RunCache(cache) if cache is not None else None
+    runcache.forget()  # the modules as they are now
     tasks: list[Task] = []
     depends: dict[str, dict] = {}
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):

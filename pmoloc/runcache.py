@@ -285,10 +285,22 @@ class Identity:
                 "data": dict(self.data), "format": FORMAT}  # fmt: skip
 
 
+@functools.lru_cache(maxsize=256)
+def _closure_of(roots: tuple[str, ...], root: Path) -> tuple[str, ...]:
+    return closure(roots, root)
+
+
+def forget() -> None:
+    """Drop the import closures computed so far (a caller that edits modules between runs
+    of one process calls it; file hashes are keyed by the files' stat and need no reset)."""
+    _closure_of.cache_clear()
+
+
 def dependencies(cfg: Mapping[str, Any], root: Path = PROJECT_ROOT) -> tuple[tuple, tuple]:
-    """(modules, data files) a resolved config's run depends on."""
+    """(modules, data files) a resolved config's run depends on. The closure of a set of
+    targets is computed once per process (:func:`forget` drops it)."""
     mods = {m for t in targets(cfg) if (m := target_module(t, root)) is not None}
-    return closure((*ENTRY, *sorted(mods)), root), data_files(cfg, root)
+    return _closure_of((*ENTRY, *sorted(mods)), root), data_files(cfg, root)
 
 
 def combine(config: str, modules: Mapping[str, str], data: Mapping[str, str]) -> str:
