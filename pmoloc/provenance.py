@@ -2,8 +2,9 @@
 
 Every MLflow run carries it as tags (:func:`run_tags`, MLflow's standard ``mlflow.source.*``
 and ``mlflow.user`` plus ``pmoloc.version``, ``git_dirty`` and ``command``), and every committed
-report states the git tree ids of the directories its numbers depend on (:func:`tree_ids`), so
-``python -m experiments check-reports`` can tell when the code moved on.
+report states the git tree ids of the directories its numbers depend on (:func:`tree_ids`), for
+the record. Whether a report is still fresh is decided finer, by what its runs depend on
+(:mod:`pmoloc.runcache`, ``python -m experiments check-reports``).
 
 Outside a git checkout (an installed package) the git fields are ``"unknown"``.
 """
