@@ -373,3 +373,33 @@ def test_an_interrupted_figure_leaves_no_worker_and_no_traceback(how: str, tmp_p
     while time.monotonic() < gone and any(map(_alive, workers)):
         time.sleep(0.2)
     assert not [w for w in workers if _alive(w)]
+
+
+# ---------------------------------------------------------------- smoke
+def test_smoke_caps_pilcos_search_and_keeps_its_settings_otherwise() -> None:
+    from pmoloc.smoke import apply_smoke
+
+    cfg = compose_run(["controller=pilco"])
+    full = dict(cfg["controller"])
+    ctrl = apply_smoke(cfg)["controller"]
+    assert (ctrl["line_searches"], ctrl["max_evals"]) == (10, 10)
+    assert (ctrl["model"]["first_iters"], ctrl["model"]["refit_iters"]) == (20, 20)
+    assert (ctrl["horizon"], ctrl["num_basis"]) == (full["horizon"], full["num_basis"])
+    fast = apply_smoke(compose_run(["controller=pilco_fast"]))["controller"]
+    assert (fast["line_searches"], fast["max_evals"], fast["model"]["refit_iters"]) == (10, 10, 5)
+
+
+def test_a_smoke_figure_runs_two_seeds_and_draws_only_the_first(tmp_path: Path) -> None:
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    (res,) = run_figures(["fig7"], ["smoke=true", f"mlflow.tracking_uri={uri}"], tmp_path / "o",
+                         jobs=1)  # fmt: skip
+    assert res.seeds == (0, 1)
+    client = mlflow.MlflowClient(uri)
+    exp = client.get_experiment_by_name("figure-fig7")
+    drawn = {
+        r.data.tags["seed"]: {a.path for a in client.list_artifacts(r.info.run_id)}
+        for r in client.search_runs([exp.experiment_id])
+        if "mlflow.parentRunId" in r.data.tags
+    }
+    assert {"tracking.png", "model.png", "summary.json"} <= drawn["0"]
+    assert "summary.json" in drawn["1"] and not {"tracking.png", "model.png"} & drawn["1"]
