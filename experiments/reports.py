@@ -458,7 +458,8 @@ def _module_file(name: str, root: Path) -> str:
 def changed_dependencies(fid: str, dep: dict, root: Path = PROJECT_ROOT) -> list[str]:
     """What changed since a report's runs were made, from its dependency record: the modules
     (by file), config files, data files, report code or figure definition whose hash differs
-    in the tree at ``root``; empty if every run it rests on has the same identity."""
+    in the tree at ``root``, and the library versions that differ from this environment's;
+    empty if every run it rests on has the same identity."""
     from experiments.runner import figure_hash
     from pmoloc import runcache
 
@@ -480,6 +481,9 @@ def changed_dependencies(fid: str, dep: dict, root: Path = PROJECT_ROOT) -> list
             if runcache.conf_hash(rel, root) != h]  # fmt: skip
     out += [rel for rel, h in sorted(dep.get("data", {}).items())
             if runcache.file_hash(rel, root) != h]  # fmt: skip
+    now = runcache.environment()
+    out += [f"{lib} {v} -> {now.get(lib, 'absent')}" for lib, v in
+            sorted(dep.get("environment", {}).items()) if now.get(lib, "absent") != v]  # fmt: skip
     return sorted(set(out), key=out.index)
 
 

@@ -461,6 +461,7 @@ def new_depends(fig: Figure, seeds: int, overrides: list[str], smoke: bool) -> d
     return {"format": runcache.FORMAT, "figure": figure_hash(fig), "seeds": seeds,
             "overrides": overrides, "smoke": smoke, "modules": {}, "conf": {}, "data": {},
             "code": {m: runcache.module_hash(m) for m in runcache.closure(REPORT_CODE)},
+            "environment": runcache.environment(),
             "runs": {}}  # fmt: skip
 
 

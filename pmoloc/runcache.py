@@ -1,6 +1,6 @@
 """What a run depends on, as one hash, and a directory of finished runs keyed by it.
 
-A run's **identity** is the SHA-256 of three parts:
+A run's **identity** is the SHA-256 of four parts:
 
 - its resolved config (the seed included; the ``mlflow`` section, which only says where the
   run is logged, left out), as canonical JSON;
@@ -9,7 +9,9 @@ A run's **identity** is the SHA-256 of three parts:
   config's ``_target_``\\ s name. A module is normalised by parsing it and dumping its syntax
   tree without docstrings (comments are not in the tree), so an edit of prose changes nothing;
 - the content of the project files the config names (``plant.dataset: data/A/D1.csv``) and
-  their siblings of the same stem (``D1.gp.json``, the surrogate's fitted hyperparameters).
+  their siblings of the same stem (``D1.gp.json``, the surrogate's fitted hyperparameters);
+- the versions of Python and of the numeric libraries (:data:`LIBRARIES`): an upgrade of
+  torch may move the last digits of a run.
 
 The closure is computed from the source, not from ``sys.modules``: a warm worker has imported
 the modules of every run it did before, so its ``sys.modules`` would tie a PMOLOC run to PILCO.
@@ -260,6 +262,26 @@ def conf_hash(rel: str, root: Path = PROJECT_ROOT) -> str:
     return _sha(json.dumps(data, sort_keys=True, default=str).encode())[:16]
 
 
+# ---------------------------------------------------------------- environment
+#: the libraries whose arithmetic is in a run's numbers (their versions join its identity)
+LIBRARIES = ("numpy", "scipy", "torch", "gpytorch")
+
+
+@functools.lru_cache(maxsize=1)
+def environment() -> dict[str, str]:
+    """The Python and numeric-library versions a run computes with."""
+    import importlib.metadata as md
+    import platform
+
+    out = {"python": platform.python_version()}
+    for lib in LIBRARIES:
+        try:
+            out[lib] = md.version(lib)
+        except md.PackageNotFoundError:
+            out[lib] = "absent"
+    return out
+
+
 # ---------------------------------------------------------------- identity
 def config_part(cfg: Mapping[str, Any]) -> dict[str, Any]:
     """The part of a resolved config that decides a run's numbers (not ``mlflow``)."""
@@ -279,10 +301,12 @@ class Identity:
     config: str  #: :func:`config_hash`
     modules: dict[str, str] = field(default_factory=dict)  #: module -> normalised hash
     data: dict[str, str] = field(default_factory=dict)  #: project-relative path -> hash
+    environment: dict[str, str] = field(default_factory=dict)  #: :func:`environment`
 
     def as_dict(self) -> dict[str, Any]:
         return {"key": self.key, "config": self.config, "modules": dict(self.modules),
-                "data": dict(self.data), "format": FORMAT}  # fmt: skip
+                "data": dict(self.data), "environment": dict(self.environment),
+                "format": FORMAT}  # fmt: skip
 
 
 @functools.lru_cache(maxsize=256)
@@ -303,9 +327,12 @@ def dependencies(cfg: Mapping[str, Any], root: Path = PROJECT_ROOT) -> tuple[tup
     return _closure_of((*ENTRY, *sorted(mods)), root), data_files(cfg, root)
 
 
-def combine(config: str, modules: Mapping[str, str], data: Mapping[str, str]) -> str:
-    """The identity key of its parts."""
-    text = json.dumps([FORMAT, config, sorted(modules.items()), sorted(data.items())])
+def combine(config: str, modules: Mapping[str, str], data: Mapping[str, str],
+            env: Mapping[str, str] | None = None) -> str:  # fmt: skip
+    """The identity key of its parts (``env``: default :func:`environment`)."""
+    env = environment() if env is None else env
+    text = json.dumps([FORMAT, config, sorted(modules.items()), sorted(data.items()),
+                       sorted(env.items())])  # fmt: skip
     return _sha(text.encode())
 
 
@@ -315,7 +342,8 @@ def identity(cfg: Mapping[str, Any], root: Path = PROJECT_ROOT) -> Identity:
     modules = {m: module_hash(m, root) for m in mods}
     data = {f: file_hash(f, root) for f in files}
     conf = config_hash(cfg)
-    return Identity(combine(conf, modules, data), conf, modules, data)
+    env = environment()
+    return Identity(combine(conf, modules, data, env), conf, modules, data, env)
 
 
 # ---------------------------------------------------------------- the cache

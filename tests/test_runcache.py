@@ -403,3 +403,26 @@ def test_a_smoke_figure_runs_two_seeds_and_draws_only_the_first(tmp_path: Path) 
     }
     assert {"tracking.png", "model.png", "summary.json"} <= drawn["0"]
     assert "summary.json" in drawn["1"] and not {"tracking.png", "model.png"} & drawn["1"]
+
+
+def test_a_library_upgrade_changes_identities_and_stales_reports(
+    cached: dict, tmp_path: Path
+) -> None:
+    ident = runcache.identity(compose_run([]))
+    env = runcache.environment()
+    assert ident.environment == env and set(env) == {"python", *runcache.LIBRARIES}
+    older = {**env, "torch": "0.1"}
+    assert runcache.combine(ident.config, ident.modules, ident.data, older) != ident.key
+    reports = tmp_path / "reports"
+    _as_committed(cached["tmp"] / "first", reports, ["fig9d"])
+    dep = json.loads((reports / "fig9d" / DEPENDS).read_text())
+    dep["environment"]["torch"] = "0.1"
+    text = json.dumps(dep)
+    (reports / "fig9d" / DEPENDS).write_text(text)
+    report = (reports / "fig9d.md").read_text()
+    (reports / "fig9d.md").write_text(
+        re.sub(r"^depends: \w+", f"depends: {depends_digest(text)}", report, flags=re.M)
+    )
+    assert check_reports(reports, ROOT, ["fig9d"]) == [
+        ("fig9d", f"changed since: torch 0.1 -> {env['torch']}")
+    ]
