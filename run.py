@@ -62,6 +62,7 @@ def register_resolvers() -> None:
     """``${pmoloc.cores:}``: :func:`cores`, for ``hydra.launcher.n_jobs``. Idempotent."""
     if not OmegaConf.has_resolver("pmoloc.cores"):
         OmegaConf.register_new_resolver("pmoloc.cores", cores)
+    sweep.register_path_resolver()  # ${pmoloc.safe:...} of hydra.run.dir
 
 
 def register_launchers() -> None:
@@ -227,6 +228,11 @@ def run_job(cfg: DictConfig) -> float | None:
         The mean tracking error of a finished run (Hydra's job return value), else ``None``.
     """
     multirun = sweep.in_multirun()
+    invalid = cfg.get(sweep.INVALID_JOB_KEY) if multirun else None
+    if invalid:  # the job's overrides did not compose: record it, the sweep goes on
+        reason, overrides = sweep.decode_invalid_job(invalid)
+        print(reason, file=sys.stderr)
+        return failed_job(reason, {sweep.OVERRIDES_TAG: overrides})
     try:
         config = resolve(cfg)
         check_smoke(config)
@@ -272,10 +278,10 @@ def run_job(cfg: DictConfig) -> float | None:
     return None
 
 
-def failed_job(reason: str) -> None:
+def failed_job(reason: str, tags: Mapping[str, str] | None = None) -> None:
     """Record the current multirun job as a FAILED child run (if it has none yet)."""
     try:
-        sweep.record_failed_job(reason)
+        sweep.record_failed_job(reason, tags)
     except Exception as exc:  # the store is unreachable: the sweep's summary will lack it
         print(f"cannot record the failed job: {one_line(exc)}", file=sys.stderr)
 

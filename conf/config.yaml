@@ -32,8 +32,11 @@ hydra:
   callbacks:
     mlflow_sweep:   # a multirun gets one MLflow parent run; its jobs are nested runs
       _target_: pmoloc.hydra_callbacks.MlflowSweepCallback
+  # Microseconds: two runs (or sweeps) started in the same second get
+  # directories of their own; names are made path-safe (no "/", no ".."); a directory another
+  # run holds is refused, not shared (pmoloc.paths.DirClaim).
   run:
-    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${actuator.name}_${controller.name}
+    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S-%f}_${pmoloc.safe:${actuator.name}}_${pmoloc.safe:${controller.name}}
   sweep:
-    dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
+    dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S-%f}
     subdir: ${hydra.job.num}

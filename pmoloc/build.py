@@ -123,6 +123,12 @@ def _coerce(value: Any, hint: Any, key: str) -> Any:
     return value
 
 
+#: the largest magnitude of a number in a config: 2^53 ~ 9e15 is float64's last exact
+#: integer, and the squares the model and the costs form (1e30) stay far from overflow
+#: (1.8e308); ``actuator.u_max=1e300`` overflowed to inf through the run
+MAX_MAGNITUDE = 1e15
+
+
 def check_finite(value: Any, key: str = "") -> None:
     """Refuse NaN and ±inf anywhere in a config: every number a run uses must be finite.
 
@@ -144,6 +150,16 @@ def check_finite(value: Any, key: str = "") -> None:
             check_finite(item, key)
     elif isinstance(value, float) and not math.isfinite(value):
         raise ConfigError(key, f"expected a finite number, got {value!r}")
+    elif (
+        isinstance(value, int | float)
+        and not isinstance(value, bool)
+        and (abs(value) > MAX_MAGNITUDE)
+    ):
+        raise ConfigError(
+            key,
+            f"expected a magnitude of at most {MAX_MAGNITUDE:.0e} (larger "
+            f"values overflow the squares of the model and the costs), got {value!r}",
+        )
 
 
 def _section(cfg: Mapping[str, Any], key: str) -> dict[str, Any]:

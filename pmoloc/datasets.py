@@ -28,7 +28,8 @@ such as ``/dev/zero``, a FIFO or a directory), and a dataset trains the "true mo
 simulated plant, so a bad row is an error, never skipped: :func:`load_dataset` raises
 :class:`DatasetError` naming the file and the line (1-based, the header is line 1) for a wrong
 header, a wrong column count, a blank line inside the file, a non-numeric cell, NaN or inf, a
-time that does not increase, too few rows, or a value outside the actuator's range (when
+time that does not increase, a gap in time longer than :data:`MAX_GAP_PERIODS` sampling
+periods, too few rows, or a value outside the actuator's range (when
 :class:`DatasetBounds` are given).
 
 Writing is loss-free: :func:`save_dataset` writes a temporary file beside the target and
@@ -58,6 +59,10 @@ HEADER = ",".join(COLUMNS)
 #: this is ~2 million samples, 62 hours at 10 Hz -- a thousand times the paper's D1 (1200 rows,
 #: ~40 kB) -- and reading it holds ~0.4 GB at most (the bytes, the text, its lines, the array).
 MAX_BYTES = 64 * 2**20
+#: the longest interval between two rows, in sampling periods (the median interval): a row is
+#: one period after the last, give or take a late sample (a missed deadline makes two); a gap
+#: longer than this (a pause, two recordings concatenated) is no transition of one period
+MAX_GAP_PERIODS = 2.5
 _UMASK = os.umask(0)  # read the process umask (the only portable way) and restore it
 os.umask(_UMASK)
 
@@ -170,6 +175,7 @@ class ActuatorDataset:
         for k, row in enumerate(data):
             _check_row(path, k + 2, row, data[k - 1, 0] if k else None, bounds)
         _check_length(path, len(data), min_rows)
+        _check_gaps(path, data[:, 0])
 
 
 def load_dataset(
@@ -238,7 +244,24 @@ def load_dataset(
                 ) from None
         _check_row(path, lineno, rows[k], rows[k - 1, 0] if k else None, bounds)
     _check_length(path, len(rows), min_rows)
+    _check_gaps(path, rows[:, 0])
     return ActuatorDataset(*rows.T, path=path)
+
+
+def _check_gaps(path: Path, t: np.ndarray) -> None:
+    """Refuse an interval between rows of more than :data:`MAX_GAP_PERIODS` sampling periods
+    (the median interval), naming the line after the gap."""
+    if t.size < 3:
+        return
+    dt = np.diff(t)
+    period = float(np.median(dt))
+    late = np.flatnonzero(dt > MAX_GAP_PERIODS * period)
+    if late.size:
+        k = int(late[0])
+        raise DatasetError(
+            path, k + 3, f"column t_s: a gap of {dt[k]:g} s after {t[k]:g} s; the sampling "
+            f"period is {period:g} s (at most {MAX_GAP_PERIODS:g} periods between rows)",
+        )  # fmt: skip
 
 
 def _file_kind(mode: int) -> str:

@@ -56,6 +56,12 @@ log = logging.getLogger(__name__)
 
 #: the parent runs this process opened and has not closed: run id -> tracking URI
 _open: dict[str, str] = {}
+#: the claims of the sweep directories this process opened (held for the process's life: a
+#: second sweep in the same directory is refused while this one runs)
+_claims: list[Any] = []
+#: the config key of a job whose overrides do not compose (:mod:`hydra_plugins.pmoloc_sweeper`
+#: puts it in their place): the job records itself as FAILED with the reason
+INVALID_JOB_KEY = "pmoloc_invalid_job"
 #: how the last sweep of this process ended (``run.py`` exits non-zero if a job failed)
 last_summary: SweepSummary | None = None
 _atexit_registered = False
@@ -95,11 +101,33 @@ class SweepSummary:
         return text + (": " + "; ".join(details) if details else "")
 
 
+def register_path_resolver() -> None:
+    """``${pmoloc.safe:<value>}``: the value as one path component
+    (:func:`pmoloc.paths.safe_name`), for ``hydra.run.dir``. Idempotent."""
+    from pmoloc.paths import safe_name
+
+    if not OmegaConf.has_resolver("pmoloc.safe"):
+        OmegaConf.register_new_resolver("pmoloc.safe", safe_name)
+
+
+register_path_resolver()
+
+
 class MlflowSweepCallback(Callback):
-    """Create and close the parent MLflow run of a multirun sweep."""
+    """Create and close the parent MLflow run of a multirun sweep; check a single run's
+    output directory before Hydra creates it (one line, not Hydra's traceback)."""
 
     def __init__(self) -> None:
         self.parent: tuple[str, str] | None = None  # (tracking URI, run id): picklable
+
+    def on_run_start(self, config: DictConfig, **kwargs: Any) -> None:
+        from pmoloc.tracking import check_writable
+
+        try:
+            check_writable(Path(str(config.hydra.run.dir)))
+        except Exception as exc:  # a file in the path, a read-only file system, ...
+            print(one_line(exc), file=sys.stderr, flush=True)
+            raise SystemExit(1) from None
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
         from pmoloc.provenance import export_command
@@ -118,6 +146,11 @@ class MlflowSweepCallback(Callback):
         what = " ".join(o for o in config.hydra.overrides.task if not is_bookkeeping(o))
         tracker = None
         try:
+            if (sweep_dir / PARENT_FILE).exists():  # a sweep's directory: never merged
+                from pmoloc.errors import OutputError
+
+                raise OutputError(sweep_dir, "holds another sweep already (its "
+                                  f"{PARENT_FILE}): choose another hydra.sweep.dir")  # fmt: skip
             ml = OmegaConf.to_container(config.mlflow, resolve=True)
             tracker = RunTracker(
                 sweep_dir, experiment=ml.get("experiment") or "runs",
@@ -132,6 +165,7 @@ class MlflowSweepCallback(Callback):
                 _end_quietly(tracker.tracking_uri, tracker.run_id, "FAILED", one_line(exc))
             raise SystemExit(f"sweep not started: {one_line(exc)}") from None
         self.parent = (tracker.tracking_uri, tracker.run_id)
+        _claims.append(tracker._claim)  # the tracker goes; its claim on the directory stays
         _open[tracker.run_id] = tracker.tracking_uri
         if not _atexit_registered:
             atexit.register(end_open_sweeps, "FAILED", "the sweep's process exited early")
@@ -435,3 +469,25 @@ def record_failed_job(reason: str, tags: Mapping[str, str] | None = None) -> str
     run_id = client.create_run(experiment_id, tags=all_tags).info.run_id
     client.set_terminated(run_id, "FAILED")
     return run_id
+
+
+def encode_invalid_job(overrides: list[str], reason: str) -> str:
+    """The override that stands in for a job whose ``overrides`` do not compose: a job that
+    composes (the base config) and then records itself FAILED with ``reason``
+    (:func:`decode_invalid_job`). Base64: no quoting or interpolation in Hydra's grammar."""
+    import base64
+    import json
+
+    kept = " ".join(o for o in overrides if not is_bookkeeping(o))  # as task_overrides()
+    data = json.dumps({"reason": reason, "overrides": kept})
+    return f"+{INVALID_JOB_KEY}={base64.b32encode(data.encode()).decode().rstrip('=')}"
+
+
+def decode_invalid_job(value: str) -> tuple[str, str]:
+    """``(reason, overrides)`` of :func:`encode_invalid_job`'s value."""
+    import base64
+    import json
+
+    text = str(value)
+    data = json.loads(base64.b32decode(text + "=" * (-len(text) % 8)).decode())
+    return str(data["reason"]), str(data["overrides"])

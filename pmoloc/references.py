@@ -137,7 +137,9 @@ class Steps:
 
     def __init__(self, values: Sequence[float], step_duration_s: float = 3.0) -> None:
         try:
-            vals = np.atleast_1d(np.asarray(values, dtype=float)).ravel()
+            vals = np.atleast_1d(np.asarray(values, dtype=float))
+            if vals.ndim != 1:  # [[1, 2]] is not two steps: refuse, do not flatten
+                raise ValueError("nested")
         except (TypeError, ValueError):
             raise ConfigError(
                 "reference.values", f"expected a list of angles, got {values!r}"

@@ -5,20 +5,35 @@
   one line per lock episode instead of MLflow's tracebacks.
 * :class:`QueuedCalls`: MLflow calls made in order by a background thread, so that the
   caller (the control loop) never waits on the store.
+* :func:`check_store_uri`: a store that can never work (an in-memory SQLite database, a
+  directory, a path under ``/proc``, a host name that does not resolve) is one line at once;
+  only a lock (and a server that refuses connections: MLflow's own retries) is transient.
+* :func:`repair_runs`: a run left RUNNING because the store could not be written at its end
+  (a full disk, a server gone) is ended from its files at the next start on that store, or
+  by ``python -m pmoloc.store repair``.
+
+    python -m pmoloc.store repair [--tracking-uri URI]
 """
 
 from __future__ import annotations
 
+import argparse
 import contextlib
+import json
 import logging
 import queue
+import socket
+import sqlite3
+import sys
 import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
+from urllib.parse import urlsplit
 
 from pmoloc.errors import StoreError, one_line, warn
+from pmoloc.paths import is_claimed
 
 SQL_SCHEMES = ("sqlite", "postgresql", "mysql", "mssql")  #: MLflow stores behind SQLAlchemy
 
@@ -47,6 +62,75 @@ def sqlite_path(tracking_uri: str) -> Path | None:
         return None
     path = tracking_uri[len("sqlite:///") :].split("?", 1)[0]
     return Path(path) if path and path != ":memory:" else None
+
+
+#: file systems whose files are not storage: a database there can never work
+VIRTUAL_FS = ("/proc", "/sys", "/dev")
+OUTPUT_DIR_TAG = "pmoloc.output_dir"  #: MLflow tag: the run's output directory (absolute)
+HOST_TAG = "pmoloc.host"  #: MLflow tag: the host whose process writes the run
+
+
+def host_name() -> str:
+    """This machine's name (the :data:`HOST_TAG` of its runs)."""
+    return socket.gethostname()
+
+
+def check_store_uri(tracking_uri: str) -> None:
+    """Refuse at once, in one line, a store that cannot work whatever the wait.
+
+    MLflow retries a SQLite file it cannot open for ~2 min (a directory, a path under
+    ``/proc``) and an HTTP host it cannot resolve for ~4 min; those are permanent faults.
+    ``sqlite://`` and ``sqlite:///:memory:`` are accepted by MLflow and then fail with "no
+    such table: runs" (each connection gets its own empty database). A locked database, a
+    server that refuses connections (restarting) are transient: left to the retries.
+
+    Raises:
+        StoreError: naming the URI and the fault.
+    """
+    uri = str(tracking_uri)
+    scheme = uri.split(":", 1)[0].split("+", 1)[0].lower() if ":" in uri else ""
+    if scheme == "sqlite":
+        path = sqlite_path(uri)
+        if path is None:
+            raise StoreError(uri, "an in-memory SQLite database cannot hold MLflow's runs "
+                             "(each connection is a new, empty database): give a file, "
+                             "sqlite:///<path>/mlflow.db")  # fmt: skip
+        _check_sqlite_file(uri, path)
+    elif scheme in ("http", "https"):
+        host = urlsplit(uri).hostname
+        if not host:
+            raise StoreError(uri, "no host name in the URI")
+        try:
+            socket.getaddrinfo(host, None)
+        except socket.gaierror as exc:
+            if exc.errno != getattr(socket, "EAI_AGAIN", None):  # "try again": transient
+                why = f"host {host!r} cannot be resolved ({exc.strerror})"
+                raise StoreError(uri, why) from None
+        except UnicodeError as exc:
+            raise StoreError(uri, f"host {host!r} is not a valid name ({exc})") from None
+
+
+def _check_sqlite_file(uri: str, path: Path) -> None:
+    full = path.expanduser().absolute()
+    if any(str(full) == fs or str(full).startswith(fs + "/") for fs in VIRTUAL_FS):
+        raise StoreError(uri, f"{full} is on a virtual file system ({full.parts[1]}), not storage")
+    if full.exists() and not full.is_file():
+        kind = "a directory" if full.is_dir() else "not a regular file"
+        raise StoreError(uri, f"{full} is {kind}: expected a SQLite database file")
+    parent = next((p for p in full.parents if p.exists()), None)
+    if parent is not None and not parent.is_dir():
+        raise StoreError(uri, f"{parent} is not a directory")
+    if not full.exists():
+        return  # created (with its directories) by the first client
+    try:  # opening is what MLflow would retry: a file that cannot be opened never will be
+        con = sqlite3.connect(f"file:{full}?mode=ro", uri=True, timeout=0)
+        try:
+            con.execute("SELECT count(*) FROM sqlite_master").fetchone()
+        finally:
+            con.close()
+    except sqlite3.Error as exc:
+        if not _is_locked(exc):
+            raise StoreError(uri, f"cannot be used: {one_line(exc)}") from None
 
 
 def _is_locked(exc: BaseException) -> bool:
@@ -204,3 +288,105 @@ def store_creation_lock(tracking_uri: str) -> Iterator[None]:
             yield
         finally:
             fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+# ---------------------------------------------------------------- repair
+def _summary_of(directory: Path) -> dict[str, Any] | None:
+    """The ``summary.json`` of a run's directory, or ``None`` (missing, unreadable, half)."""
+    try:
+        data = json.loads((directory / "summary.json").read_text())
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) else None
+
+
+def stale_runs(client: Any) -> list[tuple[Any, str]]:
+    """The runs of the store marked RUNNING whose process is gone, with the reason to end them.
+
+    A run is judged only by this host (tag :data:`HOST_TAG`) and only if its output
+    directory (tag :data:`OUTPUT_DIR_TAG`) exists: its claim (:class:`pmoloc.paths.DirClaim`)
+    held means the run is alive; otherwise its ``summary.json`` says how it ended, and
+    without one the process died before its end (``kill -9``, the OOM killer).
+    """
+    host = host_name()
+    ids = [e.experiment_id for e in client.search_experiments()]
+    out: list[tuple[Any, str]] = []
+    token = None
+    while ids:
+        page = client.search_runs(ids, "attributes.status = 'RUNNING'", max_results=1000,
+                                  page_token=token)  # fmt: skip
+        for run in page:
+            tags = run.data.tags
+            directory = tags.get(OUTPUT_DIR_TAG)
+            if tags.get(HOST_TAG) != host or not directory or not Path(directory).is_dir():
+                continue
+            if is_claimed(directory):
+                continue
+            summary = _summary_of(Path(directory))
+            if summary is None:
+                why = f"its process ended without a result (no summary.json in {directory})"
+            else:
+                said = str(summary.get("status", "?"))
+                said += f": {summary['reason']}" if summary.get("reason") else ""
+                why = (f"the store could not be written at the run's end; its files "
+                       f"({directory}/summary.json) say {said}")  # fmt: skip
+            out.append((run, why))
+        token = page.token
+        if not token:
+            break
+    return out
+
+
+def repair_runs(client: Any, quiet: bool = False) -> int:
+    """End every stale run of the store (:func:`stale_runs`) FAILED, with the reason as its
+    ``failure_reason`` tag; one line each unless ``quiet``. Returns how many were repaired.
+    Never raises on a run that cannot be ended (the next start tries again)."""
+    repaired = 0
+    for run, why in stale_runs(client):
+        try:
+            client.set_tag(run.info.run_id, "failure_reason", why[:5000])
+            client.set_tag(run.info.run_id, "pmoloc.repaired", "true")
+            client.set_terminated(run.info.run_id, status="FAILED")
+        except Exception as exc:  # the store refuses again: left for the next start
+            if not quiet:
+                warn(f"run {run.info.run_id} not repaired: {one_line(exc)}")
+            continue
+        repaired += 1
+        if not quiet:
+            print(f"run {run.info.run_id} FAILED: {why}")
+    return repaired
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m pmoloc.store repair [--tracking-uri URI]``: end the runs left RUNNING."""
+    parser = argparse.ArgumentParser(prog="python -m pmoloc.store", description=__doc__.split(
+        "\n\n")[0])  # fmt: skip
+    sub = parser.add_subparsers(dest="command", required=True)
+    rep = sub.add_parser("repair", help="end the runs a dead process or store left RUNNING")
+    rep.add_argument(
+        "--tracking-uri",
+        default=None,
+        help="the store (default: $MLFLOW_TRACKING_URI or the project's mlflow.db)",
+    )
+    args = parser.parse_args(argv)
+    from pmoloc.tracking import default_tracking_uri
+
+    uri = args.tracking_uri or default_tracking_uri()
+    try:
+        check_store_uri(uri)
+        path = sqlite_path(uri)
+        if path is not None and not path.is_file():
+            raise StoreError(uri, "no such database file")
+        import mlflow
+
+        n = repair_runs(mlflow.MlflowClient(tracking_uri=uri))
+    except Exception as exc:
+        print(f"error: {one_line(exc)}" if not isinstance(exc, StoreError) else one_line(exc),
+              file=sys.stderr)  # fmt: skip
+        return 1
+    print(f"{n} run(s) repaired in {uri}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

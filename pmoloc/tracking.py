@@ -45,11 +45,17 @@ from typing import Any
 
 from pmoloc.errors import OutputError, StoreError, one_line, warn
 from pmoloc.loop import IterationResult, RunResult
+from pmoloc.paths import DirClaim, write_text_atomic
 from pmoloc.provenance import PROJECT_ROOT, run_tags
 from pmoloc.store import (
+    HOST_TAG,
+    OUTPUT_DIR_TAG,
     RETRY_BUDGET_S,
     QueuedCalls,
     RetryingClient,
+    check_store_uri,
+    host_name,
+    repair_runs,
     sqlite_path,
     store_creation_lock,
 )
@@ -153,6 +159,11 @@ class RunTracker:
         self.output_dir = Path(output_dir)
         check_writable(self.output_dir)
         self.tracking_uri = tracking_uri or default_tracking_uri()
+        check_store_uri(self.tracking_uri)  # a permanent fault is one line now, not retried
+        try:  # one run writes a directory at a time: a second one is refused, not merged
+            self._claim: DirClaim | None = DirClaim(self.output_dir)
+        except OSError as exc:
+            raise OutputError(self.output_dir, str(exc)) from None
         #: output problems, MLflow tag -> one line (tagged, and in summary.json, by end())
         self.problems: dict[str, str] = {}
         self.summary: dict[str, Any] | None = None  #: what summary.json holds (after save())
@@ -160,6 +171,8 @@ class RunTracker:
         all_tags = {**run_tags(), MLFLOW_RUN_NAME: run_name, **(tags or {})}
         if parent_run_id:
             all_tags[MLFLOW_PARENT_RUN_ID] = parent_run_id
+        # where the run's files are, for a later repair if the store cannot be ended now
+        all_tags.update({OUTPUT_DIR_TAG: str(self.output_dir.resolve()), HOST_TAG: host_name()})
         try:
             with store_creation_lock(self.tracking_uri):
                 client = mlflow.MlflowClient(tracking_uri=self.tracking_uri)
@@ -167,10 +180,13 @@ class RunTracker:
                 self.experiment_id = get_or_create_experiment(
                     self.client, experiment, self.tracking_uri
                 )
+            repair_runs(self.client.without_retries, quiet=True)  # runs a dead store left open
             self.run_id = self.client.create_run(self.experiment_id, tags=all_tags).info.run_id
         except StoreError:
+            self._release()
             raise
         except Exception as exc:  # MLflow's and SQLAlchemy's errors: one line naming the URI
+            self._release()
             raise StoreError(self.tracking_uri, f"cannot be used: {one_line(exc)}") from exc
         self._writer = QueuedCalls(self.client, self._tracking_failed)
         self.ended = False
@@ -212,15 +228,17 @@ class RunTracker:
         """Per-iteration metrics at ``step = i``: the names of DESIGN §8, timings and the
         model's one-step scores (``model_nlpd``, ``model_rmse_deg``, ``model_coverage95``, ...,
         :mod:`pmoloc.diagnostics`; not logged when the controller has no model). Queued."""
+        step = _defined_step(res.step.rise_time_s, res.step.settling_time_s,
+                             res.step.overshoot_pct)  # fmt: skip
         self.log_metrics(
             {
                 "tracking_error": res.tracking_error,
                 "relative_error": res.relative_error,
                 "iteration_model_time_s": res.model_time_s,
                 "iteration_policy_time_s": res.policy_time_s,
-                "iteration_rise_time_s": res.step.rise_time_s,
-                "iteration_settling_time_s": res.step.settling_time_s,
-                "iteration_overshoot_pct": res.step.overshoot_pct,
+                "iteration_rise_time_s": step[0],
+                "iteration_settling_time_s": step[1],
+                "iteration_overshoot_pct": step[2],
                 "num_data": res.num_data,
                 **res.model_metrics,  # None (no model) is skipped
             },
@@ -285,22 +303,47 @@ class RunTracker:
         not an exception. Returns the summary."""
         self.summary = summary_dict(result, extra)
         summary_path = self.output_dir / "summary.json"
-        try:
-            summary_path.write_text(strict_json(self.summary))
+        try:  # whole or not at all: a full disk leaves no 0-byte summary.json
+            write_text_atomic(summary_path, strict_json(self.summary))
         except OSError as exc:
-            self.problem("summary_error", f"{summary_path}: {exc.strerror or exc}")
+            text = strict_json(self.summary)
+            where = self._rescue("summary.json", lambda p: write_text_atomic(p, text))
+            self.problem("summary_error", f"{summary_path}: {exc.strerror or exc}{where}")
         series_path = self.output_dir / "timeseries.csv"
         ts = result.timeseries
         if ts.path is None or Path(ts.path) != series_path or ts.error:
             try:  # not streamed there during the run, or the stream stopped (a full disk)
                 ts.write_csv(series_path)
             except OSError as exc:
-                self.problem("timeseries_error", f"{series_path}: {exc.strerror or exc}")
-        self.log_metrics({**result.metrics.to_dict(), **(metrics or {})})
+                where = self._rescue("timeseries.csv", ts.write_csv)
+                self.problem("timeseries_error", f"{series_path}: {exc.strerror or exc}{where}")
+        run_metrics = result.metrics.to_dict()
+        final = ("rise_time_s", "settling_time_s", "overshoot_pct")
+        run_metrics.update(zip(final, _defined_step(*(run_metrics.get(k) for k in final)),
+                               strict=True))  # fmt: skip
+        self.log_metrics({**run_metrics, **(metrics or {})})
         for tag, path in (("summary_error", summary_path), ("timeseries_error", series_path)):
             if tag not in self.problems:
                 self.log_file(path)
         return self.summary
+
+    def _rescue(self, name: str, write) -> str:
+        """Write ``name`` with ``write(path)`` wherever there is room when the output
+        directory has none: a directory of its own under the system's temporary directory
+        (another file system, usually), logged from there to MLflow's artifact store. Returns
+        the words for the problem's line (where the file is, or that nothing had room)."""
+        for base in (os.environ.get("PMOLOC_RESCUE_DIR"), tempfile.gettempdir()):
+            if not base:
+                continue
+            try:
+                directory = Path(base) / f"pmoloc-rescue-{self.run_id}"
+                directory.mkdir(parents=True, exist_ok=True)
+                write(directory / name)
+            except OSError:
+                continue
+            self.log_file(directory / name)
+            return f"; kept in {directory / name} and logged to MLflow"
+        return "; no file system had room: kept in memory only"
 
     def end(self, status: str = "FINISHED", reason: str = "") -> tuple[str, str]:
         """End the MLflow run with ``status`` (FINISHED, FAILED, KILLED); idempotent.
@@ -333,9 +376,15 @@ class RunTracker:
         if self.summary is not None and self.problems:
             self.summary.update(status=status, reason=reason, **self.problems)
             with contextlib.suppress(OSError):
-                (self.output_dir / "summary.json").write_text(strict_json(self.summary))
+                write_text_atomic(self.output_dir / "summary.json", strict_json(self.summary))
         self.status, self.reason = status, reason
+        self._release()
         return status, reason
+
+    def _release(self) -> None:
+        claim = getattr(self, "_claim", None)
+        if claim is not None:
+            claim.release()
 
     def _final(self, status: str, reason: str) -> tuple[str, str]:
         fatal = [self.problems[t] for t in FATAL_PROBLEMS if t in self.problems]
@@ -356,6 +405,16 @@ class RunTracker:
         if reason:
             client.set_tag(self.run_id, "failure_reason", reason[:5000])
         client.set_terminated(self.run_id, status=_status(status))
+
+
+def _defined_step(rise: Any, settling: Any, overshoot: Any) -> tuple[Any, Any, Any]:
+    """A step's rise, settling and overshoot; all three ``None`` (not logged) when the step is
+    undefined -- a zero-size step (:func:`pmoloc.metrics.step_info` gives NaN for all three,
+    while a defined step always has an overshoot) -- else as they are (NaN: never settled)."""
+    values = (rise, settling, overshoot)
+    if all(v is None or (isinstance(v, float) and math.isnan(v)) for v in values):
+        return None, None, None
+    return values
 
 
 def _status(status: str) -> str:

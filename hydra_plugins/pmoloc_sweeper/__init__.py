@@ -71,9 +71,36 @@ class BasicSweeper(upstream_sweeper.BasicSweeper):
         super().setup(hydra_context=context, task_function=task_function, config=config)
 
     def validate_batch_is_legal(self, batch: Sequence[Sequence[str]]) -> None:
+        """Compose every job of the batch (Hydra's check); a job that does not compose (an
+        unknown config group option, ``actuator=nosuch``) is not an error of the whole sweep:
+        its overrides are replaced, in place, by a stand-in job that records it as a FAILED
+        child with Hydra's message (:func:`pmoloc.hydra_callbacks.encode_invalid_job`) and
+        the other jobs run."""
         loader = self.hydra_context.config_loader
         in_process = not type(self.launcher).__module__.startswith("hydra_plugins.hydra_joblib")
-        for overrides in batch:
-            config = loader.load_sweep_config(self.config, list(overrides))
+        for i, overrides in enumerate(batch):
+            try:
+                config = loader.load_sweep_config(self.config, list(overrides))
+            except Exception as exc:  # Hydra's composition errors (MissingConfigException, ...)
+                overrides, config = self._stand_in(list(overrides), exc)
+                batch[i] = overrides  # type: ignore[index]
             if in_process and isinstance(loader, ComposedOnce):
                 loader.keep(self.config, overrides, config)
+
+    def _stand_in(self, overrides: list[str], exc: Exception) -> tuple[list[str], Any]:
+        """The stand-in job's overrides and config: the marker, plus every override of the
+        job that still composes with it (the store's URI, ...)."""
+        from pmoloc.errors import one_line
+        from pmoloc.hydra_callbacks import encode_invalid_job
+
+        loader = self.hydra_context.config_loader
+        reason = f"config error: {one_line(exc).removeprefix('MissingConfigException: ')}"
+        kept = [encode_invalid_job(overrides, reason)]
+        config = loader.load_sweep_config(self.config, kept)
+        for override in overrides:
+            try:
+                config = loader.load_sweep_config(self.config, [*kept, override])
+            except Exception:
+                continue
+            kept.append(override)
+        return kept, config

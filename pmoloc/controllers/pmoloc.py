@@ -40,6 +40,10 @@ from pmoloc.models.gp import GPConfig, GPDynamicsModel, lag_features
 from pmoloc.types import ANGLE, Decision
 
 VARIANCES = ("total", "latent")  #: what the predictive variance in the cost includes
+#: the least cost width σc (normalised angle: 1e-6 of the range, ~1e-4° on a 100° range, is
+#: below any sensor's resolution); 1/σc² = 1e12 stays far from overflow, 1e-300 gives inf and a
+#: division by zero
+MIN_SIGMA_C = 1e-6
 
 
 @dataclass(frozen=True)
@@ -88,6 +92,12 @@ class PmolocConfig:
         check_bounds(self.u_min, self.u_max, self.x_min, self.x_max)
         if not self.sigma_c > 0:
             raise ConfigError("controller.sigma_c", f"must be > 0, got {self.sigma_c}")
+        if not self.sigma_c >= MIN_SIGMA_C:  # the cost's weight 1/σc² must be a finite number
+            raise ConfigError(
+                "controller.sigma_c",
+                f"must be at least {MIN_SIGMA_C:g} (a "
+                f"normalised cost width; 1/sigma_c^2 overflows), got {self.sigma_c}",
+            )
         if not self.error_gain >= 0:
             raise ConfigError("controller.error_gain", f"must be >= 0, got {self.error_gain}")
         if int(self.num_candidates) != self.num_candidates or self.num_candidates < 1:

@@ -89,6 +89,10 @@ PROJECT_ROOT = Path(__file__).resolve().parents[2]
 CACHE_FORMAT = "pmoloc.gp_surrogate/1"
 MIN_D1_ROWS = 100  #: fewest D1 samples a true model is fitted on
 MIN_D2_ROWS = 2  #: fewest D2 samples (one transition)
+#: most D1 samples a true model is fitted on: the exact GP's fit costs N³ time and D x N²
+#: memory (1200 rows: 5-10 s, ~0.2 GB; 4,000 rows ran over 5 min at 2.2 GB and 30,000 asked
+#: for 21.6 GB), so twice the paper's D1 -- at most ~8x its fit time, ~4x its memory
+MAX_D1_ROWS = 2400
 _MEMORY: OrderedDict[str, GPDynamicsModel] = OrderedDict()  # fitted models of this process
 _MEMORY_SIZE = 4
 
@@ -150,6 +154,13 @@ class GPSurrogatePlant:
         self.dataset_path = dataset.path
         self.init_dataset_path = None if init_data is None else init_data.path
         self._check_data("plant.dataset", dataset, MIN_D1_ROWS)
+        if len(dataset) > MAX_D1_ROWS:
+            raise ConfigError(
+                "plant.dataset", f"{dataset.path or 'the dataset'} has {len(dataset)} rows; the "
+                f"true model is an exact GP of at most {MAX_D1_ROWS} rows "
+                f"(pmoloc.plants.surrogate.MAX_D1_ROWS: its fit grows as N^3 in time and N^2 "
+                f"in memory, ~{_fit_gib(len(dataset)):.1f} GB here): use a part of the recording",
+            )  # fmt: skip
         if init_data is not None:
             self._check_data("plant.init_dataset", init_data, MIN_D2_ROWS)
         states = dataset.states  # clip box: the actuator's ranges and D1's, plus a margin
@@ -250,6 +261,11 @@ class GPSurrogatePlant:
 
 
 # ---------------------------------------------------------------- true model and its cache
+def _fit_gib(rows: int) -> float:
+    """The fit's memory for ``rows`` samples, GB: 2.2 GB measured at 4,000 rows, as N²."""
+    return 2.2 * (rows / 4000) ** 2
+
+
 def _fitted_model(
     dataset: ActuatorDataset,
     ranges: tuple[float, float, float, float],
