@@ -450,10 +450,28 @@ def main(argv: list[str] | None = None) -> int:
     add("--no-log", action="store_true", help="do not log the aggregate to the parent run")
     args = parser.parse_args(argv)
 
-    from pmoloc.store import client as store_client
+    from pmoloc.errors import StoreError, one_line
     from pmoloc.tracking import default_tracking_uri
 
-    uri, run_id = args.tracking_uri or default_tracking_uri(), None
+    uri = args.tracking_uri or default_tracking_uri()
+    try:
+        return _main(args, uri)
+    except StoreError as exc:
+        print(f"aggregate: {one_line(exc)}", file=sys.stderr)
+    except OSError as exc:  # --out where nothing can be written
+        where = exc.filename or args.out
+        print(f"aggregate: cannot write {where}: {exc.strerror or exc}", file=sys.stderr)
+    except Exception as exc:  # MLflow's and SQLAlchemy's errors (a corrupt store): one line
+        print(f"aggregate: MLflow store {uri}: {one_line(exc)}", file=sys.stderr)
+    return 1
+
+
+def _main(args: argparse.Namespace, uri: str) -> int:
+    from pmoloc.store import check_store_uri
+    from pmoloc.store import client as store_client
+
+    run_id = None
+    check_store_uri(uri)
     try:
         if uri.startswith("sqlite:///") and not Path(uri[len("sqlite:///") :]).is_file():
             raise AggregateError(f"no MLflow store at {uri}")

@@ -29,9 +29,11 @@ _UNSAFE = re.compile(r"[^A-Za-z0-9._+=,@-]+")
 
 def safe_name(value: object, max_len: int = 100) -> str:
     """``value`` as one path component: every run of characters other than letters, digits
-    and ``._+=,@-`` (a ``/``, a space, a NUL) becomes ``_``; leading dots are dropped (no
-    ``..``, no hidden file); at most ``max_len`` characters; never empty."""
-    text = _UNSAFE.sub("_", str(value)).lstrip(".")[:max_len]
+    and ``._+=,@-`` (a ``/``, a space, a NUL), and every run of two or more dots, becomes
+    ``_``; leading dots and underscores are dropped (no hidden file); at most ``max_len``
+    characters; never empty: ``../../w/x`` -> ``w_x``."""
+    text = re.sub(r"\.{2,}", "_", _UNSAFE.sub("_", str(value)))  # no "..", no "/"
+    text = re.sub(r"_+", "_", text).lstrip("._")[:max_len]
     return text or "_"
 
 

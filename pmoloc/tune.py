@@ -152,6 +152,46 @@ def running_median_pruner(
     return RunningMedianPruner()
 
 
+#: tables every Optuna RDB storage has (its schema since optuna 1.x)
+OPTUNA_TABLES = frozenset({"studies", "trials"})
+
+
+def check_storage(storage: str) -> None:
+    """Refuse a SQLite file that is not Optuna's, before Optuna opens it: Optuna adds its
+    tables to any database it is given (an MLflow store, by ``storage=sqlite:///…/mlflow.db``)
+    and a corrupt file is a SQLAlchemy traceback. A new or empty file passes (Optuna creates
+    its schema), as does a storage that is not a SQLite file (Optuna reports it).
+
+    Raises:
+        TuneError: naming the storage: not a database, or a database of something else.
+    """
+    import sqlite3
+
+    if not storage.startswith("sqlite:///"):
+        return
+    path = Path(storage[len("sqlite:///") :].split("?", 1)[0])
+    if str(path) in ("", ":memory:"):
+        raise TuneError(f"optuna storage {storage}: an in-memory database ends with its process")
+    if not path.exists():
+        return
+    if not path.is_file():
+        raise TuneError(f"optuna storage {storage}: {path} is not a regular file")
+    try:  # read-only: looking must not change the file
+        con = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=20)
+        try:
+            rows = con.execute("SELECT name FROM sqlite_master WHERE type='table'").fetchall()
+        finally:
+            con.close()
+    except sqlite3.Error as exc:
+        raise TuneError(f"cannot open optuna storage {storage}: {exc}") from None
+    tables = {r[0] for r in rows}
+    if tables and not OPTUNA_TABLES <= tables:
+        shown = ", ".join(sorted(tables)[:5]) + (", ..." if len(tables) > 5 else "")
+        kind = " (an MLflow store)" if {"runs", "experiments"} <= tables else ""
+        raise TuneError(f"{storage} is not an Optuna storage{kind}: its tables are {shown}; "
+                        "give the study's own storage=")  # fmt: skip
+
+
 def load_study(name: str, storage: str, pruner: Any = None):
     """The existing study ``name`` in ``storage``.
 
@@ -161,6 +201,7 @@ def load_study(name: str, storage: str, pruner: Any = None):
     import optuna
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
+    check_storage(storage)
     try:
         known = [s.study_name for s in optuna.get_all_study_summaries(storage)]
     except Exception as exc:

@@ -62,14 +62,23 @@ class PmolocOptunaSweeper(OptunaSweeper):
         if storage.startswith("sqlite:///"):
             Path(storage[len("sqlite:///") :]).parent.mkdir(parents=True, exist_ok=True)
         optuna.logging.set_verbosity(optuna.logging.WARNING)
-        study = optuna.create_study(
-            study_name=name,
-            storage=storage,
-            sampler=impl.sampler,
-            pruner=T.make_pruner(self.tune.get("pruner")),
-            directions=impl._get_directions(),
-            load_if_exists=True,
-        )
+        try:
+            T.check_storage(storage)
+            study = optuna.create_study(
+                study_name=name,
+                storage=storage,
+                sampler=impl.sampler,
+                pruner=T.make_pruner(self.tune.get("pruner")),
+                directions=impl._get_directions(),
+                load_if_exists=True,
+            )
+        except Exception as exc:  # a corrupt or foreign file: one line, the parent says why
+            from pmoloc.hydra_callbacks import end_open_sweeps
+
+            why = str(exc) if isinstance(exc, T.TuneError) else T.one_line(exc)
+            message = f"tuning not started: optuna storage {storage}: {why}"
+            end_open_sweeps("FAILED", message)
+            raise SystemExit(message) from None
         before = len(study.trials)
         if before == 0:  # a new study: first the given points (e.g. the hand-set values)
             for point in self.tune.get("enqueue") or []:
