@@ -22,7 +22,7 @@ from pathlib import Path
 import mlflow
 import numpy as np
 import pytest
-from test_run_cli import ROOT, Cli, _describe, run_cli
+from test_run_cli import ROOT, _describe, run_cli
 
 from pmoloc.build import check_finite
 from pmoloc.controllers.pmoloc import PmolocConfig
