@@ -472,14 +472,16 @@ def test_a_figure_that_fails_does_not_fail_a_finished_run(
 def test_summary_json_that_cannot_be_written_still_ends_the_run_with_the_reason(
     tmp_path: Path, smoke_config: dict, monkeypatch
 ) -> None:
-    write_text = Path.write_text
+    from pmoloc import tracking
 
-    def full_for_the_summary(self, *args, **kwargs):
-        if self.name == "summary.json":
+    write_text = tracking.write_text_atomic
+
+    def full_for_the_summary(path, text):  # summary.json is written whole, through a rename
+        if Path(path).name == "summary.json":
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
-        return write_text(self, *args, **kwargs)
+        return write_text(path, text)
 
-    monkeypatch.setattr(Path, "write_text", full_for_the_summary)
+    monkeypatch.setattr(tracking, "write_text_atomic", full_for_the_summary)
     db, out = tmp_path / "mlflow.db", tmp_path / "out"
     outcome = run_experiment(config_for(smoke_config, sqlite_uri(db)), out)
     assert outcome.result.status == "FAILED" and "summary.json" in outcome.result.reason
