@@ -36,6 +36,7 @@ if TYPE_CHECKING:  # imported where used: scipy loads when aggregating, not on i
     from pmoloc import stats
 
 OVERRIDES_TAG = "pmoloc.overrides"
+JOB_TAG = "pmoloc.job"  #: a sweep child's Hydra job number
 #: metrics logged per iteration (their latest value is no run-level number)
 PER_ITERATION = ("tracking_error", "relative_error", "num_data", *diagnostics.METRICS)
 KEY_METRICS = ("mean_tracking_error", "final_tracking_error", "converged", "compute_time_s")
@@ -43,6 +44,30 @@ PAIR_METRICS = ("mean_tracking_error", "final_tracking_error", "compute_time_s")
 FIGURE_METRICS = ("mean_tracking_error", "compute_time_s")
 UNITS = {"mean_tracking_error": "deg", "final_tracking_error": "deg", "compute_time_s": "s"}
 FIELDS = ("n", "mean", "std", "ci_low", "ci_high")
+#: 0/1 per run: a Clopper-Pearson CI of the rate (:func:`pmoloc.stats.describe_rate`)
+RATE_METRICS = ("converged",)
+#: positive per run (a t CI could reach below 0): :func:`pmoloc.stats.describe_positive`
+POSITIVE_SUFFIXES = ("tracking_error", "_time_s", "_time_ms")
+
+
+def describe_metric(name: str, values: list[float]) -> stats.Summary:
+    """The :class:`~pmoloc.stats.Summary` of metric ``name`` with a CI inside its range: a
+    rate's Clopper-Pearson CI, a positive quantity's log-normal (Cox) CI, else a t CI."""
+    from pmoloc import stats
+
+    finite = [v for v in values if math.isfinite(v)]
+    if name in RATE_METRICS and all(v in (0.0, 1.0) for v in finite):
+        return stats.describe_rate(values)
+    if name.endswith(POSITIVE_SUFFIXES) and all(v >= 0 for v in finite):
+        return stats.describe_positive(values)
+    return stats.describe(values)
+
+
+def ci_method(name: str) -> str:
+    """How :func:`describe_metric` makes the CI of metric ``name`` (for the tables)."""
+    if name in RATE_METRICS:
+        return "Clopper-Pearson"
+    return "log-normal" if name.endswith(POSITIVE_SUFFIXES) else "t"
 
 
 class AggregateError(Exception):
@@ -59,6 +84,7 @@ class RunRecord:
     status: str
     metrics: dict[str, float]
     start_time: int = 0
+    job: int | None = None  #: a sweep child's Hydra job number (the sweep's order)
 
 
 @dataclass
@@ -175,7 +201,10 @@ def record_of(run: Any) -> RunRecord:
         group, seed = _name_group(run.info.run_name or "")
     metrics = {k: float(v) for k, v in run.data.metrics.items() if is_run_level(k)}
     seed = _int(run.data.params.get("seed"), seed)
-    return RunRecord(run.info.run_id, group, seed, run.info.status, metrics, run.info.start_time)
+    job = _int(tags.get(JOB_TAG))
+    return RunRecord(
+        run.info.run_id, group, seed, run.info.status, metrics, run.info.start_time, job
+    )
 
 
 def _search(client: Any, experiment_ids: list[str], filter_string: str = "") -> list:
@@ -249,7 +278,9 @@ def aggregate(records: list[RunRecord], min_pairs: int = 2) -> AggregateResult:
         min_pairs: the fewest shared seeds of a paired comparison.
 
     Returns:
-        The :class:`AggregateResult`, groups sorted by key; ``a`` of a pair sorts first.
+        The :class:`AggregateResult`. Groups come in the sweep's order when every run has a
+        job number (a multirun's children: ``controller=pmoloc,ilmpc`` puts pmoloc first, so
+        its pairs read pmoloc − ilmpc), else sorted by key; ``a`` of a pair comes first.
     """
     from pmoloc import stats
 
@@ -257,6 +288,8 @@ def aggregate(records: list[RunRecord], min_pairs: int = 2) -> AggregateResult:
     for r in sorted(records, key=lambda r: r.start_time or 0):
         by_group.setdefault(r.group, []).append(r)
     keys = sorted(by_group)
+    if records and all(r.job is not None for r in records):
+        keys.sort(key=lambda k: min(r.job for r in by_group[k]))  # type: ignore[type-var]
     parts = {k: split_overrides(k) for k in keys}
     common = set.intersection(*map(set, parts.values())) if len(keys) > 1 else set()
     groups = []
@@ -264,7 +297,7 @@ def aggregate(records: list[RunRecord], min_pairs: int = 2) -> AggregateResult:
         label = " ".join(p for p in parts[k] if p not in common) or k or "default"
         g = Group(k, label, by_group[k])
         names = {m for r in g.records if r.status == "FINISHED" for m in r.metrics}
-        g.stats = {m: stats.describe(g.values(m)) for m in _ordered(names)}
+        g.stats = {m: describe_metric(m, g.values(m)) for m in _ordered(names)}
         groups.append(g)
     pairs = []
     for ga, gb in itertools.combinations(groups, 2):
@@ -335,14 +368,19 @@ class AggregateResult:
 
     def to_markdown(self) -> str:
         """The group table (key metrics), every metric per group, the paired comparisons."""
+        from pmoloc import stats
+
         key = [m for m in KEY_METRICS if m in self.metrics()]
         out = [f"## Aggregate over seeds: {len(self.groups)} groups, "
                f"{sum(g.runs for g in self.groups)} runs", ""]  # fmt: skip
         if self.common:
             out += [f"Common to all groups: `{' '.join(self.common)}`.", ""]
         out += [
-            "Cells: mean ± std [95 % t CI], n = runs with the metric (FINISHED runs only; "
-            "FAILED/KILLED runs are counted in *failed*, not averaged).", "",
+            "Cells: mean ± std [95 % CI of the mean], n = runs with the metric (FINISHED runs "
+            "only; FAILED/KILLED runs are counted in *failed*, not averaged). The CI keeps to "
+            "the metric's range: a rate (converged) has the exact Clopper-Pearson CI, a "
+            "positive quantity (errors, times) the log-normal (modified Cox) CI, the rest a "
+            "Student-t CI.", "",
             "| group | runs | failed | seeds | " + " | ".join(key) + " |",
             "|---" * (4 + len(key)) + "|",
         ]  # fmt: skip
@@ -350,10 +388,11 @@ class AggregateResult:
             cells = [_ci(g.stats[m]) if m in g.stats else "–" for m in key]
             out.append(f"| {_cell(g.label)} | {g.runs} | {g.failed} | "
                        f"{', '.join(map(str, g.seeds))} | " + " | ".join(cells) + " |")  # fmt: skip
-        out += ["", "### Every metric", "", "| metric | group | n | mean | std | 95 % CI |",
-                "|---|---|---|---|---|---|"]  # fmt: skip
+        out += ["", "### Every metric", "",
+                "| metric | group | n | mean | std | 95 % CI | CI |",
+                "|---|---|---|---|---|---|---|"]  # fmt: skip
         out += [f"| {m} | {_cell(g.label)} | {s.n} | {_num(s.mean)} | {_num(s.std)} | "
-                f"[{_num(s.ci_low)}, {_num(s.ci_high)}] |" for m in self.metrics()
+                f"[{_num(s.ci_low)}, {_num(s.ci_high)}] | {ci_method(m)} |" for m in self.metrics()
                 for g in self.groups if (s := g.stats.get(m)) is not None]  # fmt: skip
         out += ["", "### Paired comparisons (a − b on shared seeds)", ""]
         if not self.pairs:
@@ -366,13 +405,23 @@ class AggregateResult:
             "|---|---|---|---|---|---|---|---|",
         ]  # fmt: skip
         label = {g.key: g.label for g in self.groups}
+        floors: set[int] = set()
         for p in self.pairs:
             c = p.comparison
+            p_text = _num(c.p_value, 3)
+            if stats.at_min_p(c.p_value, nonzero := c.wins + c.losses):
+                floors.add(nonzero)
+                p_text += " †"
             out.append(
                 f"| {p.metric} | {_cell(label[p.a])} | {_cell(label[p.b])} | {_ci(c)} | "
-                f"[{_num(c.boot_low, 3)}, {_num(c.boot_high, 3)}] | {_num(c.p_value, 3)} | "
+                f"[{_num(c.boot_low, 3)}, {_num(c.boot_high, 3)}] | {p_text} | "
                 f"{c.wins}/{c.losses} | {c.verdict} |"
             )
+        if floors:
+            least = "; ".join(f"n = {n}: smallest possible p is {stats.wilcoxon_min_p(n):.3g}"
+                              for n in sorted(floors))  # fmt: skip
+            out += ["", f"† The smallest p the Wilcoxon test can give ({least}): every "
+                    "seed agrees in sign, which at so few seeds is no significance."]  # fmt: skip
         return "\n".join([*out, ""])
 
     def write(self, out: str | Path) -> list[Path]:
@@ -414,11 +463,22 @@ def figure(result: AggregateResult, metrics: tuple[str, ...] = FIGURE_METRICS) -
 
 
 def _slug(label: str) -> str:
-    return re.sub(r"[^0-9A-Za-z_.\-/]+", "_", label.replace("=", "-"))[:180] or "default"
+    """A group label as the first part of a metric name: ``"controller=pmoloc seed=0"`` ->
+    ``"controller pmoloc seed 0"``, ``"M=12 (random)"`` -> ``"M 12 random"`` (MLflow allows
+    letters, digits, ``_ - . / :`` and spaces: the rest becomes a space, runs of them one)."""
+    text = re.sub(r"[^0-9A-Za-z_.\-]+", " ", label.replace("=", " ")).strip()
+    return re.sub(r"\.{2,}", ".", text)[:180] or "default"
+
+
+def metric_name(label: str, metric: str, field: str) -> str:
+    """A parent run's metric: ``"controller pmoloc/mean_tracking_error mean"`` -- the group,
+    then ``/`` (the MLflow UI sorts charts into one section per group), then what it is."""
+    return f"{_slug(label)}/{metric} {field}"
 
 
 def log_to_run(client: Any, run_id: str, result: AggregateResult) -> None:
-    """Log the four artifacts and the metrics ``<group>.<metric>.mean/ci_low/ci_high``."""
+    """Log the four artifacts and the metrics ``<group>/<metric> mean|ci_low|ci_high``
+    (:func:`metric_name`)."""
     from mlflow.entities import Metric
 
     client.log_text(run_id, result.to_csv(), "aggregate.csv")
@@ -428,7 +488,7 @@ def log_to_run(client: Any, run_id: str, result: AggregateResult) -> None:
     client.log_figure(run_id, fig, "aggregate.png")
     fig.clf()
     now = int(time.time() * 1000)
-    batch = [Metric(f"{_slug(g.label)}.{m}.{f}", float(v), now, 0)
+    batch = [Metric(metric_name(g.label, m, f), float(v), now, 0)
              for g in result.groups for m in PAIR_METRICS if m in g.stats
              for f in ("mean", "ci_low", "ci_high")
              if math.isfinite(v := getattr(g.stats[m], f))]  # fmt: skip

@@ -78,6 +78,8 @@ class SweepSummary:
     finished: int = 0
     failed: list[tuple[str, str, str]] = field(default_factory=list)
     killed: int = 0
+    #: the :class:`pmoloc.aggregate.AggregateResult` of the finished children (``None``: none)
+    aggregate: Any = field(default=None, repr=False, compare=False)
 
     def line(self) -> str:
         """``"2 of 3 jobs finished, 1 failed: job 1 controller.sigma_c=-1: config error: ..."``."""
@@ -141,6 +143,7 @@ class MlflowSweepCallback(Callback):
         if self.parent is not None:
             summary = close_sweep(*self.parent)
             print(summary.line(), file=sys.stderr, flush=True)
+            print_answer(summary, *self.parent, Path(config.hydra.sweep.dir))
 
 
 def _import_mlflow(tracking_uri: str | None) -> None:
@@ -225,9 +228,9 @@ def _close(client: Any, run_id: str, early: tuple[str, str] | None) -> SweepSumm
         client.set_terminated(child.info.run_id, status)
     if orphans:
         children = child_runs(client, run_id)
-    if children and early is None:
-        aggregate_sweep(client, run_id)
+    result = aggregate_sweep(client, run_id) if children and early is None else None
     summary = summarize_children(children, early[0] if early else None)
+    summary.aggregate = result
     now = int(time.time() * 1000)
     counts = {"jobs": summary.jobs, "jobs_finished": summary.finished,
               "jobs_failed": len(summary.failed), "jobs_killed": summary.killed}  # fmt: skip
@@ -281,20 +284,24 @@ def end_open_sweeps(status: str, reason: str) -> int:
     return ended
 
 
-def aggregate_sweep(client_or_uri: Any, run_id: str) -> None:
+def aggregate_sweep(client_or_uri: Any, run_id: str) -> Any:
     """Aggregate the children of parent run ``run_id`` onto it; never raises.
 
     Args:
         client_or_uri: an MLflow client of the store, or its tracking URI.
         run_id: the parent run.
 
-    On an error: one warning line and the tag ``aggregate_error`` on the parent.
+    Returns:
+        The :class:`pmoloc.aggregate.AggregateResult`, or ``None`` on an error: then one
+        warning line and the tag ``aggregate_error`` on the parent.
     """
     client = _client(client_or_uri) if isinstance(client_or_uri, str) else client_or_uri
     try:
         from pmoloc.aggregate import aggregate, collect, log_to_run
 
-        log_to_run(client, run_id, aggregate(collect(client, parent_run_id=run_id)))
+        result = aggregate(collect(client, parent_run_id=run_id))
+        log_to_run(client, run_id, result)
+        return result
     except Exception as exc:
         message = one_line(exc)
         log.warning("aggregate of sweep run %s failed: %s", run_id, message)
@@ -302,6 +309,44 @@ def aggregate_sweep(client_or_uri: Any, run_id: str) -> None:
             client.set_tag(run_id, "aggregate_error", message[:5000])
         except Exception:  # the store itself is gone: the warning has said it
             pass
+        return None
+
+
+def print_answer(
+    summary: SweepSummary, tracking_uri: str, run_id: str, sweep_dir: Path
+) -> list[Path]:
+    """End a multirun with its answer: write the aggregate into the sweep folder, then print
+    where it is (the parent run id, the files) and the aggregate table with its paired
+    comparisons, as ``python -m pmoloc.aggregate <parent run id>`` prints them.
+
+    Returns:
+        The files written (none if nothing was aggregated, or the folder cannot be written:
+        one line says so; the MLflow artifacts of the parent hold the same).
+    """
+    files: list[Path] = []
+    result = summary.aggregate
+    if result is not None:
+        try:
+            files = result.write(sweep_dir)
+        except Exception as exc:  # a full disk: the parent run's artifacts have it all
+            print(f"cannot write the aggregate to {sweep_dir}: {one_line(exc)}",
+                  file=sys.stderr, flush=True)  # fmt: skip
+    where = ", ".join(p.name for p in files)
+    lines = [f"MLflow parent run {run_id} (sweep folder {sweep_dir})"]
+    if files:
+        lines.append(f"aggregate written to {sweep_dir}: {where} (also the parent's artifacts)")
+    elif result is None:
+        lines.append("no aggregate: no job finished, or aggregating failed (see above)")
+    from pmoloc.tracking import default_tracking_uri
+
+    again = f"python -m pmoloc.aggregate {run_id}"
+    if tracking_uri != default_tracking_uri():
+        again += f" --tracking-uri {tracking_uri}"
+    lines.append(f"again, any time: {again}")
+    print("\n".join(lines), flush=True)
+    if result is not None:
+        print("\n" + result.to_markdown(), flush=True)
+    return files
 
 
 def swept_keys(config: DictConfig) -> list[str]:

@@ -385,3 +385,67 @@ def fmt_ci(result: Summary | Comparison | Trend | Rate, digits: int = 2) -> str:
     else:
         raise TypeError(f"fmt_ci takes a Summary, Comparison, Trend or Rate, got {type(result)}")
     return f"{head} [{num(result.ci_low)}, {num(result.ci_high)}], n = {result.n}"
+
+
+# ---------------------------------------------------------------- intervals within a range
+def describe_rate(values: Iterable[float | None], confidence: float = 0.95) -> Summary:
+    """:func:`describe` of a 0/1 outcome per seed, its CI the exact Clopper-Pearson CI of the
+    rate (inside [0, 1]; a t CI of 0/1 values is not: ``0.667 ± 0.577 [-0.77, 2.10]``).
+
+    Args:
+        values: shape ``(S,)`` of 0/1 (bools); NaN, inf and ``None`` are dropped.
+        confidence: coverage of the CI.
+
+    Raises:
+        ValueError: a value other than 0 or 1.
+    """
+    s = describe(values, confidence)
+    if s.n == 0:
+        return s
+    r = rate([v for v in _vector("values", values) if math.isfinite(v)], 0.5, confidence)
+    return dataclasses.replace(s, ci_low=r.ci_low, ci_high=r.ci_high)
+
+
+def describe_positive(values: Iterable[float | None], confidence: float = 0.95) -> Summary:
+    """:func:`describe` of a positive quantity (an error, a time), its CI that of the mean of a
+    log-normal: the modified Cox interval ``exp(m + s²/2 ± t·sqrt(s²/n + s⁴/(2(n − 1))))``
+    with ``m``, ``s`` the mean and std of ``log x`` and ``t`` Student's quantile at n − 1
+    (Olsson 2005). It is positive and wider above the mean than below, as a skewed
+    positive quantity's uncertainty is; a t CI of 3 compute times can reach below 0 s.
+
+    A value <= 0 (a time of exactly 0) has no logarithm: then the percentile bootstrap CI of
+    the mean (:data:`N_BOOT` resamples, :data:`BOOT_SEED`), inside ``[min, max]`` of the
+    values and so never below the smallest.
+
+    Args:
+        values: shape ``(S,)``; NaN, inf and ``None`` are dropped.
+        confidence: coverage of the CI.
+    """
+    s = describe(values, confidence)
+    if s.n < 2 or s.std == 0:
+        return s
+    x = _vector("values", values)
+    x = x[np.isfinite(x)]
+    if np.any(x <= 0):
+        low, high = _bootstrap(x, confidence)
+        return dataclasses.replace(s, ci_low=low, ci_high=high)
+    y = np.log(x)
+    m, v, n = float(np.mean(y)), float(np.var(y, ddof=1)), x.size
+    half = float(st.t.ppf(0.5 + confidence / 2, n - 1)) * math.sqrt(v / n + v**2 / (2 * (n - 1)))
+    return dataclasses.replace(
+        s, ci_low=math.exp(m + v / 2 - half), ci_high=math.exp(m + v / 2 + half)
+    )
+
+
+def wilcoxon_min_p(n: int) -> float:
+    """The smallest two-sided p the exact Wilcoxon signed-rank test can give at ``n`` nonzero
+    differences: ``2 / 2**n`` (every difference of one sign); NaN if ``n < 1``. At n = 3 it
+    is 0.25: such a p says the seeds agree in sign, not that the difference is significant."""
+    return 2.0 / 2.0**n if n >= 1 else math.nan
+
+
+def at_min_p(p_value: float, n: int) -> bool:
+    """Whether ``p_value`` is the smallest the exact Wilcoxon test allows at ``n``
+    (:func:`wilcoxon_min_p`; up to the rounding of a float sum, 1e-9 relative)."""
+    floor = wilcoxon_min_p(n)
+    return math.isfinite(p_value) and math.isfinite(floor) and p_value <= floor * (1 + 1e-9)

@@ -82,15 +82,58 @@ def test_record_of_prefers_the_overrides_tag_then_label_then_the_run_name() -> N
 # ---------------------------------------------------------------- statistics
 def test_groups_have_n_mean_and_t_ci_and_failed_runs_are_counted_not_averaged() -> None:
     values = [1.0, 2.0, 4.0]
-    records = [rec("a=1", s, mean_tracking_error=v) for s, v in enumerate(values)]
-    records += [rec("a=1", 3, "FAILED", mean_tracking_error=1000.0), rec("a=1", 4, "KILLED")]
+    records = [rec("a=1", s, score=v) for s, v in enumerate(values)]  # no range: a t CI
+    records += [rec("a=1", 3, "FAILED", score=1000.0), rec("a=1", 4, "KILLED")]
     g = by_key(agg.aggregate(records))["a=1"]
     assert (g.runs, g.failed, g.seeds) == (5, 2, [0, 1, 2, 3, 4])
-    s = g.stats["mean_tracking_error"]
+    s = g.stats["score"]
     mean, sem = sum(values) / 3, st.sem(values)
     half = st.t.ppf(0.975, 2) * sem
     assert s.n == 3 and math.isclose(s.mean, mean)
     assert math.isclose(s.ci_low, mean - half) and math.isclose(s.ci_high, mean + half)
+
+
+def test_intervals_keep_to_the_metric_range() -> None:
+    """A rate's CI is Clopper-Pearson's inside [0, 1]; errors and times get the log-normal
+    (modified Cox) CI, above 0; with a 0 among the times, the bootstrap's, inside [min, max]."""
+    times, errors = [0.05, 0.4, 2.5], [1.0, 2.0, 4.0]
+    runs = enumerate(zip([1, 1, 0], times, errors, strict=True))
+    records = [rec("a=1", s, converged=c, compute_time_s=t, mean_tracking_error=e)
+               for s, (c, t, e) in runs]  # fmt: skip
+    records += [rec("a=2", s, compute_time_s=t) for s, t in enumerate([0.0, 0.3, 0.9])]
+    groups = by_key(agg.aggregate(records))
+    rate = groups["a=1"].stats["converged"]
+    exact = st.binomtest(2, 3).proportion_ci(0.95, method="exact")
+    assert math.isclose(rate.mean, 2 / 3) and (rate.ci_low, rate.ci_high) == (exact.low, exact.high)
+    assert 0 < rate.ci_low < rate.mean < rate.ci_high < 1
+    t_low = st.t.interval(0.95, 2, loc=sum(times) / 3, scale=st.sem(times))[0]
+    assert t_low < 0  # what the t CI said: a negative compute time
+    for name, xs in (("compute_time_s", times), ("mean_tracking_error", errors)):
+        s = groups["a=1"].stats[name]
+        y = [math.log(x) for x in xs]
+        m, v = sum(y) / 3, st.tvar(y)
+        half = st.t.ppf(0.975, 2) * math.sqrt(v / 3 + v**2 / 4)
+        assert math.isclose(s.ci_low, math.exp(m + v / 2 - half), rel_tol=1e-12)
+        assert math.isclose(s.ci_high, math.exp(m + v / 2 + half), rel_tol=1e-12)
+        assert 0 < s.ci_low < s.mean < s.ci_high
+    zero = groups["a=2"].stats["compute_time_s"]
+    assert 0.0 <= zero.ci_low < zero.mean < zero.ci_high <= 0.9
+    md = agg.aggregate(records).to_markdown()
+    assert "| converged | a=1 | 3 | 0.6667 | 0.5774 | [0.0943, 0.9916] | Clopper-Pearson |" in md
+
+
+def test_a_wilcoxon_p_at_its_floor_gets_a_note() -> None:
+    records = [rec("m=a", s, mean_tracking_error=1.0 + s) for s in range(3)]
+    records += [rec("m=b", s, mean_tracking_error=2.0 + 1.1 * s) for s in range(3)]
+    result = agg.aggregate(records)
+    (pair,) = result.pairs
+    assert pair.comparison.p_value == 0.25 and pair.comparison.verdict == "less"
+    md = result.to_markdown()
+    assert "| 0.25 † |" in md and "n = 3: smallest possible p is 0.25" in md
+    records += [rec("m=a", s, mean_tracking_error=1.0 + s) for s in range(3, 8)]
+    records += [rec("m=b", s, mean_tracking_error=2.0 + s * (-1) ** s) for s in range(3, 8)]
+    md = agg.aggregate(records).to_markdown()  # n = 8, signs mixed: no floor, no note
+    assert "†" not in md and "smallest possible p" not in md
 
 
 def test_a_metric_missing_on_some_runs_counts_only_where_present() -> None:
@@ -227,14 +270,40 @@ def test_multirun_parent_gets_the_aggregate(sweep: Cli, tmp_path: Path) -> None:
     pairs_rows = list(csv.DictReader(io.StringIO(pairs.read_text())))
     for metric in ("mean_tracking_error", "final_tracking_error"):
         (row,) = [p for p in pairs_rows if p["metric"] == metric]
-        assert (row["a"], row["b"], row["n"]) == (*sorted(rows), "3")
+        # the sweep said controller=pmoloc,ilmpc: pmoloc − ilmpc, not alphabetical
+        assert (row["a"].lower(), row["b"].lower(), row["n"]) == (
+            "controller=pmoloc smoke=true", "controller=ilmpc smoke=true", "3")  # fmt: skip
         assert row["verdict"] in ("less", "greater", "inconclusive")
     md = Path(client.download_artifacts(pid, "aggregate.md", str(tmp_path))).read_text()
     assert "controller=ilmpc" in md and "Paired comparisons" in md
     png = Path(client.download_artifacts(pid, "aggregate.png", str(tmp_path)))
     assert png.read_bytes()[:4] == b"\x89PNG"
     metrics = client.get_run(pid).data.metrics
-    assert "controller-pmoloc.mean_tracking_error.mean" in metrics
+    assert "controller pmoloc/mean_tracking_error mean" in metrics
+    assert "controller ilmpc/compute_time_s ci_low" in metrics
+
+
+def test_multirun_ends_with_its_answer(sweep: Cli) -> None:
+    """The sweep's last lines: the parent run id, where the files are, the aggregate table and
+    the paired comparisons; aggregate.md/.csv in the sweep folder, as MLflow has them."""
+    pid, client = parent_of(sweep).info.run_id, sweep.client()
+    out = sweep.proc.stdout
+    head = f"MLflow parent run {pid} (sweep folder {sweep.out})"
+    assert head in out, _describe(sweep)
+    answer = out[out.index(head) :]
+    assert "[job " not in answer  # nothing of a job after it: the answer ends the output
+    assert f"python -m pmoloc.aggregate {pid} --tracking-uri {sweep.uri}" in answer
+    md = (sweep.out / "aggregate.md").read_text()
+    assert answer.rstrip().endswith(md.rstrip())  # printed whole, last
+    logged = Path(client.download_artifacts(pid, "aggregate.md", str(sweep.tmp / "md")))
+    assert md == logged.read_text()
+    logged = Path(client.download_artifacts(pid, "aggregate.csv", str(sweep.tmp / "csv")))
+    assert (sweep.out / "aggregate.csv").read_text() == logged.read_text()
+    assert "| controller=pmoloc | 3 | 0 | 0, 1, 2 |" in answer
+    paired = answer[answer.index("### Paired comparisons") :].splitlines()
+    (row,) = [line for line in paired if line.startswith("| mean_tracking_error |")]
+    assert row.split(" | ")[1:3] == ["controller=pmoloc", "controller=ilmpc"], row
+    assert "6 of 6 jobs finished" in sweep.proc.stderr
 
 
 def test_cli_reproduces_the_aggregate_from_the_store(sweep: Cli, tmp_path: Path) -> None:
