@@ -19,7 +19,13 @@ HOST ?= 127.0.0.1
 PORT ?= 5000
 BACKEND ?= sqlite:///$(CURDIR)/mlflow-server.db
 ARTIFACTS ?= $(CURDIR)/mlartifacts-server
-WORKERS ?= 4
+# Sized for a small machine (2 cores): one web worker serves one user's browser; MLflow 3's
+# job runner (huey consumers, for its GenAI scorers and prompt optimisation, which nothing here
+# uses) would start one process per job type and keep cores busy: it is switched off.
+WORKERS ?= 1
+# `make ui`: the store to browse (run.py's closing hint names another with STORE=...)
+STORE ?= sqlite:///$(CURDIR)/mlflow.db
+MLFLOW_ENV := MLFLOW_SERVER_ENABLE_JOB_EXECUTION=false
 
 .PHONY: venv run test test-fast bench ui server lint clean
 
@@ -49,15 +55,16 @@ test-fast: venv
 bench: venv
 	$(PY) scripts/bench.py $(ARGS)
 
-## the MLflow UI on the embedded store: http://127.0.0.1:5000
+## the MLflow UI on the embedded store (or STORE=<uri>): http://$(HOST):$(PORT)
 ui: venv
-	$(VENV)/bin/mlflow ui --backend-store-uri sqlite:///$(CURDIR)/mlflow.db $(ARGS)
+	$(MLFLOW_ENV) $(VENV)/bin/mlflow ui --host $(HOST) --port $(PORT) --workers $(WORKERS) \
+		--backend-store-uri $(STORE) $(ARGS)
 
 ## a shared MLflow tracking server, http://$(HOST):$(PORT): runs and metrics in $(BACKEND)
 ## (a SQLAlchemy URI: SQLite file or postgresql://...), artifacts proxied by the server into
 ## $(ARTIFACTS); jobs log to it with MLFLOW_TRACKING_URI=http://$(HOST):$(PORT)
 server: venv
-	$(VENV)/bin/mlflow server --host $(HOST) --port $(PORT) --workers $(WORKERS) \
+	$(MLFLOW_ENV) $(VENV)/bin/mlflow server --host $(HOST) --port $(PORT) --workers $(WORKERS) \
 		--backend-store-uri $(BACKEND) \
 		--serve-artifacts --artifacts-destination $(ARTIFACTS) $(ARGS)
 

@@ -25,9 +25,10 @@ from typing import Any
 
 import numpy as np
 
-from experiments.figures import FIGURES, Claim, Figure, Test, slug, values
+from experiments.figures import FIGURES, Claim, Figure, Test, values
 from experiments.studies import ENTRIES, STUDIES
 from pmoloc import stats
+from pmoloc.aggregate import describe_metric, metric_name
 from pmoloc.provenance import CODE_DIRS, PROJECT_ROOT, command_line, dirty_paths, tree_ids
 
 REPORTS = PROJECT_ROOT / "reports"
@@ -278,15 +279,16 @@ def finish_figure(fig: Figure, records, errors: list[str], parent, out_root: Pat
     result.report.write_text(report)
     _write_runs_csv(out_dir / "runs.csv", rows)
     parent.client.log_text(parent.run_id, report, f"{fig.id}.md")
-    for name in (f"{fig.id}.png", f"{fig.id}.pdf", "runs.csv"):
-        parent.log_file(out_dir / name)
+    for name in (f"{fig.id}.png", f"{fig.id}.pdf"):  # where the report's image link points
+        parent.log_file(out_dir / name, fig.id)
+    parent.log_file(out_dir / "runs.csv")
     metrics = {}
     for label in rows:
         for key, _, _ in COLUMNS + TIMES:
-            s = stats.describe(values(rows, label, key))
+            s = describe_metric(key, values(rows, label, key))  # a CI inside the range
             metrics.update(
                 {
-                    f"{slug(label)}.{key}.{f}": getattr(s, f)
+                    metric_name(label, key, f): getattr(s, f)
                     for f in ("mean", "ci_low", "ci_high")
                     if math.isfinite(getattr(s, f))
                 }

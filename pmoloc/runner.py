@@ -40,29 +40,78 @@ class Outcome:
     config: dict[str, Any] = field(default_factory=dict)
 
     def print_summary(self) -> None:
-        m = self.result.metrics
-
-        def when(i: int | None) -> str:
-            return "never" if i is None else f"at iteration {i}"
-
+        """The run's summary lines (:func:`summary_text`) and where its outputs are."""
+        tolerance = (self.config.get("loop") or {}).get("tolerance", 0.01)
         print(
-            f"\nmean tracking error {m.mean_tracking_error:.2f} deg | final "
-            f"{m.final_tracking_error:.2f} deg | converged {when(m.converged_iteration)}, "
-            f"sustained {when(m.sustained_iteration)}"
-            f"\nfinal step: rise {m.rise_time_s:.2f} s, settling {m.settling_time_s:.2f} s, "
-            f"overshoot {m.overshoot_pct:.1f} %"
-            f"\ncompute {m.compute_time_s:.3f} s (model learning {m.model_time_s:.3f} s, "
-            f"policy search {m.policy_time_s:.3f} s)"
-            f"\noutputs: {self.output_dir}"
-            f"\nMLflow run {self.run_id}; browse with:\n  {ui_command(self.tracking_uri)}"
+            summary_text(self.result, tolerance)
+            + f"\noutputs: {self.output_dir}"
+            + f"\nMLflow run {self.run_id}; browse with:\n  {ui_command(self.tracking_uri)}"
         )
 
 
+def convergence_text(first: int | None, sustained: int | None, tolerance: float) -> str:
+    """What the relative error did against ``ε``, in words that cannot read as success when
+    the loop did not stay there: ``"first below ε = 1 % at iteration 5; not sustained"``.
+
+    Args:
+        first: the first iteration below ``ε`` (``converged_iteration``), ``None``: never.
+        sustained: the first iteration from which every later one is below ``ε``.
+        tolerance: ``ε`` (relative).
+    """
+    eps = f"ε = {100 * tolerance:g} %"
+    if first is None:
+        return f"never below {eps}"
+    if sustained is None:
+        return f"first below {eps} at iteration {first}; not sustained (the last is above)"
+    if sustained == first:
+        return f"below {eps} from iteration {first} on"
+    return f"first below {eps} at iteration {first}; below it from iteration {sustained} on"
+
+
+def step_text(rise_s: float, settling_s: float, overshoot_pct: float) -> str:
+    """The final step's characteristics; an undefined one is ``null`` as in ``summary.json``
+    (a step too small to characterise, or a response that never settled)."""
+    if all(math.isnan(v) for v in (rise_s, settling_s, overshoot_pct)):
+        return "final step: too small to characterise (rise, settling, overshoot null)"
+
+    def num(value: float, unit: str, digits: int) -> str:
+        return "null" if math.isnan(value) else f"{value:.{digits}f} {unit}"
+
+    settling = "not settled (null)" if math.isnan(settling_s) else num(settling_s, "s", 2)
+    return (f"final step: rise {num(rise_s, 's', 2)}, settling {settling}, "
+            f"overshoot {num(overshoot_pct, '%', 1)}")  # fmt: skip
+
+
+def summary_text(result: RunResult, tolerance: float) -> str:
+    """The console summary of a run: errors and convergence, the final step, compute time.
+    A run that ended before any iteration (a Ctrl-C during the random start) has no numbers:
+    one line says so instead of a row of NaNs."""
+    m = result.metrics
+    done = len(result.iterations)
+    if not done:
+        return f"\nno iteration completed (run {result.status}): no metrics"
+    head = "" if result.status == "FINISHED" else f" ({result.status}: {done} iterations)"
+    return (
+        f"\nmean tracking error {m.mean_tracking_error:.2f} deg | final "
+        f"{m.final_tracking_error:.2f} deg{head} | "
+        + convergence_text(m.converged_iteration, m.sustained_iteration, tolerance)
+        + "\n"
+        + step_text(m.rise_time_s, m.settling_time_s, m.overshoot_pct)
+        + f"\ncompute {m.compute_time_s:.3f} s (model learning {m.model_time_s:.3f} s, "
+        f"policy search {m.policy_time_s:.3f} s)"
+    )
+
+
 def ui_command(tracking_uri: str) -> str:
-    """The shell command that opens the MLflow UI on ``tracking_uri``."""
+    """The shell command that opens the MLflow UI on ``tracking_uri``: ``make ui`` in the
+    project folder (the venv's ``mlflow``; a bare ``mlflow`` is not on PATH outside it)."""
+    from pmoloc.provenance import PROJECT_ROOT
+
     if tracking_uri.startswith(("http://", "https://")):
         return f"open {tracking_uri}"
-    return f"mlflow ui --backend-store-uri {tracking_uri}"
+    default = f"sqlite:///{(PROJECT_ROOT / 'mlflow.db').resolve()}"
+    store = "" if tracking_uri == default else f" STORE={tracking_uri}"
+    return f"make -C {PROJECT_ROOT} ui{store}"
 
 
 class ConsoleTable:

@@ -243,9 +243,12 @@ class RunTracker:
             raise
         self.log_file(path)
 
-    def log_file(self, path: Path) -> None:
-        """Log the file ``path`` as an artifact. Queued."""
-        self._writer.call("log_artifact", self.run_id, str(path))
+    def log_file(self, path: Path, artifact_path: str | None = None) -> None:
+        """Log the file ``path`` as an artifact (in the folder ``artifact_path``). Queued."""
+        if artifact_path is None:
+            self._writer.call("log_artifact", self.run_id, str(path))
+        else:
+            self._writer.call("log_artifact", self.run_id, str(path), artifact_path)
 
     def log_text(self, text: str, name: str) -> None:
         """Log ``text`` as the artifact ``name``. Queued."""
@@ -417,6 +420,26 @@ def iteration_row(r: IterationResult) -> dict[str, float | None]:
 EXPERIMENT_KIND = ("mlflow.experimentKind", "custom_model_development")
 
 
+def retire_empty_default(client: mlflow.MlflowClient) -> bool:
+    """Move MLflow's "Default" experiment to the trash if it holds no run.
+
+    A SQL store creates it with its schema; runs here go to named experiments, so it would
+    sit empty at the top of the UI's list. Deleted, it is out of sight but kept (the store
+    does not create it again; ``mlflow experiments restore --experiment-id 0`` brings it back).
+    Returns whether it was deleted; a store that refuses is left as it is.
+    """
+    try:
+        default = client.get_experiment_by_name("Default")
+        if default is None or default.lifecycle_stage != "active":
+            return False
+        if client.search_runs([default.experiment_id], max_results=1, run_view_type=3):
+            return False
+        client.delete_experiment(default.experiment_id)
+        return True
+    except mlflow.exceptions.MlflowException:
+        return False
+
+
 def get_or_create_experiment(client: mlflow.MlflowClient, name: str, tracking_uri: str) -> str:
     """The id of experiment ``name``; created (artifacts beside a local SQLite store) if new,
     and tagged as a model-development experiment (:data:`EXPERIMENT_KIND`)."""
@@ -436,6 +459,7 @@ def get_or_create_experiment(client: mlflow.MlflowClient, name: str, tracking_ur
             raise error or mlflow.exceptions.MlflowException(
                 f"could not create experiment {name!r}"
             )
+        retire_empty_default(client)
     if exp.tags.get(EXPERIMENT_KIND[0]) != EXPERIMENT_KIND[1]:
         client.set_experiment_tag(exp.experiment_id, *EXPERIMENT_KIND)
     return exp.experiment_id

@@ -25,6 +25,7 @@ from experiments.reports import (
 )
 from experiments.runner import CONF_DIR, run_figures
 from experiments.studies import ENTRIES, STUDIES
+from pmoloc.aggregate import metric_name
 from pmoloc.build import build_experiment
 from pmoloc.provenance import CODE_DIRS, tree_ids
 from pmoloc.stats import VERDICTS
@@ -62,8 +63,17 @@ def test_figure_runs_in_smoke_mode_and_writes_figure_and_report(fid: str, tmp_pa
     assert {r.data.tags["mlflow.parentRunId"] for r in children} == {parents[0].info.run_id}
     assert all(r.info.status == "FINISHED" for r in runs)
     assert all(r.data.tags["seed"] == "0" and "(smoke)" in r.info.run_name for r in children)
-    artifacts = {a.path for a in client.list_artifacts(parents[0].info.run_id)}
-    assert {f"{fid}.png", f"{fid}.pdf", f"{fid}.md", "runs.csv"} <= artifacts
+    pid = parents[0].info.run_id
+    artifacts = {a.path for a in client.list_artifacts(pid)}
+    assert {fid, f"{fid}.md", "runs.csv"} <= artifacts
+    assert {f"{fid}/{fid}.png", f"{fid}/{fid}.pdf"} <= {
+        a.path for a in client.list_artifacts(pid, fid)
+    }
+    # the report's image links resolve beside it, in the MLflow UI as in reports/
+    links = re.findall(r"!\[[^]]*\]\(([^)]+)\)", report)
+    assert links and all(link in {f"{fid}/{fid}.png"} for link in links), links
+    label = fig.runs[0][0]
+    assert f"{metric_name(label, 'mean_tracking_error', 'mean')}" in parents[0].data.metrics
     assert parents[0].data.tags["claim_verdict"] == res.claim.verdict
 
 

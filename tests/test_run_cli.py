@@ -112,7 +112,8 @@ def test_smoke_run_prints_the_table_and_the_summary(smoke: Cli) -> None:
     assert "mean tracking error" in out
     assert "rise" in out and "settling" in out and "overshoot" in out
     assert f"outputs: {smoke.out}" in out
-    assert f"mlflow ui --backend-store-uri {smoke.uri}" in out
+    assert f"make -C {ROOT} ui STORE={smoke.uri}" in out  # the venv's mlflow, from anywhere
+    assert "settling nan" not in out and " nan " not in out
     assert "Traceback" not in smoke.proc.stderr
 
 
@@ -280,3 +281,10 @@ class {cls}:
     def act(self, x, r):
 {body}
 """
+
+
+def test_the_store_has_no_empty_default_experiment(smoke: Cli) -> None:
+    client = smoke.client()
+    assert [e.name for e in client.search_experiments()] == ["runs"]
+    default = client.get_experiment_by_name("Default")  # kept, in the trash
+    assert default is not None and default.lifecycle_stage == "deleted"
