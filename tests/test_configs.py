@@ -3,6 +3,10 @@
 Every option of every config group is discovered from ``conf/<group>/*.yaml``, composed,
 resolved and built with :func:`pmoloc.build.build_experiment`; the defaults are checked against
 Table I of the paper; bad values must raise :class:`pmoloc.errors.ConfigError` naming the key.
+
+A user's own configs live outside ``conf/`` (``python run.py --config-dir my_conf ...``):
+with ``PMOLOC_CONFIG_DIRS=my_conf`` (several joined by ``os.pathsep``) every option under
+``my_conf/<group>/`` is composed on top of the project's configs and built as well.
 """
 
 from __future__ import annotations
@@ -10,6 +14,7 @@ from __future__ import annotations
 import copy
 import itertools
 import math
+import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -30,6 +35,10 @@ from pmoloc.smoke import SMOKE_INIT_SAMPLES, SMOKE_NUM_STEPS, apply_smoke, check
 from pmoloc.types import Controller, Plant
 
 CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
+#: a user's config folders (what run.py gets as ``--config-dir``), from ``PMOLOC_CONFIG_DIRS``
+USER_CONF_DIRS = [
+    Path(d).resolve() for d in os.environ.get("PMOLOC_CONFIG_DIRS", "").split(os.pathsep) if d
+]
 GROUPS = ("actuator", "controller", "plant", "reference", "mlflow")
 DEFAULTS = {
     "actuator": "A",
@@ -650,7 +659,25 @@ def test_every_component_option_names_its_target_and_its_name(group: str) -> Non
         section = resolved([f"{group}={option}"])[group]
         assert section["name"] == option
         target = import_target(section["_target_"], f"{group}._target_")
-        assert target.__module__.startswith("pmoloc."), option
+        assert callable(target), option  # the project's own or a user's module: it imports
+
+
+def user_options() -> list[Any]:
+    """``(config folder, group, option)`` of every ``<folder>/<group>/<option>.yaml`` of
+    :data:`USER_CONF_DIRS`; one skipped case if there is none."""
+    found = [pytest.param(d, p.parent.name, p.stem, id=f"{p.parent.name}={p.stem}")
+             for d in USER_CONF_DIRS for p in sorted(d.glob("*/*.yaml"))]  # fmt: skip
+    why = "no user config folder (PMOLOC_CONFIG_DIRS)" if not USER_CONF_DIRS else "it is empty"
+    return found or [pytest.param(None, None, None, marks=pytest.mark.skip(reason=why))]
+
+
+@pytest.mark.parametrize(("conf_dir", "group", "option"), user_options())
+def test_a_user_config_composes_and_builds(conf_dir: Path, group: str, option: str) -> None:
+    """As ``python run.py --config-dir <folder> <group>=<option>`` composes it."""
+    cfg = resolved([f"hydra.searchpath=[file://{conf_dir}]", f"{group}={option}"])
+    if group in ("controller", "plant", "reference"):
+        assert cfg[group]["name"] == option
+    check_experiment(build_experiment(cfg), cfg)
 
 
 def test_both_spellings_of_an_import_path() -> None:

@@ -3,7 +3,9 @@
 Each test copies the project's files (``git ls-files -co --exclude-standard``: the working
 tree, uncommitted changes included, without ``reports/``) to a temporary directory and does
 there exactly what the README says: a controller in its own module beside ``run.py`` plus one
-YAML file, run with ``python run.py controller=mine`` (no edit under ``pmoloc/``); an actuator
+YAML file in a config folder of the user's (``my_conf/controller/mine.yaml``, outside ``conf/``),
+run with ``python run.py --config-dir my_conf controller=mine`` (no edit under ``pmoloc/`` or
+``conf/``), and the config tests with ``PMOLOC_CONFIG_DIRS=my_conf`` pass; an actuator
 copied from ``conf/actuator/A.yaml``, its datasets recorded, a run, and the config tests
 that glob ``conf/actuator/``. The recipes' text is below; a test checks that README.md shows
 the same text. Every run logs to a temporary MLflow store.
@@ -60,7 +62,9 @@ gain: 0.5                       # kPa per degree of error
 integral_gain: 2.0              # kPa per degree-second
 """
 
-RUN_MINE = "python run.py controller=mine"
+MINE_PATH = "my_conf/controller/mine.yaml"
+RUN_MINE = "python run.py --config-dir my_conf controller=mine"
+TEST_MINE = "PMOLOC_CONFIG_DIRS=my_conf make test"
 COPY_ACTUATOR = "Copy `conf/actuator/A.yaml` to `conf/actuator/D.yaml`"
 RECORD_D = "python scripts/record_dataset.py actuator=D plant=sim"
 RUN_D = "python run.py actuator=D"
@@ -92,11 +96,14 @@ def copy_project(dst: Path) -> Path:
     return dst
 
 
-def python(copy: Path, command: str, *extra: str) -> subprocess.CompletedProcess[str]:
+def python(
+    copy: Path, command: str, *extra: str, env: dict[str, str] | None = None
+) -> subprocess.CompletedProcess[str]:
     """Run a README command (``python ...``) in ``copy`` with this interpreter."""
     args = command.split()
     assert args[0] == "python"
-    env = {k: v for k, v in os.environ.items() if k not in ("MLFLOW_TRACKING_URI", "PYTHONPATH")}
+    env = {k: v for k, v in os.environ.items() if k not in ("MLFLOW_TRACKING_URI", "PYTHONPATH")
+           and not k.startswith("PMOLOC_")} | (env or {})  # fmt: skip
     proc = subprocess.run(
         [sys.executable, *args[1:], *extra],
         cwd=copy, env=env, capture_output=True, text=True, timeout=900,
@@ -125,14 +132,24 @@ def copy(tmp_path: Path) -> Path:
 
 
 # ---------------------------------------------------------------- the recipes
-def test_adding_a_controller(copy: Path, tmp_path: Path) -> None:
+def library_files(copy: Path) -> dict[Path, bytes]:
+    return {p: p.read_bytes() for d in ("pmoloc", "conf") for p in (copy / d).rglob("*")
+            if p.is_file()}  # fmt: skip
+
+
+def add_mine(copy: Path) -> None:
     (copy / "my_controllers.py").write_text(MY_CONTROLLERS_PY)
-    (copy / "conf" / "controller" / "mine.yaml").write_text(MINE_YAML)
-    before = {p.read_bytes() for p in (copy / "pmoloc").rglob("*.py")}
+    (copy / MINE_PATH).parent.mkdir(parents=True)
+    (copy / MINE_PATH).write_text(MINE_YAML)
+
+
+def test_adding_a_controller(copy: Path, tmp_path: Path) -> None:
+    before = library_files(copy)
+    add_mine(copy)
 
     proc = python(copy, RUN_MINE, "smoke=true", *logging_to(tmp_path))
 
-    assert {p.read_bytes() for p in (copy / "pmoloc").rglob("*.py")} == before  # no edit
+    assert library_files(copy) == before  # nothing under pmoloc/ or conf/ changed or added
     assert "mean tracking error" in proc.stdout
     (run,) = finished_runs(tmp_path)
     assert run.data.tags["controller"] == "mine"
@@ -141,10 +158,22 @@ def test_adding_a_controller(copy: Path, tmp_path: Path) -> None:
     assert run.data.tags["mlflow.runName"].startswith("mine-A-seed0")
     assert float(run.data.metrics["mean_tracking_error"]) < 30.0  # it does track
 
+    # `PMOLOC_CONFIG_DIRS=my_conf make test`, of it the config tests: they check the project's
+    # configs and compose and build the user's (the rest of the suite reads no user config)
+    assignment, make, target = TEST_MINE.split()
+    assert (make, target) == ("make", "test")
+    key, value = assignment.split("=")
+    proc = python(copy, "python -m pytest", "-v", "-p", "no:cacheprovider", "-o", "addopts=",
+                  "tests/test_configs.py", "-k", "user_config or names_its_target",
+                  env={key: value})  # fmt: skip
+    assert "test_a_user_config_composes_and_builds[controller=mine] PASSED" in proc.stdout
+    assert "test_every_component_option_names_its_target_and_its_name[controller] PASSED" in (
+        proc.stdout
+    )
+
 
 def test_adding_a_controller_validates_its_options(copy: Path, tmp_path: Path) -> None:
-    (copy / "my_controllers.py").write_text(MY_CONTROLLERS_PY)
-    (copy / "conf" / "controller" / "mine.yaml").write_text(MINE_YAML)
+    add_mine(copy)
     env = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
     for bad, message in [
         ("controller.gain=-1", "config error: controller.gain: must be >= 0, got -1"),
@@ -152,7 +181,7 @@ def test_adding_a_controller_validates_its_options(copy: Path, tmp_path: Path) -
         ("controller.gain=abc", "config error: controller.gain: expected a number"),
     ]:
         proc = subprocess.run(
-            [sys.executable, "run.py", "controller=mine", bad, *logging_to(tmp_path)],
+            [sys.executable, *RUN_MINE.split()[1:], bad, *logging_to(tmp_path)],
             cwd=copy, env=env, capture_output=True, text=True, timeout=600,
         )  # fmt: skip
         assert proc.returncode == 2, proc.stderr
@@ -191,5 +220,6 @@ def test_readme_shows_these_recipes() -> None:
     section = readme.split("## Adding an actuator", 1)[-1].split("\n## Tests", 1)[0]
     if "CONTROLLERS" in section:  # the text from before instantiation: not yet rewritten
         pytest.skip("README.md still describes registration in pmoloc/build.py")
-    for text in (MY_CONTROLLERS_PY, MINE_YAML, RUN_MINE, COPY_ACTUATOR, RECORD_D, RUN_D):
+    for text in (MY_CONTROLLERS_PY, MINE_YAML, MINE_PATH, RUN_MINE, TEST_MINE, COPY_ACTUATOR,
+                 RECORD_D, RUN_D):  # fmt: skip
         assert text in section, text
