@@ -4,7 +4,9 @@
 then builds it. The physics is :class:`pmoloc.plants.sim.SoftActuatorSim` (valve lag,
 hysteresis, creep, blocking, sensor noise, fabrication units) and the episode is one whole
 reference of :mod:`pmoloc.references`, so any RL or MPC library can drive the same plant and
-the same references as ``run.py``. Importing this module does not import torch or MLflow.
+the same references as ``run.py``. Importing this module does not import torch or MLflow,
+and changes no thread count of the process: an agent's library (Stable-Baselines3 on torch)
+that should run on one core calls :func:`use_threads` itself, before it trains.
 """
 
 from __future__ import annotations
@@ -31,6 +33,34 @@ REFERENCES: dict[str, type] = {"random_steps": RandomSteps, "steps": Steps, "var
 _CONF = Path(__file__).resolve().parent.parent / "conf" / "actuator"  # the run.py actuators
 _REFERENCE_DEFAULTS = {"random_steps": {"num_steps": 10}}  # conf/reference/random_steps.yaml
 _SEED_MAX = 2**31 - 1
+
+
+def use_threads(n: int = 1) -> int:
+    """Run torch's intra-op work and the BLAS behind numpy on ``n`` threads, process-wide.
+
+    An RL agent's networks on this env are small: at torch's default (one thread per core)
+    a second busy process on the machine makes the threads fight for the cores, and an
+    agent that trains in seconds on one thread crawls for minutes. Call it once, before
+    training; nothing in this module calls it (an import changes no thread count).
+
+    Returns:
+        torch's previous thread count (0 without torch installed: only the BLAS is limited).
+
+    Raises:
+        ConfigError: ``n`` is not an integer >= 1.
+    """
+    if isinstance(n, bool) or not isinstance(n, numbers.Integral) or n < 1:
+        raise ConfigError("threads", f"expected an integer >= 1, got {n!r}")
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(int(n), user_api="blas")  # not as a context: for the rest of the process
+    try:
+        import torch
+    except ImportError:
+        return 0
+    before = torch.get_num_threads()
+    torch.set_num_threads(int(n))
+    return before
 
 
 def _kwarg(key: str, exc: ConfigError) -> ConfigError:

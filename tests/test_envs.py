@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import subprocess
 import sys
 import warnings
@@ -14,7 +15,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from pmoloc.envs import ENV_ID, SoftActuatorEnv  # registers ENV_ID
+from pmoloc.envs import ENV_ID, SoftActuatorEnv, use_threads  # registers ENV_ID
 from pmoloc.metrics import iteration_error
 from pmoloc.plants.sim import ACTUATORS, SoftActuatorSim
 from pmoloc.references import RandomSteps, Steps
@@ -69,6 +70,26 @@ def test_import_is_light_and_idempotent() -> None:
     cmd = [sys.executable, "-W", "error::UserWarning", "-c", code]
     out = subprocess.run(cmd, capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_threads_change_only_when_asked() -> None:
+    """Importing the env (and making one) leaves torch's thread count as torch set it;
+    :func:`pmoloc.envs.use_threads` sets it, for torch and the BLAS, and returns the old one."""
+    code = (
+        "import os, torch, gymnasium as gym; default = torch.get_num_threads(); "
+        "import pmoloc.envs as e; env = gym.make(e.ENV_ID); env.reset(seed=0); "
+        "same = torch.get_num_threads() == default; before = e.use_threads(1); "
+        "from threadpoolctl import threadpool_info; "
+        "blas = {i['num_threads'] for i in threadpool_info() if i['user_api'] == 'blas'}; "
+        "print(same, before == default, torch.get_num_threads(), sorted(blas))"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+    env["OMP_NUM_THREADS"] = "3"  # torch's default here: 3, whatever the machine's cores
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, env=env).stdout.split(maxsplit=3)  # fmt: skip
+    assert out[:3] == ["True", "True", "1"] and out[3].strip() in ("[1]", "[]"), out
+    with pytest.raises(ValueError, match="threads.*expected an integer >= 1, got 0"):
+        use_threads(0)
 
 
 def test_seeded_random_episodes_repeat_and_differ() -> None:
