@@ -13,7 +13,8 @@ Prints a per-iteration table and the summary; logs everything to MLflow (the emb
 otherwise) and writes ``summary.json``, ``timeseries.csv`` and ``tracking.png`` to the Hydra
 output directory. In a multirun every console line of a job starts with ``[job N] ``.
 
-Exit status: 0; 2 for a bad config value (one line naming the key, nothing logged); 1 for
+Exit status: 0; 2 for a bad config value or one Hydra refuses (an unknown key or option, a
+malformed override: its message, nothing logged); 1 for
 another error before the run starts (a store, an output directory: one line) or a failed run;
 130 when interrupted (SIGINT, SIGTERM, SIGHUP, ...: :mod:`pmoloc.signals`; the plant vents, the
 run is KILLED). A multirun runs every job whatever happens to the others -- a failed one is a
@@ -213,6 +214,9 @@ def main(cfg: DictConfig) -> float | None:
         return run_job(cfg)
 
 
+_task_started = False  #: whether Hydra got as far as calling the task function
+
+
 def run_job(cfg: DictConfig) -> float | None:
     """One run; what happens when it cannot finish depends on the mode.
 
@@ -226,6 +230,8 @@ def run_job(cfg: DictConfig) -> float | None:
     Returns:
         The mean tracking error of a finished run (Hydra's job return value), else ``None``.
     """
+    global _task_started
+    _task_started = True
     multirun = sweep.in_multirun()
     try:
         config = resolve(cfg)
@@ -289,6 +295,12 @@ def cli() -> int:
     signals.install()  # SIGTERM, SIGHUP, ... are Ctrl-C from here on, between jobs too
     try:
         main()
+    except SystemExit as exc:
+        # Hydra reports a config it cannot compose (an unknown key, a missing option, a bad
+        # override) and exits 1 before any task: that is a bad config value, status 2
+        if exc.code == 1 and not _task_started and not sweep.launched_here():
+            return 2
+        raise
     except KeyboardInterrupt as exc:
         why = str(exc) or "SIGINT"  # a signal's name, or a killed job's reason
         reason = why if why.startswith("interrupted") else f"interrupted ({why})"

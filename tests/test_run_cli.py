@@ -199,6 +199,22 @@ def test_bad_value_exits_2_with_one_line_and_no_run(tmp_path: Path) -> None:
     assert not (cli.out / "summary.json").exists()
 
 
+@pytest.mark.parametrize(
+    ("override", "words"),
+    [
+        ("bogus=1", "Could not override 'bogus'"),
+        ("controller=nope", "Could not find 'controller/nope'"),
+    ],
+)
+def test_a_config_hydra_refuses_exits_2_too(tmp_path: Path, override: str, words: str) -> None:
+    """An unknown key or option is a bad config value: status 2 (not Hydra's 1), its
+    message, no traceback, nothing logged."""
+    cli = run_cli(tmp_path, override)
+    assert cli.proc.returncode == 2, _describe(cli)
+    assert words in cli.proc.stderr and "Traceback" not in cli.proc.stderr, _describe(cli)
+    assert not cli.db.exists() or cli.runs() == []
+
+
 # ---------------------------------------------------------------- a Hydra multirun
 def children(cli: Cli) -> list:
     return [r for r in cli.runs() if "mlflow.parentRunId" in r.data.tags]
