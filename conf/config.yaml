@@ -24,6 +24,12 @@ loop:
   init_high: ${actuator.u_max}
 
 hydra:
+  job_logging:   # warnings to the console only: the console is the run's log (no empty run.log)
+    handlers:
+      file:
+        delay: true   # opened on a first record, and the root logger sends it none
+    root:
+      handlers: [console]
   job:
     chdir: false
     config:

@@ -117,6 +117,10 @@ def test_smoke_run_prints_the_table_and_the_summary(smoke: Cli) -> None:
     assert "Traceback" not in smoke.proc.stderr
 
 
+def test_a_run_folder_holds_no_empty_log(smoke: Cli) -> None:
+    assert [p.name for p in smoke.out.rglob("*.log")] == []
+
+
 def test_smoke_run_writes_its_files(smoke: Cli) -> None:
     for name in ("summary.json", "timeseries.csv", "tracking.png", "config.yaml"):
         assert (smoke.out / name).is_file(), name
