@@ -322,6 +322,39 @@ def finished_trials(study: Any) -> list:
     return [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
 
 
+BOUND_MARGIN = 0.02  #: "on the bound": within this fraction of the searched range of it
+
+
+def best_on_bound(trial: Any, margin: float = BOUND_MARGIN) -> list[str]:
+    """One warning per parameter of ``trial`` (the best, say) that lies at an end of its
+    search range -- within ``margin`` of the range's width, measured in log space for a
+    log-scaled parameter: the optimum may lie beyond it, and the range should be widened.
+
+    ``lambda_reg = 0.00106`` searched in ``[0.001, 1]`` (log) sits 0.8 % of the three
+    decades from the low end: ``"best lambda_reg = 0.00106 is at the low end of its search
+    range [0.001, 1]: the optimum may lie below; widen the range"``. Categorical parameters
+    have no ends.
+    """
+    out = []
+    for key, value in trial.params.items():
+        dist = trial.distributions.get(key)
+        low, high = getattr(dist, "low", None), getattr(dist, "high", None)
+        if low is None or high is None or not high > low or isinstance(value, (str, bool)):
+            continue
+        if getattr(dist, "log", False) and low > 0:
+            where = (math.log(value) - math.log(low)) / (math.log(high) - math.log(low))
+        else:
+            where = (value - low) / (high - low)
+        for end, near, side in (("low", where <= margin, "below"),
+                                ("high", where >= 1 - margin, "above")):  # fmt: skip
+            if near:
+                out.append(
+                    f"best {key} = {value:.4g} is at the {end} end of its search range "
+                    f"[{low:g}, {high:g}]: the optimum may lie {side}; widen the range"
+                )
+    return out
+
+
 def tuning_block(study: Any, actuator: str, conf_dir: Path | None = None) -> str:
     """The best trial of ``study`` as a ``tuning:`` YAML block for ``conf/actuator/<actuator>.yaml``
     (keys not searched keep the actuator's current values).
@@ -392,6 +425,10 @@ def log_study(client: Any, run_id: str, study: Any, actuator: str | None, workdi
         metrics["best_trial"] = best.number
         params = {f"best.{k}": str(v) for k, v in best.params.items()}
         tags["optuna.best_params"] = yaml.safe_dump(best.params, default_flow_style=True).strip()
+        if bounds := best_on_bound(best):
+            tags["optuna.best_on_bound"] = "; ".join(bounds)
+            for line in bounds:
+                print(f"warning: {line}", file=sys.stderr)
     client.log_batch(
         run_id,
         metrics=[Metric(k, float(v), now, 0) for k, v in metrics.items()],
@@ -474,6 +511,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(trials_table(study).to_string(index=False))
             return 0
         block = tuning_block(study, kv["actuator"])
+        if done := finished_trials(study):
+            for line in best_on_bound(min(done, key=lambda t: t.value)):
+                print(f"warning: {line}", file=sys.stderr)
         if kv.get("out"):
             try:
                 Path(kv["out"]).write_text(block)

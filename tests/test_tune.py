@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import csv
 import io
+import math
 import os
 import subprocess
 import sys
@@ -224,3 +225,38 @@ def test_running_median_pruner_prunes_a_rising_running_mean() -> None:
     t.report(0.9, 1)  # better than the median: goes on
     assert not t.should_prune()
     assert type(make_pruner({"enabled": False})).__name__ == "NopPruner"
+
+
+def test_a_best_value_on_the_search_bound_is_warned() -> None:
+    """A real optuna study whose optimum lies below the range: the best trial ends at the
+    low end (log scale) and is named; a best inside the range, or a categorical, is not."""
+    import optuna
+
+    from pmoloc.tune import best_on_bound
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study = optuna.create_study(sampler=optuna.samplers.TPESampler(seed=0))
+    study.enqueue_trial({"lambda_reg": 0.00106, "m": 60, "kind": "grid"})
+
+    def objective(t: optuna.Trial) -> float:  # least at lambda_reg = 0.00106, the enqueued one
+        t.suggest_int("m", 12, 1200), t.suggest_categorical("kind", ["grid", "random"])
+        return (math.log(t.suggest_float("lambda_reg", 1e-3, 1.0, log=True) / 0.00106)) ** 2
+
+    study.optimize(objective, n_trials=5)
+    best = study.best_trial
+    assert best.params["lambda_reg"] == 0.00106
+    (warning,) = best_on_bound(best)
+    assert warning == (
+        "best lambda_reg = 0.00106 is at the low end of its search range [0.001, 1]: "
+        "the optimum may lie below; widen the range"
+    )
+    inside = optuna.trial.create_trial(
+        params={"lambda_reg": 0.01, "m": 1200},
+        distributions={"lambda_reg": optuna.distributions.FloatDistribution(1e-3, 1.0, log=True),
+                       "m": optuna.distributions.IntDistribution(12, 1200)},
+        value=1.0,
+    )  # fmt: skip
+    assert best_on_bound(inside) == [
+        "best m = 1200 is at the high end of its search range [12, 1200]: the optimum may "
+        "lie above; widen the range"
+    ]
