@@ -111,6 +111,10 @@ class IterationResult:
     policy_time_s: float
     num_data: int
     model_scores: Mapping[str, float] | None = None
+    #: steps of this iteration that held the last random command while the first model was
+    #: fitted in the background (``background_learning``, iteration 0 only; a simulator run
+    #: without it has a model from the first step, so its iteration 0 differs)
+    held_steps: int = 0
 
     @property
     def model_metrics(self) -> dict[str, float | None]:
@@ -388,12 +392,14 @@ def _iteration(plant, controller, config, data, series, i, ref, x, t):
     n0 = data.n  # this iteration's transitions are data rows n0..
     prequential = observe is not None and _updates_online(controller)
     pred_mean, pred_var = np.full((len(ref), len(x)), np.nan), np.full((len(ref), len(x)), np.nan)
+    held = 0
     for k, r in enumerate(ref):
         if learner.thread is not None and not learner.thread.is_alive():
             learner.wait()
             controller.begin_iteration(ref[k:])
         if learner.thread is not None and i == 0:  # no model yet: keep the 10 Hz loop going
             d = Decision(u=hold, u_opt=float("nan"))
+            held += 1
         else:
             tic = time.perf_counter()
             d = controller.act(x, float(r))
@@ -419,6 +425,7 @@ def _iteration(plant, controller, config, data, series, i, ref, x, t):
         relative_error=M.relative_error(err, ref), step=_step_of(ref, angles, y0, plant.dt),
         model_time_s=model_time, policy_time_s=policy_time, num_data=data.n,
         model_scores=_model_scores(controller, data, n0, prequential, pred_mean, pred_var),
+        held_steps=held,
     )  # fmt: skip
     return res, x, t
 

@@ -135,6 +135,15 @@ class ConsoleTable:
             file=self.stream,
             flush=True,
         )
+        if r.held_steps:
+            print(held_note(r), file=self.stream, flush=True)
+
+
+def held_note(r: IterationResult) -> str:
+    """Why a rig's (or the emulator's) iteration 0 differs from the simulator's."""
+    return (f"     note: iteration {r.index} held the last random command for {r.held_steps} "
+            "steps while the first model was fitted (background learning, as on a rig); a "
+            "simulator run fits it first, so its iteration 0 differs")  # fmt: skip
 
 
 def run_experiment(

@@ -3,10 +3,15 @@
 from __future__ import annotations
 
 import math
+import threading
 
-from pmoloc.loop import RunResult, Timeseries
+import numpy as np
+
+from pmoloc.loop import LoopConfig, RunResult, Timeseries, run_closed_loop
 from pmoloc.metrics import StepInfo, summarize
-from pmoloc.runner import convergence_text, step_text, summary_text, ui_command
+from pmoloc.plants.sim import ACTUATORS, SoftActuatorSim
+from pmoloc.runner import ConsoleTable, convergence_text, step_text, summary_text, ui_command
+from pmoloc.types import Decision
 
 
 def test_convergence_never_reads_as_success_unless_it_lasted() -> None:
@@ -41,3 +46,50 @@ def test_the_ui_hint_is_make_ui() -> None:
     assert ui_command(f"sqlite:///{PROJECT_ROOT / 'mlflow.db'}") == f"make -C {PROJECT_ROOT} ui"
     assert ui_command("sqlite:////x/m.db").endswith("ui STORE=sqlite:////x/m.db")
     assert ui_command("http://host:5000") == "open http://host:5000"
+
+
+class _SlowFirstFit:
+    """A constant controller whose first ``learn`` waits until the plant took 5 steps."""
+
+    name = "slow"
+
+    def __init__(self, go: threading.Event) -> None:
+        self.go, self.fits = go, 0
+
+    def learn(self, X, U, Y) -> None:
+        self.fits += 1
+        if self.fits == 1:
+            assert self.go.wait(60)
+
+    def begin_iteration(self, reference) -> None:
+        pass
+
+    def act(self, x, r) -> Decision:
+        return Decision(u=50.0, u_opt=50.0)
+
+
+class _CountingPlant(SoftActuatorSim):
+    def __init__(self, go: threading.Event) -> None:
+        super().__init__(ACTUATORS["A"], seed=0)
+        self.go, self.steps = go, 0
+
+    def step(self, u: float):
+        self.steps += 1
+        if self.steps == 10 + 5:  # 10 random samples, then 5 steps of iteration 0
+            self.go.set()
+        return super().step(u)
+
+
+def test_iteration_0_of_background_learning_says_it_held_the_command(capsys) -> None:
+    go = threading.Event()
+    config = LoopConfig(num_init_samples=10, background_learning=True, init_low=0.0,
+                        init_high=120.0)  # fmt: skip
+    result = run_closed_loop(_CountingPlant(go), _SlowFirstFit(go), [np.full(20, 40.0)] * 2,
+                             config, callbacks=[ConsoleTable()])  # fmt: skip
+    first, second = result.iterations
+    assert 5 <= first.held_steps <= 20 and second.held_steps == 0
+    out = capsys.readouterr().out
+    assert f"note: iteration 0 held the last random command for {first.held_steps} steps" in out
+    assert out.count("note:") == 1
+    commands = result.timeseries.as_arrays()["u"]
+    assert len(set(commands[10 : 10 + first.held_steps])) == 1  # the held one
