@@ -403,6 +403,8 @@ def check_killed(tmp_path: Path, emu: Emulator, proc: subprocess.Popen, name: st
     returns its stderr."""
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, (out, err)
+    assert "nan" not in out.lower(), out  # no summary of NaNs before "run KILLED"
+    assert f"run KILLED: interrupted ({name})" in err, err
     assert emu.received[-1] == "VENT"  # the last word to the rig: vented
     assert emu.command == 0.0
     lines = (tmp_path / "out" / "timeseries.csv").read_text().splitlines()
