@@ -25,7 +25,7 @@ ARTIFACTS ?= $(CURDIR)/mlartifacts-server
 WORKERS ?= 1
 # `make ui`: the store to browse (run.py's closing hint names another with STORE=...)
 STORE ?= sqlite:///$(CURDIR)/mlflow.db
-MLFLOW_ENV := MLFLOW_SERVER_ENABLE_JOB_EXECUTION=false
+MLFLOW_ENV := env MLFLOW_SERVER_ENABLE_JOB_EXECUTION=false
 
 .PHONY: venv run test test-fast bench ui server lint clean
 

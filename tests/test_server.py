@@ -18,6 +18,7 @@ Start-up takes several seconds (migrations on a new backend): no durations are a
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
@@ -47,14 +48,43 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def make_server_command(**variables: str) -> list[str]:
-    """The command ``make server VAR=value ...`` runs (from ``make -n``)."""
+def make_command(target: str = "server", **variables: str) -> list[str]:
+    """The command ``make <target> VAR=value ...`` runs (from ``make -n``): ``env VAR=value
+    .../mlflow server|ui ...``."""
+    variables.setdefault("VENV", str(Path(sys.executable).parents[1]))  # this test's venv
     args = [f"{k}={v}" for k, v in variables.items()]
-    text = subprocess.run(["make", "-n", "--no-print-directory", "server", *args], cwd=ROOT,
+    text = subprocess.run(["make", "-n", "--no-print-directory", target, *args], cwd=ROOT,
                           capture_output=True, text=True, check=True).stdout  # fmt: skip
     lines = text.replace("\\\n", " ").splitlines()
-    (line,) = [ln for ln in lines if "mlflow server" in ln]
+    (line,) = [ln for ln in lines if f"mlflow {target}" in ln]
     return shlex.split(line)
+
+
+def make_server_command(**variables: str) -> list[str]:
+    """The command ``make server VAR=value ...`` runs."""
+    return make_command("server", **variables)
+
+
+def mlflow_options(cmd: list[str]) -> tuple[dict[str, str], dict[str, str]]:
+    """The environment ``env`` sets and the ``--option value`` pairs of an mlflow command."""
+    assert cmd[0] == "env", cmd
+    start = next(i for i, word in enumerate(cmd) if word.endswith("/mlflow"))
+    env = dict(word.split("=", 1) for word in cmd[1:start])
+    rest = cmd[start + 2 :]
+    return env, {rest[i]: rest[i + 1] for i in range(len(rest) - 1) if rest[i].startswith("--")}
+
+
+def session_processes(sid: int) -> list[str]:
+    """The command lines of the live processes of session ``sid`` (from ``/proc``)."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+            if int(fields[3]) == sid and fields[0] != "Z":
+                out.append((stat.parent / "cmdline").read_bytes().replace(b"\0", b" ").decode())
+        except (OSError, IndexError, ValueError):
+            continue
+    return out
 
 
 class Server:
@@ -193,15 +223,15 @@ def test_make_server_defaults_and_variables() -> None:
     """``make server``: loopback, SQLite ``mlflow-server.db`` and ``mlartifacts-server/`` at the
     project root by default, proxied artifacts; PORT, BACKEND, ARTIFACTS, HOST, WORKERS."""
     cmd = make_server_command()
-    assert cmd[0].endswith("mlflow") and cmd[1] == "server"
-    opt = {cmd[i]: cmd[i + 1] for i in range(2, len(cmd) - 1) if cmd[i].startswith("--")}
-    assert (opt["--host"], opt["--port"], opt["--workers"]) == ("127.0.0.1", "5000", "4")
+    env, opt = mlflow_options(cmd)
+    assert env == {"MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"}  # no huey job consumers
+    assert (opt["--host"], opt["--port"], opt["--workers"]) == ("127.0.0.1", "5000", "1")
     assert opt["--backend-store-uri"] == f"sqlite:///{ROOT / 'mlflow-server.db'}"
     assert opt["--artifacts-destination"] == str(ROOT / "mlartifacts-server")
     assert "--serve-artifacts" in cmd
     pg = "postgresql://pmoloc@db.lab:5432/mlflow"
     cmd = make_server_command(PORT="5005", BACKEND=pg, ARTIFACTS="/srv/a", HOST="0.0.0.0")
-    opt = {cmd[i]: cmd[i + 1] for i in range(2, len(cmd) - 1) if cmd[i].startswith("--")}
+    opt = mlflow_options(cmd)[1]
     assert (opt["--port"], opt["--backend-store-uri"], opt["--artifacts-destination"],
             opt["--host"]) == ("5005", pg, "/srv/a", "0.0.0.0")  # fmt: skip
     ignored = subprocess.run(["git", "check-ignore", "mlflow-server.db", "mlartifacts-server/x"],
@@ -278,3 +308,45 @@ def test_a_server_restarted_mid_sweep_loses_nothing(tmp_path: Path) -> None:
         assert "Traceback" not in err and "tracking_error" not in err, err
     finally:
         srv.stop()
+
+
+@pytest.mark.slow
+def test_make_ui_is_one_web_worker_and_nothing_else(tmp_path: Path) -> None:
+    """``make ui`` on a store of its own (STORE=...): it answers /health with two processes
+    in all (mlflow's launcher and one uvicorn worker: no huey job consumers), and a SIGTERM
+    ends them all."""
+    if not Path("/proc/self/stat").exists():
+        pytest.skip("needs /proc to list the server's processes")
+    port, store = free_port(), f"sqlite:///{tmp_path / 'ui.db'}"
+    cmd = make_command("ui", PORT=str(port), STORE=store)
+    env, opt = mlflow_options(cmd)
+    assert env == {"MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"}
+    assert (opt["--workers"], opt["--backend-store-uri"]) == ("1", store)
+    assert make_command("ui")[-1] == f"sqlite:///{ROOT / 'mlflow.db'}"  # the embedded store
+    with open(tmp_path / "ui.log", "w") as log:
+        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT,
+                                start_new_session=True)  # fmt: skip
+    try:
+        deadline = time.monotonic() + 180
+        while True:
+            assert proc.poll() is None, (tmp_path / "ui.log").read_text()[-3000:]
+            assert time.monotonic() < deadline, (tmp_path / "ui.log").read_text()[-3000:]
+            try:
+                with urllib.request.urlopen(f"http://127.0.0.1:{port}/health", timeout=2) as r:
+                    if r.status == 200:
+                        break
+            except OSError:
+                time.sleep(0.25)
+        time.sleep(2)  # past start-up: anything it would launch beside the worker is up
+        procs = session_processes(proc.pid)
+        assert len(procs) == 2 and sum("uvicorn" in p for p in procs) == 1, procs
+        assert not any("huey" in p for p in procs), procs
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(60)
+        deadline = time.monotonic() + 30
+        while session_processes(proc.pid) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert session_processes(proc.pid) == []
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
