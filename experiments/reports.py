@@ -28,7 +28,7 @@ import numpy as np
 from experiments.figures import FIGURES, Claim, Figure, Test, values
 from experiments.studies import ENTRIES, STUDIES
 from pmoloc import stats
-from pmoloc.aggregate import describe_metric, metric_name
+from pmoloc.aggregate import ci_method, describe_metric, metric_name
 from pmoloc.provenance import CODE_DIRS, PROJECT_ROOT, command_line, dirty_paths, tree_ids
 
 REPORTS = PROJECT_ROOT / "reports"
@@ -72,9 +72,14 @@ def runs_table(fig: Figure, rows: dict[str, list[dict]], keys=COLUMNS) -> str:
         paper = fig.paper.get(label, {})
         cells = [label, str(len(seed_rows))]
         for key, _, digits in keys:
-            s = stats.describe(values(rows, label, key))
+            s = describe_metric(key, values(rows, label, key))  # a CI inside the range
             cells.append(_cell(s, digits, len(seed_rows), paper.get(key)))
         lines.append("| " + " | ".join(cells) + " |")
+    methods = sorted({ci_method(key) for key, _, _ in keys})
+    if methods != ["t"]:
+        lines += ["", "CIs of the mean: errors and times log-normal (modified Cox: positive, "
+                  "wider above), the rest Student-t." if "t" in methods else
+                  "CIs of the mean: log-normal (modified Cox: positive, wider above)."]  # fmt: skip
     return "\n".join(lines)
 
 

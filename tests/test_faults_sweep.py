@@ -249,7 +249,7 @@ def test_a_bad_value_is_refused_before_anything_is_logged(refused, args, key) ->
 
 def test_an_unknown_sweep_is_an_error_naming_the_sweeps(tmp_path: Path) -> None:
     cli = run_cli(tmp_path, "-m", "sweep=nosuch", "smoke=true", out_key="hydra.sweep.dir")
-    assert cli.proc.returncode == 1, _describe(cli)  # Hydra's status for a composition error
+    assert cli.proc.returncode == 2, _describe(cli)  # a config Hydra cannot compose: a bad value
     err = cli.proc.stderr
     assert "Could not find 'sweep/nosuch'" in err
     assert all(name in err for name in ("sigma_c", "lambda", "candidates", "fabrication"))
