@@ -75,11 +75,11 @@ def runs_table(fig: Figure, rows: dict[str, list[dict]], keys=COLUMNS) -> str:
             s = describe_metric(key, values(rows, label, key))  # a CI inside the range
             cells.append(_cell(s, digits, len(seed_rows), paper.get(key)))
         lines.append("| " + " | ".join(cells) + " |")
-    methods = sorted({ci_method(key) for key, _, _ in keys})
-    if methods != ["t"]:
-        lines += ["", "CIs of the mean: errors and times log-normal (modified Cox: positive, "
-                  "wider above), the rest Student-t." if "t" in methods else
-                  "CIs of the mean: log-normal (modified Cox: positive, wider above)."]  # fmt: skip
+    methods = {title: ci_method(key) for key, title, _ in keys}
+    if set(methods.values()) != {"t"}:  # say which CI each column has (not all Student-t)
+        lines += ["", "95 % CIs of the mean, inside each metric's range: " + "; ".join(
+            f"{title} {method}" for title, method in methods.items()) + " (log-normal: the "
+            "modified Cox interval, positive and wider above)."]  # fmt: skip
     return "\n".join(lines)
 
 

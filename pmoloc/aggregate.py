@@ -47,27 +47,40 @@ FIELDS = ("n", "mean", "std", "ci_low", "ci_high")
 #: 0/1 per run: a Clopper-Pearson CI of the rate (:func:`pmoloc.stats.describe_rate`)
 RATE_METRICS = ("converged",)
 #: positive per run (a t CI could reach below 0): :func:`pmoloc.stats.describe_positive`
-POSITIVE_SUFFIXES = ("tracking_error", "_time_s", "_time_ms")
+POSITIVE_SUFFIXES = ("tracking_error", "_time_s", "_time_ms", "overshoot_pct", "_rmse_deg_mean")
+#: in [0, 1] per run, not 0/1 (a run's mean coverage): :func:`pmoloc.stats.describe_fraction`
+FRACTION_METRICS = ("model_coverage95_mean",)
+
+
+def _kind(name: str) -> str:
+    if name in RATE_METRICS:
+        return "rate"
+    if name in FRACTION_METRICS:
+        return "fraction"
+    return "positive" if name.endswith(POSITIVE_SUFFIXES) else "real"
 
 
 def describe_metric(name: str, values: list[float]) -> stats.Summary:
     """The :class:`~pmoloc.stats.Summary` of metric ``name`` with a CI inside its range: a
-    rate's Clopper-Pearson CI, a positive quantity's log-normal (Cox) CI, else a t CI."""
+    rate's Clopper-Pearson CI, a positive quantity's log-normal (Cox) CI, a fraction's
+    bootstrap CI, else a t CI. Values outside the range the name implies get the t CI."""
     from pmoloc import stats
 
     finite = [v for v in values if math.isfinite(v)]
-    if name in RATE_METRICS and all(v in (0.0, 1.0) for v in finite):
+    kind = _kind(name)
+    if kind == "rate" and all(v in (0.0, 1.0) for v in finite):
         return stats.describe_rate(values)
-    if name.endswith(POSITIVE_SUFFIXES) and all(v >= 0 for v in finite):
+    if kind == "fraction" and all(0 <= v <= 1 for v in finite):
+        return stats.describe_fraction(values)
+    if kind == "positive" and all(v >= 0 for v in finite):
         return stats.describe_positive(values)
     return stats.describe(values)
 
 
 def ci_method(name: str) -> str:
     """How :func:`describe_metric` makes the CI of metric ``name`` (for the tables)."""
-    if name in RATE_METRICS:
-        return "Clopper-Pearson"
-    return "log-normal" if name.endswith(POSITIVE_SUFFIXES) else "t"
+    return {"rate": "Clopper-Pearson", "fraction": "bootstrap", "positive": "log-normal",
+            "real": "t"}[_kind(name)]  # fmt: skip
 
 
 class AggregateError(Exception):
@@ -379,8 +392,8 @@ class AggregateResult:
             "Cells: mean ± std [95 % CI of the mean], n = runs with the metric (FINISHED runs "
             "only; FAILED/KILLED runs are counted in *failed*, not averaged). The CI keeps to "
             "the metric's range: a rate (converged) has the exact Clopper-Pearson CI, a "
-            "positive quantity (errors, times) the log-normal (modified Cox) CI, the rest a "
-            "Student-t CI.", "",
+            "positive quantity (errors, times, overshoot) the log-normal (modified Cox) CI, "
+            "a fraction (model coverage) the bootstrap CI, the rest a Student-t CI.", "",
             "| group | runs | failed | seeds | " + " | ".join(key) + " |",
             "|---" * (4 + len(key)) + "|",
         ]  # fmt: skip

@@ -449,3 +449,22 @@ def at_min_p(p_value: float, n: int) -> bool:
     (:func:`wilcoxon_min_p`; up to the rounding of a float sum, 1e-9 relative)."""
     floor = wilcoxon_min_p(n)
     return math.isfinite(p_value) and math.isfinite(floor) and p_value <= floor * (1 + 1e-9)
+
+
+def describe_fraction(values: Iterable[float | None], confidence: float = 0.95) -> Summary:
+    """:func:`describe` of a quantity in [0, 1] per seed that is not a 0/1 outcome (a run's
+    mean coverage), its CI the percentile bootstrap CI of the mean (:data:`N_BOOT`
+    resamples, :data:`BOOT_SEED`): inside ``[min, max]`` of the values, so inside [0, 1],
+    where a t CI of ``[0.75, 0.8, 1.0]`` reaches 1.2. At a few seeds it is narrower than a
+    t CI would be: read it as a description, not a test.
+
+    Args:
+        values: shape ``(S,)``; NaN, inf and ``None`` are dropped.
+        confidence: coverage of the CI.
+    """
+    s = describe(values, confidence)
+    if s.n < 2 or s.std == 0:
+        return s
+    x = _vector("values", values)
+    low, high = _bootstrap(x[np.isfinite(x)], confidence)
+    return dataclasses.replace(s, ci_low=low, ci_high=high)

@@ -116,6 +116,11 @@ def test_intervals_keep_to_the_metric_range() -> None:
         assert math.isclose(s.ci_low, math.exp(m + v / 2 - half), rel_tol=1e-12)
         assert math.isclose(s.ci_high, math.exp(m + v / 2 + half), rel_tol=1e-12)
         assert 0 < s.ci_low < s.mean < s.ci_high
+    coverage = agg.describe_metric("model_coverage95_mean", [0.75, 0.8, 1.0])
+    assert st.t.interval(0.95, 2, loc=coverage.mean, scale=st.sem([0.75, 0.8, 1.0]))[1] > 1
+    assert 0.75 <= coverage.ci_low < coverage.mean < coverage.ci_high <= 1.0
+    overshoot = agg.describe_metric("overshoot_pct", [0.0, 1.0, 20.0])  # t: [-26, 40]
+    assert 0.0 <= overshoot.ci_low < overshoot.mean < overshoot.ci_high <= 20.0
     zero = groups["a=2"].stats["compute_time_s"]
     assert 0.0 <= zero.ci_low < zero.mean < zero.ci_high <= 0.9
     md = agg.aggregate(records).to_markdown()
