@@ -77,10 +77,14 @@ def describe_metric(name: str, values: list[float]) -> stats.Summary:
     return stats.describe(values)
 
 
-def ci_method(name: str) -> str:
-    """How :func:`describe_metric` makes the CI of metric ``name`` (for the tables)."""
+def ci_method(name: str, values: list[float] | None = None) -> str:
+    """How :func:`describe_metric` makes the CI of metric ``name`` (for the tables); with
+    ``values``, of those: a positive quantity with a 0 among them has the bootstrap CI."""
+    kind = _kind(name)
+    if kind == "positive" and values is not None and any(v <= 0 for v in values):
+        return "bootstrap"
     return {"rate": "Clopper-Pearson", "fraction": "bootstrap", "positive": "log-normal",
-            "real": "t"}[_kind(name)]  # fmt: skip
+            "real": "t"}[kind]  # fmt: skip
 
 
 class AggregateError(Exception):
@@ -405,7 +409,8 @@ class AggregateResult:
                 "| metric | group | n | mean | std | 95 % CI | CI |",
                 "|---|---|---|---|---|---|---|"]  # fmt: skip
         out += [f"| {m} | {_cell(g.label)} | {s.n} | {_num(s.mean)} | {_num(s.std)} | "
-                f"[{_num(s.ci_low)}, {_num(s.ci_high)}] | {ci_method(m)} |" for m in self.metrics()
+                f"[{_num(s.ci_low)}, {_num(s.ci_high)}] | {ci_method(m, g.values(m))} |"
+                for m in self.metrics()
                 for g in self.groups if (s := g.stats.get(m)) is not None]  # fmt: skip
         out += ["", "### Paired comparisons (a − b on shared seeds)", ""]
         if not self.pairs:

@@ -125,6 +125,8 @@ def test_intervals_keep_to_the_metric_range() -> None:
     assert 0.0 <= zero.ci_low < zero.mean < zero.ci_high <= 0.9
     md = agg.aggregate(records).to_markdown()
     assert "| converged | a=1 | 3 | 0.6667 | 0.5774 | [0.0943, 0.9916] | Clopper-Pearson |" in md
+    (row,) = [line for line in md.splitlines() if line.startswith("| compute_time_s | a=2 |")]
+    assert row.endswith("| bootstrap |"), row  # a 0 s among them: no logarithm
 
 
 def test_a_wilcoxon_p_at_its_floor_gets_a_note() -> None:
