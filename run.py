@@ -13,7 +13,8 @@ Prints a per-iteration table and the summary; logs everything to MLflow (the emb
 otherwise) and writes ``summary.json``, ``timeseries.csv`` and ``tracking.png`` to the Hydra
 output directory. In a multirun every console line of a job starts with ``[job N] ``.
 
-Exit status: 0; 2 for a bad config value (one line naming the key, nothing logged); 1 for
+Exit status: 0; 2 for a bad config value or one Hydra refuses (an unknown key or option, a
+malformed override: its message, nothing logged); 1 for
 another error before the run starts (a store, an output directory: one line) or a failed run;
 130 when interrupted (SIGINT, SIGTERM, SIGHUP, ...: :mod:`pmoloc.signals`; the plant vents, the
 run is KILLED). A multirun runs every job whatever happens to the others -- a failed one is a
@@ -214,6 +215,9 @@ def main(cfg: DictConfig) -> float | None:
         return run_job(cfg)
 
 
+_task_started = False  #: whether Hydra got as far as calling the task function
+
+
 def run_job(cfg: DictConfig) -> float | None:
     """One run; what happens when it cannot finish depends on the mode.
 
@@ -227,6 +231,8 @@ def run_job(cfg: DictConfig) -> float | None:
     Returns:
         The mean tracking error of a finished run (Hydra's job return value), else ``None``.
     """
+    global _task_started
+    _task_started = True
     multirun = sweep.in_multirun()
     invalid = cfg.get(sweep.INVALID_JOB_KEY) if multirun else None
     if invalid:  # the job's overrides did not compose: record it, the sweep goes on
@@ -296,6 +302,12 @@ def cli() -> int:
     console.guard()  # a closed stdout (| head, a dropped SSH) drops output, not the run
     try:
         main()
+    except SystemExit as exc:
+        # Hydra reports a config it cannot compose (an unknown key, a missing option, a bad
+        # override) and exits 1 before any task: that is a bad config value, status 2
+        if exc.code == 1 and not _task_started and not sweep.launched_here():
+            return 2
+        raise
     except KeyboardInterrupt as exc:
         why = str(exc) or "SIGINT"  # a signal's name, or a killed job's reason
         reason = why if why.startswith("interrupted") else f"interrupted ({why})"

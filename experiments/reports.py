@@ -33,9 +33,10 @@ from typing import Any
 
 import numpy as np
 
-from experiments.figures import FIGURES, Claim, Figure, Test, slug, values
+from experiments.figures import FIGURES, Claim, Figure, Test, values
 from experiments.studies import ENTRIES, STUDIES
 from pmoloc import stats
+from pmoloc.aggregate import ci_method, describe_metric, metric_name
 from pmoloc.provenance import CODE_DIRS, PROJECT_ROOT, command_line, dirty_paths, tree_ids
 
 REPORTS = PROJECT_ROOT / "reports"
@@ -80,9 +81,14 @@ def runs_table(fig: Figure, rows: dict[str, list[dict]], keys=COLUMNS) -> str:
         paper = fig.paper.get(label, {})
         cells = [label, str(len(seed_rows))]
         for key, _, digits in keys:
-            s = stats.describe(values(rows, label, key))
+            s = describe_metric(key, values(rows, label, key))  # a CI inside the range
             cells.append(_cell(s, digits, len(seed_rows), paper.get(key)))
         lines.append("| " + " | ".join(cells) + " |")
+    methods = {title: ci_method(key) for key, title, _ in keys}
+    if set(methods.values()) != {"t"}:  # say which CI each column has (not all Student-t)
+        lines += ["", "95 % CIs of the mean, inside each metric's range: " + "; ".join(
+            f"{title} {method}" for title, method in methods.items()) + " (log-normal: the "
+            "modified Cox interval, positive and wider above)."]  # fmt: skip
     return "\n".join(lines)
 
 
@@ -299,15 +305,17 @@ def finish_figure(fig: Figure, records, errors: list[str], parent, out_root: Pat
     result.report.write_text(report)
     _write_runs_csv(out_dir / "runs.csv", rows)
     parent.client.log_text(parent.run_id, report, f"{fig.id}.md")
-    for name in (f"{fig.id}.png", f"{fig.id}.pdf", "runs.csv", *([DEPENDS] if depends else [])):
+    for name in (f"{fig.id}.png", f"{fig.id}.pdf"):  # where the report's image link points
+        parent.log_file(out_dir / name, fig.id)
+    for name in ("runs.csv", *([DEPENDS] if depends else [])):
         parent.log_file(out_dir / name)
     metrics = {}
     for label in rows:
         for key, _, _ in COLUMNS + TIMES:
-            s = stats.describe(values(rows, label, key))
+            s = describe_metric(key, values(rows, label, key))  # a CI inside the range
             metrics.update(
                 {
-                    f"{slug(label)}.{key}.{f}": getattr(s, f)
+                    metric_name(label, key, f): getattr(s, f)
                     for f in ("mean", "ci_low", "ci_high")
                     if math.isfinite(getattr(s, f))
                 }

@@ -112,8 +112,13 @@ def test_smoke_run_prints_the_table_and_the_summary(smoke: Cli) -> None:
     assert "mean tracking error" in out
     assert "rise" in out and "settling" in out and "overshoot" in out
     assert f"outputs: {smoke.out}" in out
-    assert f"mlflow ui --backend-store-uri {smoke.uri}" in out
+    assert f"make -C {ROOT} ui STORE={smoke.uri}" in out  # the venv's mlflow, from anywhere
+    assert "settling nan" not in out and " nan " not in out
     assert "Traceback" not in smoke.proc.stderr
+
+
+def test_a_run_folder_holds_no_empty_log(smoke: Cli) -> None:
+    assert [p.name for p in smoke.out.rglob("*.log")] == []
 
 
 def test_smoke_run_writes_its_files(smoke: Cli) -> None:
@@ -199,6 +204,22 @@ def test_bad_value_exits_2_with_one_line_and_no_run(tmp_path: Path) -> None:
     assert not (cli.out / "summary.json").exists()
 
 
+@pytest.mark.parametrize(
+    ("override", "words"),
+    [
+        ("bogus=1", "Could not override 'bogus'"),
+        ("controller=nope", "Could not find 'controller/nope'"),
+    ],
+)
+def test_a_config_hydra_refuses_exits_2_too(tmp_path: Path, override: str, words: str) -> None:
+    """An unknown key or option is a bad config value: status 2 (not Hydra's 1), its
+    message, no traceback, nothing logged."""
+    cli = run_cli(tmp_path, override)
+    assert cli.proc.returncode == 2, _describe(cli)
+    assert words in cli.proc.stderr and "Traceback" not in cli.proc.stderr, _describe(cli)
+    assert not cli.db.exists() or cli.runs() == []
+
+
 # ---------------------------------------------------------------- a Hydra multirun
 def children(cli: Cli) -> list:
     return [r for r in cli.runs() if "mlflow.parentRunId" in r.data.tags]
@@ -281,3 +302,10 @@ class {cls}:
     def act(self, x, r):
 {body}
 """
+
+
+def test_the_store_has_no_empty_default_experiment(smoke: Cli) -> None:
+    client = smoke.client()
+    assert [e.name for e in client.search_experiments()] == ["runs"]
+    default = client.get_experiment_by_name("Default")  # kept, in the trash
+    assert default is not None and default.lifecycle_stage == "deleted"
