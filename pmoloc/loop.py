@@ -44,7 +44,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pmoloc import diagnostics, signals
+from pmoloc import diagnostics, seeding, signals
 from pmoloc import metrics as M
 from pmoloc.errors import ConfigError, warn
 from pmoloc.types import ANGLE, PRESSURE, Controller, Decision, Plant
@@ -265,7 +265,7 @@ def collect_initial_data(
             series.append(t0 + (k + 1) * plant.dt, -1, np.nan, Y[k, ANGLE], Y[k, PRESSURE],
                           U[k, 0], np.nan, 0.0, 0.0)  # fmt: skip
         return plant.reset()
-    rng = np.random.default_rng(config.seed)
+    rng = seeding.rng(config.seed, "initial_data")  # not the reference's numbers
     x = plant.reset()
     t0 = -config.num_init_samples * plant.dt
     for k in range(config.num_init_samples):

@@ -21,6 +21,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from pmoloc import seeding
 from pmoloc.errors import ConfigError
 
 
@@ -163,7 +164,8 @@ class Steps:
 class RandomSteps(Steps):
     """The paper's reference: random step commands, one command per iteration.
 
-    Amplitudes are drawn uniformly from ``[low, high]`` by ``np.random.default_rng(seed)``.
+    Amplitudes are drawn uniformly from ``[low, high]`` from the seed's ``reference`` stream
+    (:mod:`pmoloc.seeding`).
     The defaults of ``low``/``high`` are Table I's angle range, 0-130 deg.
 
     Args:
@@ -189,7 +191,7 @@ class RandomSteps(Steps):
         self.num_steps = int(num_steps)
         self.low, self.high = _check_bounds(low, high)
         self.seed = _check_seed(seed)
-        rng = np.random.default_rng(self.seed)
+        rng = seeding.rng(self.seed, "reference")
         super().__init__(rng.uniform(self.low, self.high, self.num_steps), step_duration_s)
 
     def validate(self, x_min: float, x_max: float) -> None:
@@ -214,7 +216,7 @@ class Varying:
     previous segment ended and heading towards the farther bound (slopes uniform in
     ``ramp_slopes_deg_s``, reduced where needed so that the ramp stays in range, each
     ``ramp_duration_s`` long). The defaults give 4 + 3 + 3 segments, about 40 s. All draws
-    come from ``np.random.default_rng(seed)``.
+    come from the seed's ``reference`` stream (:mod:`pmoloc.seeding`).
 
     Args:
         low: lowest reference angle (deg).
@@ -273,7 +275,7 @@ class Varying:
 
     def segments(self, dt: float) -> list[np.ndarray]:
         """Draw the segments; the same ``seed`` and ``dt`` give the same arrays."""
-        rng = np.random.default_rng(self.seed)
+        rng = seeding.rng(self.seed, "reference")
         span = self.high - self.low
         out: list[np.ndarray] = []
         for _ in range(self.num_steps):

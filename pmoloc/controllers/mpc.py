@@ -61,6 +61,7 @@ from typing import Any
 
 import numpy as np
 
+from pmoloc import seeding
 from pmoloc.controllers.pmoloc import PmolocConfig, PmolocController, best_index
 from pmoloc.errors import ConfigError
 from pmoloc.types import ANGLE, PRESSURE
@@ -165,7 +166,7 @@ class PmolocMpcController(PmolocController):
 
     def __init__(self, config: MpcConfig, model_config=None, name: str = "pmoloc_mpc") -> None:
         super().__init__(config, model_config, name)
-        self._search_rng = np.random.default_rng([config.seed, 0x4D5043])  # "MPC"
+        self._search_rng = seeding.rng(config.seed, "search")
         self._plan: np.ndarray | None = None  # the last optimal sequence (kPa)
         self._reference: np.ndarray | None = None
         self._k = 0  # steps into the iteration's reference
@@ -323,7 +324,7 @@ class PmolocMpcController(PmolocController):
                 return
             m, S = mean, var[:, :, None] * np.eye(2)
         if c.propagation == "particles":
-            rng = np.random.default_rng([c.seed, self._decisions])
+            rng = seeding.rng(c.seed, "particles", self._decisions)
             eps = rng.standard_normal((H, c.particles, 2))
             S = S + 1e-12 * np.eye(2)  # (diagonal without input uncertainty)
             P = m[:, None, :] + eps[0] @ np.linalg.cholesky(S).transpose(0, 2, 1)  # B x P x 2

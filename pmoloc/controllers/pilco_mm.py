@@ -37,6 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from pmoloc import seeding
 from pmoloc.errors import ModelError
 
 _DT = torch.float64
@@ -626,9 +627,10 @@ class RBFPolicy:
                                   indexing="xy")  # fmt: skip
             points = torch.stack([g.T.reshape(-1) for g in axes], 1)  # MATLAB's g(:)
         else:
-            sobol = torch.quasirandom.SobolEngine(self.nx, scramble=True, seed=seed)
+            seed_c = seeding.torch_seed(seed, "policy_centres")
+            sobol = torch.quasirandom.SobolEngine(self.nx, scramble=True, seed=seed_c)
             points = sobol.draw(self.num_basis, dtype=_DT)
-        gen = torch.Generator().manual_seed(seed)
+        gen = torch.Generator().manual_seed(seeding.torch_seed(seed, "policy_targets"))
         targets = 0.1 * torch.randn(self.num_basis, self.nu, generator=gen, dtype=_DT)
         log_ls = torch.full((self.nx,), math.log(lengthscale), dtype=_DT)
         return torch.cat([points.reshape(-1), targets.reshape(-1), log_ls])

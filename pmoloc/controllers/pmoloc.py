@@ -33,6 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pmoloc import seeding
 from pmoloc.controllers import check_bounds
 from pmoloc.controllers.costs import COSTS, expected_cost_fn
 from pmoloc.errors import ConfigError
@@ -143,7 +144,7 @@ class PmolocController:
         self.name = name
         self.model = GPDynamicsModel.for_actuator(c.u_min, c.u_max, c.x_min, c.x_max, model_config)
         self._cost = expected_cost_fn(c.cost)
-        self._rng = np.random.default_rng(c.seed)
+        self._rng = seeding.rng(c.seed, "candidates")
         self._grid = np.linspace(c.u_min, c.u_max, int(c.num_candidates))
         self._x_scale = c.x_max - c.x_min
         self._u_scale = c.u_max - c.u_min

@@ -33,8 +33,8 @@ Equations (``h`` = substep, each lag integrated as ``x += (target - x)(1 - exp(-
 5. Mechanics plus creep: ``dθ_f/dt = ((1 - f_c) θ_s - θ_f) / tau_mech``,
    ``dθ_c/dt = (f_c θ_s - θ_c) / tau_creep``, ``θ = θ_f + θ_c``.
 6. Sensors, once per ``dt`` at the end of the period: angle ``(1 + g) θ + b + N(0, σ_θ²)``,
-   pressure ``p + N(0, σ_p²)``; noise from ``np.random.default_rng(seed)``, re-seeded by
-   ``reset()``.
+   pressure ``p + N(0, σ_p²)``; noise from the seed's ``plant_noise`` stream
+   (:mod:`pmoloc.seeding`), re-seeded by ``reset()``.
 
 Parameters are the fields of :class:`ActuatorPhysics`; :data:`ACTUATORS` holds the nominal
 actuators A, B and C of DESIGN §6.1, and :meth:`ActuatorPhysics.unit` draws a fabrication unit.
@@ -48,6 +48,7 @@ from typing import Any
 
 import numpy as np
 
+from pmoloc import seeding
 from pmoloc.errors import ConfigError
 from pmoloc.plants import parse_command
 
@@ -146,7 +147,7 @@ class ActuatorPhysics:
         """
         if int(k) != k or k < 0:
             raise ConfigError("plant.unit", f"expected an integer >= 0, got {k!r}")
-        rng = np.random.default_rng(np.random.SeedSequence([int(k), 0xFAB]))
+        rng = seeding.rng(int(k), "fabrication")
 
         def u(a: float, n: int | None = None) -> Any:
             return rng.uniform(-a, a, n)
@@ -261,7 +262,7 @@ class SoftActuatorSim:
         """Vent to 0 kPa at rest, clear hysteresis memory, re-seed the noise; measured ``(nx,)``."""
         self._p = self._tf = self._tc = self._cmd = 0.0
         self._F = [0.0] * len(self._rw)
-        self._rng = np.random.default_rng(self.seed)
+        self._rng = seeding.rng(self.seed, "plant_noise")
         self._noise, self._k = self._rng.standard_normal((256, 2)).tolist(), 0
         return self._measure()
 

@@ -23,8 +23,9 @@ dimension on the normalised ``[x, u] -> Δx``), with the same normalisation as P
 
 1. ``μ, σ² = GP(x_t, u)``: predictive mean and variance of ``x_{t+1}`` (observation noise
    included, diagonal);
-2. ``x_{t+1} = μ + σ ⊙ ε``, ``ε ~ N(0, I)`` from ``np.random.default_rng(seed)``, re-seeded
-   by ``reset()`` (``sample=False``: ``x_{t+1} = μ``, deterministic);
+2. ``x_{t+1} = μ + σ ⊙ ε``, ``ε ~ N(0, I)`` from the seed's ``surrogate`` stream
+   (:mod:`pmoloc.seeding`), re-seeded by ``reset()`` (``sample=False``: ``x_{t+1} = μ``,
+   deterministic);
 3. a clip of each state to the union of the actuator's range (``[x_min, x_max]`` for the
    angle, ``[u_min, u_max]`` for the pressure) and the range D1 covers, widened by
    ``clip_margin`` times the actuator's range (2 % by default): a sampled excursion into
@@ -77,6 +78,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from pmoloc import seeding
 from pmoloc.datasets import ActuatorDataset, DatasetBounds, DatasetError, atomic_write, load_dataset
 from pmoloc.errors import ConfigError, ModelError
 from pmoloc.models.gp import GPConfig, GPDynamicsModel, Hypers
@@ -214,7 +216,7 @@ class GPSurrogatePlant:
 
     def reset(self) -> np.ndarray:
         """Return to the rest state and re-seed the sampling noise; returns ``(nx,)``."""
-        self._rng = np.random.default_rng(self.seed)
+        self._rng = seeding.rng(self.seed, "surrogate")
         self._x = self.rest_state.copy()
         return self._x.copy()
 

@@ -21,7 +21,7 @@ template: |
   core; hydra.launcher.n_jobs=N), slurm (a SLURM cluster through submitit)
 
   == Main keys (key=value) ==
-  seed                        feeds the reference, sensor noise, initial actions, candidates
+  seed                        every random source, each from its own stream (pmoloc.seeding)
   smoke                       true | false: a shrunken run (3 short steps, 40 initial samples)
   actuator.{u_min,u_max}      safe command range, kPa
   actuator.{x_min,x_max}      safe angle range, deg
