@@ -46,6 +46,18 @@ def gaussian(m: torch.Tensor, S: torch.Tensor, n: int, seed: int) -> torch.Tenso
     return m + torch.randn(n, len(m), generator=gen(seed), dtype=DT) @ L.T
 
 
+def fixed_policy(pol: RBFPolicy, seed: int, lengthscale: float) -> torch.Tensor:
+    """A fixed smooth policy for the moment checks, independent of the controller's
+    initialisation (whose streams are :mod:`pmoloc.seeding`'s): scrambled-Sobol centres and
+    ``0.1 · N(0, 1)`` targets, both from torch seed ``seed``, lengthscales ``lengthscale``."""
+    centres = torch.quasirandom.SobolEngine(pol.nx, scramble=True, seed=seed).draw(
+        pol.num_basis, dtype=DT
+    )
+    targets = 0.1 * torch.randn(pol.num_basis, pol.nu, generator=gen(seed), dtype=DT)
+    log_ls = torch.full((pol.nx,), math.log(lengthscale), dtype=DT)
+    return torch.cat([centres.reshape(-1), targets.reshape(-1), log_ls])
+
+
 def random_cov(d: int, scale: float, seed: int) -> torch.Tensor:
     A = torch.randn(d, d, generator=gen(seed), dtype=DT) * scale
     return A @ A.T + 1e-6 * torch.eye(d, dtype=DT)
@@ -107,7 +119,7 @@ def dyn_model() -> GPDynamicsModel:
 @pytest.fixture(scope="module")
 def policy() -> SEPosterior:
     pol = RBFPolicy(30, 2)
-    theta = pol.initial(seed=1, lengthscale=0.3)
+    theta = fixed_policy(pol, seed=1, lengthscale=0.3)
     centres, targets, log_ls = pol.unpack(theta)
     targets = torch.randn(30, 1, generator=gen(2), dtype=DT)  # a non-trivial function
     theta = torch.cat([centres.reshape(-1), targets.reshape(-1), log_ls])
@@ -391,7 +403,8 @@ def test_gradients_flow_to_every_policy_parameter(dyn_model) -> None:
                       init_lengthscale=1.0)  # fmt: skip
     ctrl = PilcoController(cfg)
     ctrl._dynamics = SEPosterior.from_model(dyn_model)
-    theta = ctrl.theta.clone().requires_grad_(True)
+    # a fixed smooth policy, so the check does not depend on the initialisation's draw
+    theta = fixed_policy(ctrl.policy, seed=0, lengthscale=1.0).requires_grad_(True)
     m0, S0 = ctrl.initial_distribution(np.array([40.0, 30.0]))
     loss, J = ctrl.objective(theta, m0, S0, target=0.45)
     loss.backward()

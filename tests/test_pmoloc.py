@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from pmoloc import seeding
 from pmoloc.controllers.costs import expected_quadratic_cost, expected_saturating_cost
 from pmoloc.controllers.pmoloc import PmolocConfig, PmolocController
 from pmoloc.errors import ConfigError
@@ -266,7 +267,7 @@ def test_random_candidates_reproducible_and_within_bounds(data, fitted) -> None:
         assert not np.allclose(x, z)
         assert x.shape == (50,) and (x >= 0.0).all() and (x <= 120.0).all()
     assert not np.allclose(a[0], a[1])  # a fresh draw per decision
-    expected = np.random.default_rng(3).uniform(0.0, 120.0, 50)
+    expected = seeding.rng(3, "candidates").uniform(0.0, 120.0, 50)  # the candidates stream
     np.testing.assert_array_equal(a[0], expected)
 
     # the decision is the brute-force optimum over exactly those candidates

@@ -6,7 +6,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 
-from pmoloc import plots
+from pmoloc import plots, seeding
 from pmoloc.errors import ConfigError
 from pmoloc.references import RandomSteps, Reference, Steps, Varying, check_range
 
@@ -42,7 +42,7 @@ def test_random_steps_lengths_range_and_reproducibility():
     np.testing.assert_array_equal(values, [s[0] for s in again.segments(DT)])
     other = RandomSteps(num_steps=6, step_duration_s=3.0, low=0.0, high=130.0, seed=4)
     assert not np.array_equal(values, [s[0] for s in other.segments(DT)])
-    expected = np.random.default_rng(3).uniform(0.0, 130.0, 6)
+    expected = seeding.rng(3, "reference").uniform(0.0, 130.0, 6)  # the reference stream
     np.testing.assert_allclose(values, expected)
     assert ref.name == "random_steps" and isinstance(ref, Reference)
 
