@@ -609,7 +609,9 @@ class RBFPolicy:
 
     def initial(self, seed: int, lengthscale: float, centres: str = "sobol") -> torch.Tensor:
         """Centres spread over the normalised state box, targets ``0.1 · N(0, 1)`` (pilco's
-        initialisation, seeded), lengthscales ``lengthscale``.
+        initialisation, seeded), lengthscales ``lengthscale``. The Sobol scramble and the
+        targets come from ``seed``'s ``policy_centres`` and ``policy_targets`` streams
+        (:mod:`pmoloc.seeding`): two torch generators that share no bits.
 
         ``centres="grid"``: a regular grid of ``k^nx = num_basis`` points over
         ``[0.05, 0.95]^nx`` in MATLAB's ``meshgrid``/``(:)`` order (pilco-matlab's runs on
