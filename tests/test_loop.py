@@ -23,41 +23,29 @@ def controller_for(name: str) -> PmolocController:
     return PmolocController(cfg)
 
 
-# C at seed 1: its 20 low initial actions already predict the first 100° step well (3.2°),
-# and the fifth iteration undershoots (11°, a slow approach from 83°): learning on C is not
-# monotone at every seed (on seeds 0-7 the claim holds at 7 of 8). Strict: a pass is news.
-_C1_NOT_MONOTONE = pytest.mark.xfail(
-    strict=True, reason="C, seed 1: first high step already accurate, iteration 4 undershoots"
-)
-
-
-@pytest.mark.parametrize(
-    ("name", "seed"),
-    [
-        ("A", 0),
-        ("A", 1),
-        ("B", 0),
-        ("B", 1),
-        ("C", 0),
-        pytest.param("C", 1, marks=_C1_NOT_MONOTONE),
-    ],
-)
-def test_error_falls_as_the_model_learns_online(name: str, seed: int) -> None:
+@pytest.mark.parametrize("name", ["A", "B", "C"])
+def test_error_falls_as_the_model_learns_online(name: str) -> None:
     """Fig. 9e in small: 20 initial samples from the low 40 % of the pressure range, then
     alternating high and mid steps. The first high step is poorly predicted; online learning
-    makes the last ones accurate."""
+    makes the last ones accurate. A claim about learning, not about one draw: it must hold in
+    most of seeds 0-7 (at some seeds the low initial data already predict the first high step
+    well, so a single seed can miss it)."""
     u_max, _ = RANGES[name]
-    plant = SoftActuatorSim(ACTUATORS[name], seed=seed)
-    loop = LoopConfig(num_init_samples=20, init_low=0.0, init_high=0.4 * u_max, seed=seed)
-    res = run_closed_loop(
-        plant, controller_for(name), Steps([100, 50] * 3, 2.0).segments(0.1), loop
-    )
-    assert res.status == "FINISHED", res.reason
-    errors = np.array([r.tracking_error for r in res.iterations])
-    rel = np.array([r.relative_error for r in res.iterations])
-    assert errors[0] > 2.0 * errors[-2:].min(), errors
-    assert errors[:2].mean() > 1.5 * errors[-2:].mean(), errors
-    assert rel[-2:].max() < 0.06, rel
+    held = []
+    for seed in range(8):
+        plant = SoftActuatorSim(ACTUATORS[name], seed=seed)
+        loop = LoopConfig(num_init_samples=20, init_low=0.0, init_high=0.4 * u_max, seed=seed)
+        res = run_closed_loop(
+            plant, controller_for(name), Steps([100, 50] * 3, 2.0).segments(0.1), loop
+        )
+        assert res.status == "FINISHED", res.reason
+        e = np.array([r.tracking_error for r in res.iterations])
+        rel = np.array([r.relative_error for r in res.iterations])
+        held.append(
+            bool(e[0] > 2.0 * e[-2:].min() and e[:2].mean() > 1.5 * e[-2:].mean())
+            and bool(rel[-2:].max() < 0.06)
+        )
+    assert sum(held) >= 6, held
 
 
 def test_default_protocol_on_a_converges_within_tolerance() -> None:
