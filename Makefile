@@ -41,9 +41,9 @@ run: venv
 test: venv
 	$(PY) -m pytest $(ARGS)
 
-## the quick subset (skips tests marked slow)
+## the quick subset: no test marked slow, none that starts a process or a multirun
 test-fast: venv
-	$(PY) -m pytest -m "not slow" $(ARGS)
+	$(PY) -m pytest -m "not slow and not process" $(ARGS)
 
 ## compute-time benchmarks (median of repeats), printed as a table and written to JSON
 bench: venv

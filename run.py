@@ -33,7 +33,7 @@ import gc
 import os
 import sys
 import traceback
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from typing import Any, TextIO
 
 import hydra
@@ -297,6 +297,22 @@ def cli() -> int:
         return 130
     summary = sweep.last_summary
     return 1 if summary is not None and summary.status != "FINISHED" else 0
+
+
+def status(args: Sequence[str]) -> int:
+    """The exit status of ``python run.py *args``, run in this process (:func:`cli` with
+    ``args`` as the command line; a ``sys.exit`` becomes its status). Its lines go to this
+    process's stdout and stderr; it installs :func:`pmoloc.signals.install`'s handlers and
+    Hydra's logging as a run does, which a caller that goes on afterwards restores."""
+    argv = sys.argv
+    sys.argv = [os.path.abspath(__file__), *args]
+    try:
+        return cli()
+    except SystemExit as exc:
+        code = exc.code
+        return code if isinstance(code, int) else (0 if code is None else 1)
+    finally:
+        sys.argv = argv
 
 
 def exit_fast(status: int) -> None:

@@ -1,13 +1,124 @@
-"""Fixtures shared by the test modules."""
+"""Fixtures shared by the test modules.
+
+Expensive things happen once a session: one MLflow store initialised (every fresh store is a
+copy, :func:`shared.new_store`), one ``run.py smoke=true`` run and one joblib multirun read by
+every test that only reads their results. A test that starts a Python process (a ``run.py``,
+``python -m ...``, a multirun, a process pool, the MLflow server) is marked ``process``:
+``make test-fast`` leaves those out, and a test that starts one unmarked fails saying so.
+"""
 
 from __future__ import annotations
 
+import multiprocessing.process
+import os
+import sys
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
+import shared
+from shared import Cli, describe, new_store, run_cli
 
 from pmoloc.plants.emulator import Emulator
 from pmoloc.plants.sim import ACTUATORS
+
+#: fixtures that start Python processes (here and in the test modules): a test using one is
+#: marked ``process``
+PROCESS_FIXTURES = {"smoke_run", "joblib_multirun", "study_dir", "server", "bad_job_sweep"}
+
+_started: list[str] = []  # the Python processes started by this process since the last test
+_total = {"processes": 0}
+
+
+def _is_python(executable: object, args: object) -> bool:
+    """Whether a ``subprocess.Popen`` starts a Python interpreter: this one, another
+    ``python*``, or a console script of this environment (``mlflow server``)."""
+    argv = [str(a) for a in args] if isinstance(args, list | tuple) else [str(args)]
+    program = str(executable) if executable else (argv[0] if argv else "")
+    if program in (sys.executable, os.path.realpath(sys.executable)):
+        return True
+    name = os.path.basename(program)
+    return name.startswith("python") or os.path.dirname(program) == os.path.dirname(sys.executable)
+
+
+def _audit(event: str, args: tuple) -> None:
+    if event == "subprocess.Popen" and _is_python(args[0], args[1]):
+        argv = args[1]
+        _started.append((" ".join(map(str, argv)) if isinstance(argv, list) else str(argv))[:120])
+
+
+sys.addaudithook(_audit)  # audit hooks cannot be removed: this one only appends to a list
+_start = multiprocessing.process.BaseProcess.start
+
+
+def _counted_start(self: multiprocessing.process.BaseProcess) -> None:
+    _started.append(f"multiprocessing {self.name}")
+    _start(self)
+
+
+multiprocessing.process.BaseProcess.start = _counted_start  # type: ignore[method-assign]
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None):
+    _started.clear()
+    yield
+    _total["processes"] += len(_started)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo):
+    outcome = yield
+    report = outcome.get_result()
+    if call.when == "teardown" and _started and item.get_closest_marker("process") is None:
+        if not report.failed:
+            report.outcome = "failed"
+            report.longrepr = (
+                f"{item.nodeid} started {len(_started)} Python process(es) unmarked: mark it "
+                f"@pytest.mark.process (make test-fast leaves those out); first: {_started[0]}"
+            )
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        if PROCESS_FIXTURES & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.process)
+
+
+def pytest_terminal_summary(terminalreporter) -> None:
+    terminalreporter.write_line(f"python processes started by the tests: {_total['processes']}")
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _session_dir(tmp_path_factory: pytest.TempPathFactory) -> None:
+    shared.set_session_dir(tmp_path_factory.getbasetemp())
+
+
+@pytest.fixture
+def fresh_store(tmp_path: Path) -> str:
+    """The URI of a fresh, empty MLflow store at ``tmp_path / "mlflow.db"`` (a copy of the
+    session's initialised one)."""
+    return new_store(tmp_path / "mlflow.db")
+
+
+@pytest.fixture(scope="session")
+def smoke_run(tmp_path_factory: pytest.TempPathFactory) -> Cli:
+    """``python run.py smoke=true`` once a session, for the tests that read what it wrote."""
+    cli = run_cli(tmp_path_factory.mktemp("smoke"), "smoke=true")
+    assert cli.proc.returncode == 0, describe(cli)
+    return cli
+
+
+@pytest.fixture(scope="session")
+def joblib_multirun(tmp_path_factory: pytest.TempPathFactory) -> Cli:
+    """One joblib multirun of 6 smoke jobs (PMOLOC and ILMPC, seeds 0-2, one job per core)
+    once a session, for the tests that read what it wrote."""
+    cli = run_cli(
+        tmp_path_factory.mktemp("multirun"), "-m", "controller=pmoloc,ilmpc", "seed=0,1,2",
+        "smoke=true", "hydra/launcher=joblib", out_key="hydra.sweep.dir",
+    )  # fmt: skip
+    assert cli.proc.returncode == 0, describe(cli)
+    return cli
 
 
 @pytest.fixture

@@ -10,6 +10,7 @@ import logging
 import math
 import os
 import signal
+import sqlite3
 import subprocess
 import sys
 import time
@@ -163,14 +164,19 @@ def test_empty_and_single_groups_render() -> None:
 
 # ---------------------------------------------------------------- one real multirun
 @pytest.fixture(scope="module")
-def sweep(tmp_path_factory: pytest.TempPathFactory) -> Cli:
-    cli = run_cli(
-        tmp_path_factory.mktemp("aggregate"), "-m", "controller=pmoloc,ilmpc", "seed=0,1,2",
-        "smoke=true", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2",
-        out_key="hydra.sweep.dir",
-    )  # fmt: skip
-    assert cli.proc.returncode == 0, _describe(cli)
-    return cli
+def sweep(joblib_multirun: Cli) -> Cli:
+    """The session's joblib multirun (``conftest.py``): PMOLOC and ILMPC, seeds 0-2, smoke."""
+    return joblib_multirun
+
+
+@pytest.fixture
+def own_sweep(sweep: Cli, tmp_path: Path) -> Cli:
+    """A copy of the sweep's store for a test that writes to it (the shared one is only read)."""
+    db = tmp_path / "own" / "mlflow.db"
+    db.parent.mkdir()
+    with sqlite3.connect(sweep.db) as src, sqlite3.connect(db) as dst:
+        src.backup(dst)
+    return Cli(sweep.proc, sweep.tmp, db, sweep.out)
 
 
 def parent_of(cli: Cli):
@@ -251,7 +257,8 @@ def test_cli_reproduces_the_aggregate_from_the_store(sweep: Cli, tmp_path: Path)
     assert "| controller=pmoloc | 3 | 0 |" in proc.stdout and "Paired comparisons" in proc.stdout
 
 
-def test_cli_errors_are_one_line_exit_2(sweep: Cli, tmp_path: Path, capsys) -> None:
+def test_cli_errors_are_one_line_exit_2(own_sweep: Cli, tmp_path: Path, capsys) -> None:
+    sweep = own_sweep
     sweep.client().create_experiment("empty")
     for target, words in [("no-such-experiment", "no experiment named"),
                           ("0" * 32, "no run or experiment"),
@@ -268,7 +275,8 @@ def test_cli_errors_are_one_line_exit_2(sweep: Cli, tmp_path: Path, capsys) -> N
     assert exc.value.code == 0 and "--no-log" in capsys.readouterr().out
 
 
-def test_a_failing_aggregate_warns_and_tags_the_parent(sweep: Cli, caplog) -> None:
+def test_a_failing_aggregate_warns_and_tags_the_parent(own_sweep: Cli, caplog) -> None:
+    sweep = own_sweep
     client = sweep.client()
     exp = client.get_experiment_by_name("runs").experiment_id
     lone = client.create_run(exp, tags={"sweep": "true"}).info.run_id  # a parent without jobs
@@ -279,6 +287,7 @@ def test_a_failing_aggregate_warns_and_tags_the_parent(sweep: Cli, caplog) -> No
     client.delete_run(lone)
 
 
+@pytest.mark.process
 @pytest.mark.parametrize("launcher", ["basic", "submitit_local"])
 def test_other_launchers_aggregate_too(launcher: str, tmp_path: Path) -> None:
     """The sequential launcher (jobs in the launching process) and submitit's local executor
@@ -314,6 +323,7 @@ def submitit_jobs(sweep_dir: Path) -> dict[str, str]:
             for d in folder.iterdir() if d.name.isdigit()}  # fmt: skip
 
 
+@pytest.mark.process
 def test_a_submitit_job_that_fails_is_a_failed_child_and_the_rest_aggregate(
     tmp_path: Path,
 ) -> None:
@@ -365,6 +375,7 @@ return 0.0
 
 
 @pytest.mark.slow
+@pytest.mark.process
 def test_a_submitit_job_killed_mid_run_is_never_left_running(tmp_path: Path) -> None:
     """SIGKILL of a job's process mid-run (what a SLURM time limit or OOM killer does).
 

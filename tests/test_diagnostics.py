@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from matplotlib.colors import to_hex
 from scipy.stats import norm
+from shared import new_store
 
 from pmoloc import diagnostics as D
 from pmoloc.controllers.ilmpc import IlmpcConfig, IlmpcController
@@ -225,7 +226,7 @@ def _rows_of_last_iteration(res):
 
 
 def test_a_run_logs_the_model_metrics_for_every_iteration(tmp_path: Path) -> None:
-    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    uri = new_store(tmp_path / "mlflow.db")
     tracker = RunTracker(tmp_path / "out", "diag", "pmoloc", tracking_uri=uri)
     res = short_run(pmoloc_a(), callbacks=[tracker.log_iteration])
     tracker.finish(res)
@@ -245,7 +246,7 @@ def test_a_run_logs_the_model_metrics_for_every_iteration(tmp_path: Path) -> Non
 
 
 def test_ilmpc_has_no_model_metrics_and_does_not_fail(tmp_path: Path) -> None:
-    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    uri = new_store(tmp_path / "mlflow.db")
     tracker = RunTracker(tmp_path / "out", "diag", "ilmpc", tracking_uri=uri)
     ctrl = IlmpcController(IlmpcConfig(u_min=0, u_max=120, x_min=0, x_max=130))
     assert D.predictor_of(ctrl) is None
@@ -269,7 +270,7 @@ def test_run_experiment_writes_model_png_and_run_means(tmp_path: Path) -> None:
     from experiments.runner import compose_run
     from pmoloc.runner import run_experiment
 
-    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    uri = new_store(tmp_path / "mlflow.db")
     for controller in ("pmoloc", "ilmpc"):
         cfg = compose_run(["smoke=true", f"controller={controller}", f"mlflow.tracking_uri={uri}"])
         out = tmp_path / controller

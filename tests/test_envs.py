@@ -61,6 +61,7 @@ def test_registered_on_import_and_made_by_id() -> None:
     assert len(steps) - 1 == 2 * 30 and steps[-1][3] and not steps[-1][2]
 
 
+@pytest.mark.process
 def test_import_is_light_and_idempotent() -> None:
     code = (
         "import importlib, sys, pmoloc.envs; importlib.reload(pmoloc.envs); "

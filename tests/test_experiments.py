@@ -3,6 +3,7 @@ their statistics, reports that never land in reports/ by accident, the freshness
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import re
 import subprocess
@@ -13,6 +14,7 @@ import mlflow
 import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
+from shared import new_store
 
 from experiments.__main__ import main as experiments_main
 from experiments.figures import FIGURES
@@ -37,9 +39,25 @@ def _env() -> dict[str, str]:
     return {k: v for k, v in os.environ.items() if k not in drop}
 
 
+#: PILCO's search at pilco_fast's sizes for the figure smoke tests (PILCO's full search makes
+#: fig9a's smoke run the suite's longest; the code path is the same)
+SMALL_PILCO = ("controller.line_searches=10", "controller.max_evals=10",
+               "controller.model.first_iters=60", "controller.model.refit_iters=5")  # fmt: skip
+
+
+def with_small_pilco(fig):
+    """``fig`` with :data:`SMALL_PILCO` after every PILCO run's overrides."""
+    runs = tuple((label, (*o, *SMALL_PILCO) if "controller=pilco" in o else o)
+                 for label, o in fig.runs)  # fmt: skip
+    return dataclasses.replace(fig, runs=runs)
+
+
 @pytest.mark.parametrize("fid", list(FIGURES))
-def test_figure_runs_in_smoke_mode_and_writes_figure_and_report(fid: str, tmp_path: Path) -> None:
-    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+def test_figure_runs_in_smoke_mode_and_writes_figure_and_report(
+    fid: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setitem(ENTRIES, fid, with_small_pilco(ENTRIES[fid]))
+    uri = new_store(tmp_path / "mlflow.db")
     (res,) = run_figures([fid], ["smoke=true", f"mlflow.tracking_uri={uri}"], tmp_path / "out",
                          seeds=1, jobs=1)  # fmt: skip
     fig = FIGURES[fid]
@@ -71,6 +89,7 @@ def _section(report: str, title: str) -> str:
     return report.split(f"### {title}", 1)[1].split("###", 1)[0]
 
 
+@pytest.mark.process
 def test_experiments_cli_runs_seeds_in_its_own_directory_and_leaves_the_checkout_clean(
     tmp_path: Path,
 ) -> None:
@@ -79,6 +98,7 @@ def test_experiments_cli_runs_seeds_in_its_own_directory_and_leaves_the_checkout
     before = subprocess.run(["git", "status", "--porcelain"], cwd=ROOT, capture_output=True,
                             text=True).stdout  # fmt: skip
     reports_before = {p: p.stat().st_mtime_ns for p in (ROOT / "reports").rglob("*")}
+    new_store(tmp_path / "mlflow.db", cwd=tmp_path)  # the store the command would create there
     proc = subprocess.run(
         [sys.executable, "-m", "experiments", "fig9d", "seeds=3", "smoke=true",
          f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}"],
@@ -109,9 +129,10 @@ def _untimed(value):
     return value
 
 
+@pytest.mark.process
 def test_results_do_not_depend_on_the_number_of_workers(tmp_path: Path) -> None:
     """Seeded runs in a 2-process pool give the report's numbers of an in-process run exactly."""
-    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    uri = new_store(tmp_path / "mlflow.db")
     args = (["fig9e"], ["smoke=true", f"mlflow.tracking_uri={uri}"])
     (a,) = run_figures(*args, tmp_path / "pool", seeds=2, jobs=2)
     (b,) = run_figures(*args, tmp_path / "inline", seeds=2, jobs=1)
@@ -126,6 +147,7 @@ def test_update_reports_is_refused_for_smoke_runs(capsys: pytest.CaptureFixture[
     assert "refused with smoke=true" in capsys.readouterr().err
 
 
+@pytest.mark.process
 def test_update_reports_is_refused_with_uncommitted_code(tmp_path: Path) -> None:
     """In a clone with an uncommitted change under pmoloc/, nothing runs and reports/ stays."""
     clone = tmp_path / "clone"
@@ -262,7 +284,7 @@ def test_launcher_configs_compose(launcher: str) -> None:
 
 
 def test_a_failed_run_fails_its_figure_without_a_report(tmp_path: Path) -> None:
-    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    uri = new_store(tmp_path / "mlflow.db")
     (res,) = run_figures(["fig7"], ["smoke=true", "controller.sigma_c=-1",
                                     f"mlflow.tracking_uri={uri}"], tmp_path / "out", seeds=2,
                          jobs=1)  # fmt: skip

@@ -22,7 +22,7 @@ import mlflow
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.process]
 
 # ---------------------------------------------------------------- the README's recipes
 MY_CONTROLLERS_PY = '''\

@@ -217,6 +217,7 @@ raise RuntimeError("a script that forgot close()")
 """
 
 
+@pytest.mark.process
 @pytest.mark.hardware
 @pytest.mark.parametrize("close", [False, True], ids=["exit-without-close", "closed"])
 def test_an_interpreter_exit_without_close_still_vents(emulator, close) -> None:
@@ -349,6 +350,7 @@ def driver(port: str, watchdog_ms: int) -> subprocess.Popen:
     return proc
 
 
+@pytest.mark.process
 @pytest.mark.hardware
 @pytest.mark.parametrize("watchdog_ms", [300, 0], ids=["watchdog", "no-watchdog"])
 def test_sigkill_of_the_controller_leaves_the_vent_to_the_board(emulator, watchdog_ms) -> None:
@@ -367,6 +369,7 @@ def test_sigkill_of_the_controller_leaves_the_vent_to_the_board(emulator, watchd
         assert not emu.poll_watchdog() and emu.command == 60.0 and emu.events == []
 
 
+@pytest.mark.process
 @pytest.mark.hardware
 def test_a_stopped_controller_is_vented_by_the_board_and_told_so_on_resume(emulator) -> None:
     emu, port = emulator()
@@ -420,6 +423,7 @@ def check_killed(tmp_path: Path, emu: Emulator, proc: subprocess.Popen, name: st
 SIGNALS = [signal.SIGHUP, signal.SIGQUIT, signal.SIGTERM, signal.SIGINT]
 
 
+@pytest.mark.process
 @pytest.mark.hardware
 @pytest.mark.parametrize("signum", SIGNALS, ids=[signals.signal_name(s) for s in SIGNALS])
 def test_a_signal_to_run_py_vents_keeps_every_sample_and_marks_the_run_killed(
@@ -446,6 +450,7 @@ class SecondCtrlC(Emulator):
         return super().handle(line)
 
 
+@pytest.mark.process
 @pytest.mark.hardware
 def test_a_second_ctrl_c_during_the_shutdown_is_absorbed(emulator, tmp_path: Path) -> None:
     emu, port = emulator(SecondCtrlC)
@@ -459,6 +464,7 @@ def test_a_second_ctrl_c_during_the_shutdown_is_absorbed(emulator, tmp_path: Pat
     assert "Traceback" not in err
 
 
+@pytest.mark.process
 @pytest.mark.hardware
 def test_sigkill_of_run_py_with_the_board_watchdog(emulator, tmp_path: Path) -> None:
     emu, port = emulator()
@@ -496,6 +502,7 @@ def test_sigkill_of_run_py_with_the_board_watchdog(emulator, tmp_path: Path) -> 
         (["--actuator", "D"], "--actuator"),
     ],
 )
+@pytest.mark.process
 def test_bad_emulator_arguments_end_in_one_line(tmp_path: Path, args, argument) -> None:
     (tmp_path / "text").write_text("just some notes\n")
     (tmp_path / "binary").write_bytes(b"\xff\xfe\x00\x01")

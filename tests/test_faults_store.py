@@ -24,6 +24,7 @@ import matplotlib.figure
 import mlflow
 import numpy as np
 import pytest
+from shared import new_store
 
 from pmoloc import store as store_module
 from pmoloc.controllers.ilmpc import IlmpcConfig, IlmpcController
@@ -125,10 +126,12 @@ def csv_rows(path: Path) -> list[list[str]]:
 
 
 # ---------------------------------------------------------------- a locked store
+@pytest.mark.process
 def test_a_locked_store_does_not_hold_up_the_loop_and_mlflow_catches_up(
     tmp_path: Path, smoke_config: dict, capfd: pytest.CaptureFixture[str]
 ) -> None:
     db, out = tmp_path / "mlflow.db", tmp_path / "out"
+    new_store(db)  # a fresh store (a copy of the session's initialised one)
     uri = sqlite_uri(db)
     holder: LockHolder | None = None
     while_locked: list[int] = []  # iterations that ended while another process held the store
@@ -164,6 +167,7 @@ def test_a_locked_store_does_not_hold_up_the_loop_and_mlflow_catches_up(
     assert "Traceback" not in err and err.count("locked: retrying") <= 1
 
 
+@pytest.mark.process
 @pytest.mark.slow
 def test_a_lock_past_sqlites_busy_wait_is_one_line_and_the_run_catches_up(
     tmp_path: Path, smoke_config: dict, capfd: pytest.CaptureFixture[str], monkeypatch
@@ -172,6 +176,7 @@ def test_a_lock_past_sqlites_busy_wait_is_one_line_and_the_run_catches_up(
     locked" (MLflow logs an ERROR traceback for each such failure); the retry says so in one
     line, the lock is released upon that line, and everything reaches MLflow."""
     db, out = tmp_path / "mlflow.db", tmp_path / "out"
+    new_store(db)  # a fresh store (a copy of the session's initialised one)
     uri = sqlite_uri(db)
     holders: list[LockHolder] = []
     lines: list[str] = []
@@ -251,6 +256,7 @@ def test_a_store_that_breaks_mid_run_fails_the_run_with_the_reason_and_keeps_eve
     tmp_path: Path, smoke_config: dict, capfd: pytest.CaptureFixture[str]
 ) -> None:
     db, out = tmp_path / "mlflow.db", tmp_path / "out"
+    new_store(db)  # a fresh store (a copy of the session's initialised one)
 
     def corrupt_the_store(res) -> None:  # random bytes over the database, mid-run
         if res.index == 1:
@@ -271,6 +277,7 @@ def test_a_store_that_breaks_mid_run_fails_the_run_with_the_reason_and_keeps_eve
 
 
 # ---------------------------------------------------------------- a new store, many processes
+@pytest.mark.process
 def test_four_processes_creating_one_new_store_all_get_their_run(tmp_path: Path) -> None:
     uri = sqlite_uri(tmp_path / "new" / "mlflow.db")
     procs = [
@@ -420,6 +427,7 @@ def test_a_full_disk_during_a_run_keeps_the_result_and_marks_the_run(
 ) -> None:
     fill_disk_after(monkeypatch, lines=1 + 30)  # the CSV, streamed and rewritten at the end
     db, out = tmp_path / "mlflow.db", tmp_path / "out"
+    new_store(db)  # a fresh store (a copy of the session's initialised one)
     outcome = run_experiment(config_for(smoke_config, sqlite_uri(db)), out)
     assert len(outcome.result.iterations) == 3  # the run went on to the end
     assert outcome.result.status == "FAILED" and "No space left" in outcome.result.reason
@@ -454,6 +462,7 @@ def test_a_figure_that_fails_does_not_fail_a_finished_run(
 ) -> None:
     fault(monkeypatch)
     db, out = tmp_path / "mlflow.db", tmp_path / "out"
+    new_store(db)  # a fresh store (a copy of the session's initialised one)
     outcome = run_experiment(config_for(smoke_config, sqlite_uri(db)), out)
     assert outcome.result.status == "FINISHED", outcome.result.reason
     summary = json.loads((out / "summary.json").read_text())
@@ -481,6 +490,7 @@ def test_summary_json_that_cannot_be_written_still_ends_the_run_with_the_reason(
 
     monkeypatch.setattr(Path, "write_text", full_for_the_summary)
     db, out = tmp_path / "mlflow.db", tmp_path / "out"
+    new_store(db)  # a fresh store (a copy of the session's initialised one)
     outcome = run_experiment(config_for(smoke_config, sqlite_uri(db)), out)
     assert outcome.result.status == "FAILED" and "summary.json" in outcome.result.reason
     run = mlflow_run(sqlite_uri(db), outcome.run_id)
@@ -506,6 +516,7 @@ def test_a_second_ctrl_c_while_saving_is_absorbed_and_the_run_is_killed_with_its
 
     monkeypatch.setattr(RunTracker, "save", second_ctrl_c)
     db, out = tmp_path / "mlflow.db", tmp_path / "out"
+    new_store(db)  # a fresh store (a copy of the session's initialised one)
     outcome = run_experiment(config_for(smoke_config, sqlite_uri(db)), out, [first_ctrl_c])
     assert outcome.result.status == "KILLED"
     summary = json.loads((out / "summary.json").read_text())
@@ -530,6 +541,7 @@ def test_a_ctrl_c_while_a_finished_run_saves_keeps_it_finished_and_says_so(
 
     monkeypatch.setattr(RunTracker, "save", ctrl_c)
     db, out = tmp_path / "mlflow.db", tmp_path / "out"
+    new_store(db)  # a fresh store (a copy of the session's initialised one)
     outcome = run_experiment(config_for(smoke_config, sqlite_uri(db)), out)
     assert outcome.result.status == "FINISHED" and outcome.interrupted == "SIGINT"
     assert json.loads((out / "summary.json").read_text())["status"] == "FINISHED"
@@ -563,7 +575,7 @@ def test_a_ctrl_c_while_the_plant_closes_does_not_cut_the_close_short(tmp_path: 
 # ---------------------------------------------------------------- what is logged
 @pytest.fixture(scope="module")
 def shared_store(tmp_path_factory: pytest.TempPathFactory) -> str:
-    return sqlite_uri(tmp_path_factory.mktemp("store") / "mlflow.db")
+    return new_store(tmp_path_factory.mktemp("store") / "mlflow.db")
 
 
 def test_infinite_and_undefined_metrics_are_not_logged(tmp_path: Path, shared_store: str) -> None:

@@ -26,6 +26,7 @@ import time
 from pathlib import Path
 
 import pytest
+from shared import new_store, run_in_process
 from test_run_cli import ROOT, Cli, _describe, controller_module, run_cli
 
 from pmoloc.datasets import MAX_BYTES, DatasetError, load_dataset
@@ -61,6 +62,7 @@ def bad_job_sweep(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempP
     return cli
 
 
+@pytest.mark.process
 def test_an_invalid_job_is_a_failed_child_and_the_sweep_goes_on(bad_job_sweep: Cli) -> None:
     cli = bad_job_sweep
     assert cli.proc.returncode == 1, _describe(cli)
@@ -88,6 +90,7 @@ def test_an_invalid_job_is_a_failed_child_and_the_sweep_goes_on(bad_job_sweep: C
     assert "Traceback" not in cli.proc.stderr
 
 
+@pytest.mark.process
 def test_the_aggregate_covers_the_jobs_that_finished(bad_job_sweep: Cli, tmp_path: Path) -> None:
     parent, _ = parent_and_children(bad_job_sweep)
     assert "aggregate_error" not in parent.data.tags
@@ -108,6 +111,7 @@ BOOM = controller_module("Boom", imports="from pmoloc.errors import PlantFault",
                          act='raise PlantFault("valve stuck at 40 kPa")')  # fmt: skip
 
 
+@pytest.mark.process
 def test_a_failed_run_is_a_failed_child_and_the_sweep_goes_on(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -143,6 +147,7 @@ def start(tmp: Path, *args: str) -> tuple[subprocess.Popen, Path, Path]:
     """``run.py`` in the background, with SIGINT at its default (a shell's background job
     would inherit it ignored); stdout and stderr to files."""
     out, err = tmp / "stdout", tmp / "stderr"
+    new_store(tmp / "mlflow.db", cwd=ROOT)
     with open(out, "w") as fo, open(err, "w") as fe:
         proc = subprocess.Popen(
             [sys.executable, "run.py", *args, f"mlflow.tracking_uri=sqlite:///{tmp / 'mlflow.db'}",
@@ -184,6 +189,7 @@ LONGER_JOBS = ("-m", "seed=0,1,2", "reference.num_steps=8", "reference.step_dura
                "loop.num_init_samples=40", "controller.model.first_iters=20")  # fmt: skip
 
 
+@pytest.mark.process
 def test_sigterm_to_a_sequential_multirun_kills_the_sweep(tmp_path: Path) -> None:
     cli = signal_when_a_job_runs(tmp_path, signal.SIGTERM, *LONGER_JOBS)
     check_killed(cli)
@@ -193,6 +199,7 @@ def test_sigterm_to_a_sequential_multirun_kills_the_sweep(tmp_path: Path) -> Non
 
 
 @pytest.mark.slow
+@pytest.mark.process
 def test_sigint_to_a_joblib_multirun_kills_the_sweep(tmp_path: Path) -> None:
     cli = signal_when_a_job_runs(tmp_path, signal.SIGINT, *LONGER_JOBS,
                                  "hydra/launcher=joblib", "hydra.launcher.n_jobs=2")  # fmt: skip
@@ -218,22 +225,9 @@ BAD_VALUES = [
 
 @pytest.fixture(scope="module")
 def refused(tmp_path_factory: pytest.TempPathFactory) -> dict[tuple[str, ...], Cli]:
-    """Every bad value's ``run.py``, all started at once (each is refused in its first 3 s)."""
-    started = {}
-    for args, _ in BAD_VALUES:
-        tmp = tmp_path_factory.mktemp("bad")
-        db, out = tmp / "mlflow.db", tmp / "out"
-        cmd = [sys.executable, "run.py", *args, f"mlflow.tracking_uri=sqlite:///{db}",
-               f"hydra.run.dir={out}"]  # fmt: skip
-        proc = subprocess.Popen(cmd, cwd=ROOT, env=clean_env(), stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, text=True)  # fmt: skip
-        started[args] = (proc, tmp, db, out)
-    result = {}
-    for args, (proc, tmp, db, out) in started.items():
-        stdout, stderr = proc.communicate(timeout=300)
-        done = subprocess.CompletedProcess(proc.args, proc.returncode, stdout, stderr)
-        result[args] = Cli(done, tmp, db, out)
-    return result
+    """Every bad value's ``run.py``, through its entry function in this process (each is
+    refused before a run starts: nothing a process boundary would change)."""
+    return {args: run_in_process(tmp_path_factory.mktemp("bad"), *args) for args, _ in BAD_VALUES}
 
 
 @pytest.mark.parametrize(("args", "key"), [pytest.param(*v, id=" ".join(v[0])) for v in BAD_VALUES])
@@ -247,8 +241,10 @@ def test_a_bad_value_is_refused_before_anything_is_logged(refused, args, key) ->
     assert not (cli.out / "summary.json").exists()
 
 
+@pytest.mark.process
 def test_an_unknown_sweep_is_an_error_naming_the_sweeps(tmp_path: Path) -> None:
-    cli = run_cli(tmp_path, "-m", "sweep=nosuch", "smoke=true", out_key="hydra.sweep.dir")
+    cli = run_cli(tmp_path, "-m", "sweep=nosuch", "smoke=true", out_key="hydra.sweep.dir",
+                  store=False)  # fmt: skip
     assert cli.proc.returncode == 1, _describe(cli)  # Hydra's status for a composition error
     err = cli.proc.stderr
     assert "Could not find 'sweep/nosuch'" in err
@@ -279,6 +275,7 @@ def strict(text: str) -> dict:
     return json.loads(text, parse_constant=refuse)
 
 
+@pytest.mark.process
 def test_zero_size_steps_are_null_and_a_zero_reference_is_finite(tmp_path: Path) -> None:
     """60°, then 0°, then 0° again: the third step is zero-size (null rise, settling and
     overshoot, in the run's metrics too: it is the final step) and 0° references have finite

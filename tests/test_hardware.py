@@ -14,6 +14,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from shared import new_store
 
 from pmoloc.controllers.pmoloc import PmolocConfig, PmolocController
 from pmoloc.errors import ConfigError, PlantFault
@@ -64,6 +65,7 @@ def test_emulator_speaks_the_protocol() -> None:
     assert load_physics(str(conf)) == ACTUATORS["B"]
 
 
+@pytest.mark.process
 def test_emulator_command_line() -> None:
     conf = Path(__file__).resolve().parents[1] / "conf" / "actuator" / "C.yaml"
     cmd = [
@@ -501,6 +503,7 @@ def run_py_on_emulator(tmp_path: Path, port: str, *extra: str) -> subprocess.Pop
             "loop.num_init_samples=20", "reference=steps", "reference.values=[40,80,40,80]",
             f"mlflow.tracking_uri=sqlite:///{tmp_path}/mlflow.db",
             f"hydra.run.dir={tmp_path}/out", *extra]  # fmt: skip
+    new_store(tmp_path / "mlflow.db", cwd=ROOT)  # a fresh store (a copy of the session's)
     return subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, preexec_fn=default_signals)  # fmt: skip
 
@@ -514,6 +517,7 @@ def mlflow_run(tmp_path: Path):
     return run
 
 
+@pytest.mark.process
 def test_sigterm_mid_run_vents_keeps_the_samples_and_marks_the_run_killed(
     emulator, tmp_path: Path
 ) -> None:
@@ -537,6 +541,7 @@ def test_sigterm_mid_run_vents_keeps_the_samples_and_marks_the_run_killed(
     assert "SIGTERM" in run.data.tags["failure_reason"]
 
 
+@pytest.mark.process
 def test_a_sensor_fault_through_run_py_fails_the_run_with_the_reason(
     emulator, tmp_path: Path
 ) -> None:

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from shared import new_store
 
 from pmoloc import diagnostics as D
 from pmoloc.build import Actuator, build_pmoloc
@@ -271,7 +272,7 @@ def test_smoke_run_with_history_two_finishes_with_finite_metrics(tmp_path: Path)
     from experiments.runner import compose_run
     from pmoloc.runner import run_experiment
 
-    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    uri = new_store(tmp_path / "mlflow.db")
     cfg = compose_run(["smoke=true", "controller.model.history=2", f"mlflow.tracking_uri={uri}"])
     assert cfg["controller"]["model"]["history"] == 2
     outcome = run_experiment(cfg, tmp_path / "out")

@@ -2,7 +2,9 @@
 
 Every run writes to a temporary MLflow store (``mlflow.tracking_uri=sqlite:///<tmp>/mlflow.db``)
 and a temporary Hydra output directory, so nothing is written in the repository. Each
-subprocess costs ~10 s of imports: the runs are module-scoped fixtures shared by the tests.
+subprocess costs ~7 s, most of it imports: the smoke run and the joblib multirun are session
+fixtures (``conftest.py``) shared by the tests here and elsewhere; a bad value, refused before
+anything runs, is checked through ``run.py``'s own entry function in this process.
 """
 
 from __future__ import annotations
@@ -12,14 +14,12 @@ import json
 import math
 import os
 import subprocess
-import sys
-from dataclasses import dataclass
 from pathlib import Path
 
-import mlflow
 import pytest
 from contract import OPTIONAL_METRICS, SECTION8_METRICS
 from omegaconf import OmegaConf
+from shared import Cli, describe, run_cli, run_in_process  # noqa: F401  run_cli: re-exported
 
 ROOT = Path(__file__).resolve().parents[1]
 TIMESERIES_HEADER = ["t", "iteration", "reference", "angle", "pressure", "u", "u_opt", "v",
@@ -28,77 +28,17 @@ ARTIFACTS = {"tracking.png", "config.yaml", "summary.json", "timeseries.csv"}
 TABLE_HEADER = ("iter", "ref (deg)", "error (deg)", "rel. err")
 
 
-@dataclass
-class Cli:
-    """One finished ``run.py`` subprocess and where it wrote."""
-
-    proc: subprocess.CompletedProcess[str]
-    tmp: Path
-    db: Path
-    out: Path
-
-    @property
-    def uri(self) -> str:
-        return f"sqlite:///{self.db}"
-
-    def client(self) -> mlflow.MlflowClient:
-        return mlflow.MlflowClient(tracking_uri=self.uri)
-
-    def runs(self) -> list:
-        client = self.client()
-        ids = [e.experiment_id for e in client.search_experiments()]
-        return client.search_runs(ids) if ids else []
-
-
-def run_cli(tmp: Path, *args: str, out_key: str = "hydra.run.dir") -> Cli:
-    db, out = tmp / "mlflow.db", tmp / "out"
-    env = {
-        k: v for k, v in os.environ.items() if k not in ("MLFLOW_TRACKING_URI", "HYDRA_FULL_ERROR")
-    }
-    proc = subprocess.run(
-        [
-            sys.executable,
-            "run.py",
-            *args,
-            f"mlflow.tracking_uri=sqlite:///{db}",
-            f"{out_key}={out}",
-        ],
-        cwd=ROOT,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    return Cli(proc, tmp, db, out)
-
-
-def _describe(cli: Cli) -> str:
-    return (
-        f"exit {cli.proc.returncode}\n--- stdout\n{cli.proc.stdout}\n--- stderr\n{cli.proc.stderr}"
-    )
+_describe = describe  # the name the other modules import
 
 
 @pytest.fixture(scope="module")
-def smoke(tmp_path_factory: pytest.TempPathFactory) -> Cli:
-    cli = run_cli(tmp_path_factory.mktemp("smoke"), "smoke=true")
-    assert cli.proc.returncode == 0, _describe(cli)
-    return cli
+def smoke(smoke_run: Cli) -> Cli:
+    return smoke_run
 
 
 @pytest.fixture(scope="module")
-def multirun(tmp_path_factory: pytest.TempPathFactory) -> Cli:
-    tmp = tmp_path_factory.mktemp("multirun")
-    cli = run_cli(
-        tmp,
-        "-m",
-        "controller.error_gain=0.05,0.1",
-        "smoke=true",
-        "hydra/launcher=joblib",
-        "hydra.launcher.n_jobs=2",
-        out_key="hydra.sweep.dir",
-    )
-    assert cli.proc.returncode == 0, _describe(cli)
-    return cli
+def multirun(joblib_multirun: Cli) -> Cli:
+    return joblib_multirun
 
 
 # ---------------------------------------------------------------- python run.py smoke=true
@@ -168,7 +108,7 @@ def check_every_section8_metric(
     for run, summary in zip(runs, summaries, strict=True):
         missing = [n for n in SECTION8_METRICS if n not in run.data.metrics]
         expected_missing = [n for n in OPTIONAL_METRICS if summary[n] is None]
-        assert missing == expected_missing, (run.data.params["controller.error_gain"], missing)
+        assert missing == expected_missing, (run.info.run_name, missing)
         assert run.data.metrics["converged"] == (summary["converged_iteration"] is not None)
 
 
@@ -187,7 +127,7 @@ def test_smoke_config_artifact_is_the_config_that_ran(smoke: Cli) -> None:
 
 # ---------------------------------------------------------------- a bad value
 def test_bad_value_exits_2_with_one_line_and_no_run(tmp_path: Path) -> None:
-    cli = run_cli(tmp_path, "controller.sigma_c=-1")
+    cli = run_in_process(tmp_path, "controller.sigma_c=-1")
     assert cli.proc.returncode == 2, _describe(cli)
     err = [line for line in cli.proc.stderr.splitlines() if line.strip()]
     assert len(err) == 1, _describe(cli)
@@ -203,33 +143,40 @@ def children(cli: Cli) -> list:
     return [r for r in cli.runs() if "mlflow.parentRunId" in r.data.tags]
 
 
-def test_joblib_multirun_lands_two_runs_nested_under_one_parent(multirun: Cli) -> None:
-    """Two parallel joblib jobs write to one SQLite store; both land, nested under the
-    sweep's parent run, each named by its overrides."""
-    assert "Joblib.Parallel(n_jobs=2" in multirun.proc.stdout + multirun.proc.stderr
+#: the session's joblib multirun (conftest.py): its jobs' run names (the swept keys first), in
+#: job order
+MULTIRUN_JOBS = [f"controller={c}, seed={s} | smoke=True" for c in ("pmoloc", "ilmpc")
+                 for s in (0, 1, 2)]  # fmt: skip
+
+
+def test_joblib_multirun_lands_its_runs_nested_under_one_parent(multirun: Cli) -> None:
+    """Parallel joblib jobs (one per core) write to one SQLite store; all land, nested under
+    the sweep's parent run, each named by its overrides."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    assert f"Joblib.Parallel(n_jobs={cores}" in multirun.proc.stdout + multirun.proc.stderr
     runs = children(multirun)
     parents = [r for r in multirun.runs() if r.data.tags.get("sweep") == "true"]
-    assert len(runs) == 2 and len(parents) == 1
+    assert len(runs) == len(MULTIRUN_JOBS) and len(parents) == 1
     assert {r.data.tags["mlflow.parentRunId"] for r in runs} == {parents[0].info.run_id}
     assert parents[0].info.status == "FINISHED"
-    assert sorted(r.info.run_name for r in runs) == [
-        "controller.error_gain=0.05 | smoke=True (smoke)",
-        "controller.error_gain=0.1 | smoke=True (smoke)",
-    ]
+    assert sorted(r.info.run_name for r in runs) == sorted(f"{j} (smoke)" for j in MULTIRUN_JOBS)
     assert all(r.info.status == "FINISHED" for r in runs)
-    assert sorted(r.data.params["controller.error_gain"] for r in runs) == ["0.05", "0.1"]
-    assert len({r.info.run_id for r in runs}) == 2
-    for job in ("0", "1"):
-        assert (multirun.out / job / "summary.json").is_file(), job
+    ran = sorted((r.data.params["controller.name"], r.data.params["seed"]) for r in runs)
+    assert ran == sorted((c, s) for c in ("pmoloc", "ilmpc") for s in "012")
+    assert len({r.info.run_id for r in runs}) == len(MULTIRUN_JOBS)
+    for job in range(len(MULTIRUN_JOBS)):
+        assert (multirun.out / str(job) / "summary.json").is_file(), job
     assert (multirun.out / "multirun.yaml").is_file()
 
 
 def test_multirun_every_run_logs_every_section8_metric(
     request: pytest.FixtureRequest, multirun: Cli
 ) -> None:
-    summaries = [json.loads((multirun.out / j / "summary.json").read_text()) for j in "01"]
-    runs = sorted(children(multirun), key=lambda r: float(r.data.params["controller.error_gain"]))
-    check_every_section8_metric(request, runs, summaries)  # job 0: 0.05, job 1: 0.1
+    jobs = range(len(MULTIRUN_JOBS))
+    summaries = [json.loads((multirun.out / str(j) / "summary.json").read_text()) for j in jobs]
+    runs = sorted(children(multirun), key=lambda r: int(r.data.tags["pmoloc.job"]))
+    assert [r.data.tags["pmoloc.job"] for r in runs] == [str(j) for j in jobs]
+    check_every_section8_metric(request, runs, summaries)
 
 
 def test_runs_read_well_in_the_mlflow_ui(smoke: Cli) -> None:

@@ -249,6 +249,7 @@ def test_a_figure_run_lands_completely_on_the_server(server: Server, tmp_path: P
     assert report.read_text() == (out / "fig9d.md").read_text()
 
 
+@pytest.mark.process
 @pytest.mark.slow
 def test_a_server_restarted_mid_sweep_loses_nothing(tmp_path: Path) -> None:
     """SIGTERM to the server once job 1 of a sequential 6-job multirun has its run; a new

@@ -22,6 +22,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from shared import run_in_process
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -43,6 +44,7 @@ def loaded_after(code: str) -> set[str]:
 
 
 # ---------------------------------------------------------------- lazy imports
+@pytest.mark.process
 @pytest.mark.parametrize(
     ("module", "absent"),
     [
@@ -57,6 +59,7 @@ def test_importing_the_library_loads_no_heavy_module(module: str, absent: list[s
     assert not loaded & set(absent), sorted(loaded & set(absent))
 
 
+@pytest.mark.process
 def test_a_pmoloc_experiment_does_not_load_pilco() -> None:
     code = (
         "from hydra import compose, initialize_config_dir\n"
@@ -72,6 +75,7 @@ def test_a_pmoloc_experiment_does_not_load_pilco() -> None:
     assert not loaded & {"pmoloc.controllers.pilco", "pmoloc.controllers.pilco_mm", "mlflow"}
 
 
+@pytest.mark.process
 def test_learning_a_gp_model_does_not_load_torchs_compiler_stack() -> None:
     """The GP's hyperparameters are fitted with SciPy (a torch optimiser imports
     ``torch._dynamo`` on first use, ~1.1 s)."""
@@ -89,8 +93,8 @@ def test_learning_a_gp_model_does_not_load_torchs_compiler_stack() -> None:
 
 
 # ---------------------------------------------------------------- --help
-def test_help_prints_the_groups_the_main_keys_and_examples() -> None:
-    proc = python("run.py", "--help")
+def test_help_prints_the_groups_the_main_keys_and_examples(tmp_path: Path) -> None:
+    proc = run_in_process(tmp_path, "--help").proc  # run.py's entry function, in this process
     assert proc.returncode == 0, proc.stderr
     out = proc.stdout
     assert "Powered by Hydra" not in out  # the project's help, not Hydra's default
@@ -143,17 +147,9 @@ def test_prefixed_stream_prefixes_every_line_once() -> None:
     assert run.cores() >= 1
 
 
-def test_joblib_runs_one_job_per_core_and_prefixes_each_jobs_lines(tmp_path: Path) -> None:
-    proc = python(
-        "run.py",
-        "-m",
-        "smoke=true",
-        "seed=0,1",
-        "hydra/launcher=joblib",
-        f"mlflow.tracking_uri=sqlite:///{tmp_path / 'm.db'}",
-        f"hydra.sweep.dir={tmp_path / 'sweep'}",
-        timeout=900,
-    )
+def test_joblib_runs_one_job_per_core_and_prefixes_each_jobs_lines(joblib_multirun) -> None:
+    """The session's joblib multirun (``conftest.py``: 6 smoke jobs, no ``n_jobs`` given)."""
+    proc = joblib_multirun.proc
     both = proc.stdout + proc.stderr
     assert proc.returncode == 0, both
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()

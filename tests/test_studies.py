@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from shared import new_store
 
 from experiments.__main__ import main as experiments_main
 from experiments.figures import FIGURES, PAPER
@@ -111,7 +112,7 @@ def test_every_study_runs_in_smoke_mode_and_writes_report_heatmap_and_finding(
     sid: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.setitem(ENTRIES, sid, _mini(sid))
-    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    uri = new_store(tmp_path / "mlflow.db")
     (res,) = run_figures([sid], ["smoke=true", f"mlflow.tracking_uri={uri}"], tmp_path / "out",
                          seeds=2, jobs=1)  # fmt: skip
     assert res.claim is not None and res.claim.verdict in VERDICTS, res.failed

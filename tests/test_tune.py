@@ -18,6 +18,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from shared import new_store, run_in_process
 
 ROOT = Path(__file__).resolve().parents[1]
 BAD = {"controller.sigma_c": 0.01, "controller.error_gain": 0.5}  # far from the hand-set 0.1/0.1
@@ -45,6 +46,7 @@ def tune_sweep(tmp: Path, name: str, trials: int, *extra: str) -> subprocess.Com
 @pytest.fixture(scope="module")
 def study_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     tmp = tmp_path_factory.mktemp("tune")
+    new_store(tmp / "mlflow.db", cwd=ROOT)  # a fresh store (a copy of the session's)
     proc = tune_sweep(tmp, "first", 3)
     assert proc.returncode == 0, proc.stderr[-3000:]
     (tmp / "first.stdout").write_text(proc.stdout)
@@ -163,8 +165,9 @@ def test_export_writes_a_tuning_block(study_dir: Path, tmp_path: Path) -> None:
     assert block["tuning"]["num_candidates"] == hand["num_candidates"]  # not searched: kept
     # the block composes: the values are what a run with them would use
     v = block["tuning"]
-    proc = run_py("--cfg", "job", "--resolve", f"actuator.tuning.sigma_c={v['sigma_c']}",
-                  f"actuator.tuning.error_gain={v['error_gain']}")  # fmt: skip
+    proc = run_in_process(tmp_path, "--cfg", "job", "--resolve",
+                          f"actuator.tuning.sigma_c={v['sigma_c']}",
+                          f"actuator.tuning.error_gain={v['error_gain']}").proc  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     ctrl = yaml.safe_load(proc.stdout)["controller"]
     assert (ctrl["sigma_c"], ctrl["error_gain"]) == (v["sigma_c"], v["error_gain"])
