@@ -8,6 +8,7 @@ Table I of the paper; bad values must raise :class:`pmoloc.errors.ConfigError` n
 from __future__ import annotations
 
 import copy
+import functools
 import itertools
 import math
 from collections.abc import Sequence
@@ -60,8 +61,16 @@ def compose_cfg(overrides: Sequence[str] = (), hydra_config: bool = False) -> Di
     for option, extra in REQUIRED.items():
         if option in overrides:
             overrides += [e for e in extra if e.split("=")[0] not in "".join(overrides)]
+    return copy.deepcopy(_composed(tuple(overrides), hydra_config))  # the caller's to change
+
+
+@functools.cache
+def _composed(overrides: tuple[str, ...], hydra_config: bool) -> DictConfig:
+    """Hydra's composition of ``overrides``, once per distinct list in the session (it costs
+    ~0.2 s; interpolations stay unresolved, so what they read is read at each use)."""
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        return compose(config_name="config", overrides=overrides, return_hydra_config=hydra_config)
+        return compose(config_name="config", overrides=list(overrides),
+                       return_hydra_config=hydra_config)  # fmt: skip
 
 
 def resolved(overrides: Sequence[str] = ()) -> dict[str, Any]:

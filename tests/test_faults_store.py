@@ -316,6 +316,7 @@ def corrupt_store(tmp_path: Path) -> str:
 def read_only_store(tmp_path: Path):
     """A valid store whose file cannot be written (``chmod``; for root, ``chattr +i``)."""
     db = tmp_path / "ro" / "mlflow.db"
+    new_store(db)
     RunTracker(tmp_path / "ro_out", "pmoloc", "setup", tracking_uri=sqlite_uri(db)).end()
     if os.geteuid() == 0:
         made = subprocess.run(["chattr", "+i", str(db)], capture_output=True).returncode == 0
