@@ -12,7 +12,8 @@ own subprocesses and joblib or pool workers once they are waited for. The counts
 ``scripts/pytest_counting.py`` (a plugin that changes nothing the tests see), in the run
 without xdist (an xdist worker's starts stay in that worker). pytest-xdist is optional: not
 installed, that variant is skipped, said so. The table goes to stdout, everything to
-``--json`` (default ``bench_tests.json``). A benchmark, not a test: nothing here asserts a
+``--json`` (default ``bench_tests.json``), pytest's output beside it (``.serial.log``,
+``.xdist.log``). A benchmark, not a test: nothing here asserts a
 duration.
 """
 
@@ -22,6 +23,7 @@ import argparse
 import importlib.util
 import json
 import os
+import re
 import resource
 import subprocess
 import sys
@@ -38,19 +40,24 @@ def cpu_of_children() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
-def run_pytest(root: Path, args: list[str], counting: Path | None) -> dict:
-    """One pytest run in ``root``: its exit status, wall and CPU seconds, and the counts."""
+def run_pytest(root: Path, args: list[str], counting: Path | None, log: Path | None) -> dict:
+    """One pytest run in ``root``: its exit status, wall and CPU seconds, and the counts;
+    pytest's output to ``log``."""
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(root), str(HERE), env.get("PYTHONPATH", "")])
     env.pop("MLFLOW_TRACKING_URI", None)
-    cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", *args]
+    cmd = [sys.executable, "-m", "pytest", "-p", "no:cacheprovider", "-rfE", *args]
     if counting is not None:
         cmd[3:3] = ["-p", "pytest_counting"]
         env["PYTEST_COUNTING_OUT"] = str(counting)
     cpu0, tic = cpu_of_children(), time.perf_counter()
     proc = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True)
     wall, cpu = time.perf_counter() - tic, cpu_of_children() - cpu0
-    tail = proc.stdout.strip().splitlines()[-1:] if proc.stdout.strip() else [""]
+    if log is not None:
+        log.write_text(proc.stdout + proc.stderr)
+    lines = proc.stdout.strip().splitlines() or [""]
+    outcome = [ln for ln in lines if re.search(r"\d+ (passed|failed|errors?)\b", ln)]
+    tail = outcome[-1:] or [f"{sum(ln.count('.') for ln in lines if set(ln) <= set('.sx '))} dots"]
     result = {"command": " ".join(cmd[1:]), "exit": proc.returncode, "wall_s": round(wall, 1),
               "cpu_s": round(cpu, 1), "summary": tail[0]}  # fmt: skip
     if counting is not None and counting.exists():
@@ -77,14 +84,16 @@ def main(argv: list[str] | None = None) -> int:
     results = {}
     with tempfile.TemporaryDirectory(prefix="bench-tests-") as tmp:
         base = ["--basetemp", str(Path(tmp) / "serial"), *selection]
-        results["serial"] = run_pytest(root, base, Path(tmp) / "counting.json")
+        results["serial"] = run_pytest(
+            root, base, Path(tmp) / "counting.json", args.json.with_suffix(".serial.log")
+        )
         if args.no_xdist:
             pass
         elif importlib.util.find_spec("xdist") is None:
             results["xdist"] = {"skipped": "pytest-xdist is not installed"}
         else:
             par = ["-n", str(args.workers), "--basetemp", str(Path(tmp) / "xdist"), *selection]
-            results["xdist"] = run_pytest(root, par, None)
+            results["xdist"] = run_pytest(root, par, None, args.json.with_suffix(".xdist.log"))
     print(
         f"{'variant':<8} {'exit':>4} {'wall s':>8} {'cpu s':>8} {'procs':>6} {'stores':>6}  result"
     )
