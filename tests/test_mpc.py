@@ -97,8 +97,39 @@ def test_input_uncertainty_first_step_is_exact(data):
                input_noise_pressure=1e-12)  # fmt: skip
     (m0, v0), = tiny._trajectory(x, u, (0, 1))  # fmt: skip
     mean, var = tiny.model.predict(x, u)
-    assert m0[0] == pytest.approx(mean[0, ANGLE], rel=1e-9)
-    assert v0[0] == pytest.approx(var[0, ANGLE], rel=1e-6)
+    tol_mean, tol_var = _moment_matching_rounding(tiny.model, x, u)
+    assert abs(m0[0] - mean[0, ANGLE]) <= tol_mean
+    assert abs(v0[0] - var[0, ANGLE]) <= tol_var
+
+
+def _moment_matching_rounding(model, x: np.ndarray, u: np.ndarray) -> tuple[float, float]:
+    """Rounding bounds (deg, deg²) of the moment-matched angle at a known input, from the
+    terms its formulas sum (``pilco_mm.se_moments_batch``), for any summation order.
+
+    At ``S → 0``, ``Q_ij = k_i k_j`` and ``M = Σ_i β_i k_i``, ``V = σf² + Σ_ij W_ij Q_ij − M²``
+    with ``W = ββᵀ − K⁻¹``: ``K⁻¹``'s entries (~1/σn², alternating in sign) make
+    ``Σ|W_ij Q_ij|`` ~1e7 times ``V`` here, so that sum's rounding, not the GP, sets the
+    agreement (the Cholesky-based prediction it is compared with is accurate to ~1e-16).
+    Each term's relative error: its exponent's absolute error, a ``(D+2)``-term inner product
+    of size ``|ln Q_ij|``; the sum of ``n = N²`` terms adds ``√n·u·Σ|t|`` (Higham & Mary's
+    probabilistic bound, λ = 1), so the bound holds for any BLAS kernel's blocking.
+    """
+    import torch
+
+    u_ = np.finfo(float).eps / 2
+    z = torch.as_tensor(model.normalise_inputs(x[None], u))
+    k = model.kernel(z, ANGLE).numpy()[0]
+    beta, K_inv = model.alpha[ANGLE].numpy(), model.K_inv[ANGLE].numpy()
+    N, D = len(k), z.shape[1]
+    ln_k = np.abs(np.log(k))
+    terms = np.abs((np.outer(beta, beta) - K_inv) * np.outer(k, k))
+    per_term = (D + 2) * (1.0 + ln_k[:, None] + ln_k[None, :])
+    M = float(beta @ k)
+    var = u_ * ((terms * (per_term + N)).sum() + 4 * (M**2 + float(model.signal_var[ANGLE])))
+    bk = np.abs(beta * k)
+    mean = u_ * (bk * ((D + 2) * (1.0 + ln_k) + np.sqrt(N))).sum()
+    scale = model.x_scale[ANGLE]
+    return mean * scale + 2 * u_ * abs(x[ANGLE]), var * scale**2
 
 
 @pytest.mark.parametrize("search", ["cem", "mppi", "shooting"])

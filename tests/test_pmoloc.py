@@ -336,30 +336,74 @@ def test_quadratic_controller_uses_the_quadratic_cost(data) -> None:
     assert u_far > 115.0 and cost_far > 10.0
 
 
-@pytest.mark.parametrize("cost", ["saturating", "quadratic"])
-def test_latent_variance_is_the_model_uncertainty_without_the_noise(data, cost: str) -> None:
-    """``variance="latent"``: the cost sees ``sf² − k*ᵀK⁻¹k*`` (computed here from the kernel
-    and ``K⁻¹`` directly), not the total ``+ σn²``; the pick is that cost's argmin."""
+def latent_variance_reference(model, Z, e: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``sf² − k*ᵀK⁻¹k*`` of output ``e`` at normalised inputs ``Z``, in extended precision
+    (``np.longdouble``: a Cholesky factorisation and forward substitution of the model's own
+    ``K = L Lᵀ``), the float64 rounding bound of the Cholesky-based evaluation, and that of
+    the mean ``k*ᵀα`` (``γ_N Σ|k_i α_i|``; ``α`` is the model's own).
+
+    The bound (Higham, *Accuracy and Stability*, Thms 8.5 and 10.3): the float64 solve is
+    exact for ``K + ΔK``, ``|ΔK| ≤ γ_{N+1} |L||Lᵀ|``, which moves ``k*ᵀK⁻¹k*`` by at most
+    ``γ_{N+1} ‖|L||Lᵀ|‖ ‖K⁻¹k*‖²``; the difference ``sf² − q`` adds ``γ_{N+2} (sf² + q)``.
+    Forming ``k*ᵀK⁻¹k*`` through an explicit ``K⁻¹`` instead sums terms up to
+    ``Σ|k_i K⁻¹_ij k_j|`` ~1e4 x the result here, which is why the reference is not that.
+    """
     import torch
 
+    Lf = model.chol[e].numpy()
+    K = Lf.astype(np.longdouble) @ Lf.T.astype(np.longdouble)
+    N = len(K)
+    R = np.zeros_like(K)  # the longdouble Cholesky factor of K
+    for j in range(N):
+        R[j, j] = np.sqrt(K[j, j] - R[j, :j] @ R[j, :j])
+        R[j + 1 :, j] = (K[j + 1 :, j] - R[j + 1 :, :j] @ R[j, :j]) / R[j, j]
+    ks = model.kernel(torch.as_tensor(Z), e).numpy()  # M x N, the same float64 k* as the model
+    V = ks.T.astype(np.longdouble)
+    for i in range(N):  # forward substitution R V = k*, all M right-hand sides at once
+        V[i] = (V[i] - R[i, :i] @ V[:i]) / R[i, i]
+    sf2 = float(model.signal_var[e])
+    q = (V * V).sum(0)
+    u = np.finfo(float).eps / 2
+    gamma = lambda n: n * u / (1 - n * u)  # noqa: E731
+    a = np.linalg.solve(Lf @ Lf.T, ks.T)  # K⁻¹k*, for the bound only
+    LL = np.abs(Lf) @ np.abs(Lf.T)
+    bound = gamma(N + 1) * np.linalg.norm(LL, 2) * (a * a).sum(0) + gamma(N + 2) * (sf2 + q)
+    mean_bound = gamma(N) * (np.abs(ks) @ np.abs(model.alpha[e].numpy()))
+    return (np.longdouble(sf2) - q).astype(float), bound.astype(float), mean_bound
+
+
+@pytest.mark.parametrize("cost", ["saturating", "quadratic"])
+def test_latent_variance_is_the_model_uncertainty_without_the_noise(data, cost: str) -> None:
+    """``variance="latent"``: the cost sees ``sf² − k*ᵀK⁻¹k*`` (checked against an
+    extended-precision evaluation, within the float64 rounding bound of the Cholesky-based
+    one), not the total ``+ σn²``; the pick is that cost's argmin."""
     total = make_controller(data, cost=cost)
     latent = make_controller(data, cost=cost, variance="latent")
     x, r = np.array([50.0, 40.0]), 55.0
     model, span = latent.model, 130.0
-    Z = torch.as_tensor(model.normalise_inputs(np.tile(x, (len(GRID), 1)), GRID[:, None]))
-    ks = model.kernel(Z, ANGLE)
-    var_f = (model.signal_var[ANGLE] - ((ks @ model.K_inv[ANGLE]) * ks).sum(1)).numpy()
+    Z = model.normalise_inputs(np.tile(x, (len(GRID), 1)), GRID[:, None])
+    var_f, bound, dm = latent_variance_reference(model, Z, ANGLE)
     mean, var = model.predict(x, GRID[:, None], outputs=(ANGLE,))
-    # sf² − k*ᵀK⁻¹k* through K⁻¹ loses ~1e-10 (normalised) to cancellation; the latent
-    # variance is 2e-7..1e-6 here, below the noise σn² ~ 6e-6 (dense data: the point of it)
-    assert var_f.min() > 1e-7 and var_f.max() < float(model.noise_var[ANGLE])
-    np.testing.assert_allclose(var[:, 0] / span**2 - float(model.noise_var[ANGLE]), var_f,
-                               rtol=1e-5, atol=1e-9)  # fmt: skip
+    # the latent variance is 2e-7..1e-6 here, below the noise σn² ~ 6e-6 (dense data: the point)
+    noise = float(model.noise_var[ANGLE])
+    assert var_f.min() > 1e-7 and var_f.max() < noise
+    # var / span² − σn²: the scaling and the subtraction round too (a few u of each size)
+    u = np.finfo(float).eps / 2
+    bound = bound + 4 * u * (var[:, 0] / span**2 + noise)
+    assert np.all(np.abs(var[:, 0] / span**2 - noise - var_f) <= bound)
+    # the cost at the reference, ± what the variance's bound and the mean's rounding can move it
     fn = expected_saturating_cost if cost == "saturating" else expected_quadratic_cost
-    expected = fn(mean[:, 0] / span, np.maximum(var_f, 0.0), r / span, 0.1)
+    m = mean[:, 0] / span
+    dm = dm + 4 * u * np.abs(m)
+    expected = fn(m, var_f, r / span, 0.1)
+    spread = np.max([np.abs(fn(m + sm * dm, np.maximum(var_f + sv * bound, 0.0), r / span, 0.1)
+                            - expected) for sm in (-1, 1) for sv in (-1, 1)], 0)  # fmt: skip
     u_opt, cost_opt = latent.optimal_action(x, r)
-    assert cost_opt == pytest.approx(expected.min(), rel=1e-6, abs=1e-9)
-    assert u_opt == GRID[int(np.argmin(expected))]
+    best = int(np.argmin(expected))
+    assert abs(cost_opt - expected[best]) <= spread[best] + 4 * u * expected[best]
+    # the pick is the argmin unless a rival lies within the rounding of the minimum
+    rivals = expected - expected[best] <= spread + spread[best]
+    assert u_opt in GRID[rivals]
     # the total variance's cost is larger at the same candidate (the noise adds to E[C])
     assert total.optimal_action(x, r)[1] > cost_opt
 
