@@ -114,7 +114,7 @@ def run_task(task: Task) -> Record:
 
 def _init_worker(command: str) -> None:
     export_command(command)  # the worker's runs carry the command that started the figure
-    os.environ["OMP_NUM_THREADS"] = "1"  # one core per worker (PILCO's search_threads reads it)
+    os.environ["OMP_NUM_THREADS"] = "1"  # one core per worker (OpenMP pools started later)
 
 
 def _execute(tasks: Sequence[Task], jobs: int) -> Iterator[tuple[Task, Record | BaseException]]:

@@ -484,24 +484,34 @@ def test_a_non_finite_cost_stops_the_search_and_says_so(dyn_model, monkeypatch, 
     assert err.count("warning: PILCO policy search") == 1 and "evaluation 3" in err
 
 
-def test_the_policy_search_gives_the_same_bits_on_one_or_two_threads() -> None:
-    """``controller.threads`` changes speed only: the optimised policy is bit for bit the same
-    (what lets ``threads=0`` pick the thread count from the machine's load). 200 points:
-    the ``N x N`` kernels are above torch's grain size, so two threads do split them."""
+@pytest.mark.slow
+@pytest.mark.parametrize("threads", [1, 2])
+def test_the_policy_search_is_reproducible_at_a_fixed_thread_count(threads: int) -> None:
+    """``controller.threads`` is fixed per run (default 1, never chosen from the machine's
+    state): the search at the baseline's sizes (100 centres, 30 steps; two line searches)
+    gives the same bits twice on this CPU with one and with two torch threads, whose
+    kernels do split the ``N x N`` work (200 points: above torch's grain size)."""
     rng = np.random.default_rng(3)
     X = rng.uniform(X_LOW, X_HIGH, (200, 2))
     U = rng.uniform(0.0, 120.0, (200, 1))
     dyn_model = GPDynamicsModel(X_LOW, X_HIGH, [0.0], [120.0], GPConfig(noise_floor=1e-6))
     dyn_model.fit(X, U, smooth_next(X, U) + rng.normal(0.0, 0.5, (200, 2)))
     results = []
-    for threads in (1, 2):
-        cfg = PilcoConfig(0.0, 120.0, 0.0, 130.0, horizon=8, num_basis=16, line_searches=6,
-                          threads=threads)  # fmt: skip
+    for _ in range(2):
+        cfg = PilcoConfig(0.0, 120.0, 0.0, 130.0, line_searches=2, threads=threads)
         ctrl = PilcoController(cfg)
         ctrl._dynamics = SEPosterior.from_model(dyn_model)
         opt = ctrl.optimise(np.array([40.0, 30.0]), 70.0)
+        assert torch.get_num_threads() == 1  # the setting is restored after the search
         results.append((ctrl.theta.clone(), opt.final_cost, opt.evaluations))
     assert torch.equal(results[0][0], results[1][0]) and results[0][1:] == results[1][1:]
+
+
+def test_the_search_thread_count_is_a_fixed_positive_setting() -> None:
+    assert PilcoConfig(0.0, 120.0, 0.0, 130.0).threads == 1
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ConfigError, match="controller.threads.*integer >= 1"):
+            PilcoConfig(0.0, 120.0, 0.0, 130.0, threads=bad)
 
 
 @pytest.mark.parametrize(("objective", "noise"), [("linear", False), ("log", True)])

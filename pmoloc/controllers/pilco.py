@@ -55,7 +55,6 @@ from __future__ import annotations
 
 import contextlib
 import math
-import os
 import time
 from dataclasses import dataclass
 
@@ -75,7 +74,6 @@ from pmoloc.controllers.pilco_mm import (
 from pmoloc.controllers.pilco_value import PolicyValue, TrajectoryValue
 from pmoloc.errors import ConfigError, ModelError, warn
 from pmoloc.models.gp import GPConfig, GPDynamicsModel
-from pmoloc.system import usable_cores
 from pmoloc.types import NX, Decision
 
 _DT = torch.float64
@@ -117,12 +115,13 @@ class PilcoConfig:
             module's notes and Fig. 9a's report).
         resolution: the valve's resolution, kPa (commands are rounded to it; 0 = no rounding).
         threads: torch threads of the policy search (model learning always runs on one:
-            its factorisations' rounding depends on the thread count). ``0`` (default):
-            every core the process may use while the machine is otherwise idle (1-minute load
-            average), else one -- OpenMP threads competing with other processes spin and can
-            be 10-25x slower. The search's results do not depend on it: its multi-threaded
-            operations (batched products, ``exp``, element-wise) give the same bits on any
-            number of threads (tested).
+            its factorisations' rounding depends on the thread count), fixed per run and
+            logged with its config (``controller.threads``). Default 1. At the baseline's
+            sizes (100 centres, 30 steps) torch's multi-threaded kernels split some sums by
+            thread, so two threads round differently from one (the policy parameters differ
+            by ~1e-6 after two line searches) and, over 75 line searches, can end at another
+            policy: a run is reproducible for a given ``threads``, not across values. On two
+            shared cores two threads are also slower (spinning OpenMP workers).
         seed: seed of the policy's initial targets (and Sobol centres).
     """
 
@@ -143,7 +142,7 @@ class PilcoConfig:
     policy_input_noise: bool = False
     objective: str = "log"
     resolution: float = 1.0
-    threads: int = 0
+    threads: int = 1
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -180,8 +179,8 @@ class PilcoConfig:
                     f"init_centres=grid needs a square number of centres (k x k), got "
                     f"{self.num_basis}; use {k * k} or init_centres=sobol",
                 )
-        if isinstance(self.threads, bool) or int(self.threads) != self.threads or self.threads < 0:
-            raise ConfigError("controller.threads", f"must be an integer >= 0, got {self.threads}")
+        if isinstance(self.threads, bool) or int(self.threads) != self.threads or self.threads < 1:
+            raise ConfigError("controller.threads", f"must be an integer >= 1, got {self.threads}")
         if not (math.isfinite(self.resolution) and self.resolution >= 0):
             raise ConfigError("controller.resolution", f"must be >= 0, got {self.resolution}")
 
@@ -219,26 +218,6 @@ class PolicyOptimisation:
 
 class _Stop(Exception):
     """Ends a policy optimisation (a non-finite value, a failed factorisation)."""
-
-
-def search_threads(n: int) -> int:
-    """``n``, or for ``0``: one thread where the environment asks for it (``OMP_NUM_THREADS=1``:
-    joblib's workers, the figure runner's), else every core this process may use if the rest
-    of the machine is idle (the 1-minute load average, this process included, leaves a core
-    free), else one. (The rest of the package runs on one thread: ``pmoloc.models.gp``.)"""
-    if n > 0:
-        return n
-    try:
-        if int(os.environ.get("OMP_NUM_THREADS", "0")) == 1:
-            return 1
-    except ValueError:
-        pass
-    cores = usable_cores()
-    try:
-        busy = os.getloadavg()[0]
-    except OSError:
-        return 1
-    return cores if cores > 1 and busy <= cores - 0.8 else 1
 
 
 @contextlib.contextmanager
@@ -412,7 +391,7 @@ class PilcoController:
 
         status, reason = "optimised", ""
         try:
-            with _torch_threads(search_threads(c.threads)):
+            with _torch_threads(c.threads):
                 minimize(
                     fun, self.theta.numpy(), jac=True, method="L-BFGS-B",
                     bounds=self._bounds(),
