@@ -1,18 +1,29 @@
+# The environment is locked: requirements.lock pins every package (`make lock` re-resolves it
+# from pyproject.toml and constraints.txt with uv); `make venv` installs exactly those pins
+# (--no-deps: nothing beyond the lock), then the project itself.
+#
 # hydra-optuna-sweeper 1.3.0 (the last release) pins optuna<3, whose SQLite storage fails under
-# SQLAlchemy 2 (which MLflow 3 installs); it runs on optuna 4-5 (pyproject.toml), so it is
-# installed without its pins (--no-deps; `pip check` reports that one conflict).
+# SQLAlchemy 2 (which MLflow 3 installs); it runs on optuna 4-5 (pyproject.toml), so it stays
+# out of the resolution and is installed without its pins (`pip check` reports that conflict).
 #
 # The README's two commands: `make run` and `make test`. Each creates/updates .venv first.
 #
-# torch is pinned to the CPU build 2.13.0 (constraints.txt): a plain `torch` requirement would
-# pull a multi-GB CUDA build. Elsewhere, point pip at the CPU wheels:
-#   make run TORCH_INDEX="--index-url https://download.pytorch.org/whl/cpu"
+# torch is locked to the CPU build 2.13.0+cpu (a plain `torch` would pull a multi-GB CUDA build).
+# pip finds it in its configured wheelhouse, or point it at PyTorch's CPU wheels:
+#   make venv TORCH_INDEX="--extra-index-url https://download.pytorch.org/whl/cpu"
 PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.installed
+LOCK := requirements.lock
 TORCH_INDEX ?=
+# where `make lock` finds the CPU torch wheel: pip's wheelhouse ($PIP_FIND_LINKS or pip's
+# config), else PyTorch's page of CPU wheels
+TORCH_FIND ?= --find-links $(or $(PIP_FIND_LINKS),$(shell $(PIP) config get global.find-links \
+	2>/dev/null),https://download.pytorch.org/whl/cpu/torch/)
+LOCK_ARGS := pyproject.toml --extra dev -c constraints.txt --python-version 3.11 \
+	--python-platform x86_64-manylinux_2_28 --custom-compile-command "make lock" --quiet
 ARGS ?=
 # `make server`: a shared MLflow tracking server (README, "A shared tracking server")
 HOST ?= 127.0.0.1
@@ -21,17 +32,30 @@ BACKEND ?= sqlite:///$(CURDIR)/mlflow-server.db
 ARTIFACTS ?= $(CURDIR)/mlartifacts-server
 WORKERS ?= 4
 
-.PHONY: venv run test test-fast bench ui server lint clean
+.PHONY: venv lock lock-check run test test-fast bench ui server lint clean
 
-$(STAMP): pyproject.toml constraints.txt
+$(STAMP): pyproject.toml constraints.txt $(LOCK)
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PIP) install --quiet --upgrade pip
-	$(PIP) install --quiet $(TORCH_INDEX) -c constraints.txt torch
-	$(PIP) install --quiet -c constraints.txt -e ".[dev]"
+	$(PIP) install --quiet --no-deps $(TORCH_INDEX) -c $(LOCK) torch || { echo "make venv: \
+	torch $$(grep '^torch==' $(LOCK)) not found; pass TORCH_INDEX (see the Makefile's top)"; exit 1; }
+	$(PIP) install --quiet --no-deps -r $(LOCK)
+	$(PIP) install --quiet --no-deps --no-build-isolation -e .
 	$(PIP) install --quiet --no-deps -c constraints.txt hydra-optuna-sweeper
 	touch $(STAMP)
 
 venv: $(STAMP)
+
+## re-resolve requirements.lock from pyproject.toml and constraints.txt (needs the index)
+lock: venv
+	$(VENV)/bin/uv pip compile $(LOCK_ARGS) $(TORCH_FIND) -o $(LOCK)
+
+## the lock is what pyproject.toml and constraints.txt resolve to: re-resolved with the lock's
+## pins preferred (so a newer release elsewhere does not fail it), it must come out unchanged
+lock-check: venv
+	cp $(LOCK) $(VENV)/lock-check.txt
+	$(VENV)/bin/uv pip compile $(LOCK_ARGS) $(TORCH_FIND) -o $(VENV)/lock-check.txt
+	diff $(LOCK) $(VENV)/lock-check.txt && echo "$(LOCK): what pyproject.toml resolves to"
 
 ## run the default experiment (PMOLOC on simulated actuator A), logged to ./mlflow.db
 run: venv
