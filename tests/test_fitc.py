@@ -82,8 +82,22 @@ def test_every_input_inducing_is_the_exact_gp():
     K_inv = torch.linalg.inv(K)
     exact = SEPosterior(X, (K_inv @ T[..., None])[..., 0], ls, model.signal_var, K_inv=K_inv)
     sparse = fitc_posterior(model, X)
-    np.testing.assert_allclose(sparse.beta, exact.beta, rtol=1e-8, atol=1e-10)
-    np.testing.assert_allclose(sparse.K_inv, exact.K_inv, rtol=1e-8, atol=1e-10)
+    # Rounding (first order, Higham Thms 10.4 and 14.5): the exact route inverts K to within
+    # γ_{3N+1} κ(K) ‖K⁻¹‖; FITC forms K_mm⁻¹ − B⁻¹ from Cholesky factors of K_mm (no noise:
+    # κ ~1e4 here) and of B ⪰ K_mm, each to within γ_{3N+1} κ(K_mm) ‖K_mm⁻¹‖; β = (·)⁻¹ y
+    # inherits those times ‖y‖.
+    u = np.finfo(float).eps / 2
+    g = 3 * 26 * u / (1 - 3 * 26 * u)
+    K_mm = K - model.noise_var[:, None, None] * torch.eye(25, dtype=DT)
+    norm = torch.linalg.matrix_norm
+    for e in range(2):
+        exact_route = torch.linalg.cond(K[e]) * norm(K_inv[e], 2)
+        fitc_route = 2 * torch.linalg.cond(K_mm[e]) * norm(torch.linalg.inv(K_mm[e]), 2)
+        bound = g * (exact_route + fitc_route)
+        dK = norm(sparse.K_inv[e] - exact.K_inv[e], 2)
+        assert dK <= bound, (e, dK, bound)
+        dB = torch.linalg.vector_norm(sparse.beta[e] - exact.beta[e])
+        assert dB <= bound * torch.linalg.vector_norm(T[e]), (e, dB)
     rng = np.random.default_rng(2)
     m = rng.uniform(0.1, 0.9, (5, 3))
     S = np.zeros((5, 3, 3))

@@ -531,11 +531,23 @@ def test_appended_points_equal_a_full_factorisation(appended) -> None:
 
 
 def test_appended_block_folds_into_the_factor(appended) -> None:
+    """The folded factor and weights equal a full factorisation's to rounding: each route is
+    exact for ``K + ΔK`` with ``|ΔK| ≤ γ_{3N+1} |L||Lᵀ|`` (Higham, Thm 10.4), which moves
+    ``L`` by at most ``κ(K) ‖ΔK‖_F/‖K‖ ‖L‖`` (Thm 10.8) and ``α = K⁻¹y`` by
+    ``κ(K) ‖ΔK‖/‖K‖ ‖α‖`` (first order, Thm 7.2); the two routes differ by twice that."""
     model, ref, _, _ = appended
-    torch.testing.assert_close(model.chol, ref.chol, rtol=0, atol=1e-9)
     torch.testing.assert_close(model.train_inputs, ref.train_inputs, rtol=0, atol=0)
-    # α = K⁻¹y amplifies the ~1e-16 differences of the two Gram computations by cond(K)
-    assert float((model.alpha - ref.alpha).abs().max()) <= 1e-6 * float(ref.alpha.abs().max())
+    u = np.finfo(float).eps / 2
+    for e in range(model.E):
+        L = ref.chol[e].numpy()
+        N = len(L)
+        K = L @ L.T
+        rel = 3 * N * u / (1 - 3 * N * u) * np.linalg.norm(np.abs(L) @ np.abs(L.T), "fro")
+        rel *= np.linalg.cond(K) / np.linalg.norm(K, 2)
+        dL = np.linalg.norm(model.chol[e].numpy() - L, "fro")
+        assert dL <= 2 * rel * np.linalg.norm(L, 2), (e, dL)
+        da = np.linalg.norm(model.alpha[e].numpy() - ref.alpha[e].numpy())
+        assert da <= 2 * rel * np.linalg.norm(ref.alpha[e].numpy()), (e, da)
     assert model._block is None and model.num_points == 240
 
 
