@@ -1,9 +1,10 @@
 """What produced a result: the code's git identity, the command line, the user.
 
 Every MLflow run carries it as tags (:func:`run_tags`, MLflow's standard ``mlflow.source.*``
-and ``mlflow.user`` plus ``pmoloc.version``, ``git_dirty`` and ``command``), and every committed
-report states the git tree ids of the directories its numbers depend on (:func:`tree_ids`), so
-``python -m experiments check-reports`` can tell when the code moved on.
+and ``mlflow.user`` plus ``pmoloc.version``, ``pmoloc.torch_threads``, ``git_dirty`` and
+``command``), and every committed report states the git tree ids of the directories its
+numbers depend on (:func:`tree_ids`), so ``python -m experiments check-reports`` can tell when
+the code moved on.
 
 Outside a git checkout (an installed package) the git fields are ``"unknown"``.
 """
@@ -100,6 +101,8 @@ def run_tags(source_name: str | None = None) -> dict[str, str]:
         "mlflow.source.type": "LOCAL",
         "mlflow.user": user,
         "pmoloc.version": __version__,
+        # the process's torch/BLAS threads (pmoloc.models.gp): they decide the GP's rounding
+        "pmoloc.torch_threads": os.environ.get("PMOLOC_TORCH_THREADS", "1"),
         "git_dirty": dirty,
         "command": command_line()[:5000],
     }

@@ -516,18 +516,44 @@ def appended():
     return model, ref, X, grid
 
 
+def _prediction_rounding(ref, Xs: np.ndarray, grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """How far two backward-stable factorisations of the same posterior may put its mean and
+    variance apart (physical units, ``M x E``), first order: each route is exact for
+    ``K + ΔK``, ``‖ΔK‖ ≤ γ_{3N+1} ‖|L||Lᵀ|‖_F`` (Higham, Thm 10.4), which moves ``k*ᵀα``
+    by ``‖k*‖ κ(K) ‖ΔK‖/‖K‖ ‖α‖`` and ``k*ᵀK⁻¹k*`` by ``‖K⁻¹k*‖² ‖ΔK‖``; twice for two routes,
+    plus a few roundings of the sums' sizes."""
+    u = np.finfo(float).eps / 2
+    Z = torch.as_tensor(ref.normalise_inputs(Xs, grid))
+    dm, dv = np.empty((len(Z), ref.E)), np.empty((len(Z), ref.E))
+    for e in range(ref.E):
+        L = ref.chol[e].numpy()
+        N = len(L)
+        K = L @ L.T
+        dK = 3 * N * u / (1 - 3 * N * u) * np.linalg.norm(np.abs(L) @ np.abs(L.T), "fro")
+        ks = ref.kernel(Z, e).numpy()  # M x N
+        alpha = ref.alpha[e].numpy()
+        a = np.linalg.solve(K, ks.T)  # N x M: K⁻¹k*
+        rel_alpha = np.linalg.cond(K) * dK / np.linalg.norm(K, 2)
+        sf2 = float(ref.signal_var[e])
+        dm[:, e] = 2 * rel_alpha * np.linalg.norm(ks, axis=1) * np.linalg.norm(alpha)
+        dm[:, e] += 4 * N * u * (np.abs(ks) @ np.abs(alpha))
+        dv[:, e] = 2 * dK * (a * a).sum(0) + 4 * N * u * (sf2 + (ks * a.T).sum(1))
+    scale = ref.x_scale
+    return dm * scale + 4 * u * np.abs(Xs[:, : ref.E]), dv * scale**2
+
+
 def test_appended_points_equal_a_full_factorisation(appended) -> None:
     model, ref, X, grid = appended
     assert model.num_points == 240 and model._block is not None
     for x in (X[230], X[10], np.array([65.0, 40.0])):
+        Xs = np.tile(x, (len(grid), 1))
+        dm, dv = _prediction_rounding(ref, Xs, grid)
         for outputs in ((0,), (0, 1)):  # the grid's basis (output 0 prepared, 1 on first use)
             (m1, v1), (m2, v2) = model.predict(x, grid, outputs), ref.predict(x, grid, outputs)
-            np.testing.assert_allclose(m1, m2, rtol=0, atol=1e-7)
-            np.testing.assert_allclose(v1, v2, rtol=1e-7)
-        Xs = np.tile(x, (len(grid), 1))
+            assert np.all(np.abs(m1 - m2) <= dm[:, outputs]), outputs
+            assert np.all(np.abs(v1 - v2) <= dv[:, outputs]), outputs
         (m1, v1), (m2, v2) = model.predict(Xs, grid), ref.predict(Xs, grid)
-        np.testing.assert_allclose(m1, m2, rtol=0, atol=1e-7)
-        np.testing.assert_allclose(v1, v2, rtol=1e-7)
+        assert np.all(np.abs(m1 - m2) <= dm) and np.all(np.abs(v1 - v2) <= dv)
 
 
 def test_appended_block_folds_into_the_factor(appended) -> None:

@@ -254,6 +254,7 @@ def test_every_run_carries_its_code_identity(smoke: Cli, multirun: Cli) -> None:
         assert tags["mlflow.source.git.commit"] == head
         assert tags["mlflow.source.type"] == "LOCAL" and tags["mlflow.user"]
         assert tags["pmoloc.version"] and tags["git_dirty"] in ("true", "false")
+        assert tags["pmoloc.torch_threads"] == os.environ.get("PMOLOC_TORCH_THREADS", "1")
         assert tags["command"].startswith("python ") and "run.py" in tags["command"]
         assert "smoke=true" in tags["command"]
     assert smoke.runs()[0].data.tags["mlflow.source.name"] == "run.py"
