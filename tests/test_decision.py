@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from test_gp import make_data, new_model
+from test_gp import make_data, new_model, prediction_rounding
 
 from pmoloc.models.decision import TOL, ControlExpansion, DecisionCache
 from pmoloc.models.gp import GPDynamicsModel, Hypers
@@ -140,8 +140,8 @@ def test_appended_points_are_covered() -> None:
             em, ev = relative_errors(model, x, Uc, ref=reference)
             assert em <= RTOL and ev <= RTOL, (em, ev)
         (m1, v1), (m2, v2) = model.predict(x, Uc), ref.predict(x, Uc)
-        np.testing.assert_allclose(m1, m2, rtol=0, atol=1e-7)  # deg, kPa
-        np.testing.assert_allclose(v1, v2, rtol=1e-7)
+        dm, dv = prediction_rounding(ref, np.tile(x, (len(Uc), 1)), Uc)  # deg, kPa
+        assert np.all(np.abs(m1 - m2) <= dm) and np.all(np.abs(v1 - v2) <= dv)
 
 
 def test_the_grid_is_a_fixed_candidate_set_of_the_same_path(fitted) -> None:

@@ -516,7 +516,7 @@ def appended():
     return model, ref, X, grid
 
 
-def _prediction_rounding(ref, Xs: np.ndarray, grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def prediction_rounding(ref, Xs: np.ndarray, grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """How far two backward-stable factorisations of the same posterior may put its mean and
     variance apart (physical units, ``M x E``), first order: each route is exact for
     ``K + ΔK``, ``‖ΔK‖ ≤ γ_{3N+1} ‖|L||Lᵀ|‖_F`` (Higham, Thm 10.4), which moves ``k*ᵀα``
@@ -547,7 +547,7 @@ def test_appended_points_equal_a_full_factorisation(appended) -> None:
     assert model.num_points == 240 and model._block is not None
     for x in (X[230], X[10], np.array([65.0, 40.0])):
         Xs = np.tile(x, (len(grid), 1))
-        dm, dv = _prediction_rounding(ref, Xs, grid)
+        dm, dv = prediction_rounding(ref, Xs, grid)
         for outputs in ((0,), (0, 1)):  # the grid's basis (output 0 prepared, 1 on first use)
             (m1, v1), (m2, v2) = model.predict(x, grid, outputs), ref.predict(x, grid, outputs)
             assert np.all(np.abs(m1 - m2) <= dm[:, outputs]), outputs
