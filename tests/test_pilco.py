@@ -485,19 +485,18 @@ def test_a_non_finite_cost_stops_the_search_and_says_so(dyn_model, monkeypatch, 
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("threads", [1, 2])
-def test_the_policy_search_is_reproducible_at_a_fixed_thread_count(threads: int) -> None:
-    """``controller.threads`` is fixed per run (default 1, never chosen from the machine's
-    state): the search at the baseline's sizes (100 centres, 30 steps; two line searches)
-    gives the same bits twice on this CPU with one and with two torch threads, whose
-    kernels do split the ``N x N`` work (200 points: above torch's grain size)."""
+def test_the_policy_search_gives_the_same_bits_on_one_or_two_threads() -> None:
+    """``controller.threads`` changes speed only: at the baseline's sizes (100 centres,
+    30 steps; two line searches, 200 data points: above torch's grain size, so two threads
+    do split the kernels) the optimised policy is bit for bit the same on one and on two
+    torch threads, on the CPU at hand."""
     rng = np.random.default_rng(3)
     X = rng.uniform(X_LOW, X_HIGH, (200, 2))
     U = rng.uniform(0.0, 120.0, (200, 1))
     dyn_model = GPDynamicsModel(X_LOW, X_HIGH, [0.0], [120.0], GPConfig(noise_floor=1e-6))
     dyn_model.fit(X, U, smooth_next(X, U) + rng.normal(0.0, 0.5, (200, 2)))
     results = []
-    for _ in range(2):
+    for threads in (1, 2):
         cfg = PilcoConfig(0.0, 120.0, 0.0, 130.0, line_searches=2, threads=threads)
         ctrl = PilcoController(cfg)
         ctrl._dynamics = SEPosterior.from_model(dyn_model)

@@ -17,7 +17,7 @@ init_lengthscale: 0.15      # initial policy lengthscales, normalised state unit
 policy_input_noise: false   # V0.9's half-noise on the policy input; HEAD comments it out [propagate.m]
 objective: log              # log: -log(H - J), same minimisers, a gradient where J saturates | linear: J (value.m)
 resolution: 1.0             # valve resolution, kPa
-threads: 1                  # policy-search torch threads, fixed per run (another count rounds differently)
+threads: 1                  # policy-search torch threads (speed only: the same bits on any count)
 seed: ${seed}
 model:                      # the GP dynamics model (pmoloc/models/gp.py)              [dynmodel]
   noise_floor: 1.0e-8       # a numerical guard only (fits learn ~5e-6 here)           [none]

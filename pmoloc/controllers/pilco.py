@@ -116,12 +116,12 @@ class PilcoConfig:
         resolution: the valve's resolution, kPa (commands are rounded to it; 0 = no rounding).
         threads: torch threads of the policy search (model learning always runs on one:
             its factorisations' rounding depends on the thread count), fixed per run and
-            logged with its config (``controller.threads``). Default 1. At the baseline's
-            sizes (100 centres, 30 steps) torch's multi-threaded kernels split some sums by
-            thread, so two threads round differently from one (the policy parameters differ
-            by ~1e-6 after two line searches) and, over 75 line searches, can end at another
-            policy: a run is reproducible for a given ``threads``, not across values. On two
-            shared cores two threads are also slower (spinning OpenMP workers).
+            logged with its config (``controller.threads``); never chosen from the machine's
+            load. Default 1: on two shared cores two threads are slower (spinning OpenMP
+            workers). The result does not depend on it: the one operation whose rounding
+            did (the policy weights' triangular solves, split by thread in MKL) runs on one
+            thread (:class:`~pmoloc.controllers.pilco_mm.RBFPolicy`), and the rest give the
+            same bits on any number of threads (tested at the baseline's sizes).
         seed: seed of the policy's initial targets (and Sobol centres).
     """
 

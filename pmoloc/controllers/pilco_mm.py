@@ -30,6 +30,7 @@ function                  pilco-matlab            what
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import math
 from dataclasses import dataclass
@@ -596,6 +597,47 @@ def policy_moments(
     return 0.5 + 0.5 * Ms, 0.25 * Vs, 0.5 * Cs
 
 
+@contextlib.contextmanager
+def _one_thread():
+    """Run the block on one torch thread, then restore the setting."""
+    before = torch.get_num_threads()
+    if before != 1:
+        torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        if torch.get_num_threads() != before:
+            torch.set_num_threads(before)
+
+
+def _weights(K: torch.Tensor, targets: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    L, info = torch.linalg.cholesky_ex(K)
+    return torch.cholesky_solve(targets, L), info
+
+
+class _OneThreadWeights(torch.autograd.Function):
+    """The policy's weights ``K⁻¹ y`` and their gradient on one torch thread, whatever the
+    search's thread count: MKL's multi-threaded triangular solves (in the Cholesky solve's
+    backward) split their right-hand sides by thread and round differently, which made the
+    search's result depend on the thread count. Autograd's own formulas, run inside."""
+
+    @staticmethod
+    def forward(ctx, K, targets):  # noqa: D102
+        with _one_thread(), torch.enable_grad():
+            Kd, td = K.detach().requires_grad_(), targets.detach().requires_grad_()
+            beta, info = _weights(Kd, td)
+        ctx.graph = (Kd, td, beta)
+        ctx.mark_non_differentiable(info)
+        return beta.detach(), info
+
+    @staticmethod
+    def backward(ctx, g_beta, _g_info):  # noqa: D102
+        Kd, td, beta = ctx.graph
+        with _one_thread():
+            gK, gt = torch.autograd.grad(beta, (Kd, td), g_beta)
+        return gK, gt
+
+
 class RBFPolicy:
     """The RBF network ``π(x) = k(x, c) (K + σn² I)⁻¹ y`` with all parameters in one vector.
 
@@ -648,11 +690,14 @@ class RBFPolicy:
         A = centres / ls[0]
         d2 = ((A[:, None, :] - A[None, :, :]) ** 2).sum(-1)
         K = torch.exp(-0.5 * d2) + POLICY_NOISE_VAR * torch.eye(self.num_basis, dtype=_DT)
-        L, info = torch.linalg.cholesky_ex(K)
+        if torch.is_grad_enabled() and (K.requires_grad or targets.requires_grad):
+            beta, info = _OneThreadWeights.apply(K, targets)
+        else:
+            with _one_thread():
+                beta, info = _weights(K, targets)
         if bool(info):  # cannot happen in exact arithmetic (σn² > 0); guard anyway
             raise ModelError("policy Gram matrix is not positive definite")
-        beta = torch.cholesky_solve(targets, L).T  # nu x num_basis
-        return SEPosterior(centres, beta, ls, torch.ones(self.nu, dtype=_DT))
+        return SEPosterior(centres, beta.T, ls, torch.ones(self.nu, dtype=_DT))  # nu x num_basis
 
     @staticmethod
     def mean(post: SEPosterior, x: torch.Tensor) -> torch.Tensor:
