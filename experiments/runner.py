@@ -201,7 +201,7 @@ def _init_worker(command: str, parent: int) -> None:
     from pmoloc import signals
 
     export_command(command)  # the worker's runs carry the command that started the figure
-    os.environ["OMP_NUM_THREADS"] = "1"  # one core per worker (PILCO's search_threads reads it)
+    os.environ["OMP_NUM_THREADS"] = "1"  # one core per worker (OpenMP pools started later)
     for signum in (signal.SIGINT, *signals.TERMINATING):  # SIGINT: ignored while spawning
         if signum == signal.SIGINT or signal.getsignal(signum) != signal.SIG_IGN:
             signal.signal(signum, _worker_signal)
