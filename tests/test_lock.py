@@ -94,6 +94,7 @@ def test_the_environment_is_the_lock() -> None:
     assert not wrong, f"the environment is not requirements.lock (make venv): {wrong}"
 
 
+@pytest.mark.process
 def test_pip_check_finds_only_the_sweepers_optuna_pin() -> None:
     out = subprocess.run([sys.executable, "-m", "pip", "check"], capture_output=True, text=True)
     problems = [
