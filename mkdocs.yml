@@ -48,6 +48,8 @@ nav:
       - Plants: plants.md
       - References: references.md
       - Metrics and verdicts: metrics.md
+      - Verdicts: verdicts.md
+      - Random streams: random-streams.md
   - Using it:
       - Command line: command-line.md
       - Conventions: conventions.md
@@ -58,6 +60,8 @@ nav:
       - Beyond the paper: beyond-the-paper.md
       - The Gymnasium environment: gymnasium.md
       - Faults: faults.md
+      - Rig safety: rig-safety.md
+      - Configs, folders, disks, stores: trust.md
       - Benchmarks: benchmarks.md
   - API reference:
       - api/index.md

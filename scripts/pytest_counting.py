@@ -3,7 +3,7 @@
 Loaded with ``-p pytest_counting`` (this directory on ``PYTHONPATH``), it records every Python
 process the test process starts (``subprocess.Popen`` of an interpreter or of a console script
 of this environment, and every ``multiprocessing`` process) with the test that started it, and
-at the end counts the MLflow SQLite stores under the session's temporary directory by their
+at the end counts the MLflow SQLite stores under the test run's temporary directory by their
 Default experiment's creation time: a store MLflow initialised has its own, a copy of an
 initialised store has its template's. It changes nothing the tests see, so it measures any
 checkout of the project alike. Output: ``$PYTEST_COUNTING_OUT`` (default
