@@ -598,3 +598,130 @@ def logrank(a: st.CensoredData, b: st.CensoredData, alpha: float = ALPHA) -> Log
     res = st.logrank(a, b)
     return LogRank(float(res.statistic), float(res.pvalue), km_median(a, alpha),
                    km_median(b, alpha))  # fmt: skip
+
+
+def decide_all(
+    evidence: Sequence[Evidence], alpha: float = ALPHA, target: float = POWER
+) -> Decision:
+    """The verdict of a claim that holds only if *every* one of its ``m`` parts holds.
+
+    "Settles in < 2 s and overshoots < 5 %", "every design converges": a conjunction. Each
+    part is tested at level α itself (no Holm step for the claim's side), because the claim
+    is an intersection of the parts' alternatives: an intersection-union test (Berger 1982).
+    A part's role:
+
+    * ``for`` -- its raw two-sided p < α on the claimed side and not shown negligible;
+    * ``against`` -- its Holm-adjusted p < α on the other side and not shown negligible;
+    * ``negligible`` (p < α but TOST p < α), ``equivalent`` (TOST p < α only), else ``open``.
+
+    The verdict: **contradicted** if some part is against (one failed part is enough);
+    **reproduced** if every part is for; **equivalent** if every part is negligible or
+    equivalent; **inconclusive** otherwise. *mixed* does not arise: a part against the claim
+    defeats a conjunction whatever the others show.
+
+    Error rates (under any dependence between the parts): when some part's true effect is 0
+    or on the other side, P(reproduced) <= α/2 (that part's one-sided rejection alone has
+    probability <= α/2); when no true effect is on the other side, P(contradicted) <= α
+    (Holm's family-wise error rate over the "against" rejections); when some true effect lies
+    outside ±SESOI, P(equivalent) <= α (intersection-union over the TOSTs).
+
+    The *underpowered* flag: some part's power at its SESOI, at level α, is below ``target``
+    (the power to reproduce the conjunction is at most the smallest part's).
+
+    Raises:
+        ValueError: for an empty set.
+    """
+    ev = list(evidence)
+    if not ev:
+        raise ValueError("decide_all needs at least one part, got none")
+    for e in ev:
+        _check_claim(e.expect, e.sesoi)
+    raw = np.array([e.p_value for e in ev], dtype=float)
+    adj = holm(raw)
+    small = np.array([e.p_equivalence for e in ev], dtype=float) < alpha
+    claimed = np.array([np.sign(e.estimate) == _SIDE[e.expect] for e in ev])
+    sig = raw < alpha
+    role = np.where(sig & claimed & ~small, 1,
+                    np.where((adj < alpha) & ~claimed & ~small, 2,
+                             np.where(small, np.where(sig, 3, 4), 0)))  # fmt: skip
+    if np.any(role == 2):
+        word = "contradicted"
+    elif np.all(role == 1):
+        word = "reproduced"
+    elif np.all(role >= 3):
+        word = "equivalent"
+    else:
+        word = "inconclusive"
+    powers = tuple(power(e, alpha) for e in ev)
+    weak = any(not p >= target for p in powers)
+    rule = (f"conjunction of {len(ev)} part(s): every part at α = {alpha:g} for the claim "
+            "(intersection-union), Holm for a part against it; TOST at each SESOI; power at "
+            f"the SESOI at α = {alpha:g}")  # fmt: skip
+    return Decision(word, weak, tuple(float(p) for p in raw), tuple(float(q) for q in adj),
+                    tuple(str(ROLES[r]) for r in role), powers, float(alpha), rule)  # fmt: skip
+
+
+def restricted_mean(data: st.CensoredData, horizon: int) -> float:
+    """Restricted mean time to the event up to ``horizon`` iterations: the area under the
+    Kaplan–Meier survival curve (``scipy.stats.ecdf``) over [0, horizon]. Times are whole
+    iterations, so the area is ``sum_{k=0}^{horizon-1} S(k)``; finite however many runs are
+    censored, unlike the mean or (when fewer than half have the event) the median."""
+    sf = st.ecdf(data).sf
+    return float(np.sum(sf.evaluate(np.arange(horizon, dtype=float))))
+
+
+def logrank_evidence(
+    name: str,
+    events_a: Sequence[int | None],
+    lengths_a: Sequence[int],
+    events_b: Sequence[int | None],
+    lengths_b: Sequence[int],
+    expect: str,
+    sesoi: float,
+    alpha: float = ALPHA,
+) -> Evidence:
+    """Iterations to an event in two arms as censored data (:func:`censored`): decided by the
+    log-rank test (:func:`logrank`), never by "run length + 1" in a t test.
+
+    The effect is the difference ``a - b`` of the restricted mean iterations to the event up
+    to the shortest run (:func:`restricted_mean`; < 0: ``a`` gets there sooner); the p is the
+    log-rank test's; the Kaplan–Meier medians with their CIs are in ``test``. There is no
+    equivalence form of the log-rank test: ``p_equivalence`` is NaN, so this evidence never
+    makes a claim *equivalent*. Its power is the t approximation on the restricted times
+    (spread ``sqrt(var_a + var_b)`` of the times capped at the shortest run), at the SESOI in
+    iterations. Fewer than 3 runs in an arm, or no event in either, decide nothing.
+    """
+    _check_claim(expect, sesoi)
+    a, b = censored(events_a, lengths_a), censored(events_b, lengths_b)
+    na, nb = len(lengths_a), len(lengths_b)
+    n_events = (na - int(a.num_censored())) + (nb - int(b.num_censored())) if na and nb else 0
+    horizon = int(min([*lengths_a, *lengths_b], default=0))
+
+    def capped(events: Sequence[int | None], lengths: Sequence[int]) -> np.ndarray:
+        return np.array([min(m if k is None else k + 1, horizon)
+                         for k, m in zip(events, lengths, strict=True)], dtype=float)  # fmt: skip
+
+    line = f"log-rank test of iterations to the event, n = {na} + {nb}, censored at run end"
+    why = ""
+    if min(na, nb) < 3:
+        why = f"n = {min(na, nb)} < 3 in an arm"
+    elif n_events == 0:
+        why = "no run reached the event in either arm"
+    ca, cb = (capped(events_a, lengths_a), capped(events_b, lengths_b)) if not why else ((), ())
+    var = float(np.var(ca, ddof=1) + np.var(cb, ddof=1)) if not why else math.nan
+    sd = math.sqrt(var) if var > 0 else math.nan
+    if why:
+        return Evidence(name, na + nb, math.nan, math.nan, math.nan, math.nan, math.nan,
+                        math.nan, expect, float(sesoi), sd, 0.0, "t",
+                        f"{line}; decides nothing: {why}")  # fmt: skip
+    lr = logrank(a, b, alpha)
+    est = restricted_mean(a, horizon) - restricted_mean(b, horizon)
+    ma, mb = lr.median_a, lr.median_b
+    km = (f"; Kaplan–Meier medians {ma.median:g} [{ma.ci_low:g}, {ma.ci_high:g}] vs "
+          f"{mb.median:g} [{mb.ci_low:g}, {mb.ci_high:g}] iterations ({ma.events}/{ma.n} and "
+          f"{mb.events}/{mb.n} reached it); effect: restricted mean difference over the first "
+          f"{horizon} iterations")  # fmt: skip
+    p = lr.p_value if math.isfinite(lr.p_value) else math.nan
+    return Evidence(name, na + nb, float(est), float(ma.median - mb.median)
+                    if math.isfinite(ma.median - mb.median) else math.nan, math.nan, math.nan,
+                    p, math.nan, expect, float(sesoi), sd, 0.0, "t", line + km)  # fmt: skip

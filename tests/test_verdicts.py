@@ -21,10 +21,13 @@ from pmoloc.verdicts import (
     bca_ci,
     censored,
     decide,
+    decide_all,
     holm,
     km_median,
     logrank,
+    logrank_evidence,
     rate_evidence,
+    restricted_mean,
     seeds_needed,
     signflip_evidence,
     signflip_p,
@@ -440,3 +443,83 @@ def test_rate_evidence_agrees_with_scipy_for_every_outcome():
             lo = st.binomtest(k, n, threshold - 0.2, alternative="greater").pvalue
             hi = st.binomtest(k, n, threshold + 0.2, alternative="less").pvalue
             assert e.p_equivalence == pytest.approx(max(lo, hi), rel=1e-9)
+
+
+# ---------------------------------------------------------------- conjunctions
+def _conjunction_families(second_mean: float, reps: int = REPS) -> list[list]:
+    """Two parts "value − bound < 0": the first holds clearly (true mean −3 SD), the second's
+    true mean is ``second_mean`` SDs (0: that part's null is true)."""
+    rng = np.random.default_rng(29)
+    out = []
+    for _ in range(reps):
+        a, b = rng.normal(-3.0, 1.0, N), rng.normal(second_mean, 1.0, N)
+        out.append([t_evidence("a", a, "less", SESOI), t_evidence("b", b, "less", SESOI)])
+    return out
+
+
+@pytest.mark.parametrize("rule", ["conjunction", "broken-holm-any"])
+def test_conjunction_reproduces_at_most_alpha_when_one_part_fails(rule):
+    """One part's null true: the conjunction may say reproduced at most α/2 of the time;
+    the any-part rule of decide() says so nearly always (the broken variant)."""
+    families = _conjunction_families(0.0)
+    decider = decide_all if rule == "conjunction" else decide
+    reproduced = float(np.mean([decider(f).verdict == "reproduced" for f in families]))
+    if rule == "conjunction":
+        assert reproduced <= ALPHA / 2 + 3 * math.sqrt(ALPHA / 2 / REPS), reproduced
+    else:
+        assert reproduced > 0.9, reproduced
+
+
+def test_conjunction_contradicted_at_most_alpha_when_no_part_is_against():
+    rng = np.random.default_rng(31)
+    words = [decide_all([t_evidence(k, rng.normal(0.0, 1.0, N), "less", SESOI) for k in "abc"]
+                        ).verdict for _ in range(REPS)]  # fmt: skip
+    assert np.mean(np.array(words) == "contradicted") <= BOUND
+
+
+def test_conjunction_words_and_roles():
+    holds = t_evidence("holds", _noise(1, -2.0, 0.5), "less", SESOI)
+    also = t_evidence("also", _noise(2, -3.0, 0.5), "less", SESOI)
+    fails = t_evidence("fails", _noise(3, 2.0, 0.5), "less", SESOI)
+    unclear = t_evidence("unclear", _noise(4, -0.3, 2.0), "less", SESOI)
+    tiny = t_evidence("tiny", _noise(5, 0.0, 0.1), "less", SESOI)
+    tiny2 = t_evidence("tiny2", _noise(6, 0.02, 0.1), "less", SESOI)
+    d = decide_all([holds, also])
+    assert (d.verdict, d.roles) == ("reproduced", ("for", "for"))
+    d = decide_all([holds, fails])  # one failed part defeats the conjunction: never mixed
+    assert (d.verdict, d.roles) == ("contradicted", ("for", "against"))
+    assert decide_all([holds, unclear]).verdict == "inconclusive"
+    assert decide([holds, unclear]).verdict == "reproduced"  # the any-part rule would pass it
+    assert decide_all([tiny, tiny2]).verdict == "equivalent"
+    assert decide_all([holds, tiny]).verdict == "inconclusive"
+    # power at level α per part (not α/m): the same part is weaker under decide's α/m
+    assert decide_all([unclear, holds]).power[0] > decide([unclear, holds]).power[0]
+    with pytest.raises(ValueError, match="at least one part"):
+        decide_all([])
+
+
+def test_logrank_evidence_is_scipys_logrank_with_the_restricted_mean_as_effect():
+    events_a, lengths_a = [0, 1, 2, None, 3, 1], [10] * 6
+    events_b, lengths_b = [5, None, None, 7, None, 9], [10] * 6
+    e = logrank_evidence("a − b", events_a, lengths_a, events_b, lengths_b, "less", 1.0)
+    ref = st.logrank(st.CensoredData(uncensored=[1, 2, 3, 4, 2], right=[10]),
+                     st.CensoredData(uncensored=[6, 8, 10], right=[10, 10, 10]))  # fmt: skip
+    assert e.p_value == pytest.approx(ref.pvalue, rel=1e-12)
+    # the areas under the step functions by hand: a's S drops at 1 (5/6), 2 (3/6), 3 (2/6),
+    # 4 (1/6); b's at 6 (5/6), 8 (4/6), 10; over [0, 10): 1 + 5/6 + 3/6 + 2/6 + 6 * 1/6
+    # against 6 + 2 * 5/6 + 2 * 4/6
+    rmst_a = Fraction(1) + Fraction(5, 6) + Fraction(3, 6) + Fraction(2, 6) + 6 * Fraction(1, 6)
+    rmst_b = 6 + 2 * Fraction(5, 6) + 2 * Fraction(4, 6)
+    assert e.estimate == pytest.approx(float(rmst_a - rmst_b), abs=1e-12)
+    assert restricted_mean(censored(events_a, lengths_a), 10) == pytest.approx(float(rmst_a))
+    assert e.estimate < 0 and "Kaplan–Meier medians 2" in e.test
+    assert math.isnan(e.p_equivalence)  # no equivalence form: never "equivalent"
+    assert decide([e]).verdict == "reproduced"
+
+
+def test_logrank_evidence_decides_nothing_without_events_or_runs():
+    none = logrank_evidence("x", [None] * 4, [10] * 4, [None] * 4, [10] * 4, "less", 1.0)
+    assert math.isnan(none.p_value) and "no run reached the event" in none.test
+    few = logrank_evidence("x", [1, 2], [10, 10], [3, 4, 5], [10] * 3, "less", 1.0)
+    assert math.isnan(few.p_value) and "n = 2 < 3" in few.test
+    assert decide([none]).verdict == "inconclusive"
