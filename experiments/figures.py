@@ -14,6 +14,7 @@ both sides of a comparison use the same seeds: tests are paired by seed.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import itertools
 import math
 from collections.abc import Callable, Sequence
@@ -22,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from pmoloc import stats
+from pmoloc import stats, verdicts
 
 Row = dict  #: a run's summary.json (metrics of docs/metrics.md, per-iteration rows) + ``step_duration_s``
 Rows = dict[str, list[Row]]  #: label -> one row per seed, aligned by seed across labels
@@ -30,26 +31,41 @@ Rows = dict[str, list[Row]]  #: label -> one row per seed, aligned by seed acros
 
 @dataclass(frozen=True)
 class Test:
-    """One statistical test of a claim.
+    """A test reported beside a claim's deciding ones (never deciding it).
 
     Attributes:
         name: what it tests, in words ("PMOLOC − PILCO, mean tracking error (°)").
-        result: a :class:`~pmoloc.stats.Comparison`, :class:`~pmoloc.stats.Trend` or
-            :class:`~pmoloc.stats.Rate`.
-        primary: the claim's verdict combines the primary tests (:func:`pmoloc.stats.combine`);
-            the others are reported beside them.
-        timing: a test of wall times (machine-dependent: reported with the compute times,
-            never primary).
+        result: a :class:`~pmoloc.stats.Comparison`, :class:`~pmoloc.stats.Trend`,
+            :class:`~pmoloc.stats.Rate` or :class:`~pmoloc.verdicts.Evidence`.
+        primary: always ``False``: a claim is decided by its :class:`Primary` tests.
+        timing: a test of wall times (machine-dependent: reported with the compute times).
     """
 
     name: str
-    result: stats.Comparison | stats.Trend | stats.Rate
-    primary: bool = True
+    result: stats.Comparison | stats.Trend | stats.Rate | verdicts.Evidence
+    primary: bool = False
     timing: bool = False
 
     def __post_init__(self) -> None:
-        if self.timing and self.primary:
-            raise ValueError(f"a timing test cannot decide a claim: {self.name}")
+        if self.primary:
+            raise ValueError(f"a claim is decided by its Primary tests, not by {self.name}")
+
+
+@dataclass(frozen=True)
+class Primary:
+    """One deciding test of a claim: its evidence, its SESOI's rationale and the decider.
+
+    Attributes:
+        evidence: a :class:`pmoloc.verdicts.Evidence` (its ``sesoi`` in ``unit``).
+        unit: the effect's unit ("°", "points", "s", "iterations").
+        rationale: why that SESOI, in one line.
+        decider: the metric's robust decider and why (:data:`DECIDERS`).
+    """
+
+    evidence: verdicts.Evidence
+    unit: str
+    rationale: str
+    decider: str
 
 
 @dataclass(frozen=True)
@@ -58,20 +74,35 @@ class Claim:
 
     Attributes:
         statement: the paper's claim as tested here, in one sentence.
-        tests: the tests; the verdict is that of the primary ones combined.
+        primary: the deciding tests, one family: Holm over them (:func:`pmoloc.verdicts.decide`)
+            or, for a claim that needs every part (``conjunction``), each part at α
+            (:func:`pmoloc.verdicts.decide_all`).
+        tests: tests reported beside (never deciding).
         note: what a reader should know to interpret the verdict (optional).
+        paper: the paper's wording of the result the claim tests.
+        conjunction: the claim holds only if every primary test holds.
+        finding: a study's :class:`experiments.studies.Finding` (its verdict over conditions).
     """
 
     statement: str
-    tests: tuple[Test, ...]
+    primary: tuple[Primary, ...] = ()
+    tests: tuple[Test, ...] = ()
     note: str = ""
-    finding: Any = None  #: a study's :class:`experiments.studies.Finding` (its verdict rules)
+    paper: str = ""
+    conjunction: bool = False
+    finding: Any = None
+    also: Any = None  #: a study's second finding on the same runs (reported, not deciding)
+
+    @functools.cached_property
+    def decision(self) -> verdicts.Decision:
+        if self.finding is not None:
+            return self.finding.decision
+        ev = [p.evidence for p in self.primary]
+        return verdicts.decide_all(ev) if self.conjunction else verdicts.decide(ev)
 
     @property
     def verdict(self) -> str:
-        if self.finding is not None:
-            return self.finding.verdict
-        return stats.combine([t.result.verdict for t in self.tests if t.primary])
+        return self.decision.verdict
 
 
 @dataclass(frozen=True)
@@ -116,16 +147,12 @@ def per_seed(rows: Rows, label: str, fn: Callable[[Row], float]) -> np.ndarray:
     return np.array([float(fn(r)) for r in rows[label]])
 
 
-def iterations_to(key: str) -> Callable[[Row], float]:
-    """Iterations until ``key`` (``converged_iteration``/``sustained_iteration``), counted
-    1-based; a run that never gets there counts as its number of iterations + 1 (censored: the
-    true number is at least that)."""
-
-    def fn(row: Row) -> float:
-        i = row.get(key)
-        return len(row["iterations"]) + 1 if i is None else i + 1
-
-    return fn
+def event_times(rows: Rows, label: str, key: str) -> tuple[list[int | None], list[int]]:
+    """Iterations to ``key`` (``converged_iteration``/``sustained_iteration``) of ``label``
+    over seeds as censored data for :func:`pmoloc.verdicts.logrank_evidence`: the 0-based
+    iteration of the event (``None``: not within the run) and each run's length."""
+    return ([None if r.get(key) is None else int(r[key]) for r in rows[label]],
+            [len(r["iterations"]) for r in rows[label]])  # fmt: skip
 
 
 def settling_or_window(row: Row) -> float:
@@ -143,86 +170,223 @@ def slug(label: str) -> str:
     return "".join(ch if ch.isalnum() else "_" for ch in label).strip("_")
 
 
-# ---------------------------------------------------------------- the claims
-def _claim_fig3a(rows: Rows) -> Claim:
-    return Claim(
-        "the final step settles fast (< 2 s) with small overshoot (< 5 %); paper: 1 s, 2.4 %.",
-        (
-            Test("overshoot of the final step (%) < 5",
-                 stats.one_sample(values(rows, "PMOLOC", "overshoot_pct"), 5.0, "less")),
-            Test("settling time of the final step (s) < 2 (never settled = its 3 s window)",
-                 stats.one_sample(per_seed(rows, "PMOLOC", settling_or_window), 2.0, "less")),
-            Test("converged (first iteration below ε) in most seeds",
-                 stats.rate(values(rows, "PMOLOC", "converged")), primary=False),
-        ),
-    )  # fmt: skip
+# ---------------------------------------------------------------- the deciding tests
+#: per metric: (smallest effect size of interest, unit, why that size)
+SESOI: dict[str, tuple[float, str, str]] = {
+    "error": (0.5, "°", "twice the simulator's angle-sensor noise (σ = 0.25°, "
+              "conf/actuator/A.yaml): a smaller difference is within one measurement's noise"),
+    "overshoot": (2.0, "points", "2 points of the step: the paper's overshoots (2.4 %, 4.5 %, "
+                  "5 %) are told apart at that resolution, and sensor noise moves a 50° "
+                  "step's overshoot by far less"),
+    "settling": (0.3, "s", "three control periods of 0.1 s: settling is measured on the sample "
+                 "grid, and the paper gives it to 0.5 s (1, 1.5, 2 s)"),
+    "rate": (0.1, "", "10 points of a rate: one seed in 10, the rate's resolution"),
+    "relative": (0.01, "", "1 % of the command: Algorithm 1's ε (loop.tolerance)"),
+    "iterations": (1.0, "iterations", "one iteration: the unit the paper counts learning in"),
+    "decision_ms": (10.0, "ms", "10 % of the 0.1 s control period a decision must fit in"),
+    "model_rmse": (0.05, "°", "a fifth of the angle-sensor noise (σ = 0.25°), the floor of a "
+                   "one-step prediction's error"),
+}  # fmt: skip
+#: per metric: the test that decides it and why that one
+DECIDERS: dict[str, str] = {
+    "error": "t test of the mean, median beside (an RMS over many samples: near-normal over "
+             "seeds)",
+    "overshoot": "sign-flip permutation test, BCa bootstrap CI, median beside (skewed, bounded "
+                 "below by 0)",
+    "settling": "sign-flip permutation test, BCa bootstrap CI, median beside (skewed, bounded "
+                "by the step's window)",
+    "rate": "exact binomial test, Clopper–Pearson CI (0/1 outcomes: the exact permutation "
+            "distribution of a rate is the binomial)",
+    "relative": "sign-flip permutation test, BCa bootstrap CI, median beside (a worst-of-two "
+                "ratio: skewed)",
+    "iterations": "log-rank test of censored iterations to ε, Kaplan–Meier medians (a run that "
+                  "never reaches ε is censored at its length)",
+    "decision_ms": "t test of the mean (wall time per decision, averaged over a run)",
+    "model_rmse": "t test of the mean, median beside (an RMS over a run's transitions)",
+}  # fmt: skip
+_ROBUST = frozenset({"overshoot", "settling", "relative"})  #: decided by sign-flip / BCa
 
 
-def _trend_tests(rows: Rows, key: str, expect: str, log_x: bool, what: str, primary=True,
-                 timing=False):  # fmt: skip
-    """The trend of ``key`` over all the figure's parameter values (it decides), and each
-    adjacent step as a paired comparison beside it (where a trend holds, where it flattens)."""
+def _mag(x: np.ndarray) -> float:
+    """The largest finite magnitude the differences were computed from (rounding level)."""
+    x = np.asarray(x, dtype=float)
+    return float(np.max(np.abs(x[np.isfinite(x)]))) if np.isfinite(x).any() else 0.0
+
+
+def primary(metric: str, name: str, d: Sequence[float], expect: str, magnitude: float | None = None,
+            per: float = 1.0, unit: str | None = None, rationale: str = "") -> Primary:  # fmt: skip
+    """A deciding test of ``metric`` (a key of :data:`SESOI`) on per-seed values ``d``.
+
+    Args:
+        d: paired differences, values minus a bound, or per-seed slopes (0 = no effect).
+        magnitude: what ``d`` was computed from, for the rounding-level check.
+        per: the SESOI is ``SESOI[metric] / per`` (a slope per decade or unit of a parameter
+            whose swept range is ``per``).
+        unit, rationale: override the metric's (a slope's unit; why ``per``).
+    """
+    value, base_unit, why = SESOI[metric]
+    build = verdicts.signflip_evidence if metric in _ROBUST else verdicts.t_evidence
+    ev = build(name, d, expect, value / per, magnitude)
+    return Primary(ev, base_unit if unit is None else unit,
+                   why + (f"; {rationale}" if rationale else ""), DECIDERS[metric])  # fmt: skip
+
+
+def rate_primary(name: str, successes: Sequence[bool], threshold: float, expect: str) -> Primary:
+    value, unit, why = SESOI["rate"]
+    return Primary(verdicts.rate_evidence(name, successes, threshold, expect, value), unit, why,
+                   DECIDERS["rate"])  # fmt: skip
+
+
+def iterations_primary(name: str, a: tuple, b: tuple, expect: str) -> Primary:
+    """Iterations to an event, ``a`` against ``b`` (:func:`event_times` of each)."""
+    value, unit, why = SESOI["iterations"]
+    return Primary(verdicts.logrank_evidence(name, *a, *b, expect, value), unit, why,
+                   DECIDERS["iterations"])  # fmt: skip
+
+
+def slope_primary(metric: str, rows: Rows, key: str, expect: str, log_x: bool, what: str
+                  ) -> Primary:  # fmt: skip
+    """The per-seed least-squares slope of ``key`` over every parameter value of ``rows``
+    (labels ``name=value[, ...]``), per decade (``log_x``) or per unit of the parameter; its
+    SESOI is the metric's over the swept range (the slope that moves the metric by its SESOI
+    from the first value to the last)."""
+    labels = list(rows)
+    params = [float(label.split("=")[1].split(",")[0]) for label in labels]
+    grid = np.stack([values(rows, label, key) for label in labels])
+    slopes, magnitude = stats.seed_slopes(params, grid, log_x=log_x)
+    name = labels[0].split("=")[0]
+    span = math.log10(params[-1] / params[0]) if log_x else params[-1] - params[0]
+    per = "decade" if log_x else f"unit of {name}"
+    unit = f"{SESOI[metric][1]}/{per}".replace("points/", "points per ")
+    sign = "> 0" if expect == "greater" else "< 0"
+    return primary(metric, f"{what}: slope per {per} of {name} over {', '.join(labels)}, {sign}",
+                   slopes, expect, magnitude, per=span, unit=unit,
+                   rationale=f"over the swept range ({span:g} {per}s)")  # fmt: skip
+
+
+def _beside_trend(rows: Rows, key: str, expect: str | None, log_x: bool, what: str,
+                  timing: bool = False) -> list[Test]:  # fmt: skip
+    """The trend of ``key`` over the figure's parameter values and each adjacent step as a
+    paired comparison (where a trend holds, where it flattens), reported beside."""
     labels = list(rows)
     params = [float(label.split("=")[1].split(",")[0]) for label in labels]
     grid = np.stack([values(rows, label, key) for label in labels])
     name = labels[0].split("=")[0]
-    tests = [Test(f"{what} {expect} with {name} over {', '.join(labels)}",
-                  stats.trend(params, grid, expect, log_x=log_x), primary, timing)]  # fmt: skip
-    sign = "greater" if expect == "increasing" else "less"
+    tests = [Test(f"{what} {expect or 'trend'} with {name} over {', '.join(labels)}",
+                  stats.trend(params, grid, expect, log_x=log_x), timing=timing)]  # fmt: skip
+    sign = {"increasing": "greater", "decreasing": "less"}.get(expect or "")
     for lo, hi in itertools.pairwise(range(len(labels))):
         tests.append(Test(f"{what}, {labels[hi]} − {labels[lo]}",
-                          stats.paired(grid[hi], grid[lo], sign), False, timing))  # fmt: skip
+                          stats.paired(grid[hi], grid[lo], sign), timing=timing))  # fmt: skip
     return tests
+
+
+#: the paper's result each figure's claim tests, in the paper's terms (the reports show it
+#: beside the tested claim)
+PAPER_SAYS: dict[str, str] = {
+    "fig3a": "Table I / Fig. 3a: the final step settles in 1 s with 2.4 % overshoot.",
+    "fig3b": "Fig. 3b: a larger σc gives more overshoot and oscillation; σc = 0.1 was chosen.",
+    "fig3c": (
+        "Fig. 3c: λ = 0.01 gives no overshoot but misses the reference; λ = 0.3 is fast, with "
+        "overshoot and oscillation."
+    ),
+    "fig5": (
+        "Fig. 5: each design improves per iteration and converges; final step: A rise 0.1 s, "
+        "settle 1.5 s, overshoot 4.5 %; B 0.1 s, 2 s, 5.0 %; C 0.1 s, 1.5 s, 0.2 %."
+    ),
+    "fig6": (
+        "Fig. 6: the three units, on the same reference, all converge without retuning (they "
+        '"gradually achieve satisfactory tracking … as online learning progressed").'
+    ),
+    "fig7": (
+        "Fig. 7: satisfactory tracking of a varying reference (steps, sines, ramps) on actuator C."
+    ),
+    "fig8": "Fig. 8: blocked at 30°, the actuator still reaches both 50° and 70°.",
+    "fig9a": (
+        "Fig. 9a: mean tracking error 3.59° (PMOLOC) vs 10.18° (PILCO); compute 2.61 s vs 32.96 s."
+    ),
+    "fig9b": (
+        "Fig. 9b: error 10.09°, 3.59°, 2.42° and compute 0.65 s, 2.61 s, 24.47 s at M = 12, 120, "
+        "1200."
+    ),
+    "fig9c": "Fig. 9c: ILMPC needs more iterations than PMOLOC for a similar error.",
+    "fig9d": "Fig. 9d: the saturating cost tracks better than the quadratic one.",
+    "fig9e": "Fig. 9e: from 10 samples in 0–60°, poor first steps, good after online learning.",
+}
+
+
+# ---------------------------------------------------------------- the claims
+def _claim_fig3a(rows: Rows) -> Claim:
+    over = values(rows, "PMOLOC", "overshoot_pct")
+    settle = per_seed(rows, "PMOLOC", settling_or_window)
+    return Claim(
+        "the final step settles fast (< 2 s) with small overshoot (< 5 %); paper: 1 s, 2.4 %.",
+        (primary("overshoot", "overshoot of the final step (%) − 5, < 0", over - 5.0, "less",
+                 _mag(over)),
+         primary("settling", "settling time of the final step (s) − 2, < 0 (never settled = "
+                 "its 3 s window)", settle - 2.0, "less", _mag(settle))),
+        (Test("converged (first iteration below ε) in most seeds",
+              stats.rate(values(rows, "PMOLOC", "converged"))),),
+        paper=PAPER_SAYS["fig3a"],
+        conjunction=True,
+    )  # fmt: skip
 
 
 def _claim_sigma(rows: Rows) -> Claim:
     return Claim(
         "a larger cost width σc gives more overshoot (and oscillation); 0.1 was chosen.",
-        (*_trend_tests(rows, "overshoot_pct", "increasing", True, "overshoot (%)"),
-         *_trend_tests(rows, "mean_tracking_error", "increasing", True, "mean tracking error (°)",
-                       primary=False)[:1]),
+        (slope_primary("overshoot", rows, "overshoot_pct", "greater", True, "overshoot (%)"),),
+        (*_beside_trend(rows, "overshoot_pct", "increasing", True, "overshoot (%)"),
+         *_beside_trend(rows, "mean_tracking_error", "increasing", True,
+                        "mean tracking error (°)")[:1]),
         note="slopes per seed against log10 σc.",
+        paper=PAPER_SAYS["fig3b"],
     )  # fmt: skip
 
 
 def _claim_lambda(rows: Rows) -> Claim:
     lo, mid, _ = rows
+    a, b = values(rows, lo, "final_tracking_error"), values(rows, mid, "final_tracking_error")
     return Claim(
         "λ = 0.01 misses the reference (larger final error than λ = 0.1); a larger λ "
         "overshoots more.",
-        (Test(f"final tracking error (°), {lo} − {mid} > 0",
-              stats.paired(values(rows, lo, "final_tracking_error"),
-                           values(rows, mid, "final_tracking_error"), "greater")),
-         *_trend_tests(rows, "overshoot_pct", "increasing", False, "overshoot (%)")),
+        (primary("error", f"final tracking error (°), {lo} − {mid}, > 0", a - b, "greater",
+                 _mag(np.r_[a, b])),
+         slope_primary("overshoot", rows, "overshoot_pct", "greater", False, "overshoot (%)")),
+        tuple(_beside_trend(rows, "overshoot_pct", "increasing", False, "overshoot (%)")),
+        paper=PAPER_SAYS["fig3c"],
     )  # fmt: skip
 
 
-def _claim_all_converge(rows: Rows) -> Claim:
-    tests = []
-    for label in rows:
-        tests.append(
-            Test(
-                f"{label}: converged (first iteration below ε, Algorithm 1's rule)",
-                stats.rate(values(rows, label, "converged")),
-            )
-        )
-        sustained = [r.get("sustained_iteration") is not None for r in rows[label]]
-        tests.append(Test(f"{label}: sustained (below ε from some iteration to the end)",
-                          stats.rate(sustained), primary=False))  # fmt: skip
-    return Claim(
-        "every design/unit converges without retuning: in most seeds (rate > 50 %, 95 % "
-        "Clopper–Pearson interval), by the paper's definition (first iteration below ε).",
-        tuple(tests),
-        note="the sustained rows test the stricter reading (the error stays below ε); they are "
-        "reported, the paper's definition decides.",
-    )
+def _claim_all_converge(paper: str) -> Callable[[Rows], Claim]:
+    def claim(rows: Rows) -> Claim:
+        parts, beside = [], []
+        for label in rows:
+            parts.append(rate_primary(
+                f"{label}: converged (first iteration below ε, Algorithm 1's rule), rate − 0.5, "
+                "> 0", values(rows, label, "converged"), 0.5, "greater"))  # fmt: skip
+            sustained = [r.get("sustained_iteration") is not None for r in rows[label]]
+            beside.append(Test(f"{label}: sustained (below ε from some iteration to the end)",
+                               stats.rate(sustained)))  # fmt: skip
+        return Claim(
+            "every design/unit converges without retuning: each in most seeds (rate > 50 %), "
+            "by the paper's definition (first iteration below ε).",
+            tuple(parts), tuple(beside),
+            note="a conjunction: every design/unit must converge in most seeds. The sustained "
+            "rows test the stricter reading (the error stays below ε); they are reported, the "
+            "paper's definition decides.",
+            paper=paper, conjunction=True,
+        )  # fmt: skip
+
+    return claim
 
 
 def _claim_fig7(rows: Rows) -> Claim:
+    err = values(rows, "C varying", "mean_tracking_error")
     return Claim(
         "satisfactory tracking of steps, sines and ramps (mean error < 5°).",
-        (Test("mean tracking error (°) < 5",
-              stats.one_sample(values(rows, "C varying", "mean_tracking_error"), 5.0, "less")),),
+        (primary("error", "mean tracking error (°) − 5, < 0", err - 5.0, "less", _mag(err)),),
+        paper=PAPER_SAYS["fig7"],
     )  # fmt: skip
 
 
@@ -230,28 +394,31 @@ def _claim_fig8(rows: Rows) -> Claim:
     def worst_last_two(row: Row) -> float:
         return max(it["relative_error"] for it in row["iterations"][-2:])
 
+    worst = per_seed(rows, "blocked at 30°", worst_last_two)
     return Claim(
         "the blocked actuator reaches both 50° and 70° (relative error < 5 % on the last two "
         "commands).",
-        (Test("worst relative error of the last two commands < 0.05",
-              stats.one_sample(per_seed(rows, "blocked at 30°", worst_last_two), 0.05, "less")),),
+        (primary("relative", "worst relative error of the last two commands − 0.05, < 0",
+                 worst - 0.05, "less", _mag(worst)),),
+        paper=PAPER_SAYS["fig8"],
     )  # fmt: skip
 
 
-def _claim_better(a: str, b: str, extra: Sequence[str] = (), note: str = ""):
+def _claim_better(a: str, b: str, extra: Sequence[str] = (), note: str = "", paper: str = ""):
     def claim(rows: Rows) -> Claim:
-        def diff(x: str, key: str, expect: str | None, primary: bool) -> Test:
+        def diff(x: str, key: str) -> Test:
             timing = key == "compute_time_s"
             what = "compute time (s)" if timing else "mean tracking error (°)"
             return Test(f"{x} − {b}, {what}",
-                        stats.paired(values(rows, x, key), values(rows, b, key), expect),
-                        primary, timing)  # fmt: skip
+                        stats.paired(values(rows, x, key), values(rows, b, key),
+                                     "less" if x == a else None), timing=timing)  # fmt: skip
 
-        tests = [diff(a, "mean_tracking_error", "less", True),
-                 diff(a, "compute_time_s", "less", False)]  # fmt: skip
-        tests += [diff(x, "mean_tracking_error", None, False) for x in extra]
-        return Claim(f"{a} tracks better than {b} (lower mean tracking error).", tuple(tests),
-                     note)  # fmt: skip
+        ea, eb = values(rows, a, "mean_tracking_error"), values(rows, b, "mean_tracking_error")
+        deciding = primary("error", f"{a} − {b}, mean tracking error (°), < 0", ea - eb, "less",
+                           _mag(np.r_[ea, eb]))  # fmt: skip
+        tests = [diff(a, "compute_time_s"), *(diff(x, "mean_tracking_error") for x in extra)]
+        return Claim(f"{a} tracks better than {b} (lower mean tracking error).", (deciding,),
+                     tuple(tests), note, paper)  # fmt: skip
 
     return claim
 
@@ -260,13 +427,13 @@ def _claim_candidates(rows: Rows) -> Claim:
     """The paper's trade-off judged on its random candidates; the grid rows beside it."""
     random = {label: r for label, r in rows.items() if label.endswith(", random")}
     grid = {label: r for label, r in rows.items() if label.endswith(", grid")}
-    tests = [*_trend_tests(random, "mean_tracking_error", "decreasing", True,
-                           "mean tracking error (°)"),
-             *_trend_tests(random, "compute_time_s", "increasing", True, "compute time (s)",
-                           primary=False, timing=True)[:1]]  # fmt: skip
+    tests = [*_beside_trend(random, "mean_tracking_error", "decreasing", True,
+                            "mean tracking error (°)"),
+             *_beside_trend(random, "compute_time_s", "increasing", True, "compute time (s)",
+                            timing=True)[:1]]  # fmt: skip
 
     def grid_trend(key: str, direction: str, what: str, suffix: str, timing: bool) -> Test:
-        (t, *_) = _trend_tests(grid, key, direction, True, what, False, timing)
+        (t, *_) = _beside_trend(grid, key, direction, True, what, timing)
         return dataclasses.replace(t, name=t.name + suffix)
 
     tests.append(grid_trend("mean_tracking_error", "decreasing", "mean tracking error (°)",
@@ -274,11 +441,13 @@ def _claim_candidates(rows: Rows) -> Claim:
     for r, g in zip(random, grid, strict=True):
         tests.append(Test(f"{r} − {g}, mean tracking error (°)",
                           stats.paired(values(rows, r, "mean_tracking_error"),
-                                       values(rows, g, "mean_tracking_error")), False))  # fmt: skip
+                                       values(rows, g, "mean_tracking_error"))))  # fmt: skip
     tests.append(grid_trend("compute_time_s", "increasing", "compute time (s)", " (grid)", True))
     return Claim(
         "more candidates M track better (error decreases with M), at a compute cost growing "
         "with M.",
+        (slope_primary("error", random, "mean_tracking_error", "less", True,
+                       "mean tracking error (°)"),),
         tuple(tests),
         note="judged on the paper's random candidates (M uniform draws per decision, seeded); "
         "the evenly spaced grid, the project's default, is reported beside (not deciding): "
@@ -286,26 +455,28 @@ def _claim_candidates(rows: Rows) -> Claim:
         "Slopes per seed against log10 M. The decision cache makes a candidate cheap "
         "(O(r) per candidate after one solve per fit), for random candidates too, so compute "
         "hardly grows with M here (the paper: 37× from M = 12 to 1200).",
+        paper=PAPER_SAYS["fig9b"],
     )  # fmt: skip
 
 
 def _claim_iterations(rows: Rows) -> Claim:
     p, i = "PMOLOC", "ILMPC (reconstruction)"
-
-    def its(label: str, key: str) -> np.ndarray:
-        return per_seed(rows, label, iterations_to(key))
-
     return Claim(
         "ILMPC needs more iterations than PMOLOC to reach ε.",
-        (Test(f"{p} − ILMPC, iterations to ε (first hit, 1-based; never = run length + 1)",
-              stats.paired(its(p, "converged_iteration"), its(i, "converged_iteration"), "less")),
-         Test(f"{p} − ILMPC, iterations to sustained ε (never = run length + 1)",
-              stats.paired(its(p, "sustained_iteration"), its(i, "sustained_iteration"), "less"),
-              primary=False),
+        (iterations_primary(f"{p} − ILMPC, iterations to ε (first hit), < 0",
+                            event_times(rows, p, "converged_iteration"),
+                            event_times(rows, i, "converged_iteration"), "less"),),
+        (Test(f"{p} − ILMPC, iterations to sustained ε (log-rank)",
+              verdicts.logrank_evidence(f"{p} − ILMPC, iterations to sustained ε",
+                                        *event_times(rows, p, "sustained_iteration"),
+                                        *event_times(rows, i, "sustained_iteration"), "less",
+                                        SESOI["iterations"][0])),
          Test(f"{p} − ILMPC, mean tracking error (°)",
               stats.paired(values(rows, p, "mean_tracking_error"),
-                           values(rows, i, "mean_tracking_error")), primary=False)),
-        note="ILMPC is a documented reconstruction (its paper is not available).",
+                           values(rows, i, "mean_tracking_error")))),
+        note="ILMPC is a documented reconstruction (its paper is not available). A run that "
+        "never reaches ε is censored at its length (never counted as length + 1).",
+        paper=PAPER_SAYS["fig9c"],
     )  # fmt: skip
 
 
@@ -317,11 +488,13 @@ def _claim_fig9e(rows: Rows) -> Claim:
         return float(np.mean([it["tracking_error"] for it in row["iterations"][-3:]]))
 
     label = "10 samples in 0-60°"
+    lo, fi = per_seed(rows, label, last), per_seed(rows, label, first)
     return Claim(
         "poor first steps, good after online learning: the last three commands are tracked "
         "better than the first two.",
-        (Test("mean error of the last three − first two iterations (°)",
-              stats.paired(per_seed(rows, label, last), per_seed(rows, label, first), "less")),),
+        (primary("error", "mean error of the last three − first two iterations (°), < 0",
+                 lo - fi, "less", _mag(np.r_[lo, fi])),),
+        paper=PAPER_SAYS["fig9e"],
     )  # fmt: skip
 
 
@@ -352,10 +525,10 @@ FIGURES: dict[str, Figure] = {
             paper={"A": {"rise_time_s": 0.1, "settling_time_s": 1.5, "overshoot_pct": 4.5},
                    "B": {"rise_time_s": 0.1, "settling_time_s": 2.0, "overshoot_pct": 5.0},
                    "C": {"rise_time_s": 0.1, "settling_time_s": 1.5, "overshoot_pct": 0.2}},
-            layout="panels", claim=_claim_all_converge),
+            layout="panels", claim=_claim_all_converge(PAPER_SAYS["fig5"])),
         Figure("fig6", "Three fabricated units of design A", tuple(
             (f"unit {u}", (f"plant.unit={u}",)) for u in (0, 1, 2)), (*SIM_A, *PAPER),
-            claim=_claim_all_converge),
+            claim=_claim_all_converge(PAPER_SAYS["fig6"])),
         Figure("fig7", "Varying reference on actuator C", (("C varying", ()),),
                ("actuator=C", "reference=varying", *PAPER), claim=_claim_fig7),
         Figure("fig8", "Actuator A blocked at 30°", (("blocked at 30°", ()),),
@@ -374,7 +547,8 @@ FIGURES: dict[str, Figure] = {
                SIM_A,
                paper={"PMOLOC": {"mean_tracking_error": 3.59, "compute_time_s": 2.61},
                       "PILCO": {"mean_tracking_error": 10.18, "compute_time_s": 32.96}},
-               claim=_claim_better("PMOLOC", "PILCO", extra=(PILCO_J, PILCO_FAST), note=(
+               claim=_claim_better("PMOLOC", "PILCO", extra=(PILCO_J, PILCO_FAST),
+                                   paper=PAPER_SAYS["fig9a"], note=(
                    "The comparison uses PILCO at pilco-matlab's settings (controller=pilco: "
                    "minimize.m's 75 line searches per reference step, a 10 x 10 grid of centres "
                    "with lengthscale 0.15, train.m's 300 iterations per fit with hypCurb on the "
@@ -397,7 +571,11 @@ FIGURES: dict[str, Figure] = {
                SIM_A, claim=_claim_iterations),
         Figure("fig9d", "Saturating vs quadratic cost", (
             ("saturating", ("controller=pmoloc",)), ("quadratic", ("controller=pmoloc_quadratic",))),
-            (*SIM_A, *PAPER), claim=_claim_better("saturating", "quadratic")),
+            (*SIM_A, *PAPER), claim=_claim_better("saturating", "quadratic", note=(
+                "for one-step decisions with the same predictive variance for every candidate, "
+                "both expected costs rank candidates by |μ − r|: the two controllers then "
+                "decide alike by construction, and a null result is the method's, not noise."),
+                paper=PAPER_SAYS["fig9d"])),
         Figure("fig9e", "Online learning from 10 samples in 0-60°", (
             ("10 samples in 0-60°", ("loop.num_init_samples=10", "loop.init_high=70")),),
             ("actuator=A", "reference.num_steps=8", *PAPER), claim=_claim_fig9e),

@@ -33,9 +33,9 @@ from typing import Any
 
 import numpy as np
 
-from experiments.figures import FIGURES, Claim, Figure, Test, slug, values
+from experiments.figures import FIGURES, PAPER_SAYS, Claim, Figure, Test, slug, values
 from experiments.studies import ENTRIES, STUDIES
-from pmoloc import stats
+from pmoloc import stats, verdicts
 from pmoloc.provenance import CODE_DIRS, PROJECT_ROOT, command_line, dirty_paths, tree_ids
 
 REPORTS = PROJECT_ROOT / "reports"
@@ -119,22 +119,175 @@ def _test_cells(t: Test) -> list[str]:
             "–",
             str(r.n),
         ]
+    if isinstance(r, verdicts.Evidence):
+        return [f"{_num(r.estimate, 3)} [{_num(r.ci_low, 3)}, {_num(r.ci_high, 3)}]", "–",
+                _num(r.p_value, 3), "–", str(r.n)]  # fmt: skip
     return [f"rate {r.k}/{r.n} [{_num(r.ci_low)}, {_num(r.ci_high)}]", "–", "–", "–", str(r.n)]
 
 
 def tests_table(claim: Claim, timing: bool = False) -> str:
-    """The claim's tests (``timing``: only the tests of wall times, else all others)."""
-    lines = ["| test | estimate [95 % CI] | bootstrap 95 % CI / ρ | p (Wilcoxon) | lower/higher "
-             "| n | verdict | decides |", "|---|---|---|---|---|---|---|---|"]  # fmt: skip
-    for t in (t for t in claim.tests if t.timing == timing):
-        cells = [t.name, *_test_cells(t), f"**{t.result.verdict}**", "yes" if t.primary else "no"]
-        lines.append("| " + " | ".join(cells) + " |")
-    if timing:
-        return "\n".join(lines)
-    decided = sorted({t.result.test.split(";")[0] for t in claim.tests if t.primary})
-    lines += ["", "Decided by: " + "; ".join(decided) + ". Lower/higher: seeds where the first "
-              "side was below/above the second (or the bound)."]  # fmt: skip
+    """The tests reported beside the deciding ones (``timing``: only the tests of wall
+    times, else all others). They decide nothing, so they carry no verdict word."""
+    lines = ["| test | estimate [95 % CI] | bootstrap 95 % CI / ρ | p (raw) | lower/higher | n |",
+             "|---|---|---|---|---|---|"]  # fmt: skip
+    beside = [t for t in claim.tests if t.timing == timing]
+    if not beside:
+        return "None."
+    for t in beside:
+        lines.append("| " + " | ".join([t.name, *_test_cells(t)]) + " |")
+    if not timing:
+        lines += ["", "p (raw): Wilcoxon signed-rank for a paired difference, the slope's t for "
+                  "a trend, log-rank for censored iterations; unadjusted. Lower/higher: seeds "
+                  "where the first side was below/above the second (or the bound)."]  # fmt: skip
     return "\n".join(lines)
+
+
+def _p(x: float) -> str:
+    if not math.isfinite(x):
+        return "–"
+    return f"{x:.2g}" if x < 0.001 else f"{x:.3f}"
+
+
+def deciding_table(claim: Claim) -> str:
+    """The deciding tests: estimate [95 % CI], median, n, SESOI, raw / Holm-adjusted / TOST
+    p and each test's part in the verdict."""
+    d = claim.decision
+    lines = ["| deciding test | estimate [95 % CI] | median | n | SESOI | p (raw) | p (Holm) | "
+             "p (TOST) | part |", "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for p, raw, adj, role in zip(claim.primary, d.raw_p, d.adjusted_p, d.roles, strict=True):
+        e = p.evidence
+        lines.append("| " + " | ".join([
+            e.name, f"{_num(e.estimate, 3)} [{_num(e.ci_low, 3)}, {_num(e.ci_high, 3)}]",
+            _num(e.median, 3), str(e.n), f"±{e.sesoi:.3g} {p.unit}".rstrip(), _p(raw), _p(adj),
+            _p(e.p_equivalence), f"**{role}**"]) + " |")  # fmt: skip
+    return "\n".join(lines)
+
+
+def sesoi_lines(claim: Claim) -> list[str]:
+    """Each deciding test's SESOI with its rationale, and its decider with why (once, for a
+    study's conditions that share them)."""
+    groups: dict[tuple, list] = {}
+    for p in claim.primary:
+        groups.setdefault((p.evidence.sesoi, p.unit, p.rationale, p.decider), []).append(p)
+    out = []
+    for (sesoi, unit, rationale, decider), ps in groups.items():
+        who = ps[0].evidence.name if len(ps) == 1 else f"each of the {len(ps)} deciding tests"
+        out.append(f"- {who}: SESOI ±{sesoi:.3g} {unit} — {rationale}. Decided by: "
+                   f"{decider}.")  # fmt: skip
+        computed = sorted({p.evidence.test for p in ps})
+        out += [f"  - computed: {c}." for c in computed[:6]]
+        if len(computed) > 6:
+            out.append(f"  - … and {len(computed) - 6} more (the tables name them)")
+    return out
+
+
+def _seeds_for(e: verdicts.Evidence, alpha: float) -> str:
+    kind = "signflip" if e.kind == "signflip" else "t"  # a rate: normal approximation
+    try:
+        return str(verdicts.seeds_needed(e.sesoi, e.sd, alpha=alpha, test=kind))
+    except ValueError:
+        return "–" if not (math.isfinite(e.sd) and e.sd > 0) else "> 10000"
+
+
+def power_table(claim: Claim) -> list[str]:
+    """Power at each test's SESOI (the pilot SD from these seeds), and the seeds for 80 %."""
+    d = claim.decision
+    level = d.alpha if claim.conjunction or len(claim.primary) == 1 else d.alpha / len(
+        claim.primary)  # fmt: skip
+    lines = [f"| deciding test | effect (SESOI) | pilot SD (these seeds) | n | power at n "
+             f"(α = {level:.3g}) | seeds for {verdicts.POWER * 100:.0f} % power |",
+             "|---|---|---|---|---|---|"]  # fmt: skip
+    for p, pw in zip(claim.primary, d.power, strict=True):
+        e = p.evidence
+        lines.append(f"| {e.name} | {e.sesoi:.3g} {p.unit} | {_num(e.sd, 3)} | {e.n} | "
+                     f"{_num(pw, 2)} | {_seeds_for(e, level)} |")  # fmt: skip
+    lines += ["", f"Power: of each deciding test to detect an effect of its SESOI in the claimed "
+              f"direction at level {level:.3g} ("
+              + ("each part of a conjunction at α" if claim.conjunction else
+                 "Holm's strictest step, α/m") + "), with the spread of these seeds as the "
+              "pilot; seeds from `pmoloc.verdicts.seeds_needed` (a rate: its normal "
+              "approximation), at least 10."]  # fmt: skip
+    if d.underpowered:
+        weak = [p.evidence.name for p, pw in zip(claim.primary, d.power, strict=True)
+                if not pw >= verdicts.POWER]  # fmt: skip
+        lines += ["", f"**Underpowered**: {len(weak)} of {len(claim.primary)} deciding test(s) "
+                  f"have less than {verdicts.POWER * 100:.0f} % power at their SESOI ("
+                  + "; ".join(weak[:6]) + ("; …" if len(weak) > 6 else "")
+                  + "): a verdict other than reproduced or contradicted may be the design's, "
+                  "not the data's."]  # fmt: skip
+    return lines
+
+
+def shared_lines(result) -> list[str]:
+    """The runs this report shares with other entries (the same identity at every seed)."""
+    shared = getattr(result, "shared", {}) or {}
+    scope = getattr(result, "shared_scope", ()) or ()
+    among = "every figure and study" if set(scope) >= set(ENTRIES) else \
+        f"the entries generated with it ({', '.join(scope)})"  # fmt: skip
+    if not shared:
+        return [f"No run of this report is shared with another entry (among {among})."]
+    return [
+        f"The same runs (one identity at every seed, computed once) are judged by other "
+        f"entries too (among {among}):",
+        "",
+        *(f"- {label} = " + "; ".join(others) for label, others in shared.items()),
+    ]
+
+
+#: the verdicts of the committed reports before multiplicity control, equivalence and
+#: censoring (a claim: its primary tests' 95 % CIs combined; a study: any condition's CI)
+BEFORE: dict[str, str] = {
+    "fig3a": "contradicted", "fig3b": "inconclusive", "fig3c": "inconclusive",
+    "fig5": "inconclusive", "fig6": "inconclusive", "fig7": "reproduced", "fig8": "reproduced",
+    "fig9a": "reproduced", "fig9b": "reproduced", "fig9c": "inconclusive",
+    "fig9d": "inconclusive", "fig9e": "inconclusive", "study-cost": "inconclusive",
+    "study-sigma": "inconclusive", "study-lambda": "contradicted", "study-ilmpc": "inconclusive",
+    "study-small-data": "reproduced", "study-horizon": "reproduced",
+    "study-propagation": "inconclusive", "study-history": "reproduced",
+}  # fmt: skip
+
+
+def change_reason(claim: Claim) -> str:
+    """What in the verdict rule made the verdict what it is: Holm (a raw hit that does not
+    survive), TOST/SESOI (an effect shown within ±SESOI), degenerate data (a test that
+    decides nothing), the conjunction, censoring, mixed directions, the robust decider."""
+    d = claim.decision
+    evs = [p.evidence for p in claim.primary]
+    why = []
+    if any(not math.isfinite(e.p_value) for e in evs):
+        why.append("degenerate data: "
+                   + "; ".join(sorted({e.test.split("decides nothing: ")[-1] for e in evs
+                                       if "decides nothing" in e.test})))  # fmt: skip
+    lost = [raw < d.alpha <= adj and role == "open"
+            for raw, adj, role in zip(d.raw_p, d.adjusted_p, d.roles, strict=True)]  # fmt: skip
+    if any(lost) and not claim.conjunction:
+        why.append(f"Holm: {sum(lost)} test(s) with raw p < {d.alpha:g} do not survive")
+    if small := sum(r in ("negligible", "equivalent") for r in d.roles):
+        why.append(f"TOST/SESOI: {small} effect(s) shown within ±SESOI")
+    if claim.conjunction:
+        why.append("conjunction: every part must hold")
+    if any(e.test.startswith("log-rank") for e in evs):
+        why.append("censoring: iterations to ε by log-rank, not length + 1 in a t test")
+    if d.verdict == "mixed":
+        why.append("surviving results point both ways")
+    if any(e.kind == "signflip" for e in evs):
+        why.append("sign-flip/BCa decider for a skewed metric")
+    return "; ".join(why) or "the deciding test's CI and p, unadjusted (one test)"
+
+
+def verdict_line(claim: Claim) -> str:
+    """``**Verdict: word.**`` with the underpowered flag."""
+    flag = " (*underpowered*)" if claim.decision.underpowered else ""
+    return f"**Verdict: {claim.verdict}.**{flag}"
+
+
+def before_line(fid: str, claim: Claim) -> str:
+    """The verdict under the former rule beside the new one, and why it is what it is."""
+    old = BEFORE.get(fid)
+    if old is None:
+        return ""
+    change = "unchanged" if old == claim.verdict else f"{old} → {claim.verdict}"
+    return f"Before → now: {change} — {change_reason(claim)}."
 
 
 # ---------------------------------------------------------------- a figure's report
@@ -157,36 +310,67 @@ def provenance_lines(seeds: Sequence[int], wall_s: float, n_runs: int, smoke: bo
 
 
 def conditions_table(fig: Figure, claim: Claim) -> str:
-    """A study's conditions as a grid: the deciding test's estimate [95 % CI] and verdict."""
+    """A study's conditions as a grid: the deciding test's estimate [95 % CI], its Holm p and
+    its part in the verdict."""
     study, found = fig.study, claim.finding
+    d = found.decision
     head = [f"{study.row_name} \\ {study.col_name}", *(c for c, _ in study.cols)]
     lines = ["| " + " | ".join(head) + " |", "|---" * len(head) + "|"]
+    k = 0
     for i, (row, _) in enumerate(study.rows):
         cells = [row]
         for j in range(len(study.cols)):
             cells.append(f"{_num(found.estimate[i, j])} [{_num(found.ci_low[i, j])}, "
-                         f"{_num(found.ci_high[i, j])}] **{found.verdicts[i][j]}**")  # fmt: skip
+                         f"{_num(found.ci_high[i, j])}] Holm p {_p(d.adjusted_p[k])} "
+                         f"**{d.roles[k]}**")  # fmt: skip
+            k += 1
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def _judging(claim: Claim, fid: str, result, what: str) -> list[str]:
+    """The sections every report has: deciding tests, SESOI, power, shared runs."""
+    d = claim.decision
+    return [
+        f"### Deciding tests ({what})", "",
+        f"Rule: {d.rule} (`pmoloc.verdicts`; the words: docs/verdicts.md).", "",
+        deciding_table(claim), "",
+        "### Smallest effect size of interest and decider, per test", "",
+        *sesoi_lines(claim), "",
+        "### Power analysis", "",
+        *power_table(claim), "",
+        "### Runs shared with other figures and studies", "",
+        *shared_lines(result), "",
+    ]  # fmt: skip
 
 
 def render_study(fig: Figure, result, lines: list[str]) -> str:
     """The markdown report of a finished study."""
     study, claim = fig.study, result.claim
     k = len(result.seeds)
-    summary = [SUMMARY_START, f"**Finding ({claim.verdict}).** {claim.finding.sentence}",
-               SUMMARY_END]  # fmt: skip
+    before = before_line(fig.id, claim)
+    flag = " (*underpowered*)" if claim.decision.underpowered else ""
+    summary = [SUMMARY_START, f"**Finding ({claim.verdict}).**{flag} {claim.finding.sentence}",
+               *(["", before] if before else []), SUMMARY_END]  # fmt: skip
+    also = []
+    if claim.also is not None:
+        second = Claim(study.also[0], tuple(p for _, p in claim.also.cells),
+                       finding=claim.also)  # fmt: skip
+        also = [f"### Also tested on the same runs: {study.also[1]} (its own Holm family)", "",
+                deciding_table(second), "", *power_table(second), ""]  # fmt: skip
     return "\n".join([
         f"## {fig.id}: {fig.title}", "", *(line + "  " for line in lines), "", *summary, "",
         f"{'Beyond the paper' if study.beyond else 'Explains'}: {study.figures}. "
         f"{study.question}", "",
+        *(line for f in re.findall(r"fig\w+", study.figures) if f in PAPER_SAYS
+          for line in (f"The paper: {PAPER_SAYS[f]}", "")),
         *((f"**Also tested on the same runs (reported beside, not deciding).** {claim.note}", "")
           if claim.note else ()),
-        "Verdict rule: *reproduced* if the claim's 95 % CI lies on the claimed side under at "
-        "least one condition, *contradicted* if under none it does and under some it lies on "
-        "the other side, else *inconclusive*. The CIs are per condition, not adjusted for the "
-        f"{len(study.rows) * len(study.cols)} conditions: a lone condition on either side is "
-        "weaker evidence than its CI alone suggests.", "",
+        "Verdict rule: every condition's deciding test is Holm-adjusted over the study's "
+        f"{len(study.rows) * len(study.cols)} conditions (family-wise α = 0.05): *reproduced* "
+        "if some condition survives on the claimed side with an effect not shown smaller "
+        "than the SESOI and none against, *contradicted* the other way, *mixed* if both, "
+        "*equivalent* if every condition is shown within ±SESOI, else *inconclusive*.", "",
         f"### Conditions: {study.test_name} — estimate [95 % CI] over seeds "
         f"{seed_range(result.seeds)} (n = {k})", "",
         conditions_table(fig, claim), "",
@@ -195,7 +379,9 @@ def render_study(fig: Figure, result, lines: list[str]) -> str:
             f"and seed of {'every row' if len(same) == len(study.rows) else '; '.join(same)} — "
             "there that option changed no decision.", "")),
         f"![{fig.id}]({fig.id}/{fig.id}.png)", "",
-        "### Tests (one deciding test per condition; the others reported beside)", "",
+        *_judging(claim, fig.id, result, "one per condition, one Holm family"),
+        *also,
+        "### Tests reported beside (not deciding)", "",
         tests_table(claim), "",
         f"### Runs: mean ± std [95 % CI] over seeds {seed_range(result.seeds)} (n = {k})", "",
         runs_table(fig, result.rows), "",
@@ -212,13 +398,21 @@ def render(fig: Figure, result, lines: list[str]) -> str:
         return render_study(fig, result, lines)
     claim = result.claim
     k = len(result.seeds)
+    d = claim.decision
+    before = before_line(fig.id, claim)
     summary = [SUMMARY_START,
-               f"**Verdict: {claim.verdict}.** Claim tested: {claim.statement}",
+               f"{verdict_line(claim)} Claim tested: {claim.statement}",
+               *(["", f"The paper: {claim.paper}"] if claim.paper else []),
                "", "Decided by: " + "; ".join(
-                   f"{t.name} — {t.result.verdict}" for t in claim.tests if t.primary) + ".",
+                   f"{p.evidence.name} — {role} (p {_p(raw)}, Holm {_p(adj)})"
+                   for p, raw, adj, role in zip(claim.primary, d.raw_p, d.adjusted_p, d.roles,
+                                                strict=True)) + ".",
+               *(["", before] if before else []),
                SUMMARY_END]  # fmt: skip
+    what = "a conjunction: every part must hold" if claim.conjunction else "one Holm family"
     body = [f"## {fig.id}: {fig.title}", "", *(line + "  " for line in lines), "", *summary, "",
-            "### Tests", "", tests_table(claim), ""]  # fmt: skip
+            *_judging(claim, fig.id, result, what),
+            "### Tests reported beside (not deciding)", "", tests_table(claim), ""]  # fmt: skip
     if claim.note:
         body += [f"Note: {claim.note}", ""]
     body += [
@@ -255,7 +449,8 @@ def render(fig: Figure, result, lines: list[str]) -> str:
 
 def finish_figure(fig: Figure, records, errors: list[str], parent, out_root: Path,
                   wall_s: float, smoke: bool, depends: dict | None = None,
-                  hits: int = 0):  # fmt: skip
+                  hits: int = 0, shared: dict | None = None,
+                  scope: tuple[str, ...] = ()):  # fmt: skip
     """Judge, draw, write and log one figure whose runs have all ended; ``depends`` (what
     its runs rest on, :func:`experiments.runner.new_depends`) goes to ``<id>/depends.json``."""
     from experiments.runner import FigureResult
@@ -267,7 +462,12 @@ def finish_figure(fig: Figure, records, errors: list[str], parent, out_root: Pat
     rows = {label: [r.summary for r in records if r.task.label == label] for label, _ in fig.runs}
     series = {r.task.label: r.series for r in records if r.series is not None}
     result = FigureResult(fig, seeds, rows, series, None, wall_s, smoke, failed=list(errors),
-                          depends=depends or {}, hits=hits)  # fmt: skip
+                          depends=depends or {}, hits=hits, shared=shared or {},
+                          shared_scope=scope, walls={
+                              r.task.identity["key"]: r.wall_s for r in records
+                              if r.task.identity},
+                          cached_keys=frozenset(r.task.identity["key"] for r in records
+                                                if r.cached and r.task.identity))  # fmt: skip
     if errors:
         print(f"\n{fig.id}: {len(errors)} run(s) failed, no report: {errors[0]}", file=sys.stderr)
         parent.end("FAILED", "; ".join(errors)[:5000])
@@ -353,23 +553,45 @@ def summary_block(path: Path) -> tuple[dict[str, str], str] | None:
     return parse_header(text), text.split(SUMMARY_START, 1)[-1].split(SUMMARY_END, 1)[0].strip()
 
 
-def write_summary(directory: Path, all_wall_s: float | None = None) -> Path:
+WEAK = " (*underpowered*)"
+_VERDICT = re.compile(r"\*\*Verdict: (\w+)\.\*\*( \(\*underpowered\*\))? Claim tested: (.*)")
+_FINDING = re.compile(r"\*\*Finding \((\w+)\)\.\*\*( \(\*underpowered\*\))? (.*)")
+_BEFORE = re.compile(r"^Before → now: (.*?) — (.*)\.$", re.MULTILINE)
+
+
+def write_summary(directory: Path, all_wall_s: float | None = None,
+                  compute_s: float | None = None, cached: int = 0,
+                  distinct: int = 0) -> Path:  # fmt: skip
     """Rebuild ``directory/summary.md`` from the figure reports in ``directory``.
 
     Args:
         directory: where the reports are.
-        all_wall_s: the wall time of a run of every figure, stated at the top; ``None`` keeps
-            the line of the previous ``summary.md`` (a run of some figures only).
+        all_wall_s: the wall time of a run of every figure and study; ``None`` keeps the
+            lines of the previous ``summary.md`` (a run of some figures only).
+        compute_s: the sum of the recorded wall times of its ``distinct`` runs, each once
+            (computed now or read from the run cache).
+        cached: how many of the ``distinct`` runs came from the run cache. Only a run that
+            computed every run (none cached) replaces the "Last full run" line; one from the
+            cache states its own regeneration line beside it.
     """
     entries, table = [], ["| figure | verdict | seeds | claim tested |", "|---|---|---|---|"]
+    changes = ["| entry | before | now | why |", "|---|---|---|---|"]
+
+    def change(fid: str, block: str, now: str) -> None:
+        m = _BEFORE.search(block)
+        if m:
+            before = BEFORE.get(fid, "?")
+            changes.append(f"| [{fid}]({fid}.md) | {before} | **{now}** | {m.group(2)} |")
+
     for fid, fig in FIGURES.items():
         if (found := summary_block(directory / f"{fid}.md")) is None:
             continue
         head, block = found
-        m = re.search(r"\*\*Verdict: (\w+)\.\*\* Claim tested: (.*)", block)
-        verdict, claim = (m.group(1), m.group(2)) if m else ("?", "")
-        table.append(f"| [{fid}]({fid}.md): {fig.title} | **{verdict}** | "
+        m = _VERDICT.search(block)
+        verdict, weak, claim = (m.group(1), m.group(2) or "", m.group(3)) if m else ("?", "", "")
+        table.append(f"| [{fid}]({fid}.md): {fig.title} | **{verdict}**{weak} | "
                      f"{head.get('seeds', '?')} | {claim} |")  # fmt: skip
+        change(fid, block, verdict)
         entries += [f"## [{fid}]({fid}.md): {fig.title}", "", block, ""]
         for key in ("dirty", "smoke"):
             if head.get(key, "no") != "no":
@@ -380,45 +602,74 @@ def write_summary(directory: Path, all_wall_s: float | None = None) -> Path:
         if (found := summary_block(directory / f"{sid}.md")) is None:
             continue
         head, block = found
-        m = re.search(r"\*\*Finding \((\w+)\)\.\*\* (.*)", block)
-        verdict, sentence = (m.group(1), m.group(2)) if m else ("?", "")
+        m = _FINDING.search(block)
+        verdict, weak, sentence = (m.group(1), m.group(2) or "", m.group(3)) if m else \
+            ("?", "", "")  # fmt: skip
+        change(sid, block, verdict)
         flags = "".join(f" (**{key}**: see its report)" for key in ("dirty", "smoke")
                         if head.get(key, "no") != "no")  # fmt: skip
         (beyond if study.beyond else studies).append(
-            f"| [{sid}]({sid}.md): {study.title} | {study.figures} | **{verdict}** | "
+            f"| [{sid}]({sid}.md): {study.title} | {study.figures} | **{verdict}**{weak} | "
             f"{head.get('seeds', '?')} | {sentence}{flags} |")  # fmt: skip
     previous = directory / "summary.md"
-    last_all = _last_all_line(previous.read_text() if previous.is_file() else "")
-    if all_wall_s is not None:
+    old = previous.read_text() if previous.is_file() else ""
+    last_all, regen = _last_all_line(old), _line(old, "Last regeneration")
+    if all_wall_s is not None and not cached:
         last_all = (f"Last full run (`python -m experiments all`): {all_wall_s / 60:.1f} min "
                     "wall time on this 2-core machine.")  # fmt: skip
+        regen = ""
+    elif all_wall_s is not None:
+        spent = "" if compute_s is None else (
+            f"; the runs themselves took {compute_s / 60:.1f} min of compute when they were "
+            "made (the sum of their recorded wall times, each distinct run once)")  # fmt: skip
+        regen = (f"Last regeneration (`python -m experiments all`): {all_wall_s / 60:.1f} min "
+                 f"wall time, {cached} of {distinct} distinct runs read from the run cache "
+                 f"(judging and writing only){spent}.")  # fmt: skip
     text = [
         "# Reproduced figures",
         "",
-        "Every claim of the paper tested over seeds, paired by seed: *reproduced* (the 95 % "
-        "CI excludes no-effect in the paper's direction), *contradicted* (it excludes it the "
-        "other way) or *inconclusive*. Each report states the tests, the seeds and the code "
-        "it came from (`python -m experiments check-reports` checks that against HEAD).",
+        "Every claim of the paper tested over seeds, paired by seed, on its deciding tests "
+        "together (`pmoloc.verdicts`, docs/verdicts.md): Holm within each figure's set of "
+        "deciding tests and within each study's conditions, a smallest effect size of "
+        "interest (SESOI) with a TOST per test, and five words: *reproduced*, *contradicted*, "
+        "*mixed* (surviving results both ways), *equivalent* (every effect shown within "
+        "±SESOI), *inconclusive*; *underpowered* beside a verdict says some deciding test has "
+        "less than 80 % power at its SESOI. Claims that need every part (fig3a, fig5, fig6) "
+        "are conjunctions. Each report states the tests, the seeds and the code it came from "
+        "(`python -m experiments check-reports` checks that against HEAD).",
         "",
     ]
-    text += [last_all, ""] if last_all else []
+    text += [line for x in (last_all, regen) if x for line in (x, "")]
     text += [*table, ""]
     if len(studies) > 2:
         text += ["## Mechanism studies", "",
                  "Each claim that does not reproduce, tested over a grid of conditions that "
                  "plausibly decide it: under which conditions does it hold? Every finding is "
-                 "generated from the conditions' 95 % CIs (the reports give the grid).", "",
+                 "generated from the conditions' deciding tests, Holm-adjusted over the "
+                 "study's conditions (the reports give the grid).", "",
                  *studies, ""]  # fmt: skip
     if len(beyond) > 2:
         text += ["## Beyond the paper: its future work (Section VI-C)", "",
                  "Multi-step decisions, uncertainty over the horizon and a model with input "
                  "history, each tested as a hypothesis over plants and references, paired by "
                  "seed; the verdicts read as above (*reproduced*: the hypothesis holds under "
-                 "some condition).", "", *beyond, ""]  # fmt: skip
+                 "some condition, after Holm over the conditions).", "", *beyond, ""]  # fmt: skip
+    if len(changes) > 2:
+        text += ["## Verdicts before → now", "",
+                 "Before: each test's 95 % CI on its own, a claim's primary tests combined "
+                 "(contradicted if any, reproduced if all), a study reproduced if any "
+                 "condition's CI lay on the claimed side. Now: the rule above. Why: what in "
+                 "the new rule shaped the verdict (Holm, TOST/SESOI, degenerate data, "
+                 "conjunction, censoring, the robust decider).", "", *changes, ""]  # fmt: skip
     text += entries
     out = directory / "summary.md"
     out.write_text("\n".join(text))
     return out
+
+
+def _line(text: str, start: str) -> str:
+    m = re.search(rf"^{re.escape(start)}.*$", text, re.MULTILINE)
+    return m.group(0) if m else ""
 
 
 def _last_all_line(text: str) -> str:
@@ -426,10 +677,23 @@ def _last_all_line(text: str) -> str:
     return m.group(0) if m else ""
 
 
+def regeneration(results: Sequence[Any]) -> dict[str, float | int]:
+    """What a set of finished figures cost: every distinct run (by identity) once, its
+    recorded wall time summed (``compute_s``), how many of them came from the run cache
+    (``cached``) and how many there were (``distinct``)."""
+    walls: dict[str, float] = {}
+    cached: set[str] = set()
+    for r in results:
+        walls.update(getattr(r, "walls", {}) or {})
+        cached |= set(getattr(r, "cached_keys", ()) or ())
+    return {"compute_s": sum(walls.values()), "cached": len(cached), "distinct": len(walls)}
+
+
 def update_reports(results, out_root: Path, reports: Path = REPORTS,
                    all_wall_s: float | None = None) -> None:  # fmt: skip
     """Copy the figures' reports and PNGs from ``out_root`` into ``reports`` and rebuild its
-    ``summary.md`` (the other figures' entries are kept)."""
+    ``summary.md`` (the other figures' entries are kept); with ``all_wall_s`` (a run of
+    every entry) its regeneration line says what the runs cost and how many were cached."""
     reports.mkdir(parents=True, exist_ok=True)
     for r in results:
         if r.report is None:
@@ -440,7 +704,10 @@ def update_reports(results, out_root: Path, reports: Path = REPORTS,
         shutil.copyfile(out_root / fid / f"{fid}.png", reports / fid / f"{fid}.png")
         if (out_root / fid / DEPENDS).is_file():
             shutil.copyfile(out_root / fid / DEPENDS, reports / fid / DEPENDS)
-    write_summary(reports, all_wall_s)
+    if all_wall_s is None:
+        write_summary(reports)
+    else:
+        write_summary(reports, all_wall_s, **regeneration(results))
 
 
 def depends_digest(text: str) -> str:

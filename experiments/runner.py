@@ -80,6 +80,11 @@ class FigureResult:
     failed: list[str] = field(default_factory=list)
     depends: dict[str, Any] = field(default_factory=dict)  #: what its runs rest on
     hits: int = 0  #: runs read from the cache
+    #: label -> the runs of other entries (``"fig9a: PMOLOC"``) with the same identity
+    shared: dict[str, list[str]] = field(default_factory=dict)
+    shared_scope: tuple[str, ...] = ()  #: the entries the sharing was computed among
+    walls: dict[str, float] = field(default_factory=dict)  #: run identity -> recorded wall (s)
+    cached_keys: frozenset[str] = frozenset()  #: identities of the runs read from the cache
 
 
 def _compose(overrides: Sequence[str], hydra_config: bool = False):
@@ -302,7 +307,7 @@ def run_figures(
     """
     from hydra import initialize_config_dir
 
-    from experiments.reports import finish_figure, write_summary
+    from experiments.reports import finish_figure, regeneration, write_summary
     from pmoloc import runcache
     from pmoloc.tracking import RunTracker
 
@@ -348,6 +353,7 @@ def run_figures(
         )  # fmt: skip
     tasks = [dataclasses.replace(t, parent_run_id=parents[t.fig_id].run_id) for t in tasks]
     counts = {fid: sum(t.fig_id == fid for t in tasks) for fid in ids}
+    sharing = shared_runs(tasks)
     # one computation per identity: the first task of each runs, the others share its record
     groups: dict[str, list[Task]] = {}
     for t in tasks:
@@ -404,7 +410,8 @@ def run_figures(
                 results[fid] = finish_figure(
                     ENTRIES[fid], records[fid], errors[fid], parents[fid], out_root,
                     wall_s=sum(r.wall_s for r in records[fid]), smoke=smoke,
-                    depends=depends[fid], hits=hit_counts[fid],
+                    depends=depends[fid], hits=hit_counts[fid], shared=sharing.get(fid, {}),
+                    scope=tuple(ids),
                 )  # fmt: skip
 
     try:
@@ -422,9 +429,30 @@ def run_figures(
         if todo:
             print(file=sys.stderr)
     ordered = [results[fid] for fid in ids]
-    everything = set(ids) == set(ENTRIES)
-    write_summary(out_root, time.perf_counter() - tic if everything else None)
+    if set(ids) == set(ENTRIES):
+        write_summary(out_root, time.perf_counter() - tic, **regeneration(ordered))
+    else:
+        write_summary(out_root)
     return ordered
+
+
+def shared_runs(tasks: Sequence[Task]) -> dict[str, dict[str, list[str]]]:
+    """Per entry and label, the runs of *other* entries with the same identity at every seed
+    (``{"fig9a": {"PMOLOC": ["fig5: A", ...]}}``), from the tasks' identities: one set of
+    runs, computed once, judged by several figures."""
+    keys: dict[tuple[str, str], list[str]] = {}
+    for t in tasks:
+        keys.setdefault((t.fig_id, t.label), []).append(t.identity["key"])
+    by_runs: dict[tuple[str, ...], list[tuple[str, str]]] = {}
+    for (fid, label), ks in keys.items():
+        by_runs.setdefault(tuple(sorted(ks)), []).append((fid, label))
+    out: dict[str, dict[str, list[str]]] = {}
+    for members in by_runs.values():
+        for fid, label in members:
+            others = [f"{f}: {lab}" for f, lab in members if f != fid]
+            if others:
+                out.setdefault(fid, {})[label] = others
+    return out
 
 
 SMOKE_SEEDS = 2  #: a smoke figure's seeds unless ``seeds=`` says otherwise

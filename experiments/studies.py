@@ -8,13 +8,16 @@ conditions × arms and whose claim function judges every condition), and ends in
 generated from the conditions' CIs (:func:`finding`): where the claim holds, where it is
 reversed, and that the rest include no effect.
 
-A study's verdict answers "does any tried condition give the claim?": ``reproduced`` if at
-least one condition's 95 % CI lies on the claimed side, ``contradicted`` if none does and at
-least one lies on the other side, else ``inconclusive``.
+A study's verdict is :func:`pmoloc.verdicts.decide` over its conditions: every condition's
+deciding test (a :class:`~experiments.figures.Primary` with its SESOI) is Holm-adjusted over
+the study's conditions, so "the claim holds under some condition" keeps a family-wise error
+rate of 5 % however many conditions were tried; *mixed* where surviving conditions point
+both ways, *equivalent* where every condition's effect is shown within ±SESOI.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -26,16 +29,21 @@ from experiments.figures import (
     PAPER,
     Claim,
     Figure,
+    Primary,
     Rows,
     Test,
-    iterations_to,
+    _mag,
+    event_times,
+    iterations_primary,
     per_seed,
+    primary,
+    slope_primary,
     values,
 )
-from pmoloc import stats
+from pmoloc import stats, verdicts
 
 Level = tuple[str, tuple[str, ...]]  #: a value of a swept axis: (label, Hydra overrides)
-Result = stats.Comparison | stats.Trend | stats.Rate
+Result = stats.Comparison | stats.Trend | stats.Rate | verdicts.Evidence  #: reported beside
 SEP = " · "  #: joins row, column and arm in a run's label
 
 
@@ -48,72 +56,81 @@ def estimate(result: Result) -> float:
     return result.rate
 
 
+#: a condition's role (:data:`pmoloc.verdicts.ROLES`) as the heatmap's word for it
+CELL_WORDS = {"for": "reproduced", "against": "contradicted", "negligible": "equivalent",
+              "equivalent": "equivalent", "open": "inconclusive"}  # fmt: skip
+
+
 @dataclass(frozen=True)
 class Finding:
     """A study's conclusion over its conditions (``R x C`` grids, row-major)."""
 
-    verdict: str  #: reproduced / contradicted / inconclusive (see the module docstring)
-    sentence: str  #: the one sentence a reader can trust, generated from the CIs
-    verdicts: tuple[tuple[str, ...], ...]
+    verdict: str  #: a word of :data:`pmoloc.verdicts.WORDS`
+    sentence: str  #: the one sentence a reader can trust, generated from the tests
+    verdicts: tuple[tuple[str, ...], ...]  #: per condition: its part (CELL_WORDS)
     estimate: np.ndarray
     ci_low: np.ndarray
     ci_high: np.ndarray
+    decision: verdicts.Decision | None = None
+    cells: tuple[tuple[str, Primary], ...] = ()  #: (condition, deciding test), row-major
 
 
-def _where(cells: Sequence[tuple[str, Result]], unit: str) -> str:
-    return "; ".join(f"{label} ({estimate(r):+.2f}{unit} [{r.ci_low:+.2f}, {r.ci_high:+.2f}])"
-                     for label, r in cells)  # fmt: skip
+def _where(cells: Sequence[tuple[str, Primary]], unit: str, adjusted: dict[str, float]) -> str:
+    def one(label: str, p: Primary) -> str:
+        e = p.evidence
+        ci = f" [{e.ci_low:+.2f}, {e.ci_high:+.2f}]" if math.isfinite(e.ci_low) else ""
+        return f"{label} ({e.estimate:+.2f}{unit}{ci}, Holm p = {adjusted[label]:.3g})"
+
+    return "; ".join(one(label, p) for label, p in cells)
 
 
-def finding(claim: str, test: str, cells: Sequence[Sequence[tuple[str, Result]]],
+def finding(claim: str, test: str, cells: Sequence[Sequence[tuple[str, Primary]]],
             unit: str = "", source: str = "The paper's claim") -> Finding:  # fmt: skip
-    """Conclude a study from its conditions' tests.
+    """Conclude a study from its conditions' deciding tests, one Holm family.
 
     Args:
         claim: the paper's claim, as a clause ("the saturating cost tracks better than the
             quadratic one").
         test: what each condition's test estimates, with its claimed side ("saturating −
             quadratic, mean tracking error, < 0").
-        cells: ``R x C`` of ``(condition label, test result)``; the result's ``verdict``
-            (reproduced / contradicted / inconclusive) decides.
+        cells: ``R x C`` of ``(condition label, Primary)``.
         unit: appended to the estimates in the sentence.
         source: whose claim it is, the sentence's subject ("The hypothesis" for the studies
             that go beyond the paper).
     """
     flat = [c for row in cells for c in row]
-    holds = [c for c in flat if c[1].verdict == "reproduced"]
-    against = [c for c in flat if c[1].verdict == "contradicted"]
-    n, rest = len(flat), len(flat) - len(holds) - len(against)
+    decision = verdicts.decide([p.evidence for _, p in flat])
+    role = {label: r for (label, _), r in zip(flat, decision.roles, strict=True)}
+    adjusted = {label: q for (label, _), q in zip(flat, decision.adjusted_p, strict=True)}
+    holds = [c for c in flat if role[c[0]] == "for"]
+    against = [c for c in flat if role[c[0]] == "against"]
+    small = [c for c in flat if role[c[0]] in ("negligible", "equivalent")]
+    n = len(flat)
     head = f"{source} that {claim}"
-    ci = f"95 % CI of {test}"
+    how = f"{test}; Holm over the {n} conditions, SESOI ±{flat[0][1].evidence.sesoi:g}{unit}"
+    parts = []
     if holds:
-        text = f"{head} holds under {len(holds)} of the {n} tried conditions ({ci}): " \
-               f"{_where(holds, unit)}"  # fmt: skip
-        if against:
-            text += f"; it is reversed under {_where(against, unit)}"
-        verdict = "reproduced"
-    elif against:
-        text = f"{head} holds under none of the {n} tried conditions ({ci}); it is reversed " \
-               f"under {_where(against, unit)}"  # fmt: skip
-        verdict = "contradicted"
+        parts.append(f"holds under {len(holds)} of the {n} tried conditions ({how}): "
+                     f"{_where(holds, unit, adjusted)}")  # fmt: skip
     else:
-        biggest = max(flat, key=lambda c: abs(estimate(c[1])) if math.isfinite(
-            estimate(c[1])) else -1.0)  # fmt: skip
-        low = min((r.ci_low for _, r in flat), default=math.nan)
-        high = max((r.ci_high for _, r in flat), default=math.nan)
-        text = f"{head} holds under none of the {n} tried conditions ({ci}), nor does its " \
-               f"opposite: every CI includes no effect, all within [{low:+.2f}, {high:+.2f}]" \
-               f"{unit} (largest estimate: {_where([biggest], unit)})"  # fmt: skip
-        verdict = "inconclusive"
-    if rest and (holds or against):
-        text += f"; the other {rest} include no effect"
-    grid = [[c[1] for c in row] for row in cells]
+        parts.append(f"holds under none of the {n} tried conditions ({how})")
+    if against:
+        parts.append(f"it is reversed under {_where(against, unit, adjusted)}")
+    if small:
+        parts.append(f"{len(small)} show an effect within ±SESOI (equivalent)")
+    rest = n - len(holds) - len(against) - len(small)
+    if rest:
+        parts.append(f"{'the other ' if rest < n else ''}{rest} decide nothing at this many seeds")
+    text = f"{head} " + "; ".join(parts)
+    if decision.underpowered:
+        text += " (underpowered: see the power analysis)"
+    est = np.array([[p.evidence.estimate for _, p in row] for row in cells], dtype=float)
     return Finding(
-        verdict, text + ".",
-        tuple(tuple(r.verdict for r in row) for row in grid),
-        np.array([[estimate(r) for r in row] for row in grid], dtype=float),
-        np.array([[r.ci_low for r in row] for row in grid], dtype=float),
-        np.array([[r.ci_high for r in row] for row in grid], dtype=float),
+        decision.verdict, text + ".",
+        tuple(tuple(CELL_WORDS[role[label]] for label, _ in row) for row in cells), est,
+        np.array([[p.evidence.ci_low for _, p in row] for row in cells], dtype=float),
+        np.array([[p.evidence.ci_high for _, p in row] for row in cells], dtype=float),
+        decision, tuple(flat),
     )  # fmt: skip
 
 
@@ -131,8 +148,8 @@ class Study:
             each.
         row_name, col_name: the axes' names.
         arms: the runs compared within a condition (``(label, overrides)``).
-        test: ``(rows of one condition, arm label -> seeds) -> result``: the claim's test,
-            deciding per condition.
+        test: ``(rows of one condition, arm label -> seeds) -> Primary``: the claim's
+            deciding test per condition, with its SESOI.
         test_name: what ``test`` estimates, with its claimed side and units.
         unit: the estimate's unit.
         favourable: the estimate's claimed sign (``less`` / ``greater``), for the heatmap.
@@ -154,14 +171,14 @@ class Study:
     row_name: str
     col_name: str
     arms: tuple[Level, ...]
-    test: Callable[[Rows], Result]
+    test: Callable[[Rows], Primary]
     test_name: str
     unit: str = ""
     favourable: str = "less"
     extra: Callable[[Rows], list[tuple[str, Result]]] = lambda rows: []
     common: tuple[str, ...] = ()
     seeds: int = 5
-    also: tuple[str, str, str, Callable[[Rows], Result]] | None = None
+    also: tuple[str, str, str, Callable[[Rows], Primary]] | None = None
     beyond: bool = False  #: a question beyond the paper (its future work), not a claim of it
 
     @property
@@ -197,26 +214,30 @@ class Study:
                       study=self)  # fmt: skip
 
     def judge(self, rows: Rows) -> Claim:
-        """Every condition's test (primary) and extras, and the :class:`Finding`."""
+        """Every condition's deciding test, the extras beside, and the :class:`Finding`."""
         cells, also, tests = [], [], []
         for r, _ in self.rows:
             line, also_line = [], []
             for c, _ in self.cols:
                 sub = {a: rows[self.label(r, c, a)] for a, _ in self.arms}
-                result = self.test(sub)
-                line.append((f"{r}, {c}", result))
-                tests.append(Test(f"{r}, {c}: {self.test_name}", result))
+                line.append((f"{r}, {c}", _named(f"{r}, {c}", self.test(sub))))
                 if self.also is not None:
-                    also_line.append((f"{r}, {c}", self.also[3](sub)))
-                    tests.append(Test(f"{r}, {c}: {self.also[1]}", also_line[-1][1], False))
-                tests += [Test(f"{r}, {c}: {name}", res, primary=False)
-                          for name, res in self.extra(sub)]  # fmt: skip
+                    also_line.append((f"{r}, {c}", _named(f"{r}, {c}", self.also[3](sub))))
+                tests += [Test(f"{r}, {c}: {name}", res) for name, res in self.extra(sub)]
             cells.append(line)
             also.append(also_line)
         found = finding(self.claim, self.test_name, cells, self.unit, self.source)
-        note = "" if self.also is None else finding(*self.also[:2], also, self.also[2],
-                                                    self.source).sentence  # fmt: skip
-        return Claim(self.claim, tuple(tests), note=note, finding=found)
+        second = None if self.also is None else finding(*self.also[:2], also, self.also[2],
+                                                        self.source)  # fmt: skip
+        note = "" if second is None else f"{second.sentence} Verdict: {second.verdict}."
+        return Claim(self.claim, tuple(p for _, p in found.cells), tuple(tests), note=note,
+                     finding=found, also=second)  # fmt: skip
+
+
+def _named(condition: str, p: Primary) -> Primary:
+    """A condition's deciding test, named by its condition in the report's tables."""
+    ev = dataclasses.replace(p.evidence, name=f"{condition}: {p.evidence.name}")
+    return dataclasses.replace(p, evidence=ev)
 
 
 # ---------------------------------------------------------------- the conditions
@@ -231,10 +252,11 @@ RANDOM, GRID = "++controller.candidates=random", "++controller.candidates=grid"
 SURROGATE_RANDOM_INIT = ("plant=gp_surrogate", "plant.init_dataset=null")  # N random actions
 
 
-def _mean_error_diff(a: str, b: str) -> Callable[[Rows], Result]:
-    def test(rows: Rows) -> Result:
-        return stats.paired(values(rows, a, "mean_tracking_error"),
-                            values(rows, b, "mean_tracking_error"), "less")  # fmt: skip
+def _mean_error_diff(a: str, b: str) -> Callable[[Rows], Primary]:
+    def test(rows: Rows) -> Primary:
+        ea, eb = values(rows, a, "mean_tracking_error"), values(rows, b, "mean_tracking_error")
+        return primary("error", f"{a} − {b}, mean tracking error (°), < 0", ea - eb, "less",
+                       _mag(np.r_[ea, eb]))  # fmt: skip
 
     return test
 
@@ -248,9 +270,9 @@ def _cost_extra(rows: Rows) -> list[tuple[str, Result]]:
 SIGMAS = (0.01, 0.1, 1.0)
 
 
-def _sigma_test(rows: Rows) -> Result:
-    grid = np.stack([values(rows, f"σc={s}", "overshoot_pct") for s in SIGMAS])
-    return stats.trend(SIGMAS, grid, "increasing", log_x=True)
+def _sigma_test(rows: Rows) -> Primary:
+    levels = {f"σc={s}": rows[f"σc={s}"] for s in SIGMAS}
+    return slope_primary("overshoot", levels, "overshoot_pct", "greater", True, "overshoot (%)")
 
 
 def _sigma_extra(rows: Rows) -> list[tuple[str, Result]]:
@@ -258,9 +280,11 @@ def _sigma_extra(rows: Rows) -> list[tuple[str, Result]]:
     return [("mean tracking error (°) vs log10 σc", stats.trend(SIGMAS, grid, None, log_x=True))]
 
 
-def _lambda_test(rows: Rows) -> Result:
-    return stats.paired(values(rows, "λ=0.01", "final_tracking_error"),
-                        values(rows, "λ=0.1", "final_tracking_error"), "greater")  # fmt: skip
+def _lambda_test(rows: Rows) -> Primary:
+    a = values(rows, "λ=0.01", "final_tracking_error")
+    b = values(rows, "λ=0.1", "final_tracking_error")
+    return primary("error", "λ=0.01 − λ=0.1, final tracking error (°), > 0", a - b, "greater",
+                   _mag(np.r_[a, b]))  # fmt: skip
 
 
 def _lambda_extra(rows: Rows) -> list[tuple[str, Result]]:
@@ -269,15 +293,21 @@ def _lambda_extra(rows: Rows) -> list[tuple[str, Result]]:
                           values(rows, "λ=0.1", "mean_tracking_error")))]  # fmt: skip
 
 
-def _ilmpc_test(rows: Rows) -> Result:
-    its = iterations_to("converged_iteration")
-    return stats.paired(per_seed(rows, "PMOLOC", its), per_seed(rows, "ILMPC", its), "less")
+def _ilmpc_test(rows: Rows) -> Primary:
+    return iterations_primary(
+        "PMOLOC − ILMPC, iterations to ε (first hit), < 0",
+        event_times(rows, "PMOLOC", "converged_iteration"),
+        event_times(rows, "ILMPC", "converged_iteration"),
+        "less",
+    )
 
 
 def _ilmpc_extra(rows: Rows) -> list[tuple[str, Result]]:
-    its = iterations_to("sustained_iteration")
-    return [("PMOLOC − ILMPC, iterations to sustained ε",
-             stats.paired(per_seed(rows, "PMOLOC", its), per_seed(rows, "ILMPC", its))),
+    return [("PMOLOC − ILMPC, iterations to sustained ε (log-rank)",
+             verdicts.logrank_evidence("PMOLOC − ILMPC, iterations to sustained ε",
+                                       *event_times(rows, "PMOLOC", "sustained_iteration"),
+                                       *event_times(rows, "ILMPC", "sustained_iteration"),
+                                       "less", 1.0)),
             ("PMOLOC − ILMPC, mean tracking error (°)",
              stats.paired(values(rows, "PMOLOC", "mean_tracking_error"),
                           values(rows, "ILMPC", "mean_tracking_error")))]  # fmt: skip
@@ -288,13 +318,16 @@ def _first_last(row: dict) -> tuple[float, float]:
     return float(np.mean(errs[-3:])), float(np.mean(errs[:2]))
 
 
-def _small_data_test(rows: Rows) -> Result:
+def _small_data_test(rows: Rows) -> Primary:
     last_first = np.array([_first_last(r) for r in rows["PMOLOC"]])
-    return stats.paired(last_first[:, 0], last_first[:, 1], "less")
+    return primary("error", "mean error of the last three − first two commands (°), < 0",
+                   last_first[:, 0] - last_first[:, 1], "less", _mag(last_first))  # fmt: skip
 
 
-def _overshoot_below_5(rows: Rows) -> Result:
-    return stats.one_sample(values(rows, "PMOLOC", "overshoot_pct"), 5.0, "less")
+def _overshoot_below_5(rows: Rows) -> Primary:
+    over = values(rows, "PMOLOC", "overshoot_pct")
+    return primary("overshoot", "overshoot of the final step (%) − 5, < 0", over - 5.0, "less",
+                   _mag(over))  # fmt: skip
 
 
 def _steps(low: float, high: float, n: int = 8) -> str:
@@ -332,11 +365,12 @@ MPC = ("controller=pmoloc_mpc", "controller.propagation=mean")
 FITC = "mm, FITC m=20"  #: moment matching through the GP's sparse approximation
 
 
-def _over(levels: Sequence[float], name: str, key: str, expect: str | None, log_x: bool
-          ) -> Callable[[Rows], Result]:  # fmt: skip
-    def test(rows: Rows) -> Result:
-        grid = np.stack([values(rows, f"{name}={v}", key) for v in levels])
-        return stats.trend(levels, grid, expect, log_x=log_x)
+def _over(levels: Sequence[float], name: str, key: str, expect: str, log_x: bool
+          ) -> Callable[[Rows], Primary]:  # fmt: skip
+    def test(rows: Rows) -> Primary:
+        sub = {f"{name}={v}": rows[f"{name}={v}"] for v in levels}
+        side = {"decreasing": "less", "increasing": "greater"}.get(expect, expect)
+        return slope_primary("error", sub, key, side, log_x, "mean tracking error (°)")
 
     return test
 
@@ -363,12 +397,19 @@ def ms_per_decision(row: dict) -> float:
     return 1e3 * float(row["policy_time_s"]) / (per_iteration * len(its))
 
 
-def _costs_more(a: str, b: str) -> Callable[[Rows], Result]:
-    def test(rows: Rows) -> Result:
-        return stats.paired(per_seed(rows, a, ms_per_decision), per_seed(rows, b, ms_per_decision),
-                            "greater")  # fmt: skip
+def _costs_more(a: str, b: str) -> Callable[[Rows], Primary]:
+    def test(rows: Rows) -> Primary:
+        ma, mb = per_seed(rows, a, ms_per_decision), per_seed(rows, b, ms_per_decision)
+        return primary("decision_ms", f"{a} − {b}, compute per decision (ms), > 0", ma - mb,
+                       "greater", _mag(np.r_[ma, mb]))  # fmt: skip
 
     return test
+
+
+def _model_rmse_lower(rows: Rows) -> Primary:
+    a, b = values(rows, "k=2", "model_rmse_deg_mean"), values(rows, "k=0", "model_rmse_deg_mean")
+    return primary("model_rmse", "k=2 − k=0, model one-step RMSE (°), < 0", a - b, "less",
+                   _mag(np.r_[a, b]))  # fmt: skip
 
 
 ERROR_KEYS = (("mean_tracking_error", "mean tracking error (°)"),
@@ -453,9 +494,7 @@ BEYOND_LIST = [
                                         ("model_time_s", "model learning (s per run)"))),
         seeds=5, beyond=True,
         also=("k = 2 lowers the model's one-step error", "k=2 − k=0, model one-step RMSE (°), "
-              "< 0", "°", lambda rows: stats.paired(values(rows, "k=2", "model_rmse_deg_mean"),
-                                                    values(rows, "k=0", "model_rmse_deg_mean"),
-                                                    "less"))),
+              "< 0", "°", _model_rmse_lower)),
 ]  # fmt: skip
 
 STUDY_LIST = [
@@ -521,7 +560,8 @@ STUDY_LIST = [
         (("nominal", ()), ("unit 1", ("plant.unit=1",))),
         "actuator", "fabrication",
         (("PMOLOC", ("controller=pmoloc", *PAPER)), ("ILMPC", ("controller=ilmpc",))),
-        _ilmpc_test, "PMOLOC − ILMPC, iterations to ε (first hit; never = run length + 1), < 0",
+        _ilmpc_test,
+        "PMOLOC − ILMPC, iterations to ε (first hit; censored at run end; log-rank), < 0",
         " iterations", "less", _ilmpc_extra, (), seeds=10),
     Study(
         "study-small-data", "Learning from little data on the GP surrogate: data size, noise",

@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 
 from experiments.__main__ import main as experiments_main
-from experiments.figures import FIGURES, PAPER
+from experiments.figures import FIGURES, PAPER, primary
 from experiments.reports import parse_header
-from experiments.runner import compose_run, run_figures
+from experiments.runner import Task, compose_run, run_figures, shared_runs
 from experiments.studies import ENTRIES, STUDIES, finding
-from pmoloc import stats
-from pmoloc.stats import VERDICTS
+from pmoloc import runcache
+from pmoloc.verdicts import WORDS as VERDICTS
 
 
 def test_studies_are_entries_of_the_command_line(capsys: pytest.CaptureFixture[str]) -> None:
@@ -31,40 +31,55 @@ def test_studies_are_entries_of_the_command_line(capsys: pytest.CaptureFixture[s
     assert list(ENTRIES)[: len(FIGURES)] == list(FIGURES)
 
 
-def _cmp(diff: float, spread: float = 0.1) -> stats.Comparison:
-    """A paired comparison over 8 seeds whose mean difference is ``diff``."""
+def _cmp(diff: float, spread: float = 0.1):
+    """A condition's deciding test: tracking-error differences over 8 seeds, mean ``diff``."""
     noise = np.linspace(-spread, spread, 8)
-    return stats.paired(diff + noise, np.zeros(8), "less")
+    return primary("error", "d", diff + noise, "less", 10.0)
 
 
 def test_finding_says_where_the_claim_holds_where_it_is_reversed_and_the_rest() -> None:
     cells = [[("N=10, latent", _cmp(-1.0)), ("N=10, total", _cmp(0.0, 2.0))],
-             [("N=120, latent", _cmp(0.8)), ("N=120, total", _cmp(0.01, 1.0))]]  # fmt: skip
+             [("N=120, latent", _cmp(0.8)), ("N=120, total", _cmp(0.01, 0.1))]]  # fmt: skip
     f = finding("the saturating cost tracks better", "sat − quad, error (°), < 0", cells, "°")
-    assert f.verdict == "reproduced"
-    assert f.verdicts == (("reproduced", "inconclusive"), ("contradicted", "inconclusive"))
+    assert f.verdict == "mixed"  # surviving conditions point both ways
+    assert f.verdicts == (("reproduced", "inconclusive"), ("contradicted", "equivalent"))
+    assert f.decision.roles == ("for", "open", "against", "equivalent")
     s = f.sentence
     assert s.startswith("The paper's claim that the saturating cost tracks better holds under 1 "
-                        "of the 4 tried conditions (95 % CI of sat − quad, error (°), < 0): "
-                        "N=10, latent (-1.00°")  # fmt: skip
-    assert "reversed under N=120, latent (+0.80°" in s and "the other 2 include no effect" in s
-    assert "N=10, total" not in s and s.endswith(".")
+                        "of the 4 tried conditions (sat − quad, error (°), < 0; Holm over the 4 "
+                        "conditions, SESOI ±0.5°): N=10, latent (-1.00°")  # fmt: skip
+    assert "reversed under N=120, latent (+0.80°" in s and "1 show an effect within ±SESOI" in s
+    assert "the other 1 decide nothing" in s and "N=10, total (" not in s and s.endswith(".")
     np.testing.assert_allclose(f.estimate, [[-1.0, 0.0], [0.8, 0.01]], atol=1e-12)
     assert np.all(f.ci_low <= f.estimate) and np.all(f.estimate <= f.ci_high)
+    q = f.decision.adjusted_p[0]
+    assert f"Holm p = {q:.3g}" in s
 
 
 def test_finding_when_the_claim_is_only_reversed_or_nowhere_decided() -> None:
-    f = finding("X", "t", [[("a", _cmp(0.5)), ("b", _cmp(0.0, 1.0))]])
+    f = finding("X", "t", [[("a", _cmp(0.9)), ("b", _cmp(0.0, 2.0))]])
     assert f.verdict == "contradicted"
     assert "holds under none of the 2 tried conditions" in f.sentence
-    assert "reversed under a (+0.50" in f.sentence and "the other 1 include no effect" in f.sentence
+    assert "reversed under a (+0.90" in f.sentence and "the other 1 decide nothing" in f.sentence
     f = finding("X", "t", [[("a", _cmp(0.3, 2.0)), ("b", _cmp(-0.1, 1.0))]])
     assert f.verdict == "inconclusive"
-    lo, hi = f.ci_low.min(), f.ci_high.max()
-    assert "holds under none of the 2 tried conditions (95 % CI of t), nor does its opposite: " \
-           f"every CI includes no effect, all within [{lo:+.2f}, {hi:+.2f}] (largest " \
-           "estimate: a (+0.30" in f.sentence  # fmt: skip
-    assert "reversed" not in f.sentence
+    assert "holds under none of the 2 tried conditions" in f.sentence
+    assert "2 decide nothing" in f.sentence and "reversed" not in f.sentence
+    f = finding("X", "t", [[("a", _cmp(0.01, 0.1)), ("b", _cmp(-0.02, 0.1))]])
+    assert f.verdict == "equivalent" and "2 show an effect within ±SESOI" in f.sentence
+
+
+def test_a_lone_raw_hit_does_not_survive_holm_over_the_conditions() -> None:
+    """One condition at raw p ≈ 0.03 among 12: reproduced alone, not after Holm (the former
+    any-condition rule called such a study reproduced)."""
+    z = np.linspace(-1.0, 1.0, 10)
+    hit = primary("error", "d", -0.8 + z / z.std(ddof=1), "less", 10.0)  # t = 2.53, 9 df
+    assert 0.05 / 12 < hit.evidence.p_value < 0.05
+    assert finding("X", "t", [[("hit", hit)]]).verdict == "reproduced"
+    rest = [[(f"c{i}", _cmp(0.0, 2.0))] for i in range(11)]
+    f = finding("X", "t", [[("hit", hit)], *rest])
+    assert f.decision.roles[0] == "open" and f.verdict == "inconclusive"
+    assert f.decision.adjusted_p[0] == min(1.0, 12 * hit.evidence.p_value)
 
 
 def _row(err: float, overshoot: float = 3.0) -> dict:
@@ -91,7 +106,8 @@ def test_study_cost_judges_every_condition_from_its_own_runs() -> None:
     where = f"{study.rows[0][0]}, {study.cols[0][0]} (-1.00°"
     assert f"holds under 1 of the {len(study.rows) * len(study.cols)}" in claim.finding.sentence
     assert where in claim.finding.sentence
-    assert sum(t.primary for t in claim.tests) == len(study.rows) * len(study.cols)
+    assert len(claim.primary) == len(study.rows) * len(study.cols)
+    assert not any(t.primary for t in claim.tests)
     assert study.identical_columns(rows) == []
     (c0, _), (c1, _) = study.cols[:2]
     for r, _ in study.rows:  # the second column a copy of the first: it changed nothing
@@ -161,7 +177,25 @@ def test_fig9b_has_random_and_grid_rows_and_the_claim_is_judged_on_the_random_on
     holds = fig.claim(_m_rows((10.0, 4.0, 2.5), (3.0, 3.0, 3.0)))
     assert holds.verdict == "reproduced"
     flat = fig.claim(_m_rows((3.0, 3.0, 3.0), (10.0, 4.0, 2.5)))
-    assert flat.verdict == "inconclusive"
+    assert flat.verdict == "equivalent"  # the slopes are shown within ±SESOI
     grid_tests = [t for t in flat.tests if "grid" in t.name]
     assert grid_tests and not any(t.primary for t in grid_tests)
     assert any(t.result.verdict == "reproduced" for t in grid_tests)  # reported beside
+
+
+def test_runs_shared_by_several_figures_are_found_from_their_identities() -> None:
+    """fig5 A, fig9a PMOLOC, fig9b M=120 random, fig9c PMOLOC and fig9d saturating are one
+    set of runs; fig3a, fig3b σc=0.1 and fig3c λ=0.1 another: found by composing them."""
+    tasks = []
+    for fid in ("fig3a", "fig3b", "fig3c", "fig5", "fig9a", "fig9b", "fig9c", "fig9d"):
+        fig = FIGURES[fid]
+        for label, overrides in fig.runs:
+            cfg = compose_run([*fig.common, *overrides, "seed=0"])
+            tasks.append(Task(fid, label, (), 0, "", "", False,
+                              identity=runcache.identity(cfg).as_dict()))  # fmt: skip
+    shared = shared_runs(tasks)
+    assert sorted(shared["fig5"]["A"]) == ["fig9a: PMOLOC", "fig9b: M=120, random",
+                                           "fig9c: PMOLOC", "fig9d: saturating"]  # fmt: skip
+    assert sorted(shared["fig3a"]["PMOLOC"]) == ["fig3b: σc=0.1", "fig3c: λ=0.1"]
+    assert "fig5: A" in shared["fig9d"]["saturating"]
+    assert "PILCO" not in shared.get("fig9a", {}) and "quadratic" not in shared["fig9d"]
