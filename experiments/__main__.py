@@ -27,11 +27,11 @@ Each figure logs a parent MLflow run (experiment figure-<id>) with its runs nest
 writes <id>.md (tables over seeds with 95 % CIs, the claim's tests and verdict), <id>/<id>.png
 and .pdf, and summary.md. A study (study-<name>: a claim's test over a grid of conditions)
 logs to experiment study-<name> and draws a heatmap of the conditions; its report ends in a
-finding generated from the CIs. "all" runs every figure and study; a run shared by several
-figures is computed once. check-reports calls a report fresh when every run it rests on has
-the same identity now (its <id>/depends.json), and names what changed. Exit status: 0 if
-every figure finished, 1 if a run failed, 2 for a usage error or a refused --update-reports,
-130 if interrupted.
+finding generated from the conditions' deciding tests (Holm over the conditions). "all" runs
+every figure and study; a run shared by several figures is computed once. check-reports calls
+a report fresh when every run it rests on has the same identity now (its <id>/depends.json),
+and names what changed. Exit status: 0 if every figure finished, 1 if a run failed, 2 for a
+usage error or a refused --update-reports, 130 if interrupted.
 """
 
 from __future__ import annotations

@@ -3,7 +3,10 @@
 Each :class:`Figure` names its runs (a label and Hydra overrides on top of
 ``conf/config.yaml``), how many seeds its report uses, the paper's numbers, how to draw it,
 and its claim: a function of the runs' summaries over seeds that returns a :class:`Claim`
-(a verdict of :data:`pmoloc.stats.VERDICTS` decided by the tests it lists).
+whose verdict (a word of :data:`pmoloc.verdicts.WORDS`) comes from its deciding tests
+(:class:`Primary`: an :class:`~pmoloc.verdicts.Evidence` with its SESOI and why, decided per
+metric by :data:`DECIDERS`) through :func:`pmoloc.verdicts.decide` (one Holm family) or, for a
+claim that needs every part, :func:`pmoloc.verdicts.decide_all`.
 :mod:`experiments.runner` executes them.
 
 Every run of a figure is repeated for seeds ``0..K-1`` (the one ``seed`` of the config feeds

@@ -339,7 +339,7 @@ def _judging(claim: Claim, fid: str, result, what: str) -> list[str]:
         *sesoi_lines(claim), "",
         "### Power analysis", "",
         *power_table(claim), "",
-        "### Runs shared with other figures and studies", "",
+        "### Shared with other figures and studies: the same runs", "",
         *shared_lines(result), "",
     ]  # fmt: skip
 
@@ -349,8 +349,7 @@ def render_study(fig: Figure, result, lines: list[str]) -> str:
     study, claim = fig.study, result.claim
     k = len(result.seeds)
     before = before_line(fig.id, claim)
-    flag = " (*underpowered*)" if claim.decision.underpowered else ""
-    summary = [SUMMARY_START, f"**Finding ({claim.verdict}).**{flag} {claim.finding.sentence}",
+    summary = [SUMMARY_START, f"**Finding ({claim.verdict}).** {claim.finding.sentence}",
                *(["", before] if before else []), SUMMARY_END]  # fmt: skip
     also = []
     if claim.also is not None:

@@ -368,7 +368,7 @@ def signflip_power(
     where no outcome can reach α: the smallest two-sided p of ``n`` values is ``2 / 2**n``
     (0.0625 at n = 5).
     """
-    if 2.0 / 2.0**n >= alpha:
+    if math.ldexp(2.0, -n) >= alpha:  # 2 / 2**n without overflow at large n
         return 0.0
     if n < 2 or not (math.isfinite(sd) and sd > 0):
         return math.nan

@@ -24,6 +24,7 @@ from experiments.reports import (
     depends_digest,
     parse_header,
     provenance_lines,
+    report_problems,
     update_reports,
     write_summary,
 )
@@ -32,7 +33,7 @@ from experiments.studies import ENTRIES, STUDIES
 from pmoloc import runcache
 from pmoloc.build import build_experiment
 from pmoloc.provenance import CODE_DIRS, tree_ids
-from pmoloc.stats import VERDICTS
+from pmoloc.verdicts import WORDS as VERDICTS
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -61,6 +62,10 @@ def test_figure_runs_in_smoke_mode_and_writes_figure_and_report(fid: str, tmp_pa
     report = (tmp_path / "out" / f"{fid}.md").read_text()
     assert all(label in report for label, _ in fig.runs) and "**Verdict: " in report
     assert parse_header(report)["smoke"].startswith("yes")
+    assert report_problems(fid, report, tmp_path / "out") == []  # complete: every table
+    for section in ("### Deciding tests", "p (Holm)", "SESOI", "### Power analysis",
+                    "The paper: ", "Before → now: "):  # fmt: skip
+        assert section in report, section
     for paper in fig.paper.values():  # the paper's numbers stand beside ours
         assert all(f"(paper {v:.2f})" in report for v in paper.values())
     assert (tmp_path / "out" / "summary.md").is_file()
@@ -253,6 +258,52 @@ def test_updating_one_report_keeps_the_other_summary_entries(tmp_path: Path) -> 
     assert all(f"[{sid}]({sid}.md)" in studies for sid in STUDIES)
     assert "10.0 min" in summary  # the last full run's time is kept
     assert (reports / "fig9d.md").read_text() == new
+
+
+def test_a_regeneration_from_the_cache_keeps_the_last_full_run_line(tmp_path: Path) -> None:
+    """A run of every entry that read its runs from the cache states its own wall time and
+    the runs' recorded compute beside the last full run's line, never over it."""
+    head = tree_ids()
+    for fid in ENTRIES:
+        (tmp_path / f"{fid}.md").write_text(_fake_report(fid, head))
+    write_summary(tmp_path, all_wall_s=2622.0)  # computed every run: the full run's line
+    full = "Last full run (`python -m experiments all`): 43.7 min"
+    assert full in (tmp_path / "summary.md").read_text()
+    write_summary(tmp_path, all_wall_s=90.0, compute_s=2400.0, cached=500, distinct=500)
+    text = (tmp_path / "summary.md").read_text()
+    assert full in text
+    assert "Last regeneration (`python -m experiments all`): 1.5 min wall time, 500 of 500 " \
+           "distinct runs read from the run cache" in text  # fmt: skip
+    assert "40.0 min of compute when they were made" in text
+    write_summary(tmp_path)  # a run of some entries keeps both lines
+    assert full in (tmp_path / "summary.md").read_text()
+    assert "Last regeneration" in (tmp_path / "summary.md").read_text()
+    write_summary(tmp_path, all_wall_s=600.0)  # a new full run replaces both
+    text = (tmp_path / "summary.md").read_text()
+    assert "10.0 min" in text and full not in text and "Last regeneration" not in text
+
+
+def test_summary_tables_the_verdicts_before_and_now(tmp_path: Path) -> None:
+    head = tree_ids()
+    for fid in ENTRIES:
+        (tmp_path / f"{fid}.md").write_text(_fake_report(fid, head))
+    why = "Holm: 1 test(s) with raw p < 0.05 do not survive"
+    fig = _fake_report("fig9b", head).replace(
+        "**Verdict: inconclusive.**", "**Verdict: inconclusive.** (*underpowered*)").replace(
+        "<!-- /summary -->", f"\nBefore → now: reproduced → inconclusive — {why}.\n"
+        "<!-- /summary -->")  # fmt: skip
+    (tmp_path / "fig9b.md").write_text(fig)
+    study = _fake_report("study-horizon", head).replace(
+        "**Finding (inconclusive).**", "**Finding (mixed).**").replace(
+        "<!-- /summary -->", "\nBefore → now: reproduced → mixed — surviving results point "
+        "both ways.\n<!-- /summary -->")  # fmt: skip
+    (tmp_path / "study-horizon.md").write_text(study)
+    text = write_summary(tmp_path).read_text()
+    assert "## Verdicts before → now" in text
+    assert f"| [fig9b](fig9b.md) | reproduced | **inconclusive** | {why} |" in text
+    assert "| [study-horizon](study-horizon.md) | reproduced | **mixed** | surviving" in text
+    assert "| **inconclusive** (*underpowered*) | 0-9 |" in text
+    assert "| **mixed** | 0-4 | Nowhere: the claim of study-horizon. |" in text
 
 
 def test_committed_reports_are_fresh() -> None:

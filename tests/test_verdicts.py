@@ -523,3 +523,11 @@ def test_logrank_evidence_decides_nothing_without_events_or_runs():
     few = logrank_evidence("x", [1, 2], [10, 10], [3, 4, 5], [10] * 3, "less", 1.0)
     assert math.isnan(few.p_value) and "n = 2 < 3" in few.test
     assert decide([none]).verdict == "inconclusive"
+
+
+def test_seeds_needed_for_a_wide_pilot_spread_needs_no_overflow():
+    """A pilot SD 20 times the SESOI needs thousands of seeds: the search passes n = 1024,
+    where 2**n overflows a float, and still returns the t answer for the sign-flip test."""
+    n = seeds_needed(1.0, 20.0, test="signflip")
+    assert n == seeds_needed(1.0, 20.0, test="t") and n > 1024
+    assert signflip_power(1.0, 20.0, 5000) == pytest.approx(t_power(1.0, 20.0, 5000))
