@@ -283,6 +283,35 @@ def test_a_regeneration_from_the_cache_keeps_the_last_full_run_line(tmp_path: Pa
     assert "10.0 min" in text and full not in text and "Last regeneration" not in text
 
 
+def test_a_run_of_every_entry_from_the_cache_states_its_regeneration(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The path of `all --update-reports` on a one-entry project: the first run computes and
+    writes the last full run's line; the second reads every run from the cache and adds its
+    regeneration line (wall time, cached runs, the runs' recorded compute) beside it."""
+    from experiments import runner
+
+    monkeypatch.setattr(runner, "ENTRIES", {"fig9d": ENTRIES["fig9d"]})
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    args = (["fig9d"], ["smoke=true", f"mlflow.tracking_uri={uri}"], tmp_path / "out")
+    (first,) = run_figures(*args, seeds=1, jobs=1, cache=tmp_path / "cache")
+    assert first.hits == 0 and not first.cached_keys
+    assert "Last full run" in (tmp_path / "out" / "summary.md").read_text()
+    (again,) = run_figures(*args, seeds=1, jobs=1, cache=tmp_path / "cache")
+    assert again.hits == 2 and again.cached_keys == frozenset(first.walls)
+    assert again.walls == first.walls  # the recorded wall times, not the time of reading
+    text = (tmp_path / "out" / "summary.md").read_text()
+    assert "Last full run" in text
+    minutes = sum(first.walls.values()) / 60
+    assert "2 of 2 distinct runs read from the run cache" in text
+    assert f"the runs themselves took {minutes:.1f} min of compute" in text
+    reports = tmp_path / "reports"
+    update_reports([again], tmp_path / "out", reports, all_wall_s=6.0)
+    text = (reports / "summary.md").read_text()
+    assert "Last regeneration (`python -m experiments all`): 0.1 min wall time, 2 of 2" in text
+    assert "Last full run" not in text  # this reports/ never had a full run
+
+
 def test_summary_tables_the_verdicts_before_and_now(tmp_path: Path) -> None:
     head = tree_ids()
     for fid in ENTRIES:
