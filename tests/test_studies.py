@@ -199,3 +199,45 @@ def test_runs_shared_by_several_figures_are_found_from_their_identities() -> Non
     assert sorted(shared["fig3a"]["PMOLOC"]) == ["fig3b: σc=0.1", "fig3c: λ=0.1"]
     assert "fig5: A" in shared["fig9d"]["saturating"]
     assert "PILCO" not in shared.get("fig9a", {}) and "quadratic" not in shared["fig9d"]
+
+
+def _synthetic_row(rng: np.random.Generator, seed: int) -> dict:
+    """A run's summary with every metric a claim reads (random, positive, seeded)."""
+    its = [{"tracking_error": float(rng.gamma(4.0, 1.0)), "relative_error": float(
+        rng.uniform(0.0, 0.1)), "num_data": 10 + 5 * i} for i in range(6)]  # fmt: skip
+    hit = int(rng.integers(0, 6)) if rng.random() < 0.6 else None
+    return {"seed": seed, "mean_tracking_error": float(rng.gamma(4.0, 1.0)),
+            "final_tracking_error": float(rng.gamma(3.0, 1.0)),
+            "overshoot_pct": float(rng.lognormal(1.0, 0.8)),
+            "settling_time_s": float(rng.uniform(0.2, 2.5)), "step_duration_s": 3.0,
+            "converged": int(hit is not None), "converged_iteration": hit,
+            "sustained_iteration": hit if rng.random() < 0.5 else None,
+            "compute_time_s": float(rng.uniform(1, 2)), "policy_time_s": float(rng.uniform(1, 2)),
+            "model_rmse_deg_mean": float(rng.uniform(0.3, 0.6)), "iterations": its}  # fmt: skip
+
+
+@pytest.mark.parametrize("fid", list(ENTRIES))
+def test_every_claim_decides_by_declared_sesois_and_the_metrics_decider(fid: str) -> None:
+    """Every figure and study: each deciding test has a SESOI > 0 with a rationale and its
+    metric's decider (sign-flip for overshoot and settling, log-rank for iterations to ε, the
+    exact binomial for rates, t for tracking errors); fig3a, fig5, fig6 are conjunctions."""
+    rng = np.random.default_rng(7)
+    fig = ENTRIES[fid]
+    rows = {label: [_synthetic_row(rng, s) for s in range(10)] for label, _ in fig.runs}
+    claim = fig.claim(rows)
+    assert claim.primary and claim.verdict in VERDICTS
+    assert len(claim.decision.adjusted_p) == len(claim.primary)
+    assert claim.conjunction == (fid in ("fig3a", "fig5", "fig6"))
+    for p in claim.primary:
+        e = p.evidence
+        assert e.sesoi > 0 and len(p.rationale) > 20 and p.decider, e.name
+        if "overshoot" in e.name or "settling" in e.name or "relative error" in e.name:
+            assert e.kind == "signflip" and "sign-flip" in p.decider, e.name
+        elif "iterations to ε" in e.name:
+            assert e.test.startswith("log-rank") and "censored" in p.decider, e.name
+        elif "converged" in e.name:
+            assert e.kind == "rate" and "binomial" in p.decider, e.name
+        elif "tracking error" in e.name or "error of the last" in e.name:
+            assert e.kind == "t" and p.unit.startswith("°"), e.name
+    if fig.study is None:
+        assert claim.paper.startswith(("Fig.", "Table I"))
