@@ -4,7 +4,8 @@ A claim is judged on its *primary* tests, each an :class:`Evidence`: an estimate
 (0 = no effect), its CI, a two-sided p against 0, a TOST p against the smallest effect size of
 interest (SESOI, ``±sesoi``), the claimed direction and what its power at the SESOI was.
 :func:`decide` turns a set of them into one word of :data:`WORDS` (the rule is written there,
-once, with its error rate) and an *underpowered* flag.
+once, with its error rate) and an *underpowered* flag; :func:`decide_all` does the same for a
+claim that needs every part to hold (a conjunction, with its own error rates).
 
 Builders of :class:`Evidence`:
 
@@ -12,6 +13,8 @@ Builders of :class:`Evidence`:
 * :func:`signflip_evidence` -- the same by a sign-flip permutation test (skewed or bounded
   metrics), with a BCa bootstrap CI (:func:`bca_ci`) and the median beside the mean;
 * :func:`rate_evidence` -- a proportion against a threshold (exact binomial tests).
+* :func:`logrank_evidence` -- iterations to an event in two arms, censored at each run's end
+  (log-rank test, Kaplan–Meier medians).
 
 Power (:func:`t_power`, :func:`signflip_power`, :func:`rate_power`, :func:`seeds_needed`) and
 censored times to an event (:func:`km_median`, :func:`logrank`) complete it.
