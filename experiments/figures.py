@@ -259,12 +259,13 @@ def slope_primary(metric: str, rows: Rows, key: str, expect: str, log_x: bool, w
     slopes, magnitude = stats.seed_slopes(params, grid, log_x=log_x)
     name = labels[0].split("=")[0]
     span = math.log10(params[-1] / params[0]) if log_x else params[-1] - params[0]
-    per = "decade" if log_x else f"unit of {name}"
-    unit = f"{SESOI[metric][1]}/{per}".replace("points/", "points per ")
+    per = f"decade of {name}" if log_x else f"unit of {name}"
+    unit = f"{SESOI[metric][1]}/{'decade' if log_x else per}".replace("points/", "points per ")
     sign = "> 0" if expect == "greater" else "< 0"
-    return primary(metric, f"{what}: slope per {per} of {name} over {', '.join(labels)}, {sign}",
+    return primary(metric, f"{what}: slope per {per} over {', '.join(labels)}, {sign}",
                    slopes, expect, magnitude, per=span, unit=unit,
-                   rationale=f"over the swept range ({span:g} {per}s)")  # fmt: skip
+                   rationale=f"over the swept range of {name}, {params[0]:g} to {params[-1]:g}"
+                   + (f" ({span:g} decades)" if log_x else ""))  # fmt: skip
 
 
 def _beside_trend(rows: Rows, key: str, expect: str | None, log_x: bool, what: str,
