@@ -63,8 +63,8 @@ PROTOCOLS: dict[str, type] = {"controller": Controller, "plant": Plant, "referen
 BOUND_KEYS = frozenset({"u_min", "u_max", "x_min", "x_max"})  #: the actuator's, given to builders
 #: The shortest control period ``plant.dt``, s: the simulator's internal integration step
 #: (:class:`~pmoloc.plants.sim.SoftActuatorSim`'s ``substep``, docs/plants.md), of which every
-#: period is a multiple. Checked before the reference is sampled at ``dt`` (a period of 1e-9 s would ask
-#: for 4e10 samples, allocated in one call no signal can interrupt). A rig's is longer
+#: period is a multiple. Checked before the reference is sampled at ``dt`` (a period of 1e-9 s
+#: would ask for 4e10 samples, allocated in one call no signal can interrupt). A rig's is longer
 #: (:data:`pmoloc.plants.hardware.MIN_DT_S`), checked by its builder.
 MIN_DT = 0.005
 
