@@ -171,7 +171,8 @@ def test_pairs_only_between_groups_sharing_seeds_and_paired_by_seed() -> None:
     assert pairs == [("mean_tracking_error", "m=a", "m=b")]
     c = result.pairs[0].comparison
     assert c.n == 3 and math.isclose(c.mean_diff, -0.5) and c.std_diff == 0.0
-    assert (c.wins, c.losses, c.verdict) == (3, 0, "less")
+    # every seed exactly 0.5 worse: zero spread decides nothing (no certainty from no variance)
+    assert (c.wins, c.losses, c.verdict) == (3, 0, "inconclusive")
 
 
 def test_the_later_run_of_a_seed_is_paired_and_nan_values_are_not() -> None:
@@ -186,8 +187,9 @@ def test_the_later_run_of_a_seed_is_paired_and_nan_values_are_not() -> None:
 
 
 def test_markdown_csv_and_files(tmp_path: Path) -> None:
-    records = [rec(f"c={c} smoke=true", s, mean_tracking_error=s + k, compute_time_s=0.1 * k)
-               for k, c in enumerate("xy") for s in range(3)]  # fmt: skip
+    # y is worse by 1.0, 1.1, 1.2 at seeds 0-2: a spread, so the paired CI can decide
+    records = [rec(f"c={c} smoke=true", s, mean_tracking_error=s + k * (1 + 0.1 * s),
+                   compute_time_s=0.1 * k) for k, c in enumerate("xy") for s in range(3)]  # fmt: skip
     result = agg.aggregate(records)
     assert result.common == ["smoke=true"] and [g.label for g in result.groups] == ["c=x", "c=y"]
     md = result.to_markdown()
@@ -198,7 +200,7 @@ def test_markdown_csv_and_files(tmp_path: Path) -> None:
                                        "aggregate.png"}  # fmt: skip
     rows = list(csv.DictReader(io.StringIO((tmp_path / "aggregate.csv").read_text())))
     assert [r["group"] for r in rows] == ["c=x smoke=true", "c=y smoke=true"]
-    assert rows[1]["mean_tracking_error.mean"] == "2.0"
+    assert rows[1]["mean_tracking_error.mean"] == "2.1"  # (1 + 2.1 + 3.2) / 3
     pairs = list(csv.DictReader(io.StringIO((tmp_path / "aggregate_pairs.csv").read_text())))
     assert {p["metric"] for p in pairs} == {"mean_tracking_error", "compute_time_s"}
     assert (tmp_path / "aggregate.png").read_bytes()[:4] == b"\x89PNG"
