@@ -188,8 +188,16 @@ def test_the_later_run_of_a_seed_is_paired_and_nan_values_are_not() -> None:
 
 def test_markdown_csv_and_files(tmp_path: Path) -> None:
     # y is worse by 1.0, 1.1, 1.2 at seeds 0-2: a spread, so the paired CI can decide
-    records = [rec(f"c={c} smoke=true", s, mean_tracking_error=s + k * (1 + 0.1 * s),
-                   compute_time_s=0.1 * k) for k, c in enumerate("xy") for s in range(3)]  # fmt: skip
+    records = [
+        rec(
+            f"c={c} smoke=true",
+            s,
+            mean_tracking_error=s + k * (1 + 0.1 * s),
+            compute_time_s=0.1 * k,
+        )
+        for k, c in enumerate("xy")
+        for s in range(3)
+    ]
     result = agg.aggregate(records)
     assert result.common == ["smoke=true"] and [g.label for g in result.groups] == ["c=x", "c=y"]
     md = result.to_markdown()

@@ -110,6 +110,7 @@ def test_the_example_holds_the_readmes_two_files() -> None:
     assert (EXAMPLE / "my_conf" / "controller" / "mine.yaml").read_text() == config
 
 
+@pytest.mark.process
 def test_the_readmes_recipe_runs_with_a_config_folder_outside_the_library(tmp_path: Path) -> None:
     copy = copy_project(tmp_path / "project")
     section = readme_section("Adding a controller")
@@ -135,6 +136,7 @@ def test_the_readmes_recipe_runs_with_a_config_folder_outside_the_library(tmp_pa
     assert {d: snapshot(copy / d) for d in ("pmoloc", "conf")} == library  # nothing edited
 
 
+@pytest.mark.process
 def test_the_readmes_command_for_the_example_runs_it_as_it_is(tmp_path: Path) -> None:
     copy = copy_project(tmp_path / "project")
     (line,) = commands(
@@ -151,6 +153,7 @@ def test_the_readmes_command_for_the_example_runs_it_as_it_is(tmp_path: Path) ->
 SB3_TIMESTEPS = 512  # one PPO rollout and its update: training and scoring, exercised
 
 
+@pytest.mark.process
 def test_the_ppo_example_trains_scores_and_repeats_itself(tmp_path: Path) -> None:
     import torch
 

@@ -87,6 +87,7 @@ def config_for(base: dict, uri: str) -> dict:
 
 
 # ---------------------------------------------------------------- unique, claimed directories
+@pytest.mark.process
 def test_two_sweeps_started_together_get_their_own_directories(tmp_path: Path) -> None:
     """Two ``-m seed=0,1`` sweeps started at the same moment in one directory, with the
     default ``hydra.sweep.dir``: each has its own directory, parent and two children."""
@@ -125,6 +126,7 @@ sys.stdin.readline()
 """
 
 
+@pytest.mark.process
 def test_a_directory_in_use_is_refused_not_merged(tmp_path: Path) -> None:
     out = tmp_path / "out"
     out.mkdir()
@@ -146,6 +148,7 @@ def test_a_directory_in_use_is_refused_not_merged(tmp_path: Path) -> None:
     assert not is_claimed(out)  # the claim died with its process
 
 
+@pytest.mark.process
 def test_a_sweep_directory_of_another_sweep_is_refused(tmp_path: Path) -> None:
     sweep = tmp_path / "out"
     sweep.mkdir()
@@ -180,6 +183,7 @@ def test_names_are_one_path_component(value: str, expected: str) -> None:
     assert safe_name(value) == expected
 
 
+@pytest.mark.process
 def test_a_name_cannot_place_the_run_outside_outputs(tmp_path: Path) -> None:
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     work = tmp_path / "a" / "b" / "c" / "d"
@@ -197,6 +201,7 @@ def test_a_name_cannot_place_the_run_outside_outputs(tmp_path: Path) -> None:
 
 # ---------------------------------------------------------------- a full output disk
 @ROOT_ONLY
+@pytest.mark.process
 def test_a_full_output_disk_loses_no_sample_and_leaves_no_empty_summary(
     tmp_path: Path, smoke_config: dict, monkeypatch
 ) -> None:
@@ -235,6 +240,7 @@ def test_a_full_output_disk_loses_no_sample_and_leaves_no_empty_summary(
 # ---------------------------------------------------------------- a run the store left RUNNING
 @ROOT_ONLY
 @pytest.mark.parametrize("how", ["next start", "repair command"])
+@pytest.mark.process
 def test_a_run_left_running_by_an_unwritable_store_is_repaired(
     tmp_path: Path, smoke_config: dict, how: str
 ) -> None:
@@ -305,6 +311,7 @@ def test_a_permanent_store_fault_is_one_line_at_once(tmp_path: Path, kind: str, 
         check_store_uri(uri)  # before any MLflow client exists
 
 
+@pytest.mark.process
 def test_a_memory_store_is_refused_by_run_py(tmp_path: Path) -> None:
     proc = subprocess.run(
         [sys.executable, "run.py", "smoke=true", "mlflow.tracking_uri=sqlite:///:memory:",
@@ -317,6 +324,7 @@ def test_a_memory_store_is_refused_by_run_py(tmp_path: Path) -> None:
 
 
 # ---------------------------------------------------------------- a sweep job that does not compose
+@pytest.mark.process
 def test_a_job_that_does_not_compose_is_recorded_and_the_others_run(tmp_path: Path) -> None:
     cli = run_cli(tmp_path, "-m", "actuator=A,nosuch", "smoke=true", "controller=ilmpc",
                   out_key="hydra.sweep.dir")  # fmt: skip
@@ -345,6 +353,7 @@ BAD_VALUES = [
 
 
 @pytest.mark.parametrize(("args", "key"), [pytest.param(*v, id=" ".join(v[0])) for v in BAD_VALUES])
+@pytest.mark.process
 def test_a_bad_value_is_one_line_naming_the_key(tmp_path: Path, args, key: str) -> None:
     cli = run_cli(tmp_path, "smoke=true", *args)
     assert cli.proc.returncode == 2, _describe(cli)
@@ -425,6 +434,7 @@ def test_zero_size_steps_are_not_logged_as_nan(tmp_path: Path, smoke_config: dic
 
 
 # ---------------------------------------------------------------- one line, never a traceback
+@pytest.mark.process
 def test_an_output_dir_under_a_file_is_one_line(tmp_path: Path) -> None:
     (tmp_path / "afile").write_text("x")
     proc = subprocess.run(
@@ -439,6 +449,7 @@ def test_an_output_dir_under_a_file_is_one_line(tmp_path: Path) -> None:
 
 
 @ROOT_ONLY
+@pytest.mark.process
 def test_a_read_only_output_dir_is_one_line(tmp_path: Path) -> None:
     with mounted_tmpfs(tmp_path / "ro") as ro:
         remount(ro, "ro")
@@ -469,6 +480,7 @@ def finished_store(tmp_path_factory: pytest.TempPathFactory, smoke_config: dict)
 
 
 @pytest.mark.parametrize("kind", ["corrupt store", "unknown scheme", "out under /proc"])
+@pytest.mark.process
 def test_aggregate_errors_are_one_line(tmp_path: Path, kind: str, finished_store: str) -> None:
     if kind == "corrupt store":
         db = tmp_path / "mlflow.db"
@@ -483,6 +495,7 @@ def test_aggregate_errors_are_one_line(tmp_path: Path, kind: str, finished_store
     assert line.startswith("aggregate: ") and "Traceback" not in proc.stderr
 
 
+@pytest.mark.process
 def test_tune_export_refuses_an_mlflow_store_and_leaves_it_as_it_was(
     tmp_path: Path, smoke_config: dict
 ) -> None:
@@ -504,6 +517,7 @@ def test_tune_export_refuses_an_mlflow_store_and_leaves_it_as_it_was(
     assert tables() == before and "studies" not in before
 
 
+@pytest.mark.process
 def test_tuning_with_a_corrupt_optuna_db_is_one_line_and_the_parent_says_why(
     tmp_path: Path,
 ) -> None:

@@ -46,6 +46,7 @@ def cpu_flags() -> set[str]:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("kernel", sorted(KERNELS))
+@pytest.mark.process
 def test_numeric_tests_pass_on_another_kernel(kernel: str) -> None:
     needs, openblas_name, mkl, aten = KERNELS[kernel]
     if not needs <= cpu_flags():

@@ -110,6 +110,7 @@ def _put(directory: str, key: str, n: int, results) -> None:
     results.put(ok)
 
 
+@pytest.mark.process
 def test_the_cache_stores_once_under_concurrent_writers(tmp_path: Path) -> None:
     key = "ab" + "0" * 62
     ctx = multiprocessing.get_context("spawn")

@@ -133,6 +133,7 @@ def test_a_reset_that_cannot_vent_refuses_to_start() -> None:
     plant.close()
 
 
+@pytest.mark.process
 def test_a_board_that_lies_about_venting_fails_the_run_and_exits_non_zero(
     emulator, tmp_path: Path
 ) -> None:
@@ -155,6 +156,7 @@ def test_a_board_that_lies_about_venting_fails_the_run_and_exits_non_zero(
     assert len(rows["t"]) == 30  # every sample kept
 
 
+@pytest.mark.process
 def test_sigterm_on_a_board_that_lies_about_venting_is_a_danger_too(
     emulator, tmp_path: Path
 ) -> None:
@@ -188,6 +190,7 @@ raise RuntimeError("a script that forgot close()")
 """
 
 
+@pytest.mark.process
 def test_the_exit_hook_verifies_its_vent(emulator) -> None:
     emu, port = emulator(lie_vent=True)
     proc = subprocess.run([PY, "-c", EXIT_WITHOUT_CLOSE, port], cwd=ROOT, capture_output=True,
@@ -225,6 +228,7 @@ def test_a_board_that_applies_half_is_a_fault(emulator) -> None:
     assert emu.command == 0.0
 
 
+@pytest.mark.process
 def test_a_board_that_applies_half_fails_a_run_py_run(emulator, tmp_path: Path) -> None:
     emu, port = emulator(apply_fraction=0.5)
     proc = run_py(tmp_path, port)
@@ -352,6 +356,7 @@ def test_the_plant_and_controller_bounds_compose_to_the_tightest() -> None:
     assert excinfo.value.key == "actuator.u_max"
 
 
+@pytest.mark.process
 def test_a_controller_bound_is_refused_with_the_real_keys(tmp_path: Path) -> None:
     proc = run_py_sync(tmp_path, "smoke=true", "+controller.u_max=60")
     line = one_line_config_error(proc, "controller.u_max")
@@ -368,6 +373,7 @@ def mlflow_runs(tmp_path: Path) -> list:
     return client.search_runs([e.experiment_id for e in client.search_experiments()])
 
 
+@pytest.mark.process
 def test_the_actuator_cap_binds_a_run_py_run(tmp_path: Path) -> None:
     proc = run_py_sync(tmp_path, "smoke=true", "actuator.u_max=60", "loop.init_high=200")
     assert proc.returncode == 0, (proc.stdout, proc.stderr)
@@ -402,6 +408,7 @@ except ConfigError as exc:
     ],
     ids=["sim", "hardware-1e-9", "hardware-10ms"],
 )
+@pytest.mark.process
 def test_plant_dt_below_what_the_plant_can_do_is_refused(overrides, floor) -> None:
     proc = subprocess.run([PY, "-c", DT_PROBE, str(ROOT / "conf"), *overrides], cwd=ROOT,
                           capture_output=True, text=True, timeout=120)  # fmt: skip
@@ -418,6 +425,7 @@ def test_the_smallest_period_still_builds() -> None:
     assert build_experiment(resolved([f"plant.dt={MIN_DT}"])).plant.dt == MIN_DT
 
 
+@pytest.mark.process
 def test_sigterm_during_a_long_rig_step_vents_and_kills_the_run(emulator, tmp_path: Path) -> None:
     emu, port = emulator()
     proc = run_py(tmp_path, port, "plant.dt=5.0", "reference.step_duration_s=10")  # 5 s a step
@@ -447,6 +455,7 @@ class Flood(Emulator):
         return super()._answer(line, n)
 
 
+@pytest.mark.process
 def test_board_garbage_is_quoted_short(emulator, tmp_path: Path) -> None:
     emu, port = emulator(cls=Flood)
     proc = run_py(tmp_path, port)
@@ -477,6 +486,7 @@ def test_a_long_hello_name_is_cut(emulator) -> None:
 
 
 @pytest.mark.parametrize("kind", ["dev-zero", "text-file", "missing", "directory"])
+@pytest.mark.process
 def test_a_bad_port_is_one_line_before_anything_is_logged(tmp_path: Path, kind) -> None:
     text = tmp_path / "notes.txt"
     text.write_text("not a rig\n")
@@ -489,6 +499,7 @@ def test_a_bad_port_is_one_line_before_anything_is_logged(tmp_path: Path, kind) 
 
 
 # ---------------------------------------------------------------- a console that goes away
+@pytest.mark.process
 def test_a_closed_stdout_does_not_fail_a_rig_run(emulator, tmp_path: Path) -> None:
     emu, port = emulator()
     proc = run_py(tmp_path, port, "reference.values=[40,80]")
@@ -543,6 +554,7 @@ def test_the_env_refuses_what_run_py_refuses(kwargs, key) -> None:
     assert excinfo.value.key == key
 
 
+@pytest.mark.process
 def test_run_py_refuses_the_same_block_angle(tmp_path: Path) -> None:
     proc = run_py_sync(tmp_path, "plant.block_angle=-50")
     one_line_config_error(proc, "plant.block_angle")
@@ -562,6 +574,7 @@ def test_the_env_refuses_actions_that_are_not_pressures(action) -> None:
     assert info["u_applied"] == 70.0
 
 
+@pytest.mark.process
 def test_emulator_fault_flags_on_the_command_line() -> None:
     cmd = [PY, "-m", "pmoloc.plants.emulator", "--actuator", "A", "--lie-vent",
            "--apply-fraction", "0.5"]  # fmt: skip
