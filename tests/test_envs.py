@@ -73,6 +73,7 @@ def test_import_is_light_and_idempotent() -> None:
     assert out.stdout.strip() == "[]"
 
 
+@pytest.mark.process
 def test_threads_change_only_when_asked() -> None:
     """Importing the env (and making one) leaves torch's thread count as torch set it;
     :func:`pmoloc.envs.use_threads` sets it, for torch and the BLAS, and returns the old one."""
