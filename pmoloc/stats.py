@@ -468,6 +468,18 @@ def describe_rate(values: Iterable[float | None], confidence: float = 0.95) -> S
     return dataclasses.replace(s, ci_low=r.ci_low, ci_high=r.ci_high)
 
 
+def _described(
+    values: Iterable[float | None], confidence: float
+) -> tuple[Summary, np.ndarray | None]:
+    """:func:`describe` of ``values`` and their finite values, or ``None`` in their place
+    where there is no spread to put an interval on (n < 2 or all equal)."""
+    s = describe(values, confidence)
+    if s.n < 2 or s.std == 0:
+        return s, None
+    x = _vector("values", values)
+    return s, x[np.isfinite(x)]
+
+
 def describe_positive(values: Iterable[float | None], confidence: float = 0.95) -> Summary:
     """:func:`describe` of a positive quantity (an error, a time), its CI that of the mean of a
     log-normal: the modified Cox interval ``exp(m + s²/2 ± t·sqrt(s²/n + s⁴/(2(n − 1))))``
@@ -483,11 +495,9 @@ def describe_positive(values: Iterable[float | None], confidence: float = 0.95) 
         values: shape ``(S,)``; NaN, inf and ``None`` are dropped.
         confidence: coverage of the CI.
     """
-    s = describe(values, confidence)
-    if s.n < 2 or s.std == 0:
+    s, x = _described(values, confidence)
+    if x is None:
         return s
-    x = _vector("values", values)
-    x = x[np.isfinite(x)]
     if np.any(x <= 0):
         low, high = _bootstrap(x, confidence)
         return dataclasses.replace(s, ci_low=low, ci_high=high)
@@ -524,9 +534,8 @@ def describe_fraction(values: Iterable[float | None], confidence: float = 0.95) 
         values: shape ``(S,)``; NaN, inf and ``None`` are dropped.
         confidence: coverage of the CI.
     """
-    s = describe(values, confidence)
-    if s.n < 2 or s.std == 0:
+    s, x = _described(values, confidence)
+    if x is None:
         return s
-    x = _vector("values", values)
-    low, high = _bootstrap(x[np.isfinite(x)], confidence)
+    low, high = _bootstrap(x, confidence)
     return dataclasses.replace(s, ci_low=low, ci_high=high)

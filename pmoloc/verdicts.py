@@ -108,6 +108,41 @@ def _magnitude(x: np.ndarray, magnitude: float | None) -> float:
     return float(np.max(np.abs(x))) if x.size else 0.0
 
 
+@dataclass(frozen=True)
+class _Sample:
+    """What every per-seed test starts from: the finite values and their summary, and why
+    they decide nothing (empty if they can)."""
+
+    x: np.ndarray
+    n: int
+    mean: float
+    median: float
+    sd: float
+    power_sd: float
+    why: str
+
+    def nothing(self, name: str, expect: str, sesoi: float, kind: str, line: str) -> Evidence:
+        """The evidence of data that decide nothing (no CI, no p), saying why."""
+        nan = math.nan
+        return Evidence(name, self.n, self.mean, self.median, nan, nan, nan, nan, expect,
+                        float(sesoi), self.power_sd, 0.0, kind,
+                        f"{line}; decides nothing: {self.why}")  # fmt: skip
+
+
+def _sample(
+    d: Sequence[float | None], expect: str, sesoi: float, magnitude: float | None,
+    pilot_sd: float | None,
+) -> _Sample:  # fmt: skip
+    _check_claim(expect, sesoi)
+    x = _finite(d, "d")
+    n = int(x.size)
+    mean = float(np.mean(x)) if n else math.nan
+    median = float(np.median(x)) if n else math.nan
+    sd = float(np.std(x, ddof=1)) if n > 1 else math.nan
+    power_sd = sd if pilot_sd is None else float(pilot_sd)
+    return _Sample(x, n, mean, median, sd, power_sd, degenerate(x, _magnitude(x, magnitude)))
+
+
 def t_evidence(
     name: str,
     d: Sequence[float | None],
@@ -130,32 +165,11 @@ def t_evidence(
         pilot_sd: the spread for the power analysis; default the sample std of ``d``.
         alpha: the CI is (1 − α); the TOST p is the max of two one-sided p-values.
     """
-    _check_claim(expect, sesoi)
-    x = _finite(d, "d")
-    n = int(x.size)
-    mean = float(np.mean(x)) if n else math.nan
-    median = float(np.median(x)) if n else math.nan
-    why = degenerate(x, _magnitude(x, magnitude))
-    sd = float(np.std(x, ddof=1)) if n > 1 else math.nan
-    power_sd = sd if pilot_sd is None else float(pilot_sd)
+    sample = _sample(d, expect, sesoi, magnitude, pilot_sd)
+    n, mean, median, sd, power_sd = sample.n, sample.mean, sample.median, sample.sd, sample.power_sd
     line = f"t test of the mean over n = {n}, TOST at ±{sesoi:g}"
-    if why:
-        return Evidence(
-            name,
-            n,
-            mean,
-            median,
-            math.nan,
-            math.nan,
-            math.nan,
-            math.nan,
-            expect,
-            float(sesoi),
-            power_sd,
-            0.0,
-            "t",
-            f"{line}; decides nothing: {why}",
-        )
+    if sample.why:
+        return sample.nothing(name, expect, sesoi, "t", line)
     se, df = sd / math.sqrt(n), n - 1
     # scipy.special's t CDF and quantile: scipy.stats.t's, without its per-call overhead
     half = float(sp.stdtrit(df, 1 - alpha / 2)) * se
@@ -232,33 +246,12 @@ def signflip_evidence(
     sign-flip p-values of ``mean(d) <= -sesoi`` and ``mean(d) >= sesoi``; the reported CI is
     the BCa (1 − α) bootstrap interval, the median is beside the mean.
     """
-    _check_claim(expect, sesoi)
-    x = _finite(d, "d")
-    n = int(x.size)
-    mean = float(np.mean(x)) if n else math.nan
-    median = float(np.median(x)) if n else math.nan
-    why = degenerate(x, _magnitude(x, magnitude))
-    sd = float(np.std(x, ddof=1)) if n > 1 else math.nan
-    power_sd = sd if pilot_sd is None else float(pilot_sd)
+    sample = _sample(d, expect, sesoi, magnitude, pilot_sd)
+    x, n, mean, median, power_sd = sample.x, sample.n, sample.mean, sample.median, sample.power_sd
     how = "exact" if n <= EXACT_MAX_N else f"{N_FLIPS} seeded Monte-Carlo"
     line = f"{how} sign-flip test of the mean over n = {n}, TOST at ±{sesoi:g}, BCa CI"
-    if why:
-        return Evidence(
-            name,
-            n,
-            mean,
-            median,
-            math.nan,
-            math.nan,
-            math.nan,
-            math.nan,
-            expect,
-            float(sesoi),
-            power_sd,
-            0.0,
-            "signflip",
-            f"{line}; decides nothing: {why}",
-        )
+    if sample.why:
+        return sample.nothing(name, expect, sesoi, "signflip", line)
     lo, hi = bca_ci(x, 1 - alpha)
     p = signflip_p(x)
     p_eq = max(signflip_p(x, "greater", -sesoi), signflip_p(x, "less", sesoi))
