@@ -27,40 +27,11 @@ ROOT = Path(__file__).resolve().parents[1]
 pytestmark = [pytest.mark.slow, pytest.mark.process]
 
 # ---------------------------------------------------------------- the README's recipes
-MY_CONTROLLERS_PY = '''\
-from pmoloc.errors import ConfigError
-from pmoloc.types import ANGLE, Decision
-
-
-class Mine:
-    """A linear feed-forward plus PI feedback on the angle error."""
-
-    def __init__(self, gain: float, integral_gain: float = 0.0, *, actuator, dt: float, name: str):
-        if gain < 0:
-            raise ConfigError("controller.gain", f"must be >= 0, got {gain}")
-        self.name, self.actuator, self.dt = name, actuator, dt
-        self.gain, self.ki, self.integral = gain, integral_gain, 0.0
-
-    def learn(self, X, U, Y):  # nothing to learn
-        pass
-
-    def begin_iteration(self, reference):
-        pass
-
-    def act(self, x, r):
-        a, error = self.actuator, r - x[ANGLE]
-        self.integral += self.ki * error * self.dt
-        u_ff = a.u_min + (r - a.x_min) / (a.x_max - a.x_min) * (a.u_max - a.u_min)
-        u = min(max(u_ff + self.gain * error + self.integral, a.u_min), a.u_max)
-        return Decision(u=float(round(u)), u_opt=u_ff)
-'''
-
-MINE_YAML = """\
-_target_: my_controllers.Mine   # the class (or function) that builds the controller
-name: mine                      # logged, and used in run names
-gain: 0.5                       # kPa per degree of error
-integral_gain: 2.0              # kPa per degree-second
-"""
+# the two files of the README's "Adding a controller", kept once in examples/ (whose test
+# checks the README shows them as they are)
+EXAMPLE = ROOT / "examples" / "custom_controller"
+MY_CONTROLLERS_PY = (EXAMPLE / "my_controllers.py").read_text()
+MINE_YAML = (EXAMPLE / "my_conf" / "controller" / "mine.yaml").read_text()
 
 MINE_PATH = "my_conf/controller/mine.yaml"
 RUN_MINE = "python run.py --config-dir my_conf controller=mine"
