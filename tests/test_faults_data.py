@@ -355,7 +355,7 @@ BAD_VALUES = [
 @pytest.mark.parametrize(("args", "key"), [pytest.param(*v, id=" ".join(v[0])) for v in BAD_VALUES])
 @pytest.mark.process
 def test_a_bad_value_is_one_line_naming_the_key(tmp_path: Path, args, key: str) -> None:
-    cli = run_cli(tmp_path, "smoke=true", *args)
+    cli = run_cli(tmp_path, "smoke=true", *args, store=False)
     assert cli.proc.returncode == 2, _describe(cli)
     (line,) = err_lines(cli.proc)
     assert line.startswith(f"config error: {key}"), line
@@ -442,7 +442,7 @@ def test_an_output_dir_under_a_file_is_one_line(tmp_path: Path) -> None:
          f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}"],
         cwd=ROOT, env=clean_env(), capture_output=True, text=True, timeout=300,
     )  # fmt: skip
-    assert proc.returncode == 1
+    assert proc.returncode == 2  # an output folder that cannot be: a bad config value
     (line,) = err_lines(proc)
     assert str(tmp_path / "afile") in line and "Traceback" not in proc.stderr
     assert not (tmp_path / "mlflow.db").exists()
@@ -458,7 +458,7 @@ def test_a_read_only_output_dir_is_one_line(tmp_path: Path) -> None:
              f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}"],
             cwd=ROOT, env=clean_env(), capture_output=True, text=True, timeout=300,
         )  # fmt: skip
-    assert proc.returncode == 1
+    assert proc.returncode == 2
     (line,) = err_lines(proc)
     assert "Read-only file system" in line and "Traceback" not in proc.stderr
 
