@@ -151,6 +151,7 @@ def test_bad_value_exits_2_with_one_line_and_no_run(tmp_path: Path) -> None:
         ("controller=nope", "Could not find 'controller/nope'"),
     ],
 )
+@pytest.mark.process
 def test_a_config_hydra_refuses_exits_2_too(tmp_path: Path, override: str, words: str) -> None:
     """An unknown key or option is a bad config value: status 2 (not Hydra's 1), its
     message, no traceback, nothing logged."""
