@@ -160,6 +160,7 @@ def cached(tmp_path_factory) -> dict:
     return {"tmp": tmp, "uri": uri, "args": args, "first": first}
 
 
+@pytest.mark.process
 def test_a_figure_run_twice_computes_nothing_the_second_time(cached: dict) -> None:
     tmp, first = cached["tmp"], cached["first"]
     assert [r.hits for r in first] == [0, 0]
