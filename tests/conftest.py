@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import multiprocessing.process
 import os
+import signal
 import sys
 from collections.abc import Iterator
 from pathlib import Path
@@ -135,3 +136,17 @@ def emulator() -> Iterator:
     yield start
     for emu in started:
         emu.stop()
+
+
+@pytest.fixture(autouse=True)
+def _signal_handlers_restored() -> Iterator[None]:
+    """Every test starts with the handlers the one before it found: a test that runs a loop,
+    a figure or run.py in this process installs handlers, and a later test of signal
+    handling must not depend on the order the suite runs in."""
+    from pmoloc.signals import TERMINATING
+
+    saved = {s: signal.getsignal(s) for s in (signal.SIGINT, *TERMINATING)}
+    yield
+    for signum, handler in saved.items():
+        if handler is not None and signal.getsignal(signum) is not handler:
+            signal.signal(signum, handler)
