@@ -26,6 +26,7 @@ from pmoloc.build import MIN_DT
 from pmoloc.controllers.costs import expected_saturating_cost
 from pmoloc.errors import ConfigError
 from pmoloc.metrics import iteration_error, relative_error
+from pmoloc.numerics import use_threads  # noqa: F401  (an RL agent on this env calls it)
 from pmoloc.plants.sim import ACTUATORS, ActuatorPhysics, SoftActuatorSim
 from pmoloc.references import RandomSteps, Reference, Steps, Varying
 
@@ -34,34 +35,6 @@ REFERENCES: dict[str, type] = {"random_steps": RandomSteps, "steps": Steps, "var
 _CONF = Path(__file__).resolve().parent.parent / "conf" / "actuator"  # the run.py actuators
 _REFERENCE_DEFAULTS = {"random_steps": {"num_steps": 10}}  # conf/reference/random_steps.yaml
 _SEED_MAX = 2**31 - 1
-
-
-def use_threads(n: int = 1) -> int:
-    """Run torch's intra-op work and the BLAS behind numpy on ``n`` threads, process-wide.
-
-    An RL agent's networks on this env are small: at torch's default (one thread per core)
-    a second busy process on the machine makes the threads fight for the cores, and an
-    agent that trains in seconds on one thread crawls for minutes. Call it once, before
-    training; nothing in this module calls it (an import changes no thread count).
-
-    Returns:
-        torch's previous thread count (0 without torch installed: only the BLAS is limited).
-
-    Raises:
-        ConfigError: ``n`` is not an integer >= 1.
-    """
-    if isinstance(n, bool) or not isinstance(n, numbers.Integral) or n < 1:
-        raise ConfigError("threads", f"expected an integer >= 1, got {n!r}")
-    from threadpoolctl import threadpool_limits
-
-    threadpool_limits(int(n), user_api="blas")  # not as a context: for the rest of the process
-    try:
-        import torch
-    except ImportError:
-        return 0
-    before = torch.get_num_threads()
-    torch.set_num_threads(int(n))
-    return before
 
 
 def _kwarg(key: str, exc: ConfigError) -> ConfigError:

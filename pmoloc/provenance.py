@@ -102,7 +102,7 @@ def run_tags(source_name: str | None = None) -> dict[str, str]:
         "mlflow.source.type": "LOCAL",
         "mlflow.user": user,
         "pmoloc.version": __version__,
-        # the process's torch/BLAS threads (pmoloc.models.gp): they decide the GP's rounding
+        # the run's torch/BLAS threads (pmoloc.numerics): they decide the GP's rounding
         "pmoloc.torch_threads": os.environ.get("PMOLOC_TORCH_THREADS", "1"),
         "git_dirty": dirty,
         "command": command_line()[:5000],

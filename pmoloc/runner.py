@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from pmoloc import signals
+from pmoloc import numerics, signals
 from pmoloc.build import build_experiment
 from pmoloc.errors import OutputError, one_line
 from pmoloc.loop import IterationCallback, IterationResult, RunResult, Timeseries, run_closed_loop
@@ -183,6 +183,7 @@ def run_experiment(
         StoreError: the MLflow store cannot be used, before anything runs or is logged.
     """
     config = copy.deepcopy(dict(config))
+    numerics.configure()  # the run's thread counts (a bad $PMOLOC_TORCH_THREADS is a ConfigError)
     if check_smoke(config):  # a boolean, or a ConfigError naming smoke
         apply_smoke(config)
     exp = build_experiment(config)  # raises ConfigError before anything is logged

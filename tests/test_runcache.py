@@ -178,6 +178,7 @@ def test_a_figure_run_twice_computes_nothing_the_second_time(cached: dict) -> No
     assert sorted(r.data.tags["cache_hits"] for r in parents) == ["0 of 2", "2 of 2"]
 
 
+@pytest.mark.process
 def test_no_cache_recomputes_the_same_numbers(cached: dict) -> None:
     tmp = cached["tmp"]
     (fresh,) = run_figures(["fig9d"], cached["args"][1], tmp / "nocache", seeds=1, jobs=1)
@@ -202,6 +203,7 @@ def test_no_cache_recomputes_the_same_numbers(cached: dict) -> None:
     assert first.rows.keys() == fresh.rows.keys()
 
 
+@pytest.mark.process
 def test_every_run_records_its_identity_as_an_mlflow_tag(cached: dict) -> None:
     client = mlflow.MlflowClient(cached["uri"])
     exp = client.get_experiment_by_name("figure-fig9a")
@@ -240,6 +242,7 @@ def _as_committed(out: Path, reports: Path, fids: list[str]) -> None:
         (reports / f"{fid}.md").write_text(report)
 
 
+@pytest.mark.process
 def test_check_reports_stales_exactly_the_reports_whose_runs_changed(
     cached: dict, tmp_path: Path
 ) -> None:
@@ -272,6 +275,7 @@ def test_check_reports_stales_exactly_the_reports_whose_runs_changed(
     assert stale["fig9d"] == "changed since: conf/controller/pmoloc_quadratic.yaml"
 
 
+@pytest.mark.process
 def test_check_reports_finds_incomplete_and_smoke_reports(cached: dict, tmp_path: Path) -> None:
     reports = tmp_path / "reports"
     fids = ["fig9a", "fig9d"]
@@ -341,6 +345,7 @@ def _alive(pid: int) -> bool:
     return state != "Z"
 
 
+@pytest.mark.process
 @pytest.mark.slow
 @pytest.mark.parametrize("how", ["SIGTERM to the parent", "Ctrl-C to the process group"])
 def test_an_interrupted_figure_leaves_no_worker_and_no_traceback(how: str, tmp_path: Path) -> None:
@@ -407,6 +412,7 @@ def test_a_smoke_figure_runs_two_seeds_and_draws_only_the_first(tmp_path: Path) 
     assert "summary.json" in drawn["1"] and not {"tracking.png", "model.png"} & drawn["1"]
 
 
+@pytest.mark.process
 def test_a_library_upgrade_changes_identities_and_stales_reports(
     cached: dict, tmp_path: Path
 ) -> None:

@@ -30,27 +30,16 @@ whatever ``M`` is. Cost control for long runs:
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass
 
 import gpytorch
 import numpy as np
 import torch
 from scipy.linalg.lapack import dpotri
-from threadpoolctl import threadpool_limits
 
 from pmoloc.errors import ModelError
 from pmoloc.models.decision import DecisionCache, block_terms, trsm
 
-torch.set_default_dtype(torch.float64)
-# One intra-op thread by default ($PMOLOC_TORCH_THREADS overrides), for torch and for the
-# BLAS behind numpy/scipy. The matrices here are small (N <= a few thousand): with one
-# spinning worker per core, a second busy process (a parallel sweep job, a background
-# learner, another user) makes the workers fight for the cores and can slow a run by an order
-# of magnitude; one thread costs at most ~10 % on an idle machine.
-_THREADS = int(os.environ.get("PMOLOC_TORCH_THREADS", "1"))
-torch.set_num_threads(_THREADS)
-threadpool_limits(_THREADS, user_api="blas")
 _DT = torch.float64
 MAX_HISTORY = 5
 """The largest ``GPConfig.history``: each past step adds ``nx + nu`` input dimensions."""
@@ -584,7 +573,7 @@ class GPDynamicsModel:
         )
         Z, T = (self._Z, self._T) if Z is None else (Z, T)
         Zb = Z.unsqueeze(0).expand(self.E, *Z.shape)
-        gp = BatchedExactGP(Zb, T, lik)
+        gp = BatchedExactGP(Zb, T, lik).to(_DT)  # float64 whatever torch's default dtype
         # Replace the raw parameters by functions of theta so autograd reaches theta.
         # The constraints' transforms are softplus; set raw values through the inverse.
         ls = torch.exp(h.log_ls).reshape(self.E, 1, self.D)
