@@ -76,7 +76,8 @@ def with_control_lengthscale(model: GPDynamicsModel, data, ls: float, **config):
     frozen = new_model(refit_iters=0, **config)
     frozen.hypers = Hypers(log_ls, h.log_sf2.clone(), h.log_sn2.clone())
     frozen.fit(*data)
-    torch.testing.assert_close(frozen.lengthscales[:, model.nx :], torch.full((2, 1), ls, dtype=torch.float64))
+    expected = torch.full((2, 1), ls, dtype=torch.float64)
+    torch.testing.assert_close(frozen.lengthscales[:, model.nx :], expected)
     return frozen
 
 
