@@ -20,10 +20,10 @@ another error before the run starts (a store, an output directory: one line) or 
 run is KILLED). A multirun runs every job whatever happens to the others -- a failed one is a
 FAILED child run with its reason -- and exits 1 after the last if one failed, with one summary
 line; a signal ends it with its parent run and running children KILLED
-(:mod:`pmoloc.hydra_callbacks`).
+(:mod:`pmoloc.integrations.hydra_callbacks`).
 
 Controllers, plants and references are built from their config's ``_target_``
-(:mod:`pmoloc.build`): a module beside this file (``my_controllers.py``) is importable as
+(:mod:`pmoloc.config.build`): a module beside this file (``my_controllers.py``) is importable as
 ``_target_: my_controllers.Mine``.
 """
 
@@ -44,12 +44,12 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from pmoloc import console, signals
-from pmoloc import hydra_callbacks as sweep
-from pmoloc.build import check_finite
+from pmoloc.config.build import check_finite
+from pmoloc.config.smoke import check_smoke
 from pmoloc.errors import ConfigError, PmolocError, one_line
+from pmoloc.integrations import hydra_callbacks as sweep
 from pmoloc.runner import ConsoleTable, run_experiment
-from pmoloc.smoke import check_smoke
-from pmoloc.store import import_mlflow
+from pmoloc.tracking.store import import_mlflow
 
 
 def cores() -> int:
@@ -166,7 +166,7 @@ def preload(config: Mapping[str, Any]) -> None:
     600,000 long-lived objects on import, which the collector would traverse again and again
     (~2 s of a 7 s smoke run). They are then frozen (``gc.freeze``: never traversed again;
     the few MB of import-time garbage among them stay). An import that fails is left to
-    :func:`pmoloc.build.build_experiment`, which reports it naming the key.
+    :func:`pmoloc.config.build.build_experiment`, which reports it naming the key.
     """
     global _preloaded
     if _preloaded:  # done in this process (a multirun's later jobs, a joblib worker); not
@@ -174,8 +174,8 @@ def preload(config: Mapping[str, Any]) -> None:
     _preloaded = True
     gc.disable()
     try:
-        from pmoloc.build import preload_target
-        from pmoloc.tracking import default_tracking_uri
+        from pmoloc.config.build import preload_target
+        from pmoloc.tracking.tracker import default_tracking_uri
 
         for key in ("controller", "plant", "reference"):
             section = config.get(key)
@@ -185,7 +185,7 @@ def preload(config: Mapping[str, Any]) -> None:
         uri = (config.get("mlflow") or {}).get("tracking_uri") or default_tracking_uri()
         with contextlib.suppress(ImportError):
             import_mlflow(uri)
-        import pmoloc.plots  # noqa: F401  matplotlib
+        import pmoloc.analysis.plots  # noqa: F401  matplotlib
     finally:
         gc.freeze()
         gc.enable()
@@ -224,7 +224,8 @@ def run_job(cfg: DictConfig) -> float | None:
     A single run exits 2 on a config error, 1 on another error of this package (one line,
     no traceback) or a failed run, 130 when killed. A multirun job returns ``None`` instead
     and the sweep goes on: the job is a FAILED child run with its reason
-    (:func:`pmoloc.hydra_callbacks.record_failed_job`); an unexpected exception prints its
+    (:func:`pmoloc.integrations.hydra_callbacks.record_failed_job`); an unexpected exception prints
+    its
     traceback too. Only a signal ends the sweep: a job killed in the sweep's own process
     (the sequential launcher) raises ``KeyboardInterrupt``.
 

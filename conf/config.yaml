@@ -11,7 +11,7 @@ defaults:
   - override hydra/help: pmoloc   # python run.py --help (conf/hydra/help/pmoloc.yaml)
 
 seed: 0
-# A shrunken run for tests and quick looks (see pmoloc/smoke.py for what it changes).
+# A shrunken run for tests and quick looks (see pmoloc/config/smoke.py for what it changes).
 smoke: false
 
 loop:
@@ -37,10 +37,10 @@ hydra:
         exclude_keys: [mlflow.tracking_uri, mlflow.experiment, hydra.sweep.dir, hydra.run.dir]
   callbacks:
     mlflow_sweep:   # a multirun gets one MLflow parent run; its jobs are nested runs
-      _target_: pmoloc.hydra_callbacks.MlflowSweepCallback
+      _target_: pmoloc.integrations.hydra_callbacks.MlflowSweepCallback
   # Microseconds: two runs (or sweeps) started in the same second get
   # directories of their own; names are made path-safe (no "/", no ".."); a directory another
-  # run holds is refused, not shared (pmoloc.paths.DirClaim).
+  # run holds is refused, not shared (pmoloc.tracking.paths.DirClaim).
   run:
     dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S-%f}_${pmoloc.safe:${actuator.name}}_${pmoloc.safe:${controller.name}}
   sweep:

@@ -24,7 +24,7 @@ import numpy as np
 import torch
 from stable_baselines3 import PPO
 
-import pmoloc.envs  # noqa: F401  (registers pmoloc/SoftActuator-v0)
+import pmoloc.integrations.envs  # noqa: F401  (registers pmoloc/SoftActuator-v0)
 
 
 def train_and_evaluate(timesteps: int, actuator: str = "A", seed: int = 0) -> np.ndarray:

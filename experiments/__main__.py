@@ -137,7 +137,7 @@ def main(argv: list[str]) -> int:
     from experiments.runner import compose_run, run_figures  # heavy imports only when running
 
     if update:
-        from pmoloc.provenance import CODE_DIRS, dirty_paths
+        from pmoloc.tracking.provenance import CODE_DIRS, dirty_paths
 
         if compose_run(overrides).get("smoke"):
             return _error("--update-reports refused with smoke=true: smoke runs are not results")
@@ -163,7 +163,7 @@ def main(argv: list[str]) -> int:
     except OSError as exc:
         return _error(f"--out {out_dir}: cannot be written ({exc.strerror or exc})")
     from pmoloc import signals
-    from pmoloc.runcache import RunCache
+    from pmoloc.tracking.runcache import RunCache
 
     cache = None if "--no-cache" in flags else RunCache().directory
     signals.install()  # SIGTERM, SIGHUP, ...: as Ctrl-C (the workers end, the runs are KILLED)

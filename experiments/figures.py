@@ -3,10 +3,10 @@
 Each :class:`Figure` names its runs (a label and Hydra overrides on top of
 ``conf/config.yaml``), how many seeds its report uses, the paper's numbers, how to draw it,
 and its claim: a function of the runs' summaries over seeds that returns a :class:`Claim`
-whose verdict (a word of :data:`pmoloc.verdicts.WORDS`) comes from its deciding tests
-(:class:`Primary`: an :class:`~pmoloc.verdicts.Evidence` with its SESOI and why, decided per
-metric by :data:`DECIDERS`) through :func:`pmoloc.verdicts.decide` (one Holm family) or, for a
-claim that needs every part, :func:`pmoloc.verdicts.decide_all`.
+whose verdict (a word of :data:`pmoloc.analysis.verdicts.WORDS`) comes from its deciding tests
+(:class:`Primary`: an :class:`~pmoloc.analysis.verdicts.Evidence` with its SESOI and why, decided per
+metric by :data:`DECIDERS`) through :func:`pmoloc.analysis.verdicts.decide` (one Holm family) or, for a
+claim that needs every part, :func:`pmoloc.analysis.verdicts.decide_all`.
 :mod:`experiments.runner` executes them.
 
 Every run of a figure is repeated for seeds ``0..K-1`` (the one ``seed`` of the config feeds
@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from pmoloc import stats, verdicts
+from pmoloc.analysis import stats, verdicts
 
 Row = dict  #: a run's summary.json (metrics of docs/metrics.md, per-iteration rows) + ``step_duration_s``
 Rows = dict[str, list[Row]]  #: label -> one row per seed, aligned by seed across labels
@@ -38,8 +38,8 @@ class Test:
 
     Attributes:
         name: what it tests, in words ("PMOLOC − PILCO, mean tracking error (°)").
-        result: a :class:`~pmoloc.stats.Comparison`, :class:`~pmoloc.stats.Trend`,
-            :class:`~pmoloc.stats.Rate` or :class:`~pmoloc.verdicts.Evidence`.
+        result: a :class:`~pmoloc.analysis.stats.Comparison`, :class:`~pmoloc.analysis.stats.Trend`,
+            :class:`~pmoloc.analysis.stats.Rate` or :class:`~pmoloc.analysis.verdicts.Evidence`.
         primary: always ``False``: a claim is decided by its :class:`Primary` tests.
         timing: a test of wall times (machine-dependent: reported with the compute times).
     """
@@ -59,7 +59,7 @@ class Primary:
     """One deciding test of a claim: its evidence, its SESOI's rationale and the decider.
 
     Attributes:
-        evidence: a :class:`pmoloc.verdicts.Evidence` (its ``sesoi`` in ``unit``).
+        evidence: a :class:`pmoloc.analysis.verdicts.Evidence` (its ``sesoi`` in ``unit``).
         unit: the effect's unit ("°", "points", "s", "iterations").
         rationale: why that SESOI, in one line.
         decider: the metric's robust decider and why (:data:`DECIDERS`).
@@ -77,9 +77,9 @@ class Claim:
 
     Attributes:
         statement: the paper's claim as tested here, in one sentence.
-        primary: the deciding tests, one family: Holm over them (:func:`pmoloc.verdicts.decide`)
+        primary: the deciding tests, one family: Holm over them (:func:`pmoloc.analysis.verdicts.decide`)
             or, for a claim that needs every part (``conjunction``), each part at α
-            (:func:`pmoloc.verdicts.decide_all`).
+            (:func:`pmoloc.analysis.verdicts.decide_all`).
         tests: tests reported beside (never deciding).
         note: what a reader should know to interpret the verdict (optional).
         paper: the paper's wording of the result the claim tests.
@@ -121,7 +121,7 @@ class Figure:
         paper: the paper's numbers per label (``{"mean_tracking_error": 3.59, ...}``).
         layout: ``"overlay"`` (one angle axis, runs overlaid) or ``"panels"`` (one per run).
         claim: ``rows -> Claim``, judged on the runs over seeds.
-        plot: extra options of :func:`pmoloc.plots.seeds_figure` (``pressure``,
+        plot: extra options of :func:`pmoloc.analysis.plots.seeds_figure` (``pressure``,
             ``blocked_above``).
         study: the :class:`experiments.studies.Study` this figure runs (``None`` for the
             paper's figures).
@@ -152,7 +152,7 @@ def per_seed(rows: Rows, label: str, fn: Callable[[Row], float]) -> np.ndarray:
 
 def event_times(rows: Rows, label: str, key: str) -> tuple[list[int | None], list[int]]:
     """Iterations to ``key`` (``converged_iteration``/``sustained_iteration``) of ``label``
-    over seeds as censored data for :func:`pmoloc.verdicts.logrank_evidence`: the 0-based
+    over seeds as censored data for :func:`pmoloc.analysis.verdicts.logrank_evidence`: the 0-based
     iteration of the event (``None``: not within the run) and each run's length."""
     return ([None if r.get(key) is None else int(r[key]) for r in rows[label]],
             [len(r["iterations"]) for r in rows[label]])  # fmt: skip

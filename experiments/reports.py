@@ -5,10 +5,10 @@ summary block is the finding (``**Finding (<verdict>).** <sentence>``) and its b
 of conditions (each condition's deciding test, estimate [95 % CI] and verdict) and a heatmap.
 
 Every report starts with machine-readable lines (``source:`` the git tree ids of
-:data:`pmoloc.provenance.CODE_DIRS` at generation, ``depends:`` the hash of its dependency
+:data:`pmoloc.tracking.provenance.CODE_DIRS` at generation, ``depends:`` the hash of its dependency
 record, ``seeds:``, ``generated:``, ``dirty:``, ``smoke:``). The dependency record
 ``<id>/depends.json`` lists what the report's runs rest on: every run's identity
-(:mod:`pmoloc.runcache`), the normalised hashes of the modules, config files and data files
+(:mod:`pmoloc.tracking.runcache`), the normalised hashes of the modules, config files and data files
 those identities are made of, the code that writes the report, and the figure's definition.
 :func:`check_reports` calls a report fresh when all of these hash the same in the working tree
 (no Hydra composition: a few seconds for every report), names what changed when not, and checks
@@ -35,9 +35,9 @@ import numpy as np
 
 from experiments.figures import FIGURES, PAPER_SAYS, Claim, Figure, Test, values
 from experiments.studies import ENTRIES, STUDIES
-from pmoloc import stats, verdicts
-from pmoloc.aggregate import ci_method, describe_metric, metric_name
-from pmoloc.provenance import CODE_DIRS, PROJECT_ROOT, command_line, dirty_paths, tree_ids
+from pmoloc.analysis import stats, verdicts
+from pmoloc.analysis.aggregate import ci_method, describe_metric, metric_name
+from pmoloc.tracking.provenance import CODE_DIRS, PROJECT_ROOT, command_line, dirty_paths, tree_ids
 
 REPORTS = PROJECT_ROOT / "reports"
 #: (metric, column title, digits) of the reproducible table; compute times have their own
@@ -46,7 +46,8 @@ COLUMNS = (("mean_tracking_error", "mean err (°)", 2), ("final_tracking_error",
            ("overshoot_pct", "overshoot (%)", 1))  # fmt: skip
 TIMES = (("compute_time_s", "compute (s)", 2), ("model_time_s", "model (s)", 2),
          ("policy_time_s", "policy (s)", 2))  # fmt: skip
-#: the model's held-out one-step scores, run means (pmoloc.diagnostics); absent without a model
+#: the model's held-out one-step scores, run means (pmoloc.analysis.diagnostics); absent without a
+# model
 MODEL = (("model_coverage95_mean", "95 % coverage", 3), ("model_nlpd_mean", "NLPD (nats)", 2),
          ("model_rmse_deg_mean", "angle RMSE (°)", 2))  # fmt: skip
 SUMMARY_START, SUMMARY_END = "<!-- summary -->", "<!-- /summary -->"
@@ -211,7 +212,7 @@ def power_table(claim: Claim) -> list[str]:
               f"direction at level {level:.3g} ("
               + ("each part of a conjunction at α" if claim.conjunction else
                  "Holm's strictest step, α/m") + "), with the spread of these seeds as the "
-              "pilot; seeds from `pmoloc.verdicts.seeds_needed` (a rate: its normal "
+              "pilot; seeds from `pmoloc.analysis.verdicts.seeds_needed` (a rate: its normal "
               "approximation), at least 10."]  # fmt: skip
     if d.underpowered:
         weak = [p.evidence.name for p, pw in zip(claim.primary, d.power, strict=True)
@@ -339,7 +340,7 @@ def _judging(claim: Claim, fid: str, result, what: str) -> list[str]:
     d = claim.decision
     return [
         f"### Deciding tests ({what})", "",
-        f"Rule: {d.rule} (`pmoloc.verdicts`; the words: docs/verdicts.md).", "",
+        f"Rule: {d.rule} (`pmoloc.analysis.verdicts`; the words: docs/verdicts.md).", "",
         deciding_table(claim), "",
         "### Smallest effect size of interest and decider, per test", "",
         *sesoi_lines(claim), "",
@@ -459,7 +460,7 @@ def finish_figure(fig: Figure, records, errors: list[str], parent, out_root: Pat
     """Judge, draw, write and log one figure whose runs have all ended; ``depends`` (what
     its runs rest on, :func:`experiments.runner.new_depends`) goes to ``<id>/depends.json``."""
     from experiments.runner import FigureResult
-    from pmoloc.plots import heatmap_figure, seeds_figure
+    from pmoloc.analysis.plots import heatmap_figure, seeds_figure
 
     order = {label: i for i, (label, _) in enumerate(fig.runs)}
     records = sorted(records, key=lambda r: (order[r.task.label], r.task.seed))
@@ -636,7 +637,7 @@ def write_summary(directory: Path, all_wall_s: float | None = None,
         "# Reproduced figures",
         "",
         "Every claim of the paper tested over seeds, paired by seed, on its deciding tests "
-        "together (`pmoloc.verdicts`, docs/verdicts.md): Holm within each figure's set of "
+        "together (`pmoloc.analysis.verdicts`, docs/verdicts.md): Holm within each figure's set of "
         "deciding tests and within each study's conditions, a smallest effect size of "
         "interest (SESOI) with a TOST per test, and five words: *reproduced*, *contradicted*, "
         "*mixed* (surviving results both ways), *equivalent* (every effect shown within "
@@ -723,7 +724,7 @@ def depends_digest(text: str) -> str:
 
 
 def _module_file(name: str, root: Path) -> str:
-    from pmoloc import runcache
+    from pmoloc.tracking import runcache
 
     path = runcache.module_path(name, root)
     return path.relative_to(root).as_posix() if path else name.replace(".", "/") + ".py"
@@ -735,7 +736,7 @@ def changed_dependencies(fid: str, dep: dict, root: Path = PROJECT_ROOT) -> list
     in the tree at ``root``, and the library versions that differ from this environment's;
     empty if every run it rests on has the same identity."""
     from experiments.runner import figure_hash
-    from pmoloc import runcache
+    from pmoloc.tracking import runcache
 
     if dep.get("format") != runcache.FORMAT:
         return [f"its dependency record is of format {dep.get('format')!r}, not "

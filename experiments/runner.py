@@ -29,8 +29,8 @@ import numpy as np
 
 from experiments.figures import Claim, Figure, slug
 from experiments.studies import ENTRIES
-from pmoloc.provenance import PROJECT_ROOT, command_line, export_command
 from pmoloc.system import usable_cores
+from pmoloc.tracking.provenance import PROJECT_ROOT, command_line, export_command
 
 CONF_DIR = PROJECT_ROOT / "conf"
 
@@ -47,7 +47,7 @@ class Task:
     parent_run_id: str
     keep_series: bool  #: return the trajectory (the figure's first seed: drawn)
     config: dict | None = None  #: the resolved config (``None``: composed by the worker)
-    identity: dict | None = None  #: :meth:`pmoloc.runcache.Identity.as_dict`
+    identity: dict | None = None  #: :meth:`pmoloc.tracking.runcache.Identity.as_dict`
     cache_dir: str | None = None  #: store the finished run there (``None``: no cache)
 
 
@@ -153,7 +153,7 @@ def run_task(task: Task) -> Record:
     status, reason = outcome.result.status, outcome.result.reason
     wall = time.perf_counter() - tic
     if task.cache_dir and ident and status == "FINISHED" and not outcome.interrupted:
-        from pmoloc.runcache import RunCache
+        from pmoloc.tracking.runcache import RunCache
 
         RunCache(task.cache_dir).put(ident["key"], {
             "summary": summary, "status": status, "reason": reason, "wall_s": wall,
@@ -289,7 +289,7 @@ def run_figures(
 ) -> list[FigureResult]:
     """Run figures ``ids`` over seeds and write their reports to ``out_root``.
 
-    Every run's identity (:func:`pmoloc.runcache.identity`) is computed first; runs of the
+    Every run's identity (:func:`pmoloc.tracking.runcache.identity`) is computed first; runs of the
     same identity (shared by several figures) are computed once, and with ``cache`` a run
     found there is not computed at all.
 
@@ -300,7 +300,7 @@ def run_figures(
         seeds: seeds ``0..seeds-1`` for every figure; default: each figure's own count (2
             with ``smoke=true``, at most the figure's).
         jobs: worker processes; default: the machine's cores (1 runs in-process).
-        cache: the run cache directory (:class:`pmoloc.runcache.RunCache`); ``None``: none.
+        cache: the run cache directory (:class:`pmoloc.tracking.runcache.RunCache`); ``None``: none.
 
     Returns:
         One :class:`FigureResult` per figure; a figure with a failed run has no claim.
@@ -308,8 +308,8 @@ def run_figures(
     from hydra import initialize_config_dir
 
     from experiments.reports import finish_figure, regeneration, write_summary
-    from pmoloc import runcache
-    from pmoloc.tracking import RunTracker
+    from pmoloc.tracking import runcache
+    from pmoloc.tracking.tracker import RunTracker
 
     out_root = Path(out_root)
     out_root.mkdir(parents=True, exist_ok=True)
@@ -470,7 +470,7 @@ def _same_run(a: Task, b: Task) -> bool:
 
 def _write_cached_summary(task: Task, summary: dict) -> None:
     """A run read from the cache still leaves its ``summary.json`` where the figure's runs go."""
-    from pmoloc.tracking import strict_json
+    from pmoloc.tracking.tracker import strict_json
 
     try:
         path = Path(task.out_dir)
@@ -484,7 +484,7 @@ def _write_cached_summary(task: Task, summary: dict) -> None:
 def new_depends(fig: Figure, seeds: int, overrides: list[str], smoke: bool) -> dict:
     """The dependency record of a figure about to run (filled by :func:`add_identity`);
     ``overrides``: those that change runs (not where they are logged, ``mlflow.*``)."""
-    from pmoloc import runcache
+    from pmoloc.tracking import runcache
 
     return {"format": runcache.FORMAT, "figure": figure_hash(fig), "seeds": seeds,
             "overrides": overrides, "smoke": smoke, "modules": {}, "conf": {}, "data": {},
@@ -495,7 +495,7 @@ def new_depends(fig: Figure, seeds: int, overrides: list[str], smoke: bool) -> d
 
 #: the code that turns runs into a report (claims, tables, drawings) and composes the runs
 REPORT_CODE = ("experiments.reports", "experiments.runner", "experiments.figures",
-               "experiments.studies", "pmoloc.plots")  # fmt: skip
+               "experiments.studies", "pmoloc.analysis.plots")  # fmt: skip
 
 
 def figure_hash(fig: Figure) -> str:
@@ -509,7 +509,7 @@ def figure_hash(fig: Figure) -> str:
 
 
 def add_conf_files(dep: dict, choices: dict[str, str]) -> None:
-    from pmoloc import runcache
+    from pmoloc.tracking import runcache
 
     for rel in runcache.conf_files(choices, CONF_DIR):
         dep["conf"][rel] = runcache.conf_hash(rel)

@@ -8,7 +8,7 @@ conditions × arms and whose claim function judges every condition), and ends in
 generated from the conditions' CIs (:func:`finding`): where the claim holds, where it is
 reversed, and that the rest include no effect.
 
-A study's verdict is :func:`pmoloc.verdicts.decide` over its conditions: every condition's
+A study's verdict is :func:`pmoloc.analysis.verdicts.decide` over its conditions: every condition's
 deciding test (a :class:`~experiments.figures.Primary` with its SESOI) is Holm-adjusted over
 the study's conditions, so "the claim holds under some condition" keeps a family-wise error
 rate of 5 % however many conditions were tried; *mixed* where surviving conditions point
@@ -40,7 +40,7 @@ from experiments.figures import (
     slope_primary,
     values,
 )
-from pmoloc import stats, verdicts
+from pmoloc.analysis import stats, verdicts
 
 Level = tuple[str, tuple[str, ...]]  #: a value of a swept axis: (label, Hydra overrides)
 Result = stats.Comparison | stats.Trend | stats.Rate | verdicts.Evidence  #: reported beside
@@ -56,7 +56,7 @@ def estimate(result: Result) -> float:
     return result.rate
 
 
-#: a condition's role (:data:`pmoloc.verdicts.ROLES`) as the heatmap's word for it
+#: a condition's role (:data:`pmoloc.analysis.verdicts.ROLES`) as the heatmap's word for it
 CELL_WORDS = {"for": "reproduced", "against": "contradicted", "negligible": "equivalent",
               "equivalent": "equivalent", "open": "inconclusive"}  # fmt: skip
 
@@ -65,7 +65,7 @@ CELL_WORDS = {"for": "reproduced", "against": "contradicted", "negligible": "equ
 class Finding:
     """A study's conclusion over its conditions (``R x C`` grids, row-major)."""
 
-    verdict: str  #: a word of :data:`pmoloc.verdicts.WORDS`
+    verdict: str  #: a word of :data:`pmoloc.analysis.verdicts.WORDS`
     sentence: str  #: the one sentence a reader can trust, generated from the tests
     verdicts: tuple[tuple[str, ...], ...]  #: per condition: its part (CELL_WORDS)
     estimate: np.ndarray

@@ -27,7 +27,7 @@ plant's ``u_bounds`` and the controller's ``config.u_min``/``u_max``
 the cap whatever a controller returns. A plant that ends with :attr:`danger` set (a rig whose
 vent could not be verified, :mod:`pmoloc.plants.hardware`) fails the run with that reason.
 
-Model diagnostics (:mod:`pmoloc.diagnostics`): a controller whose ``model`` has
+Model diagnostics (:mod:`pmoloc.analysis.diagnostics`): a controller whose ``model`` has
 ``predict(X, U) -> (mean, var)`` (PMOLOC, PILCO) gets, per iteration, the scores of that
 model's one-step predictions of the iteration's ``T`` transitions -- held-out data: they
 were not in its training set. By default (no online updates) the model does not change
@@ -54,8 +54,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pmoloc import diagnostics, seeding, signals
 from pmoloc import metrics as M
+from pmoloc import seeding, signals
+from pmoloc.analysis import diagnostics
 from pmoloc.errors import ConfigError, warn
 from pmoloc.types import ANGLE, PRESSURE, Controller, Decision, Plant
 
@@ -108,7 +109,8 @@ class IterationResult:
 
     Attributes:
         model_scores: the model's one-step prediction scores on this iteration's transitions
-            (:data:`pmoloc.diagnostics.METRICS` -> value), ``None`` when the controller has no
+            (:data:`pmoloc.analysis.diagnostics.METRICS` -> value), ``None`` when the controller
+            has no
             probabilistic model (see the module docstring).
     """
 
@@ -128,7 +130,7 @@ class IterationResult:
 
     @property
     def model_metrics(self) -> dict[str, float | None]:
-        """Every name of :data:`pmoloc.diagnostics.METRICS` -> its value, ``None`` without
+        """Every name of :data:`pmoloc.analysis.diagnostics.METRICS` -> its value, ``None`` without
         scores (``null`` in ``summary.json``, not logged to MLflow)."""
         scores = self.model_scores or {}
         return {name: scores.get(name) for name in diagnostics.METRICS}

@@ -16,10 +16,10 @@ import numpy as np
 import yaml
 
 from pmoloc import numerics, signals
-from pmoloc.build import build_experiment
+from pmoloc.config.build import build_experiment
+from pmoloc.config.smoke import apply_smoke, check_smoke
 from pmoloc.errors import OutputError, one_line
 from pmoloc.loop import IterationCallback, IterationResult, RunResult, Timeseries, run_closed_loop
-from pmoloc.smoke import apply_smoke, check_smoke
 
 
 @dataclass
@@ -105,7 +105,7 @@ def summary_text(result: RunResult, tolerance: float) -> str:
 def ui_command(tracking_uri: str) -> str:
     """The shell command that opens the MLflow UI on ``tracking_uri``: ``make ui`` in the
     project folder (the venv's ``mlflow``; a bare ``mlflow`` is not on PATH outside it)."""
-    from pmoloc.provenance import PROJECT_ROOT
+    from pmoloc.tracking.provenance import PROJECT_ROOT
 
     if tracking_uri.startswith(("http://", "https://")):
         return f"open {tracking_uri}"
@@ -162,7 +162,8 @@ def run_experiment(
     the run metrics, then the figures (a figure that fails is a warning and the MLflow tag
     ``figure_error``, not a failed run), then the end of the MLflow run; all of it
     :func:`pmoloc.signals.shielded` (a second Ctrl-C does not cut it short). The outcome's
-    status is the run's final one (:meth:`pmoloc.tracking.RunTracker.end`: an output that lost
+    status is the run's final one (:meth:`pmoloc.tracking.tracker.RunTracker.end`: an output that
+    lost
     a measurement fails it).
 
     Args:
@@ -187,7 +188,7 @@ def run_experiment(
     if check_smoke(config):  # a boolean, or a ConfigError naming smoke
         apply_smoke(config)
     exp = build_experiment(config)  # raises ConfigError before anything is logged
-    from pmoloc.tracking import RunTracker  # here: MLflow loads on first use, not on import
+    from pmoloc.tracking.tracker import RunTracker  # here: MLflow loads on first use, not on import
 
     ml = exp.mlflow
     tracker = RunTracker(  # raises OutputError, StoreError before anything is logged
@@ -253,7 +254,7 @@ def save_results(tracker, exp, result: RunResult, extra: dict[str, Any],
     the figures ``tracking.png`` and ``model.png`` (see :func:`log_figure`), the end of the
     MLflow run; ``result.status``/``reason`` become the final ones.
     """
-    from pmoloc import diagnostics  # the model's one-step scores: run means, model.png
+    from pmoloc.analysis import diagnostics  # the model's one-step scores: run means, model.png
 
     danger = getattr(exp.plant, "danger", None)
     if danger:  # a rig whose vent was not verified: a tag of its own, and in summary.json
@@ -321,7 +322,7 @@ def title_of(controller: str, plant: str) -> str:
 
 def figure_of(result: RunResult, title: str):
     """The tracking figure (reference vs angle, pressure and command, per-iteration error)."""
-    from pmoloc.plots import tracking_figure  # here: matplotlib loads on first use
+    from pmoloc.analysis.plots import tracking_figure  # here: matplotlib loads on first use
 
     ts = result.timeseries.as_arrays()
     keep = ts["iteration"] >= 0

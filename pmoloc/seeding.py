@@ -48,7 +48,7 @@ Each stream is re-created from its key where its owner restarts (a plant's ``res
 re-seeds its noise; a reference is drawn afresh by each ``segments`` call), so repeating a
 run repeats it bit for bit.
 
-Not per run: :data:`pmoloc.stats.BOOT_SEED`, the fixed seed of the statistics' bootstrap
+Not per run: :data:`pmoloc.analysis.stats.BOOT_SEED`, the fixed seed of the statistics' bootstrap
 (a property of the analysis, the same for every report). ILMPC and the grid-candidate PMOLOC
 draw nothing.
 """

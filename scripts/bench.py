@@ -384,7 +384,7 @@ def pilco_experiment(controller: str):
     from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
-    from pmoloc.build import build_experiment
+    from pmoloc.config.build import build_experiment
 
     values = "[" + ",".join(map(str, PILCO_STEPS)) + "]"
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base=None):
@@ -394,7 +394,7 @@ def pilco_experiment(controller: str):
 
 
 def suite_pilco(repeats: int) -> list[dict]:
-    from pmoloc.controllers.pilco_mm import SEPosterior, propagate, saturating_cost
+    from pmoloc.models.moments import SEPosterior, propagate, saturating_cost
 
     rows = []
     for N in (120, 200, 300):

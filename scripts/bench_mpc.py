@@ -10,8 +10,8 @@ iterations, for the three propagations, moment matching both through the exact G
 through its FITC approximation (``controller.inducing``). A moment-matched step costs
 ``E (E + 1) / 2 = 3`` ``N x N`` exponentials per sequence (``m x m`` with ``m`` inducing
 inputs); the two ``mm, one step`` rows time that step for 64 sequences, one
-:func:`~pmoloc.controllers.pilco_mm.se_moments_forward` per sequence (PILCO's call) and all in
-one :func:`~pmoloc.controllers.pilco_mm.se_moments_batch` (the MPC's).
+:func:`~pmoloc.models.moments.se_moments_forward` per sequence (PILCO's call) and all in
+one :func:`~pmoloc.models.moments.se_moments_batch` (the MPC's).
 """
 
 from __future__ import annotations
@@ -55,7 +55,7 @@ def _decision_ms(ctrl: PmolocMpcController, X: np.ndarray, repeats: int) -> floa
 
 def suite_mpc(repeats: int) -> list[dict]:
     """Rows ``suite, case, N, time_ms`` (median decision time)."""
-    from pmoloc.controllers.pilco_mm import SEPosterior, se_moments_batch, se_moments_forward
+    from pmoloc.models.moments import SEPosterior, se_moments_batch, se_moments_forward
 
     rows = []
     N = 300

@@ -10,7 +10,8 @@ with a run cache and an MLflow store of its own:
 1. **whole**: ``python -m experiments <ids>`` with an empty run cache: every run computed
    once (runs shared by several figures once for all of them);
 2. **incremental**: one module of the copy edited (``--edit``, default
-   ``pmoloc/controllers/pilco.py``: a statement appended, so its normalised code changes),
+   ``pmoloc/controllers/pilco/controller.py``: a statement appended, so its normalised code
+   changes),
    then the same command again on the same cache: only the runs whose identity includes
    that module are computed;
 3. **unchanged**: the same command once more: nothing computed.
@@ -54,7 +55,7 @@ def run(copy: Path, ids: list[str], extra: list[str], env: dict[str, str], out: 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--ids", nargs="+", default=["all"], help="figure/study ids (default: all)")
-    ap.add_argument("--edit", default="pmoloc/controllers/pilco.py",
+    ap.add_argument("--edit", default="pmoloc/controllers/pilco/controller.py",
                     help="the module edited before the incremental run")  # fmt: skip
     ap.add_argument("--smoke", action="store_true", help="smoke=true (2 seeds, shrunken runs)")
     ap.add_argument("--jobs", type=int, default=None, help="worker processes")

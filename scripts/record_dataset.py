@@ -8,7 +8,7 @@
 Writes ``<out>/D1.csv`` (default 1200 samples, the surrogate's "true model" data) and
 ``<out>/D2.csv`` (default 120 samples, the controller's initial data); ``--out`` defaults to
 ``data/<actuator.name>/`` at the project root. The format and the row convention are those of
-:mod:`pmoloc.datasets` (row ``k``: state measured at ``t_k`` and the command applied from
+:mod:`pmoloc.plants.datasets` (row ``k``: state measured at ``t_k`` and the command applied from
 ``t_k`` to ``t_{k+1}``).
 
 Excitation (:func:`excitation`), within the actuator's safe range ``[u_min, u_max]`` and at
@@ -39,8 +39,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from pmoloc.datasets import DatasetWriter, load_dataset  # noqa: E402
 from pmoloc.errors import ConfigError, PmolocError  # noqa: E402
+from pmoloc.plants.datasets import DatasetWriter, load_dataset  # noqa: E402
 from pmoloc.types import ANGLE, PRESSURE, Plant  # noqa: E402
 
 CONF_DIR = ROOT / "conf"
@@ -109,7 +109,7 @@ def compose_config(overrides: Sequence[str]) -> dict[str, Any]:
 
 def plant_factory(cfg: dict[str, Any]) -> tuple[Any, Callable[[int], Plant]]:
     """The actuator and a function ``seed_offset -> plant`` built from the plant's ``_target_``."""
-    from pmoloc.build import Actuator, build_plant, import_target
+    from pmoloc.config.build import Actuator, build_plant, import_target
 
     actuator = Actuator.from_config(cfg["actuator"])
     section = dict(cfg["plant"])

@@ -9,8 +9,9 @@ the study starts with the hand-set values of ``conf/actuator/<X>.yaml`` as its f
 then TPE, every trial over the tuning seeds, median pruning per iteration), timed; then two
 multiruns over the held-out seeds (2000, 2001, ...: never seen by the tuner, nor by the hand
 tuning of seeds 0-2): the hand-set values and the best trial's. Mean tracking error per seed from
-each job's ``summary.json``; per method ``pmoloc.stats.describe`` (mean, 95 % t CI), and the
-paired comparison tuned - hand-set (``pmoloc.stats.paired``: mean difference, 95 % t CI,
+each job's ``summary.json``; per method ``pmoloc.analysis.stats.describe`` (mean, 95 % t CI), and
+the
+paired comparison tuned - hand-set (``pmoloc.analysis.stats.paired``: mean difference, 95 % t CI,
 wins/losses, Wilcoxon p). Prints a markdown table and writes ``results.md`` and
 ``results.json`` to ``--out``. Every MLflow run goes to ``<out>/mlflow.db``, the studies to
 ``<out>/optuna.db`` (re-running continues them: ``--trials`` more each).
@@ -29,8 +30,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from pmoloc import stats  # noqa: E402
-from pmoloc.tune import load_study, tuning_block  # noqa: E402
+from pmoloc.analysis import stats  # noqa: E402
+from pmoloc.integrations.tune import load_study, tuning_block  # noqa: E402
 
 
 def run(args: list[str], nice: int, log: Path) -> float:

@@ -1,5 +1,7 @@
-"""Aggregation over seeds (pmoloc/aggregate.py): unit tests on hand-made records, then one real
-joblib multirun whose parent run gets the aggregate, reproduced by ``python -m pmoloc.aggregate``.
+"""Aggregation over seeds (pmoloc/analysis/aggregate.py): unit tests on hand-made records, then one
+real
+joblib multirun whose parent run gets the aggregate, reproduced by ``python -m
+pmoloc.analysis.aggregate``.
 """
 
 from __future__ import annotations
@@ -21,8 +23,8 @@ import pytest
 from scipy import stats as st
 from test_run_cli import ROOT, Cli, _describe, controller_module, run_cli
 
-from pmoloc import aggregate as agg
-from pmoloc.hydra_callbacks import aggregate_sweep, child_run_name
+from pmoloc.analysis import aggregate as agg
+from pmoloc.integrations.hydra_callbacks import aggregate_sweep, child_run_name
 
 
 def rec(group: str, seed: int | None, status: str = "FINISHED", t: int = 0, **metrics: float):
@@ -480,7 +482,8 @@ def test_a_submitit_job_killed_mid_run_is_never_left_running(tmp_path: Path) -> 
     env = {k: v for k, v in os.environ.items() if k not in drop}
     env.update(PYTHONPATH=str(tmp_path), STALL_PID_FILE=str(pid_file))
     cmd = [sys.executable, "run.py", "-m",
-           "controller._target_=pmoloc.build.build_pmoloc,stall.Stall", "smoke=true", *SUBMITIT,
+           "controller._target_=pmoloc.config.build.build_pmoloc,stall.Stall", "smoke=true",
+           *SUBMITIT,
            f"mlflow.tracking_uri=sqlite:///{db}", f"hydra.sweep.dir={sweep}"]  # fmt: skip
     with open(tmp_path / "stdout", "w") as fo, open(tmp_path / "stderr", "w") as fe:
         proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=fo, stderr=fe, text=True)

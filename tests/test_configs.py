@@ -3,7 +3,8 @@
 The conventions they check are in docs/conventions.md and docs/command-line.md.
 
 Every option of every config group is discovered from ``conf/<group>/*.yaml``, composed,
-resolved and built with :func:`pmoloc.build.build_experiment`; the defaults are checked against
+resolved and built with :func:`pmoloc.config.build.build_experiment`; the defaults are checked
+against
 Table I of the paper; bad values must raise :class:`pmoloc.errors.ConfigError` naming the key.
 
 A user's own configs live outside ``conf/`` (``python run.py --config-dir my_conf ...``):
@@ -28,13 +29,13 @@ from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException, MissingConfigException
 from omegaconf import DictConfig, OmegaConf
 
-from pmoloc.build import MAX_CANDIDATES, Experiment, build_experiment, import_target
+from pmoloc.config.build import MAX_CANDIDATES, Experiment, build_experiment, import_target
+from pmoloc.config.smoke import SMOKE_INIT_SAMPLES, SMOKE_NUM_STEPS, apply_smoke, check_smoke
 from pmoloc.controllers.pmoloc import PmolocController
 from pmoloc.errors import ConfigError
 from pmoloc.plants.hardware import HardwarePlant
 from pmoloc.plants.sim import ACTUATORS, SoftActuatorSim
 from pmoloc.references import RandomSteps, Steps, Varying
-from pmoloc.smoke import SMOKE_INIT_SAMPLES, SMOKE_NUM_STEPS, apply_smoke, check_smoke
 from pmoloc.types import Controller, Plant
 
 CONF_DIR = Path(__file__).resolve().parents[1] / "conf"

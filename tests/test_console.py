@@ -41,7 +41,7 @@ def test_a_run_killed_before_its_first_iteration_prints_no_nans(tmp_path) -> Non
 
 
 def test_the_ui_hint_is_make_ui() -> None:
-    from pmoloc.provenance import PROJECT_ROOT
+    from pmoloc.tracking.provenance import PROJECT_ROOT
 
     assert ui_command(f"sqlite:///{PROJECT_ROOT / 'mlflow.db'}") == f"make -C {PROJECT_ROOT} ui"
     assert ui_command("sqlite:////x/m.db").endswith("ui STORE=sqlite:////x/m.db")

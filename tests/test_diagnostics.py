@@ -14,15 +14,15 @@ from matplotlib.colors import to_hex
 from scipy.stats import norm
 from shared import new_store
 
-from pmoloc import diagnostics as D
+from pmoloc.analysis import diagnostics as D
+from pmoloc.analysis.plots import PALETTE, model_figure
 from pmoloc.controllers.ilmpc import IlmpcConfig, IlmpcController
-from pmoloc.controllers.pilco import PilcoConfig, PilcoController
+from pmoloc.controllers.pilco.controller import PilcoConfig, PilcoController
 from pmoloc.controllers.pmoloc import PmolocConfig, PmolocController
 from pmoloc.loop import LoopConfig, run_closed_loop
 from pmoloc.plants.sim import ACTUATORS, SoftActuatorSim
-from pmoloc.plots import PALETTE, model_figure
 from pmoloc.references import Steps
-from pmoloc.tracking import RunTracker, iteration_row
+from pmoloc.tracking.tracker import RunTracker, iteration_row
 
 T = 20_000  #: synthetic transitions
 
@@ -237,7 +237,7 @@ def test_a_run_logs_the_model_metrics_for_every_iteration(tmp_path: Path) -> Non
         assert sorted(m.step for m in history) == [0, 1, 2], name
         by_step = {m.step: m.value for m in history}
         for r in res.iterations:
-            # MLflow keeps 6 significant digits (pmoloc.tracking.METRIC_DIGITS)
+            # MLflow keeps 6 significant digits (pmoloc.tracking.tracker.METRIC_DIGITS)
             assert by_step[r.index] == pytest.approx(r.model_scores[name], rel=1e-5)
     rows = json.loads((tmp_path / "out" / "summary.json").read_text())["iterations"]
     assert [row["model_coverage95"] for row in rows] == pytest.approx(

@@ -1,4 +1,4 @@
-"""The Gymnasium environment ``pmoloc/SoftActuator-v0`` (``pmoloc/envs.py``)."""
+"""The Gymnasium environment ``pmoloc/SoftActuator-v0`` (``pmoloc/integrations/envs.py``)."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from pmoloc.envs import ENV_ID, SoftActuatorEnv, use_threads  # registers ENV_ID
+from pmoloc.integrations.envs import ENV_ID, SoftActuatorEnv, use_threads  # registers ENV_ID
 from pmoloc.metrics import iteration_error
 from pmoloc.plants.sim import ACTUATORS, SoftActuatorSim
 from pmoloc.references import RandomSteps, Steps
@@ -65,7 +65,7 @@ def test_registered_on_import_and_made_by_id() -> None:
 @pytest.mark.process
 def test_import_is_light_and_idempotent() -> None:
     code = (
-        "import importlib, sys, pmoloc.envs; importlib.reload(pmoloc.envs); "
+        "import importlib, sys, pmoloc.integrations.envs as e; importlib.reload(e); "
         "print(sorted({'torch', 'mlflow', 'gpytorch'} & set(sys.modules)))"
     )  # a second registration would warn "Overriding environment ..." (a UserWarning)
     cmd = [sys.executable, "-W", "error::UserWarning", "-c", code]
@@ -76,10 +76,11 @@ def test_import_is_light_and_idempotent() -> None:
 @pytest.mark.process
 def test_threads_change_only_when_asked() -> None:
     """Importing the env (and making one) leaves torch's thread count as torch set it;
-    :func:`pmoloc.envs.use_threads` sets it, for torch and the BLAS, and returns the old one."""
+    :func:`pmoloc.integrations.envs.use_threads` sets it, for torch and the BLAS, and returns the
+    old one."""
     code = (
         "import os, torch, gymnasium as gym; default = torch.get_num_threads(); "
-        "import pmoloc.envs as e; env = gym.make(e.ENV_ID); env.reset(seed=0); "
+        "import pmoloc.integrations.envs as e; env = gym.make(e.ENV_ID); env.reset(seed=0); "
         "same = torch.get_num_threads() == default; before = e.use_threads(1); "
         "from threadpoolctl import threadpool_info; "
         "blas = {i['num_threads'] for i in threadpool_info() if i['user_api'] == 'blas'}; "

@@ -32,11 +32,11 @@ from experiments.reports import (
 )
 from experiments.runner import CONF_DIR, figure_hash, run_figures
 from experiments.studies import ENTRIES, STUDIES
-from pmoloc import runcache
-from pmoloc.aggregate import metric_name
-from pmoloc.build import build_experiment
-from pmoloc.provenance import CODE_DIRS, tree_ids
-from pmoloc.verdicts import WORDS as VERDICTS
+from pmoloc.analysis.aggregate import metric_name
+from pmoloc.analysis.verdicts import WORDS as VERDICTS
+from pmoloc.config.build import build_experiment
+from pmoloc.tracking import runcache
+from pmoloc.tracking.provenance import CODE_DIRS, tree_ids
 
 ROOT = Path(__file__).resolve().parents[1]
 

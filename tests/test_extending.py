@@ -190,7 +190,7 @@ def test_readme_shows_these_recipes() -> None:
     readme = (ROOT / "README.md").read_text()
     section = readme.split("## Adding an actuator", 1)[-1].split("\n## Tests", 1)[0]
     if "CONTROLLERS" in section:  # the text from before instantiation: not yet rewritten
-        pytest.skip("README.md still describes registration in pmoloc/build.py")
+        pytest.skip("README.md still describes registration in pmoloc/config/build.py")
     for text in (MY_CONTROLLERS_PY, MINE_YAML, MINE_PATH, RUN_MINE, TEST_MINE, COPY_ACTUATOR,
                  RECORD_D, RUN_D):  # fmt: skip
         assert text in section, text

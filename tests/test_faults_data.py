@@ -24,17 +24,17 @@ import numpy as np
 import pytest
 from test_run_cli import ROOT, _describe, run_cli
 
-from pmoloc.build import check_finite
+from pmoloc.config.build import check_finite
 from pmoloc.controllers.pmoloc import PmolocConfig
-from pmoloc.datasets import ActuatorDataset, DatasetError, format_row, load_dataset
 from pmoloc.errors import ConfigError, OutputError, StoreError
+from pmoloc.plants.datasets import ActuatorDataset, DatasetError, format_row, load_dataset
 from pmoloc.plants.surrogate import GPSurrogatePlant
 from pmoloc.references import Steps
 from pmoloc.runner import run_experiment
-from pmoloc.tracking import RunTracker
+from pmoloc.tracking.tracker import RunTracker
 
 MAX_D1_ROWS = 2400  #: pmoloc.plants.surrogate.MAX_D1_ROWS, the documented cap
-MAX_MAGNITUDE = 1e15  #: pmoloc.build.MAX_MAGNITUDE, the documented bound
+MAX_MAGNITUDE = 1e15  #: pmoloc.config.build.MAX_MAGNITUDE, the documented bound
 ROOT_ONLY = pytest.mark.skipif(os.geteuid() != 0, reason="mounting a file system needs root")
 
 
@@ -119,7 +119,7 @@ def test_two_sweeps_started_together_get_their_own_directories(tmp_path: Path) -
 
 HOLD_CLAIM = """
 import sys
-from pmoloc.paths import DirClaim
+from pmoloc.tracking.paths import DirClaim
 claim = DirClaim(sys.argv[1])
 print("held", flush=True)
 sys.stdin.readline()
@@ -132,7 +132,7 @@ def test_a_directory_in_use_is_refused_not_merged(tmp_path: Path) -> None:
     out.mkdir()
     holder = subprocess.Popen([sys.executable, "-c", HOLD_CLAIM, str(out)], env=clean_env(),
                               stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)  # fmt: skip
-    from pmoloc.paths import is_claimed
+    from pmoloc.tracking.paths import is_claimed
 
     try:
         assert holder.stdout.readline().strip() == "held"
@@ -163,7 +163,7 @@ def test_a_sweep_directory_of_another_sweep_is_refused(tmp_path: Path) -> None:
 def test_a_claim_is_exclusive_and_released() -> None:
     import tempfile
 
-    from pmoloc.paths import DirClaim
+    from pmoloc.tracking.paths import DirClaim
 
     with tempfile.TemporaryDirectory() as d:
         first = DirClaim(d)
@@ -178,7 +178,7 @@ def test_a_claim_is_exclusive_and_released() -> None:
     [("../../../../w/x", "w_x"), ("pmoloc", "pmoloc"), ("a b/c", "a_b_c"), ("..", "_"), ("", "_")],
 )
 def test_names_are_one_path_component(value: str, expected: str) -> None:
-    from pmoloc.paths import safe_name
+    from pmoloc.tracking.paths import safe_name
 
     assert safe_name(value) == expected
 
@@ -246,7 +246,7 @@ def test_a_run_left_running_by_an_unwritable_store_is_repaired(
 ) -> None:
     """The store's file system fills before the run ends: MLflow keeps the run RUNNING
     while its files say FAILED. At the next start on that store (or ``python -m
-    pmoloc.store repair``) it is ended FAILED with that reason."""
+    pmoloc.tracking.store repair``) it is ended FAILED with that reason."""
     with mounted_tmpfs(tmp_path / "store", size="8m") as store:
         uri = f"sqlite:///{store / 'mlflow.db'}"
         tracker = RunTracker(tmp_path / "out", "runs", "victim", tracking_uri=uri,
@@ -305,7 +305,7 @@ def test_a_permanent_store_fault_is_one_line_at_once(tmp_path: Path, kind: str, 
     with pytest.raises(StoreError) as excinfo:
         RunTracker(tmp_path / "out", "runs", "run", tracking_uri=uri)
     assert words in str(excinfo.value) and "\n" not in str(excinfo.value)
-    from pmoloc.store import check_store_uri
+    from pmoloc.tracking.store import check_store_uri
 
     with pytest.raises(StoreError):
         check_store_uri(uri)  # before any MLflow client exists
@@ -539,7 +539,7 @@ def test_an_unwritable_output_dir_of_a_tracker_is_one_error(tmp_path: Path) -> N
 
 
 def test_the_documented_bounds_are_the_codes() -> None:
-    from pmoloc import build
+    from pmoloc.config import build
     from pmoloc.plants import surrogate
 
     assert surrogate.MAX_D1_ROWS == MAX_D1_ROWS and build.MAX_MAGNITUDE == MAX_MAGNITUDE

@@ -26,15 +26,15 @@ import numpy as np
 import pytest
 from shared import new_store
 
-from pmoloc import store as store_module
 from pmoloc.controllers.ilmpc import IlmpcConfig, IlmpcController
 from pmoloc.errors import OutputError, StoreError
 from pmoloc.loop import TIMESERIES_COLUMNS, LoopConfig, Timeseries, run_closed_loop
 from pmoloc.plants.sim import ACTUATORS, SoftActuatorSim
 from pmoloc.references import Steps
 from pmoloc.runner import run_experiment
-from pmoloc.store import QueuedCalls, RetryingClient
-from pmoloc.tracking import RunTracker
+from pmoloc.tracking import store as store_module
+from pmoloc.tracking.store import QueuedCalls, RetryingClient
+from pmoloc.tracking.tracker import RunTracker
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -57,7 +57,7 @@ print("released", flush=True)
 CREATE_RUN = """
 import sys
 import mlflow.store.tracking.sqlalchemy_store
-from pmoloc.tracking import RunTracker
+from pmoloc.tracking.tracker import RunTracker
 print("ready", flush=True)
 sys.stdin.readline()
 tracker = RunTracker(sys.argv[2], "race", "run", tracking_uri=sys.argv[1])
@@ -482,7 +482,7 @@ def test_a_figure_that_fails_does_not_fail_a_finished_run(
 def test_summary_json_that_cannot_be_written_still_ends_the_run_with_the_reason(
     tmp_path: Path, smoke_config: dict, monkeypatch
 ) -> None:
-    from pmoloc import tracking
+    from pmoloc.tracking import tracker as tracking
 
     write_text = tracking.write_text_atomic
 

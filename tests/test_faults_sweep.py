@@ -29,8 +29,8 @@ import pytest
 from shared import new_store, run_in_process
 from test_run_cli import ROOT, Cli, _describe, controller_module, run_cli
 
-from pmoloc.datasets import MAX_BYTES, DatasetError, load_dataset
-from pmoloc.hydra_callbacks import JOB_TAG, SweepSummary
+from pmoloc.integrations.hydra_callbacks import JOB_TAG, SweepSummary
+from pmoloc.plants.datasets import MAX_BYTES, DatasetError, load_dataset
 
 SIGMA_SWEEP = ("-m", "controller.sigma_c=0.1,-1,0.3", "smoke=true")
 
@@ -118,7 +118,7 @@ def test_a_failed_run_is_a_failed_child_and_the_sweep_goes_on(
     """A run that fails on the plant (not a config error) ends FAILED, the next job runs."""
     (tmp_path / "boom.py").write_text(BOOM)
     monkeypatch.setenv("PYTHONPATH", str(tmp_path))
-    cli = run_cli(tmp_path, "-m", "controller._target_=boom.Boom,pmoloc.build.build_pmoloc",
+    cli = run_cli(tmp_path, "-m", "controller._target_=boom.Boom,pmoloc.config.build.build_pmoloc",
                   "smoke=true", out_key="hydra.sweep.dir")  # fmt: skip
     assert cli.proc.returncode == 1, _describe(cli)
     parent, children = parent_and_children(cli)

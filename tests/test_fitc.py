@@ -18,8 +18,8 @@ import torch
 from test_mpc import mpc
 from test_pmoloc import plant_next
 
-from pmoloc.controllers.pilco_mm import SEPosterior, se_moments_batch
 from pmoloc.models.fitc import farthest_points, fit_inducing, fitc_nlml, fitc_posterior
+from pmoloc.models.moments import SEPosterior, se_moments_batch
 
 DT = torch.float64
 

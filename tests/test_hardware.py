@@ -342,7 +342,7 @@ def test_conf_plant_hardware_composes_and_builds(pty_port) -> None:
     from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
-    from pmoloc.build import Actuator
+    from pmoloc.config.build import Actuator
 
     conf = Path(__file__).resolve().parents[1] / "conf"
     with initialize_config_dir(config_dir=str(conf), version_base="1.3"):

@@ -1,4 +1,4 @@
-"""Tests of PILCO (``pmoloc.controllers.pilco``, ``pilco_mm``; docs/baselines.md).
+"""Tests of PILCO (``pmoloc.controllers.pilco.controller``, ``pilco_mm``; docs/baselines.md).
 
 Every closed form is checked against Monte-Carlo sampling (seeded; tolerance ``K_SE`` standard
 errors of the Monte-Carlo estimate plus a small absolute slack), the fused kernel sum against
@@ -14,8 +14,10 @@ import pytest
 import torch
 
 from pmoloc.controllers.costs import expected_saturating_cost_general
-from pmoloc.controllers.pilco import PilcoConfig, PilcoController, RBFPolicy, build_pilco
-from pmoloc.controllers.pilco_mm import (
+from pmoloc.controllers.pilco.controller import PilcoConfig, PilcoController, RBFPolicy, build_pilco
+from pmoloc.errors import ConfigError, ModelError
+from pmoloc.models.gp import GPConfig, GPDynamicsModel
+from pmoloc.models.moments import (
     POLICY_VAR_JITTER,
     SEPosterior,
     gp_moments,
@@ -26,8 +28,6 @@ from pmoloc.controllers.pilco_mm import (
     sin_moments,
     squash_point,
 )
-from pmoloc.errors import ConfigError, ModelError
-from pmoloc.models.gp import GPConfig, GPDynamicsModel
 from pmoloc.types import Controller
 
 DT = torch.float64

@@ -1,4 +1,4 @@
-"""The PILCO moment matching (:mod:`pmoloc.controllers.pilco_mm`) against pilco-matlab itself.
+"""The PILCO moment matching (:mod:`pmoloc.models.moments`) against pilco-matlab itself.
 
 The fixtures in ``tests/data/pilco_matlab/`` are input/output pairs computed by pilco-matlab
 (commit a0b48b7, GNU Octave 7.3.0); see ``PROVENANCE.md`` there. Each case carries
@@ -42,7 +42,8 @@ import numpy as np
 import pytest
 import torch
 
-from pmoloc.controllers.pilco_mm import (
+from pmoloc.controllers.pilco.value import PolicyValue, TrajectoryValue
+from pmoloc.models.moments import (
     RBFPolicy,
     SEPosterior,
     gp_moments,
@@ -53,7 +54,6 @@ from pmoloc.controllers.pilco_mm import (
     sin_moments,
     squashed_moments,
 )
-from pmoloc.controllers.pilco_value import PolicyValue, TrajectoryValue
 
 DATA = Path(__file__).parent / "data" / "pilco_matlab"
 FLOOR = 1e-10

@@ -1,4 +1,5 @@
-"""The run figures' one-pass layout (:func:`pmoloc.plots._column_layout`): no layout engine (one
+"""The run figures' one-pass layout (:func:`pmoloc.analysis.plots._column_layout`): no layout
+engine (one
 draw per ``savefig``), and every axes with its tick labels, labels and legend inside the
 figure, the rows apart, the axes aligned in one column."""
 
@@ -9,7 +10,7 @@ import io
 import numpy as np
 import pytest
 
-from pmoloc import plots
+from pmoloc.analysis import plots
 
 
 def _tracking() -> plots.Figure:

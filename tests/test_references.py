@@ -1,4 +1,4 @@
-"""Tests of pmoloc.references (and a smoke test of pmoloc.plots)."""
+"""Tests of pmoloc.references (and a smoke test of pmoloc.analysis.plots)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 
-from pmoloc import plots, seeding
+from pmoloc import seeding
+from pmoloc.analysis import plots
 from pmoloc.errors import ConfigError
 from pmoloc.references import RandomSteps, Reference, Steps, Varying, check_range
 

@@ -23,8 +23,8 @@ from experiments.__main__ import main as experiments_main
 from experiments.figures import FIGURES
 from experiments.reports import DEPENDS, check_reports, depends_digest
 from experiments.runner import CONF_DIR, compose_run, compose_seeds, run_figures
-from pmoloc import runcache
-from pmoloc.runcache import RunCache
+from pmoloc.tracking import runcache
+from pmoloc.tracking.runcache import RunCache
 
 ROOT = Path(__file__).resolve().parents[1]
 PILCO = ROOT / "pmoloc" / "controllers" / "pilco.py"
@@ -72,9 +72,11 @@ def test_only_pilco_runs_depend_on_the_pilco_controller() -> None:
     pilco = runcache.identity(compose_run(["controller=pilco"]))
     pmoloc = runcache.identity(compose_run(["controller=pmoloc"]))
     ilmpc = runcache.identity(compose_run(["controller=ilmpc"]))
-    assert "pmoloc.controllers.pilco" in pilco.modules
-    assert "pmoloc.controllers.pilco" not in pmoloc.modules | ilmpc.modules
-    assert "pmoloc.controllers.ilmpc" in ilmpc.modules and "pmoloc.plots" not in pilco.modules
+    assert "pmoloc.controllers.pilco.controller" in pilco.modules
+    assert "pmoloc.controllers.pilco.controller" not in pmoloc.modules | ilmpc.modules
+    assert (
+        "pmoloc.controllers.ilmpc" in ilmpc.modules and "pmoloc.analysis.plots" not in pilco.modules
+    )
     assert {"pmoloc.loop", "pmoloc.runner", "pmoloc.models.gp"} <= set(pmoloc.modules)
 
 
@@ -265,7 +267,7 @@ def test_check_reports_stales_exactly_the_reports_whose_runs_changed(
     assert "    resolution: float = 1.0\n" in src
     pilco.write_text(src.replace("    resolution: float = 1.0\n", "    resolution: float = 2.0\n"))
     assert check_reports(reports, root, fids) == [
-        ("fig9a", "changed since: pmoloc/controllers/pilco.py")
+        ("fig9a", "changed since: pmoloc/controllers/pilco/controller.py")
     ]
     conf = root / "conf" / "controller" / "pmoloc_quadratic.yaml"
     conf.write_text(conf.read_text() + "\n# a comment only\n")
@@ -384,7 +386,7 @@ def test_an_interrupted_figure_leaves_no_worker_and_no_traceback(how: str, tmp_p
 
 # ---------------------------------------------------------------- smoke
 def test_smoke_caps_pilcos_search_and_keeps_its_settings_otherwise() -> None:
-    from pmoloc.smoke import apply_smoke
+    from pmoloc.config.smoke import apply_smoke
 
     cfg = compose_run(["controller=pilco"])
     full = dict(cfg["controller"])

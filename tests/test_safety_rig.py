@@ -33,7 +33,7 @@ from test_hardware import (
 )
 from test_hardware import run_py_on_emulator as run_py
 
-from pmoloc.build import build_experiment
+from pmoloc.config.build import build_experiment
 from pmoloc.errors import ConfigError, PlantFault
 from pmoloc.loop import TIMESERIES_COLUMNS, LoopConfig, run_closed_loop
 from pmoloc.plants import hardware
@@ -387,7 +387,7 @@ import resource, sys
 resource.setrlimit(resource.RLIMIT_AS, (2 << 30, 2 << 30))  # 2 GiB: an unbounded one fails
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
-from pmoloc.build import build_experiment
+from pmoloc.config.build import build_experiment
 from pmoloc.errors import ConfigError
 with initialize_config_dir(config_dir=sys.argv[1], version_base="1.3"):
     cfg = compose("config", overrides=sys.argv[2:])
@@ -420,7 +420,7 @@ def test_plant_dt_below_what_the_plant_can_do_is_refused(overrides, floor) -> No
 def test_the_smallest_period_still_builds() -> None:
     from test_configs import resolved
 
-    from pmoloc.build import MIN_DT
+    from pmoloc.config.build import MIN_DT
 
     assert build_experiment(resolved([f"plant.dt={MIN_DT}"])).plant.dt == MIN_DT
 
@@ -547,7 +547,7 @@ def test_a_guarded_stream_drops_what_it_cannot_write() -> None:
     ],
 )
 def test_the_env_refuses_what_run_py_refuses(kwargs, key) -> None:
-    from pmoloc.envs import SoftActuatorEnv
+    from pmoloc.integrations.envs import SoftActuatorEnv
 
     with pytest.raises(ConfigError) as excinfo:
         SoftActuatorEnv("A", **kwargs)
@@ -562,7 +562,7 @@ def test_run_py_refuses_the_same_block_angle(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("action", ["50", True, 50 + 0j, np.array(["50"]), [None]])
 def test_the_env_refuses_actions_that_are_not_pressures(action) -> None:
-    from pmoloc.envs import SoftActuatorEnv
+    from pmoloc.integrations.envs import SoftActuatorEnv
 
     env = SoftActuatorEnv("A", reference="steps", reference_kwargs={"values": [30]})
     env.reset(seed=0)

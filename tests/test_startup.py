@@ -48,9 +48,15 @@ def loaded_after(code: str) -> set[str]:
 @pytest.mark.parametrize(
     ("module", "absent"),
     [
-        ("pmoloc.runner", ["torch._dynamo", "mlflow", "pmoloc.controllers.pilco", "hydra"]),
-        ("pmoloc.build", ["torch", "mlflow", "pmoloc.controllers.pilco", "hydra"]),
-        ("pmoloc.tracking", ["mlflow", "torch"]),
+        (
+            "pmoloc.runner",
+            ["torch._dynamo", "mlflow", "pmoloc.controllers.pilco.controller", "hydra"],
+        ),
+        (
+            "pmoloc.config.build",
+            ["torch", "mlflow", "pmoloc.controllers.pilco.controller", "hydra"],
+        ),
+        ("pmoloc.tracking.tracker", ["mlflow", "torch"]),
     ],
 )
 def test_importing_the_library_loads_no_heavy_module(module: str, absent: list[str]) -> None:
@@ -64,7 +70,7 @@ def test_a_pmoloc_experiment_does_not_load_pilco() -> None:
     code = (
         "from hydra import compose, initialize_config_dir\n"
         "from omegaconf import OmegaConf\n"
-        "from pmoloc.build import build_experiment\n"
+        "from pmoloc.config.build import build_experiment\n"
         f"with initialize_config_dir(config_dir={str(ROOT / 'conf')!r}, version_base='1.3'):\n"
         "    cfg = compose(config_name='config', overrides=['controller=ilmpc'])\n"
         "exp = build_experiment(OmegaConf.to_container(cfg, resolve=True))\n"
@@ -72,7 +78,7 @@ def test_a_pmoloc_experiment_does_not_load_pilco() -> None:
     )
     loaded = loaded_after(code)
     assert "pmoloc.controllers.ilmpc" in loaded
-    assert not loaded & {"pmoloc.controllers.pilco", "pmoloc.controllers.pilco_mm", "mlflow"}
+    assert not loaded & {"pmoloc.controllers.pilco.controller", "pmoloc.models.moments", "mlflow"}
 
 
 @pytest.mark.process

@@ -1,4 +1,5 @@
-"""Tests of pmoloc.stats: CI coverage on known distributions, hand-computed numbers, verdicts."""
+"""Tests of pmoloc.analysis.stats: CI coverage on known distributions, hand-computed numbers,
+verdicts."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import numpy as np
 import pytest
 from scipy import stats as st
 
-from pmoloc.stats import (
+from pmoloc.analysis.stats import (
     VERDICTS,
     Comparison,
     Summary,

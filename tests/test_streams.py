@@ -21,7 +21,7 @@ from omegaconf import OmegaConf
 from scipy.stats import norm
 
 from pmoloc import seeding
-from pmoloc.build import build_experiment
+from pmoloc.config.build import build_experiment
 from pmoloc.controllers.pmoloc import PmolocConfig, PmolocController
 from pmoloc.errors import ConfigError
 from pmoloc.loop import Dataset, LoopConfig, Timeseries, collect_initial_data, run_closed_loop

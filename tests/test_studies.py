@@ -16,8 +16,8 @@ from experiments.figures import FIGURES, PAPER, primary
 from experiments.reports import parse_header
 from experiments.runner import Task, compose_run, run_figures, shared_runs
 from experiments.studies import ENTRIES, STUDIES, finding
-from pmoloc import runcache
-from pmoloc.verdicts import WORDS as VERDICTS
+from pmoloc.analysis.verdicts import WORDS as VERDICTS
+from pmoloc.tracking import runcache
 
 
 def test_studies_are_entries_of_the_command_line(capsys: pytest.CaptureFixture[str]) -> None:

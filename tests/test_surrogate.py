@@ -17,9 +17,12 @@ import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from pmoloc.build import Actuator
+from pmoloc.config.build import Actuator
 from pmoloc.controllers.pmoloc import PmolocConfig, PmolocController
-from pmoloc.datasets import (
+from pmoloc.errors import ConfigError, PlantFault
+from pmoloc.loop import LoopConfig, run_closed_loop
+from pmoloc.plants import surrogate
+from pmoloc.plants.datasets import (
     COLUMNS,
     HEADER,
     ActuatorDataset,
@@ -30,9 +33,6 @@ from pmoloc.datasets import (
     partial_path,
     save_dataset,
 )
-from pmoloc.errors import ConfigError, PlantFault
-from pmoloc.loop import LoopConfig, run_closed_loop
-from pmoloc.plants import surrogate
 from pmoloc.plants.sim import ACTUATORS, SoftActuatorSim
 from pmoloc.plants.surrogate import GPSurrogatePlant, build_gp_surrogate, cache_path_for
 from pmoloc.references import Steps

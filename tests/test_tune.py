@@ -1,9 +1,11 @@
-"""Optuna tuning (pmoloc/tune.py, hydra_plugins/pmoloc_optuna): real sweeps through run.py.
+"""Optuna tuning (pmoloc/integrations/tune.py, hydra_plugins/pmoloc_optuna): real sweeps through
+run.py.
 
 One study of smoke trials in a temporary MLflow store and optuna storage: the hand-set point and
 a constructed bad point enqueued first (the bad one is pruned: median pruner with one startup
 trial), then TPE; its best parameters, trials table and plots reach the sweep's parent run; a
-second sweep continues the same study; ``python -m pmoloc.tune export`` writes a tuning block;
+second sweep continues the same study; ``python -m pmoloc.tune export`` writes a
+tuning block;
 bad input is one error line and exit 1.
 """
 
@@ -55,7 +57,7 @@ def study_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def load(tmp: Path):
-    from pmoloc.tune import load_study
+    from pmoloc.integrations.tune import load_study
 
     return load_study("pmoloc-A", f"sqlite:///{tmp / 'optuna.db'}")
 
@@ -151,7 +153,7 @@ def test_same_study_continues(study_dir: Path) -> None:
 
 
 def test_export_writes_a_tuning_block(study_dir: Path, tmp_path: Path) -> None:
-    from pmoloc.tune import main
+    from pmoloc.integrations.tune import main
 
     out = tmp_path / "B_tuning.yaml"
     storage = f"storage=sqlite:///{study_dir / 'optuna.db'}"
@@ -177,7 +179,7 @@ def test_export_writes_a_tuning_block(study_dir: Path, tmp_path: Path) -> None:
 def test_export_bad_input_is_one_error_line(study_dir: Path, tmp_path: Path, capsys) -> None:
     import optuna
 
-    from pmoloc.tune import main
+    from pmoloc.integrations.tune import main
 
     storage = f"sqlite:///{tmp_path / 'o.db'}"
     optuna.create_study(study_name="empty", storage=storage)
@@ -204,7 +206,7 @@ def test_running_median_pruner_prunes_a_rising_running_mean() -> None:
     """The case optuna's MedianPruner misses: a running mean that starts low and rises."""
     import optuna
 
-    from pmoloc.tune import make_pruner
+    from pmoloc.integrations.tune import make_pruner
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     options = {"n_startup_trials": 2, "n_warmup_steps": 1}
@@ -235,7 +237,7 @@ def test_a_best_value_on_the_search_bound_is_warned() -> None:
     low end (log scale) and is named; a best inside the range, or a categorical, is not."""
     import optuna
 
-    from pmoloc.tune import best_on_bound
+    from pmoloc.integrations.tune import best_on_bound
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study = optuna.create_study(sampler=optuna.samplers.TPESampler(seed=0))

@@ -1,4 +1,4 @@
-"""Tests of pmoloc.verdicts: error rates under simulated nulls, each verdict word, power,
+"""Tests of pmoloc.analysis.verdicts: error rates under simulated nulls, each verdict word, power,
 sign-flip, BCa and censored-time tests against independent computations."""
 
 from __future__ import annotations
@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from scipy import stats as st
 
-from pmoloc import stats
-from pmoloc.verdicts import (
+from pmoloc.analysis import stats
+from pmoloc.analysis.verdicts import (
     BOOT_SEED,
     N_FLIPS,
     WORDS,

@@ -1,5 +1,5 @@
 # The paper's reference: random step commands every 3 s; one command = one iteration.
-_target_: pmoloc.references.RandomSteps  # what builds this section (pmoloc/build.py)
+_target_: pmoloc.references.RandomSteps  # what builds this section (pmoloc/config/build.py)
 name: random_steps
 num_steps: 10
 step_duration_s: 3.0

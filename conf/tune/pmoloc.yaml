@@ -1,5 +1,5 @@
 # @package _global_
-# Optuna tuning of PMOLOC's σc and λ for one actuator (pmoloc/tune.py):
+# Optuna tuning of PMOLOC's σc and λ for one actuator (pmoloc/integrations/tune.py):
 #   python run.py -m +tune=pmoloc hydra/sweeper=optuna actuator=B
 #   python run.py -m +tune=pmoloc hydra/sweeper=optuna actuator=B tune.trials=40 'tune.seeds=[1000,1001]'
 #   python -m pmoloc.tune export pmoloc-B actuator=B      # the best values as a tuning: block
@@ -15,7 +15,7 @@ tune:
   trials: 30                       # trials this sweep adds to the study
   seeds: [1000, 1001, 1002]        # K seeds of every trial (held-out evaluation seeds: 2000+)
   sampler_seed: 0                  # TPE's seed
-  pruner:                          # median stopping over the trial's iterations (pmoloc.tune.running_median_pruner)
+  pruner:                          # median stopping over the trial's iterations (pmoloc.integrations.tune.running_median_pruner)
     enabled: true
     n_startup_trials: 5            # completed trials before any pruning
     n_warmup_steps: 5              # the first iterations of a trial are never pruned
@@ -37,7 +37,7 @@ hydra:
     n_trials: ${tune.trials}
     n_jobs: 1
     sampler:                       # Hydra's TPESamplerConfig, built without optuna 4's deprecated options
-      _target_: pmoloc.tune.tpe_sampler
+      _target_: pmoloc.integrations.tune.tpe_sampler
       seed: ${tune.sampler_seed}
     params:
       controller.sigma_c: tag(log, interval(0.005, 2.0))

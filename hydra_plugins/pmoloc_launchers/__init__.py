@@ -7,7 +7,8 @@ killer). The exception leaves ``launch`` before the other jobs are collected, Hy
 the sweep's ``on_multirun_end`` (no aggregate, a traceback) and the sweep's ``atexit`` hook
 ends the parent while jobs still run. These subclasses collect a dead job as a job without a
 result (one warning line): every job is waited for, the sweep callback then finds the dead
-job's child run still RUNNING and marks it FAILED (:func:`pmoloc.hydra_callbacks.close_sweep`),
+job's child run still RUNNING and marks it FAILED
+(:func:`pmoloc.integrations.hydra_callbacks.close_sweep`),
 and aggregates what finished.
 
 Hydra only discovers launchers inside the ``hydra_plugins`` namespace package, hence this

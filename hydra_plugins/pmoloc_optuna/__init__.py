@@ -1,11 +1,12 @@
-"""Hydra's Optuna sweeper with seeds, pruning and MLflow results (:mod:`pmoloc.tune`).
+"""Hydra's Optuna sweeper with seeds, pruning and MLflow results (:mod:`pmoloc.integrations.tune`).
 
 ``conf/tune/pmoloc.yaml`` puts this class behind ``hydra/sweeper=optuna``
 (``hydra.sweeper._target_``); the plugin's own config (sampler, direction, storage,
 study_name, n_trials, params) is unchanged, the options it lacks are in ``tune``:
 ``tune.seeds`` (every trial runs them all, one job each, one after the other; the value is the
 mean of their mean tracking errors) and ``tune.pruner`` (optuna's median pruner, fed per control
-iteration by :class:`pmoloc.tune.TrialReporter` inside each job). ``hydra.sweeper.n_jobs`` and
+iteration by :class:`pmoloc.integrations.tune.TrialReporter` inside each job).
+``hydra.sweeper.n_jobs`` and
 ``max_failure_rate`` are not used: trials run one after another (a failed job fails its trial
 and the sweep goes on, as every sweep of this project does).
 
@@ -32,7 +33,7 @@ class PmolocOptunaSweeper(OptunaSweeper):
 
     def setup(self, *, hydra_context: HydraContext, task_function: TaskFunction,
               config: DictConfig) -> None:  # fmt: skip
-        from pmoloc.tune import TrialTask
+        from pmoloc.integrations.tune import TrialTask
 
         tune = OmegaConf.to_container(config.tune, resolve=True) if "tune" in config else {}
         self.tune: dict[str, Any] = tune or {}
@@ -44,7 +45,7 @@ class PmolocOptunaSweeper(OptunaSweeper):
         import optuna
         from hydra_plugins.hydra_optuna_sweeper._impl import create_params_from_overrides
 
-        from pmoloc import tune as T
+        from pmoloc.integrations import tune as T
 
         impl, config = self.sweeper, self.task_config
         seeds = [int(s) for s in self.tune.get("seeds") or [0]]
@@ -73,7 +74,7 @@ class PmolocOptunaSweeper(OptunaSweeper):
                 load_if_exists=True,
             )
         except Exception as exc:  # a corrupt or foreign file: one line, the parent says why
-            from pmoloc.hydra_callbacks import end_open_sweeps
+            from pmoloc.integrations.hydra_callbacks import end_open_sweeps
 
             why = str(exc) if isinstance(exc, T.TuneError) else T.one_line(exc)
             message = f"tuning not started: optuna storage {storage}: {why}"
@@ -124,7 +125,7 @@ class PmolocOptunaSweeper(OptunaSweeper):
 
     def _report(self, study: Any, before: int) -> None:
         """The best trial to the console, the sweep directory and the MLflow parent run."""
-        from pmoloc import tune as T
+        from pmoloc.integrations import tune as T
 
         sweep_dir = Path(self.task_config.hydra.sweep.dir)
         done = T.finished_trials(study)
@@ -150,7 +151,7 @@ class PmolocOptunaSweeper(OptunaSweeper):
         try:
             import mlflow
 
-            from pmoloc.tracking import RetryingClient
+            from pmoloc.tracking.tracker import RetryingClient
 
             client = RetryingClient(mlflow.MlflowClient(uri.read_text().strip()))
             actuator = OmegaConf.select(self.task_config, "actuator.name")

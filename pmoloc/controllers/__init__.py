@@ -1,6 +1,7 @@
 """Controllers: PMOLOC (the paper's method) and the baselines PILCO and ILMPC.
 
-Each is built from its config's ``_target_`` (``conf/controller/*.yaml``, :mod:`pmoloc.build`),
+Each is built from its config's ``_target_`` (``conf/controller/*.yaml``,
+:mod:`pmoloc.config.build`),
 which imports its module only then: importing this package imports no controller (PILCO's
 torch-heavy modules load for PILCO runs only). A controller of your own needs no entry here:
 any importable class with the :class:`pmoloc.types.Controller` methods (README, "Adding a

@@ -12,8 +12,8 @@ loop gave the iteration's reference (``begin_iteration``); else the current targ
 **Predictions over the horizon** (``propagation``), all from the measured state:
 
 * ``mm``: moment matching through the GP (PILCO's moment matching,
-  :mod:`pmoloc.controllers.pilco_mm`, in its batched form
-  :func:`~pmoloc.controllers.pilco_mm.se_moments_batch`: all sequences of a search
+  :mod:`pmoloc.models.moments`, in its batched form
+  :func:`~pmoloc.models.moments.se_moments_batch`: all sequences of a search
   iteration take each step together): the state's mean and covariance, with the
   state–change cross-covariance, carried exactly from step to step (Deisenroth 2010). Each
   step costs ``3 N²`` exponentials per sequence; with ``inducing: m`` the GP is replaced by
@@ -418,9 +418,9 @@ class PmolocMpcController(PmolocController):
         """One moment-matched step, in place: the state part of ``z``, ``Sz`` (normalised)
         becomes the next state's mean and covariance, observation noise included (the next
         decision's input is measured). All ``B`` states in one
-        :func:`~pmoloc.controllers.pilco_mm.se_moments_batch`; the state changes by
+        :func:`~pmoloc.models.moments.se_moments_batch`; the state changes by
         ``Δ ~ N(M, V)`` with ``cov(x, Δ) = Σ_x C`` (the command is known)."""
-        from pmoloc.controllers.pilco_mm import se_moments_batch
+        from pmoloc.models.moments import se_moments_batch
 
         M, V, C = se_moments_batch(z, Sz, *self._moments_posterior())
         Sx = Sz[:, :2, :2]
@@ -447,8 +447,8 @@ class PmolocMpcController(PmolocController):
         """The current model's posterior as moment matching needs it, ``(X, β, prepared)``:
         the exact GP, or with ``inducing`` its FITC approximation on inducing inputs fitted
         once per model (:mod:`pmoloc.models.fitc`) and refreshed as points are appended."""
-        from pmoloc.controllers.pilco_mm import SEPosterior
         from pmoloc.models.fitc import fit_inducing, fitc_posterior
+        from pmoloc.models.moments import SEPosterior
 
         model, m = self.model, self.config.inducing
         cached = self._posterior
@@ -468,7 +468,7 @@ class PmolocMpcController(PmolocController):
 
 def build_pmoloc_mpc(section: Mapping[str, Any], actuator) -> PmolocMpcController:
     """``conf/controller/pmoloc_mpc.yaml``: PMOLOC's keys, the MPC's and a ``model`` section."""
-    from pmoloc.build import TARGET, from_section
+    from pmoloc.config.build import TARGET, from_section
     from pmoloc.models.gp import GPConfig
 
     c = dict(section)

@@ -106,7 +106,7 @@ class PmolocConfig:
                 "controller.num_candidates",
                 f"must be a positive integer, got {self.num_candidates}",
             )
-        from pmoloc.build import MAX_CANDIDATES  # the memory-derived bound, stated there
+        from pmoloc.config.build import MAX_CANDIDATES  # the memory-derived bound, stated there
 
         if self.num_candidates > MAX_CANDIDATES:
             raise ConfigError(

@@ -1,7 +1,7 @@
 """A sparse (FITC) view of a fitted GP for fast moment matching: pilco-matlab's ``gp1``.
 
 Moment matching costs ``E(E+1)/2`` matrices of ``N x N`` exponentials per input (see
-:func:`pmoloc.controllers.pilco_mm.gp_moments`). pilco-matlab bounds that cost with the FITC
+:func:`pmoloc.models.moments.gp_moments`). pilco-matlab bounds that cost with the FITC
 approximation (Snelson & Ghahramani 2006) when the data outnumber its ``m`` inducing inputs
 (``gp/train.m``, ``gp/gp1.m``): the hyperparameters stay the full GP's; the ``m`` inducing
 inputs, initialised from the data, are fitted to the FITC marginal likelihood; moment matching
@@ -11,7 +11,7 @@ then runs on the ``m`` inducing inputs with
     B = K_mm + K_mn Λ⁻¹ K_nm,   Λ = diag(K_nn − Q_nn) + σn² I,   Q_nn = K_nm K_mm⁻¹ K_mn,
 
 which are the weights and the "inverse" of ``gp1.m``'s cache: the same moment-matching code
-(:func:`~pmoloc.controllers.pilco_mm.se_moments_batch`) then costs ``m²`` instead of ``N²``.
+(:func:`~pmoloc.models.moments.se_moments_batch`) then costs ``m²`` instead of ``N²``.
 
 Here the inducing inputs are shared by the outputs (pilco's ``uE = 1``), initialised by
 farthest-point selection in the lengthscale-scaled inputs (deterministic; pilco draws a
@@ -28,8 +28,8 @@ import math
 import numpy as np
 import torch
 
-from pmoloc.controllers.pilco_mm import SEPosterior
 from pmoloc.errors import ModelError
+from pmoloc.models.moments import SEPosterior
 
 _DT = torch.float64
 FIT_ITERATIONS = 100  #: L-BFGS iterations fitting the inducing inputs

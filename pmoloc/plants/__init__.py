@@ -1,6 +1,7 @@
 """Plants: the physical simulator, the GP surrogate (the paper's protocol) and real rigs.
 
-Each is built from its config's ``_target_`` (``conf/plant/*.yaml``, :mod:`pmoloc.build`), which
+Each is built from its config's ``_target_`` (``conf/plant/*.yaml``, :mod:`pmoloc.config.build`),
+which
 imports its module only then; any importable class or builder with the
 :class:`pmoloc.types.Plant` interface works the same way.
 """

@@ -505,7 +505,7 @@ def build_hardware(section: Mapping[str, Any], actuator: Any) -> HardwarePlant:
 
     Args:
         section: the ``plant`` section (``name``, ``backend``, ``port``, ...).
-        actuator: has ``u_min``, ``u_max``, ``x_min``, ``x_max`` (``pmoloc.build.Actuator``).
+        actuator: has ``u_min``, ``u_max``, ``x_min``, ``x_max`` (``pmoloc.config.build.Actuator``).
 
     Raises:
         ConfigError: naming the key: an unknown key or backend, a missing ``plant.port`` for

@@ -3,7 +3,7 @@
 The paper simulated its actuator with a "true model": a GP trained on a dataset D1 of 1200
 samples from the real system; the controller started from a second dataset D2 of 120 samples.
 :class:`GPSurrogatePlant` is that true model. It is fitted once on D1's transitions (see
-:mod:`pmoloc.datasets` for the format and row convention) and then steps by sampling its
+:mod:`pmoloc.plants.datasets` for the format and row convention) and then steps by sampling its
 predictive distribution, so a user who records a rig (``scripts/record_dataset.py``) can
 simulate it.
 
@@ -79,10 +79,16 @@ import numpy as np
 import torch
 
 from pmoloc import seeding
-from pmoloc.datasets import ActuatorDataset, DatasetBounds, DatasetError, atomic_write, load_dataset
 from pmoloc.errors import ConfigError, ModelError
 from pmoloc.models.gp import GPConfig, GPDynamicsModel, Hypers
 from pmoloc.plants import parse_command
+from pmoloc.plants.datasets import (
+    ActuatorDataset,
+    DatasetBounds,
+    DatasetError,
+    atomic_write,
+    load_dataset,
+)
 from pmoloc.types import NX
 
 log = logging.getLogger(__name__)
@@ -434,7 +440,7 @@ def build_gp_surrogate(section: dict[str, Any], actuator: Any) -> GPSurrogatePla
             malformed one (the message names the file and the line), a sampling period other
             than ``dt``.
     """
-    from pmoloc.build import _check_kwargs  # here: pmoloc.build imports this module
+    from pmoloc.config.build import _check_kwargs  # here: pmoloc.config.build imports this module
 
     s = dict(section)
     s.pop("name", None)

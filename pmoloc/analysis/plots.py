@@ -97,7 +97,9 @@ def _outside_legend(ax: Axes) -> None:
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
 
 
-SAVE_DPI = 120  #: the dpi of a run's figures (:meth:`pmoloc.tracking.RunTracker.log_figure`)
+SAVE_DPI = (
+    120  #: the dpi of a run's figures (:meth:`pmoloc.tracking.tracker.RunTracker.log_figure`)
+)
 PAD_PT = 3.0  #: space at the figure's edges and around decorations, points (as constrained's)
 ROW_GAP = 0.01  #: extra space between two rows, a fraction of the figure height (likewise)
 
@@ -246,7 +248,8 @@ def seeds_figure(
     blocked_above: float | None = None,
 ) -> Figure:
     """Runs over seeds: one representative trajectory each, and the per-iteration error as the
-    mean over seeds with its 95 % confidence band (Student t, :func:`pmoloc.stats.describe`).
+    mean over seeds with its 95 % confidence band (Student t,
+    :func:`pmoloc.analysis.stats.describe`).
 
     Args:
         runs: label -> the representative run (``t`` s, ``angle`` deg, optional ``reference``).
@@ -261,7 +264,7 @@ def seeds_figure(
     Returns:
         The figure: angle panel(s) above, then the pressure panel, then the error panel.
     """
-    from pmoloc.stats import describe
+    from pmoloc.analysis.stats import describe
 
     if not runs:
         raise ValueError("runs must contain at least one labelled run")
@@ -328,7 +331,8 @@ def model_figure(
     nominal: float = 0.95,
     title: str = "",
 ) -> Figure:
-    """The dynamics model's one-step prediction scores per iteration (:mod:`pmoloc.diagnostics`):
+    """The dynamics model's one-step prediction scores per iteration
+    (:mod:`pmoloc.analysis.diagnostics`):
     coverage of the central 95 % interval (the nominal level dashed), RMSE, NLPD.
 
     Each score is one series or several (label -> values, e.g. angle, pressure, both), each

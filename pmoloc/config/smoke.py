@@ -3,7 +3,7 @@
 ``smoke`` is a boolean (``true``/``false``; anything else is a :class:`ConfigError`:
 ``smoke=no`` is not false). Shrinking touches only values of the right type: a count that is
 not an integer (``reference.num_steps=abc``, ``2.5``) is left as it is, for
-:func:`pmoloc.build.build_experiment` to refuse naming its key.
+:func:`pmoloc.config.build.build_experiment` to refuse naming its key.
 """
 
 from __future__ import annotations

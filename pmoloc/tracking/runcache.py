@@ -42,14 +42,14 @@ from typing import Any
 
 import numpy as np
 
-from pmoloc.provenance import PROJECT_ROOT
+from pmoloc.tracking.provenance import PROJECT_ROOT
 
 #: the project's packages: imports of anything else are the environment's, not hashed
 PACKAGES = ("pmoloc", "experiments")
 #: what every run executes, whatever its config: the run entry (it reaches build, loop, ...)
 ENTRY = ("pmoloc.runner",)
 #: modules that only draw figures; a cached record holds none
-DRAWING_ONLY = frozenset({"pmoloc.plots"})
+DRAWING_ONLY = frozenset({"pmoloc.analysis.plots"})
 #: bump when what a cached record holds, or how a run is wrapped around the entry, changes
 FORMAT = "1"
 DEFAULT_DIR = PROJECT_ROOT / ".cache" / "runs"
@@ -62,7 +62,8 @@ def _sha(data: bytes) -> str:
 
 # ---------------------------------------------------------------- modules
 def module_path(name: str, root: Path = PROJECT_ROOT) -> Path | None:
-    """The source file of project module ``name`` (``pmoloc.controllers.pilco``), or ``None``
+    """The source file of project module ``name`` (``pmoloc.controllers.pilco.controller``), or
+    ``None``
     if it is not a project module."""
     if name.split(".")[0] not in PACKAGES:
         return None

@@ -4,7 +4,7 @@ Every MLflow run carries it as tags (:func:`run_tags`, MLflow's standard ``mlflo
 and ``mlflow.user`` plus ``pmoloc.version``, ``pmoloc.torch_threads``, ``git_dirty`` and
 ``command``), and every committed report states the git tree ids of the directories its
 numbers depend on (:func:`tree_ids`), for the record. Whether a report is still fresh is
-decided finer, by what its runs depend on (:mod:`pmoloc.runcache`, ``python -m experiments
+decided finer, by what its runs depend on (:mod:`pmoloc.tracking.runcache`, ``python -m experiments
 check-reports``).
 
 Outside a git checkout (an installed package) the git fields are ``"unknown"``.

@@ -6,7 +6,7 @@ files replaced whole.
 * :class:`DirClaim`: an exclusive ``flock`` on ``<dir>/.pmoloc.lock`` held while a run writes
   there -- a second run in the same directory is refused, not merged; the lock dies with its
   process, so a killed run leaves no stale claim, and "is this run still alive?" can be asked
-  of its directory (:mod:`pmoloc.store`'s repair does);
+  of its directory (:mod:`pmoloc.tracking.store`'s repair does);
 * :func:`write_text_atomic`: a temporary file renamed over the target (a full disk leaves the
   old file or none, never a 0-byte or half one).
 """

@@ -254,10 +254,11 @@ def series(
 def figure(
     indices: Sequence[int], per_iteration: Sequence[Mapping[str, float] | None], title: str = ""
 ):
-    """``model.png``: :func:`pmoloc.plots.model_figure` of the scores (coverage per output and
+    """``model.png``: :func:`pmoloc.analysis.plots.model_figure` of the scores (coverage per output
+    and
     pooled, RMSE with the predicted sd, NLPD per output and mean); ``None`` if no iteration
     has scores. (matplotlib is imported here, not with the module: the loop imports this.)"""
-    from pmoloc.plots import model_figure
+    from pmoloc.analysis.plots import model_figure
 
     s = series(indices, per_iteration)
     if s["iteration"].size == 0:

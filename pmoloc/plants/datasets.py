@@ -206,7 +206,8 @@ def load_dataset(
         raise DatasetError(path, None, f"expected a regular file, got {_file_kind(info.st_mode)}")
     if info.st_size > MAX_BYTES:
         raise DatasetError(
-            path, None, f"expected at most {MAX_BYTES // 2**20} MiB (pmoloc.datasets.MAX_BYTES), "
+            path, None, f"expected at most {MAX_BYTES // 2**20} MiB "
+            "(pmoloc.plants.datasets.MAX_BYTES), "
             f"got {info.st_size / 2**20:.0f} MiB",
         )  # fmt: skip
     try:

@@ -32,7 +32,7 @@ import numpy as np
 from scipy import special as sp
 from scipy import stats as st
 
-from pmoloc.stats import BOOT_SEED, _ToDict, _vector, degenerate
+from pmoloc.analysis.stats import BOOT_SEED, _ToDict, _vector, degenerate
 
 #: the verdict words; "underpowered" is a flag beside them (:class:`Decision`)
 WORDS = ("reproduced", "contradicted", "mixed", "equivalent", "inconclusive")
@@ -156,12 +156,13 @@ def t_evidence(
 
     Args:
         d: shape ``(S,)``: paired differences ``a - b``, ``values - bound``, or per-seed
-            trend slopes (:func:`pmoloc.stats.seed_slopes`; the trend's CI is this t interval).
+            trend slopes (:func:`pmoloc.analysis.stats.seed_slopes`; the trend's CI is this t
+            interval).
             Non-finite values are dropped.
         expect: the claimed sign of the effect.
         sesoi: smallest effect size of interest, in the units of ``d``.
         magnitude: the largest absolute value ``d`` was computed from (for the rounding-level
-            test of :func:`pmoloc.stats.degenerate`); default ``max|d|``.
+            test of :func:`pmoloc.analysis.stats.degenerate`); default ``max|d|``.
         pilot_sd: the spread for the power analysis; default the sample std of ``d``.
         alpha: the CI is (1 − α); the TOST p is the max of two one-sided p-values.
     """

@@ -31,7 +31,7 @@ import math
 import numpy as np
 import torch
 
-from pmoloc.controllers.pilco_mm import (
+from pmoloc.models.moments import (
     MIN_VAR,
     SEPosterior,
     _Prepared,

@@ -13,7 +13,7 @@ One :class:`RunTracker` per run. It writes, as the run goes:
 It talks to MLflow through an :class:`mlflow.MlflowClient` (no global "active run"), so a
 parent run with nested child runs is just a ``parent_run_id`` tag; the store side (locks,
 retries, the queue; :class:`RetryingClient` is also importable from here) is in
-:mod:`pmoloc.store`.
+:mod:`pmoloc.tracking.store`.
 
 **The control loop never waits on the store.** The run is created before the loop starts
 (a bad, read-only, corrupt or locked store is a :class:`~pmoloc.errors.StoreError` then);
@@ -47,9 +47,9 @@ from typing import Any
 
 from pmoloc.errors import OutputError, StoreError, one_line, warn
 from pmoloc.loop import IterationResult, RunResult
-from pmoloc.paths import DirClaim, write_text_atomic
-from pmoloc.provenance import PROJECT_ROOT, run_tags
-from pmoloc.store import (
+from pmoloc.tracking.paths import DirClaim, write_text_atomic
+from pmoloc.tracking.provenance import PROJECT_ROOT, run_tags
+from pmoloc.tracking.store import (
     HOST_TAG,
     OUTPUT_DIR_TAG,
     RETRY_BUDGET_S,
@@ -66,7 +66,8 @@ from pmoloc.store import (
 class _Lazy:
     """A module, or one of its attributes, imported on first use.
 
-    ``import pmoloc.tracking`` does not import MLflow (1-2 s, most of a smoke run's start-up):
+    ``import pmoloc.tracking.tracker`` does not import MLflow (1-2 s, most of a smoke run's
+    start-up):
     the first MLflow call does.
     """
 
@@ -138,7 +139,8 @@ class RunTracker:
         run_name: MLflow run name.
         tracking_uri: MLflow tracking URI; default :func:`default_tracking_uri`.
         parent_run_id: make this run a nested child of that run.
-        tags: extra MLflow tags, on top of the code identity of :func:`pmoloc.provenance.run_tags`
+        tags: extra MLflow tags, on top of the code identity of
+        :func:`pmoloc.tracking.provenance.run_tags`
             (git commit, dirty flag, command line, user, package version).
         retry_budget_s: how long an MLflow call retries while the store is locked, s.
 
@@ -229,7 +231,7 @@ class RunTracker:
     def log_iteration(self, res: IterationResult) -> None:
         """Per-iteration metrics at ``step = i``: the names of docs/metrics.md, timings and the
         model's one-step scores (``model_nlpd``, ``model_rmse_deg``, ``model_coverage95``, ...,
-        :mod:`pmoloc.diagnostics`; not logged when the controller has no model). Queued."""
+        :mod:`pmoloc.analysis.diagnostics`; not logged when the controller has no model). Queued."""
         step = _defined_step(res.step.rise_time_s, res.step.settling_time_s,
                              res.step.overshoot_pct)  # fmt: skip
         self.log_metrics(

@@ -9,7 +9,7 @@ Per iteration (one reference step):
    by moment matching through the policy and the GP, and the expected saturating cost
    ``J = Σ_{t=1..H} E[C(x_t)]`` (width ``cost_width`` on the normalised angle, pilco's
    ``lossSat``) is minimised over the policy parameters with L-BFGS, warm-started from the
-   previous policy (the evaluation and its gradient: :mod:`pmoloc.controllers.pilco_value`);
+   previous policy (the evaluation and its gradient: :mod:`pmoloc.controllers.pilco.value`);
 3. ``act``: the squashed policy mean at the measured state, rounded to the valve's resolution.
 
 The policy is an RBF network -- the mean of a GP on ``num_basis`` pseudo-inputs in the
@@ -62,7 +62,10 @@ import numpy as np
 import torch
 
 from pmoloc.controllers import check_bounds
-from pmoloc.controllers.pilco_mm import (
+from pmoloc.controllers.pilco.value import PolicyValue, TrajectoryValue
+from pmoloc.errors import ConfigError, ModelError, warn
+from pmoloc.models.gp import GPConfig, GPDynamicsModel
+from pmoloc.models.moments import (
     SQUASHES,
     RBFPolicy,
     SEPosterior,
@@ -71,9 +74,6 @@ from pmoloc.controllers.pilco_mm import (
     saturating_cost,
     squash_point,
 )
-from pmoloc.controllers.pilco_value import PolicyValue, TrajectoryValue
-from pmoloc.errors import ConfigError, ModelError, warn
-from pmoloc.models.gp import GPConfig, GPDynamicsModel
 from pmoloc.types import NX, Decision
 
 _DT = torch.float64
@@ -120,7 +120,7 @@ class PilcoConfig:
             load. Default 1: on two shared cores two threads are slower (spinning OpenMP
             workers). The result does not depend on it: the one operation whose rounding
             did (the policy weights' triangular solves, split by thread in MKL) runs on one
-            thread (:class:`~pmoloc.controllers.pilco_mm.RBFPolicy`), and the rest give the
+            thread (:class:`~pmoloc.models.moments.RBFPolicy`), and the rest give the
             same bits on any number of threads (tested at the baseline's sizes).
         seed: seed of the policy's initial targets (and Sobol centres).
     """
@@ -339,7 +339,7 @@ class PilcoController:
         self, theta: torch.Tensor, m0: torch.Tensor, S0: torch.Tensor, target: float
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """``(loss, J)``: the minimised loss (``J`` or ``−log(H − J)``) and ``J``, by the
-        fused evaluation (:mod:`pmoloc.controllers.pilco_value`); ``loss`` is
+        fused evaluation (:mod:`pmoloc.controllers.pilco.value`); ``loss`` is
         differentiable in ``theta`` (one autograd node for the ``H`` steps)."""
         pol = self.policy.posterior(theta)
         return PolicyValue.apply(
@@ -452,7 +452,9 @@ def build_pilco(section: dict, actuator) -> PilcoController:
     Raises:
         ConfigError: naming ``controller.<key>`` for an unknown key or a bad value.
     """
-    from pmoloc.build import from_section  # late import: pmoloc.build imports controllers
+    from pmoloc.config.build import (
+        from_section,
+    )  # late import: pmoloc.config.build imports controllers
 
     c = dict(section)
     model = from_section(GPConfig, c.pop("model", None) or {}, "controller.model")
