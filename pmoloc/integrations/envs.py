@@ -33,7 +33,7 @@ from pmoloc.references import RandomSteps, Reference, Steps, Varying
 
 ENV_ID = "pmoloc/SoftActuator-v0"
 REFERENCES: dict[str, type] = {"random_steps": RandomSteps, "steps": Steps, "varying": Varying}
-_CONF = Path(__file__).resolve().parent.parent / "conf" / "actuator"  # the run.py actuators
+_CONF = Path(__file__).resolve().parents[2] / "conf" / "actuator"  # the run.py actuators
 _REFERENCE_DEFAULTS = {"random_steps": {"num_steps": 10}}  # conf/reference/random_steps.yaml
 _SEED_MAX = 2**31 - 1
 

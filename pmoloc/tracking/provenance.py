@@ -23,7 +23,7 @@ from pathlib import Path
 
 from pmoloc import __version__
 
-PROJECT_ROOT = Path(__file__).resolve().parent.parent
+PROJECT_ROOT = Path(__file__).resolve().parents[2]
 #: the directories whose content decides a report's numbers (tests, docs and reports do not)
 CODE_DIRS = ("pmoloc", "experiments", "conf", "data")
 UNKNOWN = "unknown"
