@@ -1,17 +1,18 @@
 """The simulated soft actuator as a Gymnasium environment, ``pmoloc/SoftActuator-v0``.
 
 ``import pmoloc.integrations.envs`` registers it; ``gymnasium.make("pmoloc/SoftActuator-v0",
-actuator="B")``
-then builds it. The physics is :class:`pmoloc.plants.sim.SoftActuatorSim` (valve lag,
-hysteresis, creep, blocking, sensor noise, fabrication units) and the episode is one whole
-reference of :mod:`pmoloc.references`, so any RL or MPC library can drive the same plant and
-the same references as ``run.py``. Importing this module does not import torch or MLflow,
-and changes no thread count of the process: an agent's library (Stable-Baselines3 on torch)
-that should run on one core calls :func:`use_threads` itself, before it trains.
+actuator="B")`` then builds it: the actuator file, the plant and the reference that
+``run.py actuator=B`` builds, by the same factory (:mod:`pmoloc.config.build`; the configs of a
+checkout or of an installed wheel, :mod:`pmoloc.config.files`), and one whole reference of
+:mod:`pmoloc.references` an episode, so any RL or MPC library can drive the same plant as
+``run.py``. Importing this module does not import torch or MLflow, and changes no thread count
+of the process: an agent's library (Stable-Baselines3 on torch) that should run on one core
+calls :func:`use_threads` itself, before it trains. docs/gymnasium.md has the rest.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
 import math
 import numbers
@@ -23,17 +24,24 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from pmoloc.config.build import MIN_DT
+from pmoloc.config.build import (
+    MIN_DT,
+    TARGET,
+    Actuator,
+    build_reference,
+    build_sim,
+    check_finite,
+)
+from pmoloc.config.files import conf_dir
 from pmoloc.controllers.costs import expected_saturating_cost
 from pmoloc.errors import ConfigError
 from pmoloc.metrics import iteration_error, relative_error
 from pmoloc.numerics import use_threads  # noqa: F401  (an RL agent on this env calls it)
-from pmoloc.plants.sim import ACTUATORS, ActuatorPhysics, SoftActuatorSim
+from pmoloc.plants.sim import ActuatorPhysics
 from pmoloc.references import RandomSteps, Reference, Steps, Varying
 
 ENV_ID = "pmoloc/SoftActuator-v0"
 REFERENCES: dict[str, type] = {"random_steps": RandomSteps, "steps": Steps, "varying": Varying}
-_CONF = Path(__file__).resolve().parents[2] / "conf" / "actuator"  # the run.py actuators
 _REFERENCE_DEFAULTS = {"random_steps": {"num_steps": 10}}  # conf/reference/random_steps.yaml
 _SEED_MAX = 2**31 - 1
 
@@ -53,43 +61,60 @@ def _real(
     return float(value)
 
 
-def load_actuator(actuator: str | ActuatorPhysics) -> tuple[str, ActuatorPhysics, dict]:
-    """Name, physics and bounds ``{u_min, u_max, x_min, x_max}`` of an actuator.
+def _plain(value: Any) -> Any:
+    """A NumPy scalar (``np.int64(1)``) as the Python number the factory's type checks take."""
+    return value.item() if isinstance(value, np.generic) else value
+
+
+def load_actuator(actuator: str | ActuatorPhysics) -> Actuator:
+    """The actuator section ``run.py actuator=<name>`` uses, checked by the factory
+    (:meth:`pmoloc.config.build.Actuator.from_config`): bounds, physics and name.
 
     Args:
-        actuator: a name (``"A"``, ``"B"``, ``"C"``: physics from :data:`ACTUATORS`, bounds
-            from ``conf/actuator/<name>.yaml`` as ``run.py`` uses them; any other
-            ``conf/actuator/*.yaml`` name or yaml path: both from the file) or an
-            :class:`ActuatorPhysics` (bounds ``u`` in ``[0, p_max]``, ``x`` in
-            ``[0, theta_max]``; also for a name whose yaml is not installed).
+        actuator: a name (``"A"``, ``"B"``, ``"C"``, any ``<name>.yaml`` of the config
+            directory's ``actuator/``: :func:`pmoloc.config.files.conf_dir`), the path of
+            such a yaml file, or an :class:`ActuatorPhysics` (named ``custom``, bounds ``u``
+            in ``[0, p_max]`` and ``x`` in ``[0, theta_max]``).
 
     Raises:
-        ConfigError: (a ``ValueError``) naming ``actuator`` for an unknown name or bad file.
+        ConfigError: (a ``ValueError``) naming ``actuator``: an unknown name, a missing or
+            bad file (the message names the file), a file without a ``physics`` section.
     """
     if isinstance(actuator, ActuatorPhysics):
-        name, physics, section = "custom", actuator, {}
-    elif isinstance(actuator, str):
-        explicit = actuator.endswith((".yaml", ".yml"))
-        path = Path(actuator) if explicit else _CONF / f"{actuator}.yaml"
-        name, section = path.stem, {}
-        if path.is_file():
-            import yaml
-
-            section = yaml.safe_load(path.read_text()) or {}
-        elif explicit or actuator not in ACTUATORS:
-            known = sorted({*ACTUATORS, *(p.stem for p in _CONF.glob("*.yaml"))})
-            raise ConfigError(
-                "actuator", f"expected one of {known} or a yaml file, got {actuator!r}"
-            )
-        try:
-            physics = ACTUATORS[name] if not explicit and name in ACTUATORS else ActuatorPhysics(
-                **section.get("physics", {}))  # fmt: skip
-        except (TypeError, ConfigError) as exc:
-            raise ConfigError("actuator", f"{path}: bad physics section: {exc}") from None
-    else:
+        return Actuator("custom", 0.0, actuator.p_max, 0.0, actuator.theta_max, actuator)
+    if not isinstance(actuator, str):
         raise ConfigError("actuator", f"expected a name or ActuatorPhysics, got {actuator!r}")
-    defaults = {"u_min": 0.0, "u_max": physics.p_max, "x_min": 0.0, "x_max": physics.theta_max}
-    return name, physics, {k: float(section.get(k, v)) for k, v in defaults.items()}
+    folder = conf_dir() / "actuator"
+    explicit = actuator.endswith((".yaml", ".yml"))
+    path = Path(actuator) if explicit else folder / f"{actuator}.yaml"
+    if not path.is_file():
+        known = sorted(p.stem for p in folder.glob("*.yaml"))
+        if explicit or known:
+            raise ConfigError(
+                "actuator",
+                f"expected one of {known} or a yaml file, got {actuator!r} (no file {path})",
+            )
+        raise ConfigError("actuator", f"no actuator file {path}: the configs are not installed")
+    import yaml  # here: importing OmegaConf would slow every import of this module
+    from omegaconf import OmegaConf
+    from omegaconf.errors import OmegaConfBaseException
+
+    try:  # read as Hydra reads conf/
+        section = OmegaConf.to_container(OmegaConf.load(path), resolve=True)
+    except (OSError, yaml.YAMLError, OmegaConfBaseException) as exc:
+        raise ConfigError(
+            "actuator", f"{path}: cannot read it: {' '.join(str(exc).split())}"
+        ) from None
+    if not isinstance(section, dict):
+        raise ConfigError("actuator", f"{path}: expected the keys of an actuator, got {section!r}")
+    try:
+        check_finite(section, "actuator")
+        act = Actuator.from_config(section)
+    except ConfigError as exc:
+        raise ConfigError("actuator", f"{path}: {exc.key}: {exc.message}") from None
+    if act.physics is None:
+        raise ConfigError("actuator", f"{path}: no physics section (the simulator's)")
+    return act
 
 
 class SoftActuatorEnv(gym.Env[np.ndarray, np.ndarray]):
@@ -189,38 +214,28 @@ class SoftActuatorEnv(gym.Env[np.ndarray, np.ndarray]):
         dt: float = 0.1,
         render_mode: str | None = None,
     ) -> None:
-        name, physics, bounds = load_actuator(actuator)
+        act = load_actuator(actuator)
+        bounds = {k: getattr(act, k) for k in ("u_min", "u_max", "x_min", "x_max")}
         given = {"u_min": u_min, "u_max": u_max, "x_min": x_min, "x_max": x_max}
         bounds |= {k: _real(k, v, "a finite number") for k, v in given.items() if v is not None}
-        if not 0.0 <= bounds["u_min"] < bounds["u_max"] <= physics.p_max:
+        if not 0.0 <= bounds["u_min"] < bounds["u_max"] <= act.physics.p_max:
             raise ConfigError("u_max", f"expected 0 <= u_min < u_max <= p_max, got {bounds}")
         if not bounds["x_min"] < bounds["x_max"]:
             raise ConfigError("x_max", f"expected x_min < x_max, got {bounds}")
         sigma_c = _real("sigma_c", sigma_c, "a finite number > 0", lambda v: v > 0)
         margin = _real("safety_margin_deg", safety_margin_deg, "a number >= 0", lambda v: v >= 0)
-        for key, value in (("seed", seed), ("unit", unit)):
-            if value is not None and not (isinstance(value, numbers.Integral) and value >= 0):
-                raise ConfigError(key, f"expected None or an integer >= 0, got {value!r}")
+        if seed is not None and not (isinstance(seed, numbers.Integral) and seed >= 0):
+            raise ConfigError("seed", f"expected None or an integer >= 0, got {seed!r}")
         if render_mode is not None:
             raise ConfigError("render_mode", f"no render modes are supported, got {render_mode!r}")
-        # the checks of run.py's plant=sim (pmoloc.config.build.build_sim): types, then ranges
-        if block_angle is not None:
-            lo, hi = bounds["x_min"], bounds["x_max"]
-            block_angle = _real(
-                "block_angle", block_angle, f"None or an angle in the actuator's range [x_min, "
-                f"x_max] = [{lo:g}, {hi:g}] deg", lambda v: lo <= v <= hi,
-            )  # fmt: skip
-        block_stiffness = _real("block_stiffness", block_stiffness, "a number >= 0",
-                                lambda v: v >= 0)  # fmt: skip
         dt = _real("dt", dt, f"a control period >= {MIN_DT:g} s", lambda v: v >= MIN_DT)
-        physics = (
-            physics if unit is None else physics.unit(int(unit))
-        )  # as pmoloc.config.build does
+        self._actuator = dataclasses.replace(act, **bounds)
+        # the plant=sim section of run.py, built and checked by the factory's own builder
+        plant = {"unit": unit, "block_angle": block_angle, "block_stiffness": block_stiffness}
+        plant = {k: _plain(v) for k, v in plant.items()} | {"seed": int(seed or 0), "dt": dt}
         try:
-            self.plant = SoftActuatorSim(
-                physics, name=f"sim:{name}" + ("" if unit is None else f"/unit{unit}"), dt=dt,
-                block_angle=block_angle, block_stiffness=block_stiffness, seed=int(seed or 0),
-            )  # fmt: skip
+            check_finite(plant, "plant")
+            self.plant = build_sim(plant, self._actuator)
         except ConfigError as exc:
             raise _kwarg(exc.key.removeprefix("plant."), exc) from None
         self.bounds: dict[str, float] = bounds  #: ``u_min, u_max, x_min, x_max`` (a controller's)
@@ -233,7 +248,7 @@ class SoftActuatorEnv(gym.Env[np.ndarray, np.ndarray]):
         lo, hi = bounds["x_min"], bounds["x_max"]
         self.observation_space = spaces.Box(
             np.array([lo - self.safety_margin_deg, 0.0, lo], np.float32),
-            np.array([self.limit, physics.p_max, hi], np.float32),
+            np.array([self.limit, self.plant.physics.p_max, hi], np.float32),
             dtype=np.float32,
         )
         self.action_space = spaces.Box(
@@ -252,20 +267,22 @@ class SoftActuatorEnv(gym.Env[np.ndarray, np.ndarray]):
         else:
             if ref not in REFERENCES:
                 raise ConfigError("reference", f"expected one of {sorted(REFERENCES)}, got {ref!r}")
-            cls, key = REFERENCES[ref], "reference_kwargs"
+            key = "reference_kwargs"
+            if reserved := sorted({TARGET, "name", "seed"} & set(kw)):
+                raise ConfigError(
+                    f"{key}.{reserved[0]}",
+                    "not allowed: set by the env (the seed by reset(seed=...))",
+                )
+            kw = {k: _plain(v) for k, v in kw.items()}
+            cls = REFERENCES[ref]
             params = inspect.signature(cls).parameters
-            bad = sorted(set(kw) - set(params)) + (["seed"] if "seed" in kw else [])
-            if bad:
-                allowed = sorted(set(params) - {"seed"})
-                raise ConfigError(f"{key}.{bad[0]}", f"not allowed (expected one of {allowed})")
             x_range = {"low": self.bounds["x_min"], "high": self.bounds["x_max"], "seed": seed}
-            kw = {**_REFERENCE_DEFAULTS.get(ref, {}), **x_range, **kw}
-            kw = {n: v for n, v in kw.items() if n in params}
-            missing = [n for n, p in params.items() if p.default is p.empty and n not in kw]
-            if missing:
-                raise ConfigError(f"{key}.{missing[0]}", f"missing value for reference={ref!r}")
-            try:
-                ref = cls(**kw)
+            x_range = {n: v for n, v in x_range.items() if n in params}
+            section = {TARGET: f"{cls.__module__}.{cls.__qualname__}", "name": ref}
+            section |= _REFERENCE_DEFAULTS.get(ref, {}) | x_range | kw
+            try:  # as run.py builds its reference section: keys, types, missing values
+                check_finite(kw, "reference")
+                ref = build_reference(section, self._actuator, self.dt)
             except ConfigError as exc:
                 raise _kwarg(exc.key.replace("reference", key, 1), exc) from None
         try:
@@ -323,10 +340,14 @@ class SoftActuatorEnv(gym.Env[np.ndarray, np.ndarray]):
         truncated = not terminated and self._k == len(self._ref)
         self._done = terminated or truncated
         info: dict[str, Any] = {
-            "t": round(self._k * self.dt, 9), "iteration": int(self._iteration[k]), "reference": r,
-            "angle": float(y[0]), "pressure": float(y[1]), "u_applied": float(u),
+            "t": round(self._k * self.dt, 9),
+            "iteration": int(self._iteration[k]),
+            "reference": r,
+            "angle": float(y[0]),
+            "pressure": float(y[1]),
+            "u_applied": float(u),
             "error": r - float(y[0]),
-        }  # fmt: skip
+        }
         if self._done:  # the metrics of every completed iteration
             done = self.segments[: int(self._iteration[k]) + truncated]
             angles = np.split(self._angles, np.cumsum([len(s) for s in done]))
