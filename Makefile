@@ -92,8 +92,10 @@ server: venv
 		--backend-store-uri $(BACKEND) \
 		--serve-artifacts --artifacts-destination $(ARTIFACTS) $(ARGS)
 
+## ruff (lint, format) and the import contracts of pyproject.toml's [tool.importlinter]
 lint: venv
-	$(VENV)/bin/ruff check . && $(VENV)/bin/ruff format --check .
+	$(VENV)/bin/ruff check . && $(VENV)/bin/ruff format --check . && \
+	$(VENV)/bin/lint-imports --no-logo --cache-dir .cache/import-linter
 
 clean:
 	rm -rf outputs multirun .pytest_cache .ruff_cache
