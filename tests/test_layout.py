@@ -191,5 +191,6 @@ def test_the_scan_sees_private_imports_and_reaches(tmp_path: Path) -> None:
 def test_the_wheel_lists_every_package_of_the_tree() -> None:
     listed = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
     tree = {module_name(p) for top in PACKAGES for p in (ROOT / top).rglob("__init__.py")}
-    assert set(listed["packages"]) - {"pmoloc.conf"} == tree
+    assert set(listed["packages"]) - {"pmoloc.conf", "hydra_plugins"} == tree
+    assert "hydra_plugins" in listed["packages"]  # Hydra lists the namespace for its plugins
     assert listed["package-dir"] == {"pmoloc.conf": "conf"}

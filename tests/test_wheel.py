@@ -59,13 +59,15 @@ def plant_parameters(plant, bounds: dict) -> dict:
 
 #: the same parameters of the environment, printed as JSON by the wheel's interpreter
 ENV_SCRIPT = """
-import dataclasses, json, sys
+import dataclasses, json, pkgutil, sys
 import gymnasium as gym
-import pmoloc, pmoloc.integrations.envs
+import hydra_plugins, pmoloc, pmoloc.integrations.envs
 from pmoloc.config.files import conf_dir
 env = gym.make("pmoloc/SoftActuator-v0", actuator=sys.argv[1], seed=int(sys.argv[2])).unwrapped
 p = env.plant
-print(json.dumps({"pmoloc": pmoloc.__file__, "conf": str(conf_dir()), "parameters": {
+plugins = sorted(m.name for m in pkgutil.iter_modules(hydra_plugins.__path__))  # as Hydra looks
+print(json.dumps({"pmoloc": pmoloc.__file__, "conf": str(conf_dir()), "plugins": plugins,
+    "parameters": {
     "physics": dataclasses.asdict(p.physics), "name": p.name, "dt": p.dt,
     "substep": p.substep, "block_angle": p.block_angle, "block_stiffness": p.block_stiffness,
     "seed": p.seed, "bounds": env.bounds}}))
@@ -186,6 +188,8 @@ def test_an_installed_wheel_runs_the_env_and_the_experiments_from_anywhere(
     assert Path(got["pmoloc"]).is_relative_to(venv), got["pmoloc"]
     assert Path(got["conf"]).is_relative_to(venv), got["conf"]
     assert got["parameters"] == as_json(run_py_plant("B"))
+    ours = {p.parent.name for p in (ROOT / "hydra_plugins").glob("*/__init__.py")}
+    assert ours <= set(got["plugins"]), got["plugins"]
 
     from experiments.studies import ENTRIES
 
