@@ -84,6 +84,10 @@ def test_the_env_builds_the_plant_run_py_builds(actuator: str) -> None:
     assert as_json(plant_parameters(env.plant, env.bounds)) == as_json(run_py_plant(actuator))
 
 
+def test_a_checkout_reads_its_own_configs() -> None:
+    assert conf_dir() == ROOT / "conf"  # where run.py's Hydra reads them
+
+
 def test_a_missing_actuator_file_is_an_error_naming_it(tmp_path: Path) -> None:
     missing = tmp_path / "D.yaml"
     with pytest.raises(ValueError, match=f"config error: actuator: .*no file {missing}"):
