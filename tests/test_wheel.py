@@ -30,8 +30,16 @@ from pmoloc.config.files import conf_dir
 from pmoloc.integrations.envs import ENV_ID, SoftActuatorEnv
 
 ROOT = Path(__file__).resolve().parents[1]
-#: what the wheel is built from: the package directories and the files pyproject.toml names
-SOURCES = ("pyproject.toml", "README.md", "LICENSE", "pmoloc", "experiments", "hydra_plugins")
+#: what the wheel is built from: the files pyproject.toml names, the packages, the configs
+SOURCES = (
+    "pyproject.toml",
+    "README.md",
+    "LICENSE",
+    "pmoloc",
+    "experiments",
+    "hydra_plugins",
+    "conf",
+)
 
 
 def run_py_plant(actuator: str) -> dict:
@@ -104,32 +112,25 @@ def tree_files() -> list[str]:
     return sorted(out)
 
 
+def pip(cmd: list[str]) -> None:
+    out = subprocess.run(cmd, capture_output=True, text=True)
+    assert out.returncode == 0, out.stdout + out.stderr
+
+
 def build_wheel(tmp_path: Path) -> Path:
     """The wheel of the working tree, built from a copy (setuptools writes ``build/`` and
     ``*.egg-info`` beside the sources, and a stale ``build/`` would leak into the wheel)."""
     src = tmp_path / "src"
     src.mkdir()
     ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
-    for name in (*SOURCES, "conf"):
+    for name in SOURCES:
         path = ROOT / name
         if path.is_dir():
             shutil.copytree(path, src / name, ignore=ignore)
         else:
             shutil.copy2(path, src / name)
-    cmd = [
-        sys.executable,
-        "-m",
-        "pip",
-        "wheel",
-        "--no-deps",
-        "--no-build-isolation",
-        "--no-index",
-        "--quiet",
-        "-w",
-        str(tmp_path / "dist"),
-        str(src),
-    ]
-    subprocess.run(cmd, check=True, capture_output=True, text=True)
+    flags = "--no-deps --no-build-isolation --no-index --quiet".split()
+    pip([sys.executable, "-m", "pip", "wheel", *flags, "-w", str(tmp_path / "dist"), str(src)])
     (wheel,) = (tmp_path / "dist").glob("pmoloc-*.whl")
     return wheel
 
@@ -150,19 +151,8 @@ def fresh_venv(tmp_path: Path, wheel: Path) -> Path:
     # a plain path line: Python appends it to sys.path without running the .pth files there
     # (the editable install's finder among them)
     Path(site, "shared-site-packages.pth").write_text(shared + "\n")
-    cmd = [
-        sys.executable,
-        "-m",
-        "pip",
-        "--python",
-        str(python),
-        "install",
-        "--no-deps",
-        "--no-index",
-        "--quiet",
-        str(wheel),
-    ]
-    subprocess.run(cmd, check=True, capture_output=True, text=True)
+    flags = "--no-deps --no-index --quiet".split()
+    pip([sys.executable, "-m", "pip", "--python", str(python), "install", *flags, str(wheel)])
     return python
 
 
