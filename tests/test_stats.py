@@ -11,13 +11,10 @@ import pytest
 from scipy import stats as st
 
 from pmoloc.analysis.stats import (
-    VERDICTS,
     Comparison,
     Summary,
-    combine,
     describe,
     fmt_ci,
-    one_sample,
     paired,
     rate,
     trend,
@@ -146,7 +143,7 @@ def test_verdict_rejects_unknown_expect():
         verdict(-1.0, 1.0, "lower")
 
 
-# --- paired / one_sample -----------------------------------------------------------------
+# --- paired -------------------------------------------------------------------------------
 
 
 def _seeds(seed: int = 0, n: int = 10) -> tuple[np.random.Generator, np.ndarray]:
@@ -205,22 +202,6 @@ def test_paired_rejects_bad_input():
         paired([1.0, 2.0], [1.0, 2.0], expect="smaller")
     with pytest.raises(ValueError, match="1-D"):
         paired([[1.0, 2.0]], [[1.0, 2.0]])
-
-
-def test_one_sample_against_a_bound():
-    values = np.random.default_rng(4).normal(0.3, 0.05, size=10)
-    below = one_sample(values, bound=0.5, expect="less")
-    assert below.verdict == "reproduced" and below.wins == 10
-    assert below.mean_diff == pytest.approx(values.mean() - 0.5, rel=1e-12)
-    assert below.test.startswith("one-sample t 95 % CI of mean − bound (bound = 0.5)")
-    assert "n = 10" in below.test
-    assert one_sample(values, 0.5, "greater").verdict == "contradicted"
-    assert one_sample(values, 0.3, "less").verdict == "inconclusive"
-    assert one_sample([*values, math.nan], 0.5, "less").n == 10
-    with pytest.raises(ValueError, match="expect"):
-        one_sample(values, 0.5, None)
-    with pytest.raises(ValueError, match="bound"):
-        one_sample(values, math.nan, "less")
 
 
 # --- trend -------------------------------------------------------------------------------
@@ -310,7 +291,7 @@ def test_trend_rejects_bad_input():
         trend(P, y, "greater")
 
 
-# --- rate / combine / fmt_ci -------------------------------------------------------------
+# --- rate / fmt_ci --------------------------------------------------------------------
 
 
 def test_rate_verdicts():
@@ -334,19 +315,6 @@ def test_rate_rejects_bad_input():
         rate([1, 0], threshold=1.5)
 
 
-def test_combine():
-    assert combine(["reproduced", "reproduced"]) == "reproduced"
-    assert combine(["reproduced", "contradicted", "inconclusive"]) == "contradicted"
-    assert combine(["reproduced", "inconclusive"]) == "inconclusive"
-    assert combine(["reproduced", "less"]) == "inconclusive"
-    assert combine(v for v in ("reproduced",)) == "reproduced"
-    assert set(VERDICTS) == {"reproduced", "contradicted", "inconclusive"}
-    with pytest.raises(ValueError, match="at least one"):
-        combine([])
-    with pytest.raises(ValueError, match="verdict"):
-        combine(["reproduced", "yes"])
-
-
 def test_fmt_ci():
     assert fmt_ci(Summary(10, 2.04, 0.31, 1.80, 2.28)) == "2.04 ± 0.31 [1.80, 2.28], n = 10"
     assert fmt_ci(describe([5.0])) == "5.00 ± – [–, –], n = 1"
@@ -363,9 +331,9 @@ def test_fmt_ci():
 
 def test_zero_or_rounding_level_spread_or_n_below_3_is_inconclusive():
     # zero spread made a t interval of width 0: "certainly above the bound"
-    assert one_sample([3, 3], 2, "less").verdict == "inconclusive"
-    assert one_sample([3.0, 3.0, 3.0], 2, "less").verdict == "inconclusive"
-    assert "n = 2 < 3" in one_sample([3, 3], 2, "less").test
+    assert paired([3, 3], [2, 2], "less").verdict == "inconclusive"
+    assert paired([3.0, 3.0, 3.0], [2.0, 2.0, 2.0], "less").verdict == "inconclusive"
+    assert "n = 2 < 3" in paired([3, 3], [2, 2], "less").test
     # differences at the last bit of values ~1 are rounding, not an effect
     ulps = np.array([4, 4, 5, 4, 4, 5, 4, 4])
     tiny = paired(1.0 + ulps * 2**-52, np.ones(8), "greater")

@@ -14,8 +14,8 @@ import pytest
 from scipy import stats as st
 
 from pmoloc.analysis import stats
+from pmoloc.analysis.stats import BOOT_SEED
 from pmoloc.analysis.verdicts import (
-    BOOT_SEED,
     N_FLIPS,
     WORDS,
     bca_ci,
@@ -200,7 +200,10 @@ def test_reproduced_contradicted_and_inconclusive():
 
 def _old_rule(evidence):
     """The rule before: each test's CI alone, contradicted wins, all-reproduced needed."""
-    return stats.combine([stats.verdict(e.ci_low, e.ci_high, e.expect) for e in evidence])
+    words = [stats.verdict(e.ci_low, e.ci_high, e.expect) for e in evidence]
+    if "contradicted" in words:
+        return "contradicted"
+    return "reproduced" if all(w == "reproduced" for w in words) else "inconclusive"
 
 
 @pytest.mark.parametrize("rule", ["decide", "broken-old-combine"])
