@@ -1,5 +1,4 @@
-"""The run figures' one-pass layout (:func:`pmoloc.analysis.plots._column_layout`): no layout
-engine (one
+"""The run figures' one-pass layout (:mod:`pmoloc.analysis.plots.runs`): no layout engine (one
 draw per ``savefig``), and every axes with its tick labels, labels and legend inside the
 figure, the rows apart, the axes aligned in one column."""
 
@@ -9,11 +8,12 @@ import io
 
 import numpy as np
 import pytest
+from matplotlib.figure import Figure
 
 from pmoloc.analysis import plots
 
 
-def _tracking() -> plots.Figure:
+def _tracking() -> Figure:
     t = np.arange(1, 61) * 0.1
     ref = np.repeat([82.8, 35.1, 5.3], 20)
     return plots.tracking_figure(
@@ -22,7 +22,7 @@ def _tracking() -> plots.Figure:
     )  # fmt: skip
 
 
-def _model() -> plots.Figure:
+def _model() -> Figure:
     it = np.arange(4)
     return plots.model_figure(
         it, nlpd={"angle": [-3, -3.5, -4, -4.1], "pressure": [-4, -4, -4.5, -4.6]},
