@@ -1,7 +1,6 @@
-"""Aggregation over seeds (pmoloc/analysis/aggregate.py): unit tests on hand-made records, then one
-real
-joblib multirun whose parent run gets the aggregate, reproduced by ``python -m
-pmoloc.analysis.aggregate``.
+"""Aggregation over seeds (pmoloc/analysis/aggregate/): unit tests on hand-made records, then one
+real joblib multirun whose parent run gets the aggregate, reproduced by ``python -m
+pmoloc.aggregate``.
 """
 
 from __future__ import annotations
