@@ -49,27 +49,47 @@ def test_one_splitting_of_joined_overrides_for_tags_and_run_names() -> None:
     """A value holding the separator stays whole, whether space-joined (the overrides tag) or
     comma-joined (Hydra's override_dirname, the child run names); a deletion is its own."""
     assert agg.split_overrides("reference.values=[50, 70] seed=1 ~plant.unit") == [
-        "reference.values=[50, 70]", "seed=1", "~plant.unit"]  # fmt: skip
+        "reference.values=[50, 70]",
+        "seed=1",
+        "~plant.unit",
+    ]
     assert agg.split_overrides("reference.values=[50,70],seed=1,~plant.unit", ",") == [
-        "reference.values=[50,70]", "seed=1", "~plant.unit"]  # fmt: skip
+        "reference.values=[50,70]",
+        "seed=1",
+        "~plant.unit",
+    ]
     assert agg.split_overrides("") == [] and agg.split_overrides(",a=1,", ",") == ["a=1"]
     assert child_run_name("reference.values=[50,70],seed=1,smoke=True", ["seed"]) == (
-        "seed=1 | reference.values=[50,70], smoke=True")  # fmt: skip
+        "seed=1 | reference.values=[50,70], smoke=True"
+    )
     assert child_run_name("a=1,b=2", []) == "a=1, b=2"
-    keep = ["mlflow.tracking_uri=x", "hydra.sweep.dir=y", "hydra/launcher=joblib", "+seed=1",
-            "~mlflow.experiment", "controller=pilco"]  # fmt: skip
+    keep = [
+        "mlflow.tracking_uri=x",
+        "hydra.sweep.dir=y",
+        "hydra/launcher=joblib",
+        "+seed=1",
+        "~mlflow.experiment",
+        "controller=pilco",
+    ]
     assert [o for o in keep if not agg.is_bookkeeping(o)] == ["+seed=1", "controller=pilco"]
 
 
 def fake_run(name: str, tags: dict, params: dict, metrics: dict, status: str = "FINISHED"):
     info = SimpleNamespace(run_id=name, run_name=name, status=status, start_time=1)
-    return SimpleNamespace(info=info, data=SimpleNamespace(tags=tags, params=params,
-                                                           metrics=metrics))  # fmt: skip
+    return SimpleNamespace(
+        info=info, data=SimpleNamespace(tags=tags, params=params, metrics=metrics)
+    )
 
 
 def test_record_of_prefers_the_overrides_tag_then_label_then_the_run_name() -> None:
-    metrics = {"mean_tracking_error": 2.0, "tracking_error": 9.0, "iteration_model_time_s": 1.0,
-               "relative_error": 0.1, "num_data": 40.0, "converged": 1.0}  # fmt: skip
+    metrics = {
+        "mean_tracking_error": 2.0,
+        "tracking_error": 9.0,
+        "iteration_model_time_s": 1.0,
+        "relative_error": 0.1,
+        "num_data": 40.0,
+        "converged": 1.0,
+    }
     r = agg.record_of(fake_run("x", {agg.OVERRIDES_TAG: "seed=2 controller=ilmpc"}, {}, metrics))
     assert (r.group, r.seed) == ("controller=ilmpc", 2)
     assert r.metrics == {"mean_tracking_error": 2.0, "converged": 1.0}  # per-iteration ones out
@@ -100,8 +120,9 @@ def test_intervals_keep_to_the_metric_range() -> None:
     (modified Cox) CI, above 0; with a 0 among the times, the bootstrap's, inside [min, max]."""
     times, errors = [0.05, 0.4, 2.5], [1.0, 2.0, 4.0]
     runs = enumerate(zip([1, 1, 0], times, errors, strict=True))
-    records = [rec("a=1", s, converged=c, compute_time_s=t, mean_tracking_error=e)
-               for s, (c, t, e) in runs]  # fmt: skip
+    records = [
+        rec("a=1", s, converged=c, compute_time_s=t, mean_tracking_error=e) for s, (c, t, e) in runs
+    ]
     records += [rec("a=2", s, compute_time_s=t) for s, t in enumerate([0.0, 0.3, 0.9])]
     groups = by_key(agg.aggregate(records))
     rate = groups["a=1"].stats["converged"]
@@ -205,8 +226,12 @@ def test_markdown_csv_and_files(tmp_path: Path) -> None:
     assert "smoke=true" in md and "| c=x | 3 | 0 | 0, 1, 2 |" in md
     assert "Paired comparisons" in md and "| less |" in md
     paths = result.write(tmp_path)
-    assert {p.name for p in paths} == {"aggregate.csv", "aggregate_pairs.csv", "aggregate.md",
-                                       "aggregate.png"}  # fmt: skip
+    assert {p.name for p in paths} == {
+        "aggregate.csv",
+        "aggregate_pairs.csv",
+        "aggregate.md",
+        "aggregate.png",
+    }
     rows = list(csv.DictReader(io.StringIO((tmp_path / "aggregate.csv").read_text())))
     assert [r["group"] for r in rows] == ["c=x smoke=true", "c=y smoke=true"]
     assert rows[1]["mean_tracking_error.mean"] == "2.1"  # (1 + 2.1 + 3.2) / 3
@@ -226,7 +251,7 @@ def test_empty_and_single_groups_render() -> None:
 # ---------------------------------------------------------------- one real multirun
 @pytest.fixture(scope="module")
 def sweep(joblib_multirun: Cli) -> Cli:
-    """The session's joblib multirun (``conftest.py``): PMOLOC and ILMPC, seeds 0-2, smoke."""
+    """The shared joblib multirun (``conftest.py``): PMOLOC and ILMPC, seeds 0-2, smoke."""
     return joblib_multirun
 
 
@@ -247,8 +272,11 @@ def parent_of(cli: Cli):
 
 def stats_of(csv_text: str) -> dict[str, tuple]:
     """group -> (runs, failed, and n/mean/ci of the tracking errors), from aggregate.csv."""
-    cols = [f"{m}.{f}" for m in ("mean_tracking_error", "final_tracking_error")
-            for f in ("n", "mean", "ci_low", "ci_high")]  # fmt: skip
+    cols = [
+        f"{m}.{f}"
+        for m in ("mean_tracking_error", "final_tracking_error")
+        for f in ("n", "mean", "ci_low", "ci_high")
+    ]
     return {
         r["group"]: (r["runs"], r["failed"], *(r[c] for c in cols))
         for r in csv.DictReader(io.StringIO(csv_text))
@@ -260,8 +288,12 @@ def aggregate_cli(cli: Cli, *args: str, cwd: Path = ROOT) -> subprocess.Complete
     env["PYTHONPATH"] = str(ROOT)
     return subprocess.run(
         [sys.executable, "-m", "pmoloc.aggregate", *args, "--tracking-uri", cli.uri],
-        cwd=cwd, env=env, capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
 
 
 def test_multirun_parent_gets_the_aggregate(sweep: Cli, tmp_path: Path) -> None:
@@ -286,8 +318,11 @@ def test_multirun_parent_gets_the_aggregate(sweep: Cli, tmp_path: Path) -> None:
     for group, row in rows.items():
         assert (row["runs"], row["failed"], row["mean_tracking_error.n"]) == ("3", "0", "3")
         assert row["seeds"] == "0 1 2"
-        mine = [r.data.metrics["mean_tracking_error"] for r in children
-                if agg.group_of(r.data.tags[agg.OVERRIDES_TAG])[0] == group]  # fmt: skip
+        mine = [
+            r.data.metrics["mean_tracking_error"]
+            for r in children
+            if agg.group_of(r.data.tags[agg.OVERRIDES_TAG])[0] == group
+        ]
         assert math.isclose(float(row["mean_tracking_error.mean"]), sum(mine) / 3)
         assert float(row["mean_tracking_error.ci_low"]) <= float(row["mean_tracking_error.mean"])
     pairs = Path(client.download_artifacts(pid, "aggregate_pairs.csv", str(tmp_path)))
@@ -296,7 +331,10 @@ def test_multirun_parent_gets_the_aggregate(sweep: Cli, tmp_path: Path) -> None:
         (row,) = [p for p in pairs_rows if p["metric"] == metric]
         # the sweep said controller=pmoloc,ilmpc: pmoloc − ilmpc, not alphabetical
         assert (row["a"].lower(), row["b"].lower(), row["n"]) == (
-            "controller=pmoloc smoke=true", "controller=ilmpc smoke=true", "3")  # fmt: skip
+            "controller=pmoloc smoke=true",
+            "controller=ilmpc smoke=true",
+            "3",
+        )
         assert row["verdict"] in ("less", "greater", "inconclusive")
     md = Path(client.download_artifacts(pid, "aggregate.md", str(tmp_path))).read_text()
     assert "controller=ilmpc" in md and "Paired comparisons" in md
@@ -347,9 +385,11 @@ def test_cli_reproduces_the_aggregate_from_the_store(sweep: Cli, tmp_path: Path)
 def test_cli_errors_are_one_line_exit_2(own_sweep: Cli, tmp_path: Path, capsys) -> None:
     sweep = own_sweep
     sweep.client().create_experiment("empty")
-    for target, words in [("no-such-experiment", "no experiment named"),
-                          ("0" * 32, "no run or experiment"),
-                          ("empty", "no runs to aggregate")]:  # fmt: skip
+    for target, words in [
+        ("no-such-experiment", "no experiment named"),
+        ("0" * 32, "no run or experiment"),
+        ("empty", "no runs to aggregate"),
+    ]:
         assert agg.main([target, "--tracking-uri", sweep.uri, "--out", str(tmp_path)]) == 2
         err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
         assert len(err) == 1 and words in err[0], err
@@ -380,8 +420,15 @@ def test_other_launchers_aggregate_too(launcher: str, tmp_path: Path) -> None:
     """The sequential launcher (jobs in the launching process) and submitit's local executor
     (SLURM's code path without the scheduler: each job its own process) aggregate alike."""
     extra = ["hydra.launcher.timeout_min=10"] if launcher == "submitit_local" else []
-    cli = run_cli(tmp_path, "-m", "seed=0,1", "smoke=true", f"hydra/launcher={launcher}",
-                  *extra, out_key="hydra.sweep.dir")  # fmt: skip
+    cli = run_cli(
+        tmp_path,
+        "-m",
+        "seed=0,1",
+        "smoke=true",
+        f"hydra/launcher={launcher}",
+        *extra,
+        out_key="hydra.sweep.dir",
+    )
     assert cli.proc.returncode == 0, _describe(cli)
     parent = parent_of(cli)
     assert parent.info.status == "FINISHED" and "aggregate_error" not in parent.data.tags
@@ -406,8 +453,11 @@ def children_of(cli: Cli, parent) -> list:
 def submitit_jobs(sweep_dir: Path) -> dict[str, str]:
     """submitit job id (the local executor: the job's process id) -> that job's stdout."""
     folder = sweep_dir / ".submitit"
-    return {d.name: (d / f"{d.name}_0_log.out").read_text()
-            for d in folder.iterdir() if d.name.isdigit()}  # fmt: skip
+    return {
+        d.name: (d / f"{d.name}_0_log.out").read_text()
+        for d in folder.iterdir()
+        if d.name.isdigit()
+    }
 
 
 @pytest.mark.process
@@ -417,8 +467,14 @@ def test_a_submitit_job_that_fails_is_a_failed_child_and_the_rest_aggregate(
     """submitit's local executor (each job its own process, as on SLURM): the invalid job is a
     FAILED child with its reason, the parent FAILED with the counts, the aggregate over the
     job that finished, exit 1 with one summary line."""
-    cli = run_cli(tmp_path, "-m", "controller.sigma_c=0.1,-1", "smoke=true", *SUBMITIT,
-                  out_key="hydra.sweep.dir")  # fmt: skip
+    cli = run_cli(
+        tmp_path,
+        "-m",
+        "controller.sigma_c=0.1,-1",
+        "smoke=true",
+        *SUBMITIT,
+        out_key="hydra.sweep.dir",
+    )
     assert cli.proc.returncode == 1, _describe(cli)
     jobs = submitit_jobs(cli.out)  # two processes, each printed its own job's lines
     assert len(jobs) == 2, jobs
@@ -442,7 +498,8 @@ def test_a_submitit_job_that_fails_is_a_failed_child_and_the_rest_aggregate(
         "controller.sigma_c=-1": ("1", "1", "0"),
     }
     assert [ln for ln in cli.proc.stderr.splitlines() if "jobs finished" in ln] == [
-        parent.data.tags["sweep_summary"]]  # fmt: skip
+        parent.data.tags["sweep_summary"]
+    ]
     assert "Traceback" not in cli.proc.stderr
 
 
@@ -480,10 +537,16 @@ def test_a_submitit_job_killed_mid_run_is_never_left_running(tmp_path: Path) -> 
     drop = ("MLFLOW_TRACKING_URI", "HYDRA_FULL_ERROR")
     env = {k: v for k, v in os.environ.items() if k not in drop}
     env.update(PYTHONPATH=str(tmp_path), STALL_PID_FILE=str(pid_file))
-    cmd = [sys.executable, "run.py", "-m",
-           "controller._target_=pmoloc.config.build.build_pmoloc,stall.Stall", "smoke=true",
-           *SUBMITIT,
-           f"mlflow.tracking_uri=sqlite:///{db}", f"hydra.sweep.dir={sweep}"]  # fmt: skip
+    cmd = [
+        sys.executable,
+        "run.py",
+        "-m",
+        "controller._target_=pmoloc.config.build.build_pmoloc,stall.Stall",
+        "smoke=true",
+        *SUBMITIT,
+        f"mlflow.tracking_uri=sqlite:///{db}",
+        f"hydra.sweep.dir={sweep}",
+    ]
     with open(tmp_path / "stdout", "w") as fo, open(tmp_path / "stderr", "w") as fe:
         proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=fo, stderr=fe, text=True)
     try:
@@ -497,12 +560,14 @@ def test_a_submitit_job_killed_mid_run_is_never_left_running(tmp_path: Path) -> 
                 runs = client.search_runs([e.experiment_id for e in client.search_experiments()])
             except Exception:  # the schema is still being created
                 return False
-            return any(r.data.tags.get("pmoloc.job") == "0" and r.info.status == "FINISHED"
-                       for r in runs)  # fmt: skip
+            return any(
+                r.data.tags.get("pmoloc.job") == "0" and r.info.status == "FINISHED" for r in runs
+            )
 
         while not (pid_file.exists() and job0_finished()):
             assert proc.poll() is None and time.monotonic() < deadline, (
-                tmp_path / "stderr").read_text()  # fmt: skip
+                tmp_path / "stderr"
+            ).read_text()
             time.sleep(0.5)
         job_pid = int(pid_file.read_text())
         assert job_pid != proc.pid  # the job runs in a process of its own

@@ -17,20 +17,27 @@ def _tracking() -> Figure:
     t = np.arange(1, 61) * 0.1
     ref = np.repeat([82.8, 35.1, 5.3], 20)
     return plots.tracking_figure(
-        t, ref, ref + 1.0, ref * 0.9, ref * 0.95, [1.5, 1.9, 1.3],
-        title="PMOLOC on simulated actuator A", iteration=np.repeat(np.arange(3), 20),
-    )  # fmt: skip
+        t,
+        ref,
+        ref + 1.0,
+        ref * 0.9,
+        ref * 0.95,
+        [1.5, 1.9, 1.3],
+        title="PMOLOC on simulated actuator A",
+        iteration=np.repeat(np.arange(3), 20),
+    )
 
 
 def _model() -> Figure:
     it = np.arange(4)
     return plots.model_figure(
-        it, nlpd={"angle": [-3, -3.5, -4, -4.1], "pressure": [-4, -4, -4.5, -4.6]},
+        it,
+        nlpd={"angle": [-3, -3.5, -4, -4.1], "pressure": [-4, -4, -4.5, -4.6]},
         rmse={"angle (°)": [2, 1.5, 1, 1], "pressure (kPa)": [0.3, 0.3, 0.2, 0.2]},
         coverage={"angle": [0.5, 0.8, 0.9, 1.0], "both": [1, 1, 0.9, 0.95]},
         predicted_sd={"angle (°)": [1, 1, 1, 1], "pressure (kPa)": [0.4, 0.4, 0.4, 0.4]},
         title="PMOLOC on simulated actuator A",
-    )  # fmt: skip
+    )
 
 
 @pytest.mark.parametrize("make", [_tracking, _model])

@@ -115,9 +115,11 @@ def _words(p, p_eq, est, holm_inside: bool) -> np.ndarray:
     cols = [(p[:, j : j + 1], p_eq[:, j : j + 1], est[:, j : j + 1]) for j in range(M)]
     each = np.stack([verdict_words(*c, expect[:1])[0] for c in cols], axis=-1)
     has_for, has_against = (each == "reproduced").any(-1), (each == "contradicted").any(-1)
-    return np.where(has_for & has_against, "mixed",
-                    np.where(has_for, "reproduced",
-                             np.where(has_against, "contradicted", "inconclusive")))  # fmt: skip
+    return np.where(
+        has_for & has_against,
+        "mixed",
+        np.where(has_for, "reproduced", np.where(has_against, "contradicted", "inconclusive")),
+    )
 
 
 @pytest.mark.parametrize("holm_inside", [True, False], ids=["holm", "broken-no-holm"])
@@ -125,8 +127,7 @@ def _words(p, p_eq, est, holm_inside: bool) -> np.ndarray:
     ("data", "decider"),
     [("normal", "t"), ("lognormal", "t"), ("lognormal", "signflip")],
 )
-def test_study_rule_reproduces_at_most_5_percent_under_the_global_null(data, decider,
-                                                                       holm_inside):  # fmt: skip
+def test_study_rule_reproduces_at_most_5_percent_under_the_global_null(data, decider, holm_inside):
     rng = np.random.default_rng({"normal": 11, "lognormal": 12}[data])
     reps = REPS if decider == "t" else REPS // 4  # 2**10 sign patterns per test
     d = _null_differences(data, reps, rng)
@@ -140,7 +141,7 @@ def test_study_rule_reproduces_at_most_5_percent_under_the_global_null(data, dec
     if holm_inside:
         assert reproduced <= bound, reproduced
         assert some_effect <= bound, some_effect  # Holm's family-wise error rate
-    else:  # the old "any of 21 conditions" rule: ~1 - 0.975**21 = 41 %
+    else:  # "any of 21 conditions" without Holm: ~1 - 0.975**21 = 41 %
         assert reproduced > bound, reproduced
 
 
@@ -149,9 +150,11 @@ def _figure_family(rng: np.random.Generator) -> list:
     sigma = math.sqrt(math.log(1 + 0.85**2))
     normal = rng.normal(10.0, 3.0, N) - rng.normal(10.0, 3.0, N)
     skewed = rng.lognormal(0.0, sigma, N) - rng.lognormal(0.0, sigma, N)
-    return [t_evidence("error", normal, "less", SESOI * 3 * math.sqrt(2)),
-            t_evidence("overshoot", skewed, "less", SESOI),
-            rate_evidence("converged", rng.random(N) < 0.5, 0.5, "greater", 0.2)]  # fmt: skip
+    return [
+        t_evidence("error", normal, "less", SESOI * 3 * math.sqrt(2)),
+        t_evidence("overshoot", skewed, "less", SESOI),
+        rate_evidence("converged", rng.random(N) < 0.5, 0.5, "greater", 0.2),
+    ]
 
 
 @functools.cache
@@ -166,10 +169,19 @@ def test_figure_rule_reproduces_at_most_5_percent_under_the_global_null(holm_ins
     if holm_inside:  # the real path: decide() on the builders' Evidence
         words = np.array([decide(f).verdict for f in families])
     else:  # the broken rule: each test judged alone at α
-        each = np.stack([verdict_words(*(np.array([[getattr(f[j], k)] for f in families])
-                                         for k in ("p_value", "p_equivalence", "estimate")),
-                                       [families[0][j].expect])[0]
-                         for j in range(3)], axis=-1)  # fmt: skip
+        each = np.stack(
+            [
+                verdict_words(
+                    *(
+                        np.array([[getattr(f[j], k)] for f in families])
+                        for k in ("p_value", "p_equivalence", "estimate")
+                    ),
+                    [families[0][j].expect],
+                )[0]
+                for j in range(3)
+            ],
+            axis=-1,
+        )
         has_for, has_against = (each == "reproduced").any(-1), (each == "contradicted").any(-1)
         one = np.where(has_against, "contradicted", "inconclusive")
         words = np.where(has_for & has_against, "mixed", np.where(has_for, "reproduced", one))
@@ -198,20 +210,23 @@ def test_reproduced_contradicted_and_inconclusive():
     assert set(WORDS) == {"reproduced", "contradicted", "mixed", "equivalent", "inconclusive"}
 
 
-def _old_rule(evidence):
-    """The rule before: each test's CI alone, contradicted wins, all-reproduced needed."""
+def _per_test_rule(evidence):
+    """A rule without Holm or TOST: each test's CI alone, contradicted wins, all-reproduced
+    needed."""
     words = [stats.verdict(e.ci_low, e.ci_high, e.expect) for e in evidence]
     if "contradicted" in words:
         return "contradicted"
     return "reproduced" if all(w == "reproduced" for w in words) else "inconclusive"
 
 
-@pytest.mark.parametrize("rule", ["decide", "broken-old-combine"])
+@pytest.mark.parametrize("rule", ["decide", "broken-per-test-ci"])
 def test_mixed_when_surviving_results_point_both_ways(rule):
-    fam = [t_evidence("short horizon", _noise(4, -2.0, 1.0), "less", SESOI),
-           t_evidence("long horizon", _noise(5, 2.0, 1.0), "less", SESOI),
-           t_evidence("middle", _noise(6, 0.0, 1.0), "less", SESOI)]  # fmt: skip
-    word = decide(fam).verdict if rule == "decide" else _old_rule(fam)
+    fam = [
+        t_evidence("short horizon", _noise(4, -2.0, 1.0), "less", SESOI),
+        t_evidence("long horizon", _noise(5, 2.0, 1.0), "less", SESOI),
+        t_evidence("middle", _noise(6, 0.0, 1.0), "less", SESOI),
+    ]
+    word = decide(fam).verdict if rule == "decide" else _per_test_rule(fam)
     assert (word == "mixed") == (rule == "decide"), word
 
 
@@ -259,12 +274,18 @@ def test_underpowered_flag(holm_level):
     tiny = signflip_evidence("overshoot", _noise(10, 1.0, 1.0, 5), "greater", SESOI)
     assert decide([tiny]).underpowered  # n = 5: no sign pattern reaches p < 0.05
     n_ok = seeds_needed(SESOI, 1.0, alpha=ALPHA / M)
-    fam = [dataclasses.replace(t_evidence(f"c{i}", _noise(20 + i, 0.0, 1.0, n_ok), "less",
-                                          SESOI, pilot_sd=1.0)) for i in range(M)]  # fmt: skip
+    fam = [
+        dataclasses.replace(
+            t_evidence(f"c{i}", _noise(20 + i, 0.0, 1.0, n_ok), "less", SESOI, pilot_sd=1.0)
+        )
+        for i in range(M)
+    ]
     assert not decide(fam).underpowered
     n_alone = seeds_needed(SESOI, 1.0)  # enough for one test at α, not for 21 under Holm
-    fam = [t_evidence(f"c{i}", _noise(50 + i, 0.0, 1.0, n_alone), "less", SESOI, pilot_sd=1.0)
-           for i in range(M)]  # fmt: skip
+    fam = [
+        t_evidence(f"c{i}", _noise(50 + i, 0.0, 1.0, n_alone), "less", SESOI, pilot_sd=1.0)
+        for i in range(M)
+    ]
     flag = decide(fam).underpowered if holm_level else decide(fam, alpha=ALPHA * M).underpowered
     assert flag == holm_level
 
@@ -359,8 +380,10 @@ def test_t_power_against_scipy_nct():
 # ---------------------------------------------------------------- sign-flip and BCa
 def _enumerated_p(d: list[int]) -> Fraction:
     obs = abs(sum(d))
-    hits = sum(abs(sum(s * x for s, x in zip(signs, d, strict=True))) >= obs
-               for signs in itertools.product((-1, 1), repeat=len(d)))  # fmt: skip
+    hits = sum(
+        abs(sum(s * x for s, x in zip(signs, d, strict=True))) >= obs
+        for signs in itertools.product((-1, 1), repeat=len(d))
+    )
     return Fraction(hits, 2 ** len(d))
 
 
@@ -442,7 +465,8 @@ def test_rate_evidence_agrees_with_scipy_for_every_outcome():
             ci = ref.proportion_ci(0.95, method="exact")
             assert e.p_value == pytest.approx(ref.pvalue, rel=1e-9)
             assert (e.ci_low + threshold, e.ci_high + threshold) == pytest.approx(
-                (ci.low, ci.high), abs=1e-12)  # fmt: skip
+                (ci.low, ci.high), abs=1e-12
+            )
             lo = st.binomtest(k, n, threshold - 0.2, alternative="greater").pvalue
             hi = st.binomtest(k, n, threshold + 0.2, alternative="less").pvalue
             assert e.p_equivalence == pytest.approx(max(lo, hi), rel=1e-9)
@@ -475,8 +499,10 @@ def test_conjunction_reproduces_at_most_alpha_when_one_part_fails(rule):
 
 def test_conjunction_contradicted_at_most_alpha_when_no_part_is_against():
     rng = np.random.default_rng(31)
-    words = [decide_all([t_evidence(k, rng.normal(0.0, 1.0, N), "less", SESOI) for k in "abc"]
-                        ).verdict for _ in range(REPS)]  # fmt: skip
+    words = [
+        decide_all([t_evidence(k, rng.normal(0.0, 1.0, N), "less", SESOI) for k in "abc"]).verdict
+        for _ in range(REPS)
+    ]
     assert np.mean(np.array(words) == "contradicted") <= BOUND
 
 
@@ -505,8 +531,10 @@ def test_logrank_evidence_is_scipys_logrank_with_the_restricted_mean_as_effect()
     events_a, lengths_a = [0, 1, 2, None, 3, 1], [10] * 6
     events_b, lengths_b = [5, None, None, 7, None, 9], [10] * 6
     e = logrank_evidence("a − b", events_a, lengths_a, events_b, lengths_b, "less", 1.0)
-    ref = st.logrank(st.CensoredData(uncensored=[1, 2, 3, 4, 2], right=[10]),
-                     st.CensoredData(uncensored=[6, 8, 10], right=[10, 10, 10]))  # fmt: skip
+    ref = st.logrank(
+        st.CensoredData(uncensored=[1, 2, 3, 4, 2], right=[10]),
+        st.CensoredData(uncensored=[6, 8, 10], right=[10, 10, 10]),
+    )
     assert e.p_value == pytest.approx(ref.pvalue, rel=1e-12)
     # the areas under the step functions by hand: a's S drops at 1 (5/6), 2 (3/6), 3 (2/6),
     # 4 (1/6); b's at 6 (5/6), 8 (4/6), 10; over [0, 10): 1 + 5/6 + 3/6 + 2/6 + 6 * 1/6

@@ -34,7 +34,7 @@ def _column_layout(
     right of them inside the figure, as ``layout="constrained"`` would, in one measuring pass.
 
     Constrained layout measures every artist twice at each draw and ``savefig`` draws twice
-    with it (~2/3 of a figure's cost, ~0.2 s a run); this measures what sets the margins once,
+    with it (most of a figure's cost); this measures what sets the margins once,
     when the figure is built: the legends (right), the y tick labels and labels at the axes'
     final heights (left: the y ticks made here are the ones drawn), the x labels, the title and
     one line of tick labels (heights). The axes share their width (aligned like a gridspec
