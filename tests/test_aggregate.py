@@ -20,7 +20,8 @@ from types import SimpleNamespace
 
 import pytest
 from scipy import stats as st
-from test_run_cli import ROOT, Cli, _describe, controller_module, run_cli
+from shared import Cli, describe, run_cli
+from test_run_cli import ROOT, controller_module
 
 from pmoloc.analysis import aggregate as agg
 from pmoloc.integrations.hydra_callbacks import aggregate_sweep, child_run_name
@@ -351,7 +352,7 @@ def test_multirun_ends_with_its_answer(sweep: Cli) -> None:
     pid, client = parent_of(sweep).info.run_id, sweep.client()
     out = sweep.proc.stdout
     head = f"MLflow parent run {pid} (sweep folder {sweep.out})"
-    assert head in out, _describe(sweep)
+    assert head in out, describe(sweep)
     answer = out[out.index(head) :]
     assert "[job " not in answer  # nothing of a job after it: the answer ends the output
     assert f"python -m pmoloc.aggregate {pid} --tracking-uri {sweep.uri}" in answer
@@ -429,7 +430,7 @@ def test_other_launchers_aggregate_too(launcher: str, tmp_path: Path) -> None:
         *extra,
         out_key="hydra.sweep.dir",
     )
-    assert cli.proc.returncode == 0, _describe(cli)
+    assert cli.proc.returncode == 0, describe(cli)
     parent = parent_of(cli)
     assert parent.info.status == "FINISHED" and "aggregate_error" not in parent.data.tags
     got = Path(cli.client().download_artifacts(parent.info.run_id, "aggregate.csv", str(tmp_path)))
@@ -475,7 +476,7 @@ def test_a_submitit_job_that_fails_is_a_failed_child_and_the_rest_aggregate(
         *SUBMITIT,
         out_key="hydra.sweep.dir",
     )
-    assert cli.proc.returncode == 1, _describe(cli)
+    assert cli.proc.returncode == 1, describe(cli)
     jobs = submitit_jobs(cli.out)  # two processes, each printed its own job's lines
     assert len(jobs) == 2, jobs
     assert sorted("[job 0]" in out for out in jobs.values()) == [False, True]  # job 1: refused
@@ -579,10 +580,10 @@ def test_a_submitit_job_killed_mid_run_is_never_left_running(tmp_path: Path) -> 
             proc.wait()
     err = (tmp_path / "stderr").read_text()
     cli = Cli(subprocess.CompletedProcess(cmd, proc.returncode, "", err), tmp_path, db, sweep)
-    assert proc.returncode == 1, _describe(cli)
+    assert proc.returncode == 1, describe(cli)
     parent = parent_of(cli)
     children = children_of(cli, parent)
-    assert [r.info.status for r in children] == ["FINISHED", "FAILED"], _describe(cli)
+    assert [r.info.status for r in children] == ["FINISHED", "FAILED"], describe(cli)
     assert children[1].data.tags["failure_reason"].strip()
     assert [r for r in cli.runs() if r.info.status in ("RUNNING", "SCHEDULED")] == []
     assert parent.info.status == "FAILED"
