@@ -48,7 +48,7 @@ from pmoloc.tracking.provenance import PROJECT_ROOT
 PACKAGES = ("pmoloc", "experiments")
 #: what every run executes, whatever its config: the run entry (it reaches build, loop, ...)
 ENTRY = ("pmoloc.runner",)
-#: modules that only draw figures; a cached record holds none
+#: packages that only draw figures (with their submodules); a cached record holds none
 DRAWING_ONLY = frozenset({"pmoloc.analysis.plots"})
 #: bump when what a cached record holds, or how a run is wrapped around the entry, changes
 FORMAT = "1"
@@ -138,11 +138,15 @@ def closure(roots: Iterable[str], root: Path = PROJECT_ROOT) -> tuple[str, ...]:
     todo = [r for r in roots if module_path(r, root) is not None]
     while todo:
         name = todo.pop()
-        if name in seen or name in DRAWING_ONLY:
+        if name in seen or _drawing_only(name):
             continue
         seen.add(name)
         todo.extend(_imported(name, module_path(name, root), root) - seen)
     return tuple(sorted(seen))
+
+
+def _drawing_only(name: str) -> bool:
+    return any(name == d or name.startswith(d + ".") for d in DRAWING_ONLY)
 
 
 def target_module(target: str, root: Path = PROJECT_ROOT) -> str | None:
