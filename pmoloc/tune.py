@@ -1,15 +1,33 @@
-"""``python -m pmoloc.tune``: the command of :mod:`pmoloc.integrations.tune`, which this module's
-names moved to
-(they forward, with a ``DeprecationWarning``, for one release)."""
+"""``python -m pmoloc.tune``: the command of :mod:`pmoloc.integrations.tune_results`. This
+module's names moved to :mod:`pmoloc.integrations.tune` (the study, its storage, the pruner)
+and :mod:`pmoloc.integrations.tune_results` (the results, the command line); they forward, with
+a ``DeprecationWarning``, for one release."""
 
 import sys
 
 from pmoloc._moved import forward
 
-__getattr__ = forward(__name__, "pmoloc.integrations.tune")
+_RESULTS = frozenset(
+    {
+        "TUNING_KEYS",
+        "trials_table",
+        "finished_trials",
+        "BOUND_MARGIN",
+        "best_on_bound",
+        "tuning_block",
+        "log_study",
+        "main",
+    }
+)
+_to_study = forward(__name__, "pmoloc.integrations.tune")
+_to_results = forward(__name__, "pmoloc.integrations.tune_results")
+
+
+def __getattr__(name: str):  # noqa: N807  (the module hook Python looks up)
+    return (_to_results if name in _RESULTS else _to_study)(name)
 
 
 if __name__ == "__main__":
-    from pmoloc.integrations.tune import main
+    from pmoloc.integrations.tune_results import main
 
     sys.exit(main())

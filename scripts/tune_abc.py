@@ -31,7 +31,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from pmoloc.analysis import stats  # noqa: E402
-from pmoloc.integrations.tune import load_study, tuning_block  # noqa: E402
+from pmoloc.integrations.tune import load_study  # noqa: E402
+from pmoloc.integrations.tune_results import tuning_block  # noqa: E402
 
 
 def run(args: list[str], nice: int, log: Path) -> float:

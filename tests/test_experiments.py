@@ -387,6 +387,30 @@ def test_usage_errors(capsys: pytest.CaptureFixture[str]) -> None:
     assert "study-cost" in capsys.readouterr().err  # the studies are among the choices
     assert experiments_main(["--help"]) == 0
     assert "check-reports" in capsys.readouterr().out
+    assert experiments_main(["fig9d", "--frobnicate"]) == 2
+    assert "unrecognized arguments: --frobnicate" in capsys.readouterr().err
+    assert experiments_main([]) == 2
+    assert "no figure id given" in capsys.readouterr().err
+    assert experiments_main(["fig9d", "--update-reports", "smoke=true"]) == 2  # options first
+    assert "refused with smoke=true" in capsys.readouterr().err
+    assert experiments_main(["check-reports", "fig9d"]) == 2  # check-reports takes no ids
+    assert "unrecognized arguments: fig9d" in capsys.readouterr().err
+    for command in ("list", "check-reports", "run"):
+        assert experiments_main([command, "--help"]) == 0
+        assert capsys.readouterr().out.startswith("usage: python -m experiments")
+
+
+@pytest.mark.process
+@pytest.mark.parametrize(
+    ("module", "words"),
+    [("experiments", "--update-reports"), ("pmoloc.aggregate", "--tracking-uri"),
+     ("pmoloc.tune", "export")],
+)  # fmt: skip
+def test_every_command_answers_help(module: str, words: str) -> None:
+    proc = subprocess.run([sys.executable, "-m", module, "--help"], capture_output=True,
+                          text=True, timeout=120, cwd=ROOT)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.startswith(f"usage: python -m {module}") and words in proc.stdout
 
 
 SWEEPS = sorted(p.stem for p in (CONF_DIR / "sweep").glob("*.yaml"))

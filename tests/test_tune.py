@@ -153,7 +153,7 @@ def test_same_study_continues(study_dir: Path) -> None:
 
 
 def test_export_writes_a_tuning_block(study_dir: Path, tmp_path: Path) -> None:
-    from pmoloc.integrations.tune import main
+    from pmoloc.integrations.tune_results import main
 
     out = tmp_path / "B_tuning.yaml"
     storage = f"storage=sqlite:///{study_dir / 'optuna.db'}"
@@ -179,7 +179,7 @@ def test_export_writes_a_tuning_block(study_dir: Path, tmp_path: Path) -> None:
 def test_export_bad_input_is_one_error_line(study_dir: Path, tmp_path: Path, capsys) -> None:
     import optuna
 
-    from pmoloc.integrations.tune import main
+    from pmoloc.integrations.tune_results import main
 
     storage = f"sqlite:///{tmp_path / 'o.db'}"
     optuna.create_study(study_name="empty", storage=storage)
@@ -237,7 +237,7 @@ def test_a_best_value_on_the_search_bound_is_warned() -> None:
     low end (log scale) and is named; a best inside the range, or a categorical, is not."""
     import optuna
 
-    from pmoloc.integrations.tune import best_on_bound
+    from pmoloc.integrations.tune_results import best_on_bound
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study = optuna.create_study(sampler=optuna.samplers.TPESampler(seed=0))
@@ -265,3 +265,33 @@ def test_a_best_value_on_the_search_bound_is_warned() -> None:
         "best m = 1200 is at the high end of its search range [12, 1200]: the optimum may "
         "lie above; widen the range"
     ]
+
+
+def test_the_command_line_refuses_unknown_settings_and_answers_help(capsys) -> None:
+    from pmoloc.integrations.tune_results import main
+
+    assert main(["--help"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("usage: python -m pmoloc.tune") and "export" in out and "show" in out
+    assert main(["export", "--help"]) == 0
+    assert "actuator=<A|B|C>" in capsys.readouterr().out
+    assert main([]) == 2
+    assert main(["frob", "x"]) == 2
+    assert "invalid choice: 'frob'" in capsys.readouterr().err
+    assert main(["show", "x", "actuator=A"]) == 2  # show has no actuator
+    assert "unknown setting 'actuator=A'" in capsys.readouterr().err
+    assert main(["export", "x", "colour=red", "actuator=A"]) == 2
+    assert "unknown setting 'colour=red'" in capsys.readouterr().err
+    assert main(["export", "x"]) == 2
+    assert "export needs actuator=<name>" in capsys.readouterr().err
+
+
+def test_the_option_spelling_of_a_setting_is_the_same_setting(tmp_path: Path, capsys) -> None:
+    from pmoloc.integrations.tune_results import main
+
+    missing = f"sqlite:///{tmp_path / 'missing.db'}"
+    for args in (["export", "x", "actuator=A", f"storage={missing}"],
+                 ["export", f"--storage={missing}", "x", "--actuator=A"]):  # fmt: skip
+        assert main(args) == 1
+        err = capsys.readouterr().err
+        assert err == f"error: no study 'x': optuna storage {missing} does not exist\n", err

@@ -39,8 +39,11 @@ def dead_jobs_recorded() -> Iterator[None]:
         except utils.UncompletedJobError as exc:
             lines = str(exc).strip().splitlines()
             why = lines[0] if lines else "its process died"
-            print(f"warning: sweep job {job.job_id} ended without a result: {why}",
-                  file=sys.stderr, flush=True)  # fmt: skip
+            print(
+                f"warning: sweep job {job.job_id} ended without a result: {why}",
+                file=sys.stderr,
+                flush=True,
+            )
             return [JobReturn(status=JobStatus.COMPLETED, _return_value=None)]
 
     core.Job.results = recorded  # type: ignore[method-assign]

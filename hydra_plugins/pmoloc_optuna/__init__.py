@@ -1,4 +1,5 @@
-"""Hydra's Optuna sweeper with seeds, pruning and MLflow results (:mod:`pmoloc.integrations.tune`).
+"""Hydra's Optuna sweeper with seeds, pruning and MLflow results (:mod:`pmoloc.integrations.tune`,
+:mod:`pmoloc.integrations.tune_results`).
 
 ``conf/tune/pmoloc.yaml`` puts this class behind ``hydra/sweeper=optuna``
 (``hydra.sweeper._target_``); the plugin's own config (sampler, direction, storage,
@@ -31,15 +32,17 @@ log = logging.getLogger(__name__)
 class PmolocOptunaSweeper(OptunaSweeper):
     """:class:`OptunaSweeper` whose trials are K seeded jobs each, pruned per iteration."""
 
-    def setup(self, *, hydra_context: HydraContext, task_function: TaskFunction,
-              config: DictConfig) -> None:  # fmt: skip
+    def setup(
+        self, *, hydra_context: HydraContext, task_function: TaskFunction, config: DictConfig
+    ) -> None:
         from pmoloc.integrations.tune import TrialTask
 
         tune = OmegaConf.to_container(config.tune, resolve=True) if "tune" in config else {}
         self.tune: dict[str, Any] = tune or {}
         self.task_config = config
-        super().setup(hydra_context=hydra_context, task_function=TrialTask(task_function),
-                      config=config)  # fmt: skip
+        super().setup(
+            hydra_context=hydra_context, task_function=TrialTask(task_function), config=config
+        )
 
     def sweep(self, arguments: list[str]) -> None:
         import optuna
@@ -74,9 +77,10 @@ class PmolocOptunaSweeper(OptunaSweeper):
                 load_if_exists=True,
             )
         except Exception as exc:  # a corrupt or foreign file: one line, the parent says why
+            from pmoloc.errors import one_line
             from pmoloc.integrations.hydra_callbacks import end_open_sweeps
 
-            why = str(exc) if isinstance(exc, T.TuneError) else T.one_line(exc)
+            why = one_line(exc)
             message = f"tuning not started: optuna storage {storage}: {why}"
             end_open_sweeps("FAILED", message)
             raise SystemExit(message) from None
@@ -84,8 +88,14 @@ class PmolocOptunaSweeper(OptunaSweeper):
         if before == 0:  # a new study: first the given points (e.g. the hand-set values)
             for point in self.tune.get("enqueue") or []:
                 study.enqueue_trial({k: v for k, v in dict(point).items() if k in space})
-        log.info("optuna study %s in %s: %d trials so far, %d to add, seeds %s",
-                 name, storage, before, impl.n_trials, seeds)  # fmt: skip
+        log.info(
+            "optuna study %s in %s: %d trials so far, %d to add, seeds %s",
+            name,
+            storage,
+            before,
+            impl.n_trials,
+            seeds,
+        )
         for _ in range(impl.n_trials):
             trial = study.ask()
             overrides = impl._configure_trials([trial], space, fixed)[0]
@@ -115,8 +125,12 @@ class PmolocOptunaSweeper(OptunaSweeper):
                     break
             if state == optuna.trial.TrialState.COMPLETE:
                 study.tell(trial, sum(values) / len(values))
-                log.info("trial %d: %s -> %.4f deg", trial.number, dict(trial.params),
-                         sum(values) / len(values))  # fmt: skip
+                log.info(
+                    "trial %d: %s -> %.4f deg",
+                    trial.number,
+                    dict(trial.params),
+                    sum(values) / len(values),
+                )
             else:
                 trial.set_user_attr("pruned_at_step", pruned_at)
                 study.tell(trial, state=state)
@@ -125,24 +139,33 @@ class PmolocOptunaSweeper(OptunaSweeper):
 
     def _report(self, study: Any, before: int) -> None:
         """The best trial to the console, the sweep directory and the MLflow parent run."""
-        from pmoloc.integrations import tune as T
+        from pmoloc.errors import one_line
+        from pmoloc.integrations import tune_results as R
 
         sweep_dir = Path(self.task_config.hydra.sweep.dir)
-        done = T.finished_trials(study)
+        done = R.finished_trials(study)
         best = min(done, key=lambda t: t.value) if done else None
         summary = {
-            "name": "optuna", "study": study.study_name, "trials": len(study.trials),
+            "name": "optuna",
+            "study": study.study_name,
+            "trials": len(study.trials),
             "trials_added": len(study.trials) - before,
             "best_params": dict(best.params) if best else None,
             "best_value": best.value if best else None,
             "best_trial": best.number if best else None,
-        }  # fmt: skip
+        }
         sweep_dir.mkdir(parents=True, exist_ok=True)
         OmegaConf.save(OmegaConf.create(summary), sweep_dir / "optimization_results.yaml")
-        print(f"optuna study {study.study_name}: {len(study.trials)} trials "
-              f"({summary['trials_added']} added); best "
-              + (f"trial {best.number}: {dict(best.params)} -> {best.value:.3f} deg"
-                 if best else "none (no finished trial)"), flush=True)  # fmt: skip
+        print(
+            f"optuna study {study.study_name}: {len(study.trials)} trials "
+            f"({summary['trials_added']} added); best "
+            + (
+                f"trial {best.number}: {dict(best.params)} -> {best.value:.3f} deg"
+                if best
+                else "none (no finished trial)"
+            ),
+            flush=True,
+        )
         parent = sweep_dir / "mlflow_parent_run_id"
         uri = sweep_dir / "mlflow_tracking_uri"
         if not (parent.exists() and uri.exists()):
@@ -155,6 +178,6 @@ class PmolocOptunaSweeper(OptunaSweeper):
 
             client = RetryingClient(mlflow.MlflowClient(uri.read_text().strip()))
             actuator = OmegaConf.select(self.task_config, "actuator.name")
-            T.log_study(client, parent.read_text().strip(), study, actuator, sweep_dir)
+            R.log_study(client, parent.read_text().strip(), study, actuator, sweep_dir)
         except Exception as exc:
-            log.warning("logging the optuna results to MLflow failed: %s", T.one_line(exc))
+            log.warning("logging the optuna results to MLflow failed: %s", one_line(exc))

@@ -66,8 +66,10 @@ class BasicSweeper(upstream_sweeper.BasicSweeper):
     (the basic and submitit launchers; joblib's workers compose their own)."""
 
     def setup(self, *, hydra_context: HydraContext, task_function: Any, config: Any) -> None:
-        context = HydraContext(config_loader=ComposedOnce(hydra_context.config_loader),
-                               callbacks=hydra_context.callbacks)  # fmt: skip
+        context = HydraContext(
+            config_loader=ComposedOnce(hydra_context.config_loader),
+            callbacks=hydra_context.callbacks,
+        )
         super().setup(hydra_context=context, task_function=task_function, config=config)
 
     def validate_batch_is_legal(self, batch: Sequence[Sequence[str]]) -> None:

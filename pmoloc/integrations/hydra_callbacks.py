@@ -99,8 +99,10 @@ class SweepSummary:
             text = f"sweep killed: {text}"
         elif self.status == "FAILED" and not (self.failed or self.killed):
             text = f"sweep failed: {text}"
-        details = [f"job {job} {overrides}".rstrip() + f": {reason}"
-                   for job, overrides, reason in self.failed]  # fmt: skip
+        details = [
+            f"job {job} {overrides}".rstrip() + f": {reason}"
+            for job, overrides, reason in self.failed
+        ]
         return text + (": " + "; ".join(details) if details else "")
 
 
@@ -152,14 +154,19 @@ class MlflowSweepCallback(Callback):
             if (sweep_dir / PARENT_FILE).exists():  # a sweep's directory: never merged
                 from pmoloc.errors import OutputError
 
-                raise OutputError(sweep_dir, "holds another sweep already (its "
-                                  f"{PARENT_FILE}): choose another hydra.sweep.dir")  # fmt: skip
+                raise OutputError(
+                    sweep_dir,
+                    "holds another sweep already (its "
+                    f"{PARENT_FILE}): choose another hydra.sweep.dir",
+                )
             ml = OmegaConf.to_container(config.mlflow, resolve=True)
             tracker = RunTracker(
-                sweep_dir, experiment=ml.get("experiment") or "runs",
-                run_name=f"sweep {what}".strip(), tracking_uri=ml.get("tracking_uri"),
+                sweep_dir,
+                experiment=ml.get("experiment") or "runs",
+                run_name=f"sweep {what}".strip(),
+                tracking_uri=ml.get("tracking_uri"),
                 tags={"sweep": "true", "overrides": overrides},
-            )  # fmt: skip
+            )
             (sweep_dir / PARENT_FILE).write_text(tracker.run_id)
             (sweep_dir / URI_FILE).write_text(tracker.tracking_uri)
             (sweep_dir / SWEPT_FILE).write_text("\n".join(swept_keys(config)))
@@ -267,8 +274,12 @@ def _close(client: Any, run_id: str, early: tuple[str, str] | None) -> SweepSumm
     summary = summarize_children(children, early[0] if early else None)
     summary.aggregate = result
     now = int(time.time() * 1000)
-    counts = {"jobs": summary.jobs, "jobs_finished": summary.finished,
-              "jobs_failed": len(summary.failed), "jobs_killed": summary.killed}  # fmt: skip
+    counts = {
+        "jobs": summary.jobs,
+        "jobs_finished": summary.finished,
+        "jobs_failed": len(summary.failed),
+        "jobs_killed": summary.killed,
+    }
     client.log_batch(run_id, metrics=[Metric(k, float(v), now, 0) for k, v in counts.items()])
     client.set_tag(run_id, "sweep_summary", summary.line()[:5000])
     if summary.status != "FINISHED":
@@ -364,8 +375,11 @@ def print_answer(
         try:
             files = result.write(sweep_dir)
         except Exception as exc:  # a full disk: the parent run's artifacts have it all
-            print(f"cannot write the aggregate to {sweep_dir}: {one_line(exc)}",
-                  file=sys.stderr, flush=True)  # fmt: skip
+            print(
+                f"cannot write the aggregate to {sweep_dir}: {one_line(exc)}",
+                file=sys.stderr,
+                flush=True,
+            )
     where = ", ".join(p.name for p in files)
     lines = [f"MLflow parent run {run_id} (sweep folder {sweep_dir})"]
     if files:
@@ -408,8 +422,9 @@ def child_run_name(override_dirname: str, swept: list[str]) -> str:
     """
     merged = split_overrides(override_dirname, ",")
     rank = {k: n for n, k in enumerate(swept)}
-    first = sorted((i for i in merged if override_key(i) in rank),
-                   key=lambda i: rank[override_key(i)])  # fmt: skip
+    first = sorted(
+        (i for i in merged if override_key(i) in rank), key=lambda i: rank[override_key(i)]
+    )
     rest = [i for i in merged if override_key(i) not in rank]
     return ", ".join(first) + (" | " + ", ".join(rest) if rest and first else ", ".join(rest))
 

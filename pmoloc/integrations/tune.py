@@ -32,38 +32,25 @@ from them, ``tune.trials`` more are added.
 ``optuna/tuning.yaml`` (the export block), ``optuna/optimization_history.png`` and
 ``optuna/param_importances.png``.
 
-This module does not import Hydra; optuna and MLflow are imported when used.
+The results -- the trials table, the ``tuning:`` block, the MLflow logging -- and the command
+line are :mod:`pmoloc.integrations.tune_results`. This module does not import Hydra; optuna
+and MLflow are imported when used.
 """
 
 from __future__ import annotations
 
 import math
-import sys
-import warnings
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-import yaml
-
+from pmoloc.errors import PmolocError, one_line
 from pmoloc.tracking.tracker import PROJECT_ROOT, default_tracking_uri
 
-#: search-space keys -> keys of an actuator's ``tuning`` block (conf/actuator/*.yaml)
-TUNING_KEYS = {
-    "controller.sigma_c": "sigma_c",
-    "controller.error_gain": "error_gain",
-    "controller.num_candidates": "num_candidates",
-    "actuator.tuning.sigma_c": "sigma_c",
-    "actuator.tuning.error_gain": "error_gain",
-    "actuator.tuning.num_candidates": "num_candidates",
-    "actuator.tuning.num_init_samples": "num_init_samples",
-    "loop.num_init_samples": "num_init_samples",
-}
 PRUNED_TAG = "optuna.pruned"  #: on a pruned job's run: the trial step it was stopped at
-TRIAL_TAG = "optuna.trial"  #: on every job's run: the trial number
 
 
-class TuneError(Exception):
+class TuneError(PmolocError):
     """A study that cannot be used (unknown, empty, no finished trial): one line."""
 
 
@@ -118,9 +105,11 @@ def make_pruner(options: Mapping[str, Any] | None):
 
 
 def running_median_pruner(
-    n_startup_trials: int = 5, n_warmup_steps: int = 0, interval_steps: int = 1,
+    n_startup_trials: int = 5,
+    n_warmup_steps: int = 0,
+    interval_steps: int = 1,
     n_min_trials: int = 1,
-):  # fmt: skip
+):
     """A median pruner for a running mean: stop a trial whose value *at this step* is worse
     than the median of the completed trials' values at the same step.
 
@@ -189,8 +178,10 @@ def check_storage(storage: str) -> None:
     if tables and not OPTUNA_TABLES <= tables:
         shown = ", ".join(sorted(tables)[:5]) + (", ..." if len(tables) > 5 else "")
         kind = " (an MLflow store)" if {"runs", "experiments"} <= tables else ""
-        raise TuneError(f"{storage} is not an Optuna storage{kind}: its tables are {shown}; "
-                        "give the study's own storage=")  # fmt: skip
+        raise TuneError(
+            f"{storage} is not an Optuna storage{kind}: its tables are {shown}; "
+            "give the study's own storage="
+        )
 
 
 def load_study(name: str, storage: str, pruner: Any = None):
@@ -211,11 +202,6 @@ def load_study(name: str, storage: str, pruner: Any = None):
         there = ", ".join(sorted(known)) or "none"
         raise TuneError(f"no study {name!r} in {storage} (studies there: {there})")
     return optuna.load_study(study_name=name, storage=storage, pruner=pruner)
-
-
-def one_line(exc: BaseException) -> str:
-    text = str(exc).strip().splitlines()
-    return f"{type(exc).__name__}: {text[0] if text else ''}"
 
 
 def modern(dist: Any) -> Any:
@@ -283,9 +269,11 @@ def reporter_for(config: Mapping[str, Any]) -> TrialReporter | None:
     if not isinstance(tune, Mapping) or tune.get("trial") is None:
         return None
     return TrialReporter(
-        storage_of(tune, config.get("mlflow")), str(tune["study"]), int(tune["trial"]),
+        storage_of(tune, config.get("mlflow")),
+        str(tune["study"]),
+        int(tune["trial"]),
         tune.get("pruner"),
-    )  # fmt: skip
+    )
 
 
 def mark_pruned(outcome: Any, reporter: TrialReporter) -> None:
@@ -341,232 +329,3 @@ class TrialTask:
         finally:
             module["run_experiment"] = original
         return {"value": value, "pruned_at": reporter.pruned_at}
-
-
-# --------------------------------------------------------------------------- results
-
-
-def trials_table(study: Any):
-    """The study's trials as a DataFrame (number, value, state, params, seeds, durations)."""
-    attrs = ("number", "value", "state", "params", "user_attrs", "datetime_start",
-             "datetime_complete", "duration")  # fmt: skip
-    df = study.trials_dataframe(attrs=attrs)
-    keep = ("user_attrs_seeds", "user_attrs_pruned_at_step")  # not the plugin's fixed overrides
-    df = df[[c for c in df.columns if not c.startswith("user_attrs_") or c in keep]].copy()
-    if "duration" in df:
-        df["duration"] = df["duration"].dt.total_seconds()
-    return df
-
-
-def finished_trials(study: Any) -> list:
-    import optuna
-
-    return [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
-
-
-BOUND_MARGIN = 0.02  #: "on the bound": within this fraction of the searched range of it
-
-
-def best_on_bound(trial: Any, margin: float = BOUND_MARGIN) -> list[str]:
-    """One warning per parameter of ``trial`` (the best, say) that lies at an end of its
-    search range -- within ``margin`` of the range's width, measured in log space for a
-    log-scaled parameter: the optimum may lie beyond it, and the range should be widened.
-
-    ``lambda_reg = 0.00106`` searched in ``[0.001, 1]`` (log) sits 0.8 % of the three
-    decades from the low end: ``"best lambda_reg = 0.00106 is at the low end of its search
-    range [0.001, 1]: the optimum may lie below; widen the range"``. Categorical parameters
-    have no ends.
-    """
-    out = []
-    for key, value in trial.params.items():
-        dist = trial.distributions.get(key)
-        low, high = getattr(dist, "low", None), getattr(dist, "high", None)
-        if low is None or high is None or not high > low or isinstance(value, (str, bool)):
-            continue
-        if getattr(dist, "log", False) and low > 0:
-            where = (math.log(value) - math.log(low)) / (math.log(high) - math.log(low))
-        else:
-            where = (value - low) / (high - low)
-        for end, near, side in (("low", where <= margin, "below"),
-                                ("high", where >= 1 - margin, "above")):  # fmt: skip
-            if near:
-                out.append(
-                    f"best {key} = {value:.4g} is at the {end} end of its search range "
-                    f"[{low:g}, {high:g}]: the optimum may lie {side}; widen the range"
-                )
-    return out
-
-
-def tuning_block(study: Any, actuator: str, conf_dir: Path | None = None) -> str:
-    """The best trial of ``study`` as a ``tuning:`` YAML block for ``conf/actuator/<actuator>.yaml``
-    (keys not searched keep the actuator's current values).
-
-    Raises:
-        TuneError: an unknown actuator, an empty study, no finished trial.
-    """
-    conf_dir = conf_dir or PROJECT_ROOT / "conf"
-    path = conf_dir / "actuator" / f"{actuator}.yaml"
-    if not path.is_file():
-        known = sorted(p.stem for p in (conf_dir / "actuator").glob("*.yaml"))
-        raise TuneError(f"unknown actuator {actuator!r} (known: {', '.join(known)})")
-    current = dict((yaml.safe_load(path.read_text()) or {}).get("tuning") or {})
-    if not study.trials:
-        raise TuneError(f"study {study.study_name!r} has no trials")
-    done = finished_trials(study)
-    if not done:
-        raise TuneError(
-            f"study {study.study_name!r} has no finished trial ({len(study.trials)} trials, "
-            "none COMPLETE)"
-        )
-    best = min(done, key=lambda t: t.value)
-    block = dict(current)
-    for key, value in best.params.items():
-        name = TUNING_KEYS.get(key)
-        if name is None:
-            continue
-        block[name] = int(value) if name in ("num_candidates", "num_init_samples") else (
-            float(f"{float(value):.4g}")
-        )  # fmt: skip
-    seeds = best.user_attrs.get("seeds")
-    note = (
-        f"# optuna study {study.study_name}, trial {best.number}: best of {len(done)} finished "
-        f"of {len(study.trials)}, mean tracking error {best.value:.3f} deg"
-        + (f" over seeds {', '.join(map(str, seeds))}" if seeds else "")
-    )
-    body = yaml.safe_dump({"tuning": block}, sort_keys=False, default_flow_style=False)
-    head, rest = body.split("\n", 1)  # "tuning:", as in conf/actuator/*.yaml: note beside it
-    return f"{head}            {note}\n{rest}"
-
-
-def log_study(client: Any, run_id: str, study: Any, actuator: str | None, workdir: Path) -> None:
-    """Log a study's results to the MLflow run ``run_id`` (see the module doc). Raises on a
-    store error (the sweeper warns)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import optuna
-    from mlflow.entities import Metric, Param, RunTag
-
-    states = [t.state for t in study.trials]
-    count = {s: sum(1 for x in states if x == s) for s in optuna.trial.TrialState}
-    now = int(__import__("time").time() * 1000)
-    metrics = {
-        "trials": len(states),
-        "trials_complete": count[optuna.trial.TrialState.COMPLETE],
-        "trials_pruned": count[optuna.trial.TrialState.PRUNED],
-        "trials_failed": count[optuna.trial.TrialState.FAIL],
-    }
-    tags = {"optuna.study": study.study_name, "optuna.storage": str(study._storage_url)
-            if hasattr(study, "_storage_url") else ""}  # fmt: skip
-    params: dict[str, str] = {}
-    done = finished_trials(study)
-    if done:
-        best = min(done, key=lambda t: t.value)
-        metrics["best_value"] = best.value
-        metrics["best_trial"] = best.number
-        params = {f"best.{k}": str(v) for k, v in best.params.items()}
-        tags["optuna.best_params"] = yaml.safe_dump(best.params, default_flow_style=True).strip()
-        if bounds := best_on_bound(best):
-            tags["optuna.best_on_bound"] = "; ".join(bounds)
-            for line in bounds:
-                print(f"warning: {line}", file=sys.stderr)
-    client.log_batch(
-        run_id,
-        metrics=[Metric(k, float(v), now, 0) for k, v in metrics.items()],
-        params=[Param(k, v) for k, v in params.items()],
-        tags=[RunTag(k, v[:5000]) for k, v in tags.items() if v],
-    )
-    out = workdir / "optuna"
-    out.mkdir(parents=True, exist_ok=True)
-    trials_table(study).to_csv(out / "trials.csv", index=False)
-    if done and actuator:
-        try:
-            (out / "tuning.yaml").write_text(tuning_block(study, actuator))
-        except TuneError as exc:
-            (out / "tuning.yaml").write_text(f"# {exc}\n")
-    from optuna.visualization import matplotlib as vm
-
-    plots = {"optimization_history.png": vm.plot_optimization_history,
-             "param_importances.png": vm.plot_param_importances}  # fmt: skip
-    for name, plot in plots.items():
-        try:
-            with warnings.catch_warnings(record=True) as caught:
-                warnings.simplefilter("always")
-                ax = plot(study)
-            for w in caught:  # "too few trials to compute importances", ...: one line each
-                if not issubclass(w.category, optuna.exceptions.ExperimentalWarning):
-                    print(f"warning: optuna plot {name}: {w.message}", file=sys.stderr)
-            fig = ax.figure if hasattr(ax, "figure") else ax.flat[0].figure
-            fig.set_size_inches(7, 4.5)
-            fig.savefig(out / name, dpi=110, bbox_inches="tight")  # the legend is outside
-            plt.close(fig)
-        except Exception as exc:  # e.g. importances need 2 finished trials
-            print(f"warning: optuna plot {name} skipped: {one_line(exc)}", file=sys.stderr)
-    client.log_artifacts(run_id, str(out), artifact_path="optuna")
-
-
-# --------------------------------------------------------------------------- command line
-
-
-def _parse(argv: Sequence[str]) -> tuple[list[str], dict[str, str]]:
-    pos, kv = [], {}
-    for a in argv:
-        if "=" in a and not a.startswith("-"):
-            k, _, v = a.partition("=")
-            kv[k] = v
-        elif a.startswith("--") and "=" in a:
-            k, _, v = a[2:].partition("=")
-            kv[k] = v
-        else:
-            pos.append(a)
-    return pos, kv
-
-
-USAGE = (
-    "usage: python -m pmoloc.tune export <study> actuator=<A|B|C> [out=FILE] [storage=URL] "
-    "[mlflow.tracking_uri=URI]\n       python -m pmoloc.tune show <study> [storage=URL]"
-)
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``export`` prints (and with ``out=`` writes) the best trial's ``tuning:`` block;
-    ``show`` prints the trials table. Exit 0; 2 for bad usage; 1 for an unusable study."""
-    pos, kv = _parse(list(sys.argv[1:] if argv is None else argv))
-    if len(pos) != 2 or pos[0] not in ("export", "show"):
-        print(USAGE, file=sys.stderr)
-        return 2
-    command, name = pos
-    unknown = set(kv) - {"actuator", "out", "storage", "mlflow.tracking_uri"}
-    if unknown:
-        print(f"error: unknown option {sorted(unknown)[0]!r}\n{USAGE}", file=sys.stderr)
-        return 2
-    storage = kv.get("storage") or default_storage(kv.get("mlflow.tracking_uri"))
-    try:
-        if command == "export" and "actuator" not in kv:
-            print(f"error: export needs actuator=<name>\n{USAGE}", file=sys.stderr)
-            return 2
-        if storage.startswith("sqlite:///") and not Path(storage[10:]).is_file():
-            raise TuneError(f"no study {name!r}: optuna storage {storage} does not exist")
-        study = load_study(name, storage)
-        if command == "show":
-            print(trials_table(study).to_string(index=False))
-            return 0
-        block = tuning_block(study, kv["actuator"])
-        if done := finished_trials(study):
-            for line in best_on_bound(min(done, key=lambda t: t.value)):
-                print(f"warning: {line}", file=sys.stderr)
-        if kv.get("out"):
-            try:
-                Path(kv["out"]).write_text(block)
-            except OSError as exc:
-                raise TuneError(f"cannot write {kv['out']}: {exc.strerror or exc}") from None
-        print(block, end="")
-        return 0
-    except TuneError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-
-
-if __name__ == "__main__":
-    sys.exit(main())
