@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from experiments.figures import FIGURES, PAPER_SAYS, Claim, Figure, Test, values
+from experiments.results import FigureResult, figure_hash
 from experiments.studies import ENTRIES, STUDIES
 from pmoloc.analysis import stats, verdicts
 from pmoloc.analysis.aggregate import ci_method, describe_metric, metric_name
@@ -458,8 +459,7 @@ def finish_figure(fig: Figure, records, errors: list[str], parent, out_root: Pat
                   hits: int = 0, shared: dict | None = None,
                   scope: tuple[str, ...] = ()):  # fmt: skip
     """Judge, draw, write and log one figure whose runs have all ended; ``depends`` (what
-    its runs rest on, :func:`experiments.runner.new_depends`) goes to ``<id>/depends.json``."""
-    from experiments.runner import FigureResult
+    its runs rest on, :func:`experiments.results.new_depends`) goes to ``<id>/depends.json``."""
     from pmoloc.analysis.plots import heatmap_figure, seeds_figure
 
     order = {label: i for i, (label, _) in enumerate(fig.runs)}
@@ -735,7 +735,6 @@ def changed_dependencies(fid: str, dep: dict, root: Path = PROJECT_ROOT) -> list
     (by file), config files, data files, report code or figure definition whose hash differs
     in the tree at ``root``, and the library versions that differ from this environment's;
     empty if every run it rests on has the same identity."""
-    from experiments.runner import figure_hash
     from pmoloc.tracking import runcache
 
     if dep.get("format") != runcache.FORMAT:

@@ -21,70 +21,16 @@ import threading
 import time
 from collections.abc import Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from experiments.figures import Claim, Figure, slug
+from experiments.figures import slug
+from experiments.results import FigureResult, Record, Task, add_identity, new_depends
 from experiments.studies import ENTRIES
 from pmoloc.system import usable_cores
 from pmoloc.tracking.provenance import PROJECT_ROOT, command_line, export_command
 
 CONF_DIR = PROJECT_ROOT / "conf"
-
-
-@dataclass(frozen=True)
-class Task:
-    """One run of a figure: a label at a seed, with its resolved config and identity."""
-
-    fig_id: str
-    label: str
-    overrides: tuple[str, ...]
-    seed: int
-    out_dir: str
-    parent_run_id: str
-    keep_series: bool  #: return the trajectory (the figure's first seed: drawn)
-    config: dict | None = None  #: the resolved config (``None``: composed by the worker)
-    identity: dict | None = None  #: :meth:`pmoloc.tracking.runcache.Identity.as_dict`
-    cache_dir: str | None = None  #: store the finished run there (``None``: no cache)
-
-
-@dataclass
-class Record:
-    """What a run returned: its summary (``summary.json`` + ``step_duration_s``) and status."""
-
-    task: Task
-    summary: dict[str, Any]
-    status: str
-    reason: str
-    wall_s: float  #: the run's wall time, set-up and logging included
-    series: dict[str, np.ndarray] | None = None
-    cached: bool = False  #: read from the run cache, not computed now
-    shared: bool = False  #: computed now for another figure's identical run
-
-
-@dataclass
-class FigureResult:
-    """A finished figure: its rows over seeds, the claim, and where its report went."""
-
-    figure: Figure
-    seeds: tuple[int, ...]
-    rows: dict[str, list[dict]]
-    series: dict[str, dict[str, np.ndarray]]
-    claim: Claim | None
-    wall_s: float  #: the sum of its runs' wall times
-    smoke: bool
-    report: Path | None = None
-    failed: list[str] = field(default_factory=list)
-    depends: dict[str, Any] = field(default_factory=dict)  #: what its runs rest on
-    hits: int = 0  #: runs read from the cache
-    #: label -> the runs of other entries (``"fig9a: PMOLOC"``) with the same identity
-    shared: dict[str, list[str]] = field(default_factory=dict)
-    shared_scope: tuple[str, ...] = ()  #: the entries the sharing was computed among
-    walls: dict[str, float] = field(default_factory=dict)  #: run identity -> recorded wall (s)
-    cached_keys: frozenset[str] = frozenset()  #: identities of the runs read from the cache
 
 
 def _compose(overrides: Sequence[str], hydra_config: bool = False):
@@ -480,42 +426,8 @@ def _write_cached_summary(task: Task, summary: dict) -> None:
         pass
 
 
-# ---------------------------------------------------------------- what a report rests on
-def new_depends(fig: Figure, seeds: int, overrides: list[str], smoke: bool) -> dict:
-    """The dependency record of a figure about to run (filled by :func:`add_identity`);
-    ``overrides``: those that change runs (not where they are logged, ``mlflow.*``)."""
-    from pmoloc.tracking import runcache
-
-    return {"format": runcache.FORMAT, "figure": figure_hash(fig), "seeds": seeds,
-            "overrides": overrides, "smoke": smoke, "modules": {}, "conf": {}, "data": {},
-            "code": {m: runcache.module_hash(m) for m in runcache.closure(REPORT_CODE)},
-            "environment": runcache.environment(),
-            "runs": {}}  # fmt: skip
-
-
-#: the code that turns runs into a report (claims, tables, drawings) and composes the runs
-REPORT_CODE = ("experiments.reports", "experiments.runner", "experiments.figures",
-               "experiments.studies", "pmoloc.analysis.plots")  # fmt: skip
-
-
-def figure_hash(fig: Figure) -> str:
-    """The hash of what a figure runs: its labels and overrides (its code is in ``code``)."""
-    import hashlib
-    import json
-
-    text = json.dumps([fig.id, [list(map(str, r)) for r in fig.runs], list(fig.common)],
-                      default=str)  # fmt: skip
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
-
-
 def add_conf_files(dep: dict, choices: dict[str, str]) -> None:
     from pmoloc.tracking import runcache
 
     for rel in runcache.conf_files(choices, CONF_DIR):
         dep["conf"][rel] = runcache.conf_hash(rel)
-
-
-def add_identity(dep: dict, label: str, ident) -> None:
-    dep["modules"].update(ident.modules)
-    dep["data"].update(ident.data)
-    dep["runs"].setdefault(label, []).append(ident.key)

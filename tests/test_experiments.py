@@ -30,7 +30,8 @@ from experiments.reports import (
     update_reports,
     write_summary,
 )
-from experiments.runner import CONF_DIR, figure_hash, run_figures
+from experiments.results import figure_hash
+from experiments.runner import CONF_DIR, run_figures
 from experiments.studies import ENTRIES, STUDIES
 from pmoloc.analysis.aggregate import metric_name
 from pmoloc.analysis.verdicts import WORDS as VERDICTS

@@ -14,7 +14,8 @@ from shared import new_store
 from experiments.__main__ import main as experiments_main
 from experiments.figures import FIGURES, PAPER, primary
 from experiments.reports import parse_header
-from experiments.runner import Task, compose_run, run_figures, shared_runs
+from experiments.results import Task
+from experiments.runner import compose_run, run_figures, shared_runs
 from experiments.studies import ENTRIES, STUDIES, finding
 from pmoloc.analysis.verdicts import WORDS as VERDICTS
 from pmoloc.tracking import runcache
