@@ -22,11 +22,14 @@ import itertools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from pmoloc.analysis import stats, verdicts
+
+if TYPE_CHECKING:
+    from experiments.studies import Finding, Study
 
 Row = dict  #: a run's summary.json (metrics of docs/metrics.md, per-iteration rows) + ``step_duration_s``
 Rows = dict[str, list[Row]]  #: label -> one row per seed, aligned by seed across labels
@@ -93,8 +96,10 @@ class Claim:
     note: str = ""
     paper: str = ""
     conjunction: bool = False
-    finding: Any = None
-    also: Any = None  #: a study's second finding on the same runs (reported, not deciding)
+    finding: Finding | None = None
+    also: Finding | None = (
+        None  #: a study's second finding on the same runs (reported, not deciding)
+    )
 
     @functools.cached_property
     def decision(self) -> verdicts.Decision:
@@ -136,7 +141,7 @@ class Figure:
     layout: str = "overlay"
     claim: Callable[[Rows], Claim] | None = None
     plot: dict[str, Any] = field(default_factory=dict)
-    study: Any = None
+    study: Study | None = None
 
 
 # ---------------------------------------------------------------- reading rows
@@ -154,8 +159,10 @@ def event_times(rows: Rows, label: str, key: str) -> tuple[list[int | None], lis
     """Iterations to ``key`` (``converged_iteration``/``sustained_iteration``) of ``label``
     over seeds as censored data for :func:`pmoloc.analysis.verdicts.logrank_evidence`: the 0-based
     iteration of the event (``None``: not within the run) and each run's length."""
-    return ([None if r.get(key) is None else int(r[key]) for r in rows[label]],
-            [len(r["iterations"]) for r in rows[label]])  # fmt: skip
+    return (
+        [None if r.get(key) is None else int(r[key]) for r in rows[label]],
+        [len(r["iterations"]) for r in rows[label]],
+    )
 
 
 def settling_or_window(row: Row) -> float:
@@ -176,37 +183,51 @@ def slug(label: str) -> str:
 # ---------------------------------------------------------------- the deciding tests
 #: per metric: (smallest effect size of interest, unit, why that size)
 SESOI: dict[str, tuple[float, str, str]] = {
-    "error": (0.5, "°", "twice the simulator's angle-sensor noise (σ = 0.25°, "
-              "conf/actuator/A.yaml): a smaller difference is within one measurement's noise"),
-    "overshoot": (2.0, "points", "2 points of the step: the paper's overshoots (2.4 %, 4.5 %, "
-                  "5 %) are told apart at that resolution, and sensor noise moves a 50° "
-                  "step's overshoot by far less"),
-    "settling": (0.3, "s", "three control periods of 0.1 s: settling is measured on the sample "
-                 "grid, and the paper gives it to 0.5 s (1, 1.5, 2 s)"),
+    "error": (
+        0.5,
+        "°",
+        "twice the simulator's angle-sensor noise (σ = 0.25°, "
+        "conf/actuator/A.yaml): a smaller difference is within one measurement's noise",
+    ),
+    "overshoot": (
+        2.0,
+        "points",
+        "2 points of the step: the paper's overshoots (2.4 %, 4.5 %, "
+        "5 %) are told apart at that resolution, and sensor noise moves a 50° "
+        "step's overshoot by far less",
+    ),
+    "settling": (
+        0.3,
+        "s",
+        "three control periods of 0.1 s: settling is measured on the sample "
+        "grid, and the paper gives it to 0.5 s (1, 1.5, 2 s)",
+    ),
     "rate": (0.1, "", "10 points of a rate: one seed in 10, the rate's resolution"),
     "relative": (0.01, "", "1 % of the command: Algorithm 1's ε (loop.tolerance)"),
     "iterations": (1.0, "iterations", "one iteration: the unit the paper counts learning in"),
     "decision_ms": (10.0, "ms", "10 % of the 0.1 s control period a decision must fit in"),
-    "model_rmse": (0.05, "°", "a fifth of the angle-sensor noise (σ = 0.25°), the floor of a "
-                   "one-step prediction's error"),
-}  # fmt: skip
+    "model_rmse": (
+        0.05,
+        "°",
+        "a fifth of the angle-sensor noise (σ = 0.25°), the floor of a one-step prediction's error",
+    ),
+}
 #: per metric: the test that decides it and why that one
 DECIDERS: dict[str, str] = {
-    "error": "t test of the mean, median beside (an RMS over many samples: near-normal over "
-             "seeds)",
+    "error": "t test of the mean, median beside (an RMS over many samples: near-normal over seeds)",
     "overshoot": "sign-flip permutation test, BCa bootstrap CI, median beside (skewed, bounded "
-                 "below by 0)",
+    "below by 0)",
     "settling": "sign-flip permutation test, BCa bootstrap CI, median beside (skewed, bounded "
-                "by the step's window)",
+    "by the step's window)",
     "rate": "exact binomial test, Clopper–Pearson CI (0/1 outcomes: the exact permutation "
-            "distribution of a rate is the binomial)",
+    "distribution of a rate is the binomial)",
     "relative": "sign-flip permutation test, BCa bootstrap CI, median beside (a worst-of-two "
-                "ratio: skewed)",
+    "ratio: skewed)",
     "iterations": "log-rank test of censored iterations to ε, Kaplan–Meier medians (a run that "
-                  "never reaches ε is censored at its length)",
+    "never reaches ε is censored at its length)",
     "decision_ms": "t test of the mean (wall time per decision, averaged over a run)",
     "model_rmse": "t test of the mean, median beside (an RMS over a run's transitions)",
-}  # fmt: skip
+}
 _ROBUST = frozenset({"overshoot", "settling", "relative"})  #: decided by sign-flip / BCa
 
 
@@ -216,8 +237,16 @@ def _mag(x: np.ndarray) -> float:
     return float(np.max(np.abs(x[np.isfinite(x)]))) if np.isfinite(x).any() else 0.0
 
 
-def primary(metric: str, name: str, d: Sequence[float], expect: str, magnitude: float | None = None,
-            per: float = 1.0, unit: str | None = None, rationale: str = "") -> Primary:  # fmt: skip
+def primary(
+    metric: str,
+    name: str,
+    d: Sequence[float],
+    expect: str,
+    magnitude: float | None = None,
+    per: float = 1.0,
+    unit: str | None = None,
+    rationale: str = "",
+) -> Primary:
     """A deciding test of ``metric`` (a key of :data:`SESOI`) on per-seed values ``d``.
 
     Args:
@@ -230,25 +259,35 @@ def primary(metric: str, name: str, d: Sequence[float], expect: str, magnitude: 
     value, base_unit, why = SESOI[metric]
     build = verdicts.signflip_evidence if metric in _ROBUST else verdicts.t_evidence
     ev = build(name, d, expect, value / per, magnitude)
-    return Primary(ev, base_unit if unit is None else unit,
-                   why + (f"; {rationale}" if rationale else ""), DECIDERS[metric])  # fmt: skip
+    return Primary(
+        ev,
+        base_unit if unit is None else unit,
+        why + (f"; {rationale}" if rationale else ""),
+        DECIDERS[metric],
+    )
 
 
 def rate_primary(name: str, successes: Sequence[bool], threshold: float, expect: str) -> Primary:
     value, unit, why = SESOI["rate"]
-    return Primary(verdicts.rate_evidence(name, successes, threshold, expect, value), unit, why,
-                   DECIDERS["rate"])  # fmt: skip
+    return Primary(
+        verdicts.rate_evidence(name, successes, threshold, expect, value),
+        unit,
+        why,
+        DECIDERS["rate"],
+    )
 
 
 def iterations_primary(name: str, a: tuple, b: tuple, expect: str) -> Primary:
     """Iterations to an event, ``a`` against ``b`` (:func:`event_times` of each)."""
     value, unit, why = SESOI["iterations"]
-    return Primary(verdicts.logrank_evidence(name, *a, *b, expect, value), unit, why,
-                   DECIDERS["iterations"])  # fmt: skip
+    return Primary(
+        verdicts.logrank_evidence(name, *a, *b, expect, value), unit, why, DECIDERS["iterations"]
+    )
 
 
-def slope_primary(metric: str, rows: Rows, key: str, expect: str, log_x: bool, what: str
-                  ) -> Primary:  # fmt: skip
+def slope_primary(
+    metric: str, rows: Rows, key: str, expect: str, log_x: bool, what: str
+) -> Primary:
     """The per-seed least-squares slope of ``key`` over every parameter value of ``rows``
     (labels ``name=value[, ...]``), per decade (``log_x``) or per unit of the parameter; its
     SESOI is the metric's over the swept range (the slope that moves the metric by its SESOI
@@ -262,26 +301,44 @@ def slope_primary(metric: str, rows: Rows, key: str, expect: str, log_x: bool, w
     per = f"decade of {name}" if log_x else f"unit of {name}"
     unit = f"{SESOI[metric][1]}/{'decade' if log_x else per}".replace("points/", "points per ")
     sign = "> 0" if expect == "greater" else "< 0"
-    return primary(metric, f"{what}: slope per {per} over {', '.join(labels)}, {sign}",
-                   slopes, expect, magnitude, per=span, unit=unit,
-                   rationale=f"over the swept range of {name}, {params[0]:g} to {params[-1]:g}"
-                   + (f" ({span:g} decades)" if log_x else ""))  # fmt: skip
+    return primary(
+        metric,
+        f"{what}: slope per {per} over {', '.join(labels)}, {sign}",
+        slopes,
+        expect,
+        magnitude,
+        per=span,
+        unit=unit,
+        rationale=f"over the swept range of {name}, {params[0]:g} to {params[-1]:g}"
+        + (f" ({span:g} decades)" if log_x else ""),
+    )
 
 
-def _beside_trend(rows: Rows, key: str, expect: str | None, log_x: bool, what: str,
-                  timing: bool = False) -> list[Test]:  # fmt: skip
+def _beside_trend(
+    rows: Rows, key: str, expect: str | None, log_x: bool, what: str, timing: bool = False
+) -> list[Test]:
     """The trend of ``key`` over the figure's parameter values and each adjacent step as a
     paired comparison (where a trend holds, where it flattens), reported beside."""
     labels = list(rows)
     params = [float(label.split("=")[1].split(",")[0]) for label in labels]
     grid = np.stack([values(rows, label, key) for label in labels])
     name = labels[0].split("=")[0]
-    tests = [Test(f"{what} {expect or 'trend'} with {name} over {', '.join(labels)}",
-                  stats.trend(params, grid, expect, log_x=log_x), timing=timing)]  # fmt: skip
+    tests = [
+        Test(
+            f"{what} {expect or 'trend'} with {name} over {', '.join(labels)}",
+            stats.trend(params, grid, expect, log_x=log_x),
+            timing=timing,
+        )
+    ]
     sign = {"increasing": "greater", "decreasing": "less"}.get(expect or "")
     for lo, hi in itertools.pairwise(range(len(labels))):
-        tests.append(Test(f"{what}, {labels[hi]} − {labels[lo]}",
-                          stats.paired(grid[hi], grid[lo], sign), timing=timing))  # fmt: skip
+        tests.append(
+            Test(
+                f"{what}, {labels[hi]} − {labels[lo]}",
+                stats.paired(grid[hi], grid[lo], sign),
+                timing=timing,
+            )
+        )
     return tests
 
 
@@ -325,27 +382,46 @@ def _claim_fig3a(rows: Rows) -> Claim:
     settle = per_seed(rows, "PMOLOC", settling_or_window)
     return Claim(
         "the final step settles fast (< 2 s) with small overshoot (< 5 %); paper: 1 s, 2.4 %.",
-        (primary("overshoot", "overshoot of the final step (%) − 5, < 0", over - 5.0, "less",
-                 _mag(over)),
-         primary("settling", "settling time of the final step (s) − 2, < 0 (never settled = "
-                 "its 3 s window)", settle - 2.0, "less", _mag(settle))),
-        (Test("converged (first iteration below ε) in most seeds",
-              stats.rate(values(rows, "PMOLOC", "converged"))),),
+        (
+            primary(
+                "overshoot",
+                "overshoot of the final step (%) − 5, < 0",
+                over - 5.0,
+                "less",
+                _mag(over),
+            ),
+            primary(
+                "settling",
+                "settling time of the final step (s) − 2, < 0 (never settled = its 3 s window)",
+                settle - 2.0,
+                "less",
+                _mag(settle),
+            ),
+        ),
+        (
+            Test(
+                "converged (first iteration below ε) in most seeds",
+                stats.rate(values(rows, "PMOLOC", "converged")),
+            ),
+        ),
         paper=PAPER_SAYS["fig3a"],
         conjunction=True,
-    )  # fmt: skip
+    )
 
 
 def _claim_sigma(rows: Rows) -> Claim:
     return Claim(
         "a larger cost width σc gives more overshoot (and oscillation); 0.1 was chosen.",
         (slope_primary("overshoot", rows, "overshoot_pct", "greater", True, "overshoot (%)"),),
-        (*_beside_trend(rows, "overshoot_pct", "increasing", True, "overshoot (%)"),
-         *_beside_trend(rows, "mean_tracking_error", "increasing", True,
-                        "mean tracking error (°)")[:1]),
+        (
+            *_beside_trend(rows, "overshoot_pct", "increasing", True, "overshoot (%)"),
+            *_beside_trend(
+                rows, "mean_tracking_error", "increasing", True, "mean tracking error (°)"
+            )[:1],
+        ),
         note="slopes per seed against log10 σc.",
         paper=PAPER_SAYS["fig3b"],
-    )  # fmt: skip
+    )
 
 
 def _claim_lambda(rows: Rows) -> Claim:
@@ -354,33 +430,52 @@ def _claim_lambda(rows: Rows) -> Claim:
     return Claim(
         "λ = 0.01 misses the reference (larger final error than λ = 0.1); a larger λ "
         "overshoots more.",
-        (primary("error", f"final tracking error (°), {lo} − {mid}, > 0", a - b, "greater",
-                 _mag(np.r_[a, b])),
-         slope_primary("overshoot", rows, "overshoot_pct", "greater", False, "overshoot (%)")),
+        (
+            primary(
+                "error",
+                f"final tracking error (°), {lo} − {mid}, > 0",
+                a - b,
+                "greater",
+                _mag(np.r_[a, b]),
+            ),
+            slope_primary("overshoot", rows, "overshoot_pct", "greater", False, "overshoot (%)"),
+        ),
         tuple(_beside_trend(rows, "overshoot_pct", "increasing", False, "overshoot (%)")),
         paper=PAPER_SAYS["fig3c"],
-    )  # fmt: skip
+    )
 
 
 def _claim_all_converge(paper: str) -> Callable[[Rows], Claim]:
     def claim(rows: Rows) -> Claim:
         parts, beside = [], []
         for label in rows:
-            parts.append(rate_primary(
-                f"{label}: converged (first iteration below ε, Algorithm 1's rule), rate − 0.5, "
-                "> 0", values(rows, label, "converged"), 0.5, "greater"))  # fmt: skip
+            parts.append(
+                rate_primary(
+                    f"{label}: converged (first iteration below ε, Algorithm 1's rule), rate − 0.5, "
+                    "> 0",
+                    values(rows, label, "converged"),
+                    0.5,
+                    "greater",
+                )
+            )
             sustained = [r.get("sustained_iteration") is not None for r in rows[label]]
-            beside.append(Test(f"{label}: sustained (below ε from some iteration to the end)",
-                               stats.rate(sustained)))  # fmt: skip
+            beside.append(
+                Test(
+                    f"{label}: sustained (below ε from some iteration to the end)",
+                    stats.rate(sustained),
+                )
+            )
         return Claim(
             "every design/unit converges without retuning: each in most seeds (rate > 50 %), "
             "by the paper's definition (first iteration below ε).",
-            tuple(parts), tuple(beside),
+            tuple(parts),
+            tuple(beside),
             note="a conjunction: every design/unit must converge in most seeds. The sustained "
             "rows test the stricter reading (the error stays below ε); they are reported, the "
             "paper's definition decides.",
-            paper=paper, conjunction=True,
-        )  # fmt: skip
+            paper=paper,
+            conjunction=True,
+        )
 
     return claim
 
@@ -391,7 +486,7 @@ def _claim_fig7(rows: Rows) -> Claim:
         "satisfactory tracking of steps, sines and ramps (mean error < 5°).",
         (primary("error", "mean tracking error (°) − 5, < 0", err - 5.0, "less", _mag(err)),),
         paper=PAPER_SAYS["fig7"],
-    )  # fmt: skip
+    )
 
 
 def _claim_fig8(rows: Rows) -> Claim:
@@ -402,10 +497,17 @@ def _claim_fig8(rows: Rows) -> Claim:
     return Claim(
         "the blocked actuator reaches both 50° and 70° (relative error < 5 % on the last two "
         "commands).",
-        (primary("relative", "worst relative error of the last two commands − 0.05, < 0",
-                 worst - 0.05, "less", _mag(worst)),),
+        (
+            primary(
+                "relative",
+                "worst relative error of the last two commands − 0.05, < 0",
+                worst - 0.05,
+                "less",
+                _mag(worst),
+            ),
+        ),
         paper=PAPER_SAYS["fig8"],
-    )  # fmt: skip
+    )
 
 
 def _claim_better(a: str, b: str, extra: Sequence[str] = (), note: str = "", paper: str = ""):
@@ -413,16 +515,30 @@ def _claim_better(a: str, b: str, extra: Sequence[str] = (), note: str = "", pap
         def diff(x: str, key: str) -> Test:
             timing = key == "compute_time_s"
             what = "compute time (s)" if timing else "mean tracking error (°)"
-            return Test(f"{x} − {b}, {what}",
-                        stats.paired(values(rows, x, key), values(rows, b, key),
-                                     "less" if x == a else None), timing=timing)  # fmt: skip
+            return Test(
+                f"{x} − {b}, {what}",
+                stats.paired(
+                    values(rows, x, key), values(rows, b, key), "less" if x == a else None
+                ),
+                timing=timing,
+            )
 
         ea, eb = values(rows, a, "mean_tracking_error"), values(rows, b, "mean_tracking_error")
-        deciding = primary("error", f"{a} − {b}, mean tracking error (°), < 0", ea - eb, "less",
-                           _mag(np.r_[ea, eb]))  # fmt: skip
+        deciding = primary(
+            "error",
+            f"{a} − {b}, mean tracking error (°), < 0",
+            ea - eb,
+            "less",
+            _mag(np.r_[ea, eb]),
+        )
         tests = [diff(a, "compute_time_s"), *(diff(x, "mean_tracking_error") for x in extra)]
-        return Claim(f"{a} tracks better than {b} (lower mean tracking error).", (deciding,),
-                     tuple(tests), note, paper)  # fmt: skip
+        return Claim(
+            f"{a} tracks better than {b} (lower mean tracking error).",
+            (deciding,),
+            tuple(tests),
+            note,
+            paper,
+        )
 
     return claim
 
@@ -431,27 +547,46 @@ def _claim_candidates(rows: Rows) -> Claim:
     """The paper's trade-off judged on its random candidates; the grid rows beside it."""
     random = {label: r for label, r in rows.items() if label.endswith(", random")}
     grid = {label: r for label, r in rows.items() if label.endswith(", grid")}
-    tests = [*_beside_trend(random, "mean_tracking_error", "decreasing", True,
-                            "mean tracking error (°)"),
-             *_beside_trend(random, "compute_time_s", "increasing", True, "compute time (s)",
-                            timing=True)[:1]]  # fmt: skip
+    tests = [
+        *_beside_trend(
+            random, "mean_tracking_error", "decreasing", True, "mean tracking error (°)"
+        ),
+        *_beside_trend(
+            random, "compute_time_s", "increasing", True, "compute time (s)", timing=True
+        )[:1],
+    ]
 
     def grid_trend(key: str, direction: str, what: str, suffix: str, timing: bool) -> Test:
         (t, *_) = _beside_trend(grid, key, direction, True, what, timing)
         return dataclasses.replace(t, name=t.name + suffix)
 
-    tests.append(grid_trend("mean_tracking_error", "decreasing", "mean tracking error (°)",
-                            " (grid, project's variant)", False))  # fmt: skip
+    tests.append(
+        grid_trend(
+            "mean_tracking_error",
+            "decreasing",
+            "mean tracking error (°)",
+            " (grid, project's variant)",
+            False,
+        )
+    )
     for r, g in zip(random, grid, strict=True):
-        tests.append(Test(f"{r} − {g}, mean tracking error (°)",
-                          stats.paired(values(rows, r, "mean_tracking_error"),
-                                       values(rows, g, "mean_tracking_error"))))  # fmt: skip
+        tests.append(
+            Test(
+                f"{r} − {g}, mean tracking error (°)",
+                stats.paired(
+                    values(rows, r, "mean_tracking_error"), values(rows, g, "mean_tracking_error")
+                ),
+            )
+        )
     tests.append(grid_trend("compute_time_s", "increasing", "compute time (s)", " (grid)", True))
     return Claim(
         "more candidates M track better (error decreases with M), at a compute cost growing "
         "with M.",
-        (slope_primary("error", random, "mean_tracking_error", "less", True,
-                       "mean tracking error (°)"),),
+        (
+            slope_primary(
+                "error", random, "mean_tracking_error", "less", True, "mean tracking error (°)"
+            ),
+        ),
         tuple(tests),
         note="judged on the paper's random candidates (M uniform draws per decision, seeded); "
         "the evenly spaced grid, the project's default, is reported beside (not deciding): "
@@ -460,28 +595,43 @@ def _claim_candidates(rows: Rows) -> Claim:
         "(O(r) per candidate after one solve per fit), for random candidates too, so compute "
         "hardly grows with M here (the paper: 37× from M = 12 to 1200).",
         paper=PAPER_SAYS["fig9b"],
-    )  # fmt: skip
+    )
 
 
 def _claim_iterations(rows: Rows) -> Claim:
     p, i = "PMOLOC", "ILMPC (reconstruction)"
     return Claim(
         "ILMPC needs more iterations than PMOLOC to reach ε.",
-        (iterations_primary(f"{p} − ILMPC, iterations to ε (first hit), < 0",
-                            event_times(rows, p, "converged_iteration"),
-                            event_times(rows, i, "converged_iteration"), "less"),),
-        (Test(f"{p} − ILMPC, iterations to sustained ε (log-rank)",
-              verdicts.logrank_evidence(f"{p} − ILMPC, iterations to sustained ε",
-                                        *event_times(rows, p, "sustained_iteration"),
-                                        *event_times(rows, i, "sustained_iteration"), "less",
-                                        SESOI["iterations"][0])),
-         Test(f"{p} − ILMPC, mean tracking error (°)",
-              stats.paired(values(rows, p, "mean_tracking_error"),
-                           values(rows, i, "mean_tracking_error")))),
+        (
+            iterations_primary(
+                f"{p} − ILMPC, iterations to ε (first hit), < 0",
+                event_times(rows, p, "converged_iteration"),
+                event_times(rows, i, "converged_iteration"),
+                "less",
+            ),
+        ),
+        (
+            Test(
+                f"{p} − ILMPC, iterations to sustained ε (log-rank)",
+                verdicts.logrank_evidence(
+                    f"{p} − ILMPC, iterations to sustained ε",
+                    *event_times(rows, p, "sustained_iteration"),
+                    *event_times(rows, i, "sustained_iteration"),
+                    "less",
+                    SESOI["iterations"][0],
+                ),
+            ),
+            Test(
+                f"{p} − ILMPC, mean tracking error (°)",
+                stats.paired(
+                    values(rows, p, "mean_tracking_error"), values(rows, i, "mean_tracking_error")
+                ),
+            ),
+        ),
         note="ILMPC is a documented reconstruction (its paper is not available). A run that "
         "never reaches ε is censored at its length (never counted as length + 1).",
         paper=PAPER_SAYS["fig9c"],
-    )  # fmt: skip
+    )
 
 
 def _claim_fig9e(rows: Rows) -> Claim:
@@ -496,10 +646,17 @@ def _claim_fig9e(rows: Rows) -> Claim:
     return Claim(
         "poor first steps, good after online learning: the last three commands are tracked "
         "better than the first two.",
-        (primary("error", "mean error of the last three − first two iterations (°), < 0",
-                 lo - fi, "less", _mag(np.r_[lo, fi])),),
+        (
+            primary(
+                "error",
+                "mean error of the last three − first two iterations (°), < 0",
+                lo - fi,
+                "less",
+                _mag(np.r_[lo, fi]),
+            ),
+        ),
         paper=PAPER_SAYS["fig9e"],
-    )  # fmt: skip
+    )
 
 
 #: the paper's protocol for PMOLOC runs: M random candidates per decision (seeded; Section III
@@ -514,74 +671,158 @@ SURROGATE_A = ("actuator=A", "plant=gp_surrogate")  # Section IV: the GP "true m
 FIGURES: dict[str, Figure] = {
     f.id: f
     for f in [
-        Figure("fig3a", "Simulation (GP surrogate of A), Table I", (("PMOLOC", ()),),
-               (*SURROGATE_A, *PAPER),
-               paper={"PMOLOC": {"settling_time_s": 1.0, "overshoot_pct": 2.4}},
-               claim=_claim_fig3a),
-        Figure("fig3b", "Effect of the cost width σc", tuple(
-            (f"σc={s}", (f"controller.sigma_c={s}",)) for s in (0.01, 0.05, 0.1, 0.3, 1.0)),
-            (*SURROGATE_A, *PAPER), claim=_claim_sigma),
-        Figure("fig3c", "Effect of the virtual-action gain λ", tuple(
-            (f"λ={g}", (f"controller.error_gain={g}",)) for g in (0.01, 0.1, 0.3)),
-            (*SURROGATE_A, *PAPER), claim=_claim_lambda),
-        Figure("fig5", "Actuators A, B, C (Fig. 5d/e/f)", (
-            ("A", ("actuator=A",)), ("B", ("actuator=B",)), ("C", ("actuator=C",))), PAPER,
-            paper={"A": {"rise_time_s": 0.1, "settling_time_s": 1.5, "overshoot_pct": 4.5},
-                   "B": {"rise_time_s": 0.1, "settling_time_s": 2.0, "overshoot_pct": 5.0},
-                   "C": {"rise_time_s": 0.1, "settling_time_s": 1.5, "overshoot_pct": 0.2}},
-            layout="panels", claim=_claim_all_converge(PAPER_SAYS["fig5"])),
-        Figure("fig6", "Three fabricated units of design A", tuple(
-            (f"unit {u}", (f"plant.unit={u}",)) for u in (0, 1, 2)), (*SIM_A, *PAPER),
-            claim=_claim_all_converge(PAPER_SAYS["fig6"])),
-        Figure("fig7", "Varying reference on actuator C", (("C varying", ()),),
-               ("actuator=C", "reference=varying", *PAPER), claim=_claim_fig7),
-        Figure("fig8", "Actuator A blocked at 30°", (("blocked at 30°", ()),),
-               ("actuator=A", "plant.block_angle=30", "reference=steps",
-                "reference.values=[50,70,50,70,50,70]", *PAPER), claim=_claim_fig8,
-               plot={"pressure": True, "blocked_above": 30.0}),
+        Figure(
+            "fig3a",
+            "Simulation (GP surrogate of A), Table I",
+            (("PMOLOC", ()),),
+            (*SURROGATE_A, *PAPER),
+            paper={"PMOLOC": {"settling_time_s": 1.0, "overshoot_pct": 2.4}},
+            claim=_claim_fig3a,
+        ),
+        Figure(
+            "fig3b",
+            "Effect of the cost width σc",
+            tuple((f"σc={s}", (f"controller.sigma_c={s}",)) for s in (0.01, 0.05, 0.1, 0.3, 1.0)),
+            (*SURROGATE_A, *PAPER),
+            claim=_claim_sigma,
+        ),
+        Figure(
+            "fig3c",
+            "Effect of the virtual-action gain λ",
+            tuple((f"λ={g}", (f"controller.error_gain={g}",)) for g in (0.01, 0.1, 0.3)),
+            (*SURROGATE_A, *PAPER),
+            claim=_claim_lambda,
+        ),
+        Figure(
+            "fig5",
+            "Actuators A, B, C (Fig. 5d/e/f)",
+            (("A", ("actuator=A",)), ("B", ("actuator=B",)), ("C", ("actuator=C",))),
+            PAPER,
+            paper={
+                "A": {"rise_time_s": 0.1, "settling_time_s": 1.5, "overshoot_pct": 4.5},
+                "B": {"rise_time_s": 0.1, "settling_time_s": 2.0, "overshoot_pct": 5.0},
+                "C": {"rise_time_s": 0.1, "settling_time_s": 1.5, "overshoot_pct": 0.2},
+            },
+            layout="panels",
+            claim=_claim_all_converge(PAPER_SAYS["fig5"]),
+        ),
+        Figure(
+            "fig6",
+            "Three fabricated units of design A",
+            tuple((f"unit {u}", (f"plant.unit={u}",)) for u in (0, 1, 2)),
+            (*SIM_A, *PAPER),
+            claim=_claim_all_converge(PAPER_SAYS["fig6"]),
+        ),
+        Figure(
+            "fig7",
+            "Varying reference on actuator C",
+            (("C varying", ()),),
+            ("actuator=C", "reference=varying", *PAPER),
+            claim=_claim_fig7,
+        ),
+        Figure(
+            "fig8",
+            "Actuator A blocked at 30°",
+            (("blocked at 30°", ()),),
+            (
+                "actuator=A",
+                "plant.block_angle=30",
+                "reference=steps",
+                "reference.values=[50,70,50,70,50,70]",
+                *PAPER,
+            ),
+            claim=_claim_fig8,
+            plot={"pressure": True, "blocked_above": 30.0},
+        ),
         # PILCO at pilco-matlab's settings, as the paper ran it, decides (conf/controller/
         # pilco.yaml); beside it, pilco-matlab's own objective J (the default minimises
         # -log(H - J), the same minimisers) and controller=pilco_fast (10 evaluations per
         # search, much weaker).
-        Figure("fig9a", "PMOLOC vs PILCO", (("PMOLOC", ("controller=pmoloc", *PAPER)),
-                                           ("PILCO", ("controller=pilco",)),
-                                           (PILCO_J, ("controller=pilco",
-                                                      "controller.objective=linear")),
-                                           (PILCO_FAST, ("controller=pilco_fast",))),
-               SIM_A,
-               paper={"PMOLOC": {"mean_tracking_error": 3.59, "compute_time_s": 2.61},
-                      "PILCO": {"mean_tracking_error": 10.18, "compute_time_s": 32.96}},
-               claim=_claim_better("PMOLOC", "PILCO", extra=(PILCO_J, PILCO_FAST),
-                                   paper=PAPER_SAYS["fig9a"], note=(
-                   "The comparison uses PILCO at pilco-matlab's settings (controller=pilco: "
-                   "minimize.m's 75 line searches per reference step, a 10 x 10 grid of centres "
-                   "with lengthscale 0.15, train.m's 300 iterations per fit with hypCurb on the "
-                   "full NLML, no binding noise floor), minimising -log(H - J), which has J's "
-                   "minimisers and keeps a gradient where J saturates at H. The row 'objective "
-                   "J' minimises J itself, as pilco-matlab does; 'fast settings' is "
-                   "controller=pilco_fast (10 evaluations per search), never the baseline."))),
+        Figure(
+            "fig9a",
+            "PMOLOC vs PILCO",
+            (
+                ("PMOLOC", ("controller=pmoloc", *PAPER)),
+                ("PILCO", ("controller=pilco",)),
+                (PILCO_J, ("controller=pilco", "controller.objective=linear")),
+                (PILCO_FAST, ("controller=pilco_fast",)),
+            ),
+            SIM_A,
+            paper={
+                "PMOLOC": {"mean_tracking_error": 3.59, "compute_time_s": 2.61},
+                "PILCO": {"mean_tracking_error": 10.18, "compute_time_s": 32.96},
+            },
+            claim=_claim_better(
+                "PMOLOC",
+                "PILCO",
+                extra=(PILCO_J, PILCO_FAST),
+                paper=PAPER_SAYS["fig9a"],
+                note=(
+                    "The comparison uses PILCO at pilco-matlab's settings (controller=pilco: "
+                    "minimize.m's 75 line searches per reference step, a 10 x 10 grid of centres "
+                    "with lengthscale 0.15, train.m's 300 iterations per fit with hypCurb on the "
+                    "full NLML, no binding noise floor), minimising -log(H - J), which has J's "
+                    "minimisers and keeps a gradient where J saturates at H. The row 'objective "
+                    "J' minimises J itself, as pilco-matlab does; 'fast settings' is "
+                    "controller=pilco_fast (10 evaluations per search), never the baseline."
+                ),
+            ),
+        ),
         # The paper's random candidates decide; the grid rows are the project's variant.
-        Figure("fig9b", "Number of candidate actions M", tuple(
-            (f"M={m}, {kind}", (f"controller.num_candidates={m}",
-                                f"++controller.candidates={kind}"))
-            for kind in ("random", "grid") for m in (12, 120, 1200)),
+        Figure(
+            "fig9b",
+            "Number of candidate actions M",
+            tuple(
+                (
+                    f"M={m}, {kind}",
+                    (f"controller.num_candidates={m}", f"++controller.candidates={kind}"),
+                )
+                for kind in ("random", "grid")
+                for m in (12, 120, 1200)
+            ),
             (*SIM_A, "++controller.variance=latent"),
-            paper={"M=12, random": {"mean_tracking_error": 10.09, "compute_time_s": 0.65},
-                   "M=120, random": {"mean_tracking_error": 3.59, "compute_time_s": 2.61},
-                   "M=1200, random": {"mean_tracking_error": 2.42, "compute_time_s": 24.47}},
-            claim=_claim_candidates),
-        Figure("fig9c", "PMOLOC vs ILMPC", (("PMOLOC", ("controller=pmoloc", *PAPER)),
-                                           ("ILMPC (reconstruction)", ("controller=ilmpc",))),
-               SIM_A, claim=_claim_iterations),
-        Figure("fig9d", "Saturating vs quadratic cost", (
-            ("saturating", ("controller=pmoloc",)), ("quadratic", ("controller=pmoloc_quadratic",))),
-            (*SIM_A, *PAPER), claim=_claim_better("saturating", "quadratic", note=(
-                "for one-step decisions with the same predictive variance for every candidate, "
-                "both expected costs rank candidates by |μ − r|: the two controllers then "
-                "decide alike by construction, and a null result is the method's, not noise."),
-                paper=PAPER_SAYS["fig9d"])),
-        Figure("fig9e", "Online learning from 10 samples in 0-60°", (
-            ("10 samples in 0-60°", ("loop.num_init_samples=10", "loop.init_high=70")),),
-            ("actuator=A", "reference.num_steps=8", *PAPER), claim=_claim_fig9e),
+            paper={
+                "M=12, random": {"mean_tracking_error": 10.09, "compute_time_s": 0.65},
+                "M=120, random": {"mean_tracking_error": 3.59, "compute_time_s": 2.61},
+                "M=1200, random": {"mean_tracking_error": 2.42, "compute_time_s": 24.47},
+            },
+            claim=_claim_candidates,
+        ),
+        Figure(
+            "fig9c",
+            "PMOLOC vs ILMPC",
+            (
+                ("PMOLOC", ("controller=pmoloc", *PAPER)),
+                ("ILMPC (reconstruction)", ("controller=ilmpc",)),
+            ),
+            SIM_A,
+            claim=_claim_iterations,
+        ),
+        Figure(
+            "fig9d",
+            "Saturating vs quadratic cost",
+            (
+                ("saturating", ("controller=pmoloc",)),
+                ("quadratic", ("controller=pmoloc_quadratic",)),
+            ),
+            (*SIM_A, *PAPER),
+            claim=_claim_better(
+                "saturating",
+                "quadratic",
+                note=(
+                    "for one-step decisions with the same predictive variance for every candidate, "
+                    "both expected costs rank candidates by |μ − r|: the two controllers then "
+                    "decide alike by construction, and a null result is the method's, not noise."
+                ),
+                paper=PAPER_SAYS["fig9d"],
+            ),
+        ),
+        Figure(
+            "fig9e",
+            "Online learning from 10 samples in 0-60°",
+            (("10 samples in 0-60°", ("loop.num_init_samples=10", "loop.init_high=70")),),
+            ("actuator=A", "reference.num_steps=8", *PAPER),
+            claim=_claim_fig9e,
+        ),
     ]
-}  # fmt: skip
+}

@@ -42,15 +42,25 @@ from pmoloc.tracking.provenance import CODE_DIRS, PROJECT_ROOT, command_line, di
 
 REPORTS = PROJECT_ROOT / "reports"
 #: (metric, column title, digits) of the reproducible table; compute times have their own
-COLUMNS = (("mean_tracking_error", "mean err (°)", 2), ("final_tracking_error", "final err (°)", 2),
-           ("rise_time_s", "rise (s)", 2), ("settling_time_s", "settle (s)", 2),
-           ("overshoot_pct", "overshoot (%)", 1))  # fmt: skip
-TIMES = (("compute_time_s", "compute (s)", 2), ("model_time_s", "model (s)", 2),
-         ("policy_time_s", "policy (s)", 2))  # fmt: skip
+COLUMNS = (
+    ("mean_tracking_error", "mean err (°)", 2),
+    ("final_tracking_error", "final err (°)", 2),
+    ("rise_time_s", "rise (s)", 2),
+    ("settling_time_s", "settle (s)", 2),
+    ("overshoot_pct", "overshoot (%)", 1),
+)
+TIMES = (
+    ("compute_time_s", "compute (s)", 2),
+    ("model_time_s", "model (s)", 2),
+    ("policy_time_s", "policy (s)", 2),
+)
 #: the model's held-out one-step scores, run means (pmoloc.analysis.diagnostics); absent without a
 # model
-MODEL = (("model_coverage95_mean", "95 % coverage", 3), ("model_nlpd_mean", "NLPD (nats)", 2),
-         ("model_rmse_deg_mean", "angle RMSE (°)", 2))  # fmt: skip
+MODEL = (
+    ("model_coverage95_mean", "95 % coverage", 3),
+    ("model_nlpd_mean", "NLPD (nats)", 2),
+    ("model_rmse_deg_mean", "angle RMSE (°)", 2),
+)
 SUMMARY_START, SUMMARY_END = "<!-- summary -->", "<!-- /summary -->"
 DEPENDS = "depends.json"  #: a report's dependency record, in its figure directory
 
@@ -60,8 +70,10 @@ def _num(x: float | None, digits: int = 2) -> str:
 
 
 def _cell(s: stats.Summary, digits: int, n_all: int, paper: float | None = None) -> str:
-    text = f"{_num(s.mean, digits)} ± {_num(s.std, digits)} [{_num(s.ci_low, digits)}, " \
-           f"{_num(s.ci_high, digits)}]"  # fmt: skip
+    text = (
+        f"{_num(s.mean, digits)} ± {_num(s.std, digits)} [{_num(s.ci_low, digits)}, "
+        f"{_num(s.ci_high, digits)}]"
+    )
     if s.n != n_all:
         text += f" (n = {s.n})"
     return text + (f" (paper {paper:.2f})" if paper is not None else "")
@@ -88,16 +100,23 @@ def runs_table(fig: Figure, rows: dict[str, list[dict]], keys=COLUMNS) -> str:
         lines.append("| " + " | ".join(cells) + " |")
     methods = {title: ci_method(key) for key, title, _ in keys}
     if set(methods.values()) != {"t"}:  # say which CI each column has (not all Student-t)
-        lines += ["", "95 % CIs of the mean, inside each metric's range: " + "; ".join(
-            f"{title} {method}" for title, method in methods.items()) + " (log-normal: the "
-            "modified Cox interval, positive and wider above)."]  # fmt: skip
+        lines += [
+            "",
+            "95 % CIs of the mean, inside each metric's range: "
+            + "; ".join(f"{title} {method}" for title, method in methods.items())
+            + " (log-normal: the "
+            "modified Cox interval, positive and wider above).",
+        ]
     return "\n".join(lines)
 
 
 def convergence_table(rows: dict[str, list[dict]]) -> str:
     """Per run: how many seeds converged (first hit / sustained) and at which iteration."""
-    lines = ["| run | converged (first hit) | 95 % CI | iteration (if reached) | sustained | "
-             "95 % CI | iteration (if reached) |", "|---|---|---|---|---|---|---|"]  # fmt: skip
+    lines = [
+        "| run | converged (first hit) | 95 % CI | iteration (if reached) | sustained | "
+        "95 % CI | iteration (if reached) |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for label in rows:
         cells = [label]
         for key in ("converged_iteration", "sustained_iteration"):
@@ -116,9 +135,13 @@ def convergence_table(rows: dict[str, list[dict]]) -> str:
 def _test_cells(t: Test) -> list[str]:
     r = t.result
     if isinstance(r, stats.Comparison):
-        return [f"{_num(r.mean_diff, 3)} [{_num(r.ci_low, 3)}, {_num(r.ci_high, 3)}]",
-                f"[{_num(r.boot_low, 3)}, {_num(r.boot_high, 3)}]", _num(r.p_value, 3),
-                f"{r.wins}/{r.losses}", str(r.n)]  # fmt: skip
+        return [
+            f"{_num(r.mean_diff, 3)} [{_num(r.ci_low, 3)}, {_num(r.ci_high, 3)}]",
+            f"[{_num(r.boot_low, 3)}, {_num(r.boot_high, 3)}]",
+            _num(r.p_value, 3),
+            f"{r.wins}/{r.losses}",
+            str(r.n),
+        ]
     if isinstance(r, stats.Trend):
         return [
             f"slope {_num(r.mean_slope, 3)} [{_num(r.ci_low, 3)}, {_num(r.ci_high, 3)}]",
@@ -128,25 +151,35 @@ def _test_cells(t: Test) -> list[str]:
             str(r.n),
         ]
     if isinstance(r, verdicts.Evidence):
-        return [f"{_num(r.estimate, 3)} [{_num(r.ci_low, 3)}, {_num(r.ci_high, 3)}]", "–",
-                _num(r.p_value, 3), "–", str(r.n)]  # fmt: skip
+        return [
+            f"{_num(r.estimate, 3)} [{_num(r.ci_low, 3)}, {_num(r.ci_high, 3)}]",
+            "–",
+            _num(r.p_value, 3),
+            "–",
+            str(r.n),
+        ]
     return [f"rate {r.k}/{r.n} [{_num(r.ci_low)}, {_num(r.ci_high)}]", "–", "–", "–", str(r.n)]
 
 
 def tests_table(claim: Claim, timing: bool = False) -> str:
     """The tests reported beside the deciding ones (``timing``: only the tests of wall
     times, else all others). They decide nothing, so they carry no verdict word."""
-    lines = ["| test | estimate [95 % CI] | bootstrap 95 % CI / ρ | p (raw) | lower/higher | n |",
-             "|---|---|---|---|---|---|"]  # fmt: skip
+    lines = [
+        "| test | estimate [95 % CI] | bootstrap 95 % CI / ρ | p (raw) | lower/higher | n |",
+        "|---|---|---|---|---|---|",
+    ]
     beside = [t for t in claim.tests if t.timing == timing]
     if not beside:
         return "None."
     for t in beside:
         lines.append("| " + " | ".join([t.name, *_test_cells(t)]) + " |")
     if not timing:
-        lines += ["", "p (raw): Wilcoxon signed-rank for a paired difference, the slope's t for "
-                  "a trend, log-rank for censored iterations; unadjusted. Lower/higher: seeds "
-                  "where the first side was below/above the second (or the bound)."]  # fmt: skip
+        lines += [
+            "",
+            "p (raw): Wilcoxon signed-rank for a paired difference, the slope's t for "
+            "a trend, log-rank for censored iterations; unadjusted. Lower/higher: seeds "
+            "where the first side was below/above the second (or the bound).",
+        ]
     return "\n".join(lines)
 
 
@@ -160,14 +193,30 @@ def deciding_table(claim: Claim) -> str:
     """The deciding tests: estimate [95 % CI], median, n, SESOI, raw / Holm-adjusted / TOST
     p and each test's part in the verdict."""
     d = claim.decision
-    lines = ["| deciding test | estimate [95 % CI] | median | n | SESOI | p (raw) | p (Holm) | "
-             "p (TOST) | part |", "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    lines = [
+        "| deciding test | estimate [95 % CI] | median | n | SESOI | p (raw) | p (Holm) | "
+        "p (TOST) | part |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for p, raw, adj, role in zip(claim.primary, d.raw_p, d.adjusted_p, d.roles, strict=True):
         e = p.evidence
-        lines.append("| " + " | ".join([
-            e.name, f"{_num(e.estimate, 3)} [{_num(e.ci_low, 3)}, {_num(e.ci_high, 3)}]",
-            _num(e.median, 3), str(e.n), f"±{e.sesoi:.3g} {p.unit}".rstrip(), _p(raw), _p(adj),
-            _p(e.p_equivalence), f"**{role}**"]) + " |")  # fmt: skip
+        lines.append(
+            "| "
+            + " | ".join(
+                [
+                    e.name,
+                    f"{_num(e.estimate, 3)} [{_num(e.ci_low, 3)}, {_num(e.ci_high, 3)}]",
+                    _num(e.median, 3),
+                    str(e.n),
+                    f"±{e.sesoi:.3g} {p.unit}".rstrip(),
+                    _p(raw),
+                    _p(adj),
+                    _p(e.p_equivalence),
+                    f"**{role}**",
+                ]
+            )
+            + " |"
+        )
     return "\n".join(lines)
 
 
@@ -180,8 +229,7 @@ def sesoi_lines(claim: Claim) -> list[str]:
     out = []
     for (sesoi, unit, rationale, decider), ps in groups.items():
         who = ps[0].evidence.name if len(ps) == 1 else f"each of the {len(ps)} deciding tests"
-        out.append(f"- {who}: SESOI ±{sesoi:.3g} {unit} — {rationale}. Decided by: "
-                   f"{decider}.")  # fmt: skip
+        out.append(f"- {who}: SESOI ±{sesoi:.3g} {unit} — {rationale}. Decided by: {decider}.")
         computed = sorted({p.evidence.test for p in ps})
         out += [f"  - computed: {c}." for c in computed[:6]]
         if len(computed) > 6:
@@ -200,29 +248,44 @@ def _seeds_for(e: verdicts.Evidence, alpha: float) -> str:
 def power_table(claim: Claim) -> list[str]:
     """Power at each test's SESOI (the pilot SD from these seeds), and the seeds for 80 %."""
     d = claim.decision
-    level = d.alpha if claim.conjunction or len(claim.primary) == 1 else d.alpha / len(
-        claim.primary)  # fmt: skip
-    lines = [f"| deciding test | effect (SESOI) | pilot SD (these seeds) | n | power at n "
-             f"(α = {level:.3g}) | seeds for {verdicts.POWER * 100:.0f} % power |",
-             "|---|---|---|---|---|---|"]  # fmt: skip
+    level = (
+        d.alpha if claim.conjunction or len(claim.primary) == 1 else d.alpha / len(claim.primary)
+    )
+    lines = [
+        f"| deciding test | effect (SESOI) | pilot SD (these seeds) | n | power at n "
+        f"(α = {level:.3g}) | seeds for {verdicts.POWER * 100:.0f} % power |",
+        "|---|---|---|---|---|---|",
+    ]
     for p, pw in zip(claim.primary, d.power, strict=True):
         e = p.evidence
-        lines.append(f"| {e.name} | {e.sesoi:.3g} {p.unit} | {_num(e.sd, 3)} | {e.n} | "
-                     f"{_num(pw, 2)} | {_seeds_for(e, level)} |")  # fmt: skip
-    lines += ["", f"Power: of each deciding test to detect an effect of its SESOI in the claimed "
-              f"direction at level {level:.3g} ("
-              + ("each part of a conjunction at α" if claim.conjunction else
-                 "Holm's strictest step, α/m") + "), with the spread of these seeds as the "
-              "pilot; seeds from `pmoloc.analysis.verdicts.seeds_needed` (a rate: its normal "
-              "approximation), at least 10."]  # fmt: skip
+        lines.append(
+            f"| {e.name} | {e.sesoi:.3g} {p.unit} | {_num(e.sd, 3)} | {e.n} | "
+            f"{_num(pw, 2)} | {_seeds_for(e, level)} |"
+        )
+    lines += [
+        "",
+        f"Power: of each deciding test to detect an effect of its SESOI in the claimed "
+        f"direction at level {level:.3g} ("
+        + ("each part of a conjunction at α" if claim.conjunction else "Holm's strictest step, α/m")
+        + "), with the spread of these seeds as the "
+        "pilot; seeds from `pmoloc.analysis.verdicts.seeds_needed` (a rate: its normal "
+        "approximation), at least 10.",
+    ]
     if d.underpowered:
-        weak = [p.evidence.name for p, pw in zip(claim.primary, d.power, strict=True)
-                if not pw >= verdicts.POWER]  # fmt: skip
-        lines += ["", f"**Underpowered**: {len(weak)} of {len(claim.primary)} deciding test(s) "
-                  f"have less than {verdicts.POWER * 100:.0f} % power at their SESOI ("
-                  + "; ".join(weak[:6]) + ("; …" if len(weak) > 6 else "")
-                  + "): a verdict other than reproduced or contradicted may be the design's, "
-                  "not the data's."]  # fmt: skip
+        weak = [
+            p.evidence.name
+            for p, pw in zip(claim.primary, d.power, strict=True)
+            if not pw >= verdicts.POWER
+        ]
+        lines += [
+            "",
+            f"**Underpowered**: {len(weak)} of {len(claim.primary)} deciding test(s) "
+            f"have less than {verdicts.POWER * 100:.0f} % power at their SESOI ("
+            + "; ".join(weak[:6])
+            + ("; …" if len(weak) > 6 else "")
+            + "): a verdict other than reproduced or contradicted may be the design's, "
+            "not the data's.",
+        ]
     return lines
 
 
@@ -230,8 +293,11 @@ def shared_lines(result) -> list[str]:
     """The runs this report shares with other entries (the same identity at every seed)."""
     shared = getattr(result, "shared", {}) or {}
     scope = getattr(result, "shared_scope", ()) or ()
-    among = "every figure and study" if set(scope) >= set(ENTRIES) else \
-        f"the entries generated with it ({', '.join(scope)})"  # fmt: skip
+    among = (
+        "every figure and study"
+        if set(scope) >= set(ENTRIES)
+        else f"the entries generated with it ({', '.join(scope)})"
+    )
     if not shared:
         return [f"No run of this report is shared with another entry (among {among})."]
     return [
@@ -245,14 +311,27 @@ def shared_lines(result) -> list[str]:
 #: the verdicts of the committed reports before multiplicity control, equivalence and
 #: censoring (a claim: its primary tests' 95 % CIs combined; a study: any condition's CI)
 BEFORE: dict[str, str] = {
-    "fig3a": "contradicted", "fig3b": "inconclusive", "fig3c": "inconclusive",
-    "fig5": "inconclusive", "fig6": "inconclusive", "fig7": "reproduced", "fig8": "reproduced",
-    "fig9a": "reproduced", "fig9b": "reproduced", "fig9c": "inconclusive",
-    "fig9d": "inconclusive", "fig9e": "inconclusive", "study-cost": "inconclusive",
-    "study-sigma": "inconclusive", "study-lambda": "contradicted", "study-ilmpc": "inconclusive",
-    "study-small-data": "reproduced", "study-horizon": "reproduced",
-    "study-propagation": "inconclusive", "study-history": "reproduced",
-}  # fmt: skip
+    "fig3a": "contradicted",
+    "fig3b": "inconclusive",
+    "fig3c": "inconclusive",
+    "fig5": "inconclusive",
+    "fig6": "inconclusive",
+    "fig7": "reproduced",
+    "fig8": "reproduced",
+    "fig9a": "reproduced",
+    "fig9b": "reproduced",
+    "fig9c": "inconclusive",
+    "fig9d": "inconclusive",
+    "fig9e": "inconclusive",
+    "study-cost": "inconclusive",
+    "study-sigma": "inconclusive",
+    "study-lambda": "contradicted",
+    "study-ilmpc": "inconclusive",
+    "study-small-data": "reproduced",
+    "study-horizon": "reproduced",
+    "study-propagation": "inconclusive",
+    "study-history": "reproduced",
+}
 
 
 def change_reason(claim: Claim) -> str:
@@ -263,11 +342,22 @@ def change_reason(claim: Claim) -> str:
     evs = [p.evidence for p in claim.primary]
     why = []
     if any(not math.isfinite(e.p_value) for e in evs):
-        why.append("degenerate data: "
-                   + "; ".join(sorted({e.test.split("decides nothing: ")[-1] for e in evs
-                                       if "decides nothing" in e.test})))  # fmt: skip
-    lost = [raw < d.alpha <= adj and role == "open"
-            for raw, adj, role in zip(d.raw_p, d.adjusted_p, d.roles, strict=True)]  # fmt: skip
+        why.append(
+            "degenerate data: "
+            + "; ".join(
+                sorted(
+                    {
+                        e.test.split("decides nothing: ")[-1]
+                        for e in evs
+                        if "decides nothing" in e.test
+                    }
+                )
+            )
+        )
+    lost = [
+        raw < d.alpha <= adj and role == "open"
+        for raw, adj, role in zip(d.raw_p, d.adjusted_p, d.roles, strict=True)
+    ]
     if any(lost) and not claim.conjunction:
         why.append(f"Holm: {sum(lost)} test(s) with raw p < {d.alpha:g} do not survive")
     if small := sum(r in ("negligible", "equivalent") for r in d.roles):
@@ -299,8 +389,9 @@ def before_line(fid: str, claim: Claim) -> str:
 
 
 # ---------------------------------------------------------------- a figure's report
-def provenance_lines(seeds: Sequence[int], wall_s: float, n_runs: int, smoke: bool,
-                     depends: str = "", hits: int = 0) -> list[str]:  # fmt: skip
+def provenance_lines(
+    seeds: Sequence[int], wall_s: float, n_runs: int, smoke: bool, depends: str = "", hits: int = 0
+) -> list[str]:
     ids = tree_ids()
     dirty = dirty_paths(CODE_DIRS) or []
     now = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
@@ -311,10 +402,14 @@ def provenance_lines(seeds: Sequence[int], wall_s: float, n_runs: int, smoke: bo
         f"seeds: {seed_range(seeds)}",
         f"generated: {now}, wall time {wall_s:.0f} s (sum over its {n_runs} runs{cached}), by "
         f"`{command_line()}`",
-        "dirty: " + ("yes (" + ", ".join(dirty[:8]) + (", …" if len(dirty) > 8 else "") + ")"
-                     if dirty else "no"),
+        "dirty: "
+        + (
+            "yes (" + ", ".join(dirty[:8]) + (", …" if len(dirty) > 8 else "") + ")"
+            if dirty
+            else "no"
+        ),
         f"smoke: {'yes (a shrunken run: not a result)' if smoke else 'no'}",
-    ]  # fmt: skip
+    ]
 
 
 def conditions_table(fig: Figure, claim: Claim) -> str:
@@ -328,9 +423,11 @@ def conditions_table(fig: Figure, claim: Claim) -> str:
     for i, (row, _) in enumerate(study.rows):
         cells = [row]
         for j in range(len(study.cols)):
-            cells.append(f"{_num(found.estimate[i, j])} [{_num(found.ci_low[i, j])}, "
-                         f"{_num(found.ci_high[i, j])}] Holm p {_p(d.adjusted_p[k])} "
-                         f"**{d.roles[k]}**")  # fmt: skip
+            cells.append(
+                f"{_num(found.estimate[i, j])} [{_num(found.ci_low[i, j])}, "
+                f"{_num(found.ci_high[i, j])}] Holm p {_p(d.adjusted_p[k])} "
+                f"**{d.roles[k]}**"
+            )
             k += 1
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
@@ -340,16 +437,25 @@ def _judging(claim: Claim, fid: str, result, what: str) -> list[str]:
     """The sections every report has: deciding tests, SESOI, power, shared runs."""
     d = claim.decision
     return [
-        f"### Deciding tests ({what})", "",
-        f"Rule: {d.rule} (`pmoloc.analysis.verdicts`; the words: docs/verdicts.md).", "",
-        deciding_table(claim), "",
-        "### Smallest effect size of interest and decider, per test", "",
-        *sesoi_lines(claim), "",
-        "### Power analysis", "",
-        *power_table(claim), "",
-        "### Shared with other figures and studies: the same runs", "",
-        *shared_lines(result), "",
-    ]  # fmt: skip
+        f"### Deciding tests ({what})",
+        "",
+        f"Rule: {d.rule} (`pmoloc.analysis.verdicts`; the words: docs/verdicts.md).",
+        "",
+        deciding_table(claim),
+        "",
+        "### Smallest effect size of interest and decider, per test",
+        "",
+        *sesoi_lines(claim),
+        "",
+        "### Power analysis",
+        "",
+        *power_table(claim),
+        "",
+        "### Shared with other figures and studies: the same runs",
+        "",
+        *shared_lines(result),
+        "",
+    ]
 
 
 def render_study(fig: Figure, result, lines: list[str]) -> str:
@@ -357,46 +463,92 @@ def render_study(fig: Figure, result, lines: list[str]) -> str:
     study, claim = fig.study, result.claim
     k = len(result.seeds)
     before = before_line(fig.id, claim)
-    summary = [SUMMARY_START, f"**Finding ({claim.verdict}).** {claim.finding.sentence}",
-               *(["", before] if before else []), SUMMARY_END]  # fmt: skip
+    summary = [
+        SUMMARY_START,
+        f"**Finding ({claim.verdict}).** {claim.finding.sentence}",
+        *(["", before] if before else []),
+        SUMMARY_END,
+    ]
     also = []
     if claim.also is not None:
-        second = Claim(study.also[0], tuple(p for _, p in claim.also.cells),
-                       finding=claim.also)  # fmt: skip
-        also = [f"### Also tested on the same runs: {study.also[1]} (its own Holm family)", "",
-                deciding_table(second), "", *power_table(second), ""]  # fmt: skip
-    return "\n".join([
-        f"## {fig.id}: {fig.title}", "", *(line + "  " for line in lines), "", *summary, "",
-        f"{'Beyond the paper' if study.beyond else 'Explains'}: {study.figures}. "
-        f"{study.question}", "",
-        *(line for f in re.findall(r"fig\w+", study.figures) if f in PAPER_SAYS
-          for line in (f"The paper: {PAPER_SAYS[f]}", "")),
-        *((f"**Also tested on the same runs (reported beside, not deciding).** {claim.note}", "")
-          if claim.note else ()),
-        "Verdict rule: every condition's deciding test is Holm-adjusted over the study's "
-        f"{len(study.rows) * len(study.cols)} conditions (family-wise α = 0.05): *reproduced* "
-        "if some condition survives on the claimed side with an effect not shown smaller "
-        "than the SESOI and none against, *contradicted* the other way, *mixed* if both, "
-        "*equivalent* if every condition is shown within ±SESOI, else *inconclusive*.", "",
-        f"### Conditions: {study.test_name} — estimate [95 % CI] over seeds "
-        f"{seed_range(result.seeds)} (n = {k})", "",
-        conditions_table(fig, claim), "",
-        *(line for a, b, same in study.identical_columns(result.rows) for line in (
-            f"Identical runs: “{a}” and “{b}” give the same mean tracking error in every arm "
-            f"and seed of {'every row' if len(same) == len(study.rows) else '; '.join(same)} — "
-            "there that option changed no decision.", "")),
-        f"![{fig.id}]({fig.id}/{fig.id}.png)", "",
-        *_judging(claim, fig.id, result, "one per condition, one Holm family"),
-        *also,
-        "### Tests reported beside (not deciding)", "",
-        tests_table(claim), "",
-        f"### Runs: mean ± std [95 % CI] over seeds {seed_range(result.seeds)} (n = {k})", "",
-        runs_table(fig, result.rows), "",
-        "### Compute (wall time on the generating machine; not part of the reproducible "
-        "numbers)", "",
-        runs_table(fig, result.rows, TIMES), "",
-        f"Reproduce: `python -m experiments {fig.id} seeds={k}` (prints where it wrote).", "",
-    ])  # fmt: skip
+        second = Claim(study.also.claim, tuple(p for _, p in claim.also.cells), finding=claim.also)
+        also = [
+            f"### Also tested on the same runs: {study.also.test_name} (its own Holm family)",
+            "",
+            deciding_table(second),
+            "",
+            *power_table(second),
+            "",
+        ]
+    return "\n".join(
+        [
+            f"## {fig.id}: {fig.title}",
+            "",
+            *(line + "  " for line in lines),
+            "",
+            *summary,
+            "",
+            f"{'Beyond the paper' if study.beyond else 'Explains'}: {study.figures}. "
+            f"{study.question}",
+            "",
+            *(
+                line
+                for f in re.findall(r"fig\w+", study.figures)
+                if f in PAPER_SAYS
+                for line in (f"The paper: {PAPER_SAYS[f]}", "")
+            ),
+            *(
+                (
+                    "**Also tested on the same runs (reported beside, not deciding).** "
+                    f"{claim.note}",
+                    "",
+                )
+                if claim.note
+                else ()
+            ),
+            "Verdict rule: every condition's deciding test is Holm-adjusted over the study's "
+            f"{len(study.rows) * len(study.cols)} conditions (family-wise α = 0.05): *reproduced* "
+            "if some condition survives on the claimed side with an effect not shown smaller "
+            "than the SESOI and none against, *contradicted* the other way, *mixed* if both, "
+            "*equivalent* if every condition is shown within ±SESOI, else *inconclusive*.",
+            "",
+            f"### Conditions: {study.test_name} — estimate [95 % CI] over seeds "
+            f"{seed_range(result.seeds)} (n = {k})",
+            "",
+            conditions_table(fig, claim),
+            "",
+            *(
+                line
+                for a, b, same in study.identical_columns(result.rows)
+                for line in (
+                    f"Identical runs: “{a}” and “{b}” give the same mean tracking error in "
+                    "every arm and seed of "
+                    f"{'every row' if len(same) == len(study.rows) else '; '.join(same)} — "
+                    "there that option changed no decision.",
+                    "",
+                )
+            ),
+            f"![{fig.id}]({fig.id}/{fig.id}.png)",
+            "",
+            *_judging(claim, fig.id, result, "one per condition, one Holm family"),
+            *also,
+            "### Tests reported beside (not deciding)",
+            "",
+            tests_table(claim),
+            "",
+            f"### Runs: mean ± std [95 % CI] over seeds {seed_range(result.seeds)} (n = {k})",
+            "",
+            runs_table(fig, result.rows),
+            "",
+            "### Compute (wall time on the generating machine; not part of the reproducible "
+            "numbers)",
+            "",
+            runs_table(fig, result.rows, TIMES),
+            "",
+            f"Reproduce: `python -m experiments {fig.id} seeds={k}` (prints where it wrote).",
+            "",
+        ]
+    )
 
 
 def render(fig: Figure, result, lines: list[str]) -> str:
@@ -407,19 +559,34 @@ def render(fig: Figure, result, lines: list[str]) -> str:
     k = len(result.seeds)
     d = claim.decision
     before = before_line(fig.id, claim)
-    summary = [SUMMARY_START,
-               f"{verdict_line(claim)} Claim tested: {claim.statement}",
-               *(["", f"The paper: {claim.paper}"] if claim.paper else []),
-               "", "Decided by: " + "; ".join(
-                   f"{p.evidence.name} — {role} (p {_p(raw)}, Holm {_p(adj)})"
-                   for p, raw, adj, role in zip(claim.primary, d.raw_p, d.adjusted_p, d.roles,
-                                                strict=True)) + ".",
-               *(["", before] if before else []),
-               SUMMARY_END]  # fmt: skip
+    summary = [
+        SUMMARY_START,
+        f"{verdict_line(claim)} Claim tested: {claim.statement}",
+        *(["", f"The paper: {claim.paper}"] if claim.paper else []),
+        "",
+        "Decided by: "
+        + "; ".join(
+            f"{p.evidence.name} — {role} (p {_p(raw)}, Holm {_p(adj)})"
+            for p, raw, adj, role in zip(claim.primary, d.raw_p, d.adjusted_p, d.roles, strict=True)
+        )
+        + ".",
+        *(["", before] if before else []),
+        SUMMARY_END,
+    ]
     what = "a conjunction: every part must hold" if claim.conjunction else "one Holm family"
-    body = [f"## {fig.id}: {fig.title}", "", *(line + "  " for line in lines), "", *summary, "",
-            *_judging(claim, fig.id, result, what),
-            "### Tests reported beside (not deciding)", "", tests_table(claim), ""]  # fmt: skip
+    body = [
+        f"## {fig.id}: {fig.title}",
+        "",
+        *(line + "  " for line in lines),
+        "",
+        *summary,
+        "",
+        *_judging(claim, fig.id, result, what),
+        "### Tests reported beside (not deciding)",
+        "",
+        tests_table(claim),
+        "",
+    ]
     if claim.note:
         body += [f"Note: {claim.note}", ""]
     body += [
@@ -433,8 +600,12 @@ def render(fig: Figure, result, lines: list[str]) -> str:
         "",
     ]
     if any(r.get(MODEL[0][0]) is not None for rs in result.rows.values() for r in rs):
-        body += ["### Model calibration (held-out one-step predictions; a calibrated model "
-                 "covers 0.95)", "", runs_table(fig, result.rows, MODEL), ""]  # fmt: skip
+        body += [
+            "### Model calibration (held-out one-step predictions; a calibrated model covers 0.95)",
+            "",
+            runs_table(fig, result.rows, MODEL),
+            "",
+        ]
     body += [
         "### Compute (wall time on the generating machine: it varies from run to run and is "
         "not part of the reproducible numbers)",
@@ -449,15 +620,28 @@ def render(fig: Figure, result, lines: list[str]) -> str:
             tests_table(claim, timing=True),
             "",
         ]
-    body += [f"Reproduce: `python -m experiments {fig.id} seeds={k}` (prints where it wrote).",
-             "", f"![{fig.id}]({fig.id}/{fig.id}.png)", ""]  # fmt: skip
+    body += [
+        f"Reproduce: `python -m experiments {fig.id} seeds={k}` (prints where it wrote).",
+        "",
+        f"![{fig.id}]({fig.id}/{fig.id}.png)",
+        "",
+    ]
     return "\n".join(body)
 
 
-def finish_figure(fig: Figure, records, errors: list[str], parent, out_root: Path,
-                  wall_s: float, smoke: bool, depends: dict | None = None,
-                  hits: int = 0, shared: dict | None = None,
-                  scope: tuple[str, ...] = ()):  # fmt: skip
+def finish_figure(
+    fig: Figure,
+    records,
+    errors: list[str],
+    parent,
+    out_root: Path,
+    wall_s: float,
+    smoke: bool,
+    depends: dict | None = None,
+    hits: int = 0,
+    shared: dict | None = None,
+    scope: tuple[str, ...] = (),
+):
     """Judge, draw, write and log one figure whose runs have all ended; ``depends`` (what
     its runs rest on, :func:`experiments.results.new_depends`) goes to ``<id>/depends.json``."""
     from pmoloc.analysis.plots import heatmap_figure, seeds_figure
@@ -467,13 +651,24 @@ def finish_figure(fig: Figure, records, errors: list[str], parent, out_root: Pat
     seeds = tuple(sorted({r.task.seed for r in records}))
     rows = {label: [r.summary for r in records if r.task.label == label] for label, _ in fig.runs}
     series = {r.task.label: r.series for r in records if r.series is not None}
-    result = FigureResult(fig, seeds, rows, series, None, wall_s, smoke, failed=list(errors),
-                          depends=depends or {}, hits=hits, shared=shared or {},
-                          shared_scope=scope, walls={
-                              r.task.identity["key"]: r.wall_s for r in records
-                              if r.task.identity},
-                          cached_keys=frozenset(r.task.identity["key"] for r in records
-                                                if r.cached and r.task.identity))  # fmt: skip
+    result = FigureResult(
+        fig,
+        seeds,
+        rows,
+        series,
+        None,
+        wall_s,
+        smoke,
+        failed=list(errors),
+        depends=depends or {},
+        hits=hits,
+        shared=shared or {},
+        shared_scope=scope,
+        walls={r.task.identity["key"]: r.wall_s for r in records if r.task.identity},
+        cached_keys=frozenset(
+            r.task.identity["key"] for r in records if r.cached and r.task.identity
+        ),
+    )
     if errors:
         print(f"\n{fig.id}: {len(errors)} run(s) failed, no report: {errors[0]}", file=sys.stderr)
         parent.end("FAILED", "; ".join(errors)[:5000])
@@ -482,16 +677,31 @@ def finish_figure(fig: Figure, records, errors: list[str], parent, out_root: Pat
     out_dir = out_root / fig.id
     if fig.study is not None:
         st, found = fig.study, result.claim.finding
-        mpl = heatmap_figure([r for r, _ in st.rows], [c for c, _ in st.cols], found.estimate,
-                             found.ci_low, found.ci_high, found.verdicts,
-                             title=f"{fig.id}: {st.title}, {len(seeds)} seeds",
-                             what=f"{st.test_name} [95 % CI]", row_name=st.row_name,
-                             col_name=st.col_name, favourable=st.favourable)  # fmt: skip
+        mpl = heatmap_figure(
+            [r for r, _ in st.rows],
+            [c for c, _ in st.cols],
+            found.estimate,
+            found.ci_low,
+            found.ci_high,
+            found.verdicts,
+            title=f"{fig.id}: {st.title}, {len(seeds)} seeds",
+            what=f"{st.test_name} [95 % CI]",
+            row_name=st.row_name,
+            col_name=st.col_name,
+            favourable=st.favourable,
+        )
     else:
-        errs = {label: _padded([[it["tracking_error"] for it in r["iterations"]] for r in rs])
-                for label, rs in rows.items()}  # fmt: skip
-        mpl = seeds_figure(series, errs, title=f"{fig.title}: {len(seeds)} seeds",
-                           panels=fig.layout == "panels", **fig.plot)  # fmt: skip
+        errs = {
+            label: _padded([[it["tracking_error"] for it in r["iterations"]] for r in rs])
+            for label, rs in rows.items()
+        }
+        mpl = seeds_figure(
+            series,
+            errs,
+            title=f"{fig.title}: {len(seeds)} seeds",
+            panels=fig.layout == "panels",
+            **fig.plot,
+        )
     mpl.savefig(out_dir / f"{fig.id}.png", dpi=110)
     mpl.savefig(out_dir / f"{fig.id}.pdf")
     digest = ""
@@ -499,8 +709,7 @@ def finish_figure(fig: Figure, records, errors: list[str], parent, out_root: Pat
         text = json.dumps(depends, indent=1, sort_keys=True) + "\n"
         (out_dir / DEPENDS).write_text(text)
         digest = depends_digest(text)
-    report = render(fig, result, provenance_lines(seeds, wall_s, len(records), smoke, digest,
-                                                  hits))  # fmt: skip
+    report = render(fig, result, provenance_lines(seeds, wall_s, len(records), smoke, digest, hits))
     result.report = out_root / f"{fig.id}.md"
     result.report.write_text(report)
     _write_runs_csv(out_dir / "runs.csv", rows)
@@ -567,9 +776,13 @@ _FINDING = re.compile(r"\*\*Finding \((\w+)\)\.\*\*( \(\*underpowered\*\))? (.*)
 _BEFORE = re.compile(r"^Before → now: (.*?) — (.*)\.$", re.MULTILINE)
 
 
-def write_summary(directory: Path, all_wall_s: float | None = None,
-                  compute_s: float | None = None, cached: int = 0,
-                  distinct: int = 0) -> Path:  # fmt: skip
+def write_summary(
+    directory: Path,
+    all_wall_s: float | None = None,
+    compute_s: float | None = None,
+    cached: int = 0,
+    distinct: int = 0,
+) -> Path:
     """Rebuild ``directory/summary.md`` from the figure reports in ``directory``.
 
     Args:
@@ -597,8 +810,10 @@ def write_summary(directory: Path, all_wall_s: float | None = None,
         head, block = found
         m = _VERDICT.search(block)
         verdict, weak, claim = (m.group(1), m.group(2) or "", m.group(3)) if m else ("?", "", "")
-        table.append(f"| [{fid}]({fid}.md): {fig.title} | **{verdict}**{weak} | "
-                     f"{head.get('seeds', '?')} | {claim} |")  # fmt: skip
+        table.append(
+            f"| [{fid}]({fid}.md): {fig.title} | **{verdict}**{weak} | "
+            f"{head.get('seeds', '?')} | {claim} |"
+        )
         change(fid, block, verdict)
         entries += [f"## [{fid}]({fid}.md): {fig.title}", "", block, ""]
         for key in ("dirty", "smoke"):
@@ -611,28 +826,40 @@ def write_summary(directory: Path, all_wall_s: float | None = None,
             continue
         head, block = found
         m = _FINDING.search(block)
-        verdict, weak, sentence = (m.group(1), m.group(2) or "", m.group(3)) if m else \
-            ("?", "", "")  # fmt: skip
+        verdict, weak, sentence = (m.group(1), m.group(2) or "", m.group(3)) if m else ("?", "", "")
         change(sid, block, verdict)
-        flags = "".join(f" (**{key}**: see its report)" for key in ("dirty", "smoke")
-                        if head.get(key, "no") != "no")  # fmt: skip
+        flags = "".join(
+            f" (**{key}**: see its report)"
+            for key in ("dirty", "smoke")
+            if head.get(key, "no") != "no"
+        )
         (beyond if study.beyond else studies).append(
             f"| [{sid}]({sid}.md): {study.title} | {study.figures} | **{verdict}**{weak} | "
-            f"{head.get('seeds', '?')} | {sentence}{flags} |")  # fmt: skip
+            f"{head.get('seeds', '?')} | {sentence}{flags} |"
+        )
     previous = directory / "summary.md"
     old = previous.read_text() if previous.is_file() else ""
     last_all, regen = _last_all_line(old), _line(old, "Last regeneration")
     if all_wall_s is not None and not cached:
-        last_all = (f"Last full run (`python -m experiments all`): {all_wall_s / 60:.1f} min "
-                    "wall time on this 2-core machine.")  # fmt: skip
+        last_all = (
+            f"Last full run (`python -m experiments all`): {all_wall_s / 60:.1f} min "
+            "wall time on this 2-core machine."
+        )
         regen = ""
     elif all_wall_s is not None:
-        spent = "" if compute_s is None else (
-            f"; the runs themselves took {compute_s / 60:.1f} min of compute when they were "
-            "made (the sum of their recorded wall times, each distinct run once)")  # fmt: skip
-        regen = (f"Last regeneration (`python -m experiments all`): {all_wall_s / 60:.1f} min "
-                 f"wall time, {cached} of {distinct} distinct runs read from the run cache "
-                 f"(judging and writing only){spent}.")  # fmt: skip
+        spent = (
+            ""
+            if compute_s is None
+            else (
+                f"; the runs themselves took {compute_s / 60:.1f} min of compute when they were "
+                "made (the sum of their recorded wall times, each distinct run once)"
+            )
+        )
+        regen = (
+            f"Last regeneration (`python -m experiments all`): {all_wall_s / 60:.1f} min "
+            f"wall time, {cached} of {distinct} distinct runs read from the run cache "
+            f"(judging and writing only){spent}."
+        )
     text = [
         "# Reproduced figures",
         "",
@@ -650,25 +877,42 @@ def write_summary(directory: Path, all_wall_s: float | None = None,
     text += [line for x in (last_all, regen) if x for line in (x, "")]
     text += [*table, ""]
     if len(studies) > 2:
-        text += ["## Mechanism studies", "",
-                 "Each claim that does not reproduce, tested over a grid of conditions that "
-                 "plausibly decide it: under which conditions does it hold? Every finding is "
-                 "generated from the conditions' deciding tests, Holm-adjusted over the "
-                 "study's conditions (the reports give the grid).", "",
-                 *studies, ""]  # fmt: skip
+        text += [
+            "## Mechanism studies",
+            "",
+            "Each claim that does not reproduce, tested over a grid of conditions that "
+            "plausibly decide it: under which conditions does it hold? Every finding is "
+            "generated from the conditions' deciding tests, Holm-adjusted over the "
+            "study's conditions (the reports give the grid).",
+            "",
+            *studies,
+            "",
+        ]
     if len(beyond) > 2:
-        text += ["## Beyond the paper: its future work (Section VI-C)", "",
-                 "Multi-step decisions, uncertainty over the horizon and a model with input "
-                 "history, each tested as a hypothesis over plants and references, paired by "
-                 "seed; the verdicts read as above (*reproduced*: the hypothesis holds under "
-                 "some condition, after Holm over the conditions).", "", *beyond, ""]  # fmt: skip
+        text += [
+            "## Beyond the paper: its future work (Section VI-C)",
+            "",
+            "Multi-step decisions, uncertainty over the horizon and a model with input "
+            "history, each tested as a hypothesis over plants and references, paired by "
+            "seed; the verdicts read as above (*reproduced*: the hypothesis holds under "
+            "some condition, after Holm over the conditions).",
+            "",
+            *beyond,
+            "",
+        ]
     if len(changes) > 2:
-        text += ["## Verdicts before → now", "",
-                 "Before: each test's 95 % CI on its own, a claim's primary tests combined "
-                 "(contradicted if any, reproduced if all), a study reproduced if any "
-                 "condition's CI lay on the claimed side. Now: the rule above. Why: what in "
-                 "the new rule shaped the verdict (Holm, TOST/SESOI, degenerate data, "
-                 "conjunction, censoring, the robust decider).", "", *changes, ""]  # fmt: skip
+        text += [
+            "## Verdicts before → now",
+            "",
+            "Before: each test's 95 % CI on its own, a claim's primary tests combined "
+            "(contradicted if any, reproduced if all), a study reproduced if any "
+            "condition's CI lay on the claimed side. Now: the rule above. Why: what in "
+            "the new rule shaped the verdict (Holm, TOST/SESOI, degenerate data, "
+            "conjunction, censoring, the robust decider).",
+            "",
+            *changes,
+            "",
+        ]
     text += entries
     out = directory / "summary.md"
     out.write_text("\n".join(text))
@@ -697,8 +941,9 @@ def regeneration(results: Sequence[Any]) -> dict[str, float | int]:
     return {"compute_s": sum(walls.values()), "cached": len(cached), "distinct": len(walls)}
 
 
-def update_reports(results, out_root: Path, reports: Path = REPORTS,
-                   all_wall_s: float | None = None) -> None:  # fmt: skip
+def update_reports(
+    results, out_root: Path, reports: Path = REPORTS, all_wall_s: float | None = None
+) -> None:
     """Copy the figures' reports and PNGs from ``out_root`` into ``reports`` and rebuild its
     ``summary.md`` (the other figures' entries are kept); with ``all_wall_s`` (a run of
     every entry) its regeneration line says what the runs cost and how many were cached."""
@@ -738,8 +983,9 @@ def changed_dependencies(fid: str, dep: dict, root: Path = PROJECT_ROOT) -> list
     from pmoloc.tracking import runcache
 
     if dep.get("format") != runcache.FORMAT:
-        return [f"its dependency record is of format {dep.get('format')!r}, not "
-                f"{runcache.FORMAT!r}"]  # fmt: skip
+        return [
+            f"its dependency record is of format {dep.get('format')!r}, not {runcache.FORMAT!r}"
+        ]
     out = []
     if dep.get("figure") != figure_hash(ENTRIES[fid]):
         out.append(f"the runs of {fid} (experiments/figures.py or studies.py)")
@@ -751,13 +997,18 @@ def changed_dependencies(fid: str, dep: dict, root: Path = PROJECT_ROOT) -> list
                 now = "missing"
             if now != h:
                 out.append(_module_file(name, root))
-    out += [rel for rel, h in sorted(dep.get("conf", {}).items())
-            if runcache.conf_hash(rel, root) != h]  # fmt: skip
-    out += [rel for rel, h in sorted(dep.get("data", {}).items())
-            if runcache.file_hash(rel, root) != h]  # fmt: skip
+    out += [
+        rel for rel, h in sorted(dep.get("conf", {}).items()) if runcache.conf_hash(rel, root) != h
+    ]
+    out += [
+        rel for rel, h in sorted(dep.get("data", {}).items()) if runcache.file_hash(rel, root) != h
+    ]
     now = runcache.environment()
-    out += [f"{lib} {v} -> {now.get(lib, 'absent')}" for lib, v in
-            sorted(dep.get("environment", {}).items()) if now.get(lib, "absent") != v]  # fmt: skip
+    out += [
+        f"{lib} {v} -> {now.get(lib, 'absent')}"
+        for lib, v in sorted(dep.get("environment", {}).items())
+        if now.get(lib, "absent") != v
+    ]
     return sorted(set(out), key=out.index)
 
 
@@ -800,8 +1051,11 @@ def report_problems(fid: str, text: str, reports: Path) -> list[str]:
             problems.append(f"run {label!r} has n = {row[1]}, the header states {n_seeds} seeds")
             break
     if fig.study is not None:
-        grid = text.split("### Conditions", 1)[-1].split("###", 1)[0] if "### Conditions" in \
-            text else ""  # fmt: skip
+        grid = (
+            text.split("### Conditions", 1)[-1].split("###", 1)[0]
+            if "### Conditions" in text
+            else ""
+        )
         for label, _ in fig.study.rows:
             if not re.search(rf"^\| {re.escape(label)} \|", grid, re.MULTILINE):
                 problems.append(f"no row {label!r} in its conditions grid")
@@ -817,8 +1071,9 @@ def report_problems(fid: str, text: str, reports: Path) -> list[str]:
     return problems
 
 
-def check_reports(reports: Path = REPORTS, root: Path = PROJECT_ROOT,
-                  ids: Sequence[str] | None = None) -> list[tuple[str, str]]:  # fmt: skip
+def check_reports(
+    reports: Path = REPORTS, root: Path = PROJECT_ROOT, ids: Sequence[str] | None = None
+) -> list[tuple[str, str]]:
     """``(figure or study id, why)`` for every report in ``reports`` that does not describe
     the code in the tree at ``root``, is incomplete, or is marked dirty or smoke.
 
@@ -849,8 +1104,7 @@ def check_reports(reports: Path = REPORTS, root: Path = PROJECT_ROOT,
             more = f" (and {len(changed) - 4} more)" if len(changed) > 4 else ""
             stale.append((fid, "changed since: " + ", ".join(changed[:4]) + more))
         elif dep.get("seeds") != ENTRIES[fid].seeds:
-            stale.append((fid, f"{dep.get('seeds')} seeds, the figure states "
-                               f"{ENTRIES[fid].seeds}"))  # fmt: skip
+            stale.append((fid, f"{dep.get('seeds')} seeds, the figure states {ENTRIES[fid].seeds}"))
         elif dep.get("overrides"):
             stale.append((fid, "generated with overrides " + " ".join(dep["overrides"])))
         elif h.get("dirty", "yes") != "no":

@@ -36,8 +36,9 @@ CONF_DIR = PROJECT_ROOT / "conf"
 def _compose(overrides: Sequence[str], hydra_config: bool = False):
     from hydra import compose
 
-    return compose(config_name="config", overrides=list(overrides),
-                   return_hydra_config=hydra_config)  # fmt: skip
+    return compose(
+        config_name="config", overrides=list(overrides), return_hydra_config=hydra_config
+    )
 
 
 def compose_run(overrides: Sequence[str]) -> dict:
@@ -57,8 +58,11 @@ def compose_seeds(overrides: Sequence[str], seeds: Sequence[int]) -> tuple[list[
     from omegaconf import OmegaConf, open_dict
 
     cfg = _compose(overrides, hydra_config=True)
-    choices = {k: v for k, v in OmegaConf.to_container(cfg.hydra.runtime.choices).items()
-               if not k.startswith("hydra") and v is not None}  # fmt: skip
+    choices = {
+        k: v
+        for k, v in OmegaConf.to_container(cfg.hydra.runtime.choices).items()
+        if not k.startswith("hydra") and v is not None
+    }
     with open_dict(cfg):
         del cfg["hydra"]
     out = []
@@ -85,12 +89,19 @@ def run_task(task: Task) -> Record:
     smoke = " (smoke)" if cfg.get("smoke") else ""
     ident = task.identity or {}
     outcome = run_experiment(
-        cfg, task.out_dir, parent_run_id=task.parent_run_id,
+        cfg,
+        task.out_dir,
+        parent_run_id=task.parent_run_id,
         run_name=f"{task.fig_id} {task.label} seed{task.seed}{smoke}",
-        tags={"figure": task.fig_id, "label": task.label, "seed": str(task.seed),
-              **({"run_identity": ident["key"]} if ident else {})},
-        figures=task.keep_series, extra={"identity": ident} if ident else None,
-    )  # fmt: skip
+        tags={
+            "figure": task.fig_id,
+            "label": task.label,
+            "seed": str(task.seed),
+            **({"run_identity": ident["key"]} if ident else {}),
+        },
+        figures=task.keep_series,
+        extra={"identity": ident} if ident else None,
+    )
     duration = float(outcome.config["reference"].get("step_duration_s", 3.0))  # after smoke
     summary = {**outcome.summary, "seed": task.seed, "step_duration_s": duration}
     ts = outcome.result.timeseries.as_arrays()
@@ -101,9 +112,19 @@ def run_task(task: Task) -> Record:
     if task.cache_dir and ident and status == "FINISHED" and not outcome.interrupted:
         from pmoloc.tracking.runcache import RunCache
 
-        RunCache(task.cache_dir).put(ident["key"], {
-            "summary": summary, "status": status, "reason": reason, "wall_s": wall,
-            "identity": ident, "label": task.label, "figure": task.fig_id}, series)  # fmt: skip
+        RunCache(task.cache_dir).put(
+            ident["key"],
+            {
+                "summary": summary,
+                "status": status,
+                "reason": reason,
+                "wall_s": wall,
+                "identity": ident,
+                "label": task.label,
+                "figure": task.fig_id,
+            },
+            series,
+        )
     return Record(task, summary, status, reason, wall, series if task.keep_series else None)
 
 
@@ -187,9 +208,12 @@ def _execute(tasks: Sequence[Task], jobs: int) -> Iterator[tuple[Task, Record | 
                 yield task, exc
         return
     ctx = multiprocessing.get_context("spawn")  # no fork of a process holding torch threads
-    pool = ProcessPoolExecutor(min(jobs, max(len(tasks), 1)), mp_context=ctx,
-                               initializer=_init_worker,
-                               initargs=(command_line(), os.getpid()))  # fmt: skip
+    pool = ProcessPoolExecutor(
+        min(jobs, max(len(tasks), 1)),
+        mp_context=ctx,
+        initializer=_init_worker,
+        initargs=(command_line(), os.getpid()),
+    )
     pending: dict[Future, Task] = {}
     try:
         # the workers start with SIGINT ignored (inherited through exec), so that a Ctrl-C
@@ -281,22 +305,35 @@ def run_figures(
                 for seed, cfg in enumerate(cfgs):
                     ident = runcache.identity(cfg)
                     add_identity(dep, label, ident)
-                    tasks.append(Task(
-                        fid, label, (*ov, f"seed={seed}"), seed,
-                        str(out_root / fid / "runs" / slug(label) / f"seed{seed}"), "",
-                        keep_series=seed == 0 and fig.study is None, config=cfg,
-                        identity=ident.as_dict(),
-                        cache_dir=None if store is None else str(store.directory),
-                    ))  # fmt: skip
+                    tasks.append(
+                        Task(
+                            fid,
+                            label,
+                            (*ov, f"seed={seed}"),
+                            seed,
+                            str(out_root / fid / "runs" / slug(label) / f"seed{seed}"),
+                            "",
+                            keep_series=seed == 0 and fig.study is None,
+                            config=cfg,
+                            identity=ident.as_dict(),
+                            cache_dir=None if store is None else str(store.directory),
+                        )
+                    )
     parents: dict[str, Any] = {}
     for fid in ids:
         fig, k = ENTRIES[fid], depends[fid]["seeds"]
         parents[fid] = RunTracker(
-            out_root / fid, experiment=experiment_name(fid),
+            out_root / fid,
+            experiment=experiment_name(fid),
             run_name=f"{fid}: {fig.title}, seeds 0-{k - 1}{' (smoke)' if smoke else ''}",
-            tracking_uri=uri, tags={"figure": fid, "overrides": " ".join(overrides),
-                                    "seeds": str(k), "smoke": str(smoke).lower()},
-        )  # fmt: skip
+            tracking_uri=uri,
+            tags={
+                "figure": fid,
+                "overrides": " ".join(overrides),
+                "seeds": str(k),
+                "smoke": str(smoke).lower(),
+            },
+        )
     tasks = [dataclasses.replace(t, parent_run_id=parents[t.fig_id].run_id) for t in tasks]
     counts = {fid: sum(t.fig_id == fid for t in tasks) for fid in ids}
     sharing = shared_runs(tasks)
@@ -319,13 +356,19 @@ def run_figures(
                 )
     todo = [g[0] for key, g in groups.items() if key not in hits]
     if any(g[0].keep_series is False and any(t.keep_series for t in g) for g in groups.values()):
-        todo = [dataclasses.replace(t, keep_series=any(u.keep_series for u in groups[
-            t.identity["key"]])) for t in todo]  # fmt: skip
+        todo = [
+            dataclasses.replace(
+                t, keep_series=any(u.keep_series for u in groups[t.identity["key"]])
+            )
+            for t in todo
+        ]
     todo.sort(key=lambda t: "pilco" not in " ".join(t.overrides))  # longest first
     shared = len(tasks) - len(groups)
-    print(f"{len(tasks)} runs: {len(hits)} in the run cache, {len(todo)} to compute"
-          + (f", {shared} shared by several figures (computed once)" if shared else ""),
-          file=sys.stderr)  # fmt: skip
+    print(
+        f"{len(tasks)} runs: {len(hits)} in the run cache, {len(todo)} to compute"
+        + (f", {shared} shared by several figures (computed once)" if shared else ""),
+        file=sys.stderr,
+    )
     records: dict[str, list[Record]] = {fid: [] for fid in ids}
     errors: dict[str, list[str]] = {fid: [] for fid in ids}
     hit_counts = dict.fromkeys(ids, 0)
@@ -354,11 +397,18 @@ def run_figures(
             ended[fid] += 1
             if ended[fid] == counts[fid]:
                 results[fid] = finish_figure(
-                    ENTRIES[fid], records[fid], errors[fid], parents[fid], out_root,
-                    wall_s=sum(r.wall_s for r in records[fid]), smoke=smoke,
-                    depends=depends[fid], hits=hit_counts[fid], shared=sharing.get(fid, {}),
+                    ENTRIES[fid],
+                    records[fid],
+                    errors[fid],
+                    parents[fid],
+                    out_root,
+                    wall_s=sum(r.wall_s for r in records[fid]),
+                    smoke=smoke,
+                    depends=depends[fid],
+                    hits=hit_counts[fid],
+                    shared=sharing.get(fid, {}),
                     scope=tuple(ids),
-                )  # fmt: skip
+                )
 
     try:
         for key, rec in hits.items():

@@ -57,8 +57,13 @@ def estimate(result: Result) -> float:
 
 
 #: a condition's role (:data:`pmoloc.analysis.verdicts.ROLES`) as the heatmap's word for it
-CELL_WORDS = {"for": "reproduced", "against": "contradicted", "negligible": "equivalent",
-              "equivalent": "equivalent", "open": "inconclusive"}  # fmt: skip
+CELL_WORDS = {
+    "for": "reproduced",
+    "against": "contradicted",
+    "negligible": "equivalent",
+    "equivalent": "equivalent",
+    "open": "inconclusive",
+}
 
 
 @dataclass(frozen=True)
@@ -84,8 +89,13 @@ def _where(cells: Sequence[tuple[str, Primary]], unit: str, adjusted: dict[str, 
     return "; ".join(one(label, p) for label, p in cells)
 
 
-def finding(claim: str, test: str, cells: Sequence[Sequence[tuple[str, Primary]]],
-            unit: str = "", source: str = "The paper's claim") -> Finding:  # fmt: skip
+def finding(
+    claim: str,
+    test: str,
+    cells: Sequence[Sequence[tuple[str, Primary]]],
+    unit: str = "",
+    source: str = "The paper's claim",
+) -> Finding:
     """Conclude a study from its conditions' deciding tests, one Holm family.
 
     Args:
@@ -110,8 +120,10 @@ def finding(claim: str, test: str, cells: Sequence[Sequence[tuple[str, Primary]]
     how = f"{test}; Holm over the {n} conditions, SESOI ±{flat[0][1].evidence.sesoi:g}{unit}"
     parts = []
     if holds:
-        parts.append(f"holds under {len(holds)} of the {n} tried conditions ({how}): "
-                     f"{_where(holds, unit, adjusted)}")  # fmt: skip
+        parts.append(
+            f"holds under {len(holds)} of the {n} tried conditions ({how}): "
+            f"{_where(holds, unit, adjusted)}"
+        )
     else:
         parts.append(f"holds under none of the {n} tried conditions ({how})")
     if against:
@@ -126,12 +138,33 @@ def finding(claim: str, test: str, cells: Sequence[Sequence[tuple[str, Primary]]
         text += " (underpowered: see the power analysis)"
     est = np.array([[p.evidence.estimate for _, p in row] for row in cells], dtype=float)
     return Finding(
-        decision.verdict, text + ".",
-        tuple(tuple(CELL_WORDS[role[label]] for label, _ in row) for row in cells), est,
+        decision.verdict,
+        text + ".",
+        tuple(tuple(CELL_WORDS[role[label]] for label, _ in row) for row in cells),
+        est,
         np.array([[p.evidence.ci_low for _, p in row] for row in cells], dtype=float),
         np.array([[p.evidence.ci_high for _, p in row] for row in cells], dtype=float),
-        decision, tuple(flat),
-    )  # fmt: skip
+        decision,
+        tuple(flat),
+    )
+
+
+@dataclass(frozen=True)
+class SecondClaim:
+    """A second claim a study judges on the same runs: reported beside the first (never
+    deciding the study), its own finding the report's second sentence (``Claim.note``).
+
+    Attributes:
+        claim: the claim as a clause.
+        test_name: what ``test`` estimates, with its claimed side and units.
+        unit: the estimate's unit.
+        test: the claim's deciding test per condition, as :attr:`Study.test`.
+    """
+
+    claim: str
+    test_name: str
+    unit: str
+    test: Callable[[Rows], Primary]
 
 
 @dataclass(frozen=True)
@@ -156,9 +189,7 @@ class Study:
         extra: more tests per condition (``name, result``), reported, never deciding.
         common: overrides shared by every run.
         seeds: seeds of the committed report.
-        also: a second claim judged on the same runs, ``(claim clause, test name, unit,
-            test)``: its tests are reported beside (never deciding the study) and its own
-            finding is the report's second sentence (``Claim.note``).
+        also: a second claim judged on the same runs (:class:`SecondClaim`).
     """
 
     id: str
@@ -178,7 +209,7 @@ class Study:
     extra: Callable[[Rows], list[tuple[str, Result]]] = lambda rows: []
     common: tuple[str, ...] = ()
     seeds: int = 5
-    also: tuple[str, str, str, Callable[[Rows], Primary]] | None = None
+    also: SecondClaim | None = None
     beyond: bool = False  #: a question beyond the paper (its future work), not a claim of it
 
     @property
@@ -193,8 +224,10 @@ class Study:
         swept option changed no decision there): ``(column, column, [row, ...])``."""
 
         def key(row: str, c: str) -> list:
-            return [[r.get("mean_tracking_error") for r in rows[self.label(row, c, a)]]
-                    for a, _ in self.arms]  # fmt: skip
+            return [
+                [r.get("mean_tracking_error") for r in rows[self.label(row, c, a)]]
+                for a, _ in self.arms
+            ]
 
         cols, out = [c for c, _ in self.cols], []
         for i, a in enumerate(cols):
@@ -208,10 +241,13 @@ class Study:
         """The study as a :class:`Figure` the runner executes: every condition × arm."""
         runs = tuple(
             (self.label(r, c, a), (*r_ov, *c_ov, *a_ov))
-            for r, r_ov in self.rows for c, c_ov in self.cols for a, a_ov in self.arms
-        )  # fmt: skip
-        return Figure(self.id, self.title, runs, self.common, self.seeds, claim=self.judge,
-                      study=self)  # fmt: skip
+            for r, r_ov in self.rows
+            for c, c_ov in self.cols
+            for a, a_ov in self.arms
+        )
+        return Figure(
+            self.id, self.title, runs, self.common, self.seeds, claim=self.judge, study=self
+        )
 
     def judge(self, rows: Rows) -> Claim:
         """Every condition's deciding test, the extras beside, and the :class:`Finding`."""
@@ -222,16 +258,24 @@ class Study:
                 sub = {a: rows[self.label(r, c, a)] for a, _ in self.arms}
                 line.append((f"{r}, {c}", _named(f"{r}, {c}", self.test(sub))))
                 if self.also is not None:
-                    also_line.append((f"{r}, {c}", _named(f"{r}, {c}", self.also[3](sub))))
+                    also_line.append((f"{r}, {c}", _named(f"{r}, {c}", self.also.test(sub))))
                 tests += [Test(f"{r}, {c}: {name}", res) for name, res in self.extra(sub)]
             cells.append(line)
             also.append(also_line)
         found = finding(self.claim, self.test_name, cells, self.unit, self.source)
-        second = None if self.also is None else finding(*self.also[:2], also, self.also[2],
-                                                        self.source)  # fmt: skip
+        second = None
+        if self.also is not None:
+            a = self.also
+            second = finding(a.claim, a.test_name, also, a.unit, self.source)
         note = "" if second is None else f"{second.sentence} Verdict: {second.verdict}."
-        return Claim(self.claim, tuple(p for _, p in found.cells), tuple(tests), note=note,
-                     finding=found, also=second)  # fmt: skip
+        return Claim(
+            self.claim,
+            tuple(p for _, p in found.cells),
+            tuple(tests),
+            note=note,
+            finding=found,
+            also=second,
+        )
 
 
 def _named(condition: str, p: Primary) -> Primary:
@@ -255,16 +299,27 @@ SURROGATE_RANDOM_INIT = ("plant=gp_surrogate", "plant.init_dataset=null")  # N r
 def _mean_error_diff(a: str, b: str) -> Callable[[Rows], Primary]:
     def test(rows: Rows) -> Primary:
         ea, eb = values(rows, a, "mean_tracking_error"), values(rows, b, "mean_tracking_error")
-        return primary("error", f"{a} − {b}, mean tracking error (°), < 0", ea - eb, "less",
-                       _mag(np.r_[ea, eb]))  # fmt: skip
+        return primary(
+            "error",
+            f"{a} − {b}, mean tracking error (°), < 0",
+            ea - eb,
+            "less",
+            _mag(np.r_[ea, eb]),
+        )
 
     return test
 
 
 def _cost_extra(rows: Rows) -> list[tuple[str, Result]]:
-    return [("saturating − quadratic, overshoot (%)",
-             stats.paired(values(rows, "saturating", "overshoot_pct"),
-                          values(rows, "quadratic", "overshoot_pct")))]  # fmt: skip
+    return [
+        (
+            "saturating − quadratic, overshoot (%)",
+            stats.paired(
+                values(rows, "saturating", "overshoot_pct"),
+                values(rows, "quadratic", "overshoot_pct"),
+            ),
+        )
+    ]
 
 
 SIGMAS = (0.01, 0.1, 1.0)
@@ -283,14 +338,25 @@ def _sigma_extra(rows: Rows) -> list[tuple[str, Result]]:
 def _lambda_test(rows: Rows) -> Primary:
     a = values(rows, "λ=0.01", "final_tracking_error")
     b = values(rows, "λ=0.1", "final_tracking_error")
-    return primary("error", "λ=0.01 − λ=0.1, final tracking error (°), > 0", a - b, "greater",
-                   _mag(np.r_[a, b]))  # fmt: skip
+    return primary(
+        "error",
+        "λ=0.01 − λ=0.1, final tracking error (°), > 0",
+        a - b,
+        "greater",
+        _mag(np.r_[a, b]),
+    )
 
 
 def _lambda_extra(rows: Rows) -> list[tuple[str, Result]]:
-    return [("λ=0.01 − λ=0.1, mean tracking error (°)",
-             stats.paired(values(rows, "λ=0.01", "mean_tracking_error"),
-                          values(rows, "λ=0.1", "mean_tracking_error")))]  # fmt: skip
+    return [
+        (
+            "λ=0.01 − λ=0.1, mean tracking error (°)",
+            stats.paired(
+                values(rows, "λ=0.01", "mean_tracking_error"),
+                values(rows, "λ=0.1", "mean_tracking_error"),
+            ),
+        )
+    ]
 
 
 def _ilmpc_test(rows: Rows) -> Primary:
@@ -303,14 +369,25 @@ def _ilmpc_test(rows: Rows) -> Primary:
 
 
 def _ilmpc_extra(rows: Rows) -> list[tuple[str, Result]]:
-    return [("PMOLOC − ILMPC, iterations to sustained ε (log-rank)",
-             verdicts.logrank_evidence("PMOLOC − ILMPC, iterations to sustained ε",
-                                       *event_times(rows, "PMOLOC", "sustained_iteration"),
-                                       *event_times(rows, "ILMPC", "sustained_iteration"),
-                                       "less", 1.0)),
-            ("PMOLOC − ILMPC, mean tracking error (°)",
-             stats.paired(values(rows, "PMOLOC", "mean_tracking_error"),
-                          values(rows, "ILMPC", "mean_tracking_error")))]  # fmt: skip
+    return [
+        (
+            "PMOLOC − ILMPC, iterations to sustained ε (log-rank)",
+            verdicts.logrank_evidence(
+                "PMOLOC − ILMPC, iterations to sustained ε",
+                *event_times(rows, "PMOLOC", "sustained_iteration"),
+                *event_times(rows, "ILMPC", "sustained_iteration"),
+                "less",
+                1.0,
+            ),
+        ),
+        (
+            "PMOLOC − ILMPC, mean tracking error (°)",
+            stats.paired(
+                values(rows, "PMOLOC", "mean_tracking_error"),
+                values(rows, "ILMPC", "mean_tracking_error"),
+            ),
+        ),
+    ]
 
 
 def _first_last(row: dict) -> tuple[float, float]:
@@ -320,14 +397,20 @@ def _first_last(row: dict) -> tuple[float, float]:
 
 def _small_data_test(rows: Rows) -> Primary:
     last_first = np.array([_first_last(r) for r in rows["PMOLOC"]])
-    return primary("error", "mean error of the last three − first two commands (°), < 0",
-                   last_first[:, 0] - last_first[:, 1], "less", _mag(last_first))  # fmt: skip
+    return primary(
+        "error",
+        "mean error of the last three − first two commands (°), < 0",
+        last_first[:, 0] - last_first[:, 1],
+        "less",
+        _mag(last_first),
+    )
 
 
 def _overshoot_below_5(rows: Rows) -> Primary:
     over = values(rows, "PMOLOC", "overshoot_pct")
-    return primary("overshoot", "overshoot of the final step (%) − 5, < 0", over - 5.0, "less",
-                   _mag(over))  # fmt: skip
+    return primary(
+        "overshoot", "overshoot of the final step (%) − 5, < 0", over - 5.0, "less", _mag(over)
+    )
 
 
 def _steps(low: float, high: float, n: int = 8) -> str:
@@ -342,31 +425,57 @@ PLANTS: tuple[Level, ...] = (
     ("A", ("actuator=A",)),
     ("B", ("actuator=B",)),
     ("C", ("actuator=C",)),
-    ("A, creep-heavy", ("actuator=A", "actuator.physics.creep_fraction=0.3",
-                        "actuator.physics.tau_creep=2.0")),
-    ("A, strongly hysteretic", ("actuator=A",
-                                "actuator.physics.hysteresis_weights=[0.25,0.25,0.25]",
-                                "actuator.physics.hysteresis_thresholds=[5.0,12.0,25.0]")),
-    ("A, slow (τ valve 0.4 s, τ bend 0.3 s)", ("actuator=A", "actuator.physics.tau_valve=0.4",
-                                               "actuator.physics.tau_mech=0.3")),
-    ("A, very slow (τ valve 1 s, τ bend 1 s)", ("actuator=A", "actuator.physics.tau_valve=1.0",
-                                                "actuator.physics.tau_mech=1.0")),
-)  # fmt: skip
+    (
+        "A, creep-heavy",
+        ("actuator=A", "actuator.physics.creep_fraction=0.3", "actuator.physics.tau_creep=2.0"),
+    ),
+    (
+        "A, strongly hysteretic",
+        (
+            "actuator=A",
+            "actuator.physics.hysteresis_weights=[0.25,0.25,0.25]",
+            "actuator.physics.hysteresis_thresholds=[5.0,12.0,25.0]",
+        ),
+    ),
+    (
+        "A, slow (τ valve 0.4 s, τ bend 0.3 s)",
+        ("actuator=A", "actuator.physics.tau_valve=0.4", "actuator.physics.tau_mech=0.3"),
+    ),
+    (
+        "A, very slow (τ valve 1 s, τ bend 1 s)",
+        ("actuator=A", "actuator.physics.tau_valve=1.0", "actuator.physics.tau_mech=1.0"),
+    ),
+)
 TRACKS: tuple[Level, ...] = (
-    ("sines", ("reference=varying", "reference.num_steps=0", "reference.num_sines=4",
-               "reference.num_ramps=0")),
-    ("ramps", ("reference=varying", "reference.num_steps=0", "reference.num_sines=0",
-               "reference.num_ramps=6")),
+    (
+        "sines",
+        (
+            "reference=varying",
+            "reference.num_steps=0",
+            "reference.num_sines=4",
+            "reference.num_ramps=0",
+        ),
+    ),
+    (
+        "ramps",
+        (
+            "reference=varying",
+            "reference.num_steps=0",
+            "reference.num_sines=0",
+            "reference.num_ramps=6",
+        ),
+    ),
     ("steps", ("reference=random_steps", "reference.num_steps=6")),
-)  # fmt: skip
+)
 HORIZONS = (1, 3, 5, 10)
 HISTORIES = (0, 1, 2)
 MPC = ("controller=pmoloc_mpc", "controller.propagation=mean")
 FITC = "mm, FITC m=20"  #: moment matching through the GP's sparse approximation
 
 
-def _over(levels: Sequence[float], name: str, key: str, expect: str, log_x: bool
-          ) -> Callable[[Rows], Primary]:  # fmt: skip
+def _over(
+    levels: Sequence[float], name: str, key: str, expect: str, log_x: bool
+) -> Callable[[Rows], Primary]:
     def test(rows: Rows) -> Primary:
         sub = {f"{name}={v}": rows[f"{name}={v}"] for v in levels}
         side = {"decreasing": "less", "increasing": "greater"}.get(expect, expect)
@@ -380,9 +489,14 @@ def _against_first(levels: Sequence[int], name: str, keys: Sequence[tuple[str, s
 
     def extra(rows: Rows) -> list[tuple[str, Result]]:
         base = f"{name}={levels[0]}"
-        return [(f"{name}={v} − {base}, {what}",
-                 stats.paired(values(rows, f"{name}={v}", key), values(rows, base, key)))
-                for key, what in keys for v in levels[1:]]  # fmt: skip
+        return [
+            (
+                f"{name}={v} − {base}, {what}",
+                stats.paired(values(rows, f"{name}={v}", key), values(rows, base, key)),
+            )
+            for key, what in keys
+            for v in levels[1:]
+        ]
 
     return extra
 
@@ -400,29 +514,39 @@ def ms_per_decision(row: dict) -> float:
 def _costs_more(a: str, b: str) -> Callable[[Rows], Primary]:
     def test(rows: Rows) -> Primary:
         ma, mb = per_seed(rows, a, ms_per_decision), per_seed(rows, b, ms_per_decision)
-        return primary("decision_ms", f"{a} − {b}, compute per decision (ms), > 0", ma - mb,
-                       "greater", _mag(np.r_[ma, mb]))  # fmt: skip
+        return primary(
+            "decision_ms",
+            f"{a} − {b}, compute per decision (ms), > 0",
+            ma - mb,
+            "greater",
+            _mag(np.r_[ma, mb]),
+        )
 
     return test
 
 
 def _model_rmse_lower(rows: Rows) -> Primary:
     a, b = values(rows, "k=2", "model_rmse_deg_mean"), values(rows, "k=0", "model_rmse_deg_mean")
-    return primary("model_rmse", "k=2 − k=0, model one-step RMSE (°), < 0", a - b, "less",
-                   _mag(np.r_[a, b]))  # fmt: skip
+    return primary(
+        "model_rmse", "k=2 − k=0, model one-step RMSE (°), < 0", a - b, "less", _mag(np.r_[a, b])
+    )
 
 
-ERROR_KEYS = (("mean_tracking_error", "mean tracking error (°)"),
-              ("final_tracking_error", "final iteration's tracking error (°)"),
-              ("overshoot_pct", "overshoot (%, steps)"),
-              ("settling_time_s", "settling time (s, steps)"))  # fmt: skip
+ERROR_KEYS = (
+    ("mean_tracking_error", "mean tracking error (°)"),
+    ("final_tracking_error", "final iteration's tracking error (°)"),
+    ("overshoot_pct", "overshoot (%, steps)"),
+    ("settling_time_s", "settling time (s, steps)"),
+)
 
 BEYOND_LIST = [
     Study(
-        "study-horizon", "Receding horizon: does deciding H steps ahead track better?",
-        "a longer horizon tracks better than the one-step decision", "Section VI-C (future "
-        "work: multi-step prediction)",
-        "PMOLOC decides one step ahead. `controller=pmoloc_mpc` optimises H pressures with the "
+        id="study-horizon",
+        title="Receding horizon: does deciding H steps ahead track better?",
+        claim="a longer horizon tracks better than the one-step decision",
+        figures="Section VI-C (future work: multi-step prediction)",
+        question="PMOLOC decides one step ahead. `controller=pmoloc_mpc` optimises H pressures "
+        "with the "
         "same GP, cost and virtual action (CEM, 64 sequences × 3 iterations, the reference's "
         "future values as targets, the mean trajectory through the GP with each step's "
         "predictive variance in the cost) and applies the first; H = 1 is PMOLOC decision for "
@@ -432,19 +556,34 @@ BEYOND_LIST = [
         "two slow variants of A (lags of 3-4 and of 10 control periods), on sines and ramps "
         "(where the future targets differ from the present one) and random steps (where "
         "overshoot and settling are defined).",
-        PLANTS, TRACKS, "plant", "reference",
-        tuple((f"H={h}", (*MPC, f"controller.horizon={h}")) for h in HORIZONS),
-        _over(HORIZONS, "H", "mean_tracking_error", "decreasing", True),
-        "slope of mean tracking error (°) per decade of H, < 0", " °/decade", "less",
-        _against_first(HORIZONS, "H", ERROR_KEYS), seeds=5, beyond=True,
-        also=("H = 10 costs more compute per decision than H = 1",
-              "H=10 − H=1, compute per decision (ms), > 0", " ms", _costs_more("H=10", "H=1"))),
+        rows=PLANTS,
+        cols=TRACKS,
+        row_name="plant",
+        col_name="reference",
+        arms=tuple((f"H={h}", (*MPC, f"controller.horizon={h}")) for h in HORIZONS),
+        test=_over(HORIZONS, "H", "mean_tracking_error", "decreasing", True),
+        test_name="slope of mean tracking error (°) per decade of H, < 0",
+        unit=" °/decade",
+        favourable="less",
+        extra=_against_first(HORIZONS, "H", ERROR_KEYS),
+        seeds=5,
+        beyond=True,
+        also=SecondClaim(
+            claim="H = 10 costs more compute per decision than H = 1",
+            test_name="H=10 − H=1, compute per decision (ms), > 0",
+            unit=" ms",
+            test=_costs_more("H=10", "H=1"),
+        ),
+    ),
     Study(
-        "study-propagation", "Uncertainty over the horizon: moment matching, mean, particles",
-        "propagating the uncertainty by moment matching tracks better than the mean trajectory",
-        "Section VI-C (future work: \"random sampling may be insufficient for long-term "
-        "predictions\")",
-        "Over a horizon the predicted state becomes uncertain; moment matching (PILCO's, the "
+        id="study-propagation",
+        title="Uncertainty over the horizon: moment matching, mean, particles",
+        claim="propagating the uncertainty by moment matching tracks better than the mean "
+        "trajectory",
+        figures='Section VI-C (future work: "random sampling may be insufficient for long-term '
+        'predictions")',
+        question="Over a horizon the predicted state becomes uncertain; moment matching (PILCO's, "
+        "the "
         "same code) carries its mean and covariance exactly from step to step, the mean "
         "trajectory ignores the accumulated uncertainty, particles sample it (16 per "
         "sequence). Moment matching through the exact GP costs 3 N × N exponentials per "
@@ -455,132 +594,252 @@ BEYOND_LIST = [
         "table's σc = 0.1 (13° on A) and a narrow σc = 0.02 (2.6°). H = 3, CEM with 16 "
         "sequences × 2 iterations for all, on A and its very slow variant, where the horizon "
         "matters (study-horizon), tracking sines.",
-        (PLANTS[0], PLANTS[-1]),
-        (("sines, σc = 0.1", ("controller.sigma_c=0.1",)),
-         ("sines, σc = 0.02", ("controller.sigma_c=0.02",))), "plant", "reference, cost width",
-        (*((p, ("controller=pmoloc_mpc", f"controller.propagation={p}"))
-           for p in ("mean", "mm", "particles")),
-         (FITC, ("controller=pmoloc_mpc", "controller.propagation=mm",
-                 "controller.inducing=20"))),
-        _mean_error_diff("mm", "mean"), "mm − mean, mean tracking error (°), < 0", "°", "less",
-        lambda rows: [*((f"{a} − {b}, mean tracking error (°)",
-                         stats.paired(values(rows, a, "mean_tracking_error"),
-                                      values(rows, b, "mean_tracking_error")))
-                        for a, b in (("particles", "mean"), (FITC, "mm"))),
-                      *((f"{a} − mean, compute per decision (ms)",
-                         stats.paired(per_seed(rows, a, ms_per_decision),
-                                      per_seed(rows, "mean", ms_per_decision)))
-                        for a in ("mm", FITC))],
-        (*TRACKS[0][1], "controller.horizon=3", "controller.samples=16",
-         "controller.iterations=2"),
-        seeds=5, beyond=True),
+        rows=(PLANTS[0], PLANTS[-1]),
+        cols=(
+            ("sines, σc = 0.1", ("controller.sigma_c=0.1",)),
+            ("sines, σc = 0.02", ("controller.sigma_c=0.02",)),
+        ),
+        row_name="plant",
+        col_name="reference, cost width",
+        arms=(
+            *(
+                (p, ("controller=pmoloc_mpc", f"controller.propagation={p}"))
+                for p in ("mean", "mm", "particles")
+            ),
+            (
+                FITC,
+                ("controller=pmoloc_mpc", "controller.propagation=mm", "controller.inducing=20"),
+            ),
+        ),
+        test=_mean_error_diff("mm", "mean"),
+        test_name="mm − mean, mean tracking error (°), < 0",
+        unit="°",
+        favourable="less",
+        extra=lambda rows: [
+            *(
+                (
+                    f"{a} − {b}, mean tracking error (°)",
+                    stats.paired(
+                        values(rows, a, "mean_tracking_error"),
+                        values(rows, b, "mean_tracking_error"),
+                    ),
+                )
+                for a, b in (("particles", "mean"), (FITC, "mm"))
+            ),
+            *(
+                (
+                    f"{a} − mean, compute per decision (ms)",
+                    stats.paired(
+                        per_seed(rows, a, ms_per_decision), per_seed(rows, "mean", ms_per_decision)
+                    ),
+                )
+                for a in ("mm", FITC)
+            ),
+        ],
+        common=(
+            *TRACKS[0][1],
+            "controller.horizon=3",
+            "controller.samples=16",
+            "controller.iterations=2",
+        ),
+        seeds=5,
+        beyond=True,
+    ),
     Study(
-        "study-history", "A hysteresis-aware model: the last k angles, pressures and commands",
-        "a GP with input history (NARX, k past steps) tracks better than the one of [angle, "
-        "pressure, u]", "Section VI-C (the actuators are hysteretic; the model's input is the "
+        id="study-history",
+        title="A hysteresis-aware model: the last k angles, pressures and commands",
+        claim="a GP with input history (NARX, k past steps) tracks better than the one of [angle, "
+        "pressure, u]",
+        figures="Section VI-C (the actuators are hysteretic; the model's input is the "
         "present state only)",
-        "Hysteresis and creep make the next angle depend on the path, not only on the present "
+        question="Hysteresis and creep make the next angle depend on the path, not only on the "
+        "present "
         "angle and pressure. `controller.model.history: k` adds the last k angles, pressures "
         "and commands to the GP's input (PMOLOC, one-step decisions, everything else as "
         "Table I). The model's one-step error on each iteration's new transitions "
         "(`model_rmse_deg`) is reported beside.",
-        PLANTS, TRACKS, "plant", "reference",
-        tuple((f"k={k}", ("controller=pmoloc", f"controller.model.history={k}"))
-              for k in HISTORIES),
-        _over(HISTORIES, "k", "mean_tracking_error", "decreasing", False),
-        "slope of mean tracking error (°) per step of history, < 0", " °/step", "less",
-        _against_first(HISTORIES, "k", (*ERROR_KEYS,
-                                        ("model_rmse_deg_mean", "model one-step RMSE (°)"),
-                                        ("model_time_s", "model learning (s per run)"))),
-        seeds=5, beyond=True,
-        also=("k = 2 lowers the model's one-step error", "k=2 − k=0, model one-step RMSE (°), "
-              "< 0", "°", _model_rmse_lower)),
-]  # fmt: skip
+        rows=PLANTS,
+        cols=TRACKS,
+        row_name="plant",
+        col_name="reference",
+        arms=tuple(
+            (f"k={k}", ("controller=pmoloc", f"controller.model.history={k}")) for k in HISTORIES
+        ),
+        test=_over(HISTORIES, "k", "mean_tracking_error", "decreasing", False),
+        test_name="slope of mean tracking error (°) per step of history, < 0",
+        unit=" °/step",
+        favourable="less",
+        extra=_against_first(
+            HISTORIES,
+            "k",
+            (
+                *ERROR_KEYS,
+                ("model_rmse_deg_mean", "model one-step RMSE (°)"),
+                ("model_time_s", "model learning (s per run)"),
+            ),
+        ),
+        seeds=5,
+        beyond=True,
+        also=SecondClaim(
+            claim="k = 2 lowers the model's one-step error",
+            test_name="k=2 − k=0, model one-step RMSE (°), < 0",
+            unit="°",
+            test=_model_rmse_lower,
+        ),
+    ),
+]
 
 STUDY_LIST = [
     Study(
-        "study-cost", "Saturating vs quadratic cost: initial data, variance, candidates",
-        "the saturating cost tracks better than the quadratic one", "fig9d",
-        "With dense initial data the one-step predictive variance is nearly the same for every "
+        id="study-cost",
+        title="Saturating vs quadratic cost: initial data, variance, candidates",
+        claim="the saturating cost tracks better than the quadratic one",
+        figures="fig9d",
+        question="With dense initial data the one-step predictive variance is nearly the same for "
+        "every "
         "candidate, so both expected costs have the argmin of |μ − r| and the two controllers "
         "act alike. The costs differ only where the variance differs between candidates: "
         "little or one-sided initial data (N random actions in the full input range or in "
         "0-70 kPa, i.e. 0-60°), the model's own (latent) variance rather than the total one "
         "with the observation noise, random rather than grid candidates (the paper's), and "
         "the GP surrogate (Section IV), whose sampled noise is larger than the simulator's.",
-        (("sim, N=10, 0–60°", _init(10, LOW)), ("sim, N=10, full", _init(10, None)),
-         ("sim, N=120, full", _init(120, None)),
-         ("GP surrogate, N=10, 0–60°", (*SURROGATE_RANDOM_INIT, *_init(10, LOW)))),
-        (("latent, random", (LATENT, RANDOM)), ("total, random", (TOTAL, RANDOM)),
-         ("latent, grid", (LATENT, GRID))),
-        "plant, initial data (N, range)", "variance in the cost, candidates",
-        (("saturating", ("controller=pmoloc",)), ("quadratic", ("controller=pmoloc_quadratic",))),
-        _mean_error_diff("saturating", "quadratic"),
-        "saturating − quadratic, mean tracking error (°), < 0", "°", "less", _cost_extra,
-        ("actuator=A",), seeds=10),
+        rows=(
+            ("sim, N=10, 0–60°", _init(10, LOW)),
+            ("sim, N=10, full", _init(10, None)),
+            ("sim, N=120, full", _init(120, None)),
+            ("GP surrogate, N=10, 0–60°", (*SURROGATE_RANDOM_INIT, *_init(10, LOW))),
+        ),
+        cols=(
+            ("latent, random", (LATENT, RANDOM)),
+            ("total, random", (TOTAL, RANDOM)),
+            ("latent, grid", (LATENT, GRID)),
+        ),
+        row_name="plant, initial data (N, range)",
+        col_name="variance in the cost, candidates",
+        arms=(
+            ("saturating", ("controller=pmoloc",)),
+            ("quadratic", ("controller=pmoloc_quadratic",)),
+        ),
+        test=_mean_error_diff("saturating", "quadratic"),
+        test_name="saturating − quadratic, mean tracking error (°), < 0",
+        unit="°",
+        favourable="less",
+        extra=_cost_extra,
+        common=("actuator=A",),
+        seeds=10,
+    ),
     Study(
-        "study-sigma", "The cost width σc: initial data and variance",
-        "a larger cost width σc gives more overshoot", "fig3b",
-        "σc only matters when the predictive variance differs between candidates (the "
+        id="study-sigma",
+        title="The cost width σc: initial data and variance",
+        claim="a larger cost width σc gives more overshoot",
+        figures="fig3b",
+        question="σc only matters when the predictive variance differs between candidates (the "
         "expected saturating cost's dependence on σc is through σc² + s²). The study repeats "
         "Fig. 3b's trend test on the GP surrogate of A with the paper's D2 initial data "
         "(N = 120) and with 10 random initial actions in 0-60°, each with the latent and the "
         "total variance in the cost (random candidates).",
-        (("N=10, 0–60°", (*SURROGATE_RANDOM_INIT, *_init(10, LOW))),
-         ("N=120 (D2)", ("plant=gp_surrogate",))),
-        (("latent", (LATENT,)), ("total", (TOTAL,))),
-        "initial data", "variance in the cost",
-        tuple((f"σc={s}", (f"controller.sigma_c={s}",)) for s in SIGMAS),
-        _sigma_test, "slope of overshoot (%) per decade of σc, > 0", " %/decade", "greater",
-        _sigma_extra, ("actuator=A", RANDOM), seeds=5),
+        rows=(
+            ("N=10, 0–60°", (*SURROGATE_RANDOM_INIT, *_init(10, LOW))),
+            ("N=120 (D2)", ("plant=gp_surrogate",)),
+        ),
+        cols=(("latent", (LATENT,)), ("total", (TOTAL,))),
+        row_name="initial data",
+        col_name="variance in the cost",
+        arms=tuple((f"σc={s}", (f"controller.sigma_c={s}",)) for s in SIGMAS),
+        test=_sigma_test,
+        test_name="slope of overshoot (%) per decade of σc, > 0",
+        unit=" %/decade",
+        favourable="greater",
+        extra=_sigma_extra,
+        common=("actuator=A", RANDOM),
+        seeds=5,
+    ),
     Study(
-        "study-lambda", "The virtual-action gain λ: model bias and step size",
-        "λ = 0.01 misses the reference (larger final error than λ = 0.1)", "fig3c",
-        "The virtual action corrects the bias of the model online, at the rate λ. Where the "
+        id="study-lambda",
+        title="The virtual-action gain λ: model bias and step size",
+        claim="λ = 0.01 misses the reference (larger final error than λ = 0.1)",
+        figures="fig3c",
+        question="The virtual action corrects the bias of the model online, at the rate λ. Where "
+        "the "
         "model has little bias (the GP surrogate: the plant is itself a GP fitted to similar "
         "data) λ cannot matter; the study adds bias the learned one-step model does not "
         "capture: the physical simulator (hysteresis), and its creep tripled (slow dynamics "
         "outside the model's state), at small (55°↔65°) and large (35°↔95°) alternating steps.",
-        (("GP surrogate", ("plant=gp_surrogate",)), ("simulator", ()),
-         ("simulator, 3× creep", ("actuator.physics.creep_fraction=0.18",))),
-        (("steps ±10°", ("reference=steps", _steps(55, 65))),
-         ("steps ±60°", ("reference=steps", _steps(35, 95)))),
-        "plant (model bias)", "reference step size",
-        (("λ=0.01", ("controller.error_gain=0.01",)), ("λ=0.1", ("controller.error_gain=0.1",))),
-        _lambda_test, "λ=0.01 − λ=0.1, final tracking error (°), > 0", "°", "greater",
-        _lambda_extra, ("actuator=A", *PAPER), seeds=5),
+        rows=(
+            ("GP surrogate", ("plant=gp_surrogate",)),
+            ("simulator", ()),
+            ("simulator, 3× creep", ("actuator.physics.creep_fraction=0.18",)),
+        ),
+        cols=(
+            ("steps ±10°", ("reference=steps", _steps(55, 65))),
+            ("steps ±60°", ("reference=steps", _steps(35, 95))),
+        ),
+        row_name="plant (model bias)",
+        col_name="reference step size",
+        arms=(
+            ("λ=0.01", ("controller.error_gain=0.01",)),
+            ("λ=0.1", ("controller.error_gain=0.1",)),
+        ),
+        test=_lambda_test,
+        test_name="λ=0.01 − λ=0.1, final tracking error (°), > 0",
+        unit="°",
+        favourable="greater",
+        extra=_lambda_extra,
+        common=("actuator=A", *PAPER),
+        seeds=5,
+    ),
     Study(
-        "study-ilmpc", "PMOLOC vs ILMPC over actuators and fabrication units",
-        "ILMPC needs more iterations than PMOLOC to reach ε", "fig9c",
-        "Fig. 9c compares the two on one actuator. The ILMPC baseline is a reconstruction "
+        id="study-ilmpc",
+        title="PMOLOC vs ILMPC over actuators and fabrication units",
+        claim="ILMPC needs more iterations than PMOLOC to reach ε",
+        figures="fig9c",
+        question="Fig. 9c compares the two on one actuator. The ILMPC baseline is a reconstruction "
         "(its paper is not available), and how many iterations either needs depends on how "
         "well its model fits the actuator: the study repeats the comparison on the three "
         "designs A, B, C, nominal and a fabricated unit (plant.unit=1).",
-        (("A", ("actuator=A",)), ("B", ("actuator=B",)), ("C", ("actuator=C",))),
-        (("nominal", ()), ("unit 1", ("plant.unit=1",))),
-        "actuator", "fabrication",
-        (("PMOLOC", ("controller=pmoloc", *PAPER)), ("ILMPC", ("controller=ilmpc",))),
-        _ilmpc_test,
-        "PMOLOC − ILMPC, iterations to ε (first hit; censored at run end; log-rank), < 0",
-        " iterations", "less", _ilmpc_extra, (), seeds=10),
+        rows=(("A", ("actuator=A",)), ("B", ("actuator=B",)), ("C", ("actuator=C",))),
+        cols=(("nominal", ()), ("unit 1", ("plant.unit=1",))),
+        row_name="actuator",
+        col_name="fabrication",
+        arms=(("PMOLOC", ("controller=pmoloc", *PAPER)), ("ILMPC", ("controller=ilmpc",))),
+        test=_ilmpc_test,
+        test_name="PMOLOC − ILMPC, iterations to ε (first hit; censored at run end; log-rank), < 0",
+        unit=" iterations",
+        favourable="less",
+        extra=_ilmpc_extra,
+        common=(),
+        seeds=10,
+    ),
     Study(
-        "study-small-data", "Learning from little data on the GP surrogate: data size, noise",
-        "the first steps are poor and online learning makes the last ones good (last three "
-        "commands tracked better than the first two)", "fig9e, fig3a",
-        "Fig. 9e starts from 10 samples in 0-60° and expects poor first steps; on the GP "
+        id="study-small-data",
+        title="Learning from little data on the GP surrogate: data size, noise",
+        claim="the first steps are poor and online learning makes the last ones good (last three "
+        "commands tracked better than the first two)",
+        figures="fig9e, fig3a",
+        question="Fig. 9e starts from 10 samples in 0-60° and expects poor first steps; on the GP "
         "surrogate (Fig. 3a) the plant's sampled noise also drives the overshoot. The study "
         "varies the initial data (N random actions in 0-60°) and the surrogate's noise "
         "(sampled as the paper's protocol, or the GP mean: noise-free), on 8 random steps; "
         "Fig. 3a's overshoot claim is judged on the same runs (the second finding).",
-        (("N=10", _init(10, LOW)), ("N=30", _init(30, LOW)), ("N=120", _init(120, LOW))),
-        (("sampled noise", ()), ("GP mean (no noise)", ("plant.sample=false",))),
-        "initial data (0–60°)", "surrogate's noise",
-        (("PMOLOC", ()),),
-        _small_data_test, "mean error of the last three − first two commands (°), < 0", "°",
-        "less", common=("actuator=A", *SURROGATE_RANDOM_INIT, "reference.num_steps=8", *PAPER),
-        also=("the final step overshoots by less than 5 % (Fig. 3a; paper: 2.4 %)",
-              "overshoot of the final step (%) − 5, < 0", " %", _overshoot_below_5), seeds=10),
-]  # fmt: skip
+        rows=(("N=10", _init(10, LOW)), ("N=30", _init(30, LOW)), ("N=120", _init(120, LOW))),
+        cols=(("sampled noise", ()), ("GP mean (no noise)", ("plant.sample=false",))),
+        row_name="initial data (0–60°)",
+        col_name="surrogate's noise",
+        arms=(("PMOLOC", ()),),
+        test=_small_data_test,
+        test_name="mean error of the last three − first two commands (°), < 0",
+        unit="°",
+        favourable="less",
+        common=("actuator=A", *SURROGATE_RANDOM_INIT, "reference.num_steps=8", *PAPER),
+        also=SecondClaim(
+            claim="the final step overshoots by less than 5 % (Fig. 3a; paper: 2.4 %)",
+            test_name="overshoot of the final step (%) − 5, < 0",
+            unit=" %",
+            test=_overshoot_below_5,
+        ),
+        seeds=10,
+    ),
+]
 STUDY_LIST += BEYOND_LIST
 STUDIES: dict[str, Study] = {s.id: s for s in STUDY_LIST}
 #: every entry of ``python -m experiments``: the figures, then the studies
