@@ -48,6 +48,7 @@ from pmoloc.config.build import check_finite
 from pmoloc.config.smoke import check_smoke
 from pmoloc.errors import ConfigError, PmolocError, one_line
 from pmoloc.integrations import hydra_callbacks as sweep
+from pmoloc.integrations import sweep_job as job
 from pmoloc.runner import ConsoleTable, run_experiment
 from pmoloc.tracking.store import import_mlflow
 
@@ -224,7 +225,7 @@ def run_job(cfg: DictConfig) -> float | None:
     A single run exits 2 on a config error, 1 on another error of this package (one line,
     no traceback) or a failed run, 130 when killed. A multirun job returns ``None`` instead
     and the sweep goes on: the job is a FAILED child run with its reason
-    (:func:`pmoloc.integrations.hydra_callbacks.record_failed_job`); an unexpected exception prints
+    (:func:`pmoloc.integrations.sweep_job.record_failed_job`); an unexpected exception prints
     its
     traceback too. Only a signal ends the sweep: a job killed in the sweep's own process
     (the sequential launcher) raises ``KeyboardInterrupt``.
@@ -234,10 +235,10 @@ def run_job(cfg: DictConfig) -> float | None:
     """
     global _task_started
     _task_started = True
-    multirun = sweep.in_multirun()
-    invalid = cfg.get(sweep.INVALID_JOB_KEY) if multirun else None
+    multirun = job.in_multirun()
+    invalid = cfg.get(job.INVALID_JOB_KEY) if multirun else None
     if invalid:  # the job's overrides did not compose: record it, the sweep goes on
-        reason, overrides = sweep.decode_invalid_job(invalid)
+        reason, overrides = job.decode_invalid_job(invalid)
         print(reason, file=sys.stderr)
         return failed_job(reason, {sweep.OVERRIDES_TAG: overrides})
     try:
@@ -245,15 +246,15 @@ def run_job(cfg: DictConfig) -> float | None:
         check_smoke(config)
         check_finite(config)  # before the imports of preload: a typo costs a second, not five
         preload(config)
-        tags = {sweep.OVERRIDES_TAG: sweep.task_overrides()}
+        tags = {sweep.OVERRIDES_TAG: job.task_overrides()}
         if multirun:
-            tags[sweep.JOB_TAG] = sweep.job_number() or ""
+            tags[job.JOB_TAG] = job.job_number() or ""
         outcome = run_experiment(
             config,
             output_dir=HydraConfig.get().runtime.output_dir,
             callbacks=[ConsoleTable()],
-            parent_run_id=(parent := sweep.parent_run_id()),
-            run_name=sweep.sweep_child_name() if parent else None,
+            parent_run_id=(parent := job.parent_run_id()),
+            run_name=job.sweep_child_name() if parent else None,
             tags=tags,
         )
     except PmolocError as exc:  # a bad value, a bad store or output directory: one line
@@ -288,7 +289,7 @@ def run_job(cfg: DictConfig) -> float | None:
 def failed_job(reason: str, tags: Mapping[str, str] | None = None) -> None:
     """Record the current multirun job as a FAILED child run (if it has none yet)."""
     try:
-        sweep.record_failed_job(reason, tags)
+        job.record_failed_job(reason, tags)
     except Exception as exc:  # the store is unreachable: the sweep's summary will lack it
         print(f"cannot record the failed job: {one_line(exc)}", file=sys.stderr)
 

@@ -11,6 +11,7 @@ import argparse
 import datetime as dt
 import os
 import sys
+import textwrap
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -42,7 +43,7 @@ examples:
   python -m experiments fig9a smoke=true seeds=2 jobs=2
   python -m experiments all --update-reports --stale-only
 
-ids: """ + " ".join(ENTRIES)
+""" + textwrap.fill("ids: " + " ".join(ENTRIES), 96)
 
 TARGETS_HELP = """\
 figure or study ids (or "all"), and key=value settings: seeds=K runs every run of a figure

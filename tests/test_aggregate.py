@@ -24,7 +24,8 @@ from scipy import stats as st
 from test_run_cli import ROOT, Cli, _describe, controller_module, run_cli
 
 from pmoloc.analysis import aggregate as agg
-from pmoloc.integrations.hydra_callbacks import aggregate_sweep, child_run_name
+from pmoloc.integrations.hydra_callbacks import aggregate_sweep
+from pmoloc.integrations.sweep_job import child_run_name
 
 
 def rec(group: str, seed: int | None, status: str = "FINISHED", t: int = 0, **metrics: float):

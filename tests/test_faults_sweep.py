@@ -29,7 +29,8 @@ import pytest
 from shared import new_store, run_in_process
 from test_run_cli import ROOT, Cli, _describe, controller_module, run_cli
 
-from pmoloc.integrations.hydra_callbacks import JOB_TAG, SweepSummary
+from pmoloc.integrations.hydra_callbacks import SweepSummary
+from pmoloc.integrations.sweep_job import JOB_TAG
 from pmoloc.plants.datasets import MAX_BYTES, DatasetError, load_dataset
 
 SIGMA_SWEEP = ("-m", "controller.sigma_c=0.1,-1,0.3", "smoke=true")

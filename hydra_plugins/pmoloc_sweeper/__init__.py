@@ -76,7 +76,7 @@ class BasicSweeper(upstream_sweeper.BasicSweeper):
         """Compose every job of the batch (Hydra's check); a job that does not compose (an
         unknown config group option, ``actuator=nosuch``) is not an error of the whole sweep:
         its overrides are replaced, in place, by a stand-in job that records it as a FAILED
-        child with Hydra's message (:func:`pmoloc.integrations.hydra_callbacks.encode_invalid_job`)
+        child with Hydra's message (:func:`pmoloc.integrations.sweep_job.encode_invalid_job`)
         and
         the other jobs run."""
         loader = self.hydra_context.config_loader
@@ -94,7 +94,7 @@ class BasicSweeper(upstream_sweeper.BasicSweeper):
         """The stand-in job's overrides and config: the marker, plus every override of the
         job that still composes with it (the store's URI, ...)."""
         from pmoloc.errors import one_line
-        from pmoloc.integrations.hydra_callbacks import encode_invalid_job
+        from pmoloc.integrations.sweep_job import encode_invalid_job
 
         loader = self.hydra_context.config_loader
         reason = f"config error: {one_line(exc).removeprefix('MissingConfigException: ')}"

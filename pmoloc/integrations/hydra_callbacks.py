@@ -4,13 +4,15 @@ Registered in ``conf/config.yaml`` (``hydra.callbacks.mlflow_sweep``). In a mult
 callback, in the launching process and before any job starts, creates the experiment and a
 parent run and writes its id and the tracking URI to ``<sweep dir>/mlflow_parent_run_id`` and
 ``mlflow_tracking_uri``; each job (a local process, a joblib worker or a SLURM task) reads them
-and nests its run there (:func:`parent_run_id`), tagged ``pmoloc.job`` = its job number.
+and nests its run there (:func:`pmoloc.integrations.sweep_job.parent_run_id`), tagged
+``pmoloc.job`` = its job number.
 
 **Every job is recorded and the sweep goes on.** A job that fails -- a bad config value, an
 error before its run exists, a failed run -- does not raise out of ``run.py``'s task function
 (an exception would make Hydra's sweeper stop after the batch, and skip ``on_multirun_end``):
-it ends as a FAILED child run with its ``failure_reason`` (:func:`record_failed_job` creates a
-minimal one if the job never got as far as its own run) and the next job starts.
+it ends as a FAILED child run with its ``failure_reason``
+(:func:`~pmoloc.integrations.sweep_job.record_failed_job` creates a minimal one if the job never
+got as far as its own run) and the next job starts.
 
 **The parent never stays RUNNING.** When the sweep ends (:func:`close_sweep`), the children are
 read back from the MLflow store (the only place that knows them all: joblib and SLURM jobs run
@@ -26,7 +28,8 @@ aggregation (``python -m pmoloc.aggregate <parent run id>`` does it afterwards).
 launching process exits any other way with the sweep open, an ``atexit`` hook ends it FAILED.
 Closing is shielded from a second signal (:func:`pmoloc.signals.shielded`).
 
-This module is the only one of ``pmoloc`` that imports Hydra.
+This module and :mod:`pmoloc.integrations.sweep_job` (the job side) are the only ones of
+``pmoloc`` that import Hydra.
 """
 
 from __future__ import annotations
@@ -35,23 +38,17 @@ import atexit
 import logging
 import sys
 import time
-from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from hydra.core.hydra_config import HydraConfig
 from hydra.experimental.callback import Callback
-from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
-from pmoloc.analysis.aggregate import OVERRIDES_TAG, is_bookkeeping, override_key, split_overrides
+from pmoloc.analysis.aggregate import OVERRIDES_TAG, is_bookkeeping
 from pmoloc.errors import one_line
+from pmoloc.integrations.sweep_job import JOB_TAG, PARENT_FILE, SWEPT_FILE, URI_FILE, swept_keys
 
-PARENT_FILE = "mlflow_parent_run_id"
-URI_FILE = "mlflow_tracking_uri"  #: the parent's tracking URI, for jobs that record a failure
-SWEPT_FILE = "swept_keys"  #: the keys a multirun varies, one per line (for child run names)
-JOB_TAG = "pmoloc.job"  #: a sweep child's Hydra job number
 log = logging.getLogger(__name__)
 
 #: the parent runs this process opened and has not closed: run id -> tracking URI
@@ -59,9 +56,6 @@ _open: dict[str, str] = {}
 #: the claims of the sweep directories this process opened (held for the process's life: a
 #: second sweep in the same directory is refused while this one runs)
 _claims: list[Any] = []
-#: the config key of a job whose overrides do not compose (:mod:`hydra_plugins.pmoloc_sweeper`
-#: puts it in their place): the job records itself as FAILED with the reason
-INVALID_JOB_KEY = "pmoloc_invalid_job"
 #: how the last sweep of this process ended (``run.py`` exits non-zero if a job failed)
 last_summary: SweepSummary | None = None
 _atexit_registered = False
@@ -398,157 +392,8 @@ def print_answer(
     return files
 
 
-def swept_keys(config: DictConfig) -> list[str]:
-    """The keys a multirun varies: its command-line overrides that Hydra's parser reads as a
-    sweep (``a=1,2``, ``range(...)``, ``choice(...)``, ``interval(...)``, ``glob(...)``; a list
-    value ``a=[1,2]`` is one value) and the sweeper's ``params`` (a ``sweep=`` config's)."""
-    from hydra.core.override_parser.overrides_parser import OverridesParser
-
-    keys = []
-    for override in OverridesParser.create().parse_overrides(list(config.hydra.overrides.task)):
-        if override.is_sweep_override():
-            keys.append(override.key_or_group)
-    params = OmegaConf.select(config, "hydra.sweeper.params") or {}
-    return keys + [k for k in params if k not in keys]
-
-
-def child_run_name(override_dirname: str, swept: list[str]) -> str:
-    """A sweep child's run name: the swept keys first (in sweep order), then the rest.
-
-    ``"actuator=B,controller=ilmpc,seed=2,smoke=True"`` with ``swept = ["controller", "seed"]``
-    -> ``"controller=ilmpc, seed=2 | actuator=B, smoke=True"``: the MLflow runs table cuts
-    long names, so what tells the children apart comes first. A value with a comma
-    (``values=[50,70]``) stays whole (:func:`pmoloc.analysis.aggregate.split_overrides`).
-    """
-    merged = split_overrides(override_dirname, ",")
-    rank = {k: n for n, k in enumerate(swept)}
-    first = sorted(
-        (i for i in merged if override_key(i) in rank), key=lambda i: rank[override_key(i)]
-    )
-    rest = [i for i in merged if override_key(i) not in rank]
-    return ", ".join(first) + (" | " + ", ".join(rest) if rest and first else ", ".join(rest))
-
-
-def _multirun_job() -> Any:
-    """Hydra's config of the current job if it is a multirun job, else ``None``."""
-    try:
-        hc = HydraConfig.get()
-    except ValueError:  # not under Hydra
-        return None
-    return hc if hc.mode == RunMode.MULTIRUN else None
-
-
-def in_multirun() -> bool:
-    """Whether this is a job of a Hydra multirun."""
-    return _multirun_job() is not None
-
-
 def launched_here() -> bool:
     """Whether this process launched a sweep that is still open (the sequential launcher runs
     its jobs here: a signal to a job is a signal to the sweep; a joblib or SLURM job runs in
     another process)."""
     return bool(_open)
-
-
-def job_number() -> str | None:
-    """The current multirun job's number (``hydra.job.num``), else ``None``."""
-    hc = _multirun_job()
-    return None if hc is None else str(hc.job.num)
-
-
-def task_overrides() -> str:
-    """The job's task overrides joined by spaces, without ``mlflow.*``/``hydra.*`` keys
-    (:func:`pmoloc.analysis.aggregate.is_bookkeeping`).
-
-    Tagged on every run as ``pmoloc.overrides``: :mod:`pmoloc.analysis.aggregate` groups runs by it.
-    """
-    overrides = HydraConfig.get().overrides.task
-    return " ".join(o for o in overrides if not is_bookkeeping(o))[:5000]
-
-
-def sweep_child_name() -> str | None:
-    """The run name of the current multirun job (:func:`child_run_name`), else ``None``."""
-    hc = _multirun_job()
-    if hc is None:
-        return None
-    path = Path(hc.sweep.dir) / SWEPT_FILE
-    swept = path.read_text().split() if path.exists() else []
-    return child_run_name(hc.job.override_dirname, swept)
-
-
-def _sweep_file(name: str) -> str | None:
-    hc = _multirun_job()
-    if hc is None:
-        return None
-    path = Path(hc.sweep.dir) / name
-    return path.read_text().strip() if path.exists() else None
-
-
-def parent_run_id() -> str | None:
-    """The sweep's parent run id inside a multirun job, else ``None``."""
-    return _sweep_file(PARENT_FILE)
-
-
-def record_failed_job(reason: str, tags: Mapping[str, str] | None = None) -> str | None:
-    """Make sure the current multirun job has a child run, FAILED with ``reason`` if it is new.
-
-    A job that failed before its run existed (a bad config value) gets a minimal child run:
-    its name, the code identity, ``pmoloc.overrides``, ``pmoloc.job``, ``failure_reason``,
-    ended FAILED -- in the parent's experiment. A job whose run exists already (the runner
-    ended it) is left alone. Outside a multirun nothing happens.
-
-    Args:
-        reason: one line, e.g. ``"config error: controller.sigma_c: must be > 0, got -1.0"``.
-        tags: more tags for a new run.
-
-    Returns:
-        The id of the run created, else ``None``.
-
-    Raises:
-        Exception: the store's error if it cannot be reached.
-    """
-    parent, uri, job = parent_run_id(), _sweep_file(URI_FILE), job_number()
-    if parent is None or uri is None or job is None:
-        return None
-    from pmoloc.analysis.aggregate import child_runs
-    from pmoloc.tracking.provenance import run_tags
-    from pmoloc.tracking.tracker import MLFLOW_PARENT_RUN_ID, MLFLOW_RUN_NAME
-
-    client = _client(uri)
-    if any(r.data.tags.get(JOB_TAG) == job for r in child_runs(client, parent)):
-        return None
-    all_tags = {
-        **run_tags(),
-        MLFLOW_RUN_NAME: sweep_child_name() or f"job {job}",
-        MLFLOW_PARENT_RUN_ID: parent,
-        JOB_TAG: job,
-        OVERRIDES_TAG: task_overrides(),
-        **(tags or {}),
-        "failure_reason": reason[:5000],
-    }
-    experiment_id = client.get_run(parent).info.experiment_id
-    run_id = client.create_run(experiment_id, tags=all_tags).info.run_id
-    client.set_terminated(run_id, "FAILED")
-    return run_id
-
-
-def encode_invalid_job(overrides: list[str], reason: str) -> str:
-    """The override that stands in for a job whose ``overrides`` do not compose: a job that
-    composes (the base config) and then records itself FAILED with ``reason``
-    (:func:`decode_invalid_job`). Base64: no quoting or interpolation in Hydra's grammar."""
-    import base64
-    import json
-
-    kept = " ".join(o for o in overrides if not is_bookkeeping(o))  # as task_overrides()
-    data = json.dumps({"reason": reason, "overrides": kept})
-    return f"+{INVALID_JOB_KEY}={base64.b32encode(data.encode()).decode().rstrip('=')}"
-
-
-def decode_invalid_job(value: str) -> tuple[str, str]:
-    """``(reason, overrides)`` of :func:`encode_invalid_job`'s value."""
-    import base64
-    import json
-
-    text = str(value)
-    data = json.loads(base64.b32decode(text + "=" * (-len(text) % 8)).decode())
-    return str(data["reason"]), str(data["overrides"])

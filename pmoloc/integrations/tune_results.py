@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import textwrap
 import time
 import warnings
 from collections.abc import Sequence
@@ -243,7 +244,7 @@ def command_parser(command: str) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog=f"{PROG} {command}",
         usage=f"{PROG} {command} STUDY {usage}",
-        description=DESCRIPTIONS[command],
+        description=textwrap.fill(DESCRIPTIONS[command], 90),
         epilog="settings (key=value):\n"
         + "\n".join(f"  {k:20} {SETTINGS_HELP[k]}" for k in keys)
         + "\n\nexit status: 0; 1 for a study that cannot be used; 2 for a usage error.",
@@ -251,7 +252,9 @@ def command_parser(command: str) -> argparse.ArgumentParser:
         allow_abbrev=False,
     )
     parser.add_argument("study", help="the study's name (tune.study of the sweep)")
-    parser.add_argument("settings", nargs="*", metavar="key=value", type=_setting(keys))
+    parser.add_argument(
+        "settings", nargs="*", metavar="key=value", type=_setting(keys), help="the settings below"
+    )
     for key in keys:
         parser.add_argument(
             f"--{key}", dest=f"option_{key}", metavar="VALUE", help=argparse.SUPPRESS
