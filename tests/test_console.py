@@ -82,10 +82,16 @@ class _CountingPlant(SoftActuatorSim):
 
 def test_iteration_0_of_background_learning_says_it_held_the_command(capsys) -> None:
     go = threading.Event()
-    config = LoopConfig(num_init_samples=10, background_learning=True, init_low=0.0,
-                        init_high=120.0)  # fmt: skip
-    result = run_closed_loop(_CountingPlant(go), _SlowFirstFit(go), [np.full(20, 40.0)] * 2,
-                             config, callbacks=[ConsoleTable()])  # fmt: skip
+    config = LoopConfig(
+        num_init_samples=10, background_learning=True, init_low=0.0, init_high=120.0
+    )
+    result = run_closed_loop(
+        _CountingPlant(go),
+        _SlowFirstFit(go),
+        [np.full(20, 40.0)] * 2,
+        config,
+        callbacks=[ConsoleTable()],
+    )
     first, second = result.iterations
     assert 5 <= first.held_steps <= 20 and second.held_steps == 0
     out = capsys.readouterr().out

@@ -55,14 +55,19 @@ def _env() -> dict[str, str]:
 
 #: PILCO's search at pilco_fast's sizes for the figure smoke tests (PILCO's full search makes
 #: fig9a's smoke run the suite's longest; the code path is the same)
-SMALL_PILCO = ("controller.line_searches=10", "controller.max_evals=10",
-               "controller.model.first_iters=60", "controller.model.refit_iters=5")  # fmt: skip
+SMALL_PILCO = (
+    "controller.line_searches=10",
+    "controller.max_evals=10",
+    "controller.model.first_iters=60",
+    "controller.model.refit_iters=5",
+)
 
 
 def with_small_pilco(fig):
     """``fig`` with :data:`SMALL_PILCO` after every PILCO run's overrides."""
-    runs = tuple((label, (*o, *SMALL_PILCO) if "controller=pilco" in o else o)
-                 for label, o in fig.runs)  # fmt: skip
+    runs = tuple(
+        (label, (*o, *SMALL_PILCO) if "controller=pilco" in o else o) for label, o in fig.runs
+    )
     return dataclasses.replace(fig, runs=runs)
 
 
@@ -72,8 +77,9 @@ def test_figure_runs_in_smoke_mode_and_writes_figure_and_report(
 ) -> None:
     monkeypatch.setitem(ENTRIES, fid, with_small_pilco(ENTRIES[fid]))
     uri = new_store(tmp_path / "mlflow.db")
-    (res,) = run_figures([fid], ["smoke=true", f"mlflow.tracking_uri={uri}"], tmp_path / "out",
-                         seeds=1, jobs=1)  # fmt: skip
+    (res,) = run_figures(
+        [fid], ["smoke=true", f"mlflow.tracking_uri={uri}"], tmp_path / "out", seeds=1, jobs=1
+    )
     fig = FIGURES[fid]
     assert set(res.rows) == {label for label, _ in fig.runs} and res.seeds == (0,)
     assert res.claim is not None and res.claim.verdict in VERDICTS
@@ -83,8 +89,14 @@ def test_figure_runs_in_smoke_mode_and_writes_figure_and_report(
     assert all(label in report for label, _ in fig.runs) and "**Verdict: " in report
     assert parse_header(report)["smoke"].startswith("yes")
     assert report_problems(fid, report, tmp_path / "out") == []  # complete: every table
-    for section in ("### Deciding tests", "p (Holm)", "SESOI", "### Power analysis",
-                    "The paper: ", "Before → now: "):  # fmt: skip
+    for section in (
+        "### Deciding tests",
+        "p (Holm)",
+        "SESOI",
+        "### Power analysis",
+        "The paper: ",
+        "Before → now: ",
+    ):
         assert section in report, section
     for paper in fig.paper.values():  # the paper's numbers stand beside ours
         assert all(f"(paper {v:.2f})" in report for v in paper.values())
@@ -122,16 +134,27 @@ def test_experiments_cli_runs_seeds_in_its_own_directory_and_leaves_the_checkout
 ) -> None:
     """`python -m experiments fig9d seeds=3 smoke=true`: exit 0, says where it wrote, n = 3
     and a verdict in the report, and nothing written to the repository."""
-    before = subprocess.run(["git", "status", "--porcelain"], cwd=ROOT, capture_output=True,
-                            text=True).stdout  # fmt: skip
+    before = subprocess.run(
+        ["git", "status", "--porcelain"], cwd=ROOT, capture_output=True, text=True
+    ).stdout
     reports_before = {p: p.stat().st_mtime_ns for p in (ROOT / "reports").rglob("*")}
     new_store(tmp_path / "mlflow.db", cwd=tmp_path)  # the store the command would create there
     proc = subprocess.run(
-        [sys.executable, "-m", "experiments", "fig9d", "seeds=3", "smoke=true",
-         f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}"],
-        cwd=tmp_path, env={**_env(), "PYTHONPATH": str(ROOT)}, capture_output=True, text=True,
+        [
+            sys.executable,
+            "-m",
+            "experiments",
+            "fig9d",
+            "seeds=3",
+            "smoke=true",
+            f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}",
+        ],
+        cwd=tmp_path,
+        env={**_env(), "PYTHONPATH": str(ROOT)},
+        capture_output=True,
+        text=True,
         timeout=600,
-    )  # fmt: skip
+    )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     m = re.search(r"^wrote (\S+) ", proc.stdout, re.MULTILINE)
     assert m, proc.stdout
@@ -142,8 +165,12 @@ def test_experiments_cli_runs_seeds_in_its_own_directory_and_leaves_the_checkout
     assert runs.count("| 3 |") == 2  # both runs over n = 3 seeds
     assert re.search(r"\*\*Verdict: (reproduced|contradicted|inconclusive)\.\*\*", report)
     assert parse_header(report)["seeds"] == "0-2"
-    assert subprocess.run(["git", "status", "--porcelain"], cwd=ROOT, capture_output=True,
-                          text=True).stdout == before  # fmt: skip
+    assert (
+        subprocess.run(
+            ["git", "status", "--porcelain"], cwd=ROOT, capture_output=True, text=True
+        ).stdout
+        == before
+    )
     assert {p: p.stat().st_mtime_ns for p in (ROOT / "reports").rglob("*")} == reports_before
 
 
@@ -191,39 +218,84 @@ def test_update_reports_is_refused_with_uncommitted_code(tmp_path: Path) -> None
     assert proc.returncode == 2, proc.stdout + proc.stderr
     assert "uncommitted changes" in proc.stderr and "pmoloc/scratch.py" in proc.stderr
     assert "--allow-dirty" in proc.stderr
-    assert subprocess.run(["git", "status", "--porcelain", "reports"], cwd=clone,
-                          capture_output=True, text=True).stdout == ""  # fmt: skip
+    assert (
+        subprocess.run(
+            ["git", "status", "--porcelain", "reports"], cwd=clone, capture_output=True, text=True
+        ).stdout
+        == ""
+    )
 
 
-def _fake_report(fid: str, source: dict[str, str], dirty: str = "no", smoke: str = "no",
-                 directory: Path | None = None, depends: dict | None = None) -> str:  # fmt: skip
+def _fake_report(
+    fid: str,
+    source: dict[str, str],
+    dirty: str = "no",
+    smoke: str = "no",
+    directory: Path | None = None,
+    depends: dict | None = None,
+) -> str:
     """A complete report of ``fid`` (title, summary, a runs-table row per run); with
     ``directory``, also its PNG and dependency record (``depends``: entries of it)."""
-    verdict = (f"**Finding (inconclusive).** Nowhere: the claim of {fid}." if fid in STUDIES else
-               f"**Verdict: inconclusive.** Claim tested: the claim of {fid}.")  # fmt: skip
+    verdict = (
+        f"**Finding (inconclusive).** Nowhere: the claim of {fid}."
+        if fid in STUDIES
+        else f"**Verdict: inconclusive.** Claim tested: the claim of {fid}."
+    )
     fig = ENTRIES[fid]
     digest = ""
     if directory is not None:
         (directory / fid).mkdir(parents=True, exist_ok=True)
         shutil.copyfile(ROOT / "reports" / "fig9d" / "fig9d.png", directory / fid / f"{fid}.png")
-        dep = {"format": runcache.FORMAT, "figure": figure_hash(fig), "seeds": fig.seeds,
-               "overrides": [], "modules": {}, "code": {}, "conf": {}, "data": {},
-               **(depends or {})}  # fmt: skip
+        dep = {
+            "format": runcache.FORMAT,
+            "figure": figure_hash(fig),
+            "seeds": fig.seeds,
+            "overrides": [],
+            "modules": {},
+            "code": {},
+            "conf": {},
+            "data": {},
+            **(depends or {}),
+        }
         text = json.dumps(dep)
         (directory / fid / DEPENDS).write_text(text)
         digest = depends_digest(text)
-    grid = (["### Conditions: x", "", "| a \\ b | c |", "|---|---|",
-             *(f"| {row} | 1 [0, 2] **inconclusive** |" for row, _ in fig.study.rows), ""]
-            if fig.study is not None else [])  # fmt: skip
-    return "\n".join([
-        f"## {fid}: {fig.title}", "",
-        "source: " + " ".join(f"{d}={source[d]}" for d in CODE_DIRS), f"depends: {digest}",
-        f"seeds: 0-{fig.seeds - 1}", "generated: now", f"dirty: {dirty}", f"smoke: {smoke}", "",
-        "<!-- summary -->", verdict, "<!-- /summary -->", "", *grid,
-        f"### Runs: over seeds 0-{fig.seeds - 1}", "", "| run | n | mean err (°) |",
-        "|---|---|---|",
-        *(f"| {label} | {fig.seeds} | 1.00 |" for label, _ in fig.runs), "",
-    ])  # fmt: skip
+    grid = (
+        [
+            "### Conditions: x",
+            "",
+            "| a \\ b | c |",
+            "|---|---|",
+            *(f"| {row} | 1 [0, 2] **inconclusive** |" for row, _ in fig.study.rows),
+            "",
+        ]
+        if fig.study is not None
+        else []
+    )
+    return "\n".join(
+        [
+            f"## {fid}: {fig.title}",
+            "",
+            "source: " + " ".join(f"{d}={source[d]}" for d in CODE_DIRS),
+            f"depends: {digest}",
+            f"seeds: 0-{fig.seeds - 1}",
+            "generated: now",
+            f"dirty: {dirty}",
+            f"smoke: {smoke}",
+            "",
+            "<!-- summary -->",
+            verdict,
+            "<!-- /summary -->",
+            "",
+            *grid,
+            f"### Runs: over seeds 0-{fig.seeds - 1}",
+            "",
+            "| run | n | mean err (°) |",
+            "|---|---|---|",
+            *(f"| {label} | {fig.seeds} | 1.00 |" for label, _ in fig.runs),
+            "",
+        ]
+    )
 
 
 def test_check_reports_names_stale_dirty_smoke_and_missing_reports(tmp_path: Path) -> None:
@@ -239,17 +311,28 @@ def test_check_reports_names_stale_dirty_smoke_and_missing_reports(tmp_path: Pat
             depends={"conf": {"conf/plant/gp_surrogate.yaml": "0"}},
         )
     )
-    (tmp_path / "fig5.md").write_text(_fake_report("fig5", head, dirty="yes (pmoloc/x.py)",
-                                                   directory=tmp_path))  # fmt: skip
+    (tmp_path / "fig5.md").write_text(
+        _fake_report("fig5", head, dirty="yes (pmoloc/x.py)", directory=tmp_path)
+    )
     (tmp_path / "fig6.md").write_text(_fake_report("fig6", head, smoke="yes", directory=tmp_path))
     (tmp_path / "fig9e.md").unlink()
-    (tmp_path / "study-cost.md").write_text(_fake_report(
-        "study-cost", head, directory=tmp_path,
-        depends={"modules": {"pmoloc.loop": runcache.module_hash("pmoloc.loop"),
-                             "pmoloc.models.gp": "0"}}))  # fmt: skip
+    (tmp_path / "study-cost.md").write_text(
+        _fake_report(
+            "study-cost",
+            head,
+            directory=tmp_path,
+            depends={
+                "modules": {
+                    "pmoloc.loop": runcache.module_hash("pmoloc.loop"),
+                    "pmoloc.models.gp": "0",
+                }
+            },
+        )
+    )
     (tmp_path / "study-ilmpc.md").unlink()
-    (tmp_path / "fig7.md").write_text(_fake_report("fig7", head, directory=tmp_path,
-                                                   depends={"seeds": 2}))  # fmt: skip
+    (tmp_path / "fig7.md").write_text(
+        _fake_report("fig7", head, directory=tmp_path, depends={"seeds": 2})
+    )
     stale = dict(check_reports(tmp_path))
     assert set(stale) == {"fig3a", "fig5", "fig6", "fig7", "fig9e", "study-cost", "study-ilmpc"}
     assert stale["study-cost"] == "changed since: pmoloc/models/gp.py"
@@ -305,8 +388,10 @@ def test_a_regeneration_from_the_cache_keeps_the_last_full_run_line(tmp_path: Pa
     write_summary(tmp_path, all_wall_s=90.0, compute_s=2400.0, cached=500, distinct=500)
     text = (tmp_path / "summary.md").read_text()
     assert full in text
-    assert "Last regeneration (`python -m experiments all`): 1.5 min wall time, 500 of 500 " \
-           "distinct runs read from the run cache" in text  # fmt: skip
+    assert (
+        "Last regeneration (`python -m experiments all`): 1.5 min wall time, 500 of 500 "
+        "distinct runs read from the run cache" in text
+    )
     assert "40.0 min of compute when they were made" in text
     write_summary(tmp_path)  # a run of some entries keeps both lines
     assert full in (tmp_path / "summary.md").read_text()
@@ -350,15 +435,24 @@ def test_summary_tables_the_verdicts_before_and_now(tmp_path: Path) -> None:
     for fid in ENTRIES:
         (tmp_path / f"{fid}.md").write_text(_fake_report(fid, head))
     why = "Holm: 1 test(s) with raw p < 0.05 do not survive"
-    fig = _fake_report("fig9b", head).replace(
-        "**Verdict: inconclusive.**", "**Verdict: inconclusive.** (*underpowered*)").replace(
-        "<!-- /summary -->", f"\nBefore → now: reproduced → inconclusive — {why}.\n"
-        "<!-- /summary -->")  # fmt: skip
+    fig = (
+        _fake_report("fig9b", head)
+        .replace("**Verdict: inconclusive.**", "**Verdict: inconclusive.** (*underpowered*)")
+        .replace(
+            "<!-- /summary -->",
+            f"\nBefore → now: reproduced → inconclusive — {why}.\n<!-- /summary -->",
+        )
+    )
     (tmp_path / "fig9b.md").write_text(fig)
-    study = _fake_report("study-horizon", head).replace(
-        "**Finding (inconclusive).**", "**Finding (mixed).**").replace(
-        "<!-- /summary -->", "\nBefore → now: reproduced → mixed — surviving results point "
-        "both ways.\n<!-- /summary -->")  # fmt: skip
+    study = (
+        _fake_report("study-horizon", head)
+        .replace("**Finding (inconclusive).**", "**Finding (mixed).**")
+        .replace(
+            "<!-- /summary -->",
+            "\nBefore → now: reproduced → mixed — surviving results point "
+            "both ways.\n<!-- /summary -->",
+        )
+    )
     (tmp_path / "study-horizon.md").write_text(study)
     text = write_summary(tmp_path).read_text()
     assert "## Verdicts before → now" in text
@@ -404,12 +498,20 @@ def test_usage_errors(capsys: pytest.CaptureFixture[str]) -> None:
 @pytest.mark.process
 @pytest.mark.parametrize(
     ("module", "words"),
-    [("experiments", "--update-reports"), ("pmoloc.aggregate", "--tracking-uri"),
-     ("pmoloc.tune", "export")],
-)  # fmt: skip
+    [
+        ("experiments", "--update-reports"),
+        ("pmoloc.aggregate", "--tracking-uri"),
+        ("pmoloc.tune", "export"),
+    ],
+)
 def test_every_command_answers_help(module: str, words: str) -> None:
-    proc = subprocess.run([sys.executable, "-m", module, "--help"], capture_output=True,
-                          text=True, timeout=120, cwd=ROOT)  # fmt: skip
+    proc = subprocess.run(
+        [sys.executable, "-m", module, "--help"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=ROOT,
+    )
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.startswith(f"usage: python -m {module}") and words in proc.stdout
 
@@ -445,9 +547,13 @@ def test_launcher_configs_compose(launcher: str) -> None:
 
 def test_a_failed_run_fails_its_figure_without_a_report(tmp_path: Path) -> None:
     uri = new_store(tmp_path / "mlflow.db")
-    (res,) = run_figures(["fig7"], ["smoke=true", "controller.sigma_c=-1",
-                                    f"mlflow.tracking_uri={uri}"], tmp_path / "out", seeds=2,
-                         jobs=1)  # fmt: skip
+    (res,) = run_figures(
+        ["fig7"],
+        ["smoke=true", "controller.sigma_c=-1", f"mlflow.tracking_uri={uri}"],
+        tmp_path / "out",
+        seeds=2,
+        jobs=1,
+    )
     assert res.claim is None and res.report is None and len(res.failed) == 2
     assert "controller.sigma_c" in res.failed[0]
     assert not (tmp_path / "out" / "fig7.md").exists()

@@ -58,8 +58,12 @@ def stderr_lines(cli: Cli) -> list[str]:
 def bad_job_sweep(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory):
     joblib = ["hydra/launcher=joblib", "hydra.launcher.n_jobs=2"]
     launcher = joblib if request.param == "joblib" else []
-    cli = run_cli(tmp_path_factory.mktemp(f"sweep-{request.param}"), *SIGMA_SWEEP, *launcher,
-                  out_key="hydra.sweep.dir")  # fmt: skip
+    cli = run_cli(
+        tmp_path_factory.mktemp(f"sweep-{request.param}"),
+        *SIGMA_SWEEP,
+        *launcher,
+        out_key="hydra.sweep.dir",
+    )
     return cli
 
 
@@ -86,8 +90,9 @@ def test_an_invalid_job_is_a_failed_child_and_the_sweep_goes_on(bad_job_sweep: C
     assert len(summary) == 1, _describe(cli)
     assert re.fullmatch(
         r"2 of 3 jobs finished, 1 failed: job 1 controller\.sigma_c=-1 smoke=True: "
-        r"config error: controller\.sigma_c: .*", summary[0]
-    ), summary  # fmt: skip
+        r"config error: controller\.sigma_c: .*",
+        summary[0],
+    ), summary
     assert "Traceback" not in cli.proc.stderr
 
 
@@ -98,8 +103,9 @@ def test_the_aggregate_covers_the_jobs_that_finished(bad_job_sweep: Cli, tmp_pat
     client = bad_job_sweep.client()
     got = Path(client.download_artifacts(parent.info.run_id, "aggregate.csv", str(tmp_path)))
     rows = {r["group"]: r for r in csv.DictReader(io.StringIO(got.read_text()))}
-    n = {g.split()[0]: (r["runs"], r["failed"], r["mean_tracking_error.n"])
-         for g, r in rows.items()}  # fmt: skip
+    n = {
+        g.split()[0]: (r["runs"], r["failed"], r["mean_tracking_error.n"]) for g, r in rows.items()
+    }
     assert n == {
         "controller.sigma_c=0.1": ("1", "0", "1"),
         "controller.sigma_c=0.3": ("1", "0", "1"),
@@ -108,8 +114,11 @@ def test_the_aggregate_covers_the_jobs_that_finished(bad_job_sweep: Cli, tmp_pat
 
 
 #: a controller whose valve sticks at its first decision (a rig's failure)
-BOOM = controller_module("Boom", imports="from pmoloc.errors import PlantFault",
-                         act='raise PlantFault("valve stuck at 40 kPa")')  # fmt: skip
+BOOM = controller_module(
+    "Boom",
+    imports="from pmoloc.errors import PlantFault",
+    act='raise PlantFault("valve stuck at 40 kPa")',
+)
 
 
 @pytest.mark.process
@@ -119,8 +128,13 @@ def test_a_failed_run_is_a_failed_child_and_the_sweep_goes_on(
     """A run that fails on the plant (not a config error) ends FAILED, the next job runs."""
     (tmp_path / "boom.py").write_text(BOOM)
     monkeypatch.setenv("PYTHONPATH", str(tmp_path))
-    cli = run_cli(tmp_path, "-m", "controller._target_=boom.Boom,pmoloc.config.build.build_pmoloc",
-                  "smoke=true", out_key="hydra.sweep.dir")  # fmt: skip
+    cli = run_cli(
+        tmp_path,
+        "-m",
+        "controller._target_=boom.Boom,pmoloc.config.build.build_pmoloc",
+        "smoke=true",
+        out_key="hydra.sweep.dir",
+    )
     assert cli.proc.returncode == 1, _describe(cli)
     parent, children = parent_and_children(cli)
     assert [r.info.status for r in children] == ["FAILED", "FINISHED"]
@@ -151,11 +165,20 @@ def start(tmp: Path, *args: str) -> tuple[subprocess.Popen, Path, Path]:
     new_store(tmp / "mlflow.db", cwd=ROOT)
     with open(out, "w") as fo, open(err, "w") as fe:
         proc = subprocess.Popen(
-            [sys.executable, "run.py", *args, f"mlflow.tracking_uri=sqlite:///{tmp / 'mlflow.db'}",
-             f"hydra.sweep.dir={tmp / 'out'}"],
-            cwd=ROOT, env=clean_env(), stdout=fo, stderr=fe, text=True,
+            [
+                sys.executable,
+                "run.py",
+                *args,
+                f"mlflow.tracking_uri=sqlite:///{tmp / 'mlflow.db'}",
+                f"hydra.sweep.dir={tmp / 'out'}",
+            ],
+            cwd=ROOT,
+            env=clean_env(),
+            stdout=fo,
+            stderr=fe,
+            text=True,
             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
-        )  # fmt: skip
+        )
     return proc, out, err
 
 
@@ -186,8 +209,14 @@ def check_killed(cli: Cli) -> None:
 
 #: jobs of 8 iterations (a smoke run's 3 can end before the signal lands: a signal that arrives
 #: while a finished run saves its results is absorbed, and the run stays FINISHED)
-LONGER_JOBS = ("-m", "seed=0,1,2", "reference.num_steps=8", "reference.step_duration_s=2",
-               "loop.num_init_samples=40", "controller.model.first_iters=20")  # fmt: skip
+LONGER_JOBS = (
+    "-m",
+    "seed=0,1,2",
+    "reference.num_steps=8",
+    "reference.step_duration_s=2",
+    "loop.num_init_samples=40",
+    "controller.model.first_iters=20",
+)
 
 
 @pytest.mark.process
@@ -202,8 +231,9 @@ def test_sigterm_to_a_sequential_multirun_kills_the_sweep(tmp_path: Path) -> Non
 @pytest.mark.slow
 @pytest.mark.process
 def test_sigint_to_a_joblib_multirun_kills_the_sweep(tmp_path: Path) -> None:
-    cli = signal_when_a_job_runs(tmp_path, signal.SIGINT, *LONGER_JOBS,
-                                 "hydra/launcher=joblib", "hydra.launcher.n_jobs=2")  # fmt: skip
+    cli = signal_when_a_job_runs(
+        tmp_path, signal.SIGINT, *LONGER_JOBS, "hydra/launcher=joblib", "hydra.launcher.n_jobs=2"
+    )
     check_killed(cli)
 
 
@@ -244,8 +274,9 @@ def test_a_bad_value_is_refused_before_anything_is_logged(refused, args, key) ->
 
 @pytest.mark.process
 def test_an_unknown_sweep_is_an_error_naming_the_sweeps(tmp_path: Path) -> None:
-    cli = run_cli(tmp_path, "-m", "sweep=nosuch", "smoke=true", out_key="hydra.sweep.dir",
-                  store=False)  # fmt: skip
+    cli = run_cli(
+        tmp_path, "-m", "sweep=nosuch", "smoke=true", out_key="hydra.sweep.dir", store=False
+    )
     assert cli.proc.returncode == 2, _describe(cli)  # a config Hydra cannot compose: a bad value
     err = cli.proc.stderr
     assert "Could not find 'sweep/nosuch'" in err
@@ -288,7 +319,10 @@ def test_zero_size_steps_are_null_and_a_zero_reference_is_finite(tmp_path: Path)
     assert first["overshoot_pct"] is not None and first["rise_time_s"] is not None
     assert (zero["rise_time_s"], zero["settling_time_s"], zero["overshoot_pct"]) == (None,) * 3
     assert (summary["rise_time_s"], summary["settling_time_s"], summary["overshoot_pct"]) == (
-        None, None, None)  # fmt: skip
+        None,
+        None,
+        None,
+    )
     for it in summary["iterations"][1:]:  # references at 0°: e / 1°
         assert it["relative_error"] == pytest.approx(it["tracking_error"] / 1.0)
     (run,) = cli.runs()

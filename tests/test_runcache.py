@@ -175,8 +175,11 @@ def test_a_figure_run_twice_computes_nothing_the_second_time(cached: dict) -> No
         )
     client = mlflow.MlflowClient(cached["uri"])
     exp = client.get_experiment_by_name("figure-fig9d")
-    parents = [r for r in client.search_runs([exp.experiment_id])
-               if "mlflow.parentRunId" not in r.data.tags]  # fmt: skip
+    parents = [
+        r
+        for r in client.search_runs([exp.experiment_id])
+        if "mlflow.parentRunId" not in r.data.tags
+    ]
     assert sorted(r.data.tags["cache_hits"] for r in parents) == ["0 of 2", "2 of 2"]
 
 
@@ -186,8 +189,9 @@ def test_no_cache_recomputes_the_same_numbers(cached: dict) -> None:
     (fresh,) = run_figures(["fig9d"], cached["args"][1], tmp / "nocache", seeds=1, jobs=1)
     assert fresh.hits == 0
     first = cached["first"][1]
-    assert _untimed_csv(tmp / "nocache" / "fig9d" / "runs.csv") == \
-        _untimed_csv(tmp / "first" / "fig9d" / "runs.csv")  # fmt: skip
+    assert _untimed_csv(tmp / "nocache" / "fig9d" / "runs.csv") == _untimed_csv(
+        tmp / "first" / "fig9d" / "runs.csv"
+    )
     dep_a = json.loads((tmp / "nocache" / "fig9d" / DEPENDS).read_text())
     dep_b = json.loads((tmp / "first" / "fig9d" / DEPENDS).read_text())
     assert (
@@ -209,14 +213,17 @@ def test_no_cache_recomputes_the_same_numbers(cached: dict) -> None:
 def test_every_run_records_its_identity_as_an_mlflow_tag(cached: dict) -> None:
     client = mlflow.MlflowClient(cached["uri"])
     exp = client.get_experiment_by_name("figure-fig9a")
-    children = [r for r in client.search_runs([exp.experiment_id])
-                if "mlflow.parentRunId" in r.data.tags]  # fmt: skip
+    children = [
+        r for r in client.search_runs([exp.experiment_id]) if "mlflow.parentRunId" in r.data.tags
+    ]
     dep = json.loads((cached["tmp"] / "first" / "fig9a" / DEPENDS).read_text())
     assert sorted(r.data.tags["run_identity"] for r in children) == sorted(
         k for keys in dep["runs"].values() for k in keys
     )
-    drawn = {r.data.tags["label"]: {a.path for a in client.list_artifacts(r.info.run_id)}
-             for r in children}  # fmt: skip
+    drawn = {
+        r.data.tags["label"]: {a.path for a in client.list_artifacts(r.info.run_id)}
+        for r in children
+    }
     assert all("tracking.png" in arts for arts in drawn.values())  # seed 0: the one drawn
 
 
@@ -356,16 +363,33 @@ def test_an_interrupted_figure_leaves_no_worker_and_no_traceback(how: str, tmp_p
     }
     env["PMOLOC_RUN_CACHE"] = str(tmp_path / "cache")
     proc = subprocess.Popen(
-        [sys.executable, "-m", "experiments", "fig9a", "smoke=true", "seeds=2", "jobs=2",
-         f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}", "--out", str(tmp_path / "o")],
-        cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        [
+            sys.executable,
+            "-m",
+            "experiments",
+            "fig9a",
+            "smoke=true",
+            "seeds=2",
+            "jobs=2",
+            f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}",
+            "--out",
+            str(tmp_path / "o"),
+        ],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
         start_new_session=True,
-    )  # fmt: skip
+    )
     workers: list[int] = []
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and proc.poll() is None:
-        workers = [c for c in _children(proc.pid) if "spawn_main" in
-                   Path(f"/proc/{c}/cmdline").read_text(errors="replace")]  # fmt: skip
+        workers = [
+            c
+            for c in _children(proc.pid)
+            if "spawn_main" in Path(f"/proc/{c}/cmdline").read_text(errors="replace")
+        ]
         if len(workers) == 2:
             break
         time.sleep(0.5)
@@ -400,8 +424,9 @@ def test_smoke_caps_pilcos_search_and_keeps_its_settings_otherwise() -> None:
 
 def test_a_smoke_figure_runs_two_seeds_and_draws_only_the_first(tmp_path: Path) -> None:
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
-    (res,) = run_figures(["fig7"], ["smoke=true", f"mlflow.tracking_uri={uri}"], tmp_path / "o",
-                         jobs=1)  # fmt: skip
+    (res,) = run_figures(
+        ["fig7"], ["smoke=true", f"mlflow.tracking_uri={uri}"], tmp_path / "o", jobs=1
+    )
     assert res.seeds == (0, 1)
     client = mlflow.MlflowClient(uri)
     exp = client.get_experiment_by_name("figure-fig7")

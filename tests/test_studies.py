@@ -40,16 +40,20 @@ def _cmp(diff: float, spread: float = 0.1):
 
 
 def test_finding_says_where_the_claim_holds_where_it_is_reversed_and_the_rest() -> None:
-    cells = [[("N=10, latent", _cmp(-1.0)), ("N=10, total", _cmp(0.0, 2.0))],
-             [("N=120, latent", _cmp(0.8)), ("N=120, total", _cmp(0.01, 0.1))]]  # fmt: skip
+    cells = [
+        [("N=10, latent", _cmp(-1.0)), ("N=10, total", _cmp(0.0, 2.0))],
+        [("N=120, latent", _cmp(0.8)), ("N=120, total", _cmp(0.01, 0.1))],
+    ]
     f = finding("the saturating cost tracks better", "sat − quad, error (°), < 0", cells, "°")
     assert f.verdict == "mixed"  # surviving conditions point both ways
     assert f.verdicts == (("reproduced", "inconclusive"), ("contradicted", "equivalent"))
     assert f.decision.roles == ("for", "open", "against", "equivalent")
     s = f.sentence
-    assert s.startswith("The paper's claim that the saturating cost tracks better holds under 1 "
-                        "of the 4 tried conditions (sat − quad, error (°), < 0; Holm over the 4 "
-                        "conditions, SESOI ±0.5°): N=10, latent (-1.00°")  # fmt: skip
+    assert s.startswith(
+        "The paper's claim that the saturating cost tracks better holds under 1 "
+        "of the 4 tried conditions (sat − quad, error (°), < 0; Holm over the 4 "
+        "conditions, SESOI ±0.5°): N=10, latent (-1.00°"
+    )
     assert "reversed under N=120, latent (+0.80°" in s and "1 show an effect within ±SESOI" in s
     assert "the other 1 decide nothing" in s and "N=10, total (" not in s and s.endswith(".")
     np.testing.assert_allclose(f.estimate, [[-1.0, 0.0], [0.8, 0.01]], atol=1e-12)
@@ -85,8 +89,12 @@ def test_a_lone_raw_hit_does_not_survive_holm_over_the_conditions() -> None:
 
 
 def _row(err: float, overshoot: float = 3.0) -> dict:
-    return {"mean_tracking_error": err, "overshoot_pct": overshoot, "final_tracking_error": err,
-            "iterations": [{"tracking_error": err}] * 5}  # fmt: skip
+    return {
+        "mean_tracking_error": err,
+        "overshoot_pct": overshoot,
+        "final_tracking_error": err,
+        "iterations": [{"tracking_error": err}] * 5,
+    }
 
 
 def test_study_cost_judges_every_condition_from_its_own_runs() -> None:
@@ -130,8 +138,9 @@ def test_every_study_runs_in_smoke_mode_and_writes_report_heatmap_and_finding(
 ) -> None:
     monkeypatch.setitem(ENTRIES, sid, _mini(sid))
     uri = new_store(tmp_path / "mlflow.db")
-    (res,) = run_figures([sid], ["smoke=true", f"mlflow.tracking_uri={uri}"], tmp_path / "out",
-                         seeds=2, jobs=1)  # fmt: skip
+    (res,) = run_figures(
+        [sid], ["smoke=true", f"mlflow.tracking_uri={uri}"], tmp_path / "out", seeds=2, jobs=1
+    )
     assert res.claim is not None and res.claim.verdict in VERDICTS, res.failed
     source = STUDIES[sid].source  # "The paper's claim", or "The hypothesis" beyond the paper
     assert res.claim.finding.sentence.startswith(f"{source} that ")
@@ -166,8 +175,10 @@ def _m_rows(random_err, grid_err) -> dict:
     rows = {}  # noise varies with M too: equal slopes in every seed would decide nothing
     for kind, errs in (("random", random_err), ("grid", grid_err)):
         for m, e in zip((12, 120, 1200), errs, strict=True):
-            rows[f"M={m}, {kind}"] = [{"mean_tracking_error": e + 0.1 * np.sin(s + m),
-                                       "compute_time_s": 1.0 + s} for s in range(6)]  # fmt: skip
+            rows[f"M={m}, {kind}"] = [
+                {"mean_tracking_error": e + 0.1 * np.sin(s + m), "compute_time_s": 1.0 + s}
+                for s in range(6)
+            ]
     return rows
 
 
@@ -193,11 +204,16 @@ def test_runs_shared_by_several_figures_are_found_from_their_identities() -> Non
         fig = FIGURES[fid]
         for label, overrides in fig.runs:
             cfg = compose_run([*fig.common, *overrides, "seed=0"])
-            tasks.append(Task(fid, label, (), 0, "", "", False,
-                              identity=runcache.identity(cfg).as_dict()))  # fmt: skip
+            tasks.append(
+                Task(fid, label, (), 0, "", "", False, identity=runcache.identity(cfg).as_dict())
+            )
     shared = shared_runs(tasks)
-    assert sorted(shared["fig5"]["A"]) == ["fig9a: PMOLOC", "fig9b: M=120, random",
-                                           "fig9c: PMOLOC", "fig9d: saturating"]  # fmt: skip
+    assert sorted(shared["fig5"]["A"]) == [
+        "fig9a: PMOLOC",
+        "fig9b: M=120, random",
+        "fig9c: PMOLOC",
+        "fig9d: saturating",
+    ]
     assert sorted(shared["fig3a"]["PMOLOC"]) == ["fig3b: σc=0.1", "fig3c: λ=0.1"]
     assert "fig5: A" in shared["fig9d"]["saturating"]
     assert "PILCO" not in shared.get("fig9a", {}) and "quadratic" not in shared["fig9d"]
@@ -205,17 +221,30 @@ def test_runs_shared_by_several_figures_are_found_from_their_identities() -> Non
 
 def _synthetic_row(rng: np.random.Generator, seed: int) -> dict:
     """A run's summary with every metric a claim reads (random, positive, seeded)."""
-    its = [{"tracking_error": float(rng.gamma(4.0, 1.0)), "relative_error": float(
-        rng.uniform(0.0, 0.1)), "num_data": 10 + 5 * i} for i in range(6)]  # fmt: skip
+    its = [
+        {
+            "tracking_error": float(rng.gamma(4.0, 1.0)),
+            "relative_error": float(rng.uniform(0.0, 0.1)),
+            "num_data": 10 + 5 * i,
+        }
+        for i in range(6)
+    ]
     hit = int(rng.integers(0, 6)) if rng.random() < 0.6 else None
-    return {"seed": seed, "mean_tracking_error": float(rng.gamma(4.0, 1.0)),
-            "final_tracking_error": float(rng.gamma(3.0, 1.0)),
-            "overshoot_pct": float(rng.lognormal(1.0, 0.8)),
-            "settling_time_s": float(rng.uniform(0.2, 2.5)), "step_duration_s": 3.0,
-            "converged": int(hit is not None), "converged_iteration": hit,
-            "sustained_iteration": hit if rng.random() < 0.5 else None,
-            "compute_time_s": float(rng.uniform(1, 2)), "policy_time_s": float(rng.uniform(1, 2)),
-            "model_rmse_deg_mean": float(rng.uniform(0.3, 0.6)), "iterations": its}  # fmt: skip
+    return {
+        "seed": seed,
+        "mean_tracking_error": float(rng.gamma(4.0, 1.0)),
+        "final_tracking_error": float(rng.gamma(3.0, 1.0)),
+        "overshoot_pct": float(rng.lognormal(1.0, 0.8)),
+        "settling_time_s": float(rng.uniform(0.2, 2.5)),
+        "step_duration_s": 3.0,
+        "converged": int(hit is not None),
+        "converged_iteration": hit,
+        "sustained_iteration": hit if rng.random() < 0.5 else None,
+        "compute_time_s": float(rng.uniform(1, 2)),
+        "policy_time_s": float(rng.uniform(1, 2)),
+        "model_rmse_deg_mean": float(rng.uniform(0.3, 0.6)),
+        "iterations": its,
+    }
 
 
 @pytest.mark.parametrize("fid", list(ENTRIES))

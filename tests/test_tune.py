@@ -30,20 +30,34 @@ BAD = {"controller.sigma_c": 0.01, "controller.error_gain": 0.5}  # far from the
 def run_py(*args: str, timeout: float = 240) -> subprocess.CompletedProcess:
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     env.pop("MLFLOW_TRACKING_URI", None)
-    return subprocess.run([sys.executable, "run.py", *args], cwd=ROOT, env=env,
-                          capture_output=True, text=True, timeout=timeout)  # fmt: skip
+    return subprocess.run(
+        [sys.executable, "run.py", *args],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
 def tune_sweep(tmp: Path, name: str, trials: int, *extra: str) -> subprocess.CompletedProcess:
     bad = ",".join(f"{k}:{v}" for k, v in BAD.items())
     enqueue = f"[{{controller.sigma_c:0.1,controller.error_gain:0.1}},{{{bad}}}]"
     return run_py(
-        "-m", "+tune=pmoloc", "hydra/sweeper=optuna", "smoke=true", "actuator=A",
-        f"tune.trials={trials}", "tune.seeds=[1000,1001]", f"tune.enqueue={enqueue}",
-        "tune.pruner.n_startup_trials=1", "tune.pruner.n_warmup_steps=1",
+        "-m",
+        "+tune=pmoloc",
+        "hydra/sweeper=optuna",
+        "smoke=true",
+        "actuator=A",
+        f"tune.trials={trials}",
+        "tune.seeds=[1000,1001]",
+        f"tune.enqueue={enqueue}",
+        "tune.pruner.n_startup_trials=1",
+        "tune.pruner.n_warmup_steps=1",
         f"mlflow.tracking_uri=sqlite:///{tmp / 'mlflow.db'}",
-        f"hydra.sweep.dir={tmp / name}", *extra,
-    )  # fmt: skip
+        f"hydra.sweep.dir={tmp / name}",
+        *extra,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -86,8 +100,9 @@ def test_study_beside_mlflow_db_with_seeded_trials(study_dir: Path) -> None:
     # the value is the mean over the seeds of the runs' mean tracking error
     client = client_of(study_dir)
     _, parent = parent_of(study_dir, "first")
-    kids = client.search_runs([parent.info.experiment_id],
-                              f"tags.mlflow.parentRunId = '{parent.info.run_id}'")  # fmt: skip
+    kids = client.search_runs(
+        [parent.info.experiment_id], f"tags.mlflow.parentRunId = '{parent.info.run_id}'"
+    )
     trial0 = [r for r in kids if "tune.trial=0" in r.data.tags["pmoloc.overrides"]]
     assert len(trial0) == 2
     mean = sum(r.data.metrics["mean_tracking_error"] for r in trial0) / 2
@@ -104,8 +119,9 @@ def test_constructed_bad_trial_is_pruned(study_dir: Path) -> None:
     assert step >= 1 and max(bad.intermediate_values) == step  # stopped at that iteration
     client = client_of(study_dir)
     _, parent = parent_of(study_dir, "first")
-    kids = client.search_runs([parent.info.experiment_id],
-                              f"tags.mlflow.parentRunId = '{parent.info.run_id}'")  # fmt: skip
+    kids = client.search_runs(
+        [parent.info.experiment_id], f"tags.mlflow.parentRunId = '{parent.info.run_id}'"
+    )
     runs = [r for r in kids if "tune.trial=1" in r.data.tags["pmoloc.overrides"]]
     if step < 3:  # pruned during the first seed: the second seed never ran
         assert len(runs) == 1
@@ -126,12 +142,15 @@ def test_best_parameters_reach_the_parent_run(study_dir: Path) -> None:
     m = parent.data.metrics
     assert m["best_value"] == pytest.approx(best.value)
     assert m["best_trial"] == best.number
-    assert (m["trials"], m["trials_pruned"]) == (3, sum(t.state.name == "PRUNED"
-                                                        for t in study.trials))  # fmt: skip
+    assert (m["trials"], m["trials_pruned"]) == (
+        3,
+        sum(t.state.name == "PRUNED" for t in study.trials),
+    )
     arts = {a.path for a in client.list_artifacts(parent.info.run_id, "optuna")}
-    assert arts == {f"optuna/{n}" for n in ("trials.csv", "tuning.yaml",
-                                            "optimization_history.png",
-                                            "param_importances.png")}  # fmt: skip
+    assert arts == {
+        f"optuna/{n}"
+        for n in ("trials.csv", "tuning.yaml", "optimization_history.png", "param_importances.png")
+    }
     local = Path(client.download_artifacts(parent.info.run_id, "optuna/trials.csv"))
     rows = list(csv.DictReader(io.StringIO(local.read_text())))
     assert [r["state"] for r in rows] == [t.state.name for t in study.trials]
@@ -168,9 +187,14 @@ def test_export_writes_a_tuning_block(study_dir: Path, tmp_path: Path) -> None:
     assert block["tuning"]["num_candidates"] == hand["num_candidates"]  # not searched: kept
     # the block composes: the values are what a run with them would use
     v = block["tuning"]
-    proc = run_in_process(tmp_path, "--cfg", "job", "--resolve",
-                          f"actuator.tuning.sigma_c={v['sigma_c']}",
-                          f"actuator.tuning.error_gain={v['error_gain']}").proc  # fmt: skip
+    proc = run_in_process(
+        tmp_path,
+        "--cfg",
+        "job",
+        "--resolve",
+        f"actuator.tuning.sigma_c={v['sigma_c']}",
+        f"actuator.tuning.error_gain={v['error_gain']}",
+    ).proc
     assert proc.returncode == 0, proc.stderr
     ctrl = yaml.safe_load(proc.stdout)["controller"]
     assert (ctrl["sigma_c"], ctrl["error_gain"]) == (v["sigma_c"], v["error_gain"])
@@ -257,10 +281,12 @@ def test_a_best_value_on_the_search_bound_is_warned() -> None:
     )
     inside = optuna.trial.create_trial(
         params={"lambda_reg": 0.01, "m": 1200},
-        distributions={"lambda_reg": optuna.distributions.FloatDistribution(1e-3, 1.0, log=True),
-                       "m": optuna.distributions.IntDistribution(12, 1200)},
+        distributions={
+            "lambda_reg": optuna.distributions.FloatDistribution(1e-3, 1.0, log=True),
+            "m": optuna.distributions.IntDistribution(12, 1200),
+        },
         value=1.0,
-    )  # fmt: skip
+    )
     assert best_on_bound(inside) == [
         "best m = 1200 is at the high end of its search range [12, 1200]: the optimum may "
         "lie above; widen the range"
@@ -290,8 +316,10 @@ def test_the_option_spelling_of_a_setting_is_the_same_setting(tmp_path: Path, ca
     from pmoloc.integrations.tune_results import main
 
     missing = f"sqlite:///{tmp_path / 'missing.db'}"
-    for args in (["export", "x", "actuator=A", f"storage={missing}"],
-                 ["export", f"--storage={missing}", "x", "--actuator=A"]):  # fmt: skip
+    for args in (
+        ["export", "x", "actuator=A", f"storage={missing}"],
+        ["export", f"--storage={missing}", "x", "--actuator=A"],
+    ):
         assert main(args) == 1
         err = capsys.readouterr().err
         assert err == f"error: no study 'x': optuna storage {missing} does not exist\n", err
