@@ -27,7 +27,6 @@ from pmoloc.tracking import runcache
 from pmoloc.tracking.runcache import RunCache
 
 ROOT = Path(__file__).resolve().parents[1]
-PILCO = ROOT / "pmoloc" / "controllers" / "pilco.py"
 
 
 # ---------------------------------------------------------------- identity
@@ -269,7 +268,7 @@ def test_check_reports_stales_exactly_the_reports_whose_runs_changed(
         )
     )
     assert check_reports(reports, root, fids) == []
-    pilco = root / "pmoloc" / "controllers" / "pilco.py"
+    pilco = root / "pmoloc" / "controllers" / "pilco" / "controller.py"
     src = pilco.read_text()
     assert "    resolution: float = 1.0\n" in src
     pilco.write_text(src.replace("    resolution: float = 1.0\n", "    resolution: float = 2.0\n"))
