@@ -21,13 +21,11 @@ import threading
 import time
 from collections.abc import Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from experiments.figures import Claim, Figure, slug
+from experiments.figures import slug
+from experiments.results import FigureResult, Record, Task, add_identity, new_depends
 from experiments.studies import ENTRIES
 from pmoloc.system import usable_cores
 from pmoloc.tracking.provenance import PROJECT_ROOT, command_line, export_command
@@ -35,63 +33,12 @@ from pmoloc.tracking.provenance import PROJECT_ROOT, command_line, export_comman
 CONF_DIR = PROJECT_ROOT / "conf"
 
 
-@dataclass(frozen=True)
-class Task:
-    """One run of a figure: a label at a seed, with its resolved config and identity."""
-
-    fig_id: str
-    label: str
-    overrides: tuple[str, ...]
-    seed: int
-    out_dir: str
-    parent_run_id: str
-    keep_series: bool  #: return the trajectory (the figure's first seed: drawn)
-    config: dict | None = None  #: the resolved config (``None``: composed by the worker)
-    identity: dict | None = None  #: :meth:`pmoloc.tracking.runcache.Identity.as_dict`
-    cache_dir: str | None = None  #: store the finished run there (``None``: no cache)
-
-
-@dataclass
-class Record:
-    """What a run returned: its summary (``summary.json`` + ``step_duration_s``) and status."""
-
-    task: Task
-    summary: dict[str, Any]
-    status: str
-    reason: str
-    wall_s: float  #: the run's wall time, set-up and logging included
-    series: dict[str, np.ndarray] | None = None
-    cached: bool = False  #: read from the run cache, not computed now
-    shared: bool = False  #: computed now for another figure's identical run
-
-
-@dataclass
-class FigureResult:
-    """A finished figure: its rows over seeds, the claim, and where its report went."""
-
-    figure: Figure
-    seeds: tuple[int, ...]
-    rows: dict[str, list[dict]]
-    series: dict[str, dict[str, np.ndarray]]
-    claim: Claim | None
-    wall_s: float  #: the sum of its runs' wall times
-    smoke: bool
-    report: Path | None = None
-    failed: list[str] = field(default_factory=list)
-    depends: dict[str, Any] = field(default_factory=dict)  #: what its runs rest on
-    hits: int = 0  #: runs read from the cache
-    #: label -> the runs of other entries (``"fig9a: PMOLOC"``) with the same identity
-    shared: dict[str, list[str]] = field(default_factory=dict)
-    shared_scope: tuple[str, ...] = ()  #: the entries the sharing was computed among
-    walls: dict[str, float] = field(default_factory=dict)  #: run identity -> recorded wall (s)
-    cached_keys: frozenset[str] = frozenset()  #: identities of the runs read from the cache
-
-
 def _compose(overrides: Sequence[str], hydra_config: bool = False):
     from hydra import compose
 
-    return compose(config_name="config", overrides=list(overrides),
-                   return_hydra_config=hydra_config)  # fmt: skip
+    return compose(
+        config_name="config", overrides=list(overrides), return_hydra_config=hydra_config
+    )
 
 
 def compose_run(overrides: Sequence[str]) -> dict:
@@ -111,8 +58,11 @@ def compose_seeds(overrides: Sequence[str], seeds: Sequence[int]) -> tuple[list[
     from omegaconf import OmegaConf, open_dict
 
     cfg = _compose(overrides, hydra_config=True)
-    choices = {k: v for k, v in OmegaConf.to_container(cfg.hydra.runtime.choices).items()
-               if not k.startswith("hydra") and v is not None}  # fmt: skip
+    choices = {
+        k: v
+        for k, v in OmegaConf.to_container(cfg.hydra.runtime.choices).items()
+        if not k.startswith("hydra") and v is not None
+    }
     with open_dict(cfg):
         del cfg["hydra"]
     out = []
@@ -139,12 +89,19 @@ def run_task(task: Task) -> Record:
     smoke = " (smoke)" if cfg.get("smoke") else ""
     ident = task.identity or {}
     outcome = run_experiment(
-        cfg, task.out_dir, parent_run_id=task.parent_run_id,
+        cfg,
+        task.out_dir,
+        parent_run_id=task.parent_run_id,
         run_name=f"{task.fig_id} {task.label} seed{task.seed}{smoke}",
-        tags={"figure": task.fig_id, "label": task.label, "seed": str(task.seed),
-              **({"run_identity": ident["key"]} if ident else {})},
-        figures=task.keep_series, extra={"identity": ident} if ident else None,
-    )  # fmt: skip
+        tags={
+            "figure": task.fig_id,
+            "label": task.label,
+            "seed": str(task.seed),
+            **({"run_identity": ident["key"]} if ident else {}),
+        },
+        figures=task.keep_series,
+        extra={"identity": ident} if ident else None,
+    )
     duration = float(outcome.config["reference"].get("step_duration_s", 3.0))  # after smoke
     summary = {**outcome.summary, "seed": task.seed, "step_duration_s": duration}
     ts = outcome.result.timeseries.as_arrays()
@@ -155,9 +112,19 @@ def run_task(task: Task) -> Record:
     if task.cache_dir and ident and status == "FINISHED" and not outcome.interrupted:
         from pmoloc.tracking.runcache import RunCache
 
-        RunCache(task.cache_dir).put(ident["key"], {
-            "summary": summary, "status": status, "reason": reason, "wall_s": wall,
-            "identity": ident, "label": task.label, "figure": task.fig_id}, series)  # fmt: skip
+        RunCache(task.cache_dir).put(
+            ident["key"],
+            {
+                "summary": summary,
+                "status": status,
+                "reason": reason,
+                "wall_s": wall,
+                "identity": ident,
+                "label": task.label,
+                "figure": task.fig_id,
+            },
+            series,
+        )
     return Record(task, summary, status, reason, wall, series if task.keep_series else None)
 
 
@@ -241,9 +208,12 @@ def _execute(tasks: Sequence[Task], jobs: int) -> Iterator[tuple[Task, Record | 
                 yield task, exc
         return
     ctx = multiprocessing.get_context("spawn")  # no fork of a process holding torch threads
-    pool = ProcessPoolExecutor(min(jobs, max(len(tasks), 1)), mp_context=ctx,
-                               initializer=_init_worker,
-                               initargs=(command_line(), os.getpid()))  # fmt: skip
+    pool = ProcessPoolExecutor(
+        min(jobs, max(len(tasks), 1)),
+        mp_context=ctx,
+        initializer=_init_worker,
+        initargs=(command_line(), os.getpid()),
+    )
     pending: dict[Future, Task] = {}
     try:
         # the workers start with SIGINT ignored (inherited through exec), so that a Ctrl-C
@@ -335,22 +305,35 @@ def run_figures(
                 for seed, cfg in enumerate(cfgs):
                     ident = runcache.identity(cfg)
                     add_identity(dep, label, ident)
-                    tasks.append(Task(
-                        fid, label, (*ov, f"seed={seed}"), seed,
-                        str(out_root / fid / "runs" / slug(label) / f"seed{seed}"), "",
-                        keep_series=seed == 0 and fig.study is None, config=cfg,
-                        identity=ident.as_dict(),
-                        cache_dir=None if store is None else str(store.directory),
-                    ))  # fmt: skip
+                    tasks.append(
+                        Task(
+                            fid,
+                            label,
+                            (*ov, f"seed={seed}"),
+                            seed,
+                            str(out_root / fid / "runs" / slug(label) / f"seed{seed}"),
+                            "",
+                            keep_series=seed == 0 and fig.study is None,
+                            config=cfg,
+                            identity=ident.as_dict(),
+                            cache_dir=None if store is None else str(store.directory),
+                        )
+                    )
     parents: dict[str, Any] = {}
     for fid in ids:
         fig, k = ENTRIES[fid], depends[fid]["seeds"]
         parents[fid] = RunTracker(
-            out_root / fid, experiment=experiment_name(fid),
+            out_root / fid,
+            experiment=experiment_name(fid),
             run_name=f"{fid}: {fig.title}, seeds 0-{k - 1}{' (smoke)' if smoke else ''}",
-            tracking_uri=uri, tags={"figure": fid, "overrides": " ".join(overrides),
-                                    "seeds": str(k), "smoke": str(smoke).lower()},
-        )  # fmt: skip
+            tracking_uri=uri,
+            tags={
+                "figure": fid,
+                "overrides": " ".join(overrides),
+                "seeds": str(k),
+                "smoke": str(smoke).lower(),
+            },
+        )
     tasks = [dataclasses.replace(t, parent_run_id=parents[t.fig_id].run_id) for t in tasks]
     counts = {fid: sum(t.fig_id == fid for t in tasks) for fid in ids}
     sharing = shared_runs(tasks)
@@ -373,13 +356,19 @@ def run_figures(
                 )
     todo = [g[0] for key, g in groups.items() if key not in hits]
     if any(g[0].keep_series is False and any(t.keep_series for t in g) for g in groups.values()):
-        todo = [dataclasses.replace(t, keep_series=any(u.keep_series for u in groups[
-            t.identity["key"]])) for t in todo]  # fmt: skip
+        todo = [
+            dataclasses.replace(
+                t, keep_series=any(u.keep_series for u in groups[t.identity["key"]])
+            )
+            for t in todo
+        ]
     todo.sort(key=lambda t: "pilco" not in " ".join(t.overrides))  # longest first
     shared = len(tasks) - len(groups)
-    print(f"{len(tasks)} runs: {len(hits)} in the run cache, {len(todo)} to compute"
-          + (f", {shared} shared by several figures (computed once)" if shared else ""),
-          file=sys.stderr)  # fmt: skip
+    print(
+        f"{len(tasks)} runs: {len(hits)} in the run cache, {len(todo)} to compute"
+        + (f", {shared} shared by several figures (computed once)" if shared else ""),
+        file=sys.stderr,
+    )
     records: dict[str, list[Record]] = {fid: [] for fid in ids}
     errors: dict[str, list[str]] = {fid: [] for fid in ids}
     hit_counts = dict.fromkeys(ids, 0)
@@ -408,11 +397,18 @@ def run_figures(
             ended[fid] += 1
             if ended[fid] == counts[fid]:
                 results[fid] = finish_figure(
-                    ENTRIES[fid], records[fid], errors[fid], parents[fid], out_root,
-                    wall_s=sum(r.wall_s for r in records[fid]), smoke=smoke,
-                    depends=depends[fid], hits=hit_counts[fid], shared=sharing.get(fid, {}),
+                    ENTRIES[fid],
+                    records[fid],
+                    errors[fid],
+                    parents[fid],
+                    out_root,
+                    wall_s=sum(r.wall_s for r in records[fid]),
+                    smoke=smoke,
+                    depends=depends[fid],
+                    hits=hit_counts[fid],
+                    shared=sharing.get(fid, {}),
                     scope=tuple(ids),
-                )  # fmt: skip
+                )
 
     try:
         for key, rec in hits.items():
@@ -480,42 +476,8 @@ def _write_cached_summary(task: Task, summary: dict) -> None:
         pass
 
 
-# ---------------------------------------------------------------- what a report rests on
-def new_depends(fig: Figure, seeds: int, overrides: list[str], smoke: bool) -> dict:
-    """The dependency record of a figure about to run (filled by :func:`add_identity`);
-    ``overrides``: those that change runs (not where they are logged, ``mlflow.*``)."""
-    from pmoloc.tracking import runcache
-
-    return {"format": runcache.FORMAT, "figure": figure_hash(fig), "seeds": seeds,
-            "overrides": overrides, "smoke": smoke, "modules": {}, "conf": {}, "data": {},
-            "code": {m: runcache.module_hash(m) for m in runcache.closure(REPORT_CODE)},
-            "environment": runcache.environment(),
-            "runs": {}}  # fmt: skip
-
-
-#: the code that turns runs into a report (claims, tables, drawings) and composes the runs
-REPORT_CODE = ("experiments.reports", "experiments.runner", "experiments.figures",
-               "experiments.studies", "pmoloc.analysis.plots")  # fmt: skip
-
-
-def figure_hash(fig: Figure) -> str:
-    """The hash of what a figure runs: its labels and overrides (its code is in ``code``)."""
-    import hashlib
-    import json
-
-    text = json.dumps([fig.id, [list(map(str, r)) for r in fig.runs], list(fig.common)],
-                      default=str)  # fmt: skip
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
-
-
 def add_conf_files(dep: dict, choices: dict[str, str]) -> None:
     from pmoloc.tracking import runcache
 
     for rel in runcache.conf_files(choices, CONF_DIR):
         dep["conf"][rel] = runcache.conf_hash(rel)
-
-
-def add_identity(dep: dict, label: str, ident) -> None:
-    dep["modules"].update(ident.modules)
-    dep["data"].update(ident.data)
-    dep["runs"].setdefault(label, []).append(ident.key)
