@@ -215,7 +215,13 @@ def _is_smoke(override: str) -> bool:
 
 def run_main(request: Request) -> int:
     from experiments.runner import compose_run, run_figures  # heavy imports only when running
+    from pmoloc import numerics
+    from pmoloc.errors import ConfigError, one_line
 
+    try:
+        numerics.configure()  # the report statistics' BLAS threads, as in every run
+    except ConfigError as exc:
+        return _error(one_line(exc))
     ids = request.ids
     if request.update:
         from pmoloc.tracking.provenance import CODE_DIRS, dirty_paths

@@ -38,6 +38,7 @@ from experiments.results import FigureResult, figure_hash
 from experiments.studies import ENTRIES, STUDIES
 from pmoloc.analysis import stats, verdicts
 from pmoloc.analysis.aggregate import ci_method, describe_metric, metric_name
+from pmoloc.system import usable_cores
 from pmoloc.tracking.provenance import CODE_DIRS, PROJECT_ROOT, command_line, dirty_paths, tree_ids
 
 REPORTS = PROJECT_ROOT / "reports"
@@ -843,7 +844,7 @@ def write_summary(
     if all_wall_s is not None and not cached:
         last_all = (
             f"Last full run (`python -m experiments all`): {all_wall_s / 60:.1f} min "
-            "wall time on this 2-core machine."
+            f"wall time on {usable_cores()} cores."
         )
         regen = ""
     elif all_wall_s is not None:
