@@ -31,7 +31,7 @@ def direct(model: GPDynamicsModel, x: np.ndarray, U: np.ndarray, outputs=(0, 1))
     """Normalised mean and variance for state ``x`` and controls ``U`` (``M x 1``) by the GP's
     formula as written: ``ks`` from elementwise differences, ``V = L⁻¹ ksᵀ``, ``mean = Vᵀβ``,
     ``var = sf² − |V|² + sn²`` (a model without appended points)."""
-    assert model._block is None
+    assert model.block is None
     Z, L, T = model.train_inputs, model.chol, model.train_targets
     Zs = torch.as_tensor(model.normalise_inputs(np.broadcast_to(x, (len(U), model.nx)), U))
     mean, var = np.empty((len(U), len(outputs))), np.empty((len(U), len(outputs)))
@@ -149,11 +149,11 @@ def test_the_grid_is_a_fixed_candidate_set_of_the_same_path(fitted) -> None:
     model, (X, _, _) = fitted
     grid = np.linspace(*U_RANGE, 121)[:, None]
     model.prepare_candidates(grid, outputs=(0,))
-    cand = model.decisions._candidates
-    P = cand["P"][0]
+    cand = model.decisions.candidates
+    P = cand.P[0]
     for x in X[:3]:
         mean, var = model.predict_at_state(x, grid, (0,))
-        assert model.decisions._candidates is cand and cand["P"][0] is P  # reused, not rebuilt
+        assert model.decisions.candidates is cand and cand.P[0] is P  # reused, not rebuilt
         em, ev = relative_errors(model, x, grid, (0,))
         assert em <= RTOL and ev <= RTOL
         fresh = DecisionCache(model).predict(x, grid.copy(), (0,))
@@ -185,7 +185,7 @@ def test_fallback_to_the_direct_path(fitted) -> None:
     U = rng.uniform(*U_RANGE, (400, 1))
     # a lengthscale too short for max_degree terms
     tiny = with_control_lengthscale(model, data, 0.005, max_points=None)
-    assert ControlExpansion.build(tiny._Zp[:, 2].numpy(), 0.005) is None
+    assert ControlExpansion.build(tiny.factor.Z[:, 2].numpy(), 0.005) is None
     assert tiny.decisions.expansion(0) is None and tiny.decisions.path(0, len(U)) == "direct"
     em, ev = relative_errors(tiny, x, U)
     assert em <= RTOL and ev <= RTOL
@@ -195,11 +195,11 @@ def test_fallback_to_the_direct_path(fitted) -> None:
     assert ControlExpansion.build(u, 0.1, max_degree=20) is None
     # few candidates: the direct path is cheaper (and builds nothing)
     fresh = DecisionCache(model)
-    assert fresh.path(0, 4) == "direct" and fresh._expansion == {}
+    assert fresh.path(0, 4) == "direct" and fresh.expanded == ()
     # candidates outside the control range: no extrapolation
     outside = np.vstack([U, [[130.0]]])
     model.predict_at_state(x, outside, (0,))
-    assert model.decisions._candidates["P"] == {}
+    assert model.decisions.candidates.P == {}
     em, ev = relative_errors(model, x, outside)
     assert em <= RTOL and ev <= RTOL
 

@@ -50,7 +50,7 @@ def test_untuned_pmoloc_learns_a_random_design(k: int) -> None:
     # the fit did not collapse: noise above its floor, lengthscales inside the curb
     m = ctrl.model
     assert (m.noise_var.numpy() >= m.config.noise_floor).all()
-    spread = np.exp(m._log_spread.numpy())
+    spread = np.exp(m.objective.log_spread.numpy())
     ratio = m.lengthscales.numpy() / spread
     assert (ratio < m.config.lengthscale_curb).all() and (
         ratio > 1 / m.config.lengthscale_curb

@@ -95,7 +95,7 @@ def assert_sane(model: GPDynamicsModel, X: np.ndarray, U: np.ndarray) -> None:
     assert (var > 0).all()
     assert math.isfinite(model.last_nll)
     assert (model.noise_var >= model.config.noise_floor).all()
-    ratio = (model.lengthscales / torch.exp(model._log_spread)).numpy()
+    ratio = (model.lengthscales / torch.exp(model.objective.log_spread)).numpy()
     curb = model.config.lengthscale_curb
     assert (ratio <= 1.1 * curb).all() and (ratio >= 1 / (1.1 * curb)).all(), ratio
     snr = torch.sqrt(model.signal_var / model.noise_var).numpy()
@@ -168,11 +168,11 @@ def test_finite_on_constant_targets(target: str) -> None:
 def _theta_points(model: GPDynamicsModel) -> dict[str, torch.Tensor]:
     """Hyperparameters to test the objective at: cold start, a random point, the optimum,
     and a point where both curb penalties are active."""
-    default = model._default_hypers(model._T).flat()
+    default = model.objective.default_hypers().flat()
     gen = torch.Generator().manual_seed(0)
     curbed = default.clone()
     E, D = model.E, model.D
-    curbed[0] = model._log_spread[0] + 1.1 * math.log(model.config.lengthscale_curb)
+    curbed[0] = model.objective.log_spread[0] + 1.1 * math.log(model.config.lengthscale_curb)
     curbed[E * D] = curbed[-E] + 2.0 * 1.05 * math.log(model.config.snr_curb)  # SNR ~ 1400
     return {
         "default": default,
@@ -184,11 +184,11 @@ def _theta_points(model: GPDynamicsModel) -> dict[str, torch.Tensor]:
 
 def test_analytic_objective_matches_gpytorch(fitted) -> None:
     points = _theta_points(fitted)
-    pen, _ = fitted._penalty(Hypers.unflat(points["curbed"], fitted.E, fitted.D))
+    pen, _ = fitted.objective.penalty(Hypers.unflat(points["curbed"], fitted.E, fitted.D))
     assert pen > 1.0  # the last point does exercise the curb
     for name, theta in points.items():
-        va, ga = fitted._objective_analytic(theta)
-        vg, gg = fitted._objective_gpytorch(theta)
+        va, ga = fitted.objective.analytic(theta)
+        vg, gg = fitted.objective.gpytorch(theta)
         assert va == pytest.approx(vg, rel=1e-5, abs=1e-5), name
         # gradients within 1e-4 of their scale: at the optimum (gradient ~1e-6) the jitter
         # (next test) shifts the noise component by ~3e-5
@@ -197,12 +197,12 @@ def test_analytic_objective_matches_gpytorch(fitted) -> None:
 
 
 def test_analytic_and_gpytorch_objectives_agree_to_roundoff(fitted) -> None:
-    """``_cholesky`` adds jitter only when a factorisation fails, so on well-posed data the
+    """``jittered_cholesky`` adds jitter only when a factorisation fails, so on well-posed data the
     analytic objective and GPyTorch's ``ExactMarginalLogLikelihood`` (plus the same curb) are
     the same number, and so are their gradients (closed form vs autograd)."""
     for name, theta in _theta_points(fitted).items():
-        va, ga = fitted._objective_analytic(theta)
-        vg, gg = fitted._objective_gpytorch(theta)
+        va, ga = fitted.objective.analytic(theta)
+        vg, gg = fitted.objective.gpytorch(theta)
         assert abs(va - vg) < 1e-10 * max(1.0, abs(va)), (name, va - vg)
         assert float((ga - gg).abs().max()) < 1e-8 * max(1.0, float(ga.norm())), (name, ga - gg)
 
@@ -210,13 +210,13 @@ def test_analytic_and_gpytorch_objectives_agree_to_roundoff(fitted) -> None:
 def test_analytic_gradient_matches_finite_differences(fitted) -> None:
     eps = 1e-4  # truncation ~1e-8 f''' against roundoff ~1e-11 / eps (K is ill-conditioned)
     for name, theta in _theta_points(fitted).items():
-        _, grad = fitted._objective_analytic(theta)
+        _, grad = fitted.objective.analytic(theta)
         fd = torch.zeros_like(theta)
         for i in range(len(theta)):
             step = torch.zeros_like(theta)
             step[i] = eps
-            hi, _ = fitted._objective_analytic(theta + step)
-            lo, _ = fitted._objective_analytic(theta - step)
+            hi, _ = fitted.objective.analytic(theta + step)
+            lo, _ = fitted.objective.analytic(theta - step)
             fd[i] = (hi - lo) / (2 * eps)
         scale = max(1.0, float(grad.norm()))
         assert float((fd - grad).abs().max()) < 1e-6 * scale, (name, fd, grad)
@@ -369,7 +369,7 @@ def test_lengthscales_stay_within_the_curb() -> None:
     rng = np.random.default_rng(10)
     X = rng.uniform(X_LOW, X_HIGH, (80, 2))
     U = rng.uniform(U_LOW, U_HIGH, (80, 1))
-    spread = lambda m: torch.exp(m._log_spread)  # noqa: E731
+    spread = lambda m: torch.exp(m.objective.log_spread)  # noqa: E731
 
     # the change depends on u only: the state lengthscales want to grow without bound
     Y = X + np.column_stack([10 * np.sin(U[:, 0] / 20), 5 * np.cos(U[:, 0] / 30)])
@@ -392,7 +392,7 @@ def test_lengthscales_stay_within_the_curb() -> None:
 
 # ----------------------------------------------------------------------------- data budget
 def test_data_budget_keeps_the_newest_half_and_covers_the_rest() -> None:
-    from pmoloc.models.gp import budget_subset
+    from pmoloc.models.budget import budget_subset
 
     rng = np.random.default_rng(0)
     old = np.repeat(rng.uniform(0, 1, (20, 3)), 30, axis=0)  # 20 set-points held 30 samples
@@ -436,22 +436,22 @@ def test_streaming_budget_bounds_each_fit_and_keeps_coverage() -> None:
     for n in range(250, len(X) + 1, 150):
         model = model.spawn()
         model.fit(X[:n], U[:n], Y[:n])
-        start, kept_old, _ = model._archive
+        start, kept_old, _ = model.budget.archive
         assert model.num_points == 200 and start == n - 100 and len(kept_old) == 100
     Z = model.normalise_inputs(X, U)
     kept = {tuple(r) for r in Z[kept_old].round(12)}
     assert {tuple(r) for r in Z[: len(held) : 40].round(12)} <= kept  # each hold still covered
     # other data of the same length: the archive does not match, selection starts afresh
-    from pmoloc.models.gp import budget_subset
+    from pmoloc.models.budget import budget_subset
 
     X2, U2, Y2 = make_data(len(X), seed=9)
     model.fit(X2, U2, Y2)
     Z2 = model.normalise_inputs(X2, U2)
-    np.testing.assert_array_equal(model._archive[1], budget_subset(Z2, 200)[:100])
+    np.testing.assert_array_equal(model.budget.archive[1], budget_subset(Z2, 200)[:100])
 
 
 def test_stable_sample_is_uniform_stable_and_value_free() -> None:
-    from pmoloc.models.gp import stable_sample
+    from pmoloc.models.budget import stable_sample
 
     rows = np.arange(1000)
     a, b = stable_sample(rows[:970], 200), stable_sample(rows, 200)
@@ -468,7 +468,7 @@ def test_hyperparameter_subset_matches_the_full_fit() -> None:
     full, sub = new_model(hyper_points=None), new_model(hyper_points=150)
     full.fit(X, U, Y)
     sub.fit(X, U, Y)
-    assert sub.num_points == 600 and sub._Z.shape[0] == 150
+    assert sub.num_points == 600 and sub.objective.Z.shape[0] == 150
     # the noise is pinned down (the signal scale and a lengthscale trade off along a flat
     # ridge of the likelihood, by the same amount with 300 points: not compared)
     change = (sub.hypers.log_sn2 - full.hypers.log_sn2).abs().max()
@@ -487,11 +487,11 @@ def test_hyperparameter_subset_matches_the_full_fit() -> None:
 
 
 def test_potri_inverse_equals_torch() -> None:
-    from pmoloc.models.gp import _cholesky_inverse
+    from pmoloc.models.linalg import cholesky_inverse
 
     A = torch.randn(2, 80, 80, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
     L = torch.linalg.cholesky(A @ A.mT + 80 * torch.eye(80))
-    got, want = _cholesky_inverse(L), torch.cholesky_inverse(L)
+    got, want = cholesky_inverse(L), torch.cholesky_inverse(L)
     torch.testing.assert_close(got, want, rtol=1e-12, atol=1e-15)
     assert torch.equal(got, got.mT)
 
@@ -544,7 +544,7 @@ def prediction_rounding(ref, Xs: np.ndarray, grid: np.ndarray) -> tuple[np.ndarr
 
 def test_appended_points_equal_a_full_factorisation(appended) -> None:
     model, ref, X, grid = appended
-    assert model.num_points == 240 and model._block is not None
+    assert model.num_points == 240 and model.block is not None
     for x in (X[230], X[10], np.array([65.0, 40.0])):
         Xs = np.tile(x, (len(grid), 1))
         dm, dv = prediction_rounding(ref, Xs, grid)
@@ -574,7 +574,7 @@ def test_appended_block_folds_into_the_factor(appended) -> None:
         assert dL <= 2 * rel * np.linalg.norm(L, 2), (e, dL)
         da = np.linalg.norm(model.alpha[e].numpy() - ref.alpha[e].numpy())
         assert da <= 2 * rel * np.linalg.norm(ref.alpha[e].numpy()), (e, da)
-    assert model._block is None and model.num_points == 240
+    assert model.block is None and model.num_points == 240
 
 
 def test_append_refuses_non_finite_and_unfitted() -> None:
@@ -584,4 +584,4 @@ def test_append_refuses_non_finite_and_unfitted() -> None:
         model.append(X[0], U[0], Y[0])
     model.fit(X[:50], U[:50], Y[:50])
     assert not model.append(X[50], U[50], np.array([np.nan, 1.0]))
-    assert model.num_points == 50 and model._block is None
+    assert model.num_points == 50 and model.block is None

@@ -223,9 +223,9 @@ def test_the_data_budget_works_on_the_longer_inputs() -> None:
     )
     model.fit(X[:300], U[:300], Y[:300])
     assert model.num_points == 100 and model.train_inputs.shape == (100, 9)
-    archive = model._archive
+    archive = model.budget.archive
     model.fit(X, U, Y)  # streaming: last fit's kept rows compete again
-    assert model.num_points == 100 and model._archive[0] > archive[0]
+    assert model.num_points == 100 and model.budget.archive[0] > archive[0]
     S = model.augment(X, U, Y)
     Z = model.normalise_inputs(S, U)
     kept = model.train_inputs.numpy()

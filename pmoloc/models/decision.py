@@ -36,15 +36,15 @@ from __future__ import annotations
 
 import math
 import weakref
-from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 import scipy.fft
 import torch
 
-if TYPE_CHECKING:
-    from pmoloc.models.gp import GPDynamicsModel
+from pmoloc.models.factor import AppendedBlock, PosteriorFactor
+from pmoloc.models.linalg import trsm
 
 TOL = 1e-14
 """Default bound of the expansion's error ``max |b − P Q|`` (``b ≤ 1``)."""
@@ -55,30 +55,6 @@ _SVD_FRACTION = 0.25  # and the 2-norm of each point's coefficients dropped by t
 _LAZY_MIN_M = 16  # an unprepared expansion is built by the first call with at least this M
 _EXP_FLOPS = 20.0  # one kernel evaluation (exp) in multiply-adds, for the cost model
 _SLACK = 1e-12  # candidates this far outside [0, 1] (rounding) still use the expansion
-
-
-def trsm(L: torch.Tensor, B: np.ndarray) -> np.ndarray:
-    """``L⁻¹ B`` for a lower-triangular tensor ``L`` (``N x N``) and an ``N x m`` array ``B``,
-    as an array (torch's triangular solve: OpenBLAS's through scipy is 3x slower on a
-    C-ordered factor)."""
-    return torch.linalg.solve_triangular(L, torch.from_numpy(B), upper=False).numpy()
-
-
-def block_terms(
-    block: dict, e: int, ks2: np.ndarray, WV: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """What the appended block adds to the mean and to ``k*ᵀ K⁻¹ k*``, output ``e``.
-
-    With ``V1 = L⁻¹ k1ᵀ`` for the cross-covariances ``k1`` to the fitted points, those
-    ``ks2`` (``M x k``) to the block and ``WV = Wᵀ V1`` (``k x M``): ``V2 = S⁻¹ (ks2ᵀ − WV)``;
-    the mean gains ``V2ᵀ β2`` and the quadratic form ``|V2|²``
-    (``chol(K_all)⁻¹ k*ᵀ = [V1; V2]``).
-
-    Returns:
-        ``M`` mean and ``M`` quadratic-form increments.
-    """
-    V2 = trsm(block["S"][e], ks2.T - WV)  # k x M
-    return V2.T @ block["beta"][e, :, 0].numpy(), np.einsum("ij,ij->j", V2, V2)
 
 
 def chebyshev_basis(s: np.ndarray, n: int) -> np.ndarray:
@@ -185,6 +161,44 @@ class ControlExpansion:
         return chebyshev_basis(s, self.degree).T @ self.W
 
 
+class FactoredModel(Protocol):
+    """What the decision cache reads from a model
+    (:class:`~pmoloc.models.gp.GPDynamicsModel`): the normalisation of its state and control
+    inputs, its current factor and the points appended to it."""
+
+    ns: int
+    nu: int
+    s_low: np.ndarray
+    s_scale: np.ndarray
+    u_low: np.ndarray
+    u_scale: np.ndarray
+
+    @property
+    def factor(self) -> PosteriorFactor: ...
+
+    @property
+    def block(self) -> AppendedBlock | None: ...
+
+
+@dataclass
+class CandidateSet:
+    """One candidate array and what the cache derived from it.
+
+    Attributes:
+        U: ``M x nu`` candidates, physical units (a copy).
+        Un: the same, normalised.
+        inside: all candidates lie in the control range (so the expansion applies).
+        P: per output, the basis ``P(U)`` (``M x r``) of the expansion path.
+        b: per output, the dense control factor (``M x N``) of the direct path.
+    """
+
+    U: np.ndarray
+    Un: np.ndarray
+    inside: bool
+    P: dict[int, np.ndarray] = field(default_factory=dict)
+    b: dict[int, np.ndarray] = field(default_factory=dict)
+
+
 class DecisionCache:
     """What decisions need from one factorised posterior, built once and reused.
 
@@ -202,7 +216,7 @@ class DecisionCache:
     """
 
     def __init__(
-        self, model: GPDynamicsModel, tol: float = TOL, max_degree: int = MAX_DEGREE
+        self, model: FactoredModel, tol: float = TOL, max_degree: int = MAX_DEGREE
     ) -> None:
         self._model = weakref.ref(model)
         self.tol, self.max_degree = tol, max_degree
@@ -211,13 +225,14 @@ class DecisionCache:
         self.nx, self.nu = model.ns, model.nu
         self._x_low, self._x_scale = model.s_low, model.s_scale
         self._u_low, self._u_scale = model.u_low, model.u_scale
-        self._L, self._beta = model._L, model._beta[..., 0].numpy()  # E x N x N, E x N
-        self._Z = model._Zp.numpy()  # N x D
-        self._ls = model.lengthscales.numpy()  # E x D
-        self._sf2, self._sn2 = model.signal_var.numpy(), model.noise_var.numpy()  # E
+        self._factor = f = model.factor
+        self._L, self._beta = f.L, f.beta[..., 0].numpy()  # E x N x N, E x N
+        self._Z = f.Z.numpy()  # N x D
+        self._ls = f.lengthscales.numpy()  # E x D
+        self._sf2, self._sn2 = f.signal_var.numpy(), f.noise_var.numpy()  # E
         self._state: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self._expansion: dict[int, ControlExpansion | None] = {}
-        self._candidates: dict | None = None
+        self._candidates: CandidateSet | None = None
         self._at: tuple[bytes, dict] | None = None  # the last state's solves (_state_solve)
 
     def prepare(self, outputs: tuple[int, ...], U: np.ndarray | None = None) -> None:
@@ -229,7 +244,18 @@ class DecisionCache:
         if U is not None:
             cand = self._candidate_set(np.asarray(U, float).reshape(-1, self.nu))
             for e in outputs:
-                self._factor(cand, e)
+                self._control_factor(cand, e)
+
+    @property
+    def candidates(self) -> CandidateSet | None:
+        """The last candidate array and what was derived from it (``None``: none yet)."""
+        return self._candidates
+
+    @property
+    def expanded(self) -> tuple[int, ...]:
+        """The outputs whose control expansion has been attempted (built, or found
+        unavailable: :meth:`expansion` is then ``None``)."""
+        return tuple(self._expansion)
 
     def expansion(self, e: int) -> ControlExpansion | None:
         """The control expansion of output ``e`` (``None``: not available, direct path)."""
@@ -262,29 +288,29 @@ class DecisionCache:
         cost = r * N * (N + r) + M * r * (n + r)
         return "expansion" if cost < M * N * (N + _EXP_FLOPS) else "direct"
 
-    def _candidate_set(self, U: np.ndarray) -> dict:
+    def _candidate_set(self, U: np.ndarray) -> CandidateSet:
         """The cache entry of candidates ``U`` (``M x nu``), new unless ``U`` equals the last
         (compared by value: an array changed in place is a new set)."""
         cand = self._candidates
-        if cand is None or cand["U"].shape != U.shape or not np.array_equal(cand["U"], U):
+        if cand is None or cand.U.shape != U.shape or not np.array_equal(cand.U, U):
             Un = (U - self._u_low) / self._u_scale
             inside = bool(Un.min() >= -_SLACK and Un.max() <= 1.0 + _SLACK)
-            cand = {"U": U.copy(), "Un": Un, "inside": inside, "P": {}, "b": {}}
+            cand = CandidateSet(U.copy(), Un, inside)
             self._candidates = cand
         return cand
 
-    def _factor(self, cand: dict, e: int) -> tuple[str, np.ndarray]:
+    def _control_factor(self, cand: CandidateSet, e: int) -> tuple[str, np.ndarray]:
         """``("expansion", P)`` (``M x r``) or ``("direct", b)`` (``M x N``) for output ``e``."""
-        if e in cand["P"]:
-            return "expansion", cand["P"][e]
-        if e in cand["b"]:
-            return "direct", cand["b"][e]
-        if cand["inside"] and self.path(e, len(cand["Un"])) == "expansion":
-            cand["P"][e] = self._expansion[e].basis(cand["Un"][:, 0])
-            return "expansion", cand["P"][e]
-        d = (cand["Un"][:, None, :] - self._Z[None, :, self.nx :]) / self._ls[e, self.nx :]
-        cand["b"][e] = np.exp(-0.5 * (d * d).sum(-1))
-        return "direct", cand["b"][e]
+        if e in cand.P:
+            return "expansion", cand.P[e]
+        if e in cand.b:
+            return "direct", cand.b[e]
+        if cand.inside and self.path(e, len(cand.Un)) == "expansion":
+            cand.P[e] = self._expansion[e].basis(cand.Un[:, 0])
+            return "expansion", cand.P[e]
+        d = (cand.Un[:, None, :] - self._Z[None, :, self.nx :]) / self._ls[e, self.nx :]
+        cand.b[e] = np.exp(-0.5 * (d * d).sum(-1))
+        return "direct", cand.b[e]
 
     def _state_solve(
         self, xn: np.ndarray, e: int, a: np.ndarray
@@ -323,8 +349,8 @@ class DecisionCache:
         model = self._model()
         xn = (np.asarray(x, float) - self._x_low) / self._x_scale
         cand = self._candidate_set(np.asarray(U, float).reshape(-1, self.nu))
-        blk = None if model is None or model._L is not self._L else model._block
-        M = len(cand["Un"])
+        blk = None if model is None or model.factor is not self._factor else model.block
+        M = len(cand.Un)
         mean = np.empty((M, len(outputs)))
         var = np.empty_like(mean)
         for j, e in enumerate(outputs):
@@ -332,20 +358,20 @@ class DecisionCache:
             xs = xn * inv_ls
             a = np.exp(Xs @ xs + (c - 0.5 * (xs @ xs)))  # N, sf² included
             L, beta = self._L[e], self._beta[e]
-            kind, F = self._factor(cand, e)
+            kind, F = self._control_factor(cand, e)
             if kind == "expansion":  # ks ≈ P (Q diag(a)); L⁻¹ ksᵀ ≈ Vc Pᵀ
                 Vc, Vcb, VcVc = self._state_solve(xn, e, a)
                 mu = F @ Vcb
                 quad = np.einsum("ij,ij->i", F @ VcVc, F)
-                WV = None if blk is None else (blk["W"][e].numpy().T @ Vc) @ F.T  # k x M
+                WV = None if blk is None else (blk.W[e].numpy().T @ Vc) @ F.T  # k x M
             else:
                 V1 = trsm(L, (F * a).T)  # N x M
                 mu, quad = V1.T @ beta, np.einsum("ij,ij->j", V1, V1)
-                WV = None if blk is None else blk["W"][e].numpy().T @ V1
+                WV = None if blk is None else blk.W[e].numpy().T @ V1
             if blk is not None:  # the M x k cross-covariances to the appended points, exact
-                Zc = np.hstack([np.broadcast_to(xn, (M, self.nx)), cand["Un"]])
-                ks2 = model.kernel(torch.from_numpy(Zc), e, blk["Z"]).numpy()
-                dm, dq = block_terms(blk, e, ks2, WV)
+                Zc = np.hstack([np.broadcast_to(xn, (M, self.nx)), cand.Un])
+                ks2 = self._factor.kernel(torch.from_numpy(Zc), e, blk.Z).numpy()
+                dm, dq = blk.terms(e, ks2, WV)
                 mu, quad = mu + dm, quad + dq
             mean[:, j] = mu
             var[:, j] = np.maximum(self._sf2[e] - quad, 0.0) + self._sn2[e]

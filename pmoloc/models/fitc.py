@@ -29,7 +29,8 @@ import numpy as np
 import torch
 
 from pmoloc.errors import ModelError
-from pmoloc.models.moments import SEPosterior
+from pmoloc.models.linalg import jittered_cholesky
+from pmoloc.models.moments.posterior import SEPosterior
 
 _DT = torch.float64
 FIT_ITERATIONS = 100  #: L-BFGS iterations fitting the inducing inputs
@@ -59,13 +60,11 @@ def _factors(Z, X, T, ls, sf2, sn2, jitter=(1e-9, 1e-2)):
     ``ys = Λ^-½ y``, ``Λ`` (the shapes carry the output first). ``K_mm`` is factorised as
     the model's Gram matrices are: exactly, or with the smallest jitter that succeeds
     (``jitter``: the first and the largest tried; pilco adds a fixed 1e-6)."""
-    from pmoloc.models.gp import _cholesky
-
     Zs, Xs = Z[None] / ls[:, None], X[None] / ls[:, None]  # E x m x D, E x N x D
     s = sf2[:, None, None]
     Kmm = s * torch.exp(-0.5 * _sqdist(Zs, Zs))
     Kmn = s * torch.exp(-0.5 * _sqdist(Zs, Xs))
-    L, _ = _cholesky(Kmm, *jitter)
+    L, _ = jittered_cholesky(Kmm, *jitter)
     V = torch.linalg.solve_triangular(L, Kmn, upper=False)
     lam = (sf2[:, None] - V.square().sum(1)).clamp_min(0.0) + sn2[:, None]  # E x N
     Vs = V / lam.sqrt()[:, None]
@@ -103,8 +102,9 @@ def fit_inducing(model, m: int, iterations: int = FIT_ITERATIONS) -> torch.Tenso
 
     start = fun(Z0.numpy().ravel())[0]
     try:
-        result = minimize(fun, Z0.numpy().ravel(), jac=True, method="L-BFGS-B",
-                          options={"maxiter": iterations})  # fmt: skip
+        result = minimize(
+            fun, Z0.numpy().ravel(), jac=True, method="L-BFGS-B", options={"maxiter": iterations}
+        )
     except ModelError:  # inducing inputs driven onto each other: keep the initial ones
         return Z0
     ok = np.isfinite(result.fun) and result.fun <= start
@@ -124,5 +124,7 @@ def fitc_posterior(model, Z: torch.Tensor) -> SEPosterior:
     beta = torch.linalg.solve_triangular(LLa.mT, c, upper=True)[..., 0]
     iKmm, iB = torch.cholesky_inverse(L), torch.cholesky_inverse(LLa)
     iK2 = iKmm - iB
-    return SEPosterior(inputs=Z, beta=beta, lengthscales=ls, signal_var=sf2,
-                       K_inv=0.5 * (iK2 + iK2.mT), noise_var=sn2)  # fmt: skip
+    K_inv = 0.5 * (iK2 + iK2.mT)
+    return SEPosterior(
+        inputs=Z, beta=beta, lengthscales=ls, signal_var=sf2, K_inv=K_inv, noise_var=sn2
+    )

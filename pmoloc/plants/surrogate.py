@@ -315,9 +315,9 @@ def _fitted_model(
         log.info("fitted in %.1f s (NLL per point %.4f)", seconds, model.last_nll)
         if cache_path is not None:
             _write_cache(cache_path, key, model, seconds)
-    # The true model is never refitted: drop fit()'s D x N² work array (34 MB at N = 1199;
-    # fit() rebuilds it) so the kept models cost only their posterior (L, 23 MB each).
-    model._sqdiff = None
+    # The true model is never refitted: drop fit()'s objective and its D x N² work array
+    # (34 MB at N = 1199) so the kept models cost only their posterior (L, 23 MB each).
+    model.objective = None
     _MEMORY[memo] = model
     while len(_MEMORY) > _MEMORY_SIZE:
         _MEMORY.popitem(last=False)
