@@ -509,12 +509,13 @@ def test_the_policy_search_gives_the_same_bits_on_one_or_two_threads() -> None:
     dyn_model = GPDynamicsModel(X_LOW, X_HIGH, [0.0], [120.0], GPConfig(noise_floor=1e-6))
     dyn_model.fit(X, U, smooth_next(X, U) + rng.normal(0.0, 0.5, (200, 2)))
     results = []
+    before = torch.get_num_threads()
     for threads in (1, 2):
         cfg = PilcoConfig(0.0, 120.0, 0.0, 130.0, line_searches=2, threads=threads)
         ctrl = PilcoController(cfg)
         ctrl._dynamics = SEPosterior.from_model(dyn_model)
         opt = ctrl.optimise(np.array([40.0, 30.0]), 70.0)
-        assert torch.get_num_threads() == 1  # the setting is restored after the search
+        assert torch.get_num_threads() == before  # the setting is restored after the search
         results.append((ctrl.theta.clone(), opt.final_cost, opt.evaluations))
     assert torch.equal(results[0][0], results[1][0]) and results[0][1:] == results[1][1:]
 
