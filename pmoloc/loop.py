@@ -27,42 +27,65 @@ plant's ``u_bounds`` and the controller's ``config.u_min``/``u_max``
 the cap whatever a controller returns. A plant that ends with :attr:`danger` set (a rig whose
 vent could not be verified, :mod:`pmoloc.plants.hardware`) fails the run with that reason.
 
-Model diagnostics (:mod:`pmoloc.analysis.diagnostics`): a controller whose ``model`` has
-``predict(X, U) -> (mean, var)`` (PMOLOC, PILCO) gets, per iteration, the scores of that
-model's one-step predictions of the iteration's ``T`` transitions -- held-out data: they
-were not in its training set. By default (no online updates) the model does not change
-within an iteration, so one batched prediction at the iteration's end, before the next
-``learn``, scores the model learned on all data before the iteration (with
-``background_learning`` the first steps may still have been taken by the previous model;
-the scores are of the one learned for this iteration). With online updates (a controller
-with ``observe`` and ``config.online_updates``) each transition is predicted as it arrives,
-by the model as it then was, before ``observe`` adds it (the prequential score). Either way
-the prediction is outside the timed model and policy time. Without such a model (ILMPC),
-:attr:`IterationResult.model_scores` is ``None``.
+Model scores: a controller whose ``model`` is a :class:`~pmoloc.types.ProbabilisticModel`
+(PMOLOC, PILCO) gets, per iteration, the scores of that model's one-step predictions of the
+iteration's transitions, outside the timed model and policy time (:mod:`pmoloc.models.scores`
+says which model is scored); without one (ILMPC) :attr:`IterationResult.model_scores` is
+``None``.
 """
 
 from __future__ import annotations
 
-import contextlib
-import errno
 import math
-import os
 import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from pmoloc import metrics as M
 from pmoloc import seeding, signals
-from pmoloc.analysis import diagnostics
-from pmoloc.errors import ConfigError, warn
-from pmoloc.types import ANGLE, PRESSURE, Controller, Decision, Plant
+from pmoloc.errors import ConfigError
+from pmoloc.models import scores
+from pmoloc.results import (
+    TIMESERIES_COLUMNS,
+    Dataset,
+    IterationCallback,
+    IterationResult,
+    RunResult,
+    Timeseries,
+)
+from pmoloc.types import (
+    ANGLE,
+    PRESSURE,
+    BoundedPlant,
+    CommandRange,
+    Configured,
+    Controller,
+    Decision,
+    EchoingPlant,
+    GuardedPlant,
+    OnlineLearner,
+    OnlineSettings,
+    Plant,
+    RecordedPlant,
+    TimedPlant,
+)
 
-TIMESERIES_COLUMNS = (
-    "t", "iteration", "reference", "angle", "pressure", "u", "u_opt", "v", "late_ms", "u_applied",
-)  # fmt: skip
+__all__ = [  # the records are defined in pmoloc.results; the loop returns them
+    "TIMESERIES_COLUMNS",
+    "Dataset",
+    "IterationCallback",
+    "IterationResult",
+    "LoopConfig",
+    "RunResult",
+    "Timeseries",
+    "collect_initial_data",
+    "command_bounds",
+    "run_closed_loop",
+    "summarize_run",
+]
 
 
 @dataclass(frozen=True)
@@ -103,166 +126,6 @@ class LoopConfig:
             raise ConfigError("loop.init_low", "init_low must be < init_high")
 
 
-@dataclass(frozen=True)
-class IterationResult:
-    """The outcome of one iteration (one reference segment).
-
-    Attributes:
-        model_scores: the model's one-step prediction scores on this iteration's transitions
-            (:data:`pmoloc.analysis.diagnostics.METRICS` -> value), ``None`` when the controller
-            has no
-            probabilistic model (see the module docstring).
-    """
-
-    index: int
-    reference_peak: float
-    tracking_error: float
-    relative_error: float
-    step: M.StepInfo
-    model_time_s: float
-    policy_time_s: float
-    num_data: int
-    model_scores: Mapping[str, float] | None = None
-    #: steps of this iteration that held the last random command while the first model was
-    #: fitted in the background (``background_learning``, iteration 0 only; a simulator run
-    #: without it has a model from the first step, so its iteration 0 differs)
-    held_steps: int = 0
-
-    @property
-    def model_metrics(self) -> dict[str, float | None]:
-        """Every name of :data:`pmoloc.analysis.diagnostics.METRICS` -> its value, ``None`` without
-        scores (``null`` in ``summary.json``, not logged to MLflow)."""
-        scores = self.model_scores or {}
-        return {name: scores.get(name) for name in diagnostics.METRICS}
-
-
-class Timeseries:
-    """Every sample of a run; columns as in :data:`TIMESERIES_COLUMNS`.
-
-    Args:
-        path: if given, every row is also appended to this CSV file at once (one ``write``
-            of the whole line, unbuffered), so a crash or Ctrl-C loses no sample (used by
-            the runner for ``timeseries.csv``). If a write fails (a full disk), streaming
-            stops: a partly written line is cut off again, the file ends with the last whole
-            row, :attr:`error` says why, and every row stays in :attr:`rows`.
-
-    Raises:
-        OSError: ``path`` cannot be created, or its header written.
-    """
-
-    def __init__(self, path=None) -> None:
-        self.rows: list[tuple[float, ...]] = []
-        self.path = path
-        self.error: str | None = None  #: why streaming to ``path`` stopped, if it did
-        self._file = None
-        self._size = 0  # bytes of whole lines in the file
-        if path is not None:
-            self._file = open(path, "wb", buffering=0)  # noqa: SIM115  (closed by close())
-            header = (",".join(TIMESERIES_COLUMNS) + "\n").encode()
-            try:
-                if self._file.write(header) != len(header):
-                    raise OSError(errno.ENOSPC, "short write of the header")
-            except OSError:
-                self._file.close()
-                raise
-            self._size = len(header)
-
-    def append(self, *row: float) -> None:
-        values = tuple(float(v) for v in row)
-        self.rows.append(values)
-        if self._file is not None:
-            self._write(_csv_row(values))
-
-    def _write(self, line: str) -> None:
-        data = line.encode()
-        try:
-            written = self._file.write(data)
-            if written != len(data):  # a full disk takes part of the line, then refuses
-                raise OSError(errno.ENOSPC, f"short write, {written} of {len(data)} bytes")
-            self._size += written
-        except OSError as exc:
-            self._stop(exc)
-
-    def _stop(self, exc: OSError) -> None:
-        rows = len(self.rows) - 1  # the row being written is not in the file
-        self.error = f"{self.path}: {exc.strerror or exc} (streaming stopped after {rows} rows)"
-        file, self._file = self._file, None
-        with contextlib.suppress(OSError):
-            os.ftruncate(file.fileno(), self._size)  # no half row at the end
-        with contextlib.suppress(OSError):
-            file.close()
-        warn(f"{self.error}; every sample is kept in memory")
-
-    def close(self) -> None:
-        """Close the file; never raises (a failure is :attr:`error`). Idempotent."""
-        file, self._file = self._file, None
-        if file is not None:
-            try:
-                file.close()
-            except OSError as exc:
-                self.error = self.error or f"{self.path}: {exc.strerror or exc}"
-
-    def as_arrays(self) -> dict[str, np.ndarray]:
-        data = np.array(self.rows, dtype=float).reshape(-1, len(TIMESERIES_COLUMNS))
-        return {name: data[:, j] for j, name in enumerate(TIMESERIES_COLUMNS)}
-
-    def write_csv(self, path) -> None:
-        """Write every row to ``path``, replacing it only once the whole file is written.
-
-        Raises:
-            OSError: the file could not be written (``path`` is then as it was).
-        """
-        partial = f"{path}.partial"
-        try:
-            with open(partial, "w") as f:
-                f.write(",".join(TIMESERIES_COLUMNS) + "\n")
-                f.writelines(_csv_row(row) for row in self.rows)
-            os.replace(partial, path)
-        except OSError:
-            with contextlib.suppress(OSError):
-                os.remove(partial)
-            raise
-
-
-def _csv_row(values: tuple[float, ...]) -> str:
-    return ",".join(f"{v:.6g}" for v in values) + "\n"
-
-
-@dataclass
-class RunResult:
-    """A whole run: iterations, every sample, and the summary metrics (docs/metrics.md)."""
-
-    iterations: list[IterationResult]
-    timeseries: Timeseries
-    metrics: M.RunMetrics
-    status: str = "FINISHED"
-    reason: str = ""
-
-
-class Dataset:
-    """Transitions ``(x_t, u_t, x_{t+1})`` in growing preallocated arrays."""
-
-    def __init__(self, nx: int = 2, nu: int = 1, capacity: int = 1024) -> None:
-        self._X = np.empty((capacity, nx))
-        self._U = np.empty((capacity, nu))
-        self._Y = np.empty((capacity, nx))
-        self.n = 0
-
-    def append(self, x: np.ndarray, u: float, y: np.ndarray) -> None:
-        if self.n == len(self._X):
-            self._X, self._U, self._Y = (
-                np.concatenate([a, np.empty_like(a)]) for a in (self._X, self._U, self._Y)
-            )
-        self._X[self.n], self._U[self.n], self._Y[self.n] = x, u, y
-        self.n += 1
-
-    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        return self._X[: self.n], self._U[: self.n], self._Y[: self.n]
-
-
-IterationCallback = Callable[[IterationResult], None]
-
-
 def command_bounds(
     plant: Plant, controller: Controller | None = None, bounds: Sequence[float] | None = None
 ) -> tuple[float, float]:
@@ -274,9 +137,12 @@ def command_bounds(
         ConfigError: naming ``actuator.u_max`` if the ranges do not overlap.
     """
     los, his = [-np.inf], [np.inf]
-    config = getattr(controller, "config", None)
-    sources = (bounds, getattr(plant, "u_bounds", None),
-               (getattr(config, "u_min", None), getattr(config, "u_max", None)))  # fmt: skip
+    config = controller.config if isinstance(controller, Configured) else None
+    sources = (
+        bounds,
+        plant.u_bounds if isinstance(plant, BoundedPlant) else None,
+        (config.u_min, config.u_max) if isinstance(config, CommandRange) else None,
+    )
     for pair in sources:
         if pair is None:
             continue
@@ -300,7 +166,7 @@ def _cap(u: float, cap: tuple[float, float]) -> float:
 def _applied(plant: Plant) -> float:
     """The pressure the plant applied at its last step (``plant.last_applied``; NaN if unknown)."""
     try:
-        return float(getattr(plant, "last_applied", math.nan))
+        return float(plant.last_applied) if isinstance(plant, EchoingPlant) else math.nan
     except (TypeError, ValueError):
         return math.nan
 
@@ -318,16 +184,26 @@ def collect_initial_data(
     A plant that carries recorded initial data (``plant.initial_data = (X, U, Y)``, e.g. the
     GP surrogate's D2) provides its first ``N`` transitions instead (the paper's protocol).
     Every action is clipped to ``cap`` (:func:`command_bounds`).
-    """  # fmt: skip
-    init = getattr(plant, "initial_data", None)
+    """
+    init = plant.initial_data if isinstance(plant, RecordedPlant) else None
     if init is not None:
         X, U, Y = init
         n = min(config.num_init_samples, len(X))
         t0 = -n * plant.dt
         for k in range(n):
             data.append(X[k], float(U[k, 0]), Y[k])
-            series.append(t0 + (k + 1) * plant.dt, -1, np.nan, Y[k, ANGLE], Y[k, PRESSURE],
-                          U[k, 0], np.nan, 0.0, 0.0, np.nan)  # fmt: skip
+            series.append(
+                t0 + (k + 1) * plant.dt,
+                -1,
+                np.nan,
+                Y[k, ANGLE],
+                Y[k, PRESSURE],
+                U[k, 0],
+                np.nan,
+                0.0,
+                0.0,
+                np.nan,
+            )
         return plant.reset()
     rng = seeding.rng(config.seed, "initial_data")  # not the reference's numbers
     x = plant.reset()
@@ -339,8 +215,18 @@ def collect_initial_data(
         u = _cap(u, cap)
         y = plant.step(u)
         data.append(x, u, y)
-        series.append(t0 + (k + 1) * plant.dt, -1, np.nan, y[ANGLE], y[PRESSURE], u, np.nan, 0.0,
-                      _late_ms(plant), _applied(plant))  # fmt: skip
+        series.append(
+            t0 + (k + 1) * plant.dt,
+            -1,
+            np.nan,
+            y[ANGLE],
+            y[PRESSURE],
+            u,
+            np.nan,
+            0.0,
+            _late_ms(plant),
+            _applied(plant),
+        )
         x = y
     return x
 
@@ -402,7 +288,7 @@ def run_closed_loop(
                 plant.close()
             finally:
                 series.close()
-    danger = getattr(plant, "danger", None)
+    danger = plant.danger if isinstance(plant, GuardedPlant) else None
     if danger:  # a vent that was not verified outweighs any other ending
         reason = reason if danger in reason else f"{danger}; {reason}" if reason else danger
         status = "FAILED"
@@ -415,7 +301,7 @@ def run_closed_loop(
 
 def _late_ms(plant: Plant) -> float:
     """How late the plant's last step was, ms (``plant.last_late_ms``; 0 without one)."""
-    return float(getattr(plant, "last_late_ms", 0.0))
+    return float(plant.last_late_ms) if isinstance(plant, TimedPlant) else 0.0
 
 
 class _Learner:
@@ -459,7 +345,7 @@ def _iteration(plant, controller, config, data, series, i, ref, x, t, cap=(-np.i
     if learner.thread is None:
         controller.begin_iteration(ref)
     y0, policy_time, update_time = float(x[ANGLE]), 0.0, 0.0
-    observe = getattr(controller, "observe", None)  # optional: online posterior updates
+    observe = controller.observe if isinstance(controller, OnlineLearner) else None
     hold = float(data.arrays()[1][-1, 0])  # the last command, held until a first model exists
     angles = np.empty(len(ref))
     n0 = data.n  # this iteration's transitions are data rows n0..
@@ -481,7 +367,8 @@ def _iteration(plant, controller, config, data, series, i, ref, x, t, cap=(-np.i
         y = plant.step(u)
         data.append(x, u, y)
         if prequential:  # the model as it is now, before it sees this transition
-            pred = _predict_one(controller, x, u, data)
+            model = scores.predictor_of(controller)
+            pred = None if model is None else scores.predict_last(model, x, u, *data.arrays())
             if pred is not None:
                 pred_mean[k], pred_var[k] = pred
         if observe is not None:
@@ -489,69 +376,40 @@ def _iteration(plant, controller, config, data, series, i, ref, x, t, cap=(-np.i
             observe(x, u, y)
             update_time += time.perf_counter() - tic
         t += plant.dt
-        series.append(t, i, r, y[ANGLE], y[PRESSURE], u, d.u_opt, d.v, _late_ms(plant),
-                      _applied(plant))  # fmt: skip
+        series.append(
+            t, i, r, y[ANGLE], y[PRESSURE], u, d.u_opt, d.v, _late_ms(plant), _applied(plant)
+        )
         angles[k] = y[ANGLE]
         x = y
     model_time = learner.wait() + update_time
     err = M.iteration_error(ref, angles)
     res = IterationResult(
-        index=i, reference_peak=float(np.max(np.abs(ref))), tracking_error=err,
-        relative_error=M.relative_error(err, ref), step=_step_of(ref, angles, y0, plant.dt),
-        model_time_s=model_time, policy_time_s=policy_time, num_data=data.n,
-        model_scores=_model_scores(controller, data, n0, prequential, pred_mean, pred_var),
+        index=i,
+        reference_peak=float(np.max(np.abs(ref))),
+        tracking_error=err,
+        relative_error=M.relative_error(err, ref),
+        step=_step_of(ref, angles, y0, plant.dt),
+        model_time_s=model_time,
+        policy_time_s=policy_time,
+        num_data=data.n,
+        model_scores=_model_scores(
+            controller, data, n0, (pred_mean, pred_var) if prequential else None
+        ),
         held_steps=held,
-    )  # fmt: skip
+    )
     return res, x, t
 
 
 def _updates_online(controller: Controller) -> bool:
     """Does the controller change its model within an iteration (``config.online_updates``)?"""
-    return bool(getattr(getattr(controller, "config", None), "online_updates", False))
+    config = controller.config if isinstance(controller, Configured) else None
+    return bool(config.online_updates) if isinstance(config, OnlineSettings) else False
 
 
-def _predict_one(
-    controller: Controller, x: np.ndarray, u: float, data: Dataset | None = None
-) -> tuple[np.ndarray, np.ndarray] | None:
-    """The current model's predicted next state ``(mean, var)`` (``(nx,)`` each) of one
-    transition, or ``None`` (no model, or not fitted yet). A model with history takes the
-    transition's lags from ``data``, whose last row is the transition."""
-    model = diagnostics.predictor_of(controller)
-    if model is None:
-        return None
-    k = diagnostics.history_of(model)
-    if k and data is not None:
-        X, U, Y = (a[max(data.n - k - 1, 0) :] for a in data.arrays())  # its k rows before
-        pred = diagnostics.predict_transitions(model, X, U, Y, start=len(X) - 1)
-    else:
-        pred = diagnostics.predict_transitions(model, x[None], [[u]])
-    return None if pred is None else (pred[0][0], pred[1][0])
-
-
-def _model_scores(
-    controller: Controller,
-    data: Dataset,
-    n0: int,
-    prequential: bool,
-    pred_mean: np.ndarray,
-    pred_var: np.ndarray,
-) -> dict[str, float] | None:
-    """The scores of the model's one-step predictions of data rows ``n0:`` (see the module
-    docstring): of ``pred_mean``/``pred_var`` (``T x nx``, made as the transitions arrived)
-    if ``prequential``, else of one batched prediction now; ``None`` without a model."""
-    model = diagnostics.predictor_of(controller)
-    if model is None:
-        return None
-    k = diagnostics.history_of(model)
-    if not prequential and k:  # the lags of row n0 reach k rows back
-        w = max(n0 - k, 0)
-        X, U, Y = (a[w:] for a in data.arrays())
-        return diagnostics.score_transitions(model, X, U, Y, start=n0 - w)
-    X, U, Y = (a[n0:] for a in data.arrays())
-    if not prequential:
-        return diagnostics.score_transitions(model, X, U, Y)
-    scale = diagnostics.normalisation_of(model, Y.shape[1])
-    return diagnostics.metrics_of_predictions(Y, pred_mean, pred_var, scale)
+def _model_scores(controller, data, n0, predictions):
+    """The scores of the iteration's transitions (data rows ``n0:``); ``None`` without a model."""
+    model = scores.predictor_of(controller)
+    return None if model is None else scores.score_iteration(model, *data.arrays(), n0, predictions)
 
 
 def _step_of(ref: np.ndarray, angles: np.ndarray, y0: float, dt: float) -> M.StepInfo:

@@ -19,7 +19,9 @@ from pmoloc import numerics, signals
 from pmoloc.config.build import build_experiment
 from pmoloc.config.smoke import apply_smoke, check_smoke
 from pmoloc.errors import OutputError, one_line
-from pmoloc.loop import IterationCallback, IterationResult, RunResult, Timeseries, run_closed_loop
+from pmoloc.loop import run_closed_loop
+from pmoloc.results import IterationCallback, IterationResult, RunResult, Timeseries
+from pmoloc.types import GuardedPlant, TimingReporter
 
 
 @dataclass
@@ -78,8 +80,10 @@ def step_text(rise_s: float, settling_s: float, overshoot_pct: float) -> str:
         return "null" if math.isnan(value) else f"{value:.{digits}f} {unit}"
 
     settling = "not settled (null)" if math.isnan(settling_s) else num(settling_s, "s", 2)
-    return (f"final step: rise {num(rise_s, 's', 2)}, settling {settling}, "
-            f"overshoot {num(overshoot_pct, '%', 1)}")  # fmt: skip
+    return (
+        f"final step: rise {num(rise_s, 's', 2)}, settling {settling}, "
+        f"overshoot {num(overshoot_pct, '%', 1)}"
+    )
 
 
 def summary_text(result: RunResult, tolerance: float) -> str:
@@ -141,9 +145,11 @@ class ConsoleTable:
 
 def held_note(r: IterationResult) -> str:
     """Why a rig's (or the emulator's) iteration 0 differs from the simulator's."""
-    return (f"     note: iteration {r.index} held the last random command for {r.held_steps} "
-            "steps while the first model was fitted (background learning, as on a rig); a "
-            "simulator run fits it first, so its iteration 0 differs")  # fmt: skip
+    return (
+        f"     note: iteration {r.index} held the last random command for {r.held_steps} "
+        "steps while the first model was fitted (background learning, as on a rig); a "
+        "simulator run fits it first, so its iteration 0 differs"
+    )
 
 
 def run_experiment(
@@ -228,9 +234,15 @@ def run_experiment(
         with signals.shielded("ending the MLflow run"):
             tracker.end("KILLED" if isinstance(exc, KeyboardInterrupt) else "FAILED", repr(exc))
         raise
-    return Outcome(result, summary, tracker.run_id, tracker.tracking_uri, Path(output_dir),
-                   interrupted=shield.received[0] if shield.received else "",
-                   config=config)  # fmt: skip
+    return Outcome(
+        result,
+        summary,
+        tracker.run_id,
+        tracker.tracking_uri,
+        Path(output_dir),
+        interrupted=shield.received[0] if shield.received else "",
+        config=config,
+    )
 
 
 def open_timeseries(path: Path) -> Timeseries:
@@ -245,23 +257,24 @@ def open_timeseries(path: Path) -> Timeseries:
         raise OutputError(path, f"cannot be written ({exc.strerror or exc})") from exc
 
 
-def save_results(tracker, exp, result: RunResult, extra: dict[str, Any],
-                 figures: bool = True) -> dict[str, Any]:  # fmt: skip
+def save_results(
+    tracker, exp, result: RunResult, extra: dict[str, Any], figures: bool = True
+) -> dict[str, Any]:
     """Keep what the run measured, then draw; end the run. Returns the summary.
 
     In this order: ``summary.json`` and ``timeseries.csv`` (:meth:`RunTracker.save`), the run
-    metrics (real-time stats ``rt_*`` of a plant with ``timing_stats``, the model's run means),
-    the figures ``tracking.png`` and ``model.png`` (see :func:`log_figure`), the end of the
-    MLflow run; ``result.status``/``reason`` become the final ones.
+    metrics (real-time stats ``rt_*`` of a :class:`~pmoloc.types.TimingReporter`, the model's
+    run means), the figures ``tracking.png`` and ``model.png`` (see :func:`log_figure`), the
+    end of the MLflow run; ``result.status``/``reason`` become the final ones.
     """
     from pmoloc.analysis import diagnostics  # the model's one-step scores: run means, model.png
 
-    danger = getattr(exp.plant, "danger", None)
+    danger = exp.plant.danger if isinstance(exp.plant, GuardedPlant) else None
     if danger:  # a rig whose vent was not verified: a tag of its own, and in summary.json
         extra["danger"] = danger
         tracker.set_tag("danger", danger)
-    timing = getattr(exp.plant, "timing_stats", None)
-    stats = {f"rt_{k}": v for k, v in timing().items()} if callable(timing) else {}
+    timing = exp.plant.timing_stats() if isinstance(exp.plant, TimingReporter) else {}
+    stats = {f"rt_{k}": v for k, v in timing.items()}
     if stats:  # real-time plants: period jitter and deadline misses
         extra["realtime"] = stats
     per_iteration = [r.model_scores for r in result.iterations]
@@ -297,12 +310,19 @@ def log_figure(tracker, name: str, draw: Callable[[], Any]) -> None:
 
 SMOKE_MARK = " (smoke)"
 #: how controllers and plants are named in figure titles
-CONTROLLER_TITLES = {"pmoloc": "PMOLOC", "pmoloc_quadratic": "PMOLOC, quadratic cost",
-                     "pilco": "PILCO", "pilco_fast": "PILCO, fast settings",
-                     "ilmpc": "ILMPC (reconstruction)",
-                     "pmoloc_mpc": "PMOLOC, receding horizon"}  # fmt: skip
-PLANT_TITLES = {"sim": "simulated actuator", "gp_surrogate": "GP surrogate of actuator",
-                "hardware": "rig"}  # fmt: skip
+CONTROLLER_TITLES = {
+    "pmoloc": "PMOLOC",
+    "pmoloc_quadratic": "PMOLOC, quadratic cost",
+    "pilco": "PILCO",
+    "pilco_fast": "PILCO, fast settings",
+    "ilmpc": "ILMPC (reconstruction)",
+    "pmoloc_mpc": "PMOLOC, receding horizon",
+}
+PLANT_TITLES = {
+    "sim": "simulated actuator",
+    "gp_surrogate": "GP surrogate of actuator",
+    "hardware": "rig",
+}
 
 
 def smoke_marked(name: str, config: Mapping[str, Any]) -> str:

@@ -20,9 +20,11 @@ from pmoloc.controllers.ilmpc import IlmpcConfig, IlmpcController
 from pmoloc.controllers.pilco.controller import PilcoConfig, PilcoController
 from pmoloc.controllers.pmoloc import PmolocConfig, PmolocController
 from pmoloc.loop import LoopConfig, run_closed_loop
+from pmoloc.models import scores as S
 from pmoloc.plants.sim import ACTUATORS, SoftActuatorSim
 from pmoloc.references import Steps
-from pmoloc.tracking.tracker import RunTracker, iteration_row
+from pmoloc.tracking.summary import iteration_row
+from pmoloc.tracking.tracker import RunTracker
 
 T = 20_000  #: synthetic transitions
 
@@ -42,7 +44,7 @@ def binomial_tolerance(p: float, n: int, z: float = 4.0) -> float:
 # ---------------------------------------------------------------- scores of known calibration
 def test_a_calibrated_model_covers_95_percent_and_has_the_expected_nlpd() -> None:
     y, mean, var = gaussian_data()
-    s = D.one_step_scores(y, mean, var)
+    s = S.one_step_scores(y, mean, var)
     assert s["n"] == T
     np.testing.assert_allclose(s["coverage95"], 0.95, atol=binomial_tolerance(0.95, T))
     # E[-log N(y; μ, σ²)] = ½ log(2πσ²) + ½; the sd of ½ z² is 1/√2
@@ -55,9 +57,9 @@ def test_a_calibrated_model_covers_95_percent_and_has_the_expected_nlpd() -> Non
 
 def test_an_over_confident_model_covers_less_and_scores_worse() -> None:
     y, mean, var = gaussian_data(1)
-    good = D.one_step_scores(y, mean, var)
-    over = D.one_step_scores(y, mean, var / 4)  # σ halved: the interval is μ ± 0.98 σ_true
-    p = 2 * norm.cdf(D.Z95 / 2) - 1  # 0.673
+    good = S.one_step_scores(y, mean, var)
+    over = S.one_step_scores(y, mean, var / 4)  # σ halved: the interval is μ ± 0.98 σ_true
+    p = 2 * norm.cdf(S.Z95 / 2) - 1  # 0.673
     np.testing.assert_allclose(over["coverage95"], p, atol=binomial_tolerance(p, T))
     assert (over["coverage95"] < good["coverage95"] - 0.2).all()
     # E[NLPD] rises by ½ log(1/4) + ½ · 4 − ½ = 1.5 − log 2
@@ -67,8 +69,8 @@ def test_an_over_confident_model_covers_less_and_scores_worse() -> None:
 
 def test_an_under_confident_model_covers_more_and_scores_worse() -> None:
     y, mean, var = gaussian_data(2)
-    good = D.one_step_scores(y, mean, var)
-    under = D.one_step_scores(y, mean, 4 * var)
+    good = S.one_step_scores(y, mean, var)
+    under = S.one_step_scores(y, mean, 4 * var)
     assert (under["coverage95"] > 0.999).all()
     np.testing.assert_allclose(under["nlpd"] - good["nlpd"], math.log(2) - 0.375, atol=0.03)
 
@@ -76,12 +78,12 @@ def test_an_under_confident_model_covers_more_and_scores_worse() -> None:
 def test_nlpd_units_and_the_logged_names() -> None:
     y, mean, var = gaussian_data(3)
     scale = np.array([130.0, 120.0])
-    phys, normd = D.one_step_scores(y, mean, var), D.one_step_scores(y, mean, var, scale)
+    phys, normd = S.one_step_scores(y, mean, var), S.one_step_scores(y, mean, var, scale)
     np.testing.assert_allclose(phys["nlpd"] - normd["nlpd"], np.log(scale))
     np.testing.assert_array_equal(phys["coverage95"], normd["coverage95"])
     np.testing.assert_array_equal(phys["rmse"], normd["rmse"])
-    m = D.model_metrics(normd)
-    assert tuple(m) == D.METRICS
+    m = S.model_metrics(normd)
+    assert tuple(m) == S.METRICS
     assert m["model_nlpd"] == pytest.approx(normd["nlpd"].mean())
     assert m["model_coverage95"] == pytest.approx(normd["coverage95"].mean())
     assert m["model_rmse_deg"] == normd["rmse"][0] and m["model_rmse_kpa"] == normd["rmse"][1]
@@ -91,7 +93,7 @@ def test_nlpd_units_and_the_logged_names() -> None:
 
 def test_hand_computed_scores() -> None:
     """Two transitions, one output: residuals 0 and 3 with σ = 1."""
-    s = D.one_step_scores([[0.0], [3.0]], [[0.0], [0.0]], [[1.0], [1.0]])
+    s = S.one_step_scores([[0.0], [3.0]], [[0.0], [0.0]], [[1.0], [1.0]])
     assert s["coverage95"][0] == 0.5
     assert s["rmse"][0] == pytest.approx(math.sqrt(4.5))
     assert s["nlpd"][0] == pytest.approx(0.5 * math.log(2 * math.pi) + 0.5 * 4.5)
@@ -99,29 +101,31 @@ def test_hand_computed_scores() -> None:
 
 def test_non_finite_rows_are_left_out_and_bad_input_is_refused() -> None:
     y, mean, var = (a[:10] for a in gaussian_data(4))
-    ref = D.one_step_scores(y[:8], mean[:8], var[:8])
+    ref = S.one_step_scores(y[:8], mean[:8], var[:8])
     mean = mean.copy()
     mean[8, 0], y[9, 1] = np.nan, np.inf
-    s = D.one_step_scores(y, mean, var)
+    s = S.one_step_scores(y, mean, var)
     assert s["n"] == 8
     np.testing.assert_array_equal(s["nlpd"], ref["nlpd"])
-    empty = D.one_step_scores(np.full((3, 2), np.nan), mean[:3], var[:3])
+    empty = S.one_step_scores(np.full((3, 2), np.nan), mean[:3], var[:3])
     assert empty["n"] == 0 and np.isnan(empty["coverage95"]).all()
-    assert D.metrics_of_predictions(np.full((3, 2), np.nan), mean[:3], var[:3]) is None
+    assert S.metrics_of_predictions(np.full((3, 2), np.nan), mean[:3], var[:3]) is None
     with pytest.raises(ValueError, match="T x E"):
-        D.one_step_scores(y, mean[:, :1], var)
+        S.one_step_scores(y, mean[:, :1], var)
     with pytest.raises(ValueError, match="> 0"):
-        D.one_step_scores(y[:8], mean[:8], np.zeros((8, 2)))
+        S.one_step_scores(y[:8], mean[:8], np.zeros((8, 2)))
     with pytest.raises(ValueError, match="scale"):
-        D.one_step_scores(y, mean, var, scale=[1.0, 0.0])
+        S.one_step_scores(y, mean, var, scale=[1.0, 0.0])
 
 
 def test_run_means_skip_iterations_without_scores() -> None:
     a = {"model_nlpd": -3.0, "model_rmse_deg": 1.0, "model_coverage95": 0.9}
     b = {"model_nlpd": -4.0, "model_rmse_deg": 2.0, "model_coverage95": 1.0}
     assert D.run_means([a, None, b]) == {
-        "model_nlpd_mean": -3.5, "model_rmse_deg_mean": 1.5, "model_coverage95_mean": 0.95,
-    }  # fmt: skip
+        "model_nlpd_mean": -3.5,
+        "model_rmse_deg_mean": 1.5,
+        "model_coverage95_mean": 0.95,
+    }
     assert D.run_means([None, None]) == dict.fromkeys(D.RUN_METRICS)
     s = D.series([0, 1, 2], [a, None, b])
     np.testing.assert_array_equal(s["iteration"], [0, 2])
@@ -132,10 +136,12 @@ def test_run_means_skip_iterations_without_scores() -> None:
 def test_model_figure_has_three_panels_and_the_nominal_line() -> None:
     it = np.arange(4)
     fig = model_figure(
-        it, nlpd=[-3, -3.5, -4, -4.1], rmse={"angle (°)": [2, 1.5, 1, 1]},
+        it,
+        nlpd=[-3, -3.5, -4, -4.1],
+        rmse={"angle (°)": [2, 1.5, 1, 1]},
         coverage={"angle": [0.5, 0.8, 0.9, 1.0], "pressure": [1, 1, 0.9, 0.95]},
         predicted_sd={"angle (°)": [1, 1, 1, 1]},
-    )  # fmt: skip
+    )
     ax_c, ax_r, ax_n = fig.axes
     dashed = [ln for ln in ax_c.get_lines() if ln.get_linestyle() == "--"]
     assert len(dashed) == 1 and set(dashed[0].get_ydata()) == {0.95}
@@ -195,9 +201,9 @@ def test_each_iteration_scores_the_model_that_acted_on_held_out_transitions() ->
         assert n_fit == n0 and model.num_points == n0  # fitted before the iteration only
         # recompute: the states before each step of the iteration, its commands, the next states
         rows = np.arange(n0, r.num_data)
-        expected = D.score_transitions(model, states[rows - 1], ts["u"][rows, None], states[rows])
+        expected = S.score_transitions(model, states[rows - 1], ts["u"][rows, None], states[rows])
         assert r.model_scores == pytest.approx(expected)
-        assert set(r.model_scores) == set(D.METRICS)
+        assert set(r.model_scores) == set(S.METRICS)
         assert all(math.isfinite(v) for v in r.model_scores.values())
         assert 0.0 <= r.model_scores["model_coverage95"] <= 1.0
         n0 = r.num_data
@@ -211,7 +217,7 @@ def test_online_updates_are_scored_prequentially() -> None:
     assert res.status == "FINISHED", res.reason
     last = res.iterations[-1]
     X, U, Y = _rows_of_last_iteration(res)
-    in_sample = D.score_transitions(ctrl.model, X, U, Y)  # the model after the iteration
+    in_sample = S.score_transitions(ctrl.model, X, U, Y)  # the model after the iteration
     assert ctrl.model.num_points == last.num_data
     assert last.model_scores["model_rmse_deg"] > in_sample["model_rmse_deg"]
     assert all(math.isfinite(v) for r in res.iterations for v in r.model_scores.values())
@@ -229,15 +235,22 @@ def test_a_run_logs_the_model_metrics_for_every_iteration(tmp_path: Path) -> Non
     uri = new_store(tmp_path / "mlflow.db")
     tracker = RunTracker(tmp_path / "out", "diag", "pmoloc", tracking_uri=uri)
     res = short_run(pmoloc_a(), callbacks=[tracker.log_iteration])
-    tracker.finish(res)
+    tracker.save(res)
+    tracker.end(res.status, res.reason)
     client = mlflow.MlflowClient(tracking_uri=uri)
-    for name in ("model_nlpd", "model_rmse_deg", "model_coverage95", "model_rmse_kpa",
-                 "model_coverage95_angle", "model_coverage95_pressure"):  # fmt: skip
+    for name in (
+        "model_nlpd",
+        "model_rmse_deg",
+        "model_coverage95",
+        "model_rmse_kpa",
+        "model_coverage95_angle",
+        "model_coverage95_pressure",
+    ):
         history = client.get_metric_history(tracker.run_id, name)
         assert sorted(m.step for m in history) == [0, 1, 2], name
         by_step = {m.step: m.value for m in history}
         for r in res.iterations:
-            # MLflow keeps 6 significant digits (pmoloc.tracking.tracker.METRIC_DIGITS)
+            # MLflow keeps 6 significant digits (pmoloc.tracking.summary.METRIC_DIGITS)
             assert by_step[r.index] == pytest.approx(r.model_scores[name], rel=1e-5)
     rows = json.loads((tmp_path / "out" / "summary.json").read_text())["iterations"]
     assert [row["model_coverage95"] for row in rows] == pytest.approx(
@@ -249,21 +262,22 @@ def test_ilmpc_has_no_model_metrics_and_does_not_fail(tmp_path: Path) -> None:
     uri = new_store(tmp_path / "mlflow.db")
     tracker = RunTracker(tmp_path / "out", "diag", "ilmpc", tracking_uri=uri)
     ctrl = IlmpcController(IlmpcConfig(u_min=0, u_max=120, x_min=0, x_max=130))
-    assert D.predictor_of(ctrl) is None
+    assert S.predictor_of(ctrl) is None
     res = short_run(ctrl, callbacks=[tracker.log_iteration])
     assert res.status == "FINISHED", res.reason
-    tracker.finish(res)
+    tracker.save(res)
+    tracker.end(res.status, res.reason)
     assert all(r.model_scores is None for r in res.iterations)
     assert iteration_row(res.iterations[0])["model_nlpd"] is None  # null, not NaN
     logged = mlflow.MlflowClient(tracking_uri=uri).get_run(tracker.run_id).data.metrics
-    assert "tracking_error" in logged and not set(logged) & {*D.METRICS, *D.RUN_METRICS}
+    assert "tracking_error" in logged and not set(logged) & {*S.METRICS, *D.RUN_METRICS}
     assert D.figure([r.index for r in res.iterations], [None] * 3) is None
 
 
 def test_pilco_exposes_its_gp_to_the_diagnostics() -> None:
     ctrl = PilcoController(PilcoConfig(u_min=0, u_max=120, x_min=0, x_max=130))
-    assert D.predictor_of(ctrl) is ctrl.model
-    assert D.predict_transitions(ctrl.model, np.zeros((2, 2)), np.zeros((2, 1))) is None  # unfitted
+    assert S.predictor_of(ctrl) is ctrl.model
+    assert S.predict_transitions(ctrl.model, np.zeros((2, 2)), np.zeros((2, 1))) is None  # unfitted
 
 
 def test_run_experiment_writes_model_png_and_run_means(tmp_path: Path) -> None:
@@ -285,4 +299,14 @@ def test_run_experiment_writes_model_png_and_run_means(tmp_path: Path) -> None:
         else:
             assert not (out / "model.png").exists()
             assert summary["model_coverage95_mean"] is None
-            assert not set(logged) & {*D.METRICS, *D.RUN_METRICS}
+            assert not set(logged) & {*S.METRICS, *D.RUN_METRICS}
+
+
+def test_the_scores_keep_their_names_in_the_diagnostics_module() -> None:
+    """The scores are a model operation (``pmoloc.models.scores``); the names the docs give
+    under ``pmoloc.analysis.diagnostics`` are the same objects."""
+    for name in ("METRICS", "Z95", "one_step_scores", "score_transitions", "predictor_of"):
+        assert getattr(D, name) is getattr(S, name), name
+    assert set(D.RUN_METRICS) == {
+        f"{m}_mean" for m in ("model_nlpd", "model_rmse_deg", "model_coverage95")
+    }

@@ -1,217 +1,52 @@
-"""Model diagnostics: how good were the dynamics model's one-step predictions? Pure functions
-of numpy arrays, like :mod:`pmoloc.metrics`.
+"""Model diagnostics: how good were the dynamics model's one-step predictions? Their run means
+and ``model.png``; the scores themselves are :mod:`pmoloc.models.scores` (a model operation,
+used by the loop), re-exported here.
 
-Per iteration ``i`` the closed loop (:mod:`pmoloc.loop`) scores the model that acted during
-the iteration on the iteration's own ``T`` transitions ``(x_t, u_t) -> x_{t+1}``, before the
-next re-learning: held-out predictions, since those transitions were not in its training data.
-The predictive distribution is the model's Gaussian ``N(μ, σ²)`` of the *measured* next state
-(noise included, as :meth:`pmoloc.models.gp.GPDynamicsModel.predict` returns it). Per output
-``e`` (angle, pressure):
-
-* NLPD -- negative log predictive density, natural log, averaged over the transitions:
-  ``mean_t [½ log(2π σ²) + ½ (y − μ)² / σ²]``, in *normalised* units (each output divided by
-  its range, the GP's own units: ``x_max − x_min`` for the angle, ``u_max − u_min`` for the
-  pressure), so angle and pressure are comparable and the value means the same on every
-  actuator. Lower is better; the physical-unit NLPD is this plus ``log(range)``;
-* RMSE of the predictive mean, physical units (deg, kPa);
-* coverage95 -- the fraction of transitions inside the central 95 % predictive interval
-  ``μ ± 1.96 σ``: 0.95 for a calibrated model, below it for an over-confident one (σ too
-  small), above it for an under-confident one;
-* pred_sd -- the RMS predictive standard deviation ``sqrt(mean σ²)``, physical units: for a
-  calibrated model it is close to the RMSE.
-
-The logged metrics (:data:`METRICS`, MLflow ``step = i``): ``model_nlpd`` (the mean of the
-two outputs' NLPDs), ``model_coverage95`` (pooled over both outputs: the fraction of all
-``2T`` predicted values inside their interval), ``model_rmse_deg`` (angle), and per output
-``model_nlpd_angle``, ``model_nlpd_pressure``, ``model_coverage95_angle``,
-``model_coverage95_pressure``, ``model_rmse_kpa``, ``model_pred_sd_deg``,
-``model_pred_sd_kpa``. A controller without a probabilistic model (ILMPC) has none of them:
-they are absent from MLflow and ``null`` in ``summary.json``, never NaN.
+The definitions (NLPD, RMSE, coverage95, pred_sd) and the logged names are in
+:mod:`pmoloc.models.scores` and docs/metrics.md. Per run: the means over iterations
+(:data:`RUN_METRICS`, :func:`run_means`) and the figure (:func:`figure`).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from typing import Any
 
 import numpy as np
 
-from pmoloc.errors import ModelError
-from pmoloc.types import ANGLE, PRESSURE
-
-#: the two-sided 95 % standard-normal quantile, Φ⁻¹(0.975)
-Z95 = 1.959963984540054
-
-#: the per-iteration metric names, in logging order
-METRICS = (
-    "model_nlpd",
-    "model_nlpd_angle",
-    "model_nlpd_pressure",
-    "model_rmse_deg",
-    "model_rmse_kpa",
-    "model_coverage95",
-    "model_coverage95_angle",
-    "model_coverage95_pressure",
-    "model_pred_sd_deg",
-    "model_pred_sd_kpa",
+# the scores themselves are a model operation, used by the loop; importable from here too
+from pmoloc.models.scores import (
+    METRICS,
+    Z95,
+    history_of,
+    metrics_of_predictions,
+    model_metrics,
+    normalisation_of,
+    one_step_scores,
+    predict_transitions,
+    predictor_of,
+    score_transitions,
 )
+
+__all__ = [
+    "METRICS",
+    "RUN_METRICS",
+    "Z95",
+    "figure",
+    "history_of",
+    "metrics_of_predictions",
+    "model_metrics",
+    "normalisation_of",
+    "one_step_scores",
+    "predict_transitions",
+    "predictor_of",
+    "run_means",
+    "score_transitions",
+    "series",
+]
 
 #: the per-run means over iterations (``summary.json`` and MLflow): ``<headline>_mean``
 RUN_METRICS = ("model_nlpd_mean", "model_rmse_deg_mean", "model_coverage95_mean")
-
-
-def one_step_scores(
-    y_true: np.ndarray,
-    mean: np.ndarray,
-    var: np.ndarray,
-    scale: np.ndarray | Sequence[float] | None = None,
-) -> dict[str, np.ndarray | int]:
-    """Scores of Gaussian one-step predictions, per output.
-
-    Rows with a non-finite value in any of the three arrays are left out.
-
-    Args:
-        y_true: ``T x E`` observed values (physical units).
-        mean: ``T x E`` predictive means.
-        var: ``T x E`` predictive variances (noise included), > 0.
-        scale: ``(E,)`` the units of the NLPD: each output is divided by its scale first
-            (default 1: physical units). RMSE and ``pred_sd`` are always physical.
-
-    Returns:
-        ``nlpd``, ``rmse``, ``coverage95``, ``pred_sd``: ``(E,)`` arrays; ``n``: the number of
-        rows scored. With no row left, every array is NaN and ``n`` is 0.
-
-    Raises:
-        ValueError: shapes differ or are not 2-D, or a finite variance is not > 0.
-    """
-    y, mu, v = (np.asarray(a, dtype=float) for a in (y_true, mean, var))
-    if y.ndim != 2 or y.shape != mu.shape or y.shape != v.shape:
-        raise ValueError(
-            f"y_true, mean, var must all be T x E, got {y.shape}, {mu.shape}, {v.shape}"
-        )
-    E = y.shape[1]
-    s = np.ones(E) if scale is None else np.asarray(scale, dtype=float).reshape(-1)
-    if s.shape != (E,) or not np.all(s > 0):
-        raise ValueError(f"scale must be {E} positive values, got {s}")
-    keep = np.isfinite(y).all(1) & np.isfinite(mu).all(1) & np.isfinite(v).all(1)
-    y, mu, v = y[keep], mu[keep], v[keep]
-    if np.any(v <= 0):
-        raise ValueError(f"predictive variances must be > 0, found min {v.min():g}")
-    if len(y) == 0:
-        nan = np.full(E, np.nan)
-        return {"nlpd": nan, "rmse": nan.copy(), "coverage95": nan.copy(),
-                "pred_sd": nan.copy(), "n": 0}  # fmt: skip
-    r2 = (y - mu) ** 2
-    nlpd = 0.5 * np.log(2.0 * np.pi * v / s**2) + 0.5 * r2 / v
-    return {
-        "nlpd": nlpd.mean(0),
-        "rmse": np.sqrt(r2.mean(0)),
-        "coverage95": (r2 <= Z95**2 * v).mean(0),
-        "pred_sd": np.sqrt(v.mean(0)),
-        "n": int(len(y)),
-    }
-
-
-def model_metrics(scores: Mapping[str, Any]) -> dict[str, float]:
-    """The logged metrics (:data:`METRICS`) of :func:`one_step_scores` on the actuator state
-    ``[angle, pressure]``: headline values and per output."""
-    nlpd, rmse, cov, sd = (np.asarray(scores[k], float) for k in
-                           ("nlpd", "rmse", "coverage95", "pred_sd"))  # fmt: skip
-    out = {
-        "model_nlpd": float(np.mean(nlpd[[ANGLE, PRESSURE]])),
-        "model_nlpd_angle": float(nlpd[ANGLE]),
-        "model_nlpd_pressure": float(nlpd[PRESSURE]),
-        "model_rmse_deg": float(rmse[ANGLE]),
-        "model_rmse_kpa": float(rmse[PRESSURE]),
-        "model_coverage95": float(np.mean(cov[[ANGLE, PRESSURE]])),  # equal counts: pooled
-        "model_coverage95_angle": float(cov[ANGLE]),
-        "model_coverage95_pressure": float(cov[PRESSURE]),
-        "model_pred_sd_deg": float(sd[ANGLE]),
-        "model_pred_sd_kpa": float(sd[PRESSURE]),
-    }
-    return out
-
-
-def predictor_of(controller: Any):
-    """The controller's probabilistic model, or ``None``: its ``model`` attribute if that has
-    ``predict(X, U) -> (mean, var)`` (``M x nx`` states, ``M x nu`` controls, ``M x nx``
-    results in physical units; PMOLOC's and PILCO's GP). ILMPC's ARX model has none."""
-    model = getattr(controller, "model", None)
-    return model if callable(getattr(model, "predict", None)) else None
-
-
-def history_of(model: Any) -> int:
-    """The number of past steps in the model's input (``GPConfig.history``; 0 without)."""
-    return int(getattr(model, "history", 0) or 0)
-
-
-def predict_transitions(
-    model: Any, X: np.ndarray, U: np.ndarray, Y: np.ndarray | None = None, start: int = 0
-) -> tuple[np.ndarray, np.ndarray] | None:
-    """One batched prediction of the next states of ``T`` transitions.
-
-    Args:
-        model: a model as returned by :func:`predictor_of`.
-        X: ``N x nx`` states, U: ``N x nu`` controls, in order; rows ``start:`` are predicted.
-        Y: ``N x nx`` next states: needed by a model with history (``model.history > 0``,
-            a NARX GP), whose inputs include the past states and commands of each row,
-            built from the rows before it (``model.augment``, trajectory breaks detected by
-            ``X[t] != Y[t-1]``): pass the rows before ``start`` that the lags reach (all
-            data, or at least the ``history`` rows before ``start``).
-        start: the first row to predict (the rows before it only provide lags).
-
-    Returns:
-        ``T x nx`` predictive means and variances (``T = N - start``), or ``None`` if the
-        model is not fitted (:class:`~pmoloc.errors.ModelError`) or ``T`` is 0.
-    """
-    if len(X) - start <= 0:
-        return None
-    X, U = np.asarray(X, float), np.asarray(U, float).reshape(len(X), -1)
-    try:
-        if history_of(model):
-            if Y is None:
-                raise ValueError("a model with history needs the next states Y for its lags")
-            S = model.augment(X, U, np.asarray(Y, float))
-            mean, var = model.predict(S[start:], U[start:])
-        else:
-            mean, var = model.predict(X[start:], U[start:])
-    except ModelError:
-        return None
-    return np.asarray(mean, float), np.asarray(var, float)
-
-
-def normalisation_of(model: Any, nx: int) -> np.ndarray | None:
-    """The ranges the NLPD is expressed in: the model's ``x_scale`` (``(nx,)``, the GP's
-    normalisation) if it has one, else ``None`` (physical units)."""
-    scale = getattr(model, "x_scale", None)
-    if scale is None:
-        return None
-    scale = np.asarray(scale, float).reshape(-1)
-    return scale if scale.shape == (nx,) else None
-
-
-def score_transitions(
-    model: Any, X: np.ndarray, U: np.ndarray, Y: np.ndarray, start: int = 0
-) -> dict[str, float] | None:
-    """:data:`METRICS` of ``model``'s one-step predictions of transitions ``X --U--> Y``
-    (``N x nx``, ``N x nu``, ``N x nx``), rows ``start:`` (the rows before only provide the
-    lags of a model with history, see :func:`predict_transitions`); ``None`` if it cannot
-    predict them."""
-    pred = predict_transitions(model, X, U, Y, start)
-    if pred is None:
-        return None
-    Y = np.asarray(Y, float)[start:]
-    return metrics_of_predictions(Y, *pred, scale=normalisation_of(model, np.shape(Y)[1]))
-
-
-def metrics_of_predictions(
-    Y: np.ndarray, mean: np.ndarray, var: np.ndarray, scale: np.ndarray | None = None
-) -> dict[str, float] | None:
-    """:data:`METRICS` of predictions ``N(mean, var)`` of ``Y`` (all ``T x nx``); ``None``
-    if no row is finite."""
-    scores = one_step_scores(Y, mean, var, scale)
-    return model_metrics(scores) if scores["n"] > 0 else None
 
 
 def run_means(per_iteration: Sequence[Mapping[str, float] | None]) -> dict[str, float | None]:
@@ -257,7 +92,7 @@ def figure(
     """``model.png``: :func:`pmoloc.analysis.plots.model_figure` of the scores (coverage per output
     and
     pooled, RMSE with the predicted sd, NLPD per output and mean); ``None`` if no iteration
-    has scores. (matplotlib is imported here, not with the module: the loop imports this.)"""
+    has scores. (matplotlib is imported here, not with the module: importing it takes a second.)"""
     from pmoloc.analysis.plots import model_figure
 
     s = series(indices, per_iteration)

@@ -213,7 +213,7 @@ class NidaqConfig:
 
 
 class NidaqRig:
-    """The DAQ rig; implements :class:`pmoloc.plants.hardware.RigBackend`.
+    """The DAQ rig; implements :class:`pmoloc.plants.rig_config.RigBackend`.
 
     Args:
         config: channels and calibrations.

@@ -140,7 +140,7 @@ class RigWatchdog(RigError):
 class SerialRig:
     """A rig on a serial port (or any pyserial URL, e.g. ``socket://host:port``).
 
-    Implements :class:`pmoloc.plants.hardware.RigBackend`.
+    Implements :class:`pmoloc.plants.rig_config.RigBackend`.
 
     Args:
         port: device path (``/dev/ttyACM0``, ``COM3``, an emulator's ``/dev/pts/N``) or URL.

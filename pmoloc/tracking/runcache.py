@@ -78,8 +78,12 @@ def _strip_docstrings(tree: ast.AST) -> ast.AST:
     for node in ast.walk(tree):
         if isinstance(node, ast.Module | ast.ClassDef | ast.FunctionDef | ast.AsyncFunctionDef):
             body = node.body
-            if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant) \
-                    and isinstance(body[0].value.value, str):  # fmt: skip
+            if (
+                body
+                and isinstance(body[0], ast.Expr)
+                and isinstance(body[0].value, ast.Constant)
+                and isinstance(body[0].value.value, str)
+            ):
                 node.body = body[1:] or [ast.Pass()]
     return tree
 
@@ -197,8 +201,11 @@ def data_files(cfg: Mapping[str, Any], root: Path = PROJECT_ROOT) -> tuple[str, 
             continue
         stem = path.name.split(".")[0]
         found.add(rel.as_posix())
-        found.update((rel.parent / p.name).as_posix() for p in path.parent.iterdir()
-                     if p.is_file() and p.name.split(".")[0] == stem)  # fmt: skip
+        found.update(
+            (rel.parent / p.name).as_posix()
+            for p in path.parent.iterdir()
+            if p.is_file() and p.name.split(".")[0] == stem
+        )
     return tuple(sorted(found))
 
 
@@ -305,9 +312,14 @@ class Identity:
     environment: dict[str, str] = field(default_factory=dict)  #: :func:`environment`
 
     def as_dict(self) -> dict[str, Any]:
-        return {"key": self.key, "config": self.config, "modules": dict(self.modules),
-                "data": dict(self.data), "environment": dict(self.environment),
-                "format": FORMAT}  # fmt: skip
+        return {
+            "key": self.key,
+            "config": self.config,
+            "modules": dict(self.modules),
+            "data": dict(self.data),
+            "environment": dict(self.environment),
+            "format": FORMAT,
+        }
 
 
 @functools.lru_cache(maxsize=256)
@@ -328,12 +340,17 @@ def dependencies(cfg: Mapping[str, Any], root: Path = PROJECT_ROOT) -> tuple[tup
     return _closure_of((*ENTRY, *sorted(mods)), root), data_files(cfg, root)
 
 
-def combine(config: str, modules: Mapping[str, str], data: Mapping[str, str],
-            env: Mapping[str, str] | None = None) -> str:  # fmt: skip
+def combine(
+    config: str,
+    modules: Mapping[str, str],
+    data: Mapping[str, str],
+    env: Mapping[str, str] | None = None,
+) -> str:
     """The identity key of its parts (``env``: default :func:`environment`)."""
     env = environment() if env is None else env
-    text = json.dumps([FORMAT, config, sorted(modules.items()), sorted(data.items()),
-                       sorted(env.items())])  # fmt: skip
+    text = json.dumps(
+        [FORMAT, config, sorted(modules.items()), sorted(data.items()), sorted(env.items())]
+    )
     return _sha(text.encode())
 
 
@@ -374,8 +391,9 @@ class RunCache:
             return None
         return record
 
-    def put(self, key: str, record: Mapping[str, Any],
-            series: Mapping[str, np.ndarray] | None = None) -> bool:  # fmt: skip
+    def put(
+        self, key: str, record: Mapping[str, Any], series: Mapping[str, np.ndarray] | None = None
+    ) -> bool:
         """Store ``record`` (JSON-able) and ``series`` under ``key``; ``False`` if an entry was
         there already (another worker stored the same run first) or the cache is unwritable."""
         entry = self._entry(key)

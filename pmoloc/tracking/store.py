@@ -92,9 +92,12 @@ def check_store_uri(tracking_uri: str) -> None:
     if scheme == "sqlite":
         path = sqlite_path(uri)
         if path is None:
-            raise StoreError(uri, "an in-memory SQLite database cannot hold MLflow's runs "
-                             "(each connection is a new, empty database): give a file, "
-                             "sqlite:///<path>/mlflow.db")  # fmt: skip
+            raise StoreError(
+                uri,
+                "an in-memory SQLite database cannot hold MLflow's runs "
+                "(each connection is a new, empty database): give a file, "
+                "sqlite:///<path>/mlflow.db",
+            )
         _check_sqlite_file(uri, path)
     elif scheme in ("http", "https"):
         host = urlsplit(uri).hostname
@@ -153,8 +156,10 @@ def client(tracking_uri: str, budget_s: float | None = None) -> RetryingClient:
     """An ``MlflowClient`` of ``tracking_uri`` with retries (:class:`RetryingClient`)."""
     import mlflow
 
-    return RetryingClient(mlflow.MlflowClient(tracking_uri=tracking_uri),
-                          RETRY_BUDGET_S if budget_s is None else budget_s)  # fmt: skip
+    return RetryingClient(
+        mlflow.MlflowClient(tracking_uri=tracking_uri),
+        RETRY_BUDGET_S if budget_s is None else budget_s,
+    )
 
 
 class RetryingClient:
@@ -314,8 +319,9 @@ def stale_runs(client: Any) -> list[tuple[Any, str]]:
     out: list[tuple[Any, str]] = []
     token = None
     while ids:
-        page = client.search_runs(ids, "attributes.status = 'RUNNING'", max_results=1000,
-                                  page_token=token)  # fmt: skip
+        page = client.search_runs(
+            ids, "attributes.status = 'RUNNING'", max_results=1000, page_token=token
+        )
         for run in page:
             tags = run.data.tags
             directory = tags.get(OUTPUT_DIR_TAG)
@@ -329,8 +335,10 @@ def stale_runs(client: Any) -> list[tuple[Any, str]]:
             else:
                 said = str(summary.get("status", "?"))
                 said += f": {summary['reason']}" if summary.get("reason") else ""
-                why = (f"the store could not be written at the run's end; its files "
-                       f"({directory}/summary.json) say {said}")  # fmt: skip
+                why = (
+                    f"the store could not be written at the run's end; its files "
+                    f"({directory}/summary.json) say {said}"
+                )
             out.append((run, why))
         token = page.token
         if not token:
@@ -360,8 +368,9 @@ def repair_runs(client: Any, quiet: bool = False) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m pmoloc.store repair [--tracking-uri URI]``: end the runs left RUNNING."""
-    parser = argparse.ArgumentParser(prog="python -m pmoloc.store", description=__doc__.split(
-        "\n\n")[0])  # fmt: skip
+    parser = argparse.ArgumentParser(
+        prog="python -m pmoloc.store", description=__doc__.split("\n\n")[0]
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     rep = sub.add_parser("repair", help="end the runs a dead process or store left RUNNING")
     rep.add_argument(
@@ -382,8 +391,10 @@ def main(argv: list[str] | None = None) -> int:
 
         n = repair_runs(mlflow.MlflowClient(tracking_uri=uri))
     except Exception as exc:
-        print(f"error: {one_line(exc)}" if not isinstance(exc, StoreError) else one_line(exc),
-              file=sys.stderr)  # fmt: skip
+        print(
+            f"error: {one_line(exc)}" if not isinstance(exc, StoreError) else one_line(exc),
+            file=sys.stderr,
+        )
         return 1
     print(f"{n} run(s) repaired in {uri}")
     return 0

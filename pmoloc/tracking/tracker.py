@@ -1,52 +1,40 @@
-"""Experiment tracking: MLflow runs plus plain files in the run's output directory.
+"""Experiment tracking: one :class:`RunTracker` per run writes the MLflow run (through an
+:class:`mlflow.MlflowClient`, no global active run; a child run is a ``parent_run_id`` tag) and
+the same files in the run's output directory. The names, nesting and artifacts are in
+docs/conventions.md, what happens when the store or the disk fails in docs/faults.md.
 
-The conventions (names, nesting, artifacts) are in docs/conventions.md.
-
-One :class:`RunTracker` per run. It writes, as the run goes:
-
-* MLflow (explicit tracking URI; the embedded default is ``sqlite:///<project>/mlflow.db``):
-  params flattened from the resolved config, the config as ``config.yaml``, per-iteration
-  metrics (``tracking_error``, ``relative_error`` at ``step=i``), the per-run metrics of
-  docs/metrics.md, ``summary.json``, ``timeseries.csv`` and the figures;
-* the same files in the output directory (Hydra's run dir for ``run.py``).
-
-It talks to MLflow through an :class:`mlflow.MlflowClient` (no global "active run"), so a
-parent run with nested child runs is just a ``parent_run_id`` tag; the store side (locks,
-retries, the queue; :class:`RetryingClient` is also importable from here) is in
-:mod:`pmoloc.tracking.store`.
-
-**The control loop never waits on the store.** The run is created before the loop starts
-(a bad, read-only, corrupt or locked store is a :class:`~pmoloc.errors.StoreError` then);
-after that every MLflow call goes through a queue that one background thread drains, in
-order, so the per-iteration callback only enqueues. A store locked by another process (SQLite
-allows one writer at a time) is retried for up to :data:`RETRY_BUDGET_S` seconds, with one
-line on stderr per lock episode; meanwhile the run goes on and every sample is in
-``timeseries.csv``. :meth:`RunTracker.end` waits for the queue to drain, at most
-:data:`DRAIN_TIMEOUT_S` seconds. If the store does not come back (or a call fails), MLflow
-misses some of the run: the run ends FAILED with the reason, in ``summary.json`` and, when the
-store can still be written, as the MLflow tag ``tracking_error``.
-
-**Files first.** ``summary.json`` and ``timeseries.csv`` are written before anything else is
-logged at the end; a problem with an output (a full disk, a figure that cannot be drawn) is one
-warning line and an MLflow tag (``summary_error``, ``timeseries_error``, ``figure_error``), and
-only a lost measurement (not a lost figure) fails the run.
+The control loop never waits on the store: the run is created before the loop starts (a bad,
+read-only, corrupt or locked store is a :class:`~pmoloc.errors.StoreError` then), and after
+that every MLflow call is queued and drained in order by one background thread
+(:mod:`pmoloc.tracking.store`: locks, retries, the queue). Files first: ``summary.json`` and
+``timeseries.csv`` are written before anything else is logged at the end, and only a lost
+measurement (not a lost figure) fails the run.
 """
 
 from __future__ import annotations
 
 import contextlib
-import json
 import math
 import os
 import tempfile
 import time
 from collections.abc import Mapping
-from importlib import import_module
 from pathlib import Path
 from typing import Any
 
 from pmoloc.errors import OutputError, StoreError, one_line, warn
-from pmoloc.loop import IterationResult, RunResult
+from pmoloc.results import IterationResult, RunResult
+from pmoloc.tracking.experiments import (
+    EXPERIMENT_KIND,
+    MLFLOW_PARENT_RUN_ID,
+    MLFLOW_RUN_NAME,
+    Metric,
+    Param,
+    get_or_create_experiment,
+    mlflow,
+    retire_empty_default,
+    run_status,
+)
 from pmoloc.tracking.paths import DirClaim, write_text_atomic
 from pmoloc.tracking.provenance import PROJECT_ROOT, run_tags
 from pmoloc.tracking.store import (
@@ -58,39 +46,37 @@ from pmoloc.tracking.store import (
     check_store_uri,
     host_name,
     repair_runs,
-    sqlite_path,
     store_creation_lock,
 )
+from pmoloc.tracking.summary import (
+    METRIC_DIGITS,
+    defined_step,
+    iteration_row,
+    significant,
+    strict_json,
+    summary_dict,
+)
 
-
-class _Lazy:
-    """A module, or one of its attributes, imported on first use.
-
-    ``import pmoloc.tracking.tracker`` does not import MLflow (1-2 s, most of a smoke run's
-    start-up):
-    the first MLflow call does.
-    """
-
-    def __init__(self, module: str, attr: str | None = None) -> None:
-        self._module, self._attr = module, attr
-
-    def _get(self) -> Any:
-        obj = import_module(self._module)
-        return obj if self._attr is None else getattr(obj, self._attr)
-
-    def __getattr__(self, name: str) -> Any:
-        if name.startswith("__"):  # no proxying of dunder lookups (copying, pickling, repr)
-            raise AttributeError(name)
-        return getattr(self._get(), name)
-
-    def __call__(self, *args: Any, **kwargs: Any) -> Any:
-        return self._get()(*args, **kwargs)
-
-
-mlflow = _Lazy("mlflow")
-Metric, Param, RunStatus = (_Lazy("mlflow.entities", n) for n in ("Metric", "Param", "RunStatus"))
-MLFLOW_RUN_NAME = "mlflow.runName"  # mlflow.utils.mlflow_tags' values, without importing MLflow
-MLFLOW_PARENT_RUN_ID = "mlflow.parentRunId"
+__all__ = [  # the run tracker; the rest is defined in the modules it imports from
+    "DRAIN_TIMEOUT_S",
+    "EXPERIMENT_KIND",
+    "FATAL_PROBLEMS",
+    "METRIC_DIGITS",
+    "MLFLOW_PARENT_RUN_ID",
+    "MLFLOW_RUN_NAME",
+    "RETRY_BUDGET_S",
+    "PROJECT_ROOT",
+    "RetryingClient",
+    "RunTracker",
+    "check_writable",
+    "default_tracking_uri",
+    "flatten",
+    "get_or_create_experiment",
+    "iteration_row",
+    "retire_empty_default",
+    "strict_json",
+    "summary_dict",
+]
 
 #: how long :meth:`RunTracker.end` waits for the queue to drain, s (a call in flight may retry
 #: for RETRY_BUDGET_S, plus SQLite's own 20 s busy wait inside its last attempt)
@@ -205,8 +191,12 @@ class RunTracker:
         Raises:
             OutputError: ``config.yaml`` cannot be written to ``output_dir``.
         """
-        used = {**config, "actuator": {k: v for k, v in dict(config.get("actuator") or {}).items()
-                                       if k != "tuning"}}  # fmt: skip
+        used = {
+            **config,
+            "actuator": {
+                k: v for k, v in dict(config.get("actuator") or {}).items() if k != "tuning"
+            },
+        }
         params = [Param(k, v[:6000]) for k, v in flatten(used).items()]
         path = self.output_dir / "config.yaml"
         try:
@@ -223,8 +213,11 @@ class RunTracker:
         ``None`` (undefined) and ±inf are not logged (MLflow would store inf as ±1.8e308);
         NaN is (MLflow keeps it as NaN: "a step that never settles"). Queued: returns at once."""
         now = int(time.time() * 1000)
-        batch = [Metric(k, _significant(float(v)), now, step) for k, v in metrics.items()
-                 if v is not None and not math.isinf(float(v))]  # fmt: skip
+        batch = [
+            Metric(k, significant(float(v)), now, step)
+            for k, v in metrics.items()
+            if v is not None and not math.isinf(float(v))
+        ]
         if batch:
             self._writer.call("log_batch", self.run_id, metrics=batch)
 
@@ -232,8 +225,7 @@ class RunTracker:
         """Per-iteration metrics at ``step = i``: the names of docs/metrics.md, timings and the
         model's one-step scores (``model_nlpd``, ``model_rmse_deg``, ``model_coverage95``, ...,
         :mod:`pmoloc.analysis.diagnostics`; not logged when the controller has no model). Queued."""
-        step = _defined_step(res.step.rise_time_s, res.step.settling_time_s,
-                             res.step.overshoot_pct)  # fmt: skip
+        step = defined_step(res.step.rise_time_s, res.step.settling_time_s, res.step.overshoot_pct)
         self.log_metrics(
             {
                 "tracking_error": res.tracking_error,
@@ -288,16 +280,12 @@ class RunTracker:
         self.problems[tag] = f"{previous}; {message}" if previous else message
 
     def _tracking_failed(self, error: str) -> None:
-        warn(f"MLflow logging failed ({error}); the run goes on, everything is written to "
-             f"{self.output_dir}")  # fmt: skip
+        warn(
+            f"MLflow logging failed ({error}); the run goes on, everything is written to "
+            f"{self.output_dir}"
+        )
 
     # ---------------------------------------------------------------- at the end
-    def finish(self, result: RunResult, extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
-        """:meth:`save`, then :meth:`end` with the result's status; returns the summary."""
-        self.save(result, extra)
-        self.end(result.status, result.reason)
-        return self.summary
-
     def save(
         self,
         result: RunResult,
@@ -326,8 +314,9 @@ class RunTracker:
                 self.problem("timeseries_error", f"{series_path}: {exc.strerror or exc}{where}")
         run_metrics = result.metrics.to_dict()
         final = ("rise_time_s", "settling_time_s", "overshoot_pct")
-        run_metrics.update(zip(final, _defined_step(*(run_metrics.get(k) for k in final)),
-                               strict=True))  # fmt: skip
+        run_metrics.update(
+            zip(final, defined_step(*(run_metrics.get(k) for k in final)), strict=True)
+        )
         self.log_metrics({**run_metrics, **(metrics or {})})
         for tag, path in (("summary_error", summary_path), ("timeseries_error", series_path)):
             if tag not in self.problems:
@@ -404,125 +393,11 @@ class RunTracker:
             self.set_tag(tag, message)
         if reason:
             self.set_tag("failure_reason", reason)
-        self._writer.call("set_terminated", self.run_id, status=_status(status))
+        self._writer.call("set_terminated", self.run_id, status=run_status(status))
 
     def _end_run(self, client: Any, status: str, reason: str) -> None:
         for tag, message in self.problems.items():
             client.set_tag(self.run_id, tag, message[:5000])
         if reason:
             client.set_tag(self.run_id, "failure_reason", reason[:5000])
-        client.set_terminated(self.run_id, status=_status(status))
-
-
-def _defined_step(rise: Any, settling: Any, overshoot: Any) -> tuple[Any, Any, Any]:
-    """A step's rise, settling and overshoot; all three ``None`` (not logged) when the step is
-    undefined -- a zero-size step (:func:`pmoloc.metrics.step_info` gives NaN for all three,
-    while a defined step always has an overshoot) -- else as they are (NaN: never settled)."""
-    values = (rise, settling, overshoot)
-    if all(v is None or (isinstance(v, float) and math.isnan(v)) for v in values):
-        return None, None, None
-    return values
-
-
-def _status(status: str) -> str:
-    return RunStatus.to_string(RunStatus.from_string(status))
-
-
-METRIC_DIGITS = 6  #: significant digits of MLflow metric values
-
-
-def _significant(v: float, digits: int = METRIC_DIGITS) -> float:
-    return float(f"{v:.{digits}g}") if math.isfinite(v) else v
-
-
-def strict_json(data: Any) -> str:
-    """``data`` as strict JSON (RFC 8259): NaN and ±inf, undefined values, become ``null``."""
-
-    def clean(v: Any) -> Any:
-        if isinstance(v, Mapping):
-            return {k: clean(x) for k, x in v.items()}
-        if isinstance(v, list | tuple):
-            return [clean(x) for x in v]
-        if isinstance(v, float | int) and not isinstance(v, bool):
-            return v if math.isfinite(v) else None
-        return v
-
-    return json.dumps(clean(data), indent=2, allow_nan=False, default=float)
-
-
-def summary_dict(result: RunResult, extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
-    """The content of ``summary.json``: status, per-run metrics and per-iteration rows."""
-    return {
-        "status": result.status,
-        "reason": result.reason,
-        **result.metrics.to_dict(),
-        "iterations": [iteration_row(r) for r in result.iterations],
-        **(extra or {}),
-    }
-
-
-def iteration_row(r: IterationResult) -> dict[str, float | None]:
-    """One per-iteration row of ``summary.json`` (the model's scores ``null`` without one)."""
-    return {
-        "iteration": r.index,
-        "reference": r.reference_peak,
-        "tracking_error": r.tracking_error,
-        "relative_error": r.relative_error,
-        "rise_time_s": r.step.rise_time_s,
-        "settling_time_s": r.step.settling_time_s,
-        "overshoot_pct": r.step.overshoot_pct,
-        "model_time_s": r.model_time_s,
-        "policy_time_s": r.policy_time_s,
-        "num_data": r.num_data,
-        **r.model_metrics,
-    }
-
-
-#: the experiment tag that makes the MLflow UI open an experiment as model development (its
-#: runs table, metrics and artifacts) instead of the GenAI view ("Send your first trace")
-EXPERIMENT_KIND = ("mlflow.experimentKind", "custom_model_development")
-
-
-def retire_empty_default(client: mlflow.MlflowClient) -> bool:
-    """Move MLflow's "Default" experiment to the trash if it holds no run.
-
-    A SQL store creates it with its schema; runs here go to named experiments, so it would
-    sit empty at the top of the UI's list. Deleted, it is out of sight but kept (the store
-    does not create it again; ``mlflow experiments restore --experiment-id 0`` brings it back).
-    Returns whether it was deleted; a store that refuses is left as it is.
-    """
-    try:
-        default = client.get_experiment_by_name("Default")
-        if default is None or default.lifecycle_stage != "active":
-            return False
-        if client.search_runs([default.experiment_id], max_results=1, run_view_type=3):
-            return False
-        client.delete_experiment(default.experiment_id)
-        return True
-    except mlflow.exceptions.MlflowException:
-        return False
-
-
-def get_or_create_experiment(client: mlflow.MlflowClient, name: str, tracking_uri: str) -> str:
-    """The id of experiment ``name``; created (artifacts beside a local SQLite store) if new,
-    and tagged as a model-development experiment (:data:`EXPERIMENT_KIND`)."""
-    exp = client.get_experiment_by_name(name)
-    if exp is None:
-        location = None
-        db = sqlite_path(tracking_uri)
-        if db is not None:
-            location = (db.parent / "mlartifacts").resolve().as_uri()
-        error = None
-        try:
-            client.create_experiment(name, artifact_location=location)
-        except mlflow.exceptions.MlflowException as exc:  # created concurrently by a parallel job?
-            error = exc
-        exp = client.get_experiment_by_name(name)
-        if exp is None:  # no: the store refused (read-only, ...)
-            raise error or mlflow.exceptions.MlflowException(
-                f"could not create experiment {name!r}"
-            )
-        retire_empty_default(client)
-    if exp.tags.get(EXPERIMENT_KIND[0]) != EXPERIMENT_KIND[1]:
-        client.set_experiment_tag(exp.experiment_id, *EXPERIMENT_KIND)
-    return exp.experiment_id
+        client.set_terminated(self.run_id, status=run_status(status))
