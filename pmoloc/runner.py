@@ -168,9 +168,8 @@ def run_experiment(
     the run metrics, then the figures (a figure that fails is a warning and the MLflow tag
     ``figure_error``, not a failed run), then the end of the MLflow run; all of it
     :func:`pmoloc.signals.shielded` (a second Ctrl-C does not cut it short). The outcome's
-    status is the run's final one (:meth:`pmoloc.tracking.tracker.RunTracker.end`: an output that
-    lost
-    a measurement fails it).
+    status is the run's final one (:meth:`pmoloc.tracking.tracker.RunTracker.end`: an output
+    that lost a measurement fails it).
 
     Args:
         config: the resolved config (nested ``dict``), as composed by ``conf/config.yaml``;

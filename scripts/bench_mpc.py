@@ -28,8 +28,9 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from pmoloc.controllers.mpc import MpcConfig, PmolocMpcController  # noqa: E402
-from pmoloc.loop import Dataset, LoopConfig, Timeseries, collect_initial_data  # noqa: E402
+from pmoloc.loop import LoopConfig, collect_initial_data  # noqa: E402
 from pmoloc.plants.sim import ACTUATORS, SoftActuatorSim  # noqa: E402
+from pmoloc.results import Dataset, Timeseries  # noqa: E402
 
 BOUNDS = dict(u_min=0.0, u_max=120.0, x_min=0.0, x_max=130.0)
 

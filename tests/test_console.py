@@ -7,9 +7,10 @@ import threading
 
 import numpy as np
 
-from pmoloc.loop import LoopConfig, RunResult, Timeseries, run_closed_loop
+from pmoloc.loop import LoopConfig, run_closed_loop
 from pmoloc.metrics import StepInfo, summarize
 from pmoloc.plants.sim import ACTUATORS, SoftActuatorSim
+from pmoloc.results import RunResult, Timeseries
 from pmoloc.runner import ConsoleTable, convergence_text, step_text, summary_text, ui_command
 from pmoloc.types import Decision
 

@@ -34,6 +34,7 @@ from pmoloc.errors import ConfigError, PlantFault
 from pmoloc.plants import hardware
 from pmoloc.plants.emulator import Emulator
 from pmoloc.plants.hardware import build_hardware
+from pmoloc.plants.rig_config import HardwareOptions
 from pmoloc.plants.serial_rig import RigWatchdog, SerialRig
 from pmoloc.plants.sim import ACTUATORS
 
@@ -212,7 +213,8 @@ def test_the_exit_hook_is_registered_on_open_and_removed_by_close(monkeypatch) -
 
 EXIT_WITHOUT_CLOSE = r"""
 import sys
-from pmoloc.plants.hardware import HardwareOptions, HardwarePlant
+from pmoloc.plants.hardware import HardwarePlant
+from pmoloc.plants.rig_config import HardwareOptions
 from pmoloc.plants.serial_rig import SerialRig
 
 plant = HardwarePlant(SerialRig(sys.argv[1], timeout_s=0.5, boot_s=1.0), u_min=0, u_max=120,
@@ -243,7 +245,7 @@ def test_an_interpreter_exit_without_close_still_vents(emulator, close) -> None:
 def test_the_idle_monitor_holds_the_command_and_stops_at_a_fault() -> None:
     rig = FakeRig([(0.0, 0.0), (10.0, 50.0)] + [(10.0, 50.0)] * 500)
     plant = hardware.HardwarePlant(rig, u_min=0, u_max=120, x_min=0, x_max=130,
-                                   options=hardware.HardwareOptions(settle_s=0.0))  # fmt: skip
+                                   options=HardwareOptions(settle_s=0.0))  # fmt: skip
     plant.reset()
     plant.step(50)  # then away: the monitor re-sends SET 50 each period, then reads
     assert wait_for(lambda: rig.calls.count("set 50") >= 3)

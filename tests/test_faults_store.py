@@ -28,9 +28,10 @@ from shared import new_store
 
 from pmoloc.controllers.ilmpc import IlmpcConfig, IlmpcController
 from pmoloc.errors import OutputError, StoreError
-from pmoloc.loop import TIMESERIES_COLUMNS, LoopConfig, Timeseries, run_closed_loop
+from pmoloc.loop import LoopConfig, run_closed_loop
 from pmoloc.plants.sim import ACTUATORS, SoftActuatorSim
 from pmoloc.references import Steps
+from pmoloc.results import TIMESERIES_COLUMNS, Timeseries
 from pmoloc.runner import run_experiment
 from pmoloc.tracking import store as store_module
 from pmoloc.tracking.store import QueuedCalls, RetryingClient

@@ -21,8 +21,9 @@ from pmoloc.errors import ConfigError, PlantFault
 from pmoloc.loop import LoopConfig, run_closed_loop
 from pmoloc.plants import hardware
 from pmoloc.plants.emulator import Emulator, load_physics
-from pmoloc.plants.hardware import HardwareOptions, HardwarePlant, RigBackend, build_hardware
+from pmoloc.plants.hardware import HardwarePlant, build_hardware
 from pmoloc.plants.nidaq_rig import LinearCalibration, NidaqConfig, NidaqRig, physical_channel
+from pmoloc.plants.rig_config import HardwareOptions, RigBackend
 from pmoloc.plants.serial_rig import RigError, SerialRig
 from pmoloc.plants.sim import ACTUATORS, SoftActuatorSim
 from pmoloc.references import Steps

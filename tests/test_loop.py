@@ -9,10 +9,11 @@ import pytest
 
 from pmoloc.controllers.pmoloc import PmolocConfig, PmolocController
 from pmoloc.errors import PlantFault
-from pmoloc.loop import TIMESERIES_COLUMNS, Dataset, LoopConfig, run_closed_loop
+from pmoloc.loop import LoopConfig, run_closed_loop
 from pmoloc.models.gp import GPConfig
 from pmoloc.plants.sim import ACTUATORS, SoftActuatorSim
 from pmoloc.references import RandomSteps, Steps
+from pmoloc.results import TIMESERIES_COLUMNS, Dataset
 
 RANGES = {"A": (120.0, 130.0), "B": (150.0, 160.0), "C": (100.0, 160.0)}
 

@@ -35,14 +35,15 @@ from test_hardware import run_py_on_emulator as run_py
 
 from pmoloc.config.build import build_experiment
 from pmoloc.errors import ConfigError, PlantFault
-from pmoloc.loop import TIMESERIES_COLUMNS, LoopConfig, run_closed_loop
-from pmoloc.plants import hardware
+from pmoloc.loop import LoopConfig, run_closed_loop
 from pmoloc.plants.emulator import Emulator
-from pmoloc.plants.hardware import HardwareOptions, HardwarePlant
+from pmoloc.plants.hardware import HardwarePlant
 from pmoloc.plants.nidaq_rig import NidaqConfig, NidaqRig
+from pmoloc.plants.rig_config import MIN_DT_S, HardwareOptions
 from pmoloc.plants.serial_rig import SerialRig
 from pmoloc.plants.sim import ACTUATORS, SoftActuatorSim
 from pmoloc.references import Steps
+from pmoloc.results import TIMESERIES_COLUMNS
 from pmoloc.types import Decision
 
 PY = sys.executable
@@ -179,7 +180,8 @@ def test_sigterm_on_a_board_that_lies_about_venting_is_a_danger_too(
 
 EXIT_WITHOUT_CLOSE = r"""
 import sys
-from pmoloc.plants.hardware import HardwareOptions, HardwarePlant
+from pmoloc.plants.hardware import HardwarePlant
+from pmoloc.plants.rig_config import HardwareOptions
 from pmoloc.plants.serial_rig import SerialRig
 
 plant = HardwarePlant(SerialRig(sys.argv[1], timeout_s=0.5, boot_s=1.0), u_min=0, u_max=120,
@@ -601,7 +603,7 @@ def test_emulator_fault_flags_on_the_command_line() -> None:
 
 def test_hardware_min_dt_is_the_documented_floor() -> None:
     with pytest.raises(ConfigError) as excinfo:
-        HardwareOptions(dt=hardware.MIN_DT_S / 2)
-    assert excinfo.value.key == "plant.dt" and f"{hardware.MIN_DT_S:g}" in excinfo.value.message
-    assert HardwareOptions(dt=hardware.MIN_DT_S).dt == hardware.MIN_DT_S
+        HardwareOptions(dt=MIN_DT_S / 2)
+    assert excinfo.value.key == "plant.dt" and f"{MIN_DT_S:g}" in excinfo.value.message
+    assert HardwareOptions(dt=MIN_DT_S).dt == MIN_DT_S
     bare_plant(FakeRig([]))  # the defaults are valid

@@ -24,9 +24,10 @@ from pmoloc import seeding
 from pmoloc.config.build import build_experiment
 from pmoloc.controllers.pmoloc import PmolocConfig, PmolocController
 from pmoloc.errors import ConfigError
-from pmoloc.loop import Dataset, LoopConfig, Timeseries, collect_initial_data, run_closed_loop
+from pmoloc.loop import LoopConfig, collect_initial_data, run_closed_loop
 from pmoloc.plants.sim import ACTUATORS, SoftActuatorSim
 from pmoloc.references import RandomSteps, Varying
+from pmoloc.results import Dataset, Timeseries
 
 CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
 SEEDS = range(100)

@@ -146,12 +146,13 @@ class RunTracker:
         tags: Mapping[str, str] | None = None,
         retry_budget_s: float = RETRY_BUDGET_S,
     ) -> None:
+        self._claim: DirClaim | None = None  # the output directory, held until end()
         self.output_dir = Path(output_dir)
         check_writable(self.output_dir)
         self.tracking_uri = tracking_uri or default_tracking_uri()
         check_store_uri(self.tracking_uri)  # a permanent fault is one line now, not retried
         try:  # one run writes a directory at a time: a second one is refused, not merged
-            self._claim: DirClaim | None = DirClaim(self.output_dir)
+            self._claim = DirClaim(self.output_dir)
         except OSError as exc:
             raise OutputError(self.output_dir, str(exc)) from None
         #: output problems, MLflow tag -> one line (tagged, and in summary.json, by end())
@@ -378,7 +379,7 @@ class RunTracker:
         return status, reason
 
     def _release(self) -> None:
-        claim = getattr(self, "_claim", None)
+        claim = self._claim
         if claim is not None:
             claim.release()
 
