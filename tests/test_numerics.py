@@ -19,14 +19,17 @@ from pmoloc.errors import ConfigError
 ROOT = Path(__file__).resolve().parents[1]
 
 #: the state a fresh interpreter reports: torch's default dtype and thread count, and the
-#: thread count of every BLAS threadpoolctl finds
+#: thread count of every BLAS threadpoolctl finds (by library file). numpy's, scipy's and
+#: torch's BLAS are loaded first: a library loaded later starts at its own default, whoever
+#: imports it, which is not what is tested here
 STATE = """
 import json, torch
+import numpy, scipy.linalg
 from threadpoolctl import threadpool_info
 def state():
     return {"dtype": str(torch.get_default_dtype()), "torch": torch.get_num_threads(),
-            "blas": sorted(p["num_threads"] for p in threadpool_info()
-                           if p["user_api"] == "blas")}
+            "blas": {p["filepath"]: p["num_threads"] for p in threadpool_info()
+                     if p["user_api"] == "blas"}}
 """
 
 #: sets every count to 3, a value no pmoloc default gives (its default is 1 thread), so that a
@@ -75,7 +78,7 @@ print(json.dumps({"before": before, "after": state(), "modules": names}))
     )
     out = python(code)
     assert out["before"] == {"dtype": "torch.float32", "torch": 3, "blas": out["before"]["blas"]}
-    assert out["before"]["blas"] and set(out["before"]["blas"]) == {3}
+    assert out["before"]["blas"] and set(out["before"]["blas"].values()) == {3}
     assert out["after"] == out["before"]
     # the walk reached every layer, the models and the hardware plant among them
     for name in (
@@ -103,7 +106,7 @@ print(json.dumps({"n": n, **state()}))
     )
     out = python(code, **env)
     assert out["n"] == threads and out["torch"] == threads
-    assert out["blas"] and set(out["blas"]) == {threads}
+    assert out["blas"] and set(out["blas"].values()) == {threads}
     assert out["dtype"] == "torch.float32"  # the GP is float64 by its own tensors
 
 
@@ -123,7 +126,7 @@ print(json.dumps({{"status": outcome.result.status, **state()}}))
     )
     out = python(code, **{numerics.THREADS_ENV: "2"})
     assert out["status"] == "FINISHED"
-    assert out["torch"] == 2 and set(out["blas"]) == {2}
+    assert out["torch"] == 2 and set(out["blas"].values()) == {2}
 
 
 @pytest.mark.parametrize("bad", ["two", "0", "-1", "1.5", ""])
