@@ -232,3 +232,33 @@ def test_long_run_stays_within_the_data_budget_and_keeps_tracking() -> None:
     errors = np.array([r.tracking_error for r in res.iterations])
     assert errors[-20:].mean() <= errors[:20].mean(), (errors[:20].mean(), errors[-20:].mean())
     assert errors[-20:].mean() < 3.0, errors[-20:]
+
+
+def test_the_components_have_the_capabilities_the_loop_tests_for() -> None:
+    """The optional members the loop, the runner and the model scores use are the protocols
+    of ``pmoloc.types``; each real component has exactly the ones it provides."""
+    from pmoloc import types as P
+    from pmoloc.controllers.ilmpc import IlmpcConfig, IlmpcController
+    from pmoloc.models.gp import GPDynamicsModel
+    from pmoloc.plants.hardware import HardwarePlant
+    from pmoloc.plants.serial_rig import SerialRig
+
+    sim = SoftActuatorSim(ACTUATORS["A"], seed=0)
+    assert isinstance(sim, P.BoundedPlant) and isinstance(sim, P.EchoingPlant)
+    assert not isinstance(sim, P.TimedPlant | P.TimingReporter | P.GuardedPlant | P.RecordedPlant)
+    rig = HardwarePlant(SerialRig("/dev/null"), u_min=0, u_max=120, x_min=0, x_max=130)
+    for capability in (P.TimedPlant, P.TimingReporter, P.GuardedPlant, P.EchoingPlant):
+        assert isinstance(rig, capability), capability
+    pmoloc = controller_for("A")
+    assert isinstance(pmoloc, P.OnlineLearner) and isinstance(pmoloc, P.ModelBased)
+    assert isinstance(pmoloc.config, P.OnlineSettings) and isinstance(pmoloc.config, P.CommandRange)
+    gp = GPDynamicsModel.for_actuator(0, 120, 0, 130)
+    for capability in (P.ProbabilisticModel, P.LaggedModel, P.NormalisedModel):
+        assert isinstance(gp, capability), capability
+    ilmpc = IlmpcController(IlmpcConfig(u_min=0, u_max=120, x_min=0, x_max=130))
+    rng = np.random.default_rng(0)
+    ilmpc.learn(
+        rng.uniform(0, 100, (30, 2)), rng.uniform(0, 100, (30, 1)), rng.uniform(0, 100, (30, 2))
+    )
+    assert not isinstance(ilmpc, P.OnlineLearner) and not isinstance(ilmpc.config, P.OnlineSettings)
+    assert not isinstance(ilmpc.model, P.ProbabilisticModel)
