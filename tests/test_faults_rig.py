@@ -123,8 +123,14 @@ def test_a_signal_during_the_set_up_of_a_shield_is_absorbed(handlers, monkeypatc
 def test_install_makes_every_termination_signal_ctrl_c_and_is_idempotent(handlers) -> None:
     signals.install()
     signals.install()
-    for signum in (signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT, signal.SIGUSR1,
-                   signal.SIGALRM, signal.SIGRTMIN + 2):  # fmt: skip
+    for signum in (
+        signal.SIGTERM,
+        signal.SIGHUP,
+        signal.SIGQUIT,
+        signal.SIGUSR1,
+        signal.SIGALRM,
+        signal.SIGRTMIN + 2,
+    ):
         with pytest.raises(KeyboardInterrupt) as excinfo:
             signal.raise_signal(signum)
         assert str(excinfo.value) == signals.signal_name(signum)
@@ -233,8 +239,13 @@ raise RuntimeError("a script that forgot close()")
 def test_an_interpreter_exit_without_close_still_vents(emulator, close) -> None:
     emu, port = emulator()
     how = "close" if close else "exit"
-    proc = subprocess.run([sys.executable, "-c", EXIT_WITHOUT_CLOSE, port, how], cwd=ROOT,
-                          capture_output=True, text=True, timeout=60)  # fmt: skip
+    proc = subprocess.run(
+        [sys.executable, "-c", EXIT_WITHOUT_CLOSE, port, how],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert proc.returncode == 1 and "forgot close()" in proc.stderr
     last = len(emu.received) - emu.received[::-1].index("SET 40")
     assert emu.received[last : last + 2] == ["READ", "VENT"]  # vented once, at exit or by close
@@ -244,8 +255,9 @@ def test_an_interpreter_exit_without_close_still_vents(emulator, close) -> None:
 
 def test_the_idle_monitor_holds_the_command_and_stops_at_a_fault() -> None:
     rig = FakeRig([(0.0, 0.0), (10.0, 50.0)] + [(10.0, 50.0)] * 500)
-    plant = hardware.HardwarePlant(rig, u_min=0, u_max=120, x_min=0, x_max=130,
-                                   options=HardwareOptions(settle_s=0.0))  # fmt: skip
+    plant = hardware.HardwarePlant(
+        rig, u_min=0, u_max=120, x_min=0, x_max=130, options=HardwareOptions(settle_s=0.0)
+    )
     plant.reset()
     plant.step(50)  # then away: the monitor re-sends SET 50 each period, then reads
     assert wait_for(lambda: rig.calls.count("set 50") >= 3)
@@ -356,8 +368,13 @@ while True:  # a controller: holds 60 kPa (SET every 50 ms); one READ per line o
 
 def driver(port: str, watchdog_ms: int) -> subprocess.Popen:
     """A controller process holding 60 kPa on the rig, refreshing it, reading on request."""
-    proc = subprocess.Popen([sys.executable, "-c", DRIVER, port, str(watchdog_ms)], cwd=ROOT,
-                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)  # fmt: skip
+    proc = subprocess.Popen(
+        [sys.executable, "-c", DRIVER, port, str(watchdog_ms)],
+        cwd=ROOT,
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     assert proc.stdout.readline().split() == ["applied", "60.0"]
     return proc
 
@@ -525,9 +542,14 @@ def test_bad_emulator_arguments_end_in_one_line(tmp_path: Path, args, argument) 
     args = [a.format(**paths, dir=tmp_path) for a in args]
     if "--actuator" not in args:
         args = ["--actuator", "A", *args]
-    proc = subprocess.run([sys.executable, "-m", "pmoloc.plants.emulator", *args], cwd=ROOT,
-                          capture_output=True, text=True, timeout=60,
-                          preexec_fn=default_signals)  # fmt: skip
+    proc = subprocess.run(
+        [sys.executable, "-m", "pmoloc.plants.emulator", *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        preexec_fn=default_signals,
+    )
     assert proc.returncode == 2 and proc.stdout == ""
     lines = proc.stderr.splitlines()
     assert len(lines) == 1 and f"error: argument {argument}: " in lines[0], proc.stderr

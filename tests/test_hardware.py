@@ -529,13 +529,28 @@ def default_signals() -> None:
 
 
 def run_py_on_emulator(tmp_path: Path, port: str, *extra: str) -> subprocess.Popen:
-    args = [sys.executable, "run.py", "plant=hardware", f"plant.port={port}", "plant.settle_s=0.2",
-            "loop.num_init_samples=20", "reference=steps", "reference.values=[40,80,40,80]",
-            f"mlflow.tracking_uri=sqlite:///{tmp_path}/mlflow.db",
-            f"hydra.run.dir={tmp_path}/out", *extra]  # fmt: skip
+    args = [
+        sys.executable,
+        "run.py",
+        "plant=hardware",
+        f"plant.port={port}",
+        "plant.settle_s=0.2",
+        "loop.num_init_samples=20",
+        "reference=steps",
+        "reference.values=[40,80,40,80]",
+        f"mlflow.tracking_uri=sqlite:///{tmp_path}/mlflow.db",
+        f"hydra.run.dir={tmp_path}/out",
+        *extra,
+    ]
     new_store(tmp_path / "mlflow.db", cwd=ROOT)  # a fresh store (a copy of the session's)
-    return subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, preexec_fn=default_signals)  # fmt: skip
+    return subprocess.Popen(
+        args,
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=default_signals,
+    )
 
 
 def mlflow_run(tmp_path: Path):

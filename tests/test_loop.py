@@ -165,8 +165,7 @@ def test_background_learning_keeps_the_loop_running_and_tracks() -> None:
     assert all(r.model_time_s > 0 for r in res.iterations)
     assert max(r.relative_error for r in res.iterations[1:]) < 0.1
     # the model learned for each iteration is scored at its end, the first one included
-    assert all(r.model_scores and np.isfinite(r.model_scores["model_nlpd"])
-               for r in res.iterations)  # fmt: skip
+    assert all(r.model_scores and np.isfinite(r.model_scores["model_nlpd"]) for r in res.iterations)
 
 
 class Watched:
@@ -204,8 +203,10 @@ def test_online_updates_put_every_sample_in_the_model_at_once() -> None:
     u_max, x_max = RANGES["A"]
     cfg = PmolocConfig(u_min=0.0, u_max=u_max, x_min=0.0, x_max=x_max, online_updates=True)
     segs = Steps([40, 90, 40, 90], 2.0).segments(0.1)
-    for background, plant in ((False, SoftActuatorSim(ACTUATORS["A"], seed=0)),
-                              (True, SlowPlant(ACTUATORS["A"], seed=0))):  # fmt: skip
+    for background, plant in (
+        (False, SoftActuatorSim(ACTUATORS["A"], seed=0)),
+        (True, SlowPlant(ACTUATORS["A"], seed=0)),
+    ):
         ctrl = Watched(PmolocController(cfg))
         loop = LoopConfig(num_init_samples=60, init_high=120.0, background_learning=background)
         res = run_closed_loop(plant, ctrl, segs, loop)

@@ -69,8 +69,13 @@ def one_line_config_error(proc: subprocess.CompletedProcess, key: str) -> str:
 
 
 def run_py_sync(tmp_path: Path, *args: str, timeout: float = 300) -> subprocess.CompletedProcess:
-    argv = [PY, "run.py", f"mlflow.tracking_uri=sqlite:///{tmp_path}/mlflow.db",
-            f"hydra.run.dir={tmp_path}/out", *args]  # fmt: skip
+    argv = [
+        PY,
+        "run.py",
+        f"mlflow.tracking_uri=sqlite:///{tmp_path}/mlflow.db",
+        f"hydra.run.dir={tmp_path}/out",
+        *args,
+    ]
     return subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
 
 
@@ -195,8 +200,9 @@ raise RuntimeError("a script that forgot close()")
 @pytest.mark.process
 def test_the_exit_hook_verifies_its_vent(emulator) -> None:
     emu, port = emulator(lie_vent=True)
-    proc = subprocess.run([PY, "-c", EXIT_WITHOUT_CLOSE, port], cwd=ROOT, capture_output=True,
-                          text=True, timeout=60)  # fmt: skip
+    proc = subprocess.run(
+        [PY, "-c", EXIT_WITHOUT_CLOSE, port], cwd=ROOT, capture_output=True, text=True, timeout=60
+    )
     assert proc.returncode != 0
     assert "exiting without close(): venting the rig" in proc.stderr
     assert any(ln.startswith("DANGER:") for ln in proc.stderr.splitlines()), proc.stderr
@@ -252,8 +258,9 @@ def test_the_idle_monitor_checks_the_applied_pressure_too() -> None:
             return kpa / 2 if self.halve else kpa
 
     rig = HalvesLater([(0.0, 0.0), (50.0, 50.0)] + [(50.0, 50.0)] * 500)
-    plant = HardwarePlant(rig, u_min=0, u_max=120, x_min=0, x_max=130,
-                          options=HardwareOptions(settle_s=0.0))  # fmt: skip
+    plant = HardwarePlant(
+        rig, u_min=0, u_max=120, x_min=0, x_max=130, options=HardwareOptions(settle_s=0.0)
+    )
     plant.reset()
     plant.step(50)
     rig.halve = True  # then away: the monitor's re-sent SET 50 is answered 25
@@ -412,8 +419,13 @@ except ConfigError as exc:
 )
 @pytest.mark.process
 def test_plant_dt_below_what_the_plant_can_do_is_refused(overrides, floor) -> None:
-    proc = subprocess.run([PY, "-c", DT_PROBE, str(ROOT / "conf"), *overrides], cwd=ROOT,
-                          capture_output=True, text=True, timeout=120)  # fmt: skip
+    proc = subprocess.run(
+        [PY, "-c", DT_PROBE, str(ROOT / "conf"), *overrides],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 2, (proc.stdout, proc.stderr)
     assert proc.stdout.startswith("config error: plant.dt: expected a control period >= " + floor)
     assert "Traceback" not in proc.stderr
@@ -492,8 +504,12 @@ def test_a_long_hello_name_is_cut(emulator) -> None:
 def test_a_bad_port_is_one_line_before_anything_is_logged(tmp_path: Path, kind) -> None:
     text = tmp_path / "notes.txt"
     text.write_text("not a rig\n")
-    port = {"dev-zero": "/dev/zero", "text-file": str(text), "missing": "/dev/ttyNOSUCH0",
-            "directory": str(tmp_path)}[kind]  # fmt: skip
+    port = {
+        "dev-zero": "/dev/zero",
+        "text-file": str(text),
+        "missing": "/dev/ttyNOSUCH0",
+        "directory": str(tmp_path),
+    }[kind]
     proc = run_py_sync(tmp_path, "plant=hardware", f"plant.port={port}", timeout=120)
     line = one_line_config_error(proc, "plant.port")
     assert port in line
@@ -578,10 +594,19 @@ def test_the_env_refuses_actions_that_are_not_pressures(action) -> None:
 
 @pytest.mark.process
 def test_emulator_fault_flags_on_the_command_line() -> None:
-    cmd = [PY, "-m", "pmoloc.plants.emulator", "--actuator", "A", "--lie-vent",
-           "--apply-fraction", "0.5"]  # fmt: skip
-    with subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                          preexec_fn=default_signals) as proc:  # fmt: skip
+    cmd = [
+        PY,
+        "-m",
+        "pmoloc.plants.emulator",
+        "--actuator",
+        "A",
+        "--lie-vent",
+        "--apply-fraction",
+        "0.5",
+    ]
+    with subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=default_signals
+    ) as proc:
         try:
             port = proc.stdout.readline().split()[1]
             rig = SerialRig(port, timeout_s=0.5)
@@ -594,8 +619,9 @@ def test_emulator_fault_flags_on_the_command_line() -> None:
         finally:
             proc.send_signal(signal.SIGINT)
             proc.wait(10)
-    bad = subprocess.run([*cmd[:5], "--apply-fraction", "2"], capture_output=True, text=True,
-                         timeout=60)  # fmt: skip
+    bad = subprocess.run(
+        [*cmd[:5], "--apply-fraction", "2"], capture_output=True, text=True, timeout=60
+    )
     assert bad.returncode == 2 and "argument --apply-fraction: expected a number in [0, 1]" in (
         bad.stderr
     )

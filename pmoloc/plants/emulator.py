@@ -83,13 +83,15 @@ def _physics_file(path: Path) -> ActuatorPhysics:
     if not path.is_file():
         what = "a directory" if path.is_dir() else "no such file" if not path.exists() else ""
         raise ConfigError(
-            "actuator", f"expected one of {sorted(ACTUATORS)} or an actuator yaml file, got "
+            "actuator",
+            f"expected one of {sorted(ACTUATORS)} or an actuator yaml file, got "
             f"{str(path)!r}" + (f" ({what})" if what else " (not a regular file)"),
-        )  # fmt: skip
+        )
     try:
         if path.stat().st_size > MAX_YAML_BYTES:
-            raise ConfigError("actuator", f"{path}: larger than {MAX_YAML_BYTES} bytes: not an "
-                              "actuator yaml")  # fmt: skip
+            raise ConfigError(
+                "actuator", f"{path}: larger than {MAX_YAML_BYTES} bytes: not an actuator yaml"
+            )
         doc = yaml.safe_load(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
         why = " ".join(str(exc).split())  # one line
@@ -97,9 +99,9 @@ def _physics_file(path: Path) -> ActuatorPhysics:
     section = doc.get("physics") if isinstance(doc, dict) else None
     if not isinstance(section, dict):
         raise ConfigError(
-            "actuator.physics", f"{path} has no physics section (expected an actuator yaml "
-            "like conf/actuator/A.yaml)",
-        )  # fmt: skip
+            "actuator.physics",
+            f"{path} has no physics section (expected an actuator yaml like conf/actuator/A.yaml)",
+        )
     try:
         return ActuatorPhysics(**section)
     except TypeError as exc:
@@ -385,11 +387,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--nan-after", type=_count, default=0, metavar="N")
     p.add_argument("--stuck-valve", action="store_true")
     p.add_argument("--lie-vent", action="store_true", help="acknowledge VENT, keep the pressure")
-    p.add_argument("--apply-fraction", type=_fraction, default=1.0, metavar="F",
-                   help="apply F times each command (and answer that)")  # fmt: skip
+    p.add_argument(
+        "--apply-fraction",
+        type=_fraction,
+        default=1.0,
+        metavar="F",
+        help="apply F times each command (and answer that)",
+    )
     p.add_argument("--disconnect-after", type=_count, default=0, metavar="N")
-    p.add_argument("--version", type=_token, default=str(PROTOCOL_VERSION),
-                   help="protocol version announced")  # fmt: skip
+    p.add_argument(
+        "--version", type=_token, default=str(PROTOCOL_VERSION), help="protocol version announced"
+    )
     p.add_argument("--no-watchdog", action="store_true", help="a rig without the watchdog")
     p.add_argument("--speed", type=_speed, default=1.0, help="simulated s per wall-clock s")
     p.add_argument("-v", "--verbose", action="store_true", help="echo requests to stderr")

@@ -158,9 +158,14 @@ class SerialRig:
     """
 
     def __init__(
-        self, port: str, *, baudrate: int = 115200, timeout_s: float = 0.5, boot_s: float = 2.0,
+        self,
+        port: str,
+        *,
+        baudrate: int = 115200,
+        timeout_s: float = 0.5,
+        boot_s: float = 2.0,
         watchdog_ms: int = 0,
-    ) -> None:  # fmt: skip
+    ) -> None:
         self.port, self.baudrate = str(port), int(baudrate)
         self.timeout_s, self.boot_s = float(timeout_s), float(boot_s)
         self.watchdog_ms = int(watchdog_ms)
@@ -177,9 +182,10 @@ class SerialRig:
         port = section.get("port")
         if not isinstance(port, str) or not port:
             raise ConfigError(
-                f"{prefix}.port", "plant=hardware with backend=serial needs the rig's serial "
+                f"{prefix}.port",
+                "plant=hardware with backend=serial needs the rig's serial "
                 f"port, e.g. {prefix}.port=/dev/ttyACM0 (got {port!r})",
-            )  # fmt: skip
+            )
         kwargs = {k: section[k] for k in CONFIG_KEYS[1:] if section.get(k) is not None}
         for key, v in kwargs.items():
             number = not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
