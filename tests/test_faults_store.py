@@ -393,9 +393,12 @@ class FullDisk:
 
 
 def fill_disk_after(monkeypatch, lines: int) -> None:
-    """Files opened by :mod:`pmoloc.loop` fill the disk after ``lines`` writes each."""
+    """Files opened by :mod:`pmoloc.results` (the timeseries) fill the disk after ``lines``
+    writes each."""
     monkeypatch.setattr(
-        "pmoloc.loop.open", lambda *a, **k: FullDisk(builtins.open(*a, **k), lines), raising=False
+        "pmoloc.results.open",
+        lambda *a, **k: FullDisk(builtins.open(*a, **k), lines),
+        raising=False,
     )
 
 
