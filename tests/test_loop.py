@@ -9,10 +9,11 @@ import pytest
 
 from pmoloc.controllers.pmoloc import PmolocConfig, PmolocController
 from pmoloc.errors import PlantFault
-from pmoloc.loop import TIMESERIES_COLUMNS, Dataset, LoopConfig, run_closed_loop
+from pmoloc.loop import LoopConfig, run_closed_loop
 from pmoloc.models.gp import GPConfig
 from pmoloc.plants.sim import ACTUATORS, SoftActuatorSim
 from pmoloc.references import RandomSteps, Steps
+from pmoloc.results import TIMESERIES_COLUMNS, Dataset
 
 RANGES = {"A": (120.0, 130.0), "B": (150.0, 160.0), "C": (100.0, 160.0)}
 
@@ -164,8 +165,7 @@ def test_background_learning_keeps_the_loop_running_and_tracks() -> None:
     assert all(r.model_time_s > 0 for r in res.iterations)
     assert max(r.relative_error for r in res.iterations[1:]) < 0.1
     # the model learned for each iteration is scored at its end, the first one included
-    assert all(r.model_scores and np.isfinite(r.model_scores["model_nlpd"])
-               for r in res.iterations)  # fmt: skip
+    assert all(r.model_scores and np.isfinite(r.model_scores["model_nlpd"]) for r in res.iterations)
 
 
 class Watched:
@@ -203,8 +203,10 @@ def test_online_updates_put_every_sample_in_the_model_at_once() -> None:
     u_max, x_max = RANGES["A"]
     cfg = PmolocConfig(u_min=0.0, u_max=u_max, x_min=0.0, x_max=x_max, online_updates=True)
     segs = Steps([40, 90, 40, 90], 2.0).segments(0.1)
-    for background, plant in ((False, SoftActuatorSim(ACTUATORS["A"], seed=0)),
-                              (True, SlowPlant(ACTUATORS["A"], seed=0))):  # fmt: skip
+    for background, plant in (
+        (False, SoftActuatorSim(ACTUATORS["A"], seed=0)),
+        (True, SlowPlant(ACTUATORS["A"], seed=0)),
+    ):
         ctrl = Watched(PmolocController(cfg))
         loop = LoopConfig(num_init_samples=60, init_high=120.0, background_learning=background)
         res = run_closed_loop(plant, ctrl, segs, loop)
@@ -231,3 +233,33 @@ def test_long_run_stays_within_the_data_budget_and_keeps_tracking() -> None:
     errors = np.array([r.tracking_error for r in res.iterations])
     assert errors[-20:].mean() <= errors[:20].mean(), (errors[:20].mean(), errors[-20:].mean())
     assert errors[-20:].mean() < 3.0, errors[-20:]
+
+
+def test_the_components_have_the_capabilities_the_loop_tests_for() -> None:
+    """The optional members the loop, the runner and the model scores use are the protocols
+    of ``pmoloc.types``; each real component has exactly the ones it provides."""
+    from pmoloc import types as P
+    from pmoloc.controllers.ilmpc import IlmpcConfig, IlmpcController
+    from pmoloc.models.gp import GPDynamicsModel
+    from pmoloc.plants.hardware import HardwarePlant
+    from pmoloc.plants.serial_rig import SerialRig
+
+    sim = SoftActuatorSim(ACTUATORS["A"], seed=0)
+    assert isinstance(sim, P.BoundedPlant) and isinstance(sim, P.EchoingPlant)
+    assert not isinstance(sim, P.TimedPlant | P.TimingReporter | P.GuardedPlant | P.RecordedPlant)
+    rig = HardwarePlant(SerialRig("/dev/null"), u_min=0, u_max=120, x_min=0, x_max=130)
+    for capability in (P.TimedPlant, P.TimingReporter, P.GuardedPlant, P.EchoingPlant):
+        assert isinstance(rig, capability), capability
+    pmoloc = controller_for("A")
+    assert isinstance(pmoloc, P.OnlineLearner) and isinstance(pmoloc, P.ModelBased)
+    assert isinstance(pmoloc.config, P.OnlineSettings) and isinstance(pmoloc.config, P.CommandRange)
+    gp = GPDynamicsModel.for_actuator(0, 120, 0, 130)
+    for capability in (P.ProbabilisticModel, P.LaggedModel, P.NormalisedModel):
+        assert isinstance(gp, capability), capability
+    ilmpc = IlmpcController(IlmpcConfig(u_min=0, u_max=120, x_min=0, x_max=130))
+    rng = np.random.default_rng(0)
+    ilmpc.learn(
+        rng.uniform(0, 100, (30, 2)), rng.uniform(0, 100, (30, 1)), rng.uniform(0, 100, (30, 2))
+    )
+    assert not isinstance(ilmpc, P.OnlineLearner) and not isinstance(ilmpc.config, P.OnlineSettings)
+    assert not isinstance(ilmpc.model, P.ProbabilisticModel)
