@@ -13,15 +13,18 @@ from collections.abc import Callable
 from typing import Any
 
 
-def forward(old: str, new: str) -> Callable[[str], Any]:
+def forward(old: str, new: str, names: tuple[str, ...] | None = None) -> Callable[[str], Any]:
     """A module ``__getattr__`` that serves ``old``'s names from module ``new``, warning once
-    per name looked up."""
+    per name looked up; only ``names`` if given (a module that still holds the rest)."""
 
     def __getattr__(name: str) -> Any:  # noqa: N807  (the module hook Python looks up)
-        if name.startswith("__") and name.endswith("__"):
+        if (name.startswith("__") and name.endswith("__")) or (
+            names is not None and name not in names
+        ):
             raise AttributeError(f"module {old!r} has no attribute {name!r}")
+        gone = old if names is None else f"{old}.{name}"
         warnings.warn(
-            f"{old}.{name} moved to {new}.{name}; {old} goes away in the next release",
+            f"{old}.{name} moved to {new}.{name}; {gone} goes away in the next release",
             DeprecationWarning,
             stacklevel=2,
         )

@@ -29,7 +29,8 @@ from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException, MissingConfigException
 from omegaconf import DictConfig, OmegaConf
 
-from pmoloc.config.build import MAX_CANDIDATES, Experiment, build_experiment, import_target
+from pmoloc.config.build import Experiment, build_experiment, import_target
+from pmoloc.controllers.pmoloc import MAX_CANDIDATES
 from pmoloc.config.smoke import SMOKE_INIT_SAMPLES, SMOKE_NUM_STEPS, apply_smoke, check_smoke
 from pmoloc.controllers.pmoloc import PmolocController
 from pmoloc.errors import ConfigError

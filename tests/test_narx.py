@@ -300,7 +300,7 @@ def test_commands_held_before_the_first_model_stay_in_front_of_the_seeded_lags()
 
 
 def test_pilco_refuses_a_model_with_history() -> None:
-    from pmoloc.controllers.pilco.controller import build_pilco
+    from pmoloc.config.builders import build_pilco
 
     with pytest.raises(ConfigError) as err:
         build_pilco({"name": "pilco", "model": {"history": 1}}, ACT_A)

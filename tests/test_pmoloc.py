@@ -415,7 +415,7 @@ def test_variance_option_is_validated() -> None:
 
 
 def test_num_candidates_bounded_also_when_built_in_code() -> None:
-    from pmoloc.config.build import MAX_CANDIDATES
+    from pmoloc.controllers.pmoloc import MAX_CANDIDATES
 
     PmolocConfig(**BOUNDS, num_candidates=MAX_CANDIDATES)
     with pytest.raises(ConfigError, match="controller.num_candidates.*at most"):

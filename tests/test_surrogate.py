@@ -34,7 +34,8 @@ from pmoloc.plants.datasets import (
     save_dataset,
 )
 from pmoloc.plants.sim import ACTUATORS, SoftActuatorSim
-from pmoloc.plants.surrogate import GPSurrogatePlant, build_gp_surrogate, cache_path_for
+from pmoloc.config.builders import build_gp_surrogate
+from pmoloc.plants.surrogate import GPSurrogatePlant, cache_path_for
 from pmoloc.references import Steps
 from pmoloc.types import ANGLE, PRESSURE, Plant
 
@@ -373,7 +374,7 @@ def test_config_composes_and_paths_resolve_against_the_project_root(
         cfg = compose(config_name="config", overrides=["plant=gp_surrogate", "seed=3"])
     c = OmegaConf.to_container(cfg, resolve=True)
     assert c["plant"] == {
-        "_target_": "pmoloc.plants.surrogate.build_gp_surrogate",
+        "_target_": "pmoloc.config.builders.build_gp_surrogate",
         "name": "gp_surrogate",
         "dataset": "data/A/D1.csv",
         "init_dataset": "data/A/D2.csv",

@@ -2,7 +2,7 @@
 # A documented RECONSTRUCTION (its paper is not available): see pmoloc/controllers/ilmpc.py.
 # Paper values: learning_gain, feedforward_gain; docs/baselines.md: delay, horizon, control_horizon.
 # Everything else is a reconstruction choice.
-_target_: pmoloc.controllers.ilmpc.build_ilmpc  # what builds this section (pmoloc/config/build.py)
+_target_: pmoloc.controllers.ilmpc.build_ilmpc  # what builds this section (pmoloc/config/targets.py)
 name: ilmpc
 learning_gain: 0.1       # γ, ILC learning step size (paper)
 feedforward_gain: 10.0   # K_ff, kPa per degree of φ (paper)

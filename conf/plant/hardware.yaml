@@ -1,7 +1,7 @@
 # A real rig (docs/plants.md). Without one, start the emulator and give its port:
 #   python -m pmoloc.plants.emulator --actuator A        # prints "PTY /dev/pts/N"
 #   python run.py plant=hardware plant.port=/dev/pts/N
-_target_: pmoloc.plants.hardware.build_hardware  # what builds this section (pmoloc/config/build.py)
+_target_: pmoloc.plants.hardware.build_hardware  # what builds this section (pmoloc/config/targets.py)
 name: hardware
 backend: serial          # serial (microcontroller, line protocol) | nidaqmx (NI DAQ, needs pmoloc[nidaq])
 dt: 0.1                  # control period, s (10 Hz); at least 0.02 (a SET and a READ each)

@@ -55,13 +55,13 @@ valve's resolution: the search is then PMOLOC's evaluation, whatever ``search`` 
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from pmoloc import seeding
+from pmoloc._moved import forward
 from pmoloc.controllers.pmoloc import PmolocConfig, PmolocController, best_index
 from pmoloc.errors import ConfigError
 from pmoloc.types import ANGLE, PRESSURE
@@ -466,20 +466,5 @@ class PmolocMpcController(PmolocController):
         return cached[2]
 
 
-def build_pmoloc_mpc(section: Mapping[str, Any], actuator) -> PmolocMpcController:
-    """``conf/controller/pmoloc_mpc.yaml``: PMOLOC's keys, the MPC's and a ``model`` section."""
-    from pmoloc.config.build import TARGET, from_section
-    from pmoloc.models.gp import GPConfig
-
-    c = dict(section)
-    c.pop(TARGET, None)
-    model = from_section(GPConfig, c.pop("model", {}) or {}, "controller.model")
-    name = c.pop("name", "pmoloc_mpc")
-    bounds = {k: getattr(actuator, k) for k in ("u_min", "u_max", "x_min", "x_max")}
-    if getattr(model, "history", 0):
-        raise ConfigError(
-            "controller.model.history",
-            "the receding-horizon controller predicts from [angle, pressure] only; "
-            "use controller=pmoloc for a history model",
-        )
-    return PmolocMpcController(from_section(MpcConfig, c, "controller", **bounds), model, name)
+#: the builder moved to the factory, :mod:`pmoloc.config.builders`: served from here for one release
+__getattr__ = forward(__name__, "pmoloc.config.builders", names=("build_pmoloc_mpc",))

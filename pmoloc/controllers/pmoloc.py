@@ -45,6 +45,13 @@ VARIANCES = ("total", "latent")  #: what the predictive variance in the cost inc
 #: below any sensor's resolution); 1/σc² = 1e12 stays far from overflow, 1e-300 gives inf and a
 #: division by zero
 MIN_SIGMA_C = 1e-6
+#: The most candidate actions M of a decision (``controller.num_candidates``). Measured
+#: (actuator A, ``learn`` on 150 transitions, then one ``act``): the GP's decision cache takes
+#: about 650 bytes per candidate -- a grid's basis at every fit, random candidates' at every
+#: decision -- so 100 000 candidates take ~65 MB (1e7 took 7 GB, then failed to allocate), and
+#: a decision ~0.03 s (grid) to ~0.09 s (random) on one core: about the 0.1 s control period,
+#: beyond which no decision is made in time. The paper's largest M is 1200 (Fig. 9b).
+MAX_CANDIDATES = 100_000
 
 
 @dataclass(frozen=True)
@@ -106,12 +113,12 @@ class PmolocConfig:
                 "controller.num_candidates",
                 f"must be a positive integer, got {self.num_candidates}",
             )
-        from pmoloc.config.build import MAX_CANDIDATES  # the memory-derived bound, stated there
-
         if self.num_candidates > MAX_CANDIDATES:
             raise ConfigError(
                 "controller.num_candidates",
-                f"expected at most {MAX_CANDIDATES}, got {self.num_candidates:g}",
+                f"expected at most {MAX_CANDIDATES} candidates (~650 bytes and ~1 us of a "
+                f"decision each, see pmoloc.controllers.pmoloc.MAX_CANDIDATES), "
+                f"got {self.num_candidates:g}",
             )
         if self.candidates not in ("grid", "random"):
             raise ConfigError(

@@ -79,6 +79,7 @@ import numpy as np
 import torch
 
 from pmoloc import seeding
+from pmoloc._moved import forward
 from pmoloc.errors import ConfigError, ModelError
 from pmoloc.models.gp import GPConfig, GPDynamicsModel, Hypers
 from pmoloc.plants import parse_command
@@ -87,7 +88,6 @@ from pmoloc.plants.datasets import (
     DatasetBounds,
     DatasetError,
     atomic_write,
-    load_dataset,
 )
 from pmoloc.types import NX
 
@@ -409,67 +409,11 @@ def _write_cache(path: Path, key: dict[str, Any], model: GPDynamicsModel, second
         log.warning("cannot write the hyperparameter cache %s: %s", path, exc)
 
 
-# ---------------------------------------------------------------- builder (config -> plant)
-def _options(
-    dataset: str,
-    init_dataset: str | None = None,
-    seed: int = 0,
-    dt: float = 0.1,
-    sample: bool = True,
-    cache: bool = True,
-) -> None:
-    """The keys of ``conf/plant/gp_surrogate.yaml`` (besides ``name``), for key/type checks."""
-
-
 def resolve_path(path: str | Path) -> Path:
     """A config path: absolute as given, relative ones against the project root (not the cwd)."""
     p = Path(path).expanduser()
     return p if p.is_absolute() else PROJECT_ROOT / p
 
 
-def build_gp_surrogate(section: dict[str, Any], actuator: Any) -> GPSurrogatePlant:
-    """Build ``plant=gp_surrogate`` from its config section (``conf/plant/gp_surrogate.yaml``).
-
-    Args:
-        section: the ``plant`` section: ``name``, ``dataset`` (D1), ``init_dataset`` (D2 or
-            null), ``seed``, ``dt``, ``sample``, ``cache``.
-        actuator: has ``name``, ``u_min``, ``u_max``, ``x_min``, ``x_max``.
-
-    Raises:
-        ConfigError: naming the key: an unknown key or a bad value, a missing dataset file, a
-            malformed one (the message names the file and the line), a sampling period other
-            than ``dt``.
-    """
-    from pmoloc.config.build import _check_kwargs  # here: pmoloc.config.build imports this module
-
-    s = dict(section)
-    s.pop("name", None)
-    kw = _check_kwargs(_options, s, "plant")
-    if kw.get("dataset") is None:
-        raise ConfigError("plant.dataset", "missing value: the path of D1 (e.g. data/A/D1.csv)")
-    seed = kw.get("seed", 0)
-    if seed < 0:
-        raise ConfigError("plant.seed", f"expected an integer >= 0, got {seed}")
-    bounds = DatasetBounds.of(actuator)
-
-    def load(key: str, min_rows: int) -> ActuatorDataset:
-        path = resolve_path(kw[key])
-        try:
-            return load_dataset(path, min_rows=min_rows, bounds=bounds)
-        except DatasetError as exc:
-            hint = ""
-            if not path.exists():
-                hint = (
-                    f"; record it with: python scripts/record_dataset.py "
-                    f"actuator={actuator.name} plant=sim (or your rig's plant)"
-                )
-            raise ConfigError(f"plant.{key}", f"{exc}{hint}") from None
-
-    d1 = load("dataset", MIN_D1_ROWS)
-    d2 = load("init_dataset", MIN_D2_ROWS) if kw.get("init_dataset") is not None else None
-    return GPSurrogatePlant(
-        d1, init_data=d2, name=f"gp_surrogate:{actuator.name}", dt=kw.get("dt", 0.1),
-        seed=seed, sample=kw.get("sample", True),
-        cache_path=cache_path_for(d1.path) if kw.get("cache", True) else None,
-        **{k: getattr(actuator, k) for k in ("u_min", "u_max", "x_min", "x_max")},
-    )  # fmt: skip
+#: the builder moved to the factory, :mod:`pmoloc.config.builders`: served from here for one release
+__getattr__ = forward(__name__, "pmoloc.config.builders", names=("build_gp_surrogate",))

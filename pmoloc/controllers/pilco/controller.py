@@ -61,6 +61,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from pmoloc._moved import forward
 from pmoloc.controllers import check_bounds
 from pmoloc.controllers.pilco.value import PolicyValue, TrajectoryValue
 from pmoloc.errors import ConfigError, ModelError, warn
@@ -441,37 +442,5 @@ class PilcoController:
             return policy_moments(self._policy_post, m, S, self.config.squash)
 
 
-def build_pilco(section: dict, actuator) -> PilcoController:
-    """Build :class:`PilcoController` from a resolved ``controller`` config section.
-
-    Args:
-        section: the section (``name``, the :class:`PilcoConfig` keys and a ``model``
-            sub-dict of :class:`~pmoloc.models.gp.GPConfig` keys); not modified.
-        actuator: an object with ``u_min``, ``u_max``, ``x_min``, ``x_max``.
-
-    Raises:
-        ConfigError: naming ``controller.<key>`` for an unknown key or a bad value.
-    """
-    from pmoloc.config.build import (
-        from_section,
-    )  # late import: pmoloc.config.build imports controllers
-
-    c = dict(section)
-    model = from_section(GPConfig, c.pop("model", None) or {}, "controller.model")
-    if model.history:
-        raise ConfigError(
-            "controller.model.history", "PILCO's moment matching needs a model without history (0)"
-        )
-    name = c.pop("name", "pilco")
-    if not isinstance(name, str):
-        raise ConfigError("controller.name", f"expected a string, got {name!r}")
-    cfg = from_section(
-        PilcoConfig,
-        c,
-        "controller",
-        u_min=float(actuator.u_min),
-        u_max=float(actuator.u_max),
-        x_min=float(actuator.x_min),
-        x_max=float(actuator.x_max),
-    )
-    return PilcoController(cfg, model, name=name)
+#: the builder moved to the factory, :mod:`pmoloc.config.builders`: served from here for one release
+__getattr__ = forward(__name__, "pmoloc.config.builders", names=("build_pilco",))
