@@ -131,9 +131,10 @@ def build_experiment(cfg: Mapping[str, Any]) -> Experiment:
     dt = finite_number(plant_cfg.get("dt", 0.1), "plant.dt")
     if not dt >= MIN_DT:
         raise ConfigError(
-            "plant.dt", f"expected a control period >= {MIN_DT:g} s (the simulator's integration "
+            "plant.dt",
+            f"expected a control period >= {MIN_DT:g} s (the simulator's integration "
             f"step, pmoloc.config.build.MIN_DT), got {dt:g}",
-        )  # fmt: skip
+        )
     reference = build_reference(section_of(cfg, "reference"), act, dt)
     reference.validate(act.x_min, act.x_max)
     segments = reference.segments(dt)

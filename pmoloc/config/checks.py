@@ -52,9 +52,10 @@ def from_section(cls: type, section: Mapping[str, Any], prefix: str, **extra: An
         given = sorted(set(unknown) & set(extra))
         if given and set(given) <= BOUND_KEYS:
             raise ConfigError(
-                f"{prefix}.{given[0]}", f"not a {prefix} key: the bounds are the actuator's (set "
+                f"{prefix}.{given[0]}",
+                f"not a {prefix} key: the bounds are the actuator's (set "
                 f"actuator.{given[0]} to change them; expected one of {own})",
-            )  # fmt: skip
+            )
         expected = f"unknown key (expected one of {own})"
         raise ConfigError(f"{prefix}.{unknown[0]}", expected)
     kwargs = {**section, **extra}

@@ -60,9 +60,10 @@ def import_target(path: Any, key: str) -> Callable[..., Any]:
     """
     if path is None:
         raise ConfigError(
-            key, "missing value: the import path of what builds the section, e.g. "
-            "'pmoloc.config.build.build_pmoloc' or 'my_controllers.Mine'",
-        )  # fmt: skip
+            key,
+            "missing value: the import path of what builds the section, e.g. "
+            "'pmoloc.config.builders.build_pmoloc' or 'my_controllers.Mine'",
+        )
     if (
         not isinstance(path, str)
         or path.count(":") > 1

@@ -56,7 +56,7 @@ from typing import Any
 
 import numpy as np
 
-from pmoloc.controllers import check_bounds
+from pmoloc.controllers.common import check_bounds
 from pmoloc.errors import ConfigError, ModelError, PmolocError
 from pmoloc.types import ANGLE, Decision
 

@@ -1,56 +1,15 @@
 """Receding-horizon PMOLOC: the paper's future work (Section VI-C).
 
 The same GP, saturating cost and virtual action as :mod:`pmoloc.controllers.pmoloc`; the
-decision optimises a sequence of ``H`` pressures instead of one:
+decision optimises a sequence of ``H`` pressures instead of one,
 
-    J(u_0 … u_{H−1}) = Σ_h E[C(x_{t+h+1}; r_{t+h})] + ρ Σ_h (Δu_h / (u_max − u_min))²
+    J(u_0 … u_{H−1}) = Σ_h E[C(x_{t+h+1}; r_{t+h})] + ρ Σ_h (Δu_h / (u_max − u_min))²,
 
-applies ``u_0`` (plus the virtual action, as PMOLOC) and keeps the sequence, shifted by one
-step, as the next decision's warm start. The reference's future values are used when the
-loop gave the iteration's reference (``begin_iteration``); else the current target is held.
-
-**Predictions over the horizon** (``propagation``), all from the measured state:
-
-* ``mm``: moment matching through the GP (PILCO's moment matching,
-  :mod:`pmoloc.models.moments`, in its batched form
-  :func:`~pmoloc.models.moments.se_moments_batch`: all sequences of a search
-  iteration take each step together): the state's mean and covariance, with the
-  state–change cross-covariance, carried exactly from step to step (Deisenroth 2010). Each
-  step costs ``3 N²`` exponentials per sequence; with ``inducing: m`` the GP is replaced by
-  its FITC approximation on ``m`` inducing inputs fitted once per model
-  (:mod:`pmoloc.models.fitc`, pilco-matlab's ``gp1``), ``3 m²``;
-* ``mean``: the mean trajectory through the GP mean, each step's cost with the one-step
-  predictive variance at it (no accumulated uncertainty; the cheap baseline);
-* ``particles``: ``P`` trajectories per sequence, each step sampled from the GP's predictive
-  distribution at the particle (common random numbers, seeded per decision, so sequences
-  are compared on the same draws).
-
-The first step from a known state is the GP's exact prediction (the decision cache, as
-PMOLOC): at ``H = 1`` the decision is PMOLOC's, decision for decision (tested). With
-``input_uncertainty`` the measured state enters as ``N(x, Σ_in)`` (``Σ_in`` the GP's learned
-noise, or ``input_noise``) and the first step is moment-matched at that uncertain input.
-
-**Sequence search** (``search``), in normalised control units ``s = (u − u_min)/(u_max − u_min)``:
-
-* ``cem``: the cross-entropy method: ``iterations`` rounds of ``samples`` sequences drawn
-  around the current mean, refitted to the ``elites`` best;
-* ``mppi``: the MPPI update of pytorch_mppi (Williams et al. 2017): the mean becomes the
-  cost-weighted average ``Σ w_k s_k``, ``w_k ∝ exp(−(J_k − min J) / temperature)``, the
-  sampling spread stays fixed;
-* ``shooting``: the paper's sampling, over sequences: the ``M`` candidates
-  (``num_candidates``, grid or random as PMOLOC's) held for the whole horizon.
-
-Every search also evaluates the warm start and the sequence holding the one-step optimum (so
-it never returns a sequence worse, by its own cost, than holding PMOLOC's choice); then the
-move that is applied is polished: the ``elites`` candidates of best one-step cost as first
-move, each followed by the best sequence's tail (the search's samples perturb every move at
-once, and a good tail can carry a poor first move). The decision is the best sequence
-evaluated. Feasibility is PMOLOC's rule over the horizon: sequences whose predicted mean
-angle stays within ``[x_min, x_max]`` first, else the least violating. A ``move_rate`` bound
-limits ``|u_{h+1} − u_h|`` within a sequence (kPa per step).
-
-At ``H = 1`` the choice is one pressure, and PMOLOC's ``M`` candidates already cover it at the
-valve's resolution: the search is then PMOLOC's evaluation, whatever ``search`` says.
+applies ``u_0`` (plus the virtual action) and keeps the sequence, shifted by one step, as the
+next decision's warm start. The predictions over the horizon (``propagation``: moment
+matching, the mean trajectory or particles) and the sequence search (``search``: CEM, MPPI or
+shooting) are described in docs/beyond-the-paper.md. At ``H = 1`` the decision is PMOLOC's,
+decision for decision.
 """
 
 from __future__ import annotations
@@ -77,7 +36,7 @@ class MpcConfig(PmolocConfig):
 
     Attributes:
         horizon: ``H``, decision steps optimised (1 = PMOLOC).
-        search: ``"cem"``, ``"mppi"`` or ``"shooting"`` (see the module docstring).
+        search: ``"cem"``, ``"mppi"`` or ``"shooting"`` (docs/beyond-the-paper.md).
         samples: sequences drawn per search iteration (CEM, MPPI).
         iterations: search iterations (CEM, MPPI).
         elites: the best sequences a CEM iteration refits to.
@@ -156,7 +115,7 @@ class MpcConfig(PmolocConfig):
 
 
 class PmolocMpcController(PmolocController):
-    """Receding-horizon PMOLOC (see the module docstring).
+    """Receding-horizon PMOLOC (see the module docstring and docs/beyond-the-paper.md).
 
     Args:
         config: the options.

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pmoloc import seeding
-from pmoloc.controllers import check_bounds
+from pmoloc.controllers.common import check_bounds, check_resolution, quantise
 from pmoloc.controllers.costs import COSTS, expected_cost_fn
 from pmoloc.errors import ConfigError
 from pmoloc.models.gp import GPConfig, GPDynamicsModel, lag_features
@@ -130,8 +130,7 @@ class PmolocConfig:
             raise ConfigError(
                 "controller.variance", f"expected one of {VARIANCES}, got {self.variance!r}"
             )
-        if not self.resolution >= 0:
-            raise ConfigError("controller.resolution", f"must be >= 0, got {self.resolution}")
+        check_resolution(self.resolution)
         if not self.virtual_limit >= 0:
             raise ConfigError("controller.virtual_limit", f"must be >= 0, got {self.virtual_limit}")
         object.__setattr__(self, "num_candidates", int(self.num_candidates))
@@ -193,11 +192,15 @@ class PmolocController:
             seen = self._observed  # (model state, u, next state); its first nx: the state
             nx = X.shape[1]
             last = next(
-                (k for k in range(len(seen) - 1, -1, -1)
-                 if seen[k][1] == U[-1, 0] and np.array_equal(seen[k][0][:nx], X[-1])
-                 and np.array_equal(seen[k][2], Y[-1])),
+                (
+                    k
+                    for k in range(len(seen) - 1, -1, -1)
+                    if seen[k][1] == U[-1, 0]
+                    and np.array_equal(seen[k][0][:nx], X[-1])
+                    and np.array_equal(seen[k][2], Y[-1])
+                ),
                 -1,
-            )  # fmt: skip
+            )
             replay = seen[last + 1 :]
             if self._history and replay:  # their lags as the next fit will build them
                 k = self._history
@@ -283,9 +286,7 @@ class PmolocController:
             self._check_continuity(x)
         u_opt, cost = self.optimal_action(x, r)
         v = self.v  # eq. 11: u_t = u_opt + v_t
-        u = float(np.clip(u_opt + v * self._u_scale, c.u_min, c.u_max))
-        if c.resolution > 0:
-            u = float(np.clip(np.round(u / c.resolution) * c.resolution, c.u_min, c.u_max))
+        u = quantise(u_opt + v * self._u_scale, c.resolution, c.u_min, c.u_max)
         if self._history:
             self._push_lag(np.array(x, float), u)
         # eq. 10: v_{t+1} = v_t + λ (r − x_t)

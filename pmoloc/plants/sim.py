@@ -158,11 +158,16 @@ class ActuatorPhysics:
         weights = np.asarray(self.hysteresis_weights) * (1 + u(0.2, len(self.hysteresis_weights)))
         taus = np.array([self.tau_valve, self.tau_mech, self.tau_creep]) * (1 + u(0.15, 3))
         return replace(
-            self, theta_max=float(theta_max), p0=float(p0), curve=float(curve),
-            hysteresis_weights=tuple(float(w) for w in weights), tau_valve=float(taus[0]),
-            tau_mech=float(taus[1]), tau_creep=float(taus[2]),
+            self,
+            theta_max=float(theta_max),
+            p0=float(p0),
+            curve=float(curve),
+            hysteresis_weights=tuple(float(w) for w in weights),
+            tau_valve=float(taus[0]),
+            tau_mech=float(taus[1]),
+            tau_creep=float(taus[2]),
             sensor_gain=float(self.sensor_gain + u(0.02)),
-        )  # fmt: skip
+        )
 
 
 class SoftActuatorSim:
@@ -322,10 +327,15 @@ class SoftActuatorSim:
     def state_dict(self) -> dict[str, Any]:
         """The internal state and parameters, for logs and debugging."""
         return {
-            "name": self.name, "physics": asdict(self.physics), "command": self._cmd,
-            "pressure": self._p, "theta_fast": self._tf, "theta_creep": self._tc,
-            "play_operators": list(self._F), "block_angle": self.block_angle,
-        }  # fmt: skip
+            "name": self.name,
+            "physics": asdict(self.physics),
+            "command": self._cmd,
+            "pressure": self._p,
+            "theta_fast": self._tf,
+            "theta_creep": self._tc,
+            "play_operators": list(self._F),
+            "block_angle": self.block_angle,
+        }
 
     def close(self) -> None:
         """Nothing to release."""

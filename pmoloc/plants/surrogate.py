@@ -164,11 +164,12 @@ class GPSurrogatePlant:
         self._check_data("plant.dataset", dataset, MIN_D1_ROWS)
         if len(dataset) > MAX_D1_ROWS:
             raise ConfigError(
-                "plant.dataset", f"{dataset.path or 'the dataset'} has {len(dataset)} rows; the "
+                "plant.dataset",
+                f"{dataset.path or 'the dataset'} has {len(dataset)} rows; the "
                 f"true model is an exact GP of at most {MAX_D1_ROWS} rows "
                 f"(pmoloc.plants.surrogate.MAX_D1_ROWS: its fit grows as N^3 in time and N^2 "
                 f"in memory, ~{_fit_gib(len(dataset)):.1f} GB here): use a part of the recording",
-            )  # fmt: skip
+            )
         if init_data is not None:
             self._check_data("plant.init_dataset", init_data, MIN_D2_ROWS)
         states = dataset.states  # clip box: the actuator's ranges and D1's, plus a margin
@@ -189,9 +190,11 @@ class GPSurrogatePlant:
         tic = time.perf_counter()
         ranges = (self.x_min, self.x_max, self.u_min, self.u_max)
         self.model, self.model_source = _fitted_model(
-            dataset, ranges, gp_config or GPConfig(max_points=None, hyper_points=None),
+            dataset,
+            ranges,
+            gp_config or GPConfig(max_points=None, hyper_points=None),
             None if cache_path is None else Path(cache_path),
-        )  # fmt: skip
+        )
         self.fit_seconds = time.perf_counter() - tic
         self.reset()
 
@@ -257,12 +260,15 @@ class GPSurrogatePlant:
     def state_dict(self) -> dict[str, Any]:
         """The state and the true model's hyperparameters, for logs and debugging."""
         return {
-            "name": self.name, "state": self._x.tolist(), "dataset": str(self.dataset_path),
-            "init_dataset": str(self.init_dataset_path), "model_source": self.model_source,
+            "name": self.name,
+            "state": self._x.tolist(),
+            "dataset": str(self.dataset_path),
+            "init_dataset": str(self.init_dataset_path),
+            "model_source": self.model_source,
             "lengthscales": self.model.lengthscales.tolist(),
             "signal_var": self.model.signal_var.tolist(),
             "noise_var": self.model.noise_var.tolist(),
-        }  # fmt: skip
+        }
 
     def close(self) -> None:
         """Nothing to release."""
@@ -308,8 +314,10 @@ def _fitted_model(
         if model.hypers is None:
             log.info(
                 "fitting the true-model GP on %d transitions of %s (cached in %s)",
-                len(X), dataset.path or "the dataset", cache_path,
-            )  # fmt: skip
+                len(X),
+                dataset.path or "the dataset",
+                cache_path,
+            )
             model.fit(X, U, Y)
         seconds = time.perf_counter() - tic
         log.info("fitted in %.1f s (NLL per point %.4f)", seconds, model.last_nll)

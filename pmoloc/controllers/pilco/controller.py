@@ -1,48 +1,18 @@
 """PILCO (Deisenroth & Rasmussen; pilco-matlab V0.9), the Fig. 9a baseline (docs/baselines.md).
 
-Per iteration (one reference step):
+Per iteration (one reference step): ``learn`` re-fits the GP dynamics model on all data;
+the first ``act`` after ``begin_iteration`` re-optimises the RBF policy for the segment's
+target by moment matching over ``H`` steps and L-BFGS on the expected saturating cost
+(the evaluation and its gradient: :mod:`pmoloc.controllers.pilco.value`); every ``act``
+applies the squashed policy mean at the measured state, rounded to the valve's resolution.
+The settings are pilco-matlab's as the paper ran it (``conf/controller/pilco.yaml``; the
+objective ``−log(H − J)`` and the search are explained in docs/baselines.md).
 
-1. ``learn``: re-fit the GP dynamics model on all data (:class:`GPDynamicsModel`, the same
-   SE-ARD GP as PMOLOC, hyperparameters by marginal likelihood with PILCO's ``hypCurb``);
-2. ``begin_iteration`` + first ``act``: re-optimise the policy for the segment's target
-   ``r = reference[0]``: ``x_0 ~ N(x_now, diag(init_state_std²))`` is propagated ``H`` steps
-   by moment matching through the policy and the GP, and the expected saturating cost
-   ``J = Σ_{t=1..H} E[C(x_t)]`` (width ``cost_width`` on the normalised angle, pilco's
-   ``lossSat``) is minimised over the policy parameters with L-BFGS, warm-started from the
-   previous policy (the evaluation and its gradient: :mod:`pmoloc.controllers.pilco.value`);
-3. ``act``: the squashed policy mean at the measured state, rounded to the valve's resolution.
-
-The policy is an RBF network -- the mean of a GP on ``num_basis`` pseudo-inputs in the
-normalised state box, unit signal variance and noise standard deviation 0.01 (pilco's
-``congp``) -- with trainable centres, targets and lengthscales, squashed into
-``[u_min, u_max]`` by ``gsat`` (``(9 sin z + sin 3z)/8``) or ``gsin``.
-
-Settings (``conf/controller/pilco.yaml``; each key names the pilco-matlab setting it mirrors)
-are pilco-matlab's as the paper ran it: ``minimize.m``'s budget (75 line searches of at most
-30 evaluations), centres on a 10 x 10 grid with lengthscale 0.15, ``train.m``'s effort (300
-iterations per fit, every fit, warm-started) with ``hypCurb`` added to the full negative log
-marginal likelihood, no noise floor beyond a numerical guard, and HEAD's policy input (no
-added noise). ``controller=pilco_fast`` is a fast, much weaker variant (10
-evaluations, Sobol centres with lengthscale 1.0, ...) for quick looks; it is not a baseline.
-
-Design choices (see also :class:`PilcoConfig`):
+Design choices beyond docs/baselines.md (see also :class:`PilcoConfig`):
 
 * Timing. The optimisation runs in the first :meth:`PilcoController.act` of an iteration
   (``begin_iteration`` only records the target), from the state measured there: the closed
   loop times ``learn`` and ``act``, so the policy search is part of the run's compute time.
-* Objective. ``objective="log"`` (default) minimises ``−log(H − J)``, a strictly increasing
-  function of ``J``, hence with the same minimisers. With the paper's width 0.01 a target
-  more than ~0.3 (normalised) away from the predicted states gives ``1 − E[C] ≈ e^{−450}``
-  per step: ``J`` rounds to ``H`` in float64 and its gradient to 0 (pilco-matlab's own
-  ``value.m`` returns exactly that, ``J = 30``, ``dJ/dθ = 0``: the fixture
-  ``trajectory-06``), and the search cannot start. ``log(H − J)`` is a ``logsumexp`` of the
-  per-step log-terms and keeps its gradient at any distance. ``objective="linear"``
-  minimises ``J`` itself, as pilco-matlab does; Fig. 9a's report shows both.
-* Optimiser. SciPy's L-BFGS-B with ``line_searches`` iterations, ``evals_per_line_search``
-  evaluations per line search and no tolerance-based stop (``minimize.m`` stops only on its
-  budget or a failed line search). A non-finite cost or gradient, or a failed
-  factorisation, stops the search with its reason (a ``warning:`` line); the best policy
-  evaluated is kept, the previous one if no evaluation was finite.
 * One optimisation per iteration: a reference that varies inside a segment uses the policy
   optimised for its first sample (PILCO plans for a fixed target).
 * Cost width: the paper's 0.01 (1.3° of sim A's range) makes a policy that switches between
@@ -62,7 +32,7 @@ import numpy as np
 import torch
 
 from pmoloc._moved import forward
-from pmoloc.controllers import check_bounds
+from pmoloc.controllers.common import check_bounds, check_resolution, quantise
 from pmoloc.controllers.pilco.value import PolicyValue, TrajectoryValue
 from pmoloc.errors import ConfigError, ModelError, warn
 from pmoloc.models.gp import GPConfig, GPDynamicsModel
@@ -70,7 +40,6 @@ from pmoloc.models.moments import (
     SQUASHES,
     RBFPolicy,
     SEPosterior,
-    policy_moments,
     propagate,
     saturating_cost,
     squash_point,
@@ -148,8 +117,7 @@ class PilcoConfig:
 
     def __post_init__(self) -> None:
         check_bounds(self.u_min, self.u_max, self.x_min, self.x_max)
-        for key in ("horizon", "num_basis", "line_searches", "evals_per_line_search",
-                    "max_evals"):  # fmt: skip
+        for key in ("horizon", "num_basis", "line_searches", "evals_per_line_search", "max_evals"):
             value = getattr(self, key)
             if key == "max_evals" and value is None:
                 continue
@@ -182,8 +150,7 @@ class PilcoConfig:
                 )
         if isinstance(self.threads, bool) or int(self.threads) != self.threads or self.threads < 1:
             raise ConfigError("controller.threads", f"must be an integer >= 1, got {self.threads}")
-        if not (math.isfinite(self.resolution) and self.resolution >= 0):
-            raise ConfigError("controller.resolution", f"must be >= 0, got {self.resolution}")
+        check_resolution(self.resolution)
 
     @property
     def eval_budget(self) -> int:
@@ -290,9 +257,7 @@ class PilcoController:
         with torch.no_grad():
             z = RBFPolicy.mean(self._policy_post, self.normalise_state(x)[None, :])[0, 0]
             un = 0.5 + 0.5 * float(squash_point(z, c.squash))
-        u = float(np.clip(c.u_min + un * (c.u_max - c.u_min), c.u_min, c.u_max))
-        if c.resolution > 0:
-            u = float(np.clip(np.round(u / c.resolution) * c.resolution, c.u_min, c.u_max))
+        u = quantise(c.u_min + un * (c.u_max - c.u_min), c.resolution, c.u_min, c.u_max)
         return Decision(u=u, u_opt=u, v=0.0)
 
     # ------------------------------------------------------------------ policy search
@@ -308,9 +273,10 @@ class PilcoController:
     def predict_trajectory(
         self, theta: torch.Tensor, m0: torch.Tensor, S0: torch.Tensor, target: float
     ) -> tuple[list[torch.Tensor], list[torch.Tensor], torch.Tensor]:
-        """Propagate ``H`` steps with the torch moment matching (:func:`pilco_mm.propagate`,
-        autograd-differentiable); returns the means, covariances and per-step expected
-        costs. For inspection and tests; the policy search uses :meth:`objective`."""
+        """Propagate ``H`` steps with the torch moment matching
+        (:func:`~pmoloc.models.moments.propagate`, autograd-differentiable); returns the
+        means, covariances and per-step expected costs. For inspection and tests; the
+        policy search uses :meth:`objective`."""
         if self._dynamics is None:
             raise ModelError("the dynamics model has not been learned yet")
         c, dyn = self.config, self._dynamics
@@ -344,9 +310,14 @@ class PilcoController:
         differentiable in ``theta`` (one autograd node for the ``H`` steps)."""
         pol = self.policy.posterior(theta)
         return PolicyValue.apply(
-            pol.inputs, pol.beta, pol.lengthscales, self._engine(),
-            m0.detach().numpy(), S0.detach().numpy(), float(target),
-        )  # fmt: skip
+            pol.inputs,
+            pol.beta,
+            pol.lengthscales,
+            self._engine(),
+            m0.detach().numpy(),
+            S0.detach().numpy(),
+            float(target),
+        )
 
     def optimise(self, x0: np.ndarray, r: float) -> PolicyOptimisation:
         """Minimise the expected cost over the policy parameters from ``N(x0, S0)``, target
@@ -394,12 +365,20 @@ class PilcoController:
         try:
             with _torch_threads(c.threads):
                 minimize(
-                    fun, self.theta.numpy(), jac=True, method="L-BFGS-B",
+                    fun,
+                    self.theta.numpy(),
+                    jac=True,
+                    method="L-BFGS-B",
                     bounds=self._bounds(),
-                    options={"maxiter": c.line_searches, "maxls": c.evals_per_line_search,
-                             "maxfun": c.eval_budget, "maxcor": 100, "gtol": 0.0,
-                             "ftol": 0.0},
-                )  # fmt: skip
+                    options={
+                        "maxiter": c.line_searches,
+                        "maxls": c.evals_per_line_search,
+                        "maxfun": c.eval_budget,
+                        "maxcor": 100,
+                        "gtol": 0.0,
+                        "ftol": 0.0,
+                    },
+                )
         except _Stop as stop:
             status, reason = "stopped", str(stop)
         if not math.isfinite(best["loss"]):
@@ -408,8 +387,7 @@ class PilcoController:
             status = "flat"
         if status in ("stopped", "failed"):
             kept = "the previous policy" if status == "failed" else "the best policy seen"
-            warn(f"PILCO policy search for target {r:.1f} deg {status} at {reason}; keeping "
-                 f"{kept}")  # fmt: skip
+            warn(f"PILCO policy search for target {r:.1f} deg {status} at {reason}; keeping {kept}")
         if status != "failed":
             self.theta = best["theta"]
             with torch.no_grad():
@@ -433,13 +411,6 @@ class PilcoController:
         pilco-matlab's ``minimize.m`` bisects back, SciPy's line search cannot."""
         n = self.policy.num_basis * (self.policy.nx + self.policy.nu)
         return [(None, None)] * n + [(-LOG_LS_BOUND, LOG_LS_BOUND)] * self.policy.nx
-
-    def control_moments(
-        self, m: torch.Tensor, S: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Moments of the normalised control at a Gaussian normalised state (for inspection)."""
-        with torch.no_grad():
-            return policy_moments(self._policy_post, m, S, self.config.squash)
 
 
 #: the builder moved to the factory, :mod:`pmoloc.config.builders`: served from here for one release

@@ -2,15 +2,15 @@
 ``propagated.m``, ``gp0d.m``, ``conCat``/``congp``/``gSat``, ``lossSat``).
 
 The policy search evaluates ``J(θ) = Σ_{t=1..H} E[c(x_t)]`` and ``∂J/∂θ`` some hundred times
-per reference step. Written as torch operations (:func:`pilco_mm.propagate`) a 30-step
-evaluation is ~3000 tiny operations whose autograd bookkeeping costs more than their
+per reference step. Written as torch operations (:func:`~pmoloc.models.moments.propagate`) a
+30-step evaluation is ~3000 tiny operations whose autograd bookkeeping costs more than their
 arithmetic. :class:`TrajectoryValue` runs the same formulas in numpy -- the moments through
-:func:`pilco_mm.se_moments_forward` and their closed-form vector-Jacobian products, the
-``N x N`` work in torch -- forward over the horizon, then backward (reverse mode) by hand,
-accumulating the policy's adjoints. :class:`PolicyValue` makes it one autograd node, so the
-policy's parametrisation (centres, targets, lengthscales -> the RBF network's weights) stays
-in torch. Tested against autograd of :func:`pilco_mm.propagate` and against pilco-matlab's
-``value.m`` (``tests/test_pilco_reference.py``: J and dJ/dθ).
+:func:`~pmoloc.models.moments.se_moments_forward` and their closed-form vector-Jacobian
+products, the ``N x N`` work in torch -- forward over the horizon, then backward (reverse mode)
+by hand, accumulating the policy's adjoints. :class:`PolicyValue` makes it one autograd node,
+so the policy's parametrisation (centres, targets, lengthscales -> the RBF network's weights)
+stays in torch. Tested against autograd of :func:`~pmoloc.models.moments.propagate` and
+against pilco-matlab's ``value.m`` (``tests/test_pilco_reference.py``: J and dJ/dθ).
 
 Per step ``t`` (state ``x ~ N(m, S)``, normalised units; ``Sp = S + diag(noise)`` is what
 the policy sees):
@@ -34,7 +34,6 @@ import torch
 from pmoloc.models.moments import (
     MIN_VAR,
     SEPosterior,
-    _Prepared,
     se_moments_backward,
     se_moments_forward,
 )
@@ -44,7 +43,7 @@ _SQUASH_TERMS = {
     "gsin": (np.array([1.0]), np.array([1.0])),
     "gsat": (np.array([1.0, 3.0]), np.array([9.0, 1.0]) / 8.0),
 }
-_MIN_VAR = MIN_VAR  # the state variances' floor, as pilco_mm.symmetrise
+_MIN_VAR = MIN_VAR  # the state variances' floor, as moments.symmetrise
 
 
 class _Squash:
@@ -141,7 +140,8 @@ class TrajectoryValue:
 
         Args:
             policy: ``(X, beta, ls, pre)``: the RBF network's centres ``nb x nx``, weights
-                ``1 x nb``, lengthscales ``1 x nx`` (numpy) and ``_Prepared`` terms.
+                ``1 x nb``, lengthscales ``1 x nx`` (numpy) and the posterior's terms that do
+                not depend on the test input (``SEPosterior.pre``).
 
         Returns:
             ``(loss, J, gX, gbeta, gls)``: the objective, the expected cumulative cost and
@@ -231,7 +231,7 @@ class PolicyValue(torch.autograd.Function):
     def forward(ctx, X, beta, ls, engine: TrajectoryValue, m0, S0, target: float):  # noqa: D102
         X, beta, ls = X.detach(), beta.detach(), ls.detach()
         post = SEPosterior(X, beta, ls, torch.ones(1, dtype=X.dtype))
-        policy = (X.numpy(), beta.numpy(), ls.numpy(), _Prepared.of(post))
+        policy = (X.numpy(), beta.numpy(), ls.numpy(), post.pre)
         loss, J, gX, gb, gl = engine(policy, np.asarray(m0, float), np.asarray(S0, float), target)
         ctx.grads = (torch.from_numpy(gX), torch.from_numpy(gb), torch.from_numpy(gl))
         return torch.tensor(loss, dtype=X.dtype), torch.tensor(J, dtype=X.dtype)
