@@ -482,7 +482,7 @@ def test_a_submitit_job_killed_mid_run_is_never_left_running(tmp_path: Path) -> 
     env = {k: v for k, v in os.environ.items() if k not in drop}
     env.update(PYTHONPATH=str(tmp_path), STALL_PID_FILE=str(pid_file))
     cmd = [sys.executable, "run.py", "-m",
-           "controller._target_=pmoloc.config.build.build_pmoloc,stall.Stall", "smoke=true",
+           "controller._target_=pmoloc.config.builders.build_pmoloc,stall.Stall", "smoke=true",
            *SUBMITIT,
            f"mlflow.tracking_uri=sqlite:///{db}", f"hydra.sweep.dir={sweep}"]  # fmt: skip
     with open(tmp_path / "stdout", "w") as fo, open(tmp_path / "stderr", "w") as fe:

@@ -118,7 +118,7 @@ def test_a_failed_run_is_a_failed_child_and_the_sweep_goes_on(
     """A run that fails on the plant (not a config error) ends FAILED, the next job runs."""
     (tmp_path / "boom.py").write_text(BOOM)
     monkeypatch.setenv("PYTHONPATH", str(tmp_path))
-    cli = run_cli(tmp_path, "-m", "controller._target_=boom.Boom,pmoloc.config.build.build_pmoloc",
+    cli = run_cli(tmp_path, "-m", "controller._target_=boom.Boom,pmoloc.config.builders.build_pmoloc",
                   "smoke=true", out_key="hydra.sweep.dir")  # fmt: skip
     assert cli.proc.returncode == 1, _describe(cli)
     parent, children = parent_and_children(cli)

@@ -203,7 +203,7 @@ class SoftActuatorEnv(gym.Env[np.ndarray, np.ndarray]):
                 raise ConfigError(key, f"expected None or an integer >= 0, got {value!r}")
         if render_mode is not None:
             raise ConfigError("render_mode", f"no render modes are supported, got {render_mode!r}")
-        # the checks of run.py's plant=sim (pmoloc.config.build.build_sim): types, then ranges
+        # the checks of run.py's plant=sim (pmoloc.config.builders.build_sim): types, then ranges
         if block_angle is not None:
             lo, hi = bounds["x_min"], bounds["x_max"]
             block_angle = _real(
