@@ -1,2 +1,4 @@
-"""From a composed config to the objects of a run: the factory (:mod:`pmoloc.config.build`,
-one builder per ``_target_``) and the smoke shrinking (:mod:`pmoloc.config.smoke`)."""
+"""From a composed config to the objects of a run: the experiment (:mod:`pmoloc.config.build`),
+each section's ``_target_`` (:mod:`~pmoloc.config.targets`), the library's builders
+(:mod:`~pmoloc.config.builders`), the key checks (:mod:`~pmoloc.config.checks`) and the smoke
+shrinking (:mod:`~pmoloc.config.smoke`)."""
