@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pmoloc import seeding
-from pmoloc.controllers import check_bounds
+from pmoloc.controllers.common import check_bounds, check_resolution, quantise
 from pmoloc.controllers.costs import COSTS, expected_cost_fn
 from pmoloc.errors import ConfigError
 from pmoloc.models.gp import GPConfig, GPDynamicsModel, lag_features
@@ -45,6 +45,13 @@ VARIANCES = ("total", "latent")  #: what the predictive variance in the cost inc
 #: below any sensor's resolution); 1/σc² = 1e12 stays far from overflow, 1e-300 gives inf and a
 #: division by zero
 MIN_SIGMA_C = 1e-6
+#: The most candidate actions M of a decision (``controller.num_candidates``). Measured
+#: (actuator A, ``learn`` on 150 transitions, then one ``act``): the GP's decision cache takes
+#: about 650 bytes per candidate -- a grid's basis at every fit, random candidates' at every
+#: decision -- so 100 000 candidates take ~65 MB (1e7 took 7 GB, then failed to allocate), and
+#: a decision ~0.03 s (grid) to ~0.09 s (random) on one core: about the 0.1 s control period,
+#: beyond which no decision is made in time. The paper's largest M is 1200 (Fig. 9b).
+MAX_CANDIDATES = 100_000
 
 
 @dataclass(frozen=True)
@@ -106,12 +113,12 @@ class PmolocConfig:
                 "controller.num_candidates",
                 f"must be a positive integer, got {self.num_candidates}",
             )
-        from pmoloc.config.build import MAX_CANDIDATES  # the memory-derived bound, stated there
-
         if self.num_candidates > MAX_CANDIDATES:
             raise ConfigError(
                 "controller.num_candidates",
-                f"expected at most {MAX_CANDIDATES}, got {self.num_candidates:g}",
+                f"expected at most {MAX_CANDIDATES} candidates (~650 bytes and ~1 us of a "
+                f"decision each, see pmoloc.controllers.pmoloc.MAX_CANDIDATES), "
+                f"got {self.num_candidates:g}",
             )
         if self.candidates not in ("grid", "random"):
             raise ConfigError(
@@ -123,8 +130,7 @@ class PmolocConfig:
             raise ConfigError(
                 "controller.variance", f"expected one of {VARIANCES}, got {self.variance!r}"
             )
-        if not self.resolution >= 0:
-            raise ConfigError("controller.resolution", f"must be >= 0, got {self.resolution}")
+        check_resolution(self.resolution)
         if not self.virtual_limit >= 0:
             raise ConfigError("controller.virtual_limit", f"must be >= 0, got {self.virtual_limit}")
         object.__setattr__(self, "num_candidates", int(self.num_candidates))
@@ -186,11 +192,15 @@ class PmolocController:
             seen = self._observed  # (model state, u, next state); its first nx: the state
             nx = X.shape[1]
             last = next(
-                (k for k in range(len(seen) - 1, -1, -1)
-                 if seen[k][1] == U[-1, 0] and np.array_equal(seen[k][0][:nx], X[-1])
-                 and np.array_equal(seen[k][2], Y[-1])),
+                (
+                    k
+                    for k in range(len(seen) - 1, -1, -1)
+                    if seen[k][1] == U[-1, 0]
+                    and np.array_equal(seen[k][0][:nx], X[-1])
+                    and np.array_equal(seen[k][2], Y[-1])
+                ),
                 -1,
-            )  # fmt: skip
+            )
             replay = seen[last + 1 :]
             if self._history and replay:  # their lags as the next fit will build them
                 k = self._history
@@ -276,9 +286,7 @@ class PmolocController:
             self._check_continuity(x)
         u_opt, cost = self.optimal_action(x, r)
         v = self.v  # eq. 11: u_t = u_opt + v_t
-        u = float(np.clip(u_opt + v * self._u_scale, c.u_min, c.u_max))
-        if c.resolution > 0:
-            u = float(np.clip(np.round(u / c.resolution) * c.resolution, c.u_min, c.u_max))
+        u = quantise(u_opt + v * self._u_scale, c.resolution, c.u_min, c.u_max)
         if self._history:
             self._push_lag(np.array(x, float), u)
         # eq. 10: v_{t+1} = v_t + λ (r − x_t)
