@@ -231,7 +231,7 @@ DECIDERS: dict[str, str] = {
 _ROBUST = frozenset({"overshoot", "settling", "relative"})  #: decided by sign-flip / BCa
 
 
-def _mag(x: np.ndarray) -> float:
+def magnitude(x: np.ndarray) -> float:
     """The largest finite magnitude the differences were computed from (rounding level)."""
     x = np.asarray(x, dtype=float)
     return float(np.max(np.abs(x[np.isfinite(x)]))) if np.isfinite(x).any() else 0.0
@@ -388,14 +388,14 @@ def _claim_fig3a(rows: Rows) -> Claim:
                 "overshoot of the final step (%) − 5, < 0",
                 over - 5.0,
                 "less",
-                _mag(over),
+                magnitude(over),
             ),
             primary(
                 "settling",
                 "settling time of the final step (s) − 2, < 0 (never settled = its 3 s window)",
                 settle - 2.0,
                 "less",
-                _mag(settle),
+                magnitude(settle),
             ),
         ),
         (
@@ -436,7 +436,7 @@ def _claim_lambda(rows: Rows) -> Claim:
                 f"final tracking error (°), {lo} − {mid}, > 0",
                 a - b,
                 "greater",
-                _mag(np.r_[a, b]),
+                magnitude(np.r_[a, b]),
             ),
             slope_primary("overshoot", rows, "overshoot_pct", "greater", False, "overshoot (%)"),
         ),
@@ -484,7 +484,7 @@ def _claim_fig7(rows: Rows) -> Claim:
     err = values(rows, "C varying", "mean_tracking_error")
     return Claim(
         "satisfactory tracking of steps, sines and ramps (mean error < 5°).",
-        (primary("error", "mean tracking error (°) − 5, < 0", err - 5.0, "less", _mag(err)),),
+        (primary("error", "mean tracking error (°) − 5, < 0", err - 5.0, "less", magnitude(err)),),
         paper=PAPER_SAYS["fig7"],
     )
 
@@ -503,7 +503,7 @@ def _claim_fig8(rows: Rows) -> Claim:
                 "worst relative error of the last two commands − 0.05, < 0",
                 worst - 0.05,
                 "less",
-                _mag(worst),
+                magnitude(worst),
             ),
         ),
         paper=PAPER_SAYS["fig8"],
@@ -529,7 +529,7 @@ def _claim_better(a: str, b: str, extra: Sequence[str] = (), note: str = "", pap
             f"{a} − {b}, mean tracking error (°), < 0",
             ea - eb,
             "less",
-            _mag(np.r_[ea, eb]),
+            magnitude(np.r_[ea, eb]),
         )
         tests = [diff(a, "compute_time_s"), *(diff(x, "mean_tracking_error") for x in extra)]
         return Claim(
@@ -652,7 +652,7 @@ def _claim_fig9e(rows: Rows) -> Claim:
                 "mean error of the last three − first two iterations (°), < 0",
                 lo - fi,
                 "less",
-                _mag(np.r_[lo, fi]),
+                magnitude(np.r_[lo, fi]),
             ),
         ),
         paper=PAPER_SAYS["fig9e"],

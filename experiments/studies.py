@@ -32,9 +32,9 @@ from experiments.figures import (
     Primary,
     Rows,
     Test,
-    _mag,
     event_times,
     iterations_primary,
+    magnitude,
     per_seed,
     primary,
     slope_primary,
@@ -304,7 +304,7 @@ def _mean_error_diff(a: str, b: str) -> Callable[[Rows], Primary]:
             f"{a} − {b}, mean tracking error (°), < 0",
             ea - eb,
             "less",
-            _mag(np.r_[ea, eb]),
+            magnitude(np.r_[ea, eb]),
         )
 
     return test
@@ -343,7 +343,7 @@ def _lambda_test(rows: Rows) -> Primary:
         "λ=0.01 − λ=0.1, final tracking error (°), > 0",
         a - b,
         "greater",
-        _mag(np.r_[a, b]),
+        magnitude(np.r_[a, b]),
     )
 
 
@@ -402,14 +402,14 @@ def _small_data_test(rows: Rows) -> Primary:
         "mean error of the last three − first two commands (°), < 0",
         last_first[:, 0] - last_first[:, 1],
         "less",
-        _mag(last_first),
+        magnitude(last_first),
     )
 
 
 def _overshoot_below_5(rows: Rows) -> Primary:
     over = values(rows, "PMOLOC", "overshoot_pct")
     return primary(
-        "overshoot", "overshoot of the final step (%) − 5, < 0", over - 5.0, "less", _mag(over)
+        "overshoot", "overshoot of the final step (%) − 5, < 0", over - 5.0, "less", magnitude(over)
     )
 
 
@@ -519,7 +519,7 @@ def _costs_more(a: str, b: str) -> Callable[[Rows], Primary]:
             f"{a} − {b}, compute per decision (ms), > 0",
             ma - mb,
             "greater",
-            _mag(np.r_[ma, mb]),
+            magnitude(np.r_[ma, mb]),
         )
 
     return test
@@ -528,7 +528,11 @@ def _costs_more(a: str, b: str) -> Callable[[Rows], Primary]:
 def _model_rmse_lower(rows: Rows) -> Primary:
     a, b = values(rows, "k=2", "model_rmse_deg_mean"), values(rows, "k=0", "model_rmse_deg_mean")
     return primary(
-        "model_rmse", "k=2 − k=0, model one-step RMSE (°), < 0", a - b, "less", _mag(np.r_[a, b])
+        "model_rmse",
+        "k=2 − k=0, model one-step RMSE (°), < 0",
+        a - b,
+        "less",
+        magnitude(np.r_[a, b]),
     )
 
 

@@ -30,9 +30,8 @@ from hydra.errors import ConfigCompositionException, MissingConfigException
 from omegaconf import DictConfig, OmegaConf
 
 from pmoloc.config.build import Experiment, build_experiment, import_target
-from pmoloc.controllers.pmoloc import MAX_CANDIDATES
 from pmoloc.config.smoke import SMOKE_INIT_SAMPLES, SMOKE_NUM_STEPS, apply_smoke, check_smoke
-from pmoloc.controllers.pmoloc import PmolocController
+from pmoloc.controllers.pmoloc import MAX_CANDIDATES, PmolocController
 from pmoloc.errors import ConfigError
 from pmoloc.plants.hardware import HardwarePlant
 from pmoloc.plants.sim import ACTUATORS, SoftActuatorSim

@@ -68,7 +68,11 @@ def test_importing_every_pmoloc_module_changes_no_process_wide_numerics() -> Non
 import importlib, pkgutil, warnings
 import pmoloc
 before = state()
-names = [m.name for m in pkgutil.walk_packages(pmoloc.__path__, "pmoloc.")]
+names = [
+    m.name
+    for m in pkgutil.walk_packages(pmoloc.__path__, "pmoloc.")
+    if not m.name.endswith(".__main__")  # a command: importing it runs it
+]
 with warnings.catch_warnings():
     warnings.simplefilter("ignore", DeprecationWarning)  # the old paths' stubs
     for name in names:

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 import torch
 
-from pmoloc.controllers.costs import expected_saturating_cost_general
 from pmoloc.config.builders import build_pilco
+from pmoloc.controllers.costs import expected_saturating_cost_general
 from pmoloc.controllers.pilco.controller import PilcoConfig, PilcoController, RBFPolicy
 from pmoloc.errors import ConfigError, ModelError
 from pmoloc.models.gp import GPConfig, GPDynamicsModel

@@ -18,6 +18,7 @@ from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
 from pmoloc.config.build import Actuator
+from pmoloc.config.builders import build_gp_surrogate
 from pmoloc.controllers.pmoloc import PmolocConfig, PmolocController
 from pmoloc.errors import ConfigError, PlantFault
 from pmoloc.loop import LoopConfig, run_closed_loop
@@ -34,7 +35,6 @@ from pmoloc.plants.datasets import (
     save_dataset,
 )
 from pmoloc.plants.sim import ACTUATORS, SoftActuatorSim
-from pmoloc.config.builders import build_gp_surrogate
 from pmoloc.plants.surrogate import GPSurrogatePlant, cache_path_for
 from pmoloc.references import Steps
 from pmoloc.types import ANGLE, PRESSURE, Plant

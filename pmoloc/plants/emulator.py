@@ -30,12 +30,8 @@ time in the serving loop, checked at least every 50 ms: a command above 0 kPa no
 ``SET`` within the period is vented, noted in ``events`` (and on stderr with ``-v``), and
 reported to the next ``SET``/``READ`` as ``ERR watchdog: ...``.
 
-In-process (tests): ``emu = Emulator(ACTUATORS["A"]); port = emu.start(); ...; emu.stop()``;
-``emu.received`` lists every request line, ``emu.events`` what the device did by itself,
-``emu.command`` is the valve's command now (kPa).
-
-Bad arguments end in one line naming the argument (``... error: argument --speed: expected a
-number > 0, got '0'``) and exit status 2.
+In-process: ``emu = Emulator(ACTUATORS["A"]); port = emu.start(); ...; emu.stop()``
+(:class:`Emulator` lists what it received and did). A bad argument is one line, exit status 2.
 """
 
 from __future__ import annotations

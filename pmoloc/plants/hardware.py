@@ -15,17 +15,10 @@ signal    unit   meaning
 ``x[1]``  kPa    valve pressure feedback, sampled with it
 ========  =====  ==========================================================================
 
-Real time. ``step(u)`` sends ``u`` at once, sleeps until the tick ``t0 + k·dt`` of an absolute
-``time.monotonic`` schedule (no drift accumulates) and reads the sensors there. A ``step``
-called after its tick has passed (learning between iterations, a slow policy) is late: the
-missed periods are counted and logged and the schedule re-anchors at ``now``, so the command
-is still held for one full period; :attr:`HardwarePlant.last_late_ms` says by how much the
-last step was late (0.0 on time; the loop writes it to the ``late_ms`` column of
-``timeseries.csv``, so a stall is visible where ``t``, the ideal time, hides it).
-:meth:`HardwarePlant.timing_stats` reports tick jitter (actual − ideal, ms) and misses. While
-the caller is away between steps, an idle monitor thread keeps the command held (re-sending
-it, so a board watchdog sees it refreshed) and keeps sampling at ``dt`` with the same safety
-checks (``watch_idle``).
+Real time. ``step(u)`` sends ``u`` at once and reads the sensors at the next tick of an
+absolute ``time.monotonic`` schedule; a late step is counted, logged and re-anchored
+(:attr:`HardwarePlant.last_late_ms`, the ``late_ms`` column; :meth:`HardwarePlant.timing_stats`),
+and between steps an idle monitor keeps the command held and the safety checks running.
 
 Safety, the same for every backend. An angle outside ``[x_min − m, x_max + m]``
 (``m = safety_margin_deg``), a pressure above ``u_max + pressure_margin_kpa``, a non-finite

@@ -21,6 +21,7 @@ import argparse
 import contextlib
 import json
 import logging
+import os
 import queue
 import socket
 import sqlite3
@@ -34,6 +35,13 @@ from urllib.parse import urlsplit
 
 from pmoloc.errors import StoreError, one_line, warn
 from pmoloc.tracking.paths import is_claimed
+from pmoloc.tracking.provenance import PROJECT_ROOT
+
+
+def default_tracking_uri(root: Path = PROJECT_ROOT) -> str:
+    """``$MLFLOW_TRACKING_URI`` if set, else the embedded SQLite store at the project root."""
+    return os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{(root / 'mlflow.db').resolve()}"
+
 
 SQL_SCHEMES = ("sqlite", "postgresql", "mysql", "mssql")  #: MLflow stores behind SQLAlchemy
 
@@ -379,7 +387,6 @@ def main(argv: list[str] | None = None) -> int:
         help="the store (default: $MLFLOW_TRACKING_URI or the project's mlflow.db)",
     )
     args = parser.parse_args(argv)
-    from pmoloc.tracking.tracker import default_tracking_uri
 
     uri = args.tracking_uri or default_tracking_uri()
     try:

@@ -44,6 +44,7 @@ from pmoloc.tracking.store import (
     QueuedCalls,
     RetryingClient,
     check_store_uri,
+    default_tracking_uri,
     host_name,
     repair_runs,
     store_creation_lock,
@@ -83,11 +84,6 @@ __all__ = [  # the run tracker; the rest is defined in the modules it imports fr
 DRAIN_TIMEOUT_S = RETRY_BUDGET_S + 60.0
 #: output problems that lose a measurement: they fail a run that otherwise finished
 FATAL_PROBLEMS = ("summary_error", "timeseries_error", "tracking_error")
-
-
-def default_tracking_uri(root: Path = PROJECT_ROOT) -> str:
-    """``$MLFLOW_TRACKING_URI`` if set, else the embedded SQLite store at the project root."""
-    return os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{(root / 'mlflow.db').resolve()}"
 
 
 def flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, str]:

@@ -37,7 +37,6 @@ from pmoloc.models.moments import (
     se_moments_backward,
     se_moments_forward,
 )
-from pmoloc.models.moments import Prepared as _Prepared
 
 #: the squashings as ``Σ_i a_i sin(k_i z)``: gSin and gSat = (9 sin z + sin 3z) / 8
 _SQUASH_TERMS = {
