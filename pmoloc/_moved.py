@@ -8,9 +8,17 @@ user's config) still works, with a ``DeprecationWarning`` that names the new pat
 from __future__ import annotations
 
 import importlib
+import importlib.util
+import sys
 import warnings
 from collections.abc import Callable
 from typing import Any
+
+
+def _is_submodule(package: str, name: str) -> bool:
+    if not hasattr(sys.modules.get(package), "__path__"):
+        return False  # a flat module: it has no submodules
+    return importlib.util.find_spec(f"{package}.{name}") is not None
 
 
 def forward(old: str, new: str, names: tuple[str, ...] | None = None) -> Callable[[str], Any]:
@@ -18,9 +26,11 @@ def forward(old: str, new: str, names: tuple[str, ...] | None = None) -> Callabl
     per name looked up; only ``names`` if given (a module that still holds the rest)."""
 
     def __getattr__(name: str) -> Any:  # noqa: N807  (the module hook Python looks up)
-        if (name.startswith("__") and name.endswith("__")) or (
-            names is not None and name not in names
-        ):
+        if (
+            (name.startswith("__") and name.endswith("__"))
+            or (names is not None and name not in names)
+            or _is_submodule(old, name)
+        ):  # a submodule of a package that replaced a module is its own: the import loads it
             raise AttributeError(f"module {old!r} has no attribute {name!r}")
         gone = old if names is None else f"{old}.{name}"
         warnings.warn(

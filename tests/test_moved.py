@@ -80,3 +80,25 @@ def test_nothing_in_the_project_imports_an_old_path() -> None:
                 found = [a.name for a in node.names if _stale(a.name)]
             offenders += [f"{path.relative_to(ROOT)}:{node.lineno} {n}" for n in found]
     assert not offenders, offenders
+
+
+@pytest.mark.process
+def test_a_package_that_replaced_a_module_gives_its_submodules_without_a_warning() -> None:
+    """``from pmoloc.tracking import runcache`` is the package's own submodule: no warning, and
+    the module itself (not a same-named attribute of the old module's new home)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import warnings; warnings.simplefilter('error', DeprecationWarning)\n"
+        "from pmoloc.tracking import runcache, store\n"
+        "from pmoloc.controllers.pilco import value\n"
+        "print(runcache.__name__, store.__name__, value.__name__)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == [
+        "pmoloc.tracking.runcache",
+        "pmoloc.tracking.store",
+        "pmoloc.controllers.pilco.value",
+    ]
