@@ -109,9 +109,6 @@ def register_path_resolver() -> None:
         OmegaConf.register_new_resolver("pmoloc.safe", safe_name)
 
 
-register_path_resolver()
-
-
 class MlflowSweepCallback(Callback):
     """Create and close the parent MLflow run of a multirun sweep; check a single run's
     output directory before Hydra creates it (one line, not Hydra's traceback)."""
