@@ -138,6 +138,22 @@ def emulator() -> Iterator:
         emu.stop()
 
 
+@pytest.fixture(autouse=True, scope="session")
+def _ctrl_c_is_keyboard_interrupt() -> None:
+    """The signal dispositions of a Python started from a terminal (Ctrl-C raises
+    KeyboardInterrupt, the termination signals are not ignored), also when the suite was
+    started in the background by a script or under ``nohup``, which start it with SIGINT,
+    SIGQUIT or SIGHUP ignored: the signal tests check what the library does with them, not
+    how pytest was launched (tests of an inherited ignore set it themselves)."""
+    from pmoloc.signals import TERMINATING
+
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    for signum in TERMINATING:
+        if signal.getsignal(signum) is signal.SIG_IGN:
+            signal.signal(signum, signal.SIG_DFL)
+
+
 @pytest.fixture(autouse=True)
 def _signal_handlers_restored() -> Iterator[None]:
     """Every test starts with the handlers the one before it found: a test that runs a loop,
