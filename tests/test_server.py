@@ -53,8 +53,11 @@ def make_command(target: str = "server", **variables: str) -> list[str]:
     .../mlflow server|ui ...``."""
     variables.setdefault("VENV", str(Path(sys.executable).parents[1]))  # this test's venv
     args = [f"{k}={v}" for k, v in variables.items()]
+    # without the variables of a make that runs this suite (`make test ARGS=...` exports them
+    # through MAKEFLAGS, and ARGS would reach the server's command line)
+    env = {k: v for k, v in os.environ.items() if k not in ("MAKEFLAGS", "MFLAGS", "MAKELEVEL")}
     text = subprocess.run(["make", "-n", "--no-print-directory", target, *args], cwd=ROOT,
-                          capture_output=True, text=True, check=True).stdout  # fmt: skip
+                          env=env, capture_output=True, text=True, check=True).stdout  # fmt: skip
     lines = text.replace("\\\n", " ").splitlines()
     (line,) = [ln for ln in lines if f"mlflow {target}" in ln]
     return shlex.split(line)
