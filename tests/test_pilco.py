@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import torch
 
-from pmoloc.config.builders import build_pilco
+from pmoloc.config.builders.pilco import build_pilco
 from pmoloc.controllers.costs import expected_saturating_cost_general
 from pmoloc.controllers.pilco.controller import PilcoConfig, PilcoController, RBFPolicy
 from pmoloc.errors import ConfigError, ModelError
@@ -630,3 +630,23 @@ def test_zz_report_relative_errors() -> None:
     """Print the largest relative Monte-Carlo errors of this module (``pytest -s``)."""
     for name, rel in sorted(RELATIVE.items()):
         print(f"{name:28s} {rel:.2e}")
+
+
+def test_sobol_centres_do_not_depend_on_the_processs_default_dtype() -> None:
+    """torch's SobolEngine keeps its first point in the default dtype: built under float32 it
+    rounds the scrambled centres at ~1e-8. The policy's centres are the same float64 numbers
+    whatever the default, and not all on a float32 grid."""
+    pol = RBFPolicy(num_basis=10, nx=2, nu=1)
+    previous = torch.get_default_dtype()
+    try:
+        torch.set_default_dtype(torch.float32)
+        in32 = pol.initial(seed=3, lengthscale=0.15)
+        torch.set_default_dtype(torch.float64)
+        in64 = pol.initial(seed=3, lengthscale=0.15)
+    finally:
+        torch.set_default_dtype(previous)
+    assert torch.get_default_dtype() == previous
+    assert in32.dtype == in64.dtype == torch.float64
+    assert torch.equal(in32, in64)
+    centres = in64[: 10 * 2]
+    assert not torch.equal(centres, centres.float().double())  # float64 bits beyond float32's

@@ -81,7 +81,14 @@ class RBFPolicy:
             points = torch.stack([g.T.reshape(-1) for g in axes], 1)  # MATLAB's g(:)
         else:
             seed_c = seeding.torch_seed(seed, "policy_centres")
-            sobol = torch.quasirandom.SobolEngine(self.nx, scramble=True, seed=seed_c)
+            # the engine keeps its first point in torch's default dtype, so it is built under
+            # float64: the centres then do not depend on what the process's default is
+            previous = torch.get_default_dtype()
+            torch.set_default_dtype(_DT)
+            try:
+                sobol = torch.quasirandom.SobolEngine(self.nx, scramble=True, seed=seed_c)
+            finally:
+                torch.set_default_dtype(previous)
             points = sobol.draw(self.num_basis, dtype=_DT)
         gen = torch.Generator().manual_seed(seeding.torch_seed(seed, "policy_targets"))
         targets = 0.1 * torch.randn(self.num_basis, self.nu, generator=gen, dtype=_DT)
