@@ -37,6 +37,40 @@ class Evidence(ToDict):
     kind: str  #: "t", "signflip" or "rate": which power function applies
     test: str  #: one line: what was computed and, if nothing decides, why
 
+    @classmethod
+    def undecided(
+        cls,
+        name: str,
+        n: int,
+        expect: str,
+        sesoi: float,
+        sd: float,
+        null: float,
+        kind: str,
+        test: str,
+        estimate: float = math.nan,
+        median: float = math.nan,
+    ) -> Evidence:
+        """A test whose data decide nothing (too few values, rounding-level spread): no CI,
+        no p, so it can only be *inconclusive*; ``test`` says why."""
+        nan = math.nan
+        return cls(
+            name,
+            n,
+            estimate,
+            median,
+            nan,
+            nan,
+            nan,
+            nan,
+            expect,
+            float(sesoi),
+            sd,
+            null,
+            kind,
+            test,
+        )
+
 
 def check_claim(expect: str, sesoi: float) -> None:
     if expect not in SIDE:
@@ -71,22 +105,17 @@ class Sample:
 
     def nothing(self, name: str, expect: str, sesoi: float, kind: str, line: str) -> Evidence:
         """The evidence of data that decide nothing (no CI, no p), saying why."""
-        nan = math.nan
-        return Evidence(
+        return Evidence.undecided(
             name,
             self.n,
-            self.mean,
-            self.median,
-            nan,
-            nan,
-            nan,
-            nan,
             expect,
-            float(sesoi),
+            sesoi,
             self.power_sd,
             0.0,
             kind,
             f"{line}; decides nothing: {self.why}",
+            self.mean,
+            self.median,
         )
 
 
@@ -181,17 +210,11 @@ def rate_evidence(
     line = f"exact binomial test of rate = {threshold:g} over n = {n}, TOST at ±{sesoi:g}"
     sd = math.sqrt(threshold * (1 - threshold))
     if n < 3:
-        return Evidence(
+        return Evidence.undecided(
             name,
             n,
-            math.nan,
-            math.nan,
-            math.nan,
-            math.nan,
-            math.nan,
-            math.nan,
             expect,
-            float(sesoi),
+            sesoi,
             sd,
             float(threshold),
             "rate",

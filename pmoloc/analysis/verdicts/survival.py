@@ -134,21 +134,8 @@ def logrank_evidence(
     var = float(np.var(ca, ddof=1) + np.var(cb, ddof=1)) if not why else math.nan
     sd = math.sqrt(var) if var > 0 else math.nan
     if why:
-        return Evidence(
-            name,
-            na + nb,
-            math.nan,
-            math.nan,
-            math.nan,
-            math.nan,
-            math.nan,
-            math.nan,
-            expect,
-            float(sesoi),
-            sd,
-            0.0,
-            "t",
-            f"{line}; decides nothing: {why}",
+        return Evidence.undecided(
+            name, na + nb, expect, sesoi, sd, 0.0, "t", f"{line}; decides nothing: {why}"
         )
     lr = logrank(a, b, alpha)
     est = restricted_mean(a, horizon) - restricted_mean(b, horizon)
