@@ -11,7 +11,7 @@ import importlib
 import importlib.util
 import sys
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 
@@ -21,9 +21,21 @@ def _is_submodule(package: str, name: str) -> bool:
     return importlib.util.find_spec(f"{package}.{name}") is not None
 
 
-def forward(old: str, new: str, names: tuple[str, ...] | None = None) -> Callable[[str], Any]:
+def forward(
+    old: str,
+    new: str | None = None,
+    names: tuple[str, ...] | None = None,
+    moved: Mapping[str, str] | None = None,
+) -> Callable[[str], Any]:
     """A module ``__getattr__`` that serves ``old``'s names from module ``new``, warning once
-    per name looked up; only ``names`` if given (a module that still holds the rest)."""
+    per name looked up; only ``names`` if given (a module that still holds the rest). Names
+    that went to other modules are in ``moved`` (name -> module); with ``new=None`` only those
+    forward."""
+    moved = dict(moved or {})
+    if names is not None:
+        names = (*names, *moved)
+    elif new is None:
+        names = tuple(moved)
 
     def __getattr__(name: str) -> Any:  # noqa: N807  (the module hook Python looks up)
         if (
@@ -32,12 +44,13 @@ def forward(old: str, new: str, names: tuple[str, ...] | None = None) -> Callabl
             or _is_submodule(old, name)
         ):  # a submodule of a package that replaced a module is its own: the import loads it
             raise AttributeError(f"module {old!r} has no attribute {name!r}")
+        target = moved.get(name, new)
         gone = old if names is None else f"{old}.{name}"
         warnings.warn(
-            f"{old}.{name} moved to {new}.{name}; {gone} goes away in the next release",
+            f"{old}.{name} moved to {target}.{name}; {gone} goes away in the next release",
             DeprecationWarning,
             stacklevel=2,
         )
-        return getattr(importlib.import_module(new), name)
+        return getattr(importlib.import_module(target), name)
 
     return __getattr__

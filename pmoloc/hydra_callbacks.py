@@ -23,9 +23,8 @@ _JOB = frozenset(
         "decode_invalid_job",
     }
 )
-_to_sweep = forward(__name__, "pmoloc.integrations.hydra_callbacks")
-_to_job = forward(__name__, "pmoloc.integrations.sweep_job")
-
-
-def __getattr__(name: str):  # noqa: N807  (the module hook Python looks up)
-    return (_to_job if name in _JOB else _to_sweep)(name)
+__getattr__ = forward(
+    __name__,
+    "pmoloc.integrations.hydra_callbacks",
+    moved=dict.fromkeys(_JOB, "pmoloc.integrations.sweep_job"),
+)

@@ -19,12 +19,11 @@ _RESULTS = frozenset(
         "main",
     }
 )
-_to_study = forward(__name__, "pmoloc.integrations.tune")
-_to_results = forward(__name__, "pmoloc.integrations.tune_results")
-
-
-def __getattr__(name: str):  # noqa: N807  (the module hook Python looks up)
-    return (_to_results if name in _RESULTS else _to_study)(name)
+__getattr__ = forward(
+    __name__,
+    "pmoloc.integrations.tune",
+    moved=dict.fromkeys(_RESULTS, "pmoloc.integrations.tune_results"),
+)
 
 
 if __name__ == "__main__":
