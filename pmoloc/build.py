@@ -2,5 +2,6 @@
 ``DeprecationWarning``, for one release."""
 
 from pmoloc._moved import forward
+from pmoloc.config.builders import MODULES
 
-__getattr__ = forward(__name__, "pmoloc.config.build")
+__getattr__ = forward(__name__, "pmoloc.config.build", moved=MODULES)

@@ -543,7 +543,7 @@ def test_a_submitit_job_killed_mid_run_is_never_left_running(tmp_path: Path) -> 
         sys.executable,
         "run.py",
         "-m",
-        "controller._target_=pmoloc.config.builders.build_pmoloc,stall.Stall",
+        "controller._target_=pmoloc.config.builders.pmoloc.build_pmoloc,stall.Stall",
         "smoke=true",
         *SUBMITIT,
         f"mlflow.tracking_uri=sqlite:///{db}",

@@ -131,7 +131,7 @@ def test_a_failed_run_is_a_failed_child_and_the_sweep_goes_on(
     cli = run_cli(
         tmp_path,
         "-m",
-        "controller._target_=boom.Boom,pmoloc.config.builders.build_pmoloc",
+        "controller._target_=boom.Boom,pmoloc.config.builders.pmoloc.build_pmoloc",
         "smoke=true",
         out_key="hydra.sweep.dir",
     )

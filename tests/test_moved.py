@@ -14,7 +14,8 @@ ROOT = Path(__file__).resolve().parent.parent
 
 #: old path -> (new path, a name users import or configs name through the old path)
 MOVED = {
-    "pmoloc.build": ("pmoloc.config.build", "build_pmoloc"),
+    "pmoloc.build": ("pmoloc.config.build", "build_reference"),
+    "pmoloc.config.builders": ("pmoloc.config.builders.pmoloc", "build_pmoloc"),
     "pmoloc.stats": ("pmoloc.analysis.stats", "paired"),
     "pmoloc.aggregate": ("pmoloc.analysis.aggregate", "main"),
     "pmoloc.tune": ("pmoloc.integrations.tune", "tpe_sampler"),
@@ -22,7 +23,7 @@ MOVED = {
     "pmoloc.envs": ("pmoloc.integrations.envs", "SoftActuatorEnv"),
     "pmoloc.hydra_callbacks": ("pmoloc.integrations.hydra_callbacks", "MlflowSweepCallback"),
     "pmoloc.tracking": ("pmoloc.tracking.tracker", "RunTracker"),
-    "pmoloc.controllers.pilco": ("pmoloc.controllers.pilco.controller", "build_pilco"),
+    "pmoloc.controllers.pilco": ("pmoloc.controllers.pilco.controller", "PilcoController"),
 }
 
 
@@ -48,7 +49,7 @@ def test_a_users_config_naming_an_old_target_still_builds() -> None:
 
     with pytest.warns(DeprecationWarning):
         old = import_target("pmoloc.build.build_pmoloc", "controller._target_")
-    assert old is import_target("pmoloc.config.build.build_pmoloc", "controller._target_")
+    assert old is import_target("pmoloc.config.builders.pmoloc.build_pmoloc", "controller._target_")
 
 
 def _stale(module: str, name: str | None = None) -> bool:
@@ -102,3 +103,21 @@ def test_a_package_that_replaced_a_module_gives_its_submodules_without_a_warning
         "pmoloc.tracking.store",
         "pmoloc.controllers.pilco.value",
     ]
+
+
+@pytest.mark.parametrize(
+    ("old", "new"),
+    [
+        ("pmoloc.build.build_pmoloc", "pmoloc.config.builders.pmoloc"),
+        ("pmoloc.build.build_sim", "pmoloc.config.builders.sim"),
+        ("pmoloc.controllers.pilco.build_pilco", "pmoloc.config.builders.pilco"),
+        ("pmoloc.controllers.mpc.build_pmoloc_mpc", "pmoloc.config.builders.mpc"),
+        ("pmoloc.plants.surrogate.build_gp_surrogate", "pmoloc.config.builders.surrogate"),
+        ("pmoloc.config.builders.build_pilco", "pmoloc.config.builders.pilco"),
+    ],
+)
+def test_an_old_builder_path_forwards_to_the_builders_own_module(old: str, new: str) -> None:
+    module, _, name = old.rpartition(".")
+    with pytest.warns(DeprecationWarning, match=rf"moved to {new}\.{name}"):
+        value = getattr(importlib.import_module(module), name)
+    assert value is getattr(importlib.import_module(new), name)

@@ -18,7 +18,8 @@ import pytest
 from shared import new_store
 
 from pmoloc.analysis import diagnostics as D
-from pmoloc.config.build import Actuator, build_pmoloc
+from pmoloc.config.build import Actuator
+from pmoloc.config.builders.pmoloc import build_pmoloc
 from pmoloc.controllers.pmoloc import PmolocConfig, PmolocController
 from pmoloc.errors import ConfigError, ModelError
 from pmoloc.loop import LoopConfig, run_closed_loop
@@ -300,7 +301,7 @@ def test_commands_held_before_the_first_model_stay_in_front_of_the_seeded_lags()
 
 
 def test_pilco_refuses_a_model_with_history() -> None:
-    from pmoloc.config.builders import build_pilco
+    from pmoloc.config.builders.pilco import build_pilco
 
     with pytest.raises(ConfigError) as err:
         build_pilco({"name": "pilco", "model": {"history": 1}}, ACT_A)

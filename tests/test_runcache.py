@@ -29,14 +29,6 @@ from pmoloc.tracking.runcache import RunCache
 ROOT = Path(__file__).resolve().parents[1]
 
 
-SHARED_BUILDERS = pytest.mark.xfail(
-    strict=True,
-    reason="the library's builders share one module (pmoloc.config.builders), whose lazy "
-    "imports put every controller in every run's closure: a change to PILCO stales every "
-    "report until each builder has a module of its own",
-)
-
-
 # ---------------------------------------------------------------- identity
 def test_a_docstring_or_comment_changes_no_module_hash_and_code_does(tmp_path: Path) -> None:
     pkg = tmp_path / "pmoloc"
@@ -75,7 +67,6 @@ def test_the_import_closure_follows_lazy_and_relative_imports(tmp_path: Path) ->
     )
 
 
-@SHARED_BUILDERS
 def test_only_pilco_runs_depend_on_the_pilco_controller() -> None:
     pilco = runcache.identity(compose_run(["controller=pilco"]))
     pmoloc = runcache.identity(compose_run(["controller=pmoloc"]))
@@ -259,7 +250,6 @@ def _as_committed(out: Path, reports: Path, fids: list[str]) -> None:
         (reports / f"{fid}.md").write_text(report)
 
 
-@SHARED_BUILDERS
 @pytest.mark.process
 def test_check_reports_stales_exactly_the_reports_whose_runs_changed(
     cached: dict, tmp_path: Path
@@ -470,3 +460,21 @@ def test_a_library_upgrade_changes_identities_and_stales_reports(
     assert check_reports(reports, ROOT, ["fig9d"]) == [
         ("fig9d", f"changed since: torch 0.1 -> {env['torch']}")
     ]
+
+
+def test_a_target_through_an_old_path_depends_on_the_module_it_forwards_to() -> None:
+    """A config written before a move (``_target_: pmoloc.build.build_pmoloc``) runs the same
+    builder as the new path, so its closure holds the builder and its controller."""
+    assert runcache.defining_module("pmoloc.build.build_pmoloc") == "pmoloc.config.builders.pmoloc"
+    assert (
+        runcache.defining_module("pmoloc.controllers.pilco.build_pilco")
+        == "pmoloc.config.builders.pilco"
+    )
+    new = runcache.identity(compose_run(["controller=pilco"]))
+    old = runcache.identity(
+        compose_run(
+            ["controller=pilco", "controller._target_=pmoloc.controllers.pilco.build_pilco"]
+        )
+    )
+    assert set(new.modules) <= set(old.modules)
+    assert "pmoloc.controllers.pilco.controller" in old.modules

@@ -18,7 +18,7 @@ from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
 from pmoloc.config.build import Actuator
-from pmoloc.config.builders import build_gp_surrogate
+from pmoloc.config.builders.surrogate import build_gp_surrogate
 from pmoloc.controllers.pmoloc import PmolocConfig, PmolocController
 from pmoloc.errors import ConfigError, PlantFault
 from pmoloc.loop import LoopConfig, run_closed_loop
@@ -374,7 +374,7 @@ def test_config_composes_and_paths_resolve_against_the_project_root(
         cfg = compose(config_name="config", overrides=["plant=gp_surrogate", "seed=3"])
     c = OmegaConf.to_container(cfg, resolve=True)
     assert c["plant"] == {
-        "_target_": "pmoloc.config.builders.build_gp_surrogate",
+        "_target_": "pmoloc.config.builders.surrogate.build_gp_surrogate",
         "name": "gp_surrogate",
         "dataset": "data/A/D1.csv",
         "init_dataset": "data/A/D2.csv",

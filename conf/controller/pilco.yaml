@@ -2,7 +2,7 @@
 # at pilco-matlab's settings as the paper ran it (docs/baselines.md); [name] = the pilco-matlab
 # setting each key mirrors. The policy is re-optimised once per reference step, for its target.
 # A faster, weaker variant for quick looks: controller=pilco_fast (not a baseline).
-_target_: pmoloc.config.builders.build_pilco  # what builds this section (pmoloc/config/builders.py)
+_target_: pmoloc.config.builders.pilco.build_pilco  # what builds this section (pmoloc/config/builders/pilco.py)
 name: pilco
 horizon: 30                 # H, prediction steps of 0.1 s (3 s)                      [H]
 num_basis: 100              # RBF centres of the policy (a mean-of-GP, congp)          [nc]

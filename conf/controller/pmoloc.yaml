@@ -1,5 +1,5 @@
 # PMOLOC (the paper's method, docs/method.md) with the saturating cost.
-_target_: pmoloc.config.builders.build_pmoloc  # what builds this section (pmoloc/config/builders.py)
+_target_: pmoloc.config.builders.pmoloc.build_pmoloc  # what builds this section (pmoloc/config/builders/pmoloc.py)
 name: pmoloc
 sigma_c: ${actuator.tuning.sigma_c}              # σc, cost width (normalised angle)
 error_gain: ${actuator.tuning.error_gain}        # λ, virtual-action gain

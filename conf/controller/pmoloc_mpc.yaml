@@ -3,7 +3,7 @@
 defaults:
   - pmoloc
   - _self_
-_target_: pmoloc.config.builders.build_pmoloc_mpc  # what builds this section (pmoloc/config/builders.py)
+_target_: pmoloc.config.builders.mpc.build_pmoloc_mpc  # what builds this section (pmoloc/config/builders/mpc.py)
 name: pmoloc_mpc
 horizon: 5                 # H, decision steps optimised (1 = the paper's one-step PMOLOC)
 search: cem                # cem | mppi | shooting (the paper's M candidates, held over H)

@@ -4,7 +4,7 @@
 #   python scripts/record_dataset.py actuator=A plant=sim        # -> data/A/D1.csv, D2.csv
 #   python run.py plant=gp_surrogate
 # Relative paths are resolved against the project root, not the working directory.
-_target_: pmoloc.config.builders.build_gp_surrogate  # what builds this section (pmoloc/config/builders.py)
+_target_: pmoloc.config.builders.surrogate.build_gp_surrogate  # what builds this section (pmoloc/config/builders/surrogate.py)
 name: gp_surrogate
 dataset: data/${actuator.name}/D1.csv       # D1: the true model's training data (>= 100 rows)
 init_dataset: data/${actuator.name}/D2.csv  # D2: the controller's initial data; null = N random actions

@@ -1,5 +1,5 @@
 # The physical simulator (docs/plants.md).
-_target_: pmoloc.config.builders.build_sim  # what builds this section (pmoloc/config/builders.py)
+_target_: pmoloc.config.builders.sim.build_sim  # what builds this section (pmoloc/config/builders/sim.py)
 name: sim
 unit: null             # fabrication unit: null = nominal design, 0, 1, 2, ... = seeded draws
 block_angle: null      # deg; e.g. 30 for Fig. 8's blocked actuator

@@ -17,7 +17,6 @@ import numpy as np
 
 from pmoloc._moved import forward
 from pmoloc.config.actuator import Actuator
-from pmoloc.config.builders import build_pmoloc, build_sim
 from pmoloc.config.checks import (
     BOUND_KEYS,
     MAX_MAGNITUDE,
@@ -55,9 +54,7 @@ __all__ = [
     "build_controller",
     "build_experiment",
     "build_plant",
-    "build_pmoloc",
     "build_reference",
-    "build_sim",
     "check_finite",
     "check_kwargs",
     "coerce",

@@ -62,7 +62,7 @@ def import_target(path: Any, key: str) -> Callable[..., Any]:
         raise ConfigError(
             key,
             "missing value: the import path of what builds the section, e.g. "
-            "'pmoloc.config.builders.build_pmoloc' or 'my_controllers.Mine'",
+            "'pmoloc.config.builders.pmoloc.build_pmoloc' or 'my_controllers.Mine'",
         )
     if (
         not isinstance(path, str)

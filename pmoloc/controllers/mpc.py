@@ -426,4 +426,4 @@ class PmolocMpcController(PmolocController):
 
 
 #: the builder moved to the factory, :mod:`pmoloc.config.builders`: served from here for one release
-__getattr__ = forward(__name__, "pmoloc.config.builders", names=("build_pmoloc_mpc",))
+__getattr__ = forward(__name__, moved={"build_pmoloc_mpc": "pmoloc.config.builders.mpc"})

@@ -29,9 +29,9 @@ from pmoloc.config.build import (
     TARGET,
     Actuator,
     build_reference,
-    build_sim,
     check_finite,
 )
+from pmoloc.config.builders.sim import build_sim
 from pmoloc.config.files import conf_dir
 from pmoloc.controllers.costs import expected_saturating_cost
 from pmoloc.errors import ConfigError

@@ -424,4 +424,4 @@ def resolve_path(path: str | Path) -> Path:
 
 
 #: the builder moved to the factory, :mod:`pmoloc.config.builders`: served from here for one release
-__getattr__ = forward(__name__, "pmoloc.config.builders", names=("build_gp_surrogate",))
+__getattr__ = forward(__name__, moved={"build_gp_surrogate": "pmoloc.config.builders.surrogate"})

@@ -28,9 +28,7 @@ first of two racing writers wins.
 
 from __future__ import annotations
 
-import ast
 import functools
-import hashlib
 import json
 import os
 import shutil
@@ -42,140 +40,37 @@ from typing import Any
 
 import numpy as np
 
+from pmoloc.tracking.closure import (
+    DRAWING_ONLY,
+    PACKAGES,
+    closure,
+    defining_module,
+    forget_names,
+    module_hash,
+    module_path,
+    sha256_hex,
+    target_module,
+    targets,
+)
 from pmoloc.tracking.provenance import PROJECT_ROOT
 
-#: the project's packages: imports of anything else are the environment's, not hashed
-PACKAGES = ("pmoloc", "experiments")
+__all__ = [
+    "DRAWING_ONLY",
+    "PACKAGES",
+    "closure",
+    "defining_module",
+    "module_hash",
+    "module_path",
+    "target_module",
+    "targets",
+]
+
 #: what every run executes, whatever its config: the run entry (it reaches build, loop, ...)
 ENTRY = ("pmoloc.runner",)
-#: packages that only draw figures (with their submodules); a cached record holds none
-DRAWING_ONLY = frozenset({"pmoloc.analysis.plots"})
 #: bump when what a cached record holds, or how a run is wrapped around the entry, changes
 FORMAT = "1"
 DEFAULT_DIR = PROJECT_ROOT / ".cache" / "runs"
 CACHE_ENV = "PMOLOC_RUN_CACHE"  #: overrides :data:`DEFAULT_DIR`
-
-
-def _sha(data: bytes) -> str:
-    return hashlib.sha256(data).hexdigest()
-
-
-# ---------------------------------------------------------------- modules
-def module_path(name: str, root: Path = PROJECT_ROOT) -> Path | None:
-    """The source file of project module ``name`` (``pmoloc.controllers.pilco.controller``), or
-    ``None``
-    if it is not a project module."""
-    if name.split(".")[0] not in PACKAGES:
-        return None
-    base = root.joinpath(*name.split("."))
-    for path in (base.with_suffix(".py"), base / "__init__.py"):
-        if path.is_file():
-            return path
-    return None
-
-
-def _strip_docstrings(tree: ast.AST) -> ast.AST:
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Module | ast.ClassDef | ast.FunctionDef | ast.AsyncFunctionDef):
-            body = node.body
-            if (
-                body
-                and isinstance(body[0], ast.Expr)
-                and isinstance(body[0].value, ast.Constant)
-                and isinstance(body[0].value.value, str)
-            ):
-                node.body = body[1:] or [ast.Pass()]
-    return tree
-
-
-@functools.lru_cache(maxsize=512)
-def _parsed(path: Path, mtime_ns: int, size: int) -> tuple[str, tuple[ast.AST, ...]]:
-    """(normalised hash, import nodes) of a source file; keyed by its stat, so an edited
-    file is read again."""
-    tree = ast.parse(path.read_bytes(), filename=str(path))
-    imports = tuple(n for n in ast.walk(tree) if isinstance(n, ast.Import | ast.ImportFrom))
-    digest = _sha(ast.dump(_strip_docstrings(tree), include_attributes=False).encode())[:16]
-    return digest, imports
-
-
-def _parse(path: Path) -> tuple[str, tuple[ast.AST, ...]]:
-    st = path.stat()
-    return _parsed(path, st.st_mtime_ns, st.st_size)
-
-
-def module_hash(name: str, root: Path = PROJECT_ROOT) -> str:
-    """The normalised hash of a project module: its syntax tree without docstrings."""
-    path = module_path(name, root)
-    if path is None:
-        raise ValueError(f"{name!r} is not a project module under {root}")
-    return _parse(path)[0]
-
-
-def _imported(name: str, path: Path, root: Path) -> set[str]:
-    """The project modules that ``import`` statements of module ``name`` name (anywhere in
-    it), with the packages a dotted import executes first."""
-    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
-    found: set[str] = set()
-    for node in _parse(path)[1]:
-        if isinstance(node, ast.Import):
-            found.update(a.name for a in node.names)
-            continue
-        base = node.module or ""
-        if node.level:  # relative: from .x import y
-            parts = package.split(".")
-            parts = parts[: len(parts) - node.level + 1]
-            base = ".".join([*parts, *([base] if base else [])])
-        found.add(base)
-        found.update(f"{base}.{a.name}" for a in node.names)  # from pkg import submodule
-    out = set()
-    for mod in found:
-        parts = mod.split(".")
-        for i in range(1, len(parts) + 1):  # importing a.b.c runs a and a.b first
-            if module_path(".".join(parts[:i]), root) is not None:
-                out.add(".".join(parts[:i]))
-    return out
-
-
-def closure(roots: Iterable[str], root: Path = PROJECT_ROOT) -> tuple[str, ...]:
-    """Every project module reachable from ``roots`` by ``import`` statements (sorted)."""
-    seen: set[str] = set()
-    todo = [r for r in roots if module_path(r, root) is not None]
-    while todo:
-        name = todo.pop()
-        if name in seen or _drawing_only(name):
-            continue
-        seen.add(name)
-        todo.extend(_imported(name, module_path(name, root), root) - seen)
-    return tuple(sorted(seen))
-
-
-def _drawing_only(name: str) -> bool:
-    return any(name == d or name.startswith(d + ".") for d in DRAWING_ONLY)
-
-
-def target_module(target: str, root: Path = PROJECT_ROOT) -> str | None:
-    """The project module a ``_target_`` names (``pkg.mod:attr`` or ``pkg.mod.attr``)."""
-    path = target.replace(":", ".")
-    parts = path.split(".")
-    for i in range(len(parts), 0, -1):
-        if module_path(".".join(parts[:i]), root) is not None:
-            return ".".join(parts[:i])
-    return None
-
-
-def targets(cfg: Any) -> set[str]:
-    """Every ``_target_`` string in a resolved config."""
-    found: set[str] = set()
-    if isinstance(cfg, Mapping):
-        for k, v in cfg.items():
-            if k == "_target_" and isinstance(v, str):
-                found.add(v)
-            else:
-                found |= targets(v)
-    elif isinstance(cfg, list | tuple):
-        for v in cfg:
-            found |= targets(v)
-    return found
 
 
 # ---------------------------------------------------------------- data files
@@ -215,7 +110,7 @@ def data_files(cfg: Mapping[str, Any], root: Path = PROJECT_ROOT) -> tuple[str, 
 
 @functools.lru_cache(maxsize=256)
 def _file_hash(path: Path, mtime_ns: int, size: int) -> str:
-    return _sha(path.read_bytes())[:16]
+    return sha256_hex(path.read_bytes())[:16]
 
 
 def file_hash(rel: str, root: Path = PROJECT_ROOT) -> str:
@@ -271,7 +166,7 @@ def conf_hash(rel: str, root: Path = PROJECT_ROOT) -> str:
         return "missing"
     except yaml.YAMLError:
         return file_hash(rel, root)
-    return _sha(json.dumps(data, sort_keys=True, default=str).encode())[:16]
+    return sha256_hex(json.dumps(data, sort_keys=True, default=str).encode())[:16]
 
 
 # ---------------------------------------------------------------- environment
@@ -302,7 +197,7 @@ def config_part(cfg: Mapping[str, Any]) -> dict[str, Any]:
 
 def config_hash(cfg: Mapping[str, Any]) -> str:
     text = json.dumps(config_part(cfg), sort_keys=True, separators=(",", ":"), default=repr)
-    return _sha(text.encode())[:16]
+    return sha256_hex(text.encode())[:16]
 
 
 @dataclass(frozen=True)
@@ -335,12 +230,13 @@ def forget() -> None:
     """Drop the import closures computed so far (a caller that edits modules between runs
     of one process calls it; file hashes are keyed by the files' stat and need no reset)."""
     _closure_of.cache_clear()
+    forget_names()
 
 
 def dependencies(cfg: Mapping[str, Any], root: Path = PROJECT_ROOT) -> tuple[tuple, tuple]:
     """(modules, data files) a resolved config's run depends on. The closure of a set of
     targets is computed once per process (:func:`forget` drops it)."""
-    mods = {m for t in targets(cfg) if (m := target_module(t, root)) is not None}
+    mods = {m for t in targets(cfg) if (m := defining_module(t, root)) is not None}
     return _closure_of((*ENTRY, *sorted(mods)), root), data_files(cfg, root)
 
 
@@ -355,7 +251,7 @@ def combine(
     text = json.dumps(
         [FORMAT, config, sorted(modules.items()), sorted(data.items()), sorted(env.items())]
     )
-    return _sha(text.encode())
+    return sha256_hex(text.encode())
 
 
 def identity(cfg: Mapping[str, Any], root: Path = PROJECT_ROOT) -> Identity:

@@ -7,4 +7,8 @@
 from pmoloc._moved import forward
 
 # ``_target_: pmoloc.controllers.pilco.build_pilco`` named the module this package replaced
-__getattr__ = forward(__name__, "pmoloc.controllers.pilco.controller")
+__getattr__ = forward(
+    __name__,
+    "pmoloc.controllers.pilco.controller",
+    moved={"build_pilco": "pmoloc.config.builders.pilco"},
+)

@@ -414,4 +414,4 @@ class PilcoController:
 
 
 #: the builder moved to the factory, :mod:`pmoloc.config.builders`: served from here for one release
-__getattr__ = forward(__name__, "pmoloc.config.builders", names=("build_pilco",))
+__getattr__ = forward(__name__, moved={"build_pilco": "pmoloc.config.builders.pilco"})
