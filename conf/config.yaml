@@ -19,6 +19,7 @@ loop:
   tolerance: 0.01                                         # ε, relative error that counts as converged
   stop_on_converge: false                                 # Algorithm 1's "until"; default: run every step
   background_learning: ${oc.select:plant.realtime,false}  # learn while the old model acts (rigs)
+  learn: true                                             # false: learn once, on the initial data (a no-learning arm)
   seed: ${seed}
   init_low: ${actuator.u_min}    # range of the random initial actions, kPa
   init_high: ${actuator.u_max}

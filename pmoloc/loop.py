@@ -4,7 +4,7 @@
 
     init: N random actions on the plant -> dataset D
     for each iteration i (one reference segment, e.g. one step command):
-        controller.learn(D)                     # model learning, timed
+        controller.learn(D)                     # model learning, timed (not loop.learn: i = 0)
         for each control step t:
             u = controller.act(x_t, r_t)        # policy search, timed
             x_{t+1} = plant.step(u)
@@ -105,6 +105,11 @@ class LoopConfig:
             model takes over as soon as it is ready. During the very first fit there is no
             model yet: the last initial command is held (and recorded) meanwhile. Off by
             default, so that simulated runs are reproducible step for step.
+        learn: learn between iterations (Algorithm 1). ``False`` freezes what the controller
+            learned from the initial data: ``learn`` runs once, before the first iteration,
+            and never again (a controller that updates its model within an iteration,
+            ``online_updates``, is refused). The no-learning arm of a learning-effect
+            comparison: the same run, the same seed, without online learning.
     """
 
     num_init_samples: int = 120
@@ -114,6 +119,7 @@ class LoopConfig:
     init_high: float = 120.0
     seed: int = 0
     background_learning: bool = False
+    learn: bool = True
 
     def __post_init__(self) -> None:
         if int(self.num_init_samples) != self.num_init_samples or self.num_init_samples < 2:
@@ -268,6 +274,12 @@ def run_closed_loop(
     results: list[IterationResult] = []
     status, reason = "FINISHED", ""
     cap = command_bounds(plant, controller, u_bounds)
+    if not config.learn and _updates_online(controller):
+        raise ConfigError(
+            "loop.learn",
+            "false freezes the model after the initial data, but the controller adds every "
+            "new transition to it (controller.online_updates=true): set one of them",
+        )
     try:
         x = collect_initial_data(plant, config, data, series, resolution, cap)
         t = 0.0
@@ -307,8 +319,12 @@ def _late_ms(plant: Plant) -> float:
 class _Learner:
     """Runs ``controller.learn`` now, or in a background thread, and times it."""
 
-    def __init__(self, controller: Controller, data: Dataset, background: bool) -> None:
-        self.seconds, self.error = 0.0, None
+    def __init__(
+        self, controller: Controller, data: Dataset, background: bool, learn: bool = True
+    ) -> None:
+        self.seconds, self.error, self.thread = 0.0, None, None
+        if not learn:  # frozen (loop.learn=false): the model of the initial data acts on
+            return
         X, U, Y = (a.copy() for a in data.arrays())
         if not background:
             self._run(controller, X, U, Y)
@@ -340,8 +356,9 @@ class _Learner:
 
 
 def _iteration(plant, controller, config, data, series, i, ref, x, t, cap=(-np.inf, np.inf)):
-    """One iteration: learn on all data so far, then track the segment ``ref``."""
-    learner = _Learner(controller, data, config.background_learning)
+    """One iteration: learn on all data so far (only the first, if not ``config.learn``),
+    then track the segment ``ref``."""
+    learner = _Learner(controller, data, config.background_learning, config.learn or i == 0)
     if learner.thread is None:
         controller.begin_iteration(ref)
     y0, policy_time, update_time = float(x[ANGLE]), 0.0, 0.0
@@ -396,6 +413,7 @@ def _iteration(plant, controller, config, data, series, i, ref, x, t, cap=(-np.i
             controller, data, n0, (pred_mean, pred_var) if prequential else None
         ),
         held_steps=held,
+        steady_state_error=M.steady_state_error(ref, angles, plant.dt),
     )
     return res, x, t
 
@@ -429,4 +447,5 @@ def summarize_run(results: Sequence[IterationResult], tolerance: float) -> M.Run
         results[-1].step if results else M.StepInfo(),
         model_time_s=sum(r.model_time_s for r in results),
         policy_time_s=sum(r.policy_time_s for r in results),
+        steady_state_errors=[r.steady_state_error for r in results],
     )

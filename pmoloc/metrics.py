@@ -19,6 +19,8 @@ quantities need a floor to be defined everywhere:
   (the paper's definition: Algorithm 1's stopping rule);
 * :func:`sustained_iteration` -- the first iteration from which it stays below ``ε``;
 * :func:`step_info` -- rise time, settling time and overshoot of one step response;
+* :func:`steady_state_error` -- the mean ``|r - θ|`` over the last second of a step: the
+  offset that is left once the transient is over;
 * :func:`summarize` -- the per-run numbers logged to MLflow and ``summary.json``.
 
 The field names of :class:`RunMetrics` are the MLflow metric names of docs/metrics.md.
@@ -35,6 +37,7 @@ import numpy as np
 _INTEGER_METRICS = ("converged_iteration", "sustained_iteration", "converged")
 MIN_STEP_DEG = 2.0  #: a step smaller than this (deg) has no rise, settling or overshoot
 REFERENCE_FLOOR_DEG = 1.0  #: the least magnitude a relative error divides by (deg)
+STEADY_WINDOW_S = 1.0  #: the end of a step whose error is its steady-state error (s)
 
 
 def _as_1d(name: str, values: np.ndarray | Sequence[float]) -> np.ndarray:
@@ -144,6 +147,54 @@ def sustained_iteration(
     if rel.size == 0 or (misses.size and misses[-1] == rel.size - 1):
         return None
     return int(misses[-1]) + 1 if misses.size else 0
+
+
+def steady_state_error(
+    reference: np.ndarray | Sequence[float] | float,
+    angle: np.ndarray | Sequence[float],
+    dt: float,
+    window_s: float = STEADY_WINDOW_S,
+) -> float:
+    """Steady-state error of a step: ``mean |r - θ_t|`` over its last ``window_s`` (deg).
+
+    "Cannot achieve the reference" is an offset that stays once the response has settled;
+    the RMS error of the whole iteration (:func:`iteration_error`) mixes that offset with the
+    transient, which any step has. The last second of a 3 s step is past the paper's settling
+    times (1-2 s), so what is left there is the offset (and the sensor noise: its mean
+    absolute value, 0.8 σ, is the floor, 0.2° for σ = 0.25°).
+
+    Args:
+        reference: the iteration's reference angles (deg), or the step command as a scalar.
+        angle: the ``T`` measured angles after each action (deg), one period ``dt`` apart.
+        dt: the control period (s, > 0).
+        window_s: the length of the end of the step that is averaged (s, > 0): the last
+            ``round(window_s / dt)`` samples (at least one; all of them for a shorter step).
+
+    Returns:
+        The mean absolute error over the window; NaN for a reference that varies within the
+        iteration (a sine or ramp has no steady state) or a NaN sample in the window.
+
+    Raises:
+        ValueError: if ``angle`` is empty or not 1-D, the lengths differ, or ``dt`` or
+            ``window_s`` is not positive.
+    """
+    theta = _as_1d("angle", angle)
+    r = np.asarray(reference, dtype=float)
+    if r.ndim == 0:
+        r = np.full_like(theta, float(r))
+    r = _as_1d("reference", r)
+    if r.shape != theta.shape:
+        raise ValueError(
+            f"reference and angle must have equal length, got {r.size} and {theta.size}"
+        )
+    if not (math.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be a positive number of seconds, got {dt}")
+    if not (math.isfinite(window_s) and window_s > 0):
+        raise ValueError(f"window_s must be a positive number of seconds, got {window_s}")
+    if np.ptp(r) > 1e-9:
+        return math.nan
+    k = min(theta.size, max(1, int(round(window_s / dt))))
+    return float(np.mean(np.abs(r[-k:] - theta[-k:])))
 
 
 @dataclass(frozen=True)
@@ -266,6 +317,8 @@ class RunMetrics:
         compute_time_s: model learning plus policy search wall time (s).
         model_time_s: model learning wall time (s).
         policy_time_s: policy search wall time (s).
+        mean_steady_state_error: mean over the iterations of :func:`steady_state_error`
+            (deg; iterations without one, a varying segment, are left out; NaN if none has).
     """
 
     mean_tracking_error: float
@@ -279,6 +332,7 @@ class RunMetrics:
     compute_time_s: float
     model_time_s: float
     policy_time_s: float
+    mean_steady_state_error: float = math.nan
 
     def to_dict(self) -> dict[str, float | int | None]:
         """Plain ``float``/``int`` values keyed by metric name, for JSON and MLflow.
@@ -299,6 +353,7 @@ def summarize(
     step: StepInfo,
     model_time_s: float,
     policy_time_s: float,
+    steady_state_errors: np.ndarray | Sequence[float] = (),
 ) -> RunMetrics:
     """Collect the per-run metrics.
 
@@ -310,6 +365,8 @@ def summarize(
             default, chosen by the caller).
         model_time_s: total model-learning wall time (s).
         policy_time_s: total policy-search wall time (s).
+        steady_state_errors: one :func:`steady_state_error` per iteration (deg; NaN where
+            an iteration has none).
 
     Returns:
         A :class:`RunMetrics`; the error fields are NaN when there are no iterations.
@@ -319,9 +376,14 @@ def summarize(
     """
     e = np.asarray(errors, dtype=float).ravel()
     rel = np.asarray(relative_errors, dtype=float).ravel()
+    ss = np.asarray(steady_state_errors, dtype=float).ravel()
     if e.size != rel.size:
         raise ValueError(
             f"errors and relative_errors must have equal length, got {e.size} and {rel.size}"
+        )
+    if ss.size not in (0, e.size):
+        raise ValueError(
+            f"steady_state_errors must have one value per iteration, got {ss.size} for {e.size}"
         )
     return RunMetrics(
         mean_tracking_error=float(np.mean(e)) if e.size else math.nan,
@@ -335,4 +397,7 @@ def summarize(
         compute_time_s=float(model_time_s) + float(policy_time_s),
         model_time_s=float(model_time_s),
         policy_time_s=float(policy_time_s),
+        mean_steady_state_error=float(np.mean(ss[np.isfinite(ss)]))
+        if np.isfinite(ss).any()
+        else math.nan,
     )

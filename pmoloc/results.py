@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import math
 import os
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -56,6 +57,9 @@ class IterationResult:
     #: fitted in the background (``background_learning``, iteration 0 only; a simulator run
     #: without it has a model from the first step, so its iteration 0 differs)
     held_steps: int = 0
+    #: mean |r − θ| over the last second of a step (:func:`pmoloc.metrics.steady_state_error`,
+    #: deg); NaN for a varying segment
+    steady_state_error: float = math.nan
 
     @property
     def model_metrics(self) -> dict[str, float | None]:

@@ -15,6 +15,7 @@ SECTION8_METRICS = (
     "compute_time_s",
     "model_time_s",
     "policy_time_s",
+    "mean_steady_state_error",
 )
 
 #: absent from MLflow (``null`` in summary.json) when the run never reached ε: no sentinels

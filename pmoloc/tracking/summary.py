@@ -64,6 +64,7 @@ def iteration_row(r: IterationResult) -> dict[str, float | None]:
         "reference": r.reference_peak,
         "tracking_error": r.tracking_error,
         "relative_error": r.relative_error,
+        "steady_state_error": r.steady_state_error,
         "rise_time_s": r.step.rise_time_s,
         "settling_time_s": r.step.settling_time_s,
         "overshoot_pct": r.step.overshoot_pct,
