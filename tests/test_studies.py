@@ -197,8 +197,9 @@ def test_fig9b_has_random_and_grid_rows_and_the_claim_is_judged_on_the_random_on
 
 
 def test_runs_shared_by_several_figures_are_found_from_their_identities() -> None:
-    """fig5 A, fig9a PMOLOC, fig9b M=120 random, fig9c PMOLOC and fig9d saturating are one
-    set of runs; fig3a, fig3b σc=0.1 and fig3c λ=0.1 another: found by composing them."""
+    """fig9a PMOLOC, fig9b M=120 random, fig9c PMOLOC and fig9d saturating are one set of
+    runs; fig3a, fig3b σc=0.1 and fig3c λ=0.1 another: found by composing them. fig5's A runs
+    a fixed reference of its own: it shares none of them."""
     tasks = []
     for fid in ("fig3a", "fig3b", "fig3c", "fig5", "fig9a", "fig9b", "fig9c", "fig9d"):
         fig = FIGURES[fid]
@@ -208,14 +209,13 @@ def test_runs_shared_by_several_figures_are_found_from_their_identities() -> Non
                 Task(fid, label, (), 0, "", "", False, identity=runcache.identity(cfg).as_dict())
             )
     shared = shared_runs(tasks)
-    assert sorted(shared["fig5"]["A"]) == [
-        "fig9a: PMOLOC",
+    assert sorted(shared["fig9a"]["PMOLOC"]) == [
         "fig9b: M=120, random",
         "fig9c: PMOLOC",
         "fig9d: saturating",
     ]
     assert sorted(shared["fig3a"]["PMOLOC"]) == ["fig3b: σc=0.1", "fig3c: λ=0.1"]
-    assert "fig5: A" in shared["fig9d"]["saturating"]
+    assert "fig5" not in shared and "fig9a: PMOLOC" in shared["fig9d"]["saturating"]
     assert "PILCO" not in shared.get("fig9a", {}) and "quadratic" not in shared["fig9d"]
 
 
@@ -251,14 +251,15 @@ def _synthetic_row(rng: np.random.Generator, seed: int) -> dict:
 def test_every_claim_decides_by_declared_sesois_and_the_metrics_decider(fid: str) -> None:
     """Every figure and study: each deciding test has a SESOI > 0 with a rationale and its
     metric's decider (sign-flip for overshoot and settling, log-rank for iterations to ε, the
-    exact binomial for rates, t for tracking errors); fig3a, fig5, fig6 are conjunctions."""
+    exact binomial for rates, t for tracking errors); fig3a, fig3c, fig5, fig6 are
+    conjunctions."""
     rng = np.random.default_rng(7)
     fig = ENTRIES[fid]
     rows = {label: [_synthetic_row(rng, s) for s in range(10)] for label, _ in fig.runs}
     claim = fig.claim(rows)
     assert claim.primary and claim.verdict in VERDICTS
     assert len(claim.decision.adjusted_p) == len(claim.primary)
-    assert claim.conjunction == (fid in ("fig3a", "fig5", "fig6"))
+    assert claim.conjunction == (fid in ("fig3a", "fig3c", "fig5", "fig6"))
     for p in claim.primary:
         e = p.evidence
         assert e.sesoi > 0 and len(p.rationale) > 20 and p.decider, e.name
