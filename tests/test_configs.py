@@ -277,6 +277,7 @@ PUBLIC_KEYS: dict[str, Any] = {
     "loop.num_init_samples": 50,
     "loop.tolerance": 0.02,
     "loop.stop_on_converge": True,
+    "loop.learn": False,
     "reference.num_steps": 5,
     "reference.step_duration_s": 2.0,
     "reference.low": 10.0,
@@ -319,7 +320,7 @@ def test_public_keys_reach_the_built_objects() -> None:
     assert (c.sigma_c, c.error_gain, c.num_candidates) == (0.2, 0.05, 60)
     assert (c.candidates, c.cost) == ("random", "quadratic")
     assert (exp.loop.num_init_samples, exp.loop.tolerance) == (50, 0.02)
-    assert exp.loop.stop_on_converge is True
+    assert exp.loop.stop_on_converge is True and exp.loop.learn is False
     r = exp.reference
     assert (r.num_steps, r.step_duration_s, r.low, r.high, r.seed) == (5, 2.0, 10.0, 100.0, 3)
     assert len(exp.segments) == 5 and all(len(s) == 20 for s in exp.segments)
