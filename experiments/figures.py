@@ -387,17 +387,24 @@ PAPER_SAYS: dict[str, str] = {
 
 
 # ---------------------------------------------------------------- the claims
+#: ε of every figure's runs (``loop.tolerance``, conf/config.yaml; no figure overrides it)
+TOLERANCE = 0.01
+
+
 def converged_step(row: Row) -> Row | None:
-    """The step where tracking has converged: the run's converged iteration (the first whose
-    relative error is below ε, Algorithm 1's "desired tracking performance was achieved"),
-    if it has one and its step is defined (not a zero-size step); else ``None``."""
+    """The step where tracking has converged: the first iteration, from the run's converged
+    iteration on, whose relative error is below ε (Algorithm 1's "desired tracking
+    performance was achieved") and whose step is defined -- a command at least 2° from where
+    the actuator was (a smaller "step" has no overshoot or settling time, and it is where a
+    first hit of ε is easiest). ``None`` if the run has no such step."""
     i = row.get("converged_iteration")
-    its = row.get("iterations") or []
-    if i is None or not 0 <= int(i) < len(its):
+    if i is None:
         return None
-    step = its[int(i)]
-    over = step.get("overshoot_pct")
-    return step if over is not None and math.isfinite(over) else None
+    for step in (row.get("iterations") or [])[int(i) :]:
+        over, rel = step.get("overshoot_pct"), step.get("relative_error")
+        if rel is not None and rel < TOLERANCE and over is not None and math.isfinite(over):
+            return step
+    return None
 
 
 def step_settling(step: Row, window: float) -> float:
@@ -409,26 +416,33 @@ def step_settling(step: Row, window: float) -> float:
     return math.nan if over is None or not math.isfinite(over) else float(window)
 
 
-def at_converged_step(rows: Rows, label: str) -> tuple[np.ndarray, np.ndarray, int]:
+def at_converged_step(rows: Rows, label: str) -> tuple[np.ndarray, np.ndarray, str]:
     """Overshoot (%) and settling time (s) of each seed's converged step (NaN for a seed
-    without one) and how many seeds have none."""
-    over, settle, missing = [], [], 0
+    without one), and a line saying how many seeds have none, and why."""
+    over, settle, never, small = [], [], 0, 0
     for row in rows[label]:
         step = converged_step(row)
         if step is None:
-            missing += 1
+            never += row.get("converged_iteration") is None
+            small += row.get("converged_iteration") is not None
             over.append(math.nan)
             settle.append(math.nan)
         else:
             over.append(float(step["overshoot_pct"]))
             settle.append(step_settling(step, row.get("step_duration_s", math.nan)))
+    n = len(rows[label])
+    missing = (
+        f"{label}: {never} of {n} seeds never converged and {small} converged only on "
+        "steps under 2°; they have no converged step and are left out of its tests (n "
+        "counts the others)"
+    )
     return np.array(over), np.array(settle), missing
 
 
 FIG3A_NOISE_FREE = "PMOLOC, noise-free surrogate"
 
 
-def _fig3a_parts(rows: Rows, label: str) -> tuple[Primary, Primary, int]:
+def _fig3a_parts(rows: Rows, label: str) -> tuple[Primary, Primary, str]:
     over, settle, missing = at_converged_step(rows, label)
     return (
         primary(
@@ -452,10 +466,9 @@ def _fig3a_parts(rows: Rows, label: str) -> tuple[Primary, Primary, int]:
 
 def _claim_fig3a(rows: Rows) -> Claim:
     over, settle, missing = _fig3a_parts(rows, "PMOLOC")
-    n = len(rows["PMOLOC"])
     beside: list[Test] = [
         Test(
-            "PMOLOC: converged (first iteration below ε) — the seeds that have a converged step",
+            "PMOLOC: converged (first iteration below ε)",
             stats.rate(values(rows, "PMOLOC", "converged")),
         )
     ]
@@ -471,10 +484,9 @@ def _claim_fig3a(rows: Rows) -> Claim:
             )
         ]
         quiet = (
-            f" Beside it, the same runs on the noise-free surrogate (plant.sample=false: "
-            f"the GP's mean, without its sampled noise of a few degrees in transients); "
-            f"{q_missing} of {len(rows[FIG3A_NOISE_FREE])} of those seeds have no converged "
-            "step."
+            " Beside it, the same runs on the noise-free surrogate (plant.sample=false: "
+            "the GP's mean, without its sampled noise of a few degrees in transients); "
+            f"{q_missing}."
         )
     final = values(rows, "PMOLOC", "overshoot_pct")
     beside.append(
@@ -490,11 +502,10 @@ def _claim_fig3a(rows: Rows) -> Claim:
         "(< 5 %); paper: 1 s, 2.4 %.",
         (over, settle),
         tuple(beside),
-        note=f"measured on each seed's converged step: its first iteration whose relative "
-        f'error is below ε (the paper\'s "when desired tracking performance was achieved"). '
-        f"{missing} of {n} seeds never converged: they have no converged step and are left "
-        f"out of both tests (n counts the others); a converged step of zero size (< 2°) "
-        f"has no overshoot and is left out likewise. A converged step is selected by its own "
+        note="measured on each seed's converged step: its first iteration whose relative "
+        'error is below ε (the paper\'s "when desired tracking performance was achieved") '
+        "and whose command is at least 2° from where the actuator was (a smaller one has no "
+        f"overshoot or settling time). {missing}. A converged step is selected by its own "
         f"small error, which also bounds its transient.{quiet}",
         paper=PAPER_SAYS["fig3a"],
         conjunction=True,

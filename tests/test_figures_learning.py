@@ -163,13 +163,18 @@ def fig3a_rows(over_at_hit: float, over_final: float, hit_every: int = 1) -> dic
             if hit is not None:
                 over[hit] = over_at_hit * rng.uniform(0.5, 1.5)
                 settle[hit] = rng.uniform(0.4, 1.0)
+            rel = [0.005 if i == hit else 0.05 for i in range(10)]
             runs.append(
                 run_row(
                     np.full(10, 2.0),
                     hit,
                     overshoot_pct=float(over[-1]),
                     settling_time_s=float(settle[-1]),
-                    per_iteration={"overshoot_pct": list(over), "settling_time_s": list(settle)},
+                    per_iteration={
+                        "overshoot_pct": list(over),
+                        "settling_time_s": list(settle),
+                        "relative_error": rel,
+                    },
                 )
             )
         rows[label] = runs
@@ -194,15 +199,33 @@ def test_fig3a_decides_on_the_converged_step_not_the_final_one() -> None:
 def test_fig3a_counts_the_seeds_that_never_converged() -> None:
     claim = FIGURES["fig3a"].claim(fig3a_rows(over_at_hit=1.0, over_final=15.0, hit_every=2))
     assert claim.primary[0].evidence.n == 5
-    assert "5 of 10 seeds never converged" in claim.note
+    assert "PMOLOC: 5 of 10 seeds never converged and 0 converged only on steps under 2°" in (
+        claim.note
+    )
 
 
 def test_converged_step_is_the_first_iteration_below_tolerance_with_a_defined_step() -> None:
-    row = run_row([3, 2, 1], 1, per_iteration={"overshoot_pct": [9.0, 1.5, 0.0]})
+    rel = [0.5, 0.005, 0.02, 0.009]
+    row = run_row([3, 2, 1, 1], 1, per_iteration={"overshoot_pct": [9.0, 1.5, 0.0, 3.0]})
+    for it, r in zip(row["iterations"], rel, strict=True):
+        it["relative_error"] = r
     assert converged_step(row)["overshoot_pct"] == 1.5
     assert converged_step(run_row([3, 2, 1], None)) is None
-    zero = run_row([3, 2, 1], 2, per_iteration={"overshoot_pct": [9.0, 1.5, None]})
-    assert converged_step(zero) is None  # a zero-size step has no overshoot
+    row["iterations"][1]["overshoot_pct"] = None  # a zero-size step: no overshoot
+    assert converged_step(row)["overshoot_pct"] == 3.0  # the next one below ε, not iteration 2
+    row["iterations"][3]["relative_error"] = 0.2
+    assert converged_step(row) is None  # converged only on a zero-size step
+
+
+def test_fig3a_counts_the_seeds_that_converged_only_on_a_zero_size_step() -> None:
+    rows = fig3a_rows(over_at_hit=1.0, over_final=15.0)
+    for run in rows["PMOLOC"][:3]:
+        run["iterations"][4]["overshoot_pct"] = None
+    claim = FIGURES["fig3a"].claim(rows)
+    assert claim.primary[0].evidence.n == 7
+    assert "PMOLOC: 0 of 10 seeds never converged and 3 converged only on steps under 2°" in (
+        claim.note
+    )
 
 
 def test_fig3a_runs_the_noise_free_surrogate_beside() -> None:
