@@ -105,11 +105,9 @@ class LoopConfig:
             model takes over as soon as it is ready. During the very first fit there is no
             model yet: the last initial command is held (and recorded) meanwhile. Off by
             default, so that simulated runs are reproducible step for step.
-        learn: learn between iterations (Algorithm 1). ``False`` freezes what the controller
-            learned from the initial data: ``learn`` runs once, before the first iteration,
-            and never again (a controller that updates its model within an iteration,
-            ``online_updates``, is refused). The no-learning arm of a learning-effect
-            comparison: the same run, the same seed, without online learning.
+        learn: learn between iterations (Algorithm 1). ``False``: ``learn`` runs once, on the
+            initial data, and the model stays as it is (``online_updates`` is refused): the
+            no-learning arm of a learning-effect comparison, at the same seed.
     """
 
     num_init_samples: int = 120
