@@ -123,6 +123,7 @@ class Figure:
         runs: ``(label, overrides)`` pairs; every run also gets the figure's ``common``.
         common: overrides shared by the figure's runs.
         seeds: the number of seeds (0..seeds-1) of its committed report.
+        seeds_why: why that many (the power analysis it was chosen by), for the report.
         paper: the paper's numbers per label (``{"mean_tracking_error": 3.59, ...}``).
         layout: ``"overlay"`` (one angle axis, runs overlaid) or ``"panels"`` (one per run).
         claim: ``rows -> Claim``, judged on the runs over seeds.
@@ -137,6 +138,7 @@ class Figure:
     runs: tuple[tuple[str, tuple[str, ...]], ...]
     common: tuple[str, ...] = ()
     seeds: int = 10
+    seeds_why: str = ""
     paper: dict[str, dict[str, float]] = field(default_factory=dict)
     layout: str = "overlay"
     claim: Callable[[Rows], Claim] | None = None
@@ -925,6 +927,9 @@ FIGURES: dict[str, Figure] = {
             "Simulation (GP surrogate of A), Table I",
             (("PMOLOC", ()), (FIG3A_NOISE_FREE, ("plant.sample=false",))),
             (*SURROGATE_A, *PAPER),
+            seeds=20,
+            seeds_why="20: at 10 seeds only some runs have a converged step to measure (the "
+            "rest are counted by reason); twice the seeds for as many measured steps",
             paper={"PMOLOC": {"settling_time_s": 1.0, "overshoot_pct": 2.4}},
             claim=_claim_fig3a,
         ),
@@ -940,6 +945,11 @@ FIGURES: dict[str, Figure] = {
             "Effect of the virtual-action gain λ",
             tuple((f"λ={g}", (f"controller.error_gain={g}",)) for g in (0.01, 0.1, 0.3)),
             (*SURROGATE_A, *PAPER),
+            seeds=30,
+            seeds_why="30: a 2-seed pilot's power analysis asked for 15 (steady-state error) and "
+            "34 (the overshoot slope) for 80 % power at the SESOI; the no-overshoot part's "
+            "pilot mean (+17 points over its bound) is far outside the SESOI, where no "
+            "affordable n tests equivalence",
             claim=_claim_lambda,
         ),
         Figure(
@@ -957,6 +967,9 @@ FIGURES: dict[str, Figure] = {
                 "C": {"rise_time_s": 0.1, "settling_time_s": 1.5, "overshoot_pct": 0.2},
             },
             layout="panels",
+            seeds=20,
+            seeds_why="20: a 2-seed pilot's power analysis asked for 11, 10 and 15 seeds "
+            "(A, B, C) for 80 % power at the 0.5° SESOI",
             claim=_claim_learning(PAPER_SAYS["fig5"], "design", len(FIXED_PASS), len(FIXED_PASS)),
         ),
         Figure(
@@ -968,6 +981,9 @@ FIGURES: dict[str, Figure] = {
                 for arm, frozen in (("", ()), (NO_LEARNING, FROZEN))
             ),
             (*SIM_A, *steps_reference(FIXED_STEPS), *PAPER),
+            seeds=34,
+            seeds_why="34: a 2-seed pilot's power analysis asked for 14, 18 and 34 seeds "
+            "(units 0, 1, 2) for 80 % power at the 0.5° SESOI",
             claim=_claim_learning(PAPER_SAYS["fig6"], "unit", len(FIXED_PASS), len(FIXED_PASS)),
         ),
         Figure(
@@ -1082,6 +1098,9 @@ FIGURES: dict[str, Figure] = {
                 for arm, frozen in (("", ()), (NO_LEARNING, FROZEN))
             ),
             ("actuator=A", *steps_reference(FIG9E_STEPS), *PAPER),
+            seeds=31,
+            seeds_why="31: a 2-seed pilot's power analysis asked for 31 for 80 % power at the "
+            "0.5° SESOI",
             claim=_claim_fig9e,
         ),
     ]
