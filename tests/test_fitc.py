@@ -131,7 +131,8 @@ def test_twenty_inducing_inputs_keep_the_horizon_moments():
     steps = {}
     for inducing in (None, 20):
         c = mpc(data, horizon=5, propagation="mm", inducing=inducing)
-        steps[inducing] = [(float(m[0]), float(v[0])) for m, v in c._trajectory(x, U, (0, 1))]
+        predicted = c.predict_trajectory(x, U, (0, 1))
+        steps[inducing] = [(float(m[0]), float(v[0])) for m, v in predicted]
     for (m1, v1), (m2, v2) in zip(steps[None], steps[20], strict=True):
         assert abs(m2 - m1) < 0.05 * math.sqrt(v1), (m1, m2, v1)
         assert abs(v2 - v1) < 0.15 * v1, (v1, v2)

@@ -55,7 +55,7 @@ def test_horizon_one_is_pmoloc_decision_for_decision():
 
 def _particles_moments(data, x, U, particles):
     c = mpc(data, horizon=U.shape[1], propagation="particles", particles=particles)
-    steps = list(c._trajectory(x, U, (0, 1)))
+    steps = list(c.predict_trajectory(x, U, (0, 1)))
     # the angle's mean and variance per step: mean of means; mean variance + variance of means
     return [(mu.mean(), s2.mean() + mu.var()) for mu, s2 in steps]
 
@@ -69,7 +69,7 @@ def test_moment_matching_against_monte_carlo_rollouts(data):
     x = np.array([40.0, 50.0])
     U = np.array([[80.0, 80.0, 30.0, 30.0, 100.0]])
     c = mpc(data, horizon=5, propagation="mm")
-    mm = [(float(m[0]), float(v[0])) for m, v in c._trajectory(x, U, (0, 1))]
+    mm = [(float(m[0]), float(v[0])) for m, v in c.predict_trajectory(x, U, (0, 1))]
     mc = _particles_moments(data, x, U, 20000)
     for h, ((m1, v1), (m2, v2)) in enumerate(zip(mm, mc, strict=True)):
         se = np.sqrt(v2 / 20000)
@@ -83,9 +83,10 @@ def test_input_uncertainty_first_step_is_exact(data):
     the GP's prediction (checked against 200 000 draws of the input), and a vanishing input
     noise gives the prediction at the known state."""
     x, u = np.array([60.0, 40.0]), np.array([[70.0]])
-    c = mpc(data, horizon=1, input_uncertainty=True, input_noise_angle=9.0,
-            input_noise_pressure=16.0)  # fmt: skip
-    (m, v), = c._trajectory(x, u, (0, 1))  # fmt: skip
+    c = mpc(
+        data, horizon=1, input_uncertainty=True, input_noise_angle=9.0, input_noise_pressure=16.0
+    )
+    ((m, v),) = c.predict_trajectory(x, u, (0, 1))
     rng = np.random.default_rng(1)
     xs = x + rng.normal(0.0, [3.0, 4.0], (200000, 2))
     mean, var = c.model.predict(xs, np.full((len(xs), 1), 70.0))
@@ -93,9 +94,10 @@ def test_input_uncertainty_first_step_is_exact(data):
     se = mu.std() / np.sqrt(len(mu))
     assert abs(m[0] - mu.mean()) < 4 * se
     assert v[0] == pytest.approx(s2.mean() + mu.var(), rel=0.01)
-    tiny = mpc(data, horizon=1, input_uncertainty=True, input_noise_angle=1e-12,
-               input_noise_pressure=1e-12)  # fmt: skip
-    (m0, v0), = tiny._trajectory(x, u, (0, 1))  # fmt: skip
+    tiny = mpc(
+        data, horizon=1, input_uncertainty=True, input_noise_angle=1e-12, input_noise_pressure=1e-12
+    )
+    ((m0, v0),) = tiny.predict_trajectory(x, u, (0, 1))
     mean, var = tiny.model.predict(x, u)
     tol_mean, tol_var = _moment_matching_rounding(tiny.model, x, u)
     assert abs(m0[0] - mean[0, ANGLE]) <= tol_mean
@@ -134,12 +136,21 @@ def _moment_matching_rounding(model, x: np.ndarray, u: np.ndarray) -> tuple[floa
 
 @pytest.mark.parametrize("search", ["cem", "mppi", "shooting"])
 def test_search_respects_bounds_and_warm_starts(data, search):
-    c = mpc(data, horizon=6, search=search, propagation="mean", move_rate=5.0, samples=16,
-            iterations=2, num_candidates=30)  # fmt: skip
+    c = mpc(
+        data,
+        horizon=6,
+        search=search,
+        propagation="mean",
+        move_rate=5.0,
+        samples=16,
+        iterations=2,
+        num_candidates=30,
+    )
     x = np.array([20.0, 10.0])
     c.begin_iteration(np.full(30, 90.0))
+    assert c.plan is None  # no decision yet
     d1 = c.act(x, 90.0)
-    plan = c._plan.copy()
+    plan = c.plan
     assert plan.shape == (6,)
     assert np.all((plan >= 0.0) & (plan <= 120.0))
     assert np.all(np.abs(np.diff(plan)) <= 5.0 + 1e-9)
@@ -151,7 +162,7 @@ def test_search_respects_bounds_and_warm_starts(data, search):
     J_shift, viol = c.evaluate(y, shifted, targets)
     assert viol[0] == 0.0
     c.act(y, 90.0)
-    J_best, _ = c.evaluate(y, c._plan[None], targets)
+    J_best, _ = c.evaluate(y, c.plan[None], targets)
     assert J_best[0] <= J_shift[0] + 1e-12
 
 
@@ -161,7 +172,7 @@ def test_search_is_deterministic(data):
     for _ in range(2):
         c = mpc(data, horizon=4, propagation="particles", particles=8, samples=16, iterations=2)
         c.act(x, 70.0)
-        plans.append(c._plan)
+        plans.append(c.plan)
     np.testing.assert_array_equal(*plans)
 
 
@@ -170,7 +181,8 @@ def test_preview_uses_the_future_reference(data):
     ref = np.array([10.0, 10.0, 20.0, 30.0, 40.0])
     c.begin_iteration(ref)
     np.testing.assert_array_equal(c.targets(10.0), [10.0, 10.0, 20.0, 30.0])
-    c._k = 3
+    for r in ref[:3]:  # three decisions: three steps into the reference
+        c.act(np.array([r, 40.0]), r)
     np.testing.assert_array_equal(c.targets(30.0), [30.0, 40.0, 40.0, 40.0])
     assert np.all(c.targets(55.0) == 55.0)  # not the reference's value: the target held
     flat = mpc(data, horizon=4, propagation="mean", preview=False)
@@ -193,8 +205,15 @@ def test_bad_options_name_their_key(key, value):
 
 def test_closed_loop_on_the_simulator_tracks():
     """H = 3 with moment matching on simulated A: finishes and tracks (seeded)."""
-    a = _run(["controller=pmoloc_mpc", "controller.horizon=3", "controller.samples=16",
-              "controller.iterations=2", "controller.propagation=mm"])  # fmt: skip
+    a = _run(
+        [
+            "controller=pmoloc_mpc",
+            "controller.horizon=3",
+            "controller.samples=16",
+            "controller.iterations=2",
+            "controller.propagation=mm",
+        ]
+    )
     last = a["iteration"] == a["iteration"].max()
     err = np.sqrt(np.mean((a["angle"][last] - a["reference"][last]) ** 2))
     assert err < 6.0, err
@@ -203,12 +222,21 @@ def test_closed_loop_on_the_simulator_tracks():
 def test_closed_loop_with_sparse_moment_matching():
     """The same run through FITC moment matching (``controller.inducing``): finishes, tracks,
     and did use the inducing inputs (the data outnumber them)."""
-    e = build(["reference.num_steps=4", "controller=pmoloc_mpc", "controller.horizon=3",
-               "controller.samples=16", "controller.iterations=2", "controller.propagation=mm",
-               "controller.inducing=8"])  # fmt: skip
+    e = build(
+        [
+            "reference.num_steps=4",
+            "controller=pmoloc_mpc",
+            "controller.horizon=3",
+            "controller.samples=16",
+            "controller.iterations=2",
+            "controller.propagation=mm",
+            "controller.inducing=8",
+        ]
+    )
     result = run_closed_loop(e.plant, e.controller, e.segments, e.loop)
     assert result.status == "FINISHED", result.reason
-    assert e.controller._inducing is not None and e.controller._inducing[1].shape == (8, 3)
+    Z = e.controller.inducing_inputs
+    assert Z is not None and Z.shape == (8, 3)
     a = result.timeseries.as_arrays()
     last = a["iteration"] == a["iteration"].max()
     err = np.sqrt(np.mean((a["angle"][last] - a["reference"][last]) ** 2))

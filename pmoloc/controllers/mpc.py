@@ -15,7 +15,7 @@ decision for decision.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -24,6 +24,9 @@ from pmoloc._moved import forward
 from pmoloc.controllers.pmoloc import PmolocConfig, PmolocController, best_index
 from pmoloc.errors import ConfigError
 from pmoloc.types import ANGLE, PRESSURE
+
+if TYPE_CHECKING:
+    import torch
 
 SEARCHES = ("cem", "mppi", "shooting")
 PROPAGATIONS = ("mm", "mean", "particles")
@@ -159,6 +162,17 @@ class PmolocMpcController(PmolocController):
         self._last_u = d.u
         return d
 
+    @property
+    def plan(self) -> np.ndarray | None:
+        """The last decision's best sequence (``H``, kPa; a copy), ``None`` before the first."""
+        return None if self._plan is None else self._plan.copy()
+
+    @property
+    def inducing_inputs(self) -> torch.Tensor | None:
+        """The current model's inducing inputs (``m x D``, normalised; ``None``: none fitted)."""
+        cached = self._inducing
+        return cached[1] if cached is not None and cached[0] is self.model else None
+
     # ------------------------------------------------------------------ the decision
     def targets(self, r: float) -> np.ndarray:
         """The ``H`` target angles of the next decision: the reference from now on (its last
@@ -253,7 +267,7 @@ class PmolocMpcController(PmolocController):
             moves = np.diff(np.hstack([prev, U]), axis=1) / self._u_scale
             J += c.move_penalty * (moves**2).sum(1)
         outputs = (ANGLE,) if H == 1 and not c.input_uncertainty else (ANGLE, PRESSURE)
-        for h, (mu, s2) in enumerate(self._trajectory(x, U, outputs)):
+        for h, (mu, s2) in enumerate(self.predict_trajectory(x, U, outputs)):
             cost, v = self._step_cost(mu, s2, targets[h])
             J += cost
             viol += v
@@ -267,9 +281,10 @@ class PmolocMpcController(PmolocController):
             return cost.mean(1), self.bound_violation(mu.mean(1))
         return cost, violation
 
-    def _trajectory(self, x: np.ndarray, U: np.ndarray, outputs: tuple[int, ...]):
-        """Yield the predicted angle ``(mean, var)`` (deg, deg²) of each step, ``B`` each
-        (``B x P`` for particles)."""
+    def predict_trajectory(self, x: np.ndarray, U: np.ndarray, outputs: tuple[int, ...]):
+        """Yield the predicted angle ``(mean, var)`` (deg, deg²) of each step of sequences ``U``
+        (``B x H``, kPa) from state ``x``, ``B`` each (``B x P`` for particles); ``outputs``:
+        the GP outputs of the first step (``(ANGLE,)`` suffices at ``H = 1``)."""
         c = self.config
         B, H = U.shape
         model = self.model
