@@ -149,7 +149,7 @@ def test_model_figure_has_three_panels_and_the_nominal_line() -> None:
     colours = [to_hex(ln.get_color()) for ln in ax_c.get_lines()[1:]]
     assert colours == [c.lower() for c in PALETTE[:2]]  # the project's palette, not tab10
     for ax in fig.axes:  # legends right of the axes, never over the data
-        assert ax.get_legend()._bbox_to_anchor.bounds[0] > ax.bbox.bounds[0]
+        assert ax.get_legend().get_bbox_to_anchor().x0 > ax.bbox.x1
     fig.savefig(Path("/dev/null"), format="png")
     with pytest.raises(ValueError, match="coverage"):
         model_figure(it, nlpd=it, rmse=it, coverage=[0.9, 0.9])

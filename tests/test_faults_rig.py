@@ -51,6 +51,17 @@ def handlers():
             signal.signal(s, h)
 
 
+def no_shield_is_active() -> bool:
+    """Whether no :func:`signals.shielded` block is active: with :func:`signals.install`'s
+    handlers a SIGTERM is then Ctrl-C, where inside a shield it would be absorbed."""
+    signals.install()
+    try:
+        signal.raise_signal(signal.SIGTERM)
+    except KeyboardInterrupt:
+        return True
+    return False
+
+
 def wait_for(condition: Callable[[], object], timeout: float = 30.0) -> bool:
     """Poll ``condition`` until it holds (True) or ``timeout`` s pass (False)."""
     deadline = time.monotonic() + timeout
@@ -99,9 +110,10 @@ def test_shields_of_the_same_name_nest(handlers) -> None:  # close() -> its vent
     with signals.shielded("venting the rig") as outer:
         with signals.shielded("venting the rig") as inner:
             signal.raise_signal(signal.SIGTERM)
-        assert signals._active == [outer]
-    assert signals._active == [] and {s: signal.getsignal(s) for s in ALL} == before
-    assert inner.received == outer.received == ["SIGTERM"]
+        signal.raise_signal(signal.SIGHUP)  # the outer one still absorbs, the inner one is gone
+    assert {s: signal.getsignal(s) for s in ALL} == before
+    assert inner.received == ["SIGTERM"] and outer.received == ["SIGTERM", "SIGHUP"]
+    assert no_shield_is_active()
 
 
 def test_a_signal_during_the_set_up_of_a_shield_is_absorbed(handlers, monkeypatch) -> None:
@@ -117,7 +129,7 @@ def test_a_signal_during_the_set_up_of_a_shield_is_absorbed(handlers, monkeypatc
     with signals.shielded("venting the rig") as shield:
         ran = True  # the block runs all the same
     monkeypatch.undo()
-    assert ran and shield.received == ["SIGINT"] and signals._active == []
+    assert ran and shield.received == ["SIGINT"] and no_shield_is_active()
 
 
 def test_install_makes_every_termination_signal_ctrl_c_and_is_idempotent(handlers) -> None:
@@ -211,10 +223,16 @@ def test_the_exit_hook_is_registered_on_open_and_removed_by_close(monkeypatch) -
     plant = bare_plant(rig)
     plant.reset()
     plant.reset()  # opened once: one hook
-    assert hooks == [plant._vent_at_exit]
-    plant.close()
+    assert len(hooks) == 1
+    plant.close()  # unregisters that hook (removing another would raise)
     plant.close()
     assert hooks == [] and rig.calls.count("close") == 1
+    rig = FakeRig([(0.0, 0.0)] * 2)
+    plant = bare_plant(rig)
+    plant.reset()
+    (hook,) = hooks
+    hook()  # as at an interpreter exit with the rig open: the plant vents and closes it
+    assert rig.calls[-3:] == ["vent", "read", "close"] and hooks == []
 
 
 EXIT_WITHOUT_CLOSE = r"""

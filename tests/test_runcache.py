@@ -314,13 +314,15 @@ def test_check_reports_finds_incomplete_and_smoke_reports(cached: dict, tmp_path
 
 
 def test_check_reports_reads_hashes_only(tmp_path: Path, monkeypatch) -> None:
-    """The freshness check composes no config (the pre-stop hook gives it 30 s)."""
+    """The freshness check composes no config (the pre-stop hook gives it 30 s): Hydra's
+    compose API refuses, wherever it is called from."""
     import experiments.runner as runner
 
     def refuse(*_a, **_k):
         raise AssertionError("check-reports composed a config")
 
-    monkeypatch.setattr(runner, "_compose", refuse)
+    for name in ("compose", "initialize", "initialize_config_dir", "initialize_config_module"):
+        monkeypatch.setattr(f"hydra.{name}", refuse)
     monkeypatch.setattr(runner, "compose_run", refuse)
     check_reports(ROOT / "reports")  # stale or not: it must answer without composing
 

@@ -461,12 +461,13 @@ class Flood(Emulator):
 
     name_chars = 200
 
-    def _answer(self, line: str, n: int) -> str:
+    def handle(self, line: str) -> bytes | None:
+        reply = super().handle(line)  # recorded, answered as the emulator would
         if line == "HELLO":
-            return "RIG 1 " + "N" * self.name_chars
-        if line == "READ" and n > 8:
-            return "DATA " + "9" * 27_000
-        return super()._answer(line, n)
+            return f"RIG 1 {'N' * self.name_chars}\n".encode("ascii")
+        if line == "READ" and len(self.received) > 8:
+            return f"DATA {'9' * 27_000}\n".encode("ascii")
+        return reply
 
 
 @pytest.mark.process

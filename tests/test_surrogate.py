@@ -277,7 +277,12 @@ def test_surrogate_is_deterministic_under_its_seed(plant_a, data_a) -> None:
     np.testing.assert_array_equal(a, b)  # reset re-seeds
     other = trajectory(surrogate_a(data_a, seed=1), u)
     assert not np.array_equal(a, other)
-    assert np.all(other >= plant_a._low) and np.all(other <= plant_a._high)  # clipped box
+    # clipped to the box: the actuator's range and D1's, widened by 2 % of the actuator's range
+    states = load_dataset(data_a / "D1.csv").states
+    low, high = np.array([plant_a.x_min, plant_a.u_min]), np.array([plant_a.x_max, plant_a.u_max])
+    margin = 0.02 * (high - low)
+    low, high = np.minimum(low, states.min(0)) - margin, np.maximum(high, states.max(0)) + margin
+    assert np.all(other >= low) and np.all(other <= high)
     mean_plant = surrogate_a(data_a, sample=False)
     m = trajectory(mean_plant, u)
     np.testing.assert_array_equal(m, trajectory(mean_plant, u))

@@ -448,8 +448,11 @@ def test_km_median_and_logrank_on_the_freireich_data():
 
 def test_censored_iterations_are_never_run_length_plus_one():
     data = censored([0, None, 3, None], [10, 10, 10, 8])
-    assert sorted(data._uncensored.tolist()) == [1.0, 4.0]
-    assert sorted(data._right.tolist()) == [8.0, 10.0]
+    assert len(data) == 4 and data.num_censored() == 2
+    sf = st.ecdf(data).sf  # events at 1 and 4 (the survival drops), censored at 8 and 10
+    assert sf.quantiles.tolist() == [1.0, 4.0, 8.0, 10.0]
+    # S(t): a product of ratios 3/4, 2/3 (or its exp-log form): a few roundings
+    assert sf.probabilities == pytest.approx([0.75, 0.5, 0.5, 0.5], rel=8 * np.finfo(float).eps)
     assert km_median(data).median == 4.0  # S(1) = 3/4, S(4) = 3/4 * 2/3 = 1/2
     rarely = censored([0, None, None, None], [10, 10, 10, 8])
     assert km_median(rarely).median == math.inf  # S stays at 3/4: the median is not reached
