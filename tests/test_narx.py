@@ -106,8 +106,9 @@ def test_history_one_predicts_a_plant_with_memory_several_times_better() -> None
 def test_history_improves_the_logged_model_scores_on_sim_a() -> None:
     """The simulator's hysteresis and creep: the NARX model's held-out angle RMSE is lower."""
     res0, res2 = short_run(pmoloc_a()), short_run(pmoloc_a(history=2))
-    rmse = [np.mean([r.model_scores["model_rmse_deg"] for r in res.iterations])
-            for res in (res0, res2)]  # fmt: skip
+    rmse = [
+        np.mean([r.model_scores["model_rmse_deg"] for r in res.iterations]) for res in (res0, res2)
+    ]
     assert rmse[1] < rmse[0], rmse
 
 
@@ -185,16 +186,18 @@ def test_the_controller_buffer_gives_the_lags_of_the_training_data(background: b
     continues across iterations, and takes in the commands held while the first model is
     learned in the background."""
     ctrl = pmoloc_a(history=2, online_updates=True)
-    used = []
-    observe_lags = ctrl._observe_lags
+    used, appended = [], []
+    observe = ctrl.observe
 
     def recording(x, u, y):
-        acted = ctrl._lag_pending is not None  # the model state of a decision
-        s = observe_lags(x, u, y)
-        used.append(s if acted else np.full(8, np.nan))
-        return s
+        s, model = ctrl.decision_state, ctrl.model  # s: None for a step act did not make
+        size = model.num_points
+        observe(x, u, y)
+        used.append(np.full(8, np.nan) if s is None else s)
+        grew = model.hypers is not None and model.num_points == size + 1
+        appended.append(model.block.Z[-1].numpy() if grew else np.full(9, np.nan))
 
-    ctrl._observe_lags = recording
+    ctrl.observe = recording
     plant = SoftActuatorSim(ACTUATORS["A"], seed=0)
     loop = LoopConfig(num_init_samples=40, init_high=120.0, seed=0, background_learning=background)
     res = run_closed_loop(plant, ctrl, Steps([40, 90, 60], 3.0).segments(0.1), loop)
@@ -210,6 +213,13 @@ def test_the_controller_buffer_gives_the_lags_of_the_training_data(background: b
     # held while the first model is learned in the background: (at most) the first iteration
     assert acted.sum() >= len(S) - (30 if background else 0)
     np.testing.assert_array_equal(used[acted], S[acted])
+    # the online updates: the rows the posterior took in are those rows as well
+    appended = np.array(appended)
+    online = ~np.isnan(appended[:, 0])
+    # every decision's row, but in the background a model swapped in between the wrapper's
+    # look and the update takes the row (by replay) unseen here: at most one row a learn
+    assert online.sum() >= acted.sum() - (len(res.iterations) if background else 0)
+    np.testing.assert_array_equal(appended[online], ctrl.model.normalise_inputs(S, U[39:])[online])
     # the posterior (fitted, then online updates) holds the inputs of a fit on all data
     Zp = ctrl.model.train_inputs.numpy()
     assert len(Zp) == res.iterations[-1].num_data
@@ -244,11 +254,11 @@ def test_a_state_off_the_trajectory_starts_a_new_one() -> None:
     ctrl.observe(Y[-1], d.u, Y[-1] + 1.0)
     far = np.array([5.0, 7.0])  # not the observed next state: a trajectory break
     d2 = ctrl.act(far, 60.0)
-    np.testing.assert_array_equal(ctrl._lag_pending[2], [5, 7, 5, 7, d2.u, 5, 7, d2.u])
+    np.testing.assert_array_equal(ctrl.decision_state, [5, 7, 5, 7, d2.u, 5, 7, d2.u])
     assert 0.0 <= d2.u <= 120.0 and math.isfinite(d2.expected_cost)
     # the next decision continues the new trajectory
     ctrl.act(np.array([6.0, 8.0]), 60.0)
-    np.testing.assert_array_equal(ctrl._lag_pending[2][:5], [6, 8, 5, 7, d2.u])
+    np.testing.assert_array_equal(ctrl.decision_state[:5], [6, 8, 5, 7, d2.u])
 
 
 # ---------------------------------------------------------------- (e) bad values

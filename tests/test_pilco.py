@@ -106,15 +106,32 @@ def smooth_next(X: np.ndarray, U: np.ndarray) -> np.ndarray:
     )
 
 
+def noisy_transitions(n: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``n`` transitions of :func:`smooth_next` from uniform states and commands, with noise."""
+    rng = np.random.default_rng(seed)
+    X = rng.uniform(X_LOW, X_HIGH, (n, 2))
+    U = rng.uniform(0.0, 120.0, (n, 1))
+    return X, U, smooth_next(X, U) + rng.normal(0.0, 0.5, (n, 2))
+
+
 @pytest.fixture(scope="module")
-def dyn_model() -> GPDynamicsModel:
-    rng = np.random.default_rng(0)
-    X = rng.uniform(X_LOW, X_HIGH, (60, 2))
-    U = rng.uniform(0.0, 120.0, (60, 1))
-    Y = smooth_next(X, U) + rng.normal(0.0, 0.5, (60, 2))
+def dyn_data() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    return noisy_transitions(60, seed=0)
+
+
+@pytest.fixture(scope="module")
+def dyn_model(dyn_data) -> GPDynamicsModel:
     model = GPDynamicsModel(X_LOW, X_HIGH, [0.0], [120.0], GPConfig(noise_floor=1e-6))
-    model.fit(X, U, Y)
+    model.fit(*dyn_data)
     return model
+
+
+def learned(cfg: PilcoConfig, data: tuple[np.ndarray, ...]) -> PilcoController:
+    """A controller whose dynamics model is learned on ``data`` with ``dyn_model``'s options
+    and ranges (the actuator's)."""
+    ctrl = PilcoController(cfg, GPConfig(noise_floor=1e-6))
+    ctrl.learn(*data)
+    return ctrl
 
 
 @pytest.fixture(scope="module")
@@ -399,11 +416,11 @@ def test_propagation_matches_monte_carlo_rollouts(dyn_model) -> None:
         assert err_m < 0.05 and (err_s < 0.1).all(), (t, m, x.mean(0), S.diagonal(), sd)
 
 
-def test_gradients_flow_to_every_policy_parameter(dyn_model) -> None:
-    cfg = PilcoConfig(0.0, 120.0, 0.0, 130.0, horizon=5, num_basis=20, init_centres="sobol",
-                      init_lengthscale=1.0)  # fmt: skip
-    ctrl = PilcoController(cfg)
-    ctrl._dynamics = SEPosterior.from_model(dyn_model)
+def test_gradients_flow_to_every_policy_parameter(dyn_data) -> None:
+    cfg = PilcoConfig(
+        0.0, 120.0, 0.0, 130.0, horizon=5, num_basis=20, init_centres="sobol", init_lengthscale=1.0
+    )
+    ctrl = learned(cfg, dyn_data)
     # a fixed smooth policy, so the check does not depend on the initialisation's draw
     theta = fixed_policy(ctrl.policy, seed=0, lengthscale=1.0).requires_grad_(True)
     m0, S0 = ctrl.initial_distribution(np.array([40.0, 30.0]))
@@ -438,8 +455,17 @@ def test_pilco_drives_a_toy_linear_plant_to_the_target() -> None:
         X.append(plant.x.copy())
         U.append([u])
         Y.append(plant.step(u))
-    cfg = PilcoConfig(0.0, 120.0, 0.0, 130.0, horizon=15, num_basis=30, max_evals=30,
-                      init_centres="sobol", init_lengthscale=1.0)  # fmt: skip
+    cfg = PilcoConfig(
+        0.0,
+        120.0,
+        0.0,
+        130.0,
+        horizon=15,
+        num_basis=30,
+        max_evals=30,
+        init_centres="sobol",
+        init_lengthscale=1.0,
+    )
     ctrl = PilcoController(cfg, GPConfig(noise_floor=1e-6))
     assert isinstance(ctrl, Controller)
     ctrl.learn(np.array(X), np.array(U), np.array(Y))
@@ -455,9 +481,8 @@ def test_pilco_drives_a_toy_linear_plant_to_the_target() -> None:
     assert abs(np.mean(angles[-10:]) - target) < 3.0, angles
 
 
-def test_failed_optimisation_keeps_the_previous_policy(dyn_model, monkeypatch) -> None:
-    ctrl = PilcoController(PilcoConfig(0.0, 120.0, 0.0, 130.0, horizon=3, num_basis=9))
-    ctrl._dynamics = SEPosterior.from_model(dyn_model)
+def test_failed_optimisation_keeps_the_previous_policy(dyn_data, monkeypatch) -> None:
+    ctrl = learned(PilcoConfig(0.0, 120.0, 0.0, 130.0, horizon=3, num_basis=9), dyn_data)
     before = ctrl.theta.clone()
 
     def broken(*args, **kwargs):
@@ -475,11 +500,10 @@ def test_begin_iteration_needs_a_model() -> None:
         ctrl.begin_iteration(np.full(5, 50.0))
 
 
-def test_a_non_finite_cost_stops_the_search_and_says_so(dyn_model, monkeypatch, capsys) -> None:
+def test_a_non_finite_cost_stops_the_search_and_says_so(dyn_data, monkeypatch, capsys) -> None:
     """A NaN cost at the third evaluation ends the optimisation there: status ``stopped``,
     the reason names the evaluation, one ``warning:`` line, the best policy seen is kept."""
-    ctrl = PilcoController(PilcoConfig(0.0, 120.0, 0.0, 130.0, horizon=4, num_basis=9))
-    ctrl._dynamics = SEPosterior.from_model(dyn_model)
+    ctrl = learned(PilcoConfig(0.0, 120.0, 0.0, 130.0, horizon=4, num_basis=9), dyn_data)
     real, calls, seen = ctrl.objective, [0], []
 
     def flaky(theta, m0, S0, target):
@@ -504,17 +528,12 @@ def test_the_policy_search_gives_the_same_bits_on_one_or_two_threads() -> None:
     30 steps; two line searches, 200 data points: above torch's grain size, so two threads
     do split the kernels) the optimised policy is bit for bit the same on one and on two
     torch threads, on the CPU at hand."""
-    rng = np.random.default_rng(3)
-    X = rng.uniform(X_LOW, X_HIGH, (200, 2))
-    U = rng.uniform(0.0, 120.0, (200, 1))
-    dyn_model = GPDynamicsModel(X_LOW, X_HIGH, [0.0], [120.0], GPConfig(noise_floor=1e-6))
-    dyn_model.fit(X, U, smooth_next(X, U) + rng.normal(0.0, 0.5, (200, 2)))
+    data = noisy_transitions(200, seed=3)
     results = []
     before = torch.get_num_threads()
     for threads in (1, 2):
         cfg = PilcoConfig(0.0, 120.0, 0.0, 130.0, line_searches=2, threads=threads)
-        ctrl = PilcoController(cfg)
-        ctrl._dynamics = SEPosterior.from_model(dyn_model)
+        ctrl = learned(cfg, data)  # (the fit runs on one thread either way)
         opt = ctrl.optimise(np.array([40.0, 30.0]), 70.0)
         assert torch.get_num_threads() == before  # the setting is restored after the search
         results.append((ctrl.theta.clone(), opt.final_cost, opt.evaluations))
@@ -530,22 +549,35 @@ def test_the_search_thread_count_is_a_fixed_positive_setting() -> None:
 
 @pytest.mark.parametrize(("objective", "noise"), [("linear", False), ("log", True)])
 def test_fused_policy_evaluation_matches_autograd_through_propagate(
-    dyn_model, objective: str, noise: bool
+    dyn_data, objective: str, noise: bool
 ) -> None:
     """The policy search's fused value and gradient (:mod:`pilco_value`) equal autograd
     through the torch moment matching (:meth:`PilcoController.predict_trajectory`), with and
     without the policy-input noise, for both objectives."""
-    cfg = PilcoConfig(0.0, 120.0, 0.0, 130.0, horizon=12, num_basis=25, objective=objective,
-                      policy_input_noise=noise, init_lengthscale=0.3, cost_width=0.05)  # fmt: skip
-    ctrl = PilcoController(cfg)
-    ctrl._dynamics = SEPosterior.from_model(dyn_model)
+    cfg = PilcoConfig(
+        0.0,
+        120.0,
+        0.0,
+        130.0,
+        horizon=12,
+        num_basis=25,
+        objective=objective,
+        policy_input_noise=noise,
+        init_lengthscale=0.3,
+        cost_width=0.05,
+    )
+    ctrl = learned(cfg, dyn_data)
     m0, S0 = ctrl.initial_distribution(np.array([40.0, 30.0]))
     target = 0.4
     theta = ctrl.theta.clone().requires_grad_(True)
     means, covs, costs = ctrl.predict_trajectory(theta, m0, S0, target)
     w2 = cfg.cost_width**2
-    lq = torch.stack([-0.5 * (m[0] - target) ** 2 / (w2 + S[0, 0]) - 0.5 * torch.log1p(S[0, 0] / w2)
-                      for m, S in zip(means, covs, strict=True)])  # fmt: skip
+    lq = torch.stack(
+        [
+            -0.5 * (m[0] - target) ** 2 / (w2 + S[0, 0]) - 0.5 * torch.log1p(S[0, 0] / w2)
+            for m, S in zip(means, covs, strict=True)
+        ]
+    )
     ref = costs.sum() if objective == "linear" else -torch.logsumexp(lq, 0)
     (g_ref,) = torch.autograd.grad(ref, theta)
     theta2 = ctrl.theta.clone().requires_grad_(True)
@@ -565,9 +597,16 @@ class Act:
 
 
 def test_builder_reads_the_config_section() -> None:
-    section = {"name": "pilco", "horizon": 30, "num_basis": 100, "cost_width": 0.01,
-               "max_evals": 9, "squash": "gsin", "seed": 3,
-               "model": {"noise_floor": 1e-4, "first_iters": 60}}  # fmt: skip
+    section = {
+        "name": "pilco",
+        "horizon": 30,
+        "num_basis": 100,
+        "cost_width": 0.01,
+        "max_evals": 9,
+        "squash": "gsin",
+        "seed": 3,
+        "model": {"noise_floor": 1e-4, "first_iters": 60},
+    }
     ctrl = build_pilco(section, Act())
     assert ctrl.name == "pilco" and ctrl.config.max_evals == 9 and ctrl.config.squash == "gsin"
     assert ctrl.config.u_max == 120.0 and ctrl.model.config.noise_floor == 1e-4

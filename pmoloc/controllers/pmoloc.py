@@ -322,6 +322,11 @@ class PmolocController:
             S[:, o + x.size] = u
         return S
 
+    @property
+    def decision_state(self) -> np.ndarray | None:
+        """With history: the last decision's model state, until :meth:`observe` takes it in."""
+        return None if self._lag_pending is None else self._lag_pending[2]
+
     def _predict_with_lags(self, x: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The angle's predictive distribution for candidates ``U`` from the NARX state:
         through the decision cache (one solve) when the buffer has lags, else (the first step
