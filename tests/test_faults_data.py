@@ -22,7 +22,8 @@ from pathlib import Path
 import mlflow
 import numpy as np
 import pytest
-from test_run_cli import ROOT, _describe, run_cli
+from shared import describe
+from test_run_cli import ROOT, run_cli
 
 from pmoloc.config.build import check_finite
 from pmoloc.controllers.pmoloc import PmolocConfig
@@ -138,7 +139,7 @@ def test_a_directory_in_use_is_refused_not_merged(tmp_path: Path) -> None:
         assert holder.stdout.readline().strip() == "held"
         assert is_claimed(out)
         cli = run_cli(tmp_path, "smoke=true", "controller=ilmpc")
-        assert cli.proc.returncode == 1, _describe(cli)
+        assert cli.proc.returncode == 1, describe(cli)
         (line,) = err_lines(cli.proc)
         assert "in use by another run" in line and str(out) in line
         assert not (out / "summary.json").exists() and not (out / "timeseries.csv").exists()
@@ -154,7 +155,7 @@ def test_a_sweep_directory_of_another_sweep_is_refused(tmp_path: Path) -> None:
     sweep.mkdir()
     (sweep / "mlflow_parent_run_id").write_text("0" * 32)
     cli = run_cli(tmp_path, "-m", "seed=0,1", "smoke=true", out_key="hydra.sweep.dir")
-    assert cli.proc.returncode == 1, _describe(cli)
+    assert cli.proc.returncode == 1, describe(cli)
     assert "holds another sweep already" in cli.proc.stderr
     assert "Traceback" not in cli.proc.stderr
     assert not (sweep / "0").exists()
@@ -328,7 +329,7 @@ def test_a_memory_store_is_refused_by_run_py(tmp_path: Path) -> None:
 def test_a_job_that_does_not_compose_is_recorded_and_the_others_run(tmp_path: Path) -> None:
     cli = run_cli(tmp_path, "-m", "actuator=A,nosuch", "smoke=true", "controller=ilmpc",
                   out_key="hydra.sweep.dir")  # fmt: skip
-    assert cli.proc.returncode == 1, _describe(cli)
+    assert cli.proc.returncode == 1, describe(cli)
     assert "Traceback" not in cli.proc.stderr
     runs = cli.runs()
     (parent,) = [r for r in runs if r.data.tags.get("sweep") == "true"]
@@ -356,7 +357,7 @@ BAD_VALUES = [
 @pytest.mark.process
 def test_a_bad_value_is_one_line_naming_the_key(tmp_path: Path, args, key: str) -> None:
     cli = run_cli(tmp_path, "smoke=true", *args, store=False)
-    assert cli.proc.returncode == 2, _describe(cli)
+    assert cli.proc.returncode == 2, describe(cli)
     (line,) = err_lines(cli.proc)
     assert line.startswith(f"config error: {key}"), line
     assert not cli.db.exists() and not (cli.out / "summary.json").exists()
@@ -524,7 +525,7 @@ def test_tuning_with_a_corrupt_optuna_db_is_one_line_and_the_parent_says_why(
     (tmp_path / "optuna.db").write_bytes(os.urandom(8192))
     cli = run_cli(tmp_path, "-m", "+tune=pmoloc", "hydra/sweeper=optuna", "smoke=true",
                   "actuator=A", "tune.trials=1", out_key="hydra.sweep.dir")  # fmt: skip
-    assert cli.proc.returncode == 1, _describe(cli)
+    assert cli.proc.returncode == 1, describe(cli)
     assert "Traceback" not in cli.proc.stderr
     assert "tuning not started: optuna storage" in cli.proc.stderr
     (parent,) = [r for r in cli.runs() if r.data.tags.get("sweep") == "true"]

@@ -26,8 +26,8 @@ import time
 from pathlib import Path
 
 import pytest
-from shared import new_store, run_in_process
-from test_run_cli import ROOT, Cli, _describe, controller_module, run_cli
+from shared import describe, new_store, run_in_process
+from test_run_cli import ROOT, Cli, controller_module, run_cli
 
 from pmoloc.integrations.hydra_callbacks import SweepSummary
 from pmoloc.integrations.sweep_job import JOB_TAG
@@ -70,7 +70,7 @@ def bad_job_sweep(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempP
 @pytest.mark.process
 def test_an_invalid_job_is_a_failed_child_and_the_sweep_goes_on(bad_job_sweep: Cli) -> None:
     cli = bad_job_sweep
-    assert cli.proc.returncode == 1, _describe(cli)
+    assert cli.proc.returncode == 1, describe(cli)
     parent, children = parent_and_children(cli)
     assert [r.data.tags[JOB_TAG] for r in children] == ["0", "1", "2"]
     assert [r.info.status for r in children] == ["FINISHED", "FAILED", "FINISHED"]
@@ -87,7 +87,7 @@ def test_an_invalid_job_is_a_failed_child_and_the_sweep_goes_on(bad_job_sweep: C
     assert metrics["jobs_killed"] == 0
     assert parent.data.tags["sweep_summary"] in parent.data.tags["failure_reason"]
     summary = [line for line in stderr_lines(cli) if "jobs finished" in line]
-    assert len(summary) == 1, _describe(cli)
+    assert len(summary) == 1, describe(cli)
     assert re.fullmatch(
         r"2 of 3 jobs finished, 1 failed: job 1 controller\.sigma_c=-1 smoke=True: "
         r"config error: controller\.sigma_c: .*",
@@ -135,7 +135,7 @@ def test_a_failed_run_is_a_failed_child_and_the_sweep_goes_on(
         "smoke=true",
         out_key="hydra.sweep.dir",
     )
-    assert cli.proc.returncode == 1, _describe(cli)
+    assert cli.proc.returncode == 1, describe(cli)
     parent, children = parent_and_children(cli)
     assert [r.info.status for r in children] == ["FAILED", "FINISHED"]
     assert "valve stuck" in children[0].data.tags["failure_reason"]
@@ -197,14 +197,14 @@ def signal_when_a_job_runs(tmp: Path, signum: int, *args: str) -> Cli:
 
 
 def check_killed(cli: Cli) -> None:
-    assert cli.proc.returncode == 130, _describe(cli)
+    assert cli.proc.returncode == 130, describe(cli)
     parent, children = parent_and_children(cli)
-    assert parent.info.status == "KILLED", _describe(cli)
+    assert parent.info.status == "KILLED", describe(cli)
     assert [r for r in cli.runs() if r.info.status == "RUNNING"] == []
     assert children and "KILLED" in {r.info.status for r in children}
     assert parent.data.metrics["jobs_killed"] >= 1
-    assert "Traceback" not in cli.proc.stderr, _describe(cli)
-    assert [ln for ln in stderr_lines(cli) if ln.startswith("sweep killed: ")], _describe(cli)
+    assert "Traceback" not in cli.proc.stderr, describe(cli)
+    assert [ln for ln in stderr_lines(cli) if ln.startswith("sweep killed: ")], describe(cli)
 
 
 #: jobs of 8 iterations (a smoke run's 3 can end before the signal lands: a signal that arrives
@@ -264,9 +264,9 @@ def refused(tmp_path_factory: pytest.TempPathFactory) -> dict[tuple[str, ...], C
 @pytest.mark.parametrize(("args", "key"), [pytest.param(*v, id=" ".join(v[0])) for v in BAD_VALUES])
 def test_a_bad_value_is_refused_before_anything_is_logged(refused, args, key) -> None:
     cli = refused[args]
-    assert cli.proc.returncode == 2, _describe(cli)
+    assert cli.proc.returncode == 2, describe(cli)
     lines = stderr_lines(cli)
-    assert len(lines) == 1, _describe(cli)
+    assert len(lines) == 1, describe(cli)
     assert lines[0].startswith(f"config error: {key}: "), lines
     assert not cli.db.exists(), "the store was touched"
     assert not (cli.out / "summary.json").exists()
@@ -277,7 +277,7 @@ def test_an_unknown_sweep_is_an_error_naming_the_sweeps(tmp_path: Path) -> None:
     cli = run_cli(
         tmp_path, "-m", "sweep=nosuch", "smoke=true", out_key="hydra.sweep.dir", store=False
     )
-    assert cli.proc.returncode == 2, _describe(cli)  # a config Hydra cannot compose: a bad value
+    assert cli.proc.returncode == 2, describe(cli)  # a config Hydra cannot compose: a bad value
     err = cli.proc.stderr
     assert "Could not find 'sweep/nosuch'" in err
     assert all(name in err for name in ("sigma_c", "lambda", "candidates", "fabrication"))
@@ -313,7 +313,7 @@ def test_zero_size_steps_are_null_and_a_zero_reference_is_finite(tmp_path: Path)
     overshoot, in the run's metrics too: it is the final step) and 0° references have finite
     relative errors (e / 1°), in summary.json (strict JSON) and MLflow."""
     cli = run_cli(tmp_path, "smoke=true", "reference=steps", "reference.values=[60,0,0]")
-    assert cli.proc.returncode == 0, _describe(cli)
+    assert cli.proc.returncode == 0, describe(cli)
     summary = strict((cli.out / "summary.json").read_text())
     first, _, zero = summary["iterations"]
     assert first["overshoot_pct"] is not None and first["rise_time_s"] is not None

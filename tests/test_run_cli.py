@@ -22,13 +22,20 @@ from omegaconf import OmegaConf
 from shared import Cli, describe, run_cli, run_in_process  # noqa: F401  run_cli: re-exported
 
 ROOT = Path(__file__).resolve().parents[1]
-TIMESERIES_HEADER = ["t", "iteration", "reference", "angle", "pressure", "u", "u_opt", "v",
-                     "late_ms", "u_applied"]  # fmt: skip
+TIMESERIES_HEADER = [
+    "t",
+    "iteration",
+    "reference",
+    "angle",
+    "pressure",
+    "u",
+    "u_opt",
+    "v",
+    "late_ms",
+    "u_applied",
+]
 ARTIFACTS = {"tracking.png", "config.yaml", "summary.json", "timeseries.csv"}
 TABLE_HEADER = ("iter", "ref (deg)", "error (deg)", "rel. err")
-
-
-_describe = describe  # the name the other modules import
 
 
 @pytest.fixture(scope="module")
@@ -134,11 +141,11 @@ def test_smoke_config_artifact_is_the_config_that_ran(smoke: Cli) -> None:
 # ---------------------------------------------------------------- a bad value
 def test_bad_value_exits_2_with_one_line_and_no_run(tmp_path: Path) -> None:
     cli = run_in_process(tmp_path, "controller.sigma_c=-1")
-    assert cli.proc.returncode == 2, _describe(cli)
+    assert cli.proc.returncode == 2, describe(cli)
     err = [line for line in cli.proc.stderr.splitlines() if line.strip()]
-    assert len(err) == 1, _describe(cli)
+    assert len(err) == 1, describe(cli)
     assert "controller.sigma_c" in err[0]
-    assert not any(h in cli.proc.stdout for h in TABLE_HEADER), _describe(cli)
+    assert not any(h in cli.proc.stdout for h in TABLE_HEADER), describe(cli)
     assert not cli.db.exists() or cli.runs() == []
     assert not (tmp_path / "mlartifacts").exists()
     assert not (cli.out / "summary.json").exists()
@@ -156,8 +163,8 @@ def test_a_config_hydra_refuses_exits_2_too(tmp_path: Path, override: str, words
     """An unknown key or option is a bad config value: status 2 (not Hydra's 1), its
     message, no traceback, nothing logged."""
     cli = run_cli(tmp_path, override)
-    assert cli.proc.returncode == 2, _describe(cli)
-    assert words in cli.proc.stderr and "Traceback" not in cli.proc.stderr, _describe(cli)
+    assert cli.proc.returncode == 2, describe(cli)
+    assert words in cli.proc.stderr and "Traceback" not in cli.proc.stderr, describe(cli)
     assert not cli.db.exists() or cli.runs() == []
 
 
@@ -168,8 +175,9 @@ def children(cli: Cli) -> list:
 
 #: the session's joblib multirun (conftest.py): its jobs' run names (the swept keys first), in
 #: job order
-MULTIRUN_JOBS = [f"controller={c}, seed={s} | smoke=True" for c in ("pmoloc", "ilmpc")
-                 for s in (0, 1, 2)]  # fmt: skip
+MULTIRUN_JOBS = [
+    f"controller={c}, seed={s} | smoke=True" for c in ("pmoloc", "ilmpc") for s in (0, 1, 2)
+]
 
 
 def test_joblib_multirun_lands_its_runs_nested_under_one_parent(multirun: Cli) -> None:

@@ -157,13 +157,20 @@ def test_best_parameters_reach_the_parent_run(study_dir: Path) -> None:
     assert "best trial" in (study_dir / "first.stdout").read_text()
 
 
+def study_id(tmp: Path) -> int:
+    """The id of the study ``pmoloc-A`` in the optuna storage of ``tmp``."""
+    from optuna.storages import RDBStorage
+
+    return RDBStorage(f"sqlite:///{tmp / 'optuna.db'}").get_study_id_from_name("pmoloc-A")
+
+
 def test_same_study_continues(study_dir: Path) -> None:
     before = load(study_dir)
-    study_id, trials = before._study_id, [t.params for t in before.trials]  # a snapshot
+    first, trials = study_id(study_dir), [t.params for t in before.trials]  # a snapshot
     proc = tune_sweep(study_dir, "second", 1)
     assert proc.returncode == 0, proc.stderr[-3000:]
     after = load(study_dir)
-    assert after._study_id == study_id
+    assert study_id(study_dir) == first
     assert len(after.trials) == len(trials) + 1  # and no re-enqueued hand-set point
     assert [t.params for t in after.trials[: len(trials)]] == trials
     assert after.trials[-1].state.name in ("COMPLETE", "PRUNED")
