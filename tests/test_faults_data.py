@@ -59,8 +59,11 @@ def all_runs(uri: str) -> list:
 @contextlib.contextmanager
 def mounted_tmpfs(where: Path, size: str = "64k"):
     where.mkdir(parents=True, exist_ok=True)
-    done = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(where)],
-                          capture_output=True, text=True)  # fmt: skip
+    done = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(where)],
+        capture_output=True,
+        text=True,
+    )
     if done.returncode != 0:
         pytest.skip(f"cannot mount a tmpfs: {done.stderr.strip()}")
     try:
@@ -94,10 +97,26 @@ def test_two_sweeps_started_together_get_their_own_directories(tmp_path: Path) -
     default ``hydra.sweep.dir``: each has its own directory, parent and two children."""
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     RunTracker(tmp_path / "init", "runs", "init", tracking_uri=uri).end()  # the schema, once
-    cmd = [sys.executable, str(ROOT / "run.py"), "-m", "seed=0,1", "smoke=true",
-           "controller=ilmpc", f"mlflow.tracking_uri={uri}"]  # fmt: skip
-    procs = [subprocess.Popen(cmd, cwd=tmp_path, env=clean_env(), stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True) for _ in range(2)]  # fmt: skip
+    cmd = [
+        sys.executable,
+        str(ROOT / "run.py"),
+        "-m",
+        "seed=0,1",
+        "smoke=true",
+        "controller=ilmpc",
+        f"mlflow.tracking_uri={uri}",
+    ]
+    procs = [
+        subprocess.Popen(
+            cmd,
+            cwd=tmp_path,
+            env=clean_env(),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for _ in range(2)
+    ]
     for proc in procs:
         out, err = proc.communicate(timeout=600)
         assert proc.returncode == 0, err[-3000:]
@@ -113,8 +132,7 @@ def test_two_sweeps_started_together_get_their_own_directories(tmp_path: Path) -
     parents = [r for r in runs if r.data.tags.get("sweep") == "true"]
     assert len(parents) == 2 and all(p.info.status == "FINISHED" for p in parents)
     for parent in parents:
-        children = [r for r in runs
-                    if r.data.tags.get("mlflow.parentRunId") == parent.info.run_id]  # fmt: skip
+        children = [r for r in runs if r.data.tags.get("mlflow.parentRunId") == parent.info.run_id]
         assert len(children) == 2 and parent.data.metrics["jobs_finished"] == 2
 
 
@@ -131,8 +149,13 @@ sys.stdin.readline()
 def test_a_directory_in_use_is_refused_not_merged(tmp_path: Path) -> None:
     out = tmp_path / "out"
     out.mkdir()
-    holder = subprocess.Popen([sys.executable, "-c", HOLD_CLAIM, str(out)], env=clean_env(),
-                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)  # fmt: skip
+    holder = subprocess.Popen(
+        [sys.executable, "-c", HOLD_CLAIM, str(out)],
+        env=clean_env(),
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     from pmoloc.tracking.paths import is_claimed
 
     try:
@@ -190,10 +213,20 @@ def test_a_name_cannot_place_the_run_outside_outputs(tmp_path: Path) -> None:
     work = tmp_path / "a" / "b" / "c" / "d"
     work.mkdir(parents=True)
     proc = subprocess.run(
-        [sys.executable, str(ROOT / "run.py"), "smoke=true", "controller=ilmpc",
-         "controller.name=../../../../w/x", f"mlflow.tracking_uri={uri}"],
-        cwd=work, env=clean_env(), capture_output=True, text=True, timeout=600,
-    )  # fmt: skip
+        [
+            sys.executable,
+            str(ROOT / "run.py"),
+            "smoke=true",
+            "controller=ilmpc",
+            "controller.name=../../../../w/x",
+            f"mlflow.tracking_uri={uri}",
+        ],
+        cwd=work,
+        env=clean_env(),
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     (summary,) = work.glob("outputs/*/*/summary.json")
     assert summary.parent.name.endswith("_w_x")
@@ -250,8 +283,9 @@ def test_a_run_left_running_by_an_unwritable_store_is_repaired(
     pmoloc.tracking.store repair``) it is ended FAILED with that reason."""
     with mounted_tmpfs(tmp_path / "store", size="8m") as store:
         uri = f"sqlite:///{store / 'mlflow.db'}"
-        tracker = RunTracker(tmp_path / "out", "runs", "victim", tracking_uri=uri,
-                             retry_budget_s=1.0)  # fmt: skip
+        tracker = RunTracker(
+            tmp_path / "out", "runs", "victim", tracking_uri=uri, retry_budget_s=1.0
+        )
         filler = store / "filler"
         with open(filler, "wb", buffering=0) as f, contextlib.suppress(OSError):
             while True:
@@ -266,13 +300,18 @@ def test_a_run_left_running_by_an_unwritable_store_is_repaired(
         assert client.get_run(tracker.run_id).info.status == "RUNNING"  # the defect's state
         (tmp_path / "out" / "summary.json").write_text(
             json.dumps({"status": status, "reason": reason})
-        )  # what save() writes; fmt: skip
+        )  # what save() writes
         if how == "next start":
             RunTracker(tmp_path / "next", "runs", "next", tracking_uri=uri).end()
         else:
-            proc = subprocess.run([sys.executable, "-m", "pmoloc.store", "repair",
-                                   "--tracking-uri", uri], cwd=ROOT, env=clean_env(),
-                                  capture_output=True, text=True, timeout=300)  # fmt: skip
+            proc = subprocess.run(
+                [sys.executable, "-m", "pmoloc.store", "repair", "--tracking-uri", uri],
+                cwd=ROOT,
+                env=clean_env(),
+                capture_output=True,
+                text=True,
+                timeout=300,
+            )
             assert proc.returncode == 0, proc.stderr
             assert "1 run(s) repaired" in proc.stdout and tracker.run_id in proc.stdout
         run = client.get_run(tracker.run_id)
@@ -298,11 +337,15 @@ def test_a_live_run_is_not_repaired(tmp_path: Path) -> None:
      ("dns", "cannot be resolved"), ("sqlite://", "in-memory"),
      ("sqlite:///:memory:", "in-memory")],
 )  # fmt: skip
-def test_a_permanent_store_fault_is_one_line_at_once(tmp_path: Path, kind: str, words: str,
-                                                     monkeypatch) -> None:  # fmt: skip
+def test_a_permanent_store_fault_is_one_line_at_once(
+    tmp_path: Path, kind: str, words: str, monkeypatch
+) -> None:
     monkeypatch.setenv("MLFLOW_HTTP_REQUEST_MAX_RETRIES", "0")  # should MLflow be asked at all
-    uri = {"directory": f"sqlite:///{tmp_path}", "proc": "sqlite:////proc/pmoloc/mlflow.db",
-           "dns": "http://nosuchhost.invalid:5000"}.get(kind, kind)  # fmt: skip
+    uri = {
+        "directory": f"sqlite:///{tmp_path}",
+        "proc": "sqlite:////proc/pmoloc/mlflow.db",
+        "dns": "http://nosuchhost.invalid:5000",
+    }.get(kind, kind)
     with pytest.raises(StoreError) as excinfo:
         RunTracker(tmp_path / "out", "runs", "run", tracking_uri=uri)
     assert words in str(excinfo.value) and "\n" not in str(excinfo.value)
@@ -315,10 +358,19 @@ def test_a_permanent_store_fault_is_one_line_at_once(tmp_path: Path, kind: str, 
 @pytest.mark.process
 def test_a_memory_store_is_refused_by_run_py(tmp_path: Path) -> None:
     proc = subprocess.run(
-        [sys.executable, "run.py", "smoke=true", "mlflow.tracking_uri=sqlite:///:memory:",
-         f"hydra.run.dir={tmp_path / 'out'}"],
-        cwd=ROOT, env=clean_env(), capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "run.py",
+            "smoke=true",
+            "mlflow.tracking_uri=sqlite:///:memory:",
+            f"hydra.run.dir={tmp_path / 'out'}",
+        ],
+        cwd=ROOT,
+        env=clean_env(),
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 1
     (line,) = err_lines(proc)
     assert "in-memory" in line and "no such table" not in line
@@ -327,14 +379,23 @@ def test_a_memory_store_is_refused_by_run_py(tmp_path: Path) -> None:
 # ---------------------------------------------------------------- a sweep job that does not compose
 @pytest.mark.process
 def test_a_job_that_does_not_compose_is_recorded_and_the_others_run(tmp_path: Path) -> None:
-    cli = run_cli(tmp_path, "-m", "actuator=A,nosuch", "smoke=true", "controller=ilmpc",
-                  out_key="hydra.sweep.dir")  # fmt: skip
+    cli = run_cli(
+        tmp_path,
+        "-m",
+        "actuator=A,nosuch",
+        "smoke=true",
+        "controller=ilmpc",
+        out_key="hydra.sweep.dir",
+    )
     assert cli.proc.returncode == 1, describe(cli)
     assert "Traceback" not in cli.proc.stderr
     runs = cli.runs()
     (parent,) = [r for r in runs if r.data.tags.get("sweep") == "true"]
-    children = {r.data.tags["pmoloc.job"]: r for r in runs
-                if r.data.tags.get("mlflow.parentRunId") == parent.info.run_id}  # fmt: skip
+    children = {
+        r.data.tags["pmoloc.job"]: r
+        for r in runs
+        if r.data.tags.get("mlflow.parentRunId") == parent.info.run_id
+    }
     assert sorted(children) == ["0", "1"]
     assert children["0"].info.status == "FINISHED"
     assert children["1"].info.status == "FAILED"
@@ -386,8 +447,9 @@ def test_magnitudes_beyond_the_bound_are_refused() -> None:
 def write_d1(path: Path, t: np.ndarray) -> Path:
     rng = np.random.default_rng(0)
     lines = ["t_s,u_kPa,pressure_kPa,angle_deg"]
-    lines += [format_row(ti, 10.0, 10.0 + rng.normal(), 20.0 + rng.normal()).rstrip("\n")
-              for ti in t]  # fmt: skip
+    lines += [
+        format_row(ti, 10.0, 10.0 + rng.normal(), 20.0 + rng.normal()).rstrip("\n") for ti in t
+    ]
     path.write_text("\n".join(lines) + "\n")
     return path
 
@@ -407,8 +469,13 @@ def test_the_surrogates_exact_gp_is_capped_with_the_number(tmp_path: Path) -> No
     n = MAX_D1_ROWS + 1
     t = np.arange(n) * 0.1
     rng = np.random.default_rng(0)
-    d1 = ActuatorDataset(t, rng.uniform(0, 100, n), rng.uniform(0, 100, n),
-                         rng.uniform(0, 100, n), path=tmp_path / "D1.csv")  # fmt: skip
+    d1 = ActuatorDataset(
+        t,
+        rng.uniform(0, 100, n),
+        rng.uniform(0, 100, n),
+        rng.uniform(0, 100, n),
+        path=tmp_path / "D1.csv",
+    )
     with pytest.raises(ConfigError, match=f"plant.dataset: .*{n} rows.*at most {MAX_D1_ROWS}"):
         GPSurrogatePlant(d1, u_min=0, u_max=120, x_min=0, x_max=130)
 
@@ -428,8 +495,10 @@ def test_zero_size_steps_are_not_logged_as_nan(tmp_path: Path, smoke_config: dic
     for name in ("iteration_rise_time_s", "iteration_settling_time_s", "iteration_overshoot_pct"):
         steps = {m.step for m in client.get_metric_history(outcome.run_id, name)}
         assert 2 not in steps, f"{name} of the zero-size step was logged"
-        assert all(np.isfinite(m.value) or m.step != 2
-                   for m in client.get_metric_history(outcome.run_id, name))  # fmt: skip
+        assert all(
+            np.isfinite(m.value) or m.step != 2
+            for m in client.get_metric_history(outcome.run_id, name)
+        )
     for name in ("rise_time_s", "settling_time_s", "overshoot_pct"):  # the final step's
         assert name not in run.data.metrics
 
@@ -439,10 +508,19 @@ def test_zero_size_steps_are_not_logged_as_nan(tmp_path: Path, smoke_config: dic
 def test_an_output_dir_under_a_file_is_one_line(tmp_path: Path) -> None:
     (tmp_path / "afile").write_text("x")
     proc = subprocess.run(
-        [sys.executable, "run.py", "smoke=true", f"hydra.run.dir={tmp_path / 'afile' / 'out'}",
-         f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}"],
-        cwd=ROOT, env=clean_env(), capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "run.py",
+            "smoke=true",
+            f"hydra.run.dir={tmp_path / 'afile' / 'out'}",
+            f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}",
+        ],
+        cwd=ROOT,
+        env=clean_env(),
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 2  # an output folder that cannot be: a bad config value
     (line,) = err_lines(proc)
     assert str(tmp_path / "afile") in line and "Traceback" not in proc.stderr
@@ -455,18 +533,33 @@ def test_a_read_only_output_dir_is_one_line(tmp_path: Path) -> None:
     with mounted_tmpfs(tmp_path / "ro") as ro:
         remount(ro, "ro")
         proc = subprocess.run(
-            [sys.executable, "run.py", "smoke=true", f"hydra.run.dir={ro / 'out'}",
-             f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}"],
-            cwd=ROOT, env=clean_env(), capture_output=True, text=True, timeout=300,
-        )  # fmt: skip
+            [
+                sys.executable,
+                "run.py",
+                "smoke=true",
+                f"hydra.run.dir={ro / 'out'}",
+                f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}",
+            ],
+            cwd=ROOT,
+            env=clean_env(),
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
     assert proc.returncode == 2
     (line,) = err_lines(proc)
     assert "Read-only file system" in line and "Traceback" not in proc.stderr
 
 
 def aggregate(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "pmoloc.aggregate", *args], cwd=ROOT,
-                          env=clean_env(), capture_output=True, text=True, timeout=300)  # fmt: skip
+    return subprocess.run(
+        [sys.executable, "-m", "pmoloc.aggregate", *args],
+        cwd=ROOT,
+        env=clean_env(),
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -509,9 +602,21 @@ def test_tune_export_refuses_an_mlflow_store_and_leaves_it_as_it_was(
 
     before = tables()
     proc = subprocess.run(
-        [sys.executable, "-m", "pmoloc.tune", "export", "x", "actuator=A", f"storage=sqlite:///{db}"],
-        cwd=ROOT, env=clean_env(), capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "pmoloc.tune",
+            "export",
+            "x",
+            "actuator=A",
+            f"storage=sqlite:///{db}",
+        ],
+        cwd=ROOT,
+        env=clean_env(),
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 1
     (line,) = err_lines(proc)
     assert "not an Optuna storage (an MLflow store)" in line
@@ -523,8 +628,16 @@ def test_tuning_with_a_corrupt_optuna_db_is_one_line_and_the_parent_says_why(
     tmp_path: Path,
 ) -> None:
     (tmp_path / "optuna.db").write_bytes(os.urandom(8192))
-    cli = run_cli(tmp_path, "-m", "+tune=pmoloc", "hydra/sweeper=optuna", "smoke=true",
-                  "actuator=A", "tune.trials=1", out_key="hydra.sweep.dir")  # fmt: skip
+    cli = run_cli(
+        tmp_path,
+        "-m",
+        "+tune=pmoloc",
+        "hydra/sweeper=optuna",
+        "smoke=true",
+        "actuator=A",
+        "tune.trials=1",
+        out_key="hydra.sweep.dir",
+    )
     assert cli.proc.returncode == 1, describe(cli)
     assert "Traceback" not in cli.proc.stderr
     assert "tuning not started: optuna storage" in cli.proc.stderr
