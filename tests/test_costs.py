@@ -12,15 +12,18 @@ from __future__ import annotations
 
 import itertools
 
+import mpmath
 import numpy as np
 import pytest
 
 from pmoloc.controllers.costs import (
     COSTS,
+    cost_rank_fn,
     expected_cost_fn,
     expected_quadratic_cost,
     expected_saturating_cost,
     expected_saturating_cost_general,
+    saturating_rank,
 )
 from pmoloc.errors import ConfigError
 
@@ -157,3 +160,82 @@ def test_expected_cost_fn_selects_by_name_and_rejects_unknown() -> None:
         expected_cost_fn("absolute")
     assert info.value.key == "controller.cost"
     assert "'absolute'" in str(info.value) and "saturating" in str(info.value)
+
+
+# ----------------------------------------------------------------------------- the ranking
+SPAN = 130.0  # deg: actuator A's angle range, the normalisation of the controller's cost
+
+
+def test_far_candidates_stay_distinguishable_at_a_narrow_cost_width() -> None:
+    """At σc = 0.01, candidates 40° and 20° from the target (listed in that order): E[C]
+    rounds to exactly 1.0 for both, so its argmin takes the first; the rank keeps them apart
+    and takes the nearer."""
+    sc, r = 0.01, 0.4
+    mean = r + np.array([40.0, 20.0]) / SPAN
+    var = np.full(2, (0.25 / SPAN) ** 2)  # the sensor's noise
+    ec = expected_saturating_cost(mean, var, r, sc)
+    assert ec[0] == ec[1] == 1.0  # the tie the old ranking broke by position
+    rank = cost_rank_fn("saturating")(mean, var, r, sc)
+    assert np.isfinite(rank).all() and rank[1] < rank[0]
+    assert int(np.argmin(rank)) == 1
+    # the same over a grid of far candidates: the rank orders them by distance
+    far = r + np.linspace(60.0, 12.0, 25) / SPAN
+    rank = saturating_rank(far, np.full(25, 1e-6), r, sc)
+    assert np.all(np.diff(rank) < 0) and int(np.argmin(rank)) == 24
+
+
+@pytest.mark.parametrize("offset, var, sigma_c", GRID)
+def test_rank_is_minus_log_one_minus_expected_cost(offset: float, var: float, sigma_c: float):
+    """``rank = −log(1 − E[C])`` against a 50-digit evaluation of the closed form; the
+    forward error is that of a few float64 operations on the rank's terms: each of ``½ log a``
+    and ``½ w d²/a`` to ~4 ulp of itself, so 8 eps of their sum (both are ≥ 0)."""
+    m, r = TARGET + offset, TARGET
+    got = float(saturating_rank(np.array(m), np.array(var), r, sigma_c))
+    with mpmath.workdps(50):
+        w = 1 / mpmath.mpf(sigma_c) ** 2
+        a = 1 + mpmath.mpf(var) * w
+        d = mpmath.mpf(m) - mpmath.mpf(r)
+        ref = mpmath.log(a) / 2 + w * d**2 / (2 * a)
+    assert abs(got - float(ref)) <= 8 * np.finfo(float).eps * float(ref) + 1e-300
+    # and E[C] = −expm1(−rank) agrees with the closed form wherever that is not rounded to 1
+    ec = float(expected_saturating_cost(np.array(m), np.array(var), r, sigma_c))
+    assert -np.expm1(-got) == pytest.approx(ec, rel=1e-12, abs=4 * np.finfo(float).eps)
+
+
+@pytest.mark.parametrize("offset, var, sigma_c", [g for g in GRID if g[0] != 1.5 or g[2] == 1.0])
+def test_rank_matches_monte_carlo(offset, var, sigma_c, normal_draws) -> None:
+    """``exp(−rank) = E[exp(−½ w (x − r)²)]``, the sample mean over the draws (4 exact SE);
+    the cases whose ``1 − E[C]`` is carried by events rarer than ``1/S`` are left out."""
+    m = TARGET + offset
+    x = m + np.sqrt(var) * normal_draws
+    rank = float(saturating_rank(np.array(m), np.array(var), TARGET, sigma_c))
+    mc_check(
+        1.0 - saturating(x, TARGET, sigma_c),
+        float(np.exp(-rank)),
+        exact_variance("saturating", offset, var, sigma_c),
+    )
+
+
+@pytest.mark.parametrize("sigma_c", [0.05, 0.1, 0.2, 0.5, 1.0])
+def test_rank_chooses_as_the_expected_cost_where_it_does_not_tie(sigma_c: float) -> None:
+    """At the cost widths the figures use, the rank's argmin is E[C]'s wherever E[C]'s
+    minimum is unique: 2000 seeded candidate sets of 120 predictions each, near and far."""
+    rng = np.random.default_rng(11)
+    checked = 0
+    for _ in range(2000):
+        mean = rng.uniform(0.0, 1.0, 120)
+        var = rng.uniform(0.0, 0.05, 120) ** 2
+        r = float(rng.uniform(0.0, 1.0))
+        ec = expected_saturating_cost(mean, var, r, sigma_c)
+        if np.count_nonzero(ec == ec.min()) > 1:
+            continue
+        checked += 1
+        assert int(np.argmin(saturating_rank(mean, var, r, sigma_c))) == int(np.argmin(ec))
+    assert checked > 1900
+
+
+def test_rank_fn_selects_by_name_and_rejects_unknown() -> None:
+    assert cost_rank_fn("saturating") is saturating_rank
+    assert cost_rank_fn("quadratic") is expected_quadratic_cost  # it does not saturate
+    with pytest.raises(ConfigError, match="controller.cost"):
+        cost_rank_fn("absolute")

@@ -420,3 +420,26 @@ def test_num_candidates_bounded_also_when_built_in_code() -> None:
     PmolocConfig(**BOUNDS, num_candidates=MAX_CANDIDATES)
     with pytest.raises(ConfigError, match="controller.num_candidates.*at most"):
         PmolocConfig(**BOUNDS, num_candidates=MAX_CANDIDATES + 1)
+
+
+class FarModel:
+    """Every candidate far from a 60° target at σc = 0.01: ``u = 0`` lands 40° above it,
+    ``u = 120`` 20° above, in between linearly; the sensor's noise as the variance."""
+
+    def predict(self, x, U, outputs=None):
+        u = np.asarray(U, float).reshape(-1)
+        mean = (100.0 - u / 120.0 * 20.0)[:, None]
+        return mean, np.full((len(u), 1), 0.25**2)
+
+
+def test_narrow_cost_width_still_chooses_the_nearest_far_candidate() -> None:
+    """E[C] rounds to 1.0 for every candidate here (a tie its argmin broke at candidate 0,
+    the farthest); the controller ranks by −log(1 − E[C]) and takes the nearest, and still
+    reports E[C] itself."""
+    c = PmolocController(PmolocConfig(**BOUNDS, sigma_c=0.01, error_gain=0.0))
+    c.model = FarModel()
+    mean, var = c.model.predict(None, GRID[:, None])
+    assert np.all(expected_saturating_cost(mean / 130.0, var / 130.0**2, 60 / 130.0, 0.01) == 1.0)
+    d = c.act(np.array([60.0, 60.0]), 60.0)
+    assert d.u_opt == 120.0  # 20° away, not u = 0 (40° away)
+    assert d.expected_cost == 1.0

@@ -5,7 +5,9 @@ Each decision:
 1. predict the next angle ``N(μ_m, s²_m)`` for ``M`` candidate pressures ``u_m`` with the GP
    model (one vectorised call; only the angle output enters the cost);
 2. ``u_opt = argmin_m E[C(x_{t+1})]`` among candidates whose predicted angle stays within
-   ``[x_min, x_max]`` (the least-violating one when none does);
+   ``[x_min, x_max]`` (the least-violating one when none does), ranked by a monotone
+   transform of ``E[C]`` that does not round to a tie far from the target
+   (:func:`~pmoloc.controllers.costs.cost_rank_fn`);
 3. the virtual action (eqs. 10–11), in normalised units and kept across iterations:
    ``v ← v + λ (r − θ_t)``; ``u_t = clip(u_opt + v, u_min, u_max)`` rounded to the valve's
    resolution.
@@ -35,7 +37,7 @@ import numpy as np
 
 from pmoloc import seeding
 from pmoloc.controllers.common import check_bounds, check_resolution, quantise
-from pmoloc.controllers.costs import COSTS, expected_cost_fn
+from pmoloc.controllers.costs import COSTS, cost_rank_fn, expected_cost_fn
 from pmoloc.errors import ConfigError
 from pmoloc.models.gp import GPConfig, GPDynamicsModel, lag_features
 from pmoloc.types import ANGLE, Decision
@@ -160,6 +162,7 @@ class PmolocController:
         self.name = name
         self.model = GPDynamicsModel.for_actuator(c.u_min, c.u_max, c.x_min, c.x_max, model_config)
         self._cost = expected_cost_fn(c.cost)
+        self._rank = cost_rank_fn(c.cost)
         self._rng = seeding.rng(c.seed, "candidates")
         self._grid = np.linspace(c.u_min, c.u_max, int(c.num_candidates))
         self._x_scale = c.x_max - c.x_min
@@ -255,7 +258,7 @@ class PmolocController:
         else:
             mean, var = self.model.predict(x, U[:, None], outputs=(ANGLE,))
         cost, violation = self.predicted_costs(mean[:, 0], var[:, 0], r)
-        best = best_index(cost, violation)
+        best = best_index(self._rank(*self._normalised(mean[:, 0], var[:, 0], r)), violation)
         return float(U[best]), float(cost[best])
 
     def predicted_costs(
@@ -263,16 +266,20 @@ class PmolocController:
     ) -> tuple[np.ndarray, np.ndarray]:
         """Expected cost (eq. 9's ``E[C]``) and bound violation (deg) of predicted angles
         ``N(mu, s2)`` (deg, deg², any shape) for the target ``r``."""
+        return self._cost(*self._normalised(mu, s2, r)), self.bound_violation(mu)
+
+    def _normalised(self, mu: np.ndarray, s2: np.ndarray, r: float) -> tuple:
+        """The cost's arguments: mean, variance (without σn² for ``latent``) and target in
+        normalised units, and σc."""
         c = self.config
         if c.variance == "latent":  # remove the observation noise σn² (physical units)
             s2 = np.maximum(s2 - float(self.model.noise_var[ANGLE]) * self._x_scale**2, 0.0)
-        cost = self._cost(
+        return (
             (mu - c.x_min) / self._x_scale,
             s2 / self._x_scale**2,
             (r - c.x_min) / self._x_scale,
             c.sigma_c,
         )
-        return cost, self.bound_violation(mu)
 
     def bound_violation(self, mu: np.ndarray) -> np.ndarray:
         """How far predicted angles ``mu`` lie outside ``[x_min, x_max]``, deg (0 inside)."""
