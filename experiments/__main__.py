@@ -28,8 +28,10 @@ Each figure logs a parent MLflow run (experiment figure-<id>) with its runs nest
 writes <id>.md (tables over seeds with 95 % CIs, the claim's tests and verdict), <id>/<id>.png
 and .pdf, and summary.md. A study (study-<name>: a claim's test over a grid of conditions)
 logs to experiment study-<name> and draws a heatmap of the conditions; its report ends in a
-finding generated from the conditions' deciding tests (Holm over the conditions). "all" runs
-every figure and study; a run shared by several figures is computed once."""
+finding generated from the conditions' deciding tests (Holm over the conditions), then a
+held-out confirmation: the conditions that survived are run again at seeds 1000-1009 (2 with
+smoke=true) and the report says whether they replicate. "all" runs every figure and study; a
+run shared by several figures is computed once."""
 
 RUN_EPILOG = """\
 other commands:
@@ -48,7 +50,8 @@ examples:
 TARGETS_HELP = """\
 figure or study ids (or "all"), and key=value settings: seeds=K runs every run of a figure
 for seeds 0..K-1 (default: the figure's own count, the one its committed report states; 2
-with smoke=true; both sides of a comparison share seeds); jobs=J worker processes (default:
+with smoke=true; both sides of a comparison share seeds; a study's held-out stage keeps its
+own seeds from 1000); jobs=J worker processes (default:
 the machine's cores; 1 runs in-process); any other key=value is a Hydra override applied to
 every run (e.g. smoke=true), but not seed="""
 

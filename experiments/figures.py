@@ -130,6 +130,8 @@ class Figure:
             ``blocked_above``).
         study: the :class:`experiments.studies.Study` this figure runs (``None`` for the
             paper's figures).
+        seed_start: the first seed: the runs are at ``seed_start..seed_start+seeds-1``
+            (a study's held-out confirmation starts at 1000).
     """
 
     id: str
@@ -142,6 +144,7 @@ class Figure:
     claim: Callable[[Rows], Claim] | None = None
     plot: dict[str, Any] = field(default_factory=dict)
     study: Study | None = None
+    seed_start: int = 0
 
 
 # ---------------------------------------------------------------- reading rows

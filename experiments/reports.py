@@ -20,6 +20,7 @@ the reports present in its directory (the block between
 from __future__ import annotations
 
 import csv
+import dataclasses
 import datetime as dt
 import hashlib
 import json
@@ -464,9 +465,12 @@ def render_study(fig: Figure, result, lines: list[str]) -> str:
     study, claim = fig.study, result.claim
     k = len(result.seeds)
     before = before_line(fig.id, claim)
+    held = getattr(result, "confirmation", None)
     summary = [
         SUMMARY_START,
         f"**Finding ({claim.verdict}).** {claim.finding.sentence}",
+        *(["", f"**Held-out confirmation: {held.word}.** {held.sentence()}"] if held else []),
+        *(["", floor] if (floor := seed_floor_line(study, claim, k)) else []),
         *(["", before] if before else []),
         SUMMARY_END,
     ]
@@ -533,6 +537,8 @@ def render_study(fig: Figure, result, lines: list[str]) -> str:
             "",
             *_judging(claim, fig.id, result, "one per condition, one Holm family"),
             *also,
+            *held_out_lines(fig, result),
+            *budget_lines(study, result),
             "### Tests reported beside (not deciding)",
             "",
             tests_table(claim),
@@ -550,6 +556,100 @@ def render_study(fig: Figure, result, lines: list[str]) -> str:
             "",
         ]
     )
+
+
+def seed_floor_line(study, claim: Claim, n: int) -> str:
+    """Below the seed floor (``MIN_SEEDS``): say so, why, and the seeds the power analysis
+    asks for (the median and the largest over the deciding tests)."""
+    from experiments.studies import MIN_SEEDS
+
+    if n >= MIN_SEEDS:
+        return ""
+    d = claim.decision
+    level = d.alpha / len(claim.primary)
+    need = []
+    for p in claim.primary:
+        e = p.evidence
+        try:
+            kind = "signflip" if e.kind == "signflip" else "t"
+            need.append(verdicts.seeds_needed(e.sesoi, e.sd, alpha=level, test=kind))
+        except ValueError:
+            continue
+    asks = (
+        f"; the power analysis asks for n = {int(np.median(need))} (median over the "
+        f"{len(need)} deciding tests with a spread) to {max(need)} (the largest) for "
+        f"{verdicts.POWER * 100:.0f} % power at the SESOI"
+        if need
+        else ""
+    )
+    why = f" ({study.cost_note})" if study.cost_note else ""
+    return (
+        f"**Below the {MIN_SEEDS}-seed floor: underpowered.** This study runs at n = {n} "
+        f"seeds{why}{asks}. Its verdict is weaker than a {MIN_SEEDS}-seed study's: read "
+        "*inconclusive* and *equivalent* conditions as undecided by this design."
+    )
+
+
+def held_out_lines(fig: Figure, result) -> list[str]:
+    """A study's held-out confirmation: the rule, the confirmed conditions' tests at the
+    fresh seeds and whether each replicates, and their runs."""
+    held = getattr(result, "confirmation", None)
+    if held is None:
+        return []
+    study = fig.study
+    from experiments.studies import CONFIRM_START
+
+    lines = [
+        "### Held-out confirmation (fresh seeds)",
+        "",
+        "The conditions were chosen after seeing the paper's figures fail, and the exploratory "
+        "verdict above is judged on the seeds that found it. So every condition whose deciding "
+        "test survived Holm there (for or against the claim) is run again at seeds "
+        f"{CONFIRM_START}.. (n = {study.confirm_seeds}; never used in the exploration), and "
+        "the same test judged once more, Holm over the confirmed conditions at α = 0.05. A "
+        "condition replicates when its test survives again on the same side.",
+        "",
+        f"**{held.word.capitalize()}.** {held.sentence()}",
+        "",
+    ]
+    if held.finding is None:
+        return lines
+    conf = Claim(study.claim, tuple(p for _, p in held.finding.cells), finding=held.finding)
+    lines += [
+        deciding_table(conf),
+        "",
+        *power_table(conf),
+        "",
+        f"Runs of the held-out stage, seeds {seed_range(held.seeds)} (n = {len(held.seeds)}):",
+        "",
+        runs_table(dataclasses.replace(fig, paper={}), result.held_rows),
+        "",
+    ]
+    return lines
+
+
+def budget_lines(study, result) -> list[str]:
+    """The budget-scaled arms beside the fixed-budget ones: their own Holm family."""
+    b = study.budget
+    if b is None or result.claim is None:
+        return []
+    found = study.budget_finding(result.rows)
+    conf = Claim(b.claim, tuple(p for _, p in found.cells), finding=found)
+    return [
+        "### Search budget scaled with the horizon (beside the fixed-budget grid)",
+        "",
+        b.what,
+        "",
+        f"**Scaled budget ({found.verdict}).** {found.sentence}",
+        "",
+        deciding_table(conf),
+        "",
+        *power_table(conf),
+        "",
+        "Each scaled arm against the fixed-budget arm of the same horizon (mean tracking "
+        "error, paired by seed) is in the tests reported beside.",
+        "",
+    ]
 
 
 def render(fig: Figure, result, lines: list[str]) -> str:
@@ -642,9 +742,12 @@ def finish_figure(
     hits: int = 0,
     shared: dict | None = None,
     scope: tuple[str, ...] = (),
+    confirmation: tuple[Figure | None, list] | None = None,
 ):
     """Judge, draw, write and log one figure whose runs have all ended; ``depends`` (what
-    its runs rest on, :func:`experiments.results.new_depends`) goes to ``<id>/depends.json``."""
+    its runs rest on, :func:`experiments.results.new_depends`) goes to ``<id>/depends.json``.
+    A study's ``confirmation`` is its held-out stage: the figure of the confirmed conditions
+    (``None``: nothing to confirm) and its records."""
     from pmoloc.analysis.plots import heatmap_figure, seeds_figure
 
     order = {label: i for i, (label, _) in enumerate(fig.runs)}
@@ -675,6 +778,19 @@ def finish_figure(
         parent.end("FAILED", "; ".join(errors)[:5000])
         return result
     result.claim = fig.claim(rows)
+    if fig.study is not None and confirmation is not None:
+        held_fig, held = confirmation
+        held_seeds = tuple(sorted({r.task.seed for r in held}))
+        if held_fig is not None:
+            result.held_rows = {
+                label: [
+                    r.summary
+                    for r in sorted(held, key=lambda r: r.task.seed)
+                    if r.task.label == label
+                ]
+                for label, _ in held_fig.runs
+            }
+        result.confirmation = fig.study.confirm(result.claim, result.held_rows, held_seeds)
     out_dir = out_root / fig.id
     if fig.study is not None:
         st, found = fig.study, result.claim.finding
@@ -775,6 +891,7 @@ WEAK = " (*underpowered*)"
 _VERDICT = re.compile(r"\*\*Verdict: (\w+)\.\*\*( \(\*underpowered\*\))? Claim tested: (.*)")
 _FINDING = re.compile(r"\*\*Finding \((\w+)\)\.\*\*( \(\*underpowered\*\))? (.*)")
 _BEFORE = re.compile(r"^Before → now: (.*?) — (.*)\.$", re.MULTILINE)
+_HELD = re.compile(r"\*\*Held-out confirmation: ([\w ]+)\.\*\*")
 
 
 def write_summary(
@@ -820,7 +937,10 @@ def write_summary(
         for key in ("dirty", "smoke"):
             if head.get(key, "no") != "no":
                 entries[-2:-2] = [f"{key}: {head[key]}", ""]
-    head_row = ["| study | explains | verdict | seeds | finding |", "|---|---|---|---|---|"]
+    head_row = [
+        "| study | explains | verdict | held-out (seeds 1000..) | seeds | finding |",
+        "|---|---|---|---|---|---|",
+    ]
     studies, beyond = list(head_row), list(head_row)
     for sid, study in STUDIES.items():
         if (found := summary_block(directory / f"{sid}.md")) is None:
@@ -834,9 +954,10 @@ def write_summary(
             for key in ("dirty", "smoke")
             if head.get(key, "no") != "no"
         )
+        held = _HELD.search(block)
         (beyond if study.beyond else studies).append(
             f"| [{sid}]({sid}.md): {study.title} | {study.figures} | **{verdict}**{weak} | "
-            f"{head.get('seeds', '?')} | {sentence}{flags} |"
+            f"{held.group(1) if held else '–'} | {head.get('seeds', '?')} | {sentence}{flags} |"
         )
     previous = directory / "summary.md"
     old = previous.read_text() if previous.is_file() else ""
@@ -884,7 +1005,11 @@ def write_summary(
             "Each claim that does not reproduce, tested over a grid of conditions that "
             "plausibly decide it: under which conditions does it hold? Every finding is "
             "generated from the conditions' deciding tests, Holm-adjusted over the "
-            "study's conditions (the reports give the grid).",
+            "study's conditions (the reports give the grid). The conditions were chosen "
+            "after seeing the figures, so each finding is exploratory: the conditions that "
+            "survive Holm are run again at fresh seeds (1000 on) and the held-out column "
+            "says whether they replicate (the same test, Holm over the confirmed "
+            "conditions).",
             "",
             *studies,
             "",

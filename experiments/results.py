@@ -70,6 +70,9 @@ class FigureResult:
     shared_scope: tuple[str, ...] = ()  #: the entries the sharing was computed among
     walls: dict[str, float] = field(default_factory=dict)  #: run identity -> recorded wall (s)
     cached_keys: frozenset[str] = frozenset()  #: identities of the runs read from the cache
+    #: a study's held-out confirmation (:class:`experiments.studies.Confirmation`)
+    confirmation: Any = None
+    held_rows: dict[str, list[dict]] = field(default_factory=dict)  #: its runs, label -> seeds
 
 
 def new_depends(fig: Figure, seeds: int, overrides: list[str], smoke: bool) -> dict:

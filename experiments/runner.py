@@ -8,6 +8,13 @@ A run is one ``(figure, label, seed)``; the worker composes its config, runs it 
 ``timeseries.csv``) and returns a :class:`Record`: the summary, plus the trajectory of the
 figure's first seed for drawing. Results do not depend on the number of workers: each run is
 seeded by its config alone.
+
+A figure's runs are at seeds ``seed_start..seed_start+K-1``
+(:class:`~experiments.figures.Figure`); the seed is part of a run's resolved config and so of
+its identity, which keeps the run cache's entries of different seeds apart. A study runs in
+two stages (:class:`experiments.studies.Confirmation`): when its exploratory runs have ended,
+the conditions that survived Holm are run again at the held-out seeds (1000 on), after every
+figure's first-stage runs, and the study's report is written with both.
 """
 
 from __future__ import annotations
@@ -298,27 +305,7 @@ def run_figures(
             k = seeds or (min(fig.seeds, SMOKE_SEEDS) if smoke else fig.seeds)
             where = [o for o in overrides if not o.lstrip("+~").startswith("mlflow.")]
             dep = depends[fid] = new_depends(fig, k, where, smoke)
-            for label, run_overrides in fig.runs:
-                ov = (*fig.common, *run_overrides, *overrides)
-                cfgs, choices = compose_seeds(ov, range(k))
-                add_conf_files(dep, choices)
-                for seed, cfg in enumerate(cfgs):
-                    ident = runcache.identity(cfg)
-                    add_identity(dep, label, ident)
-                    tasks.append(
-                        Task(
-                            fid,
-                            label,
-                            (*ov, f"seed={seed}"),
-                            seed,
-                            str(out_root / fid / "runs" / slug(label) / f"seed{seed}"),
-                            "",
-                            keep_series=seed == 0 and fig.study is None,
-                            config=cfg,
-                            identity=ident.as_dict(),
-                            cache_dir=None if store is None else str(store.directory),
-                        )
-                    )
+            tasks += figure_tasks(fig, k, overrides, out_root, dep, store)
     parents: dict[str, Any] = {}
     for fid in ids:
         fig, k = ENTRIES[fid], depends[fid]["seeds"]
@@ -395,7 +382,9 @@ def run_figures(
                 elif mine.cached or mine.shared:
                     _write_cached_summary(t, rec.summary)
             ended[fid] += 1
-            if ended[fid] == counts[fid]:
+            if ended[fid] == counts[fid] and ENTRIES[fid].study is not None:
+                explored[fid] = records[fid]  # judged, and its survivors confirmed, below
+            elif ended[fid] == counts[fid]:
                 results[fid] = finish_figure(
                     ENTRIES[fid],
                     records[fid],
@@ -410,12 +399,34 @@ def run_figures(
                     scope=tuple(ids),
                 )
 
+    explored: dict[str, list[Record]] = {}
     try:
         for key, rec in hits.items():
             settle(key, rec, cached=True)
         for done, (task, rec) in enumerate(_execute(todo, jobs), start=1):
             progress(done, len(todo), f"{task.fig_id}: {task.label}, seed {task.seed}")
             settle(task.identity["key"], rec, cached=False)
+        if todo:
+            print(file=sys.stderr)
+        todo = []
+        held = _confirm(
+            explored, errors, depends, overrides, out_root, store, jobs, smoke, parents, CONF_DIR
+        )
+        for fid in explored:
+            results[fid] = finish_figure(
+                ENTRIES[fid],
+                records[fid],
+                errors[fid],
+                parents[fid],
+                out_root,
+                wall_s=sum(r.wall_s for r in records[fid] + held[fid][1]),
+                smoke=smoke,
+                depends=depends[fid],
+                hits=hit_counts[fid] + sum(r.cached for r in held[fid][1]),
+                shared=sharing.get(fid, {}),
+                scope=tuple(ids),
+                confirmation=held[fid],
+            )
     except BaseException as exc:
         for fid, parent in parents.items():
             if fid not in results:
@@ -432,23 +443,149 @@ def run_figures(
     return ordered
 
 
-def shared_runs(tasks: Sequence[Task]) -> dict[str, dict[str, list[str]]]:
-    """Per entry and label, the runs of *other* entries with the same identity at every seed
-    (``{"fig9a": {"PMOLOC": ["fig5: A", ...]}}``), from the tasks' identities: one set of
-    runs, computed once, judged by several figures."""
-    keys: dict[tuple[str, str], list[str]] = {}
+def figure_tasks(
+    fig, k: int, overrides: Sequence[str], out_root: Path, dep: dict, store, where: str = "runs"
+) -> list[Task]:
+    """The tasks of ``fig`` at seeds ``fig.seed_start..fig.seed_start+k-1``, each with its
+    resolved config and identity (added to ``dep``); their files go under
+    ``out_root/<id>/<where>/``. Call inside ``initialize_config_dir``."""
+    from pmoloc.tracking import runcache
+
+    seeds = range(fig.seed_start, fig.seed_start + k)
+    tasks = []
+    for label, run_overrides in fig.runs:
+        ov = (*fig.common, *run_overrides, *overrides)
+        cfgs, choices = compose_seeds(ov, seeds)
+        add_conf_files(dep, choices)
+        for seed, cfg in zip(seeds, cfgs, strict=True):
+            ident = runcache.identity(cfg)
+            add_identity(dep, label, ident)
+            tasks.append(
+                Task(
+                    fig.id,
+                    label,
+                    (*ov, f"seed={seed}"),
+                    seed,
+                    str(out_root / fig.id / where / slug(label) / f"seed{seed}"),
+                    "",
+                    keep_series=seed == fig.seed_start and fig.study is None,
+                    config=cfg,
+                    identity=ident.as_dict(),
+                    cache_dir=None if store is None else str(store.directory),
+                )
+            )
+    return tasks
+
+
+def _confirm(
+    explored, errors, depends, overrides, out_root, store, jobs, smoke, parents, conf_dir
+) -> dict[str, tuple[Any, list[Record]]]:
+    """The held-out stage of every study in ``explored`` (its exploratory records): judge
+    the exploration, run the surviving conditions at the held-out seeds (cached runs read,
+    the rest computed together), and return per study ``(held-out figure or None,
+    records)``. A study with a failed run, or no surviving condition, runs nothing."""
+    from hydra import initialize_config_dir
+
+    plan: dict[str, Any] = {}
+    tasks: list[Task] = []
+    for fid, recs in explored.items():
+        study = ENTRIES[fid].study
+        if errors[fid]:
+            plan[fid] = None
+            continue
+        order = {label: i for i, (label, _) in enumerate(ENTRIES[fid].runs)}
+        recs = sorted(recs, key=lambda r: (order[r.task.label], r.task.seed))
+        rows = {lab: [r.summary for r in recs if r.task.label == lab] for lab in order}
+        survivors = [cond for cond, _ in study.survivors(ENTRIES[fid].claim(rows))]
+        plan[fid] = study.confirmation_figure(survivors) if survivors else None
+    with initialize_config_dir(config_dir=str(conf_dir), version_base="1.3"):
+        for fid, fig in plan.items():
+            if fig is None:
+                continue
+            k = min(fig.seeds, SMOKE_SEEDS) if smoke else fig.seeds
+            dep = depends[fid]
+            held = {"modules": {}, "conf": dep["conf"], "data": {}, "runs": {}}
+            mine = figure_tasks(fig, k, overrides, out_root, held, store, where="held-out")
+            dep["modules"].update(held["modules"])
+            dep["data"].update(held["data"])
+            dep["held_out"] = {"seed_start": fig.seed_start, "seeds": k, "runs": held["runs"]}
+            tasks += [dataclasses.replace(t, parent_run_id=parents[fid].run_id) for t in mine]
+    out: dict[str, tuple[Any, list[Record]]] = {fid: (fig, []) for fid, fig in plan.items()}
+    groups: dict[str, list[Task]] = {}
     for t in tasks:
-        keys.setdefault((t.fig_id, t.label), []).append(t.identity["key"])
-    by_runs: dict[tuple[str, ...], list[tuple[str, str]]] = {}
-    for (fid, label), ks in keys.items():
-        by_runs.setdefault(tuple(sorted(ks)), []).append((fid, label))
-    out: dict[str, dict[str, list[str]]] = {}
-    for members in by_runs.values():
-        for fid, label in members:
-            others = [f"{f}: {lab}" for f, lab in members if f != fid]
-            if others:
-                out.setdefault(fid, {})[label] = others
+        groups.setdefault(t.identity["key"], []).append(t)
+
+    def add(key: str, rec: Record | BaseException, cached: bool) -> None:
+        for t in groups[key]:
+            if isinstance(rec, BaseException):
+                errors[t.fig_id].append(f"{t.label} seed {t.seed} (held-out): {rec!r}")
+                continue
+            out[t.fig_id][1].append(dataclasses.replace(rec, task=t, series=None, cached=cached))
+            if rec.status != "FINISHED":
+                errors[t.fig_id].append(f"{t.label} seed {t.seed} (held-out): {rec.reason}")
+            elif cached:
+                _write_cached_summary(t, rec.summary)
+
+    todo = []
+    for key, group in groups.items():
+        found = store.get(key) if store is not None else None
+        if found is None:
+            todo.append(group[0])
+            continue
+        rec = Record(
+            group[0],
+            found["summary"],
+            found["status"],
+            found["reason"],
+            float(found["wall_s"]),
+            None,
+            cached=True,
+        )
+        add(key, rec, cached=True)
+    if todo:
+        print(f"held-out confirmation: {len(tasks)} runs, {len(todo)} to compute", file=sys.stderr)
+    try:
+        for done, (task, rec) in enumerate(_execute(todo, jobs), start=1):
+            progress(done, len(todo), f"{task.fig_id} (held-out): {task.label}, seed {task.seed}")
+            add(task.identity["key"], rec, cached=False)
+    finally:
+        if todo:
+            print(file=sys.stderr)
     return out
+
+
+def shared_runs(tasks: Sequence[Task]) -> dict[str, dict[str, list[str]]]:
+    """Per entry and label, the runs of *other* entries with the same identity
+    (``{"fig9a": {"PMOLOC": ["fig5: A", ...]}}``), from the tasks' identities: one set of
+    runs, computed once, judged by several figures. Runs shared at some seeds only (entries
+    of different seed counts) are named with those seeds: ``"fig3b: σc=0.1 (seeds 0-4)"``."""
+    by_key: dict[str, list[tuple[str, str, int]]] = {}
+    count: dict[tuple[str, str], int] = {}
+    for t in tasks:
+        by_key.setdefault(t.identity["key"], []).append((t.fig_id, t.label, t.seed))
+        count[(t.fig_id, t.label)] = count.get((t.fig_id, t.label), 0) + 1
+    seen: dict[tuple[str, str], dict[tuple[str, str], set[int]]] = {}
+    for members in by_key.values():
+        for fid, label, seed in members:
+            for other, other_label, _ in members:
+                if other != fid:
+                    mine = seen.setdefault((fid, label), {})
+                    mine.setdefault((other, other_label), set()).add(seed)
+    out: dict[str, dict[str, list[str]]] = {}
+    for (fid, label), others in seen.items():
+        names = []
+        for (other, other_label), seeds in others.items():
+            part = "" if len(seeds) == count[(fid, label)] else f" (seeds {_seeds_text(seeds)})"
+            names.append(f"{other}: {other_label}{part}")
+        out.setdefault(fid, {})[label] = names
+    return out
+
+
+def _seeds_text(seeds: set[int]) -> str:
+    s = sorted(seeds)
+    if s == list(range(s[0], s[-1] + 1)):
+        return f"{s[0]}-{s[-1]}" if len(s) > 1 else str(s[0])
+    return ",".join(map(str, s))
 
 
 SMOKE_SEEDS = 2  #: a smoke figure's seeds unless ``seeds=`` says otherwise

@@ -13,6 +13,17 @@ deciding test (a :class:`~experiments.figures.Primary` with its SESOI) is Holm-a
 the study's conditions, so "the claim holds under some condition" keeps a family-wise error
 rate of 5 % however many conditions were tried; *mixed* where surviving conditions point
 both ways, *equivalent* where every condition's effect is shown within ±SESOI.
+
+The conditions were chosen after seeing the figures' failures, so a study's finding is
+exploratory until it replicates on seeds it has not seen: a study runs in two stages
+(:class:`Confirmation`). The exploratory stage runs every condition at seeds ``0..K-1``; the
+conditions whose deciding test survives Holm there, for or against the claim
+(:meth:`Study.survivors`), are run again at fresh seeds ``1000..1000+K'-1`` (``K' ≥ 10``) and
+their tests judged once more, Holm over the confirmed conditions at α = 0.05. The set to
+confirm is chosen by the exploratory data and tested on independent seeds, so the
+confirmatory test keeps its error rate; a list fixed in advance would go stale whenever the
+code changes what the exploration finds. A study with no surviving condition confirms
+nothing and runs no second stage.
 """
 
 from __future__ import annotations
@@ -167,6 +178,98 @@ class SecondClaim:
     test: Callable[[Rows], Primary]
 
 
+MIN_SEEDS = 10  #: the fewest seeds a study should run at (the power floor, docs/verdicts.md)
+CONFIRM_START = 1000  #: the held-out confirmation's first seed (the exploration: 0..K-1)
+
+
+@dataclass(frozen=True)
+class Confirmation:
+    """A study's held-out confirmation: its surviving conditions judged again at fresh seeds.
+
+    Attributes:
+        conditions: the confirmed conditions ``(row, column)``, in the grid's order.
+        explored: each one's role in the exploratory stage (``for`` / ``against``).
+        seeds: the fresh seeds.
+        finding: the confirmatory finding (Holm over ``conditions``); ``None``: nothing to
+            confirm.
+    """
+
+    conditions: tuple[tuple[str, str], ...]
+    explored: tuple[str, ...]
+    seeds: tuple[int, ...]
+    finding: Finding | None
+
+    @property
+    def replicated(self) -> tuple[bool, ...]:
+        """Per condition: its test survives Holm again, on the same side."""
+        if self.finding is None:
+            return ()
+        now = self.finding.decision.roles
+        return tuple(a == b for a, b in zip(self.explored, now, strict=True))
+
+    @property
+    def word(self) -> str:
+        """``replicates`` (every confirmed condition), ``partly replicates``, ``does not
+        replicate``, or ``nothing to confirm``."""
+        if self.finding is None:
+            return "nothing to confirm"
+        k = sum(self.replicated)
+        if k == len(self.conditions):
+            return "replicates"
+        return "partly replicates" if k else "does not replicate"
+
+    def sentence(self) -> str:
+        """What the held-out stage found, in one line."""
+        if self.finding is None:
+            return (
+                "no condition survived Holm in the exploratory stage, so there is nothing "
+                "to confirm (no held-out runs)."
+            )
+        d = self.finding.decision
+        n = len(self.conditions)
+        parts = []
+        for (r, c), was, now, q, p in zip(
+            self.conditions, self.explored, d.roles, d.adjusted_p, self.finding.cells, strict=True
+        ):
+            e = p[1].evidence
+            ok = "replicates" if was == now else "does not replicate"
+            parts.append(
+                f"{r}, {c} ({was} → {now}: {e.estimate:+.2f} [{e.ci_low:+.2f}, "
+                f"{e.ci_high:+.2f}], Holm p = {q:.3g}; {ok})"
+            )
+        return (
+            f"{sum(self.replicated)} of the {n} surviving condition(s) replicate at seeds "
+            f"{self.seeds[0]}-{self.seeds[-1]} (n = {len(self.seeds)}; the same test, Holm "
+            f"over the {n} confirmed condition(s), α = 0.05; confirmatory verdict: "
+            f"{d.verdict}): " + "; ".join(parts) + "."
+        )
+
+
+@dataclass(frozen=True)
+class Budget:
+    """Arms of a swept parameter whose search budget scales with it, on some conditions.
+
+    Attributes:
+        rows: the row labels whose conditions also run these arms (every column).
+        arms: the arms ``(label, overrides)``; their labels read ``name=value, ...`` so that
+            the trend test finds the parameter.
+        fixed: per arm, the fixed-budget arm of the grid it is compared with.
+        base_arm: the grid's arm both trends start from (the smallest parameter value).
+        claim, test_name: the claim with the scaled budget, as :attr:`Study.claim`.
+        test: ``rows -> Primary`` over ``base_arm`` and ``arms``.
+        what: the budget rule and its cost, for the report.
+    """
+
+    rows: tuple[str, ...]
+    arms: tuple[Level, ...]
+    fixed: tuple[str, ...]
+    base_arm: str
+    claim: str
+    test_name: str
+    test: Callable[[Rows], Primary]
+    what: str
+
+
 @dataclass(frozen=True)
 class Study:
     """A claim's test over a grid of conditions.
@@ -188,8 +291,13 @@ class Study:
         favourable: the estimate's claimed sign (``less`` / ``greater``), for the heatmap.
         extra: more tests per condition (``name, result``), reported, never deciding.
         common: overrides shared by every run.
-        seeds: seeds of the committed report.
+        seeds: seeds of the committed report (the exploratory stage: ``0..seeds-1``).
         also: a second claim judged on the same runs (:class:`SecondClaim`).
+        confirm_seeds: seeds of the held-out confirmation (``CONFIRM_START`` on).
+        budget: arms whose search budget scales with a swept parameter (:class:`Budget`),
+            run on some conditions and judged beside.
+        cost_note: why the study runs below :data:`MIN_SEEDS` seeds, if it does (its runs'
+            compute), said in its report beside the seeds the power analysis asks for.
     """
 
     id: str
@@ -211,6 +319,9 @@ class Study:
     seeds: int = 5
     also: SecondClaim | None = None
     beyond: bool = False  #: a question beyond the paper (its future work), not a claim of it
+    confirm_seeds: int = MIN_SEEDS
+    budget: Budget | None = None
+    cost_note: str = ""
 
     @property
     def source(self) -> str:
@@ -245,9 +356,113 @@ class Study:
             for c, c_ov in self.cols
             for a, a_ov in self.arms
         )
+        if self.budget is not None:  # after the grid's runs, which stay as they are
+            runs += tuple(
+                (self.label(r, c, a), (*r_ov, *c_ov, *a_ov))
+                for r, r_ov in self.rows
+                if r in self.budget.rows
+                for c, c_ov in self.cols
+                for a, a_ov in self.budget.arms
+            )
         return Figure(
             self.id, self.title, runs, self.common, self.seeds, claim=self.judge, study=self
         )
+
+    def conditions(self) -> list[tuple[str, str]]:
+        """Every condition ``(row, column)``, row-major (the order of the Holm family)."""
+        return [(r, c) for r, _ in self.rows for c, _ in self.cols]
+
+    def survivors(self, claim: Claim) -> list[tuple[tuple[str, str], str]]:
+        """The conditions whose deciding test survived Holm in ``claim`` (the exploratory
+        stage's), for or against, with that role: what the held-out stage confirms."""
+        roles = claim.finding.decision.roles
+        return [
+            (cond, role)
+            for cond, role in zip(self.conditions(), roles, strict=True)
+            if role in ("for", "against")
+        ]
+
+    def confirmation_figure(self, conditions: Sequence[tuple[str, str]]) -> Figure:
+        """The held-out stage as a :class:`Figure`: every arm of ``conditions`` (the grid's
+        overrides), at seeds ``CONFIRM_START..CONFIRM_START + confirm_seeds - 1``."""
+        rows, cols = dict(self.rows), dict(self.cols)
+        runs = tuple(
+            (self.label(r, c, a), (*rows[r], *cols[c], *a_ov))
+            for r, c in conditions
+            for a, a_ov in self.arms
+        )
+        return Figure(
+            self.id,
+            f"{self.title} (held-out confirmation)",
+            runs,
+            self.common,
+            self.confirm_seeds,
+            study=self,
+            seed_start=CONFIRM_START,
+        )
+
+    def confirm(
+        self, claim: Claim, rows: Rows | None = None, seeds: Sequence[int] = ()
+    ) -> Confirmation:
+        """The held-out confirmation of ``claim`` (the exploratory stage's) on ``rows`` (the
+        runs of :meth:`confirmation_figure` at ``seeds``): each surviving condition's
+        deciding test again, one Holm family over them."""
+        survivors = self.survivors(claim)
+        if not survivors:
+            return Confirmation((), (), tuple(seeds), None)
+        cells = []
+        for (r, c), _ in survivors:
+            sub = {a: rows[self.label(r, c, a)] for a, _ in self.arms}
+            cells.append((f"{r}, {c}", _named(f"{r}, {c}", self.test(sub))))
+        found = finding(self.claim, self.test_name, [cells], self.unit, self.source)
+        return Confirmation(
+            tuple(cond for cond, _ in survivors),
+            tuple(role for _, role in survivors),
+            tuple(seeds),
+            found,
+        )
+
+    def budget_finding(self, rows: Rows) -> Finding | None:
+        """The claim's test with the budget-scaled arms in place of the fixed-budget ones
+        (:class:`Budget`), over the conditions that have them: its own Holm family."""
+        b = self.budget
+        if b is None:
+            return None
+        cells = []
+        for r, _ in self.rows:
+            if r not in b.rows:
+                continue
+            line = []
+            for c, _ in self.cols:
+                sub = {b.base_arm: rows[self.label(r, c, b.base_arm)]} | {
+                    a: rows[self.label(r, c, a)] for a, _ in b.arms
+                }
+                line.append((f"{r}, {c}", _named(f"{r}, {c}", b.test(sub))))
+            cells.append(line)
+        return finding(b.claim, b.test_name, cells, self.unit, self.source)
+
+    def budget_tests(self, rows: Rows) -> list[tuple[str, Result]]:
+        """Each budget-scaled arm against the fixed-budget arm of the same H, per condition
+        (paired, mean tracking error): what the larger search changes."""
+        b = self.budget
+        if b is None:
+            return []
+        out = []
+        for r, _ in self.rows:
+            if r not in b.rows:
+                continue
+            for c, _ in self.cols:
+                for (a, _), fixed in zip(b.arms, b.fixed, strict=True):
+                    out.append(
+                        (
+                            f"{r}, {c}: {a} − {fixed}, mean tracking error (°)",
+                            stats.paired(
+                                values(rows, self.label(r, c, a), "mean_tracking_error"),
+                                values(rows, self.label(r, c, fixed), "mean_tracking_error"),
+                            ),
+                        )
+                    )
+        return out
 
     def judge(self, rows: Rows) -> Claim:
         """Every condition's deciding test, the extras beside, and the :class:`Finding`."""
@@ -262,6 +477,7 @@ class Study:
                 tests += [Test(f"{r}, {c}: {name}", res) for name, res in self.extra(sub)]
             cells.append(line)
             also.append(also_line)
+        tests += [Test(name, res) for name, res in self.budget_tests(rows)]
         found = finding(self.claim, self.test_name, cells, self.unit, self.source)
         second = None
         if self.also is not None:
@@ -468,6 +684,8 @@ TRACKS: tuple[Level, ...] = (
     ("steps", ("reference=random_steps", "reference.num_steps=6")),
 )
 HORIZONS = (1, 3, 5, 10)
+BASE_SAMPLES, BASE_ELITES = 64, 8  #: conf/controller/pmoloc_mpc.yaml's CEM budget
+SCALED_HORIZONS = (3, 10)  #: the horizons also run with the budget scaled with H
 HISTORIES = (0, 1, 2)
 MPC = ("controller=pmoloc_mpc", "controller.propagation=mean")
 FITC = "mm, FITC m=20"  #: moment matching through the GP's sparse approximation
@@ -499,6 +717,27 @@ def _against_first(levels: Sequence[int], name: str, keys: Sequence[tuple[str, s
         ]
 
     return extra
+
+
+def _scaled_arm(h: int) -> Level:
+    """H steps with CEM's samples and elites ``H ×`` the fixed budget's: the same sequences
+    per decision variable (and elite fraction) as H = 1's."""
+    return (
+        f"H={h}, {h * BASE_SAMPLES} samples",
+        (
+            *MPC,
+            f"controller.horizon={h}",
+            f"controller.samples={h * BASE_SAMPLES}",
+            f"controller.elites={h * BASE_ELITES}",
+        ),
+    )
+
+
+def _scaled_test(rows: Rows) -> Primary:
+    """The slope over H = 1 and the budget-scaled arms (in that order in ``rows``)."""
+    return slope_primary(
+        "error", rows, "mean_tracking_error", "less", True, "mean tracking error (°)"
+    )
 
 
 def ms_per_decision(row: dict) -> float:
@@ -571,7 +810,31 @@ BEYOND_LIST = [
         favourable="less",
         extra=_against_first(HORIZONS, "H", ERROR_KEYS),
         seeds=5,
+        cost_note="its 420 runs took 1472 s of compute at 5 seeds, the H = 10 arms ~7 s "
+        "each; 10 seeds would double that, and no cheaper run keeps the same search",
         beyond=True,
+        budget=Budget(
+            rows=("A",),
+            arms=tuple(_scaled_arm(h) for h in SCALED_HORIZONS),
+            fixed=tuple(f"H={h}" for h in SCALED_HORIZONS),
+            base_arm="H=1",
+            claim="a longer horizon, its search budget scaled with H, tracks better than the "
+            "one-step decision",
+            test_name="slope of mean tracking error (°) per decade of H over H = 1 and the "
+            "budget-scaled H = 3, 10, < 0",
+            test=_scaled_test,
+            what="The grid keeps CEM at 64 sequences × 3 iterations at every H, so a longer "
+            "horizon is also a weaker search (64 sequences for 10 decision variables). These "
+            "arms give H = 3 and H = 10 the same sequences per decision variable as H = 1's "
+            f"(samples {SCALED_HORIZONS[0] * BASE_SAMPLES} and "
+            f"{SCALED_HORIZONS[1] * BASE_SAMPLES}, elites scaled alike, 3 iterations) on "
+            "actuator A and the three references; H = 1 is shared with the grid. Cost, measured "
+            "per decision (N = 300, one core): H = 3 at 192 samples 1.8× and H = 10 at 640 "
+            "samples 6.8× the fixed-budget arm's decision time (≈ 0.5 s a decision at H = 10: "
+            "slower than the 0.1 s control period, so a budget a rig could not run in real "
+            "time); with the H = 10 runs at ~7 s, ≈ 50 s per scaled H = 10 run and ≈ 6 s per "
+            "scaled H = 3 run, ≈ 13 min of compute for the 30 runs at 5 seeds.",
+        ),
         also=SecondClaim(
             claim="H = 10 costs more compute per decision than H = 1",
             test_name="H=10 − H=1, compute per decision (ms), > 0",
@@ -647,6 +910,8 @@ BEYOND_LIST = [
             "controller.iterations=2",
         ),
         seeds=5,
+        cost_note="its 80 runs took 625 s of compute at 5 seeds (moment matching through "
+        "the exact GP dominates); 10 seeds would double that",
         beyond=True,
     ),
     Study(
@@ -682,7 +947,7 @@ BEYOND_LIST = [
                 ("model_time_s", "model learning (s per run)"),
             ),
         ),
-        seeds=5,
+        seeds=10,
         beyond=True,
         also=SecondClaim(
             claim="k = 2 lowers the model's one-step error",
@@ -756,7 +1021,7 @@ STUDY_LIST = [
         favourable="greater",
         extra=_sigma_extra,
         common=("actuator=A", RANDOM),
-        seeds=5,
+        seeds=10,
     ),
     Study(
         id="study-lambda",
@@ -790,7 +1055,7 @@ STUDY_LIST = [
         favourable="greater",
         extra=_lambda_extra,
         common=("actuator=A", *PAPER),
-        seeds=5,
+        seeds=10,
     ),
     Study(
         id="study-ilmpc",

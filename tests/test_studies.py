@@ -272,3 +272,170 @@ def test_every_claim_decides_by_declared_sesois_and_the_metrics_decider(fid: str
             assert e.kind == "t" and p.unit.startswith("°"), e.name
     if fig.study is None:
         assert claim.paper.startswith(("Fig.", "Table I"))
+
+
+# ---------------------------------------------------------------- held-out confirmation
+def _lambda_rows(effects: dict[tuple[str, str], float], seeds: int, seed: int) -> dict:
+    """Synthetic rows of study-lambda: per condition, λ=0.01's final error minus λ=0.1's is
+    ``effects`` (default 0) plus seeded noise of SD 0.3°."""
+    study = STUDIES["study-lambda"]
+    rng = np.random.default_rng(seed)
+    rows = {}
+    for r, c in study.conditions():
+        base = 2.0 + rng.normal(0.0, 0.5, seeds)
+        d = effects.get((r, c), 0.0) + rng.normal(0.0, 0.3, seeds)
+        rows[study.label(r, c, "λ=0.1")] = [_row(b) for b in base]
+        rows[study.label(r, c, "λ=0.01")] = [_row(b + x) for b, x in zip(base, d, strict=True)]
+    return rows
+
+
+def test_held_out_stage_confirms_exactly_the_surviving_conditions() -> None:
+    """Two conditions for the claim and one against survive Holm in the exploration; the
+    held-out figure runs exactly their arms at seeds 1000.., and the confirmation says which
+    replicate (one of the three here: the others' effects vanish on the fresh seeds)."""
+    study = STUDIES["study-lambda"]
+    conds = study.conditions()
+    effects = {conds[0]: 2.0, conds[3]: 1.5, conds[4]: -2.0}
+    claim = study.judge(_lambda_rows(effects, 10, 0))
+    survivors = study.survivors(claim)
+    assert survivors == [(conds[0], "for"), (conds[3], "for"), (conds[4], "against")]
+    fig = study.confirmation_figure([c for c, _ in survivors])
+    assert fig.seed_start == 1000 and fig.seeds == study.confirm_seeds >= 10
+    assert [label for label, _ in fig.runs] == [
+        study.label(r, c, a) for r, c in (conds[0], conds[3], conds[4]) for a, _ in study.arms
+    ]
+    grid = dict(study.figure().runs)  # the same overrides as the exploration's runs
+    assert all(grid[label] == ov for label, ov in fig.runs)
+    held = _lambda_rows({conds[0]: 2.0}, 10, 1)  # only the first effect is real
+    conf = study.confirm(claim, {label: held[label] for label, _ in fig.runs}, range(1000, 1010))
+    assert conf.conditions == (conds[0], conds[3], conds[4])
+    assert conf.explored == ("for", "for", "against")
+    assert conf.replicated == (True, False, False)
+    assert conf.word == "partly replicates"
+    assert len(conf.finding.decision.adjusted_p) == 3  # Holm over the confirmed ones only
+    s = conf.sentence()
+    assert s.startswith("1 of the 3 surviving condition(s) replicate at seeds 1000-1009")
+    assert f"{conds[0][0]}, {conds[0][1]} (for → for" in s
+    # every effect real on the fresh seeds: it replicates
+    held = _lambda_rows(effects, 10, 2)
+    conf = study.confirm(claim, {label: held[label] for label, _ in fig.runs}, range(1000, 1010))
+    assert conf.replicated == (True, True, True) and conf.word == "replicates"
+
+
+def test_a_study_with_no_surviving_condition_confirms_nothing() -> None:
+    study = STUDIES["study-lambda"]
+    claim = study.judge(_lambda_rows({}, 10, 3))
+    assert study.survivors(claim) == []
+    conf = study.confirm(claim)
+    assert conf.finding is None and conf.conditions == () and conf.replicated == ()
+    assert conf.word == "nothing to confirm" and "nothing to confirm" in conf.sentence()
+
+
+class _ConfirmFirst:
+    """A study whose first condition always counts as surviving (to run the held-out stage
+    in smoke mode, where 2 seeds decide nothing)."""
+
+    def __init__(self, study) -> None:
+        self.study = study
+
+    def figure(self):
+        import experiments.studies as studies
+
+        cls = type(
+            "AlwaysFirst",
+            (studies.Study,),
+            {"survivors": lambda s, claim: [(s.conditions()[0], "for")]},
+        )
+        fields = {f.name: getattr(self.study, f.name) for f in dataclasses.fields(self.study)}
+        return cls(**fields).figure()
+
+
+def test_the_seed_offset_reaches_the_held_out_runs(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The held-out stage runs at seeds 1000, 1001 (smoke: 2), each its own identity (the
+    seed is in the config), and the report has the held-out section and its runs."""
+    sid = "study-lambda"
+    study = dataclasses.replace(
+        STUDIES[sid], rows=STUDIES[sid].rows[:1], cols=STUDIES[sid].cols[:1]
+    )
+    monkeypatch.setitem(ENTRIES, sid, _ConfirmFirst(study).figure())
+    uri = new_store(tmp_path / "mlflow.db")
+    (res,) = run_figures(
+        [sid], ["smoke=true", f"mlflow.tracking_uri={uri}"], tmp_path / "out", seeds=2, jobs=1
+    )
+    assert res.claim is not None, res.failed
+    conf = res.confirmation
+    assert conf.seeds == (1000, 1001) and conf.conditions == (study.conditions()[0],)
+    for label, rows in res.held_rows.items():
+        assert [r["seed"] for r in rows] == [1000, 1001], label
+    for label, rows in res.rows.items():
+        assert [r["seed"] for r in rows] == [0, 1], label
+    held_keys = {k for ks in res.depends["held_out"]["runs"].values() for k in ks}
+    explored_keys = {k for ks in res.depends["runs"].values() for k in ks}
+    assert len(held_keys) == 4 and not held_keys & explored_keys
+    report = (tmp_path / "out" / f"{sid}.md").read_text()
+    assert "### Held-out confirmation (fresh seeds)" in report
+    assert f"**Held-out confirmation: {conf.word}.**" in report
+    assert "seeds 1000-1001 (n = 2)" in report
+    runs = tmp_path / "out" / sid / "held-out"
+    assert sorted(p.name for p in runs.glob("*/seed*")) == [
+        "seed1000",
+        "seed1000",
+        "seed1001",
+        "seed1001",
+    ]
+
+
+def test_the_scaled_budget_arms_have_h_times_the_base_samples() -> None:
+    """study-horizon's scaled arms: samples and elites H × the fixed budget (whose values
+    are the controller config's), on A's three references only, beside the grid."""
+    from experiments.studies import BASE_ELITES, BASE_SAMPLES
+
+    study = STUDIES["study-horizon"]
+    b = study.budget
+    fixed = compose_run(["actuator=A", "controller=pmoloc_mpc"])["controller"]
+    assert (fixed["samples"], fixed["elites"]) == (BASE_SAMPLES, BASE_ELITES)
+    fig = study.figure()
+    runs = dict(fig.runs)
+    grid = len(study.rows) * len(study.cols) * len(study.arms)
+    assert [label for label, _ in fig.runs[:grid]] == [
+        study.label(r, c, a) for r, _ in study.rows for c, _ in study.cols for a, _ in study.arms
+    ]
+    scaled = fig.runs[grid:]
+    assert len(scaled) == len(study.cols) * len(b.arms) and b.rows == ("A",)
+    for label, ov in scaled:
+        assert label.startswith("A · ")
+        cfg = compose_run([*fig.common, *ov])["controller"]
+        h = cfg["horizon"]
+        assert h in (3, 10)
+        assert cfg["samples"] == h * BASE_SAMPLES and cfg["elites"] == h * BASE_ELITES
+        assert cfg["iterations"] == fixed["iterations"]
+        same_h = runs[label.rsplit(" · ", 1)[0] + f" · H={h}"]
+        assert compose_run([*fig.common, *same_h])["controller"]["samples"] == BASE_SAMPLES
+
+
+def test_studies_run_at_ten_seeds_or_say_why_not() -> None:
+    from experiments.studies import MIN_SEEDS
+
+    for sid, study in STUDIES.items():
+        assert study.confirm_seeds >= MIN_SEEDS, sid
+        if study.seeds < MIN_SEEDS:
+            assert sid in ("study-horizon", "study-propagation") and "compute" in study.cost_note
+    for sid in ("study-sigma", "study-lambda", "study-history"):
+        assert STUDIES[sid].seeds >= MIN_SEEDS
+
+
+def test_runs_shared_at_some_seeds_only_are_named_with_those_seeds() -> None:
+    """An entry at 10 seeds whose first 5 runs are another's (at 5 seeds): both name the
+    sharing, the larger one with the seeds it shares."""
+
+    def task(fid: str, label: str, seed: int, key: str) -> Task:
+        return Task(fid, label, (), seed, "", "", False, identity={"key": key})
+
+    tasks = [task("fig3b", "σc=0.1", s, f"k{s}") for s in range(10)]
+    tasks += [task("study-sigma", "N=120 · latent · σc=0.1", s, f"k{s}") for s in range(5)]
+    tasks += [task("fig3b", "σc=1.0", s, f"other{s}") for s in range(10)]
+    shared = shared_runs(tasks)
+    assert shared["fig3b"] == {"σc=0.1": ["study-sigma: N=120 · latent · σc=0.1 (seeds 0-4)"]}
+    assert shared["study-sigma"] == {"N=120 · latent · σc=0.1": ["fig3b: σc=0.1"]}

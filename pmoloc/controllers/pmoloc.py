@@ -258,7 +258,7 @@ class PmolocController:
         else:
             mean, var = self.model.predict(x, U[:, None], outputs=(ANGLE,))
         cost, violation = self.predicted_costs(mean[:, 0], var[:, 0], r)
-        best = best_index(self._rank(*self._normalised(mean[:, 0], var[:, 0], r)), violation)
+        best = best_index(self._rank(*self._cost_args(mean[:, 0], var[:, 0], r)), violation)
         return float(U[best]), float(cost[best])
 
     def predicted_costs(
@@ -266,9 +266,9 @@ class PmolocController:
     ) -> tuple[np.ndarray, np.ndarray]:
         """Expected cost (eq. 9's ``E[C]``) and bound violation (deg) of predicted angles
         ``N(mu, s2)`` (deg, deg², any shape) for the target ``r``."""
-        return self._cost(*self._normalised(mu, s2, r)), self.bound_violation(mu)
+        return self._cost(*self._cost_args(mu, s2, r)), self.bound_violation(mu)
 
-    def _normalised(self, mu: np.ndarray, s2: np.ndarray, r: float) -> tuple:
+    def _cost_args(self, mu: np.ndarray, s2: np.ndarray, r: float) -> tuple:
         """The cost's arguments: mean, variance (without σn² for ``latent``) and target in
         normalised units, and σc."""
         c = self.config
