@@ -605,7 +605,8 @@ def held_out_lines(fig: Figure, result) -> list[str]:
         "The conditions were chosen after seeing the paper's figures fail, and the exploratory "
         "verdict above is judged on the seeds that found it. So every condition whose deciding "
         "test survived Holm there (for or against the claim) is run again at seeds "
-        f"{CONFIRM_START}.. (n = {study.confirm_seeds}; never used in the exploration), and "
+        f"{CONFIRM_START}.. (n = {len(held.seeds) or study.confirm_seeds}; never used in the "
+        "exploration), and "
         "the same test judged once more, Holm over the confirmed conditions at α = 0.05. A "
         "condition replicates when its test survives again on the same side.",
         "",

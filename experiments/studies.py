@@ -222,7 +222,7 @@ class Confirmation:
         """What the held-out stage found, in one line."""
         if self.finding is None:
             return (
-                "no condition survived Holm in the exploratory stage, so there is nothing "
+                "No condition survived Holm in the exploratory stage, so there is nothing "
                 "to confirm (no held-out runs)."
             )
         d = self.finding.decision

@@ -148,6 +148,11 @@ def test_every_study_runs_in_smoke_mode_and_writes_report_heatmap_and_finding(
     assert f"**Finding ({res.claim.verdict}).** {res.claim.finding.sentence}" in report
     assert parse_header(report)["seeds"] == "0-1" and parse_header(report)["smoke"] != "no"
     assert "### Conditions" in report and "[95 % CI]" in report
+    assert "**Below the 10-seed floor: underpowered.** This study runs at n = 2 seeds" in report
+    assert "### Held-out confirmation (fresh seeds)" in report
+    if STUDIES[sid].budget is not None:  # the budget-scaled arms, their own family, beside
+        assert "### Search budget scaled with the horizon" in report
+        assert "**Scaled budget (" in report and "A, sines: H=10, 640 samples − H=10" in report
     if STUDIES[sid].also is not None:  # a second claim on the same runs: its own sentence
         also = "**Also tested on the same runs (reported beside, not deciding).** "
         assert also + res.claim.note in report and res.claim.note.startswith(source)
@@ -378,6 +383,8 @@ def test_the_seed_offset_reaches_the_held_out_runs(
     assert "### Held-out confirmation (fresh seeds)" in report
     assert f"**Held-out confirmation: {conf.word}.**" in report
     assert "seeds 1000-1001 (n = 2)" in report
+    summary = (tmp_path / "out" / "summary.md").read_text()
+    assert f"| {conf.word} | 0-1 |" in summary  # the held-out column of the studies' table
     runs = tmp_path / "out" / sid / "held-out"
     assert sorted(p.name for p in runs.glob("*/seed*")) == [
         "seed1000",
