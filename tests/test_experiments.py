@@ -449,6 +449,8 @@ def test_summary_tables_the_verdicts_before_and_now(tmp_path: Path) -> None:
         .replace("**Finding (inconclusive).**", "**Finding (mixed).**")
         .replace(
             "<!-- /summary -->",
+            "\n**Held-out confirmation: partly replicates.** 1 of the 2 surviving "
+            "condition(s) replicate.\n"
             "\nBefore → now: reproduced → mixed — surviving results point "
             "both ways.\n<!-- /summary -->",
         )
@@ -459,7 +461,8 @@ def test_summary_tables_the_verdicts_before_and_now(tmp_path: Path) -> None:
     assert f"| [fig9b](fig9b.md) | reproduced | **inconclusive** | {why} |" in text
     assert "| [study-horizon](study-horizon.md) | reproduced | **mixed** | surviving" in text
     assert "| **inconclusive** (*underpowered*) | 0-9 |" in text
-    assert "| **mixed** | 0-4 | Nowhere: the claim of study-horizon. |" in text
+    assert "| **mixed** | partly replicates | 0-4 | Nowhere: the claim of study-horizon. |" in text
+    assert "| **inconclusive** | – | " in text  # a study report without a held-out stage
 
 
 def test_committed_reports_are_fresh() -> None:
