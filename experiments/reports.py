@@ -381,13 +381,29 @@ def verdict_line(claim: Claim) -> str:
     return f"**Verdict: {claim.verdict}.**{flag}"
 
 
+#: what a claim's test measures now that it did not before (the paper's words operationalised
+#: anew); the before → now line names it beside the verdict rule's reasons
+REDESIGNED: dict[str, str] = {
+    "fig3a": "measured on the step where tracking has converged, the noise-free surrogate beside",
+    "fig3b": "the saturating cost ranked in log space (at σc = 0.01 far candidates no longer tie)",
+    "fig3c": "steady-state error (the last second of each step), and the no-overshoot part tested",
+    "fig5": "the learning effect against a no-learning arm on one fixed reference",
+    "fig6": "the learning effect against a no-learning arm on one fixed reference",
+    "fig9e": "a fixed reference, so first and last commands are the same targets",
+    "study-sigma": "the saturating cost ranked in log space (σc = 0.01 no longer ties)",
+}
+
+
 def before_line(fid: str, claim: Claim) -> str:
     """The verdict under the former rule beside the new one, and why it is what it is."""
     old = BEFORE.get(fid)
     if old is None:
         return ""
     change = "unchanged" if old == claim.verdict else f"{old} → {claim.verdict}"
-    return f"Before → now: {change} — {change_reason(claim)}."
+    why = change_reason(claim)
+    if fid in REDESIGNED:
+        why = f"redesigned: {REDESIGNED[fid]}; {why}"
+    return f"Before → now: {change} — {why}."
 
 
 # ---------------------------------------------------------------- a figure's report
@@ -672,6 +688,7 @@ def render(fig: Figure, result, lines: list[str]) -> str:
             for p, raw, adj, role in zip(claim.primary, d.raw_p, d.adjusted_p, d.roles, strict=True)
         )
         + ".",
+        *(["", f"Seeds: {fig.seeds_why}."] if fig.seeds_why else []),
         *(["", before] if before else []),
         SUMMARY_END,
     ]
