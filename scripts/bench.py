@@ -32,6 +32,11 @@ Suites:
   search uses (``pilco_value``); and whole runs of the Fig. 9a workload (sim A, steps 66.3,
   114.6, 25.9, 114.4, 44.3, 56.6) at ``controller=pilco`` and ``controller=pilco_fast``
   (compute time, evaluations, mean tracking error; ``min(repeats, 3)`` runs each);
+* ``pilco_search``: one whole PILCO policy search at ``controller=pilco``'s settings (75 line
+  searches, 100 grid centres, H = 30; the dynamics GP fitted at its settings on N = 120
+  transitions of sim A, as Fig. 9a's first search), from the same initial policy each time:
+  wall and CPU time (the median of ``min(repeats, 3)`` searches after a warm-up one),
+  evaluations, CPU per evaluation, and the final cost (the same in every repeat);
 * ``mpc`` (:mod:`bench_mpc`): one decision of receding-horizon PMOLOC at N = 300, H = 10,
   CEM 64 x 3, for the mean, particles and moment-matching propagations, beside PMOLOC, and one
   moment-matched step of one sequence;
@@ -442,6 +447,33 @@ def suite_pilco(repeats: int) -> list[dict]:
     return rows
 
 
+def suite_pilco_search(repeats: int, N: int = 120) -> list[dict]:
+    from threadpoolctl import threadpool_limits
+
+    ctrl = pilco_experiment("pilco").controller
+    X, U, Y = random_data(N)
+    ctrl.learn(X, U, Y)
+    theta0, x0 = ctrl.theta.clone(), X[-1]
+    results = []
+    with threadpool_limits(1, user_api="blas"):  # as a run's process (pmoloc.numerics)
+        for _ in range(min(repeats, 3) + 1):  # the first is the warm-up
+            ctrl.theta = theta0.clone()
+            tic, cpu = time.perf_counter(), time.process_time()
+            out = ctrl.optimise(x0, PILCO_STEPS[0])
+            results.append((time.perf_counter() - tic, time.process_time() - cpu, out))
+    kept = results[1:]
+    if len({r[2].final_cost for r in results}) != 1:
+        raise RuntimeError("repeated PILCO searches from one start gave different costs")
+    out = kept[0][2]
+    cpu_s = statistics.median(r[1] for r in kept)
+    return [{
+        "suite": "pilco_search", "case": f"policy search, N={N}, controller=pilco",
+        "wall_s": statistics.median(r[0] for r in kept), "cpu_s": cpu_s,
+        "evaluations": out.evaluations, "cpu_ms_per_evaluation": 1e3 * cpu_s / out.evaluations,
+        "final_cost": out.final_cost,
+    }]  # fmt: skip
+
+
 SUITES = {  # "online" first: its peak memory is then the process's (ru_maxrss)
     "online": suite_online,
     "run": suite_run,
@@ -451,6 +483,7 @@ SUITES = {  # "online" first: its peak memory is then the process's (ru_maxrss)
     "sklearn": suite_sklearn,
     "candidates": suite_candidates,
     "pilco": suite_pilco,
+    "pilco_search": suite_pilco_search,  # one policy search at the baseline's settings
     "mpc": suite_mpc,  # receding-horizon PMOLOC's decision latency
     "startup": suite_startup,  # fresh interpreters: import, smoke run, multirun job overhead
 }
