@@ -450,12 +450,12 @@ def suite_pilco(repeats: int) -> list[dict]:
 def suite_pilco_search(repeats: int, N: int = 120) -> list[dict]:
     from threadpoolctl import threadpool_limits
 
-    ctrl = pilco_experiment("pilco").controller
-    X, U, Y = random_data(N)
-    ctrl.learn(X, U, Y)
-    theta0, x0 = ctrl.theta.clone(), X[-1]
     results = []
-    with threadpool_limits(1, user_api="blas"):  # as a run's process (pmoloc.numerics)
+    with threadpool_limits(1, user_api="blas"):  # as a run's process (pmoloc.numerics): the
+        ctrl = pilco_experiment("pilco").controller  # fit's rounding depends on the count
+        X, U, Y = random_data(N)
+        ctrl.learn(X, U, Y)
+        theta0, x0 = ctrl.theta.clone(), X[-1]
         for _ in range(min(repeats, 3) + 1):  # the first is the warm-up
             ctrl.theta = theta0.clone()
             tic, cpu = time.perf_counter(), time.process_time()
