@@ -551,12 +551,16 @@ def test_fused_policy_evaluation_matches_autograd_through_propagate(
     theta2 = ctrl.theta.clone().requires_grad_(True)
     loss, J = ctrl.objective(theta2, m0, S0, target)
     loss.backward()
-    # to 1e-9: the two paths sum the same terms in different orders through 12 steps, and
-    # K⁻¹'s large entries amplify the rounding (measured 1.8e-10 on one CPU, below 1e-10 on
-    # another: BLAS kernels differ)
-    assert float(loss.detach()) == pytest.approx(float(ref.detach()), rel=1e-9)
-    assert float(J.detach()) == pytest.approx(float(costs.sum().detach()), rel=1e-9)
-    assert float((theta2.grad - g_ref).abs().max()) <= 1e-8 * float(g_ref.abs().max())
+    # The two paths sum the same terms in different orders. Each step's second moment is a
+    # sum of N terms W_ij Q_ij, W holding K⁻¹: its rounding is up to N eps Σ|W ⊙ Q|, which
+    # cond(K) bounds relative to the moments, and H steps add up. So the tolerance is
+    # H N cond(K) eps (1.3e-6 here). Either path alone moves by 3e-8 (value) and 1.4e-7
+    # (gradient, of its largest entry) when the initial mean changes by a few ulps.
+    kappa = max(float(torch.linalg.cond(k)) for k in dyn_model.K_inv)
+    tol = cfg.horizon * dyn_model.num_points * kappa * torch.finfo(DT).eps
+    assert float(loss.detach()) == pytest.approx(float(ref.detach()), rel=tol)
+    assert float(J.detach()) == pytest.approx(float(costs.sum().detach()), rel=tol)
+    assert float((theta2.grad - g_ref).abs().max()) <= tol * float(g_ref.abs().max())
 
 
 # ----------------------------------------------------------------------------- config

@@ -6,7 +6,7 @@ per reference step. Written as torch operations (:func:`~pmoloc.models.moments.p
 30-step evaluation is ~3000 tiny operations whose autograd bookkeeping costs more than their
 arithmetic. :class:`TrajectoryValue` runs the same formulas in numpy -- the moments through
 :func:`~pmoloc.models.moments.se_moments_forward` and their closed-form vector-Jacobian
-products, the ``N x N`` work in torch -- forward over the horizon, then backward (reverse mode)
+products -- forward over the horizon, then backward (reverse mode)
 by hand, accumulating the policy's adjoints. :class:`PolicyValue` makes it one autograd node,
 so the policy's parametrisation (centres, targets, lengthscales -> the RBF network's weights)
 stays in torch. Tested against autograd of :func:`~pmoloc.models.moments.propagate` and
@@ -130,10 +130,6 @@ class TrajectoryValue:
         self.H, self.w2, self.objective = int(horizon), float(cost_width) ** 2, objective
         self.squash = _Squash(squash)
         self.noise = None if input_noise is None else np.diag(np.asarray(input_noise, float))
-        P, N = self.dyn[3].a.shape[0], self.dyn[0].shape[0]
-        E = self.dyn[2].shape[0]
-        self._work = torch.empty(P, N, N, dtype=torch.float64)  # reused storage (see
-        self._keep = torch.empty(self.H, P - E, N, N, dtype=torch.float64)  # se_moments_forward)
 
     def __call__(self, policy: tuple, m0: np.ndarray, S0: np.ndarray, target: float):
         """Evaluate from ``x_0 ~ N(m0, S0)`` towards the normalised angle ``target``.
@@ -162,7 +158,7 @@ class TrajectoryValue:
             Mj = np.append(m, Mu)
             Sj = np.empty((nx + 1, nx + 1))
             Sj[:nx, :nx], Sj[:nx, nx], Sj[nx, :nx], Sj[nx, nx] = S, q, q, Vu
-            Md, Vd, Cd, dc = se_moments_forward(Mj, Sj, Xd, bd, pd, self._work, self._keep[t])
+            Md, Vd, Cd, dc = se_moments_forward(Mj, Sj, Xd, bd, pd)
             SjCd = Sj @ Cd
             qd = SjCd[:nx]
             A = S + Vd + qd + qd.T

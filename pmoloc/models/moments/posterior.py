@@ -88,14 +88,24 @@ class Prepared:
     W: torch.Tensor | None  # P x N x N (full GP), None (mean-of-GP)
     offset: np.ndarray  # P, σf_a² (full GP) or POLICY_VAR_JITTER (mean-of-GP) where a = b
     scatter: np.ndarray  # E² x P, pair values -> symmetric E x E
-    left: np.ndarray  # P x N x (D+2) work arrays of the exponent's factors
-    right: np.ndarray
+    left: np.ndarray  # P x N x (D+2) work arrays of the exponent's factors: rows [2 uᵀT, ·, 1]
+    right: np.ndarray  # P x (D+2) x N: columns [v, 1, ·]
     vx: np.ndarray  # P x N x (D+1): [v, 1]
     ux: np.ndarray  # P x N x (D+1): [u, 1]
 
     @property
     def mean(self) -> bool:
         return self.W is None
+
+    @functools.cached_property
+    def W_np(self) -> np.ndarray:
+        """``W`` as a numpy array (a view of the tensor)."""
+        return self.W.numpy()
+
+    @functools.cached_property
+    def work(self) -> np.ndarray:
+        """``P x N x N`` storage for ``Q``, reused by every call of ``se_moments_forward``."""
+        return np.empty((len(self.a), self.left.shape[1], self.left.shape[1]))
 
     @functools.cached_property
     def outer3(self) -> np.ndarray:
@@ -145,7 +155,7 @@ class Prepared:
         il_a, il_b = iell2[a], iell2[b]
         sp = np.sqrt(il_a + il_b)
         log_sf2 = np.log(sf2)
-        left, right = np.ones((P, N, D + 2)), np.ones((P, N, D + 2))
+        left, right = np.ones((P, N, D + 2)), np.ones((P, D + 2, N))
         return Prepared(
             a=a,
             b=b,

@@ -17,28 +17,21 @@ def _sym(A: np.ndarray) -> np.ndarray:
     return 0.5 * (A + np.swapaxes(A, -1, -2))
 
 
-def _bmm(A, B) -> np.ndarray:
-    """Batched product, in torch (several times numpy's speed for these shapes)."""
-    A = A if torch.is_tensor(A) else torch.from_numpy(A)
-    return torch.bmm(A, B if torch.is_tensor(B) else torch.from_numpy(B)).numpy()
+def se_moments_forward(m, S, X, beta, pre: Prepared):
+    """The moments of :func:`gp_moments` in numpy, and what :func:`se_moments_backward` needs.
 
-
-def se_moments_forward(m, S, X, beta, pre: Prepared, work=None, keep_into=None):
-    """The moments of :func:`gp_moments` in numpy (the ``N x N`` work in torch), and what
-    :func:`se_moments_backward` needs.
-
-    The ``N x N`` work is three passes for every pair: the exponent (one batched product),
-    its ``exp``, and one product ``(W ⊙ Q) [v, 1]`` that gives the second moment and,
-    saved, the gradient's ``Σ_k (W ⊙ Q)_nk v_k``; for the pairs ``a = b`` the matrix is
-    symmetric and the gradient needs no further pass.
+    The ``N x N`` work is three passes for every pair, on storage the posterior keeps
+    (``pre.work``: a fresh multi-megabyte array per call costs page faults): the exponent (one
+    batched product), its ``exp``, and one product ``(W ⊙ Q) [v, 1]`` that gives the second
+    moment and, saved, the gradient's ``Σ_k (W ⊙ Q)_nk v_k``. For the pairs ``a = b`` the
+    matrix is symmetric and the gradient needs no further pass; for ``a < b`` the transposed
+    product ``(W ⊙ Q)ᵀ [u, 1]`` the gradient needs is taken here too, while ``W ⊙ Q`` is in
+    cache, so no ``N x N`` matrix outlives the call. The products are numpy's (its BLAS), whose
+    ``N x N`` by ``N x (D + 1)`` products run several times faster than torch's ``bmm``.
 
     Args:
         m: ``D`` mean, S: ``D x D`` symmetric covariance of the input; X: ``N x D`` inputs;
-        beta: ``E x N``; pre: ``Prepared.of`` the posterior (its lengthscales);
-        work: an optional ``P x N x N`` float64 tensor for ``Q`` (reused storage: a fresh
-        multi-megabyte array per call costs page faults); keep_into: an optional
-        ``(P − E) x N x N`` tensor that receives what the gradient needs (else a view of
-        ``work``: valid until it is reused).
+        beta: ``E x N``; pre: ``Prepared.of`` the posterior (its lengthscales).
 
     Returns:
         ``(M, V, C, cache)``: ``E``, ``E x E``, ``D x E`` arrays and the saved intermediates.
@@ -64,40 +57,35 @@ def se_moments_forward(m, S, X, beta, pre: Prepared, work=None, keep_into=None):
     left, right, vx = pre.left, pre.right, pre.vx
     left[:, :, :D] = 2.0 * UT
     left[:, :, D] = pre.ka0 - 0.5 * (pre.il_a @ nu2.T) + _sum(UT * U, -1)  # log k_a + uTu
-    right[:, :, :D] = vx[:, :, :D] = Vv
-    right[:, :, D + 1] = pre.kb0 - 0.5 * (pre.il_b @ nu2.T) + _sum(VT * Vv, -1)
-    tl, tr = torch.from_numpy(left), torch.from_numpy(right).transpose(1, 2)
-    if keep_into is not None and len(a) > E and not pre.mean:
-        # the pairs a < b straight into the caller's storage (no copy of an N x N matrix)
-        Qs = (
-            torch.bmm(tl[:E], tr[:E], out=None if work is None else work[:E]),
-            torch.bmm(tl[E:], tr[E:], out=keep_into),
-        )
-    else:
-        Qs = (torch.bmm(tl, tr, out=work),)
-    for q in Qs:
-        q.exp_()
-    Q = Qs[0]
+    right[:, :D] = np.swapaxes(Vv, 1, 2)  # right is P x (D+2) x N: rows [vᵀ, 1, log k_b + vTv]
+    vx[:, :, :D] = Vv
+    right[:, D + 1] = pre.kb0 - 0.5 * (pre.il_b @ nu2.T) + _sum(VT * Vv, -1)
+    Q = np.matmul(left, right, out=pre.work)
+    np.exp(Q, out=Q)
+    R2 = Qta = None
     if pre.mean:  # (β_a β_bᵀ ⊙ Q) x = β_a ⊙ Q (β_b ⊙ x)
-        R = _bmm(Q, beta[b][:, :, None] * vx)
+        R = Q @ (beta[b][:, :, None] * vx)
         Qb = R[:, :, D]  # Q β_b
         R = beta[a][:, :, None] * R
-        keep = Q[E:] if keep_into is None else keep_into.copy_(Q[E:])
+        if len(a) > E:  # pairs a < b: (β_a β_bᵀ ⊙ Q)ᵀ [u, 1], and Qᵀ β_a
+            ux = pre.ux
+            ux[:, :, :D] = U[E:]
+            R2 = np.swapaxes(Q[E:], 1, 2) @ (beta[a[E:]][:, :, None] * ux)
+            Qta = R2[:, :, D]
+            R2 = beta[b[E:]][:, :, None] * R2
     else:
         Qb = None
-        if len(Qs) == 2:
-            Qs[0].mul_(pre.W[:E])
-            keep = Qs[1].mul_(pre.W[E:])
-            R = np.concatenate([_bmm(Qs[0], vx[:E]), _bmm(keep, vx[E:])])
-        else:
-            WQ = Q.mul_(pre.W)
-            R = _bmm(WQ, vx)
-            keep = WQ[E:] if keep_into is None else keep_into.copy_(WQ[E:])
+        WQ = np.multiply(Q, pre.W_np, out=Q)
+        R = WQ @ vx
+        if len(a) > E:  # pairs a < b: (W ⊙ Q)ᵀ [u, 1]
+            ux = pre.ux
+            ux[:, :, :D] = U[E:]
+            R2 = np.swapaxes(WQ[E:], 1, 2) @ ux
     GV0, rs = R[:, :, :D], R[:, :, D]  # Σ_k (W ⊙ Q)_nk v_k, row sums
     ssum = _sum(rs, 1)
     V = (pre.scatter @ (rdet * ssum + pre.offset)).reshape(E, E) - M[:, None] * M[None, :]
     cache = (pre, S, nu, nu2, beta, iSL, tL, e, c, w, M, Ct, Gi, rdet, T, U, Vv, GV0, rs,
-             ssum, keep, Qb)  # fmt: skip
+             ssum, R2, Qb, Qta)  # fmt: skip
     return M, V, Ct.T, cache
 
 
@@ -109,7 +97,7 @@ def se_moments_backward(cache, gM, gV, gC, params: bool = True):
         ``params`` (a mean-of-GP only: a full GP's ``W`` holds ``K⁻¹``, a constant here).
     """
     (pre, S, nu, nu2, beta, iSL, tL, e, c, w, M, Ct, Gi, rdet, T, U, Vv, GV0, rs,
-     ssum, keep, Qb) = cache  # fmt: skip
+     ssum, R2, Qb, Qta) = cache  # fmt: skip
     a, b = pre.a, pre.b
     E, D = pre.ls.shape
     sp, al_a, al_b = pre.sp, pre.al_a, pre.al_b
@@ -124,16 +112,7 @@ def se_moments_backward(cache, gM, gV, gC, params: bool = True):
     g3 = gs[:, None, None]
     GV, r = g3 * GV0, gs[:, None] * rs
     GtU, cc = GV.copy(), r.copy()
-    Qta = None
-    if len(a) > E:  # pairs a < b: one more pass, (W ⊙ Q)ᵀ [u, 1]
-        ux = pre.ux
-        ux[:, :, :D] = U[E:]
-        if pre.mean:
-            R2 = _bmm(keep.transpose(1, 2), beta[a[E:]][:, :, None] * ux)
-            Qta = R2[:, :, D]  # Qᵀ β_a
-            R2 = beta[b[E:]][:, :, None] * R2
-        else:
-            R2 = _bmm(keep.transpose(1, 2), ux)
+    if R2 is not None:  # pairs a < b: (W ⊙ Q)ᵀ [u, 1], from the forward pass
         GtU[E:], cc[E:] = g3[E:] * R2[:, :, :D], gs[E:, None] * R2[:, :, D]
     rU, cV = r[:, :, None] * U, cc[:, :, None] * Vv
     gU = 2.0 * (rU + GV) @ T
