@@ -501,22 +501,29 @@ def test_a_non_finite_cost_stops_the_search_and_says_so(dyn_model, monkeypatch, 
 @pytest.mark.slow
 def test_the_policy_search_gives_the_same_bits_on_one_or_two_threads() -> None:
     """``controller.threads`` changes speed only: at the baseline's sizes (100 centres,
-    30 steps; two line searches, 200 data points: above torch's grain size, so two threads
-    do split the kernels) the optimised policy is bit for bit the same on one and on two
-    torch threads, on the CPU at hand."""
+    30 steps; two line searches, 300 data points: above torch's grain size and above the
+    size from which OpenBLAS splits a product, so two threads do split the kernels) the
+    optimised policy is bit for bit the same on one and on two torch and BLAS threads, on
+    the CPU at hand."""
+    from threadpoolctl import threadpool_info
+
     rng = np.random.default_rng(3)
-    X = rng.uniform(X_LOW, X_HIGH, (200, 2))
-    U = rng.uniform(0.0, 120.0, (200, 1))
+    X = rng.uniform(X_LOW, X_HIGH, (300, 2))
+    U = rng.uniform(0.0, 120.0, (300, 1))
     dyn_model = GPDynamicsModel(X_LOW, X_HIGH, [0.0], [120.0], GPConfig(noise_floor=1e-6))
-    dyn_model.fit(X, U, smooth_next(X, U) + rng.normal(0.0, 0.5, (200, 2)))
+    dyn_model.fit(X, U, smooth_next(X, U) + rng.normal(0.0, 0.5, (300, 2)))
     results = []
     before = torch.get_num_threads()
+    blas_before = [p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"]
     for threads in (1, 2):
         cfg = PilcoConfig(0.0, 120.0, 0.0, 130.0, line_searches=2, threads=threads)
         ctrl = PilcoController(cfg)
         ctrl._dynamics = SEPosterior.from_model(dyn_model)
         opt = ctrl.optimise(np.array([40.0, 30.0]), 70.0)
-        assert torch.get_num_threads() == before  # the setting is restored after the search
+        assert torch.get_num_threads() == before  # the settings are restored after the search
+        assert [p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"] == (
+            blas_before
+        )
         results.append((ctrl.theta.clone(), opt.final_cost, opt.evaluations))
     assert torch.equal(results[0][0], results[1][0]) and results[0][1:] == results[1][1:]
 

@@ -84,7 +84,7 @@ class PilcoConfig:
             the search never starts -- the one default that is not pilco-matlab's, see the
             module's notes and Fig. 9a's report).
         resolution: the valve's resolution, kPa (commands are rounded to it; 0 = no rounding).
-        threads: torch threads of the policy search (model learning always runs on one:
+        threads: torch and BLAS threads of the policy search (model learning always runs on one:
             its factorisations' rounding depends on the thread count), fixed per run and
             logged with its config (``controller.threads``); never chosen from the machine's
             load. Default 1: on two shared cores two threads are slower (spinning OpenMP
@@ -199,6 +199,16 @@ def _torch_threads(n: int):
     finally:
         if torch.get_num_threads() != before:
             torch.set_num_threads(before)
+
+
+@contextlib.contextmanager
+def _search_threads(n: int):
+    """Run the block with ``n`` torch threads and ``n`` threads of numpy's BLAS (the moments'
+    ``N x N`` products run there), then restore both settings."""
+    from threadpoolctl import threadpool_limits
+
+    with _torch_threads(n), threadpool_limits(n, user_api="blas"):
+        yield
 
 
 class PilcoController:
@@ -363,7 +373,7 @@ class PilcoController:
 
         status, reason = "optimised", ""
         try:
-            with _torch_threads(c.threads):
+            with _search_threads(c.threads):
                 minimize(
                     fun,
                     self.theta.numpy(),
