@@ -641,3 +641,18 @@ def test_zz_report_relative_errors() -> None:
     """Print the largest relative Monte-Carlo errors of this module (``pytest -s``)."""
     for name, rel in sorted(RELATIVE.items()):
         print(f"{name:28s} {rel:.2e}")
+
+
+def test_the_policy_weights_closed_form_gradient_passes_gradcheck() -> None:
+    """``β = K⁻¹ y`` and its closed-form gradient (:class:`OneThreadWeights`) against finite
+    differences, through a symmetric ``K(A) = A Aᵀ + I`` (the gradient is the symmetric one)."""
+    from pmoloc.models.moments.weights import OneThreadWeights
+
+    g = gen(5)
+    A = torch.randn(6, 6, generator=g, dtype=DT, requires_grad=True)
+    y = torch.randn(6, 1, generator=g, dtype=DT, requires_grad=True)
+
+    def weights(A, y):
+        return OneThreadWeights.apply(A @ A.T + torch.eye(6, dtype=DT), y)[0]
+
+    assert torch.autograd.gradcheck(weights, (A, y))

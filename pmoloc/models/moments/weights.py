@@ -29,23 +29,27 @@ def rbf_weights(K: torch.Tensor, targets: torch.Tensor) -> tuple[torch.Tensor, t
 
 
 class OneThreadWeights(torch.autograd.Function):
-    """The policy's weights ``K⁻¹ y`` and their gradient on one torch thread, whatever the
-    search's thread count: MKL's multi-threaded triangular solves (in the Cholesky solve's
-    backward) split their right-hand sides by thread and round differently, which made the
-    search's result depend on the thread count. Autograd's own formulas, run inside."""
+    """The policy's weights ``β = K⁻¹ y`` and their gradient on one torch thread, whatever the
+    search's thread count: MKL's multi-threaded triangular solves split their right-hand sides
+    by thread and round differently, which made the search's result depend on the thread
+    count. The gradient is the closed form (no autograd graph through the factorisation):
+    ``ȳ = K⁻¹ β̄`` (one more solve with the saved Cholesky factor) and
+    ``K̄ = −½ (ȳ βᵀ + β ȳᵀ)`` (``K`` symmetric; autograd's formulas give the same
+    symmetrised gradient through ``cholesky`` and ``cholesky_solve``)."""
 
     @staticmethod
     def forward(ctx, K, targets):  # noqa: D102
-        with one_thread(), torch.enable_grad():
-            Kd, td = K.detach().requires_grad_(), targets.detach().requires_grad_()
-            beta, info = rbf_weights(Kd, td)
-        ctx.graph = (Kd, td, beta)
+        with one_thread():
+            L, info = torch.linalg.cholesky_ex(K.detach())
+            beta = torch.cholesky_solve(targets.detach(), L)
+        ctx.save_for_backward(L, beta)
         ctx.mark_non_differentiable(info)
-        return beta.detach(), info
+        return beta, info
 
     @staticmethod
     def backward(ctx, g_beta, _g_info):  # noqa: D102
-        Kd, td, beta = ctx.graph
+        L, beta = ctx.saved_tensors
         with one_thread():
-            gK, gt = torch.autograd.grad(beta, (Kd, td), g_beta)
-        return gK, gt
+            gt = torch.cholesky_solve(g_beta, L)
+        gK = gt @ beta.T
+        return -0.5 * (gK + gK.T), gt
