@@ -14,7 +14,7 @@ _sum = np.add.reduce  # ndarray.sum without its Python wrapper (many small calls
 
 
 def _sym(A: np.ndarray) -> np.ndarray:
-    return 0.5 * (A + np.swapaxes(A, -1, -2))
+    return 0.5 * (A + A.swapaxes(-1, -2))
 
 
 def se_moments_forward(m, S, X, beta, pre: Prepared):
@@ -57,7 +57,7 @@ def se_moments_forward(m, S, X, beta, pre: Prepared):
     left, right, vx = pre.left, pre.right, pre.vx
     left[:, :, :D] = 2.0 * UT
     left[:, :, D] = pre.ka0 - 0.5 * (pre.il_a @ nu2.T) + _sum(UT * U, -1)  # log k_a + uTu
-    right[:, :D] = np.swapaxes(Vv, 1, 2)  # right is P x (D+2) x N: rows [vᵀ, 1, log k_b + vTv]
+    right[:, :D] = Vv.swapaxes(1, 2)  # right is P x (D+2) x N: rows [vᵀ, 1, log k_b + vTv]
     vx[:, :, :D] = Vv
     right[:, D + 1] = pre.kb0 - 0.5 * (pre.il_b @ nu2.T) + _sum(VT * Vv, -1)
     Q = np.matmul(left, right, out=pre.work)
@@ -70,7 +70,7 @@ def se_moments_forward(m, S, X, beta, pre: Prepared):
         if len(a) > E:  # pairs a < b: (β_a β_bᵀ ⊙ Q)ᵀ [u, 1], and Qᵀ β_a
             ux = pre.ux
             ux[:, :, :D] = U[E:]
-            R2 = np.swapaxes(Q[E:], 1, 2) @ (beta[a[E:]][:, :, None] * ux)
+            R2 = Q[E:].swapaxes(1, 2) @ (beta[a[E:]][:, :, None] * ux)
             Qta = R2[:, :, D]
             R2 = beta[b[E:]][:, :, None] * R2
     else:
@@ -80,7 +80,7 @@ def se_moments_forward(m, S, X, beta, pre: Prepared):
         if len(a) > E:  # pairs a < b: (W ⊙ Q)ᵀ [u, 1]
             ux = pre.ux
             ux[:, :, :D] = U[E:]
-            R2 = np.swapaxes(WQ[E:], 1, 2) @ ux
+            R2 = WQ[E:].swapaxes(1, 2) @ ux
     GV0, rs = R[:, :, :D], R[:, :, D]  # Σ_k (W ⊙ Q)_nk v_k, row sums
     ssum = _sum(rs, 1)
     V = (pre.scatter @ (rdet * ssum + pre.offset)).reshape(E, E) - M[:, None] * M[None, :]
@@ -117,9 +117,9 @@ def se_moments_backward(cache, gM, gV, gC, params: bool = True):
     rU, cV = r[:, :, None] * U, cc[:, :, None] * Vv
     gU = 2.0 * (rU + GV) @ T
     gVv = 2.0 * (cV + GtU) @ T
-    Ut, Vt = np.swapaxes(U, 1, 2), np.swapaxes(Vv, 1, 2)
+    Ut, Vt = U.swapaxes(1, 2), Vv.swapaxes(1, 2)
     UGV = Ut @ GV
-    gT = Ut @ rU + Vt @ cV + UGV + np.swapaxes(UGV, 1, 2)
+    gT = Ut @ rU + Vt @ cV + UGV + UGV.swapaxes(1, 2)
     # T = ½ (I − G⁻¹): dT = ½ G⁻¹ dG G⁻¹; |G|^-½: −½ |G|^-½ G⁻¹; G = P^½ S P^½ + I
     gG = 0.5 * Gi @ gT @ Gi - 0.5 * (gs * ssum)[:, None, None] * Gi
     gS = _sum(pre.spsp * gG, 0)
@@ -136,7 +136,7 @@ def se_moments_backward(cache, gM, gV, gC, params: bool = True):
     gnu += _sum(w[:, :, None] * iSLgC[:, None, :] - wh[:, :, None] * tL, 0)
     gSL = _sym(
         -0.5 * phi[:, None, None] * iSL
-        + 0.5 * np.swapaxes(tL, 1, 2) @ (wh[:, :, None] * tL)
+        + 0.5 * tL.swapaxes(1, 2) @ (wh[:, :, None] * tL)
         - iSLgC[:, :, None] * Ct[:, None, :]
     )
     gS = _sym(gS + _sum(gSL, 0))
