@@ -525,17 +525,24 @@ def test_a_non_finite_cost_stops_the_search_and_says_so(dyn_data, monkeypatch, c
 @pytest.mark.slow
 def test_the_policy_search_gives_the_same_bits_on_one_or_two_threads() -> None:
     """``controller.threads`` changes speed only: at the baseline's sizes (100 centres,
-    30 steps; two line searches, 200 data points: above torch's grain size, so two threads
-    do split the kernels) the optimised policy is bit for bit the same on one and on two
-    torch threads, on the CPU at hand."""
-    data = noisy_transitions(200, seed=3)
+    30 steps; two line searches, 300 data points: above torch's grain size and above the
+    size from which OpenBLAS splits a product, so two threads do split the kernels) the
+    optimised policy is bit for bit the same on one and on two torch and BLAS threads, on
+    the CPU at hand."""
+    from threadpoolctl import threadpool_info
+
+    data = noisy_transitions(300, seed=3)
     results = []
     before = torch.get_num_threads()
+    blas_before = [p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"]
     for threads in (1, 2):
         cfg = PilcoConfig(0.0, 120.0, 0.0, 130.0, line_searches=2, threads=threads)
         ctrl = learned(cfg, data)  # (the fit runs on one thread either way)
         opt = ctrl.optimise(np.array([40.0, 30.0]), 70.0)
-        assert torch.get_num_threads() == before  # the setting is restored after the search
+        assert torch.get_num_threads() == before  # the settings are restored after the search
+        assert [p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"] == (
+            blas_before
+        )
         results.append((ctrl.theta.clone(), opt.final_cost, opt.evaluations))
     assert torch.equal(results[0][0], results[1][0]) and results[0][1:] == results[1][1:]
 
@@ -583,12 +590,16 @@ def test_fused_policy_evaluation_matches_autograd_through_propagate(
     theta2 = ctrl.theta.clone().requires_grad_(True)
     loss, J = ctrl.objective(theta2, m0, S0, target)
     loss.backward()
-    # to 1e-9: the two paths sum the same terms in different orders through 12 steps, and
-    # K⁻¹'s large entries amplify the rounding (measured 1.8e-10 on one CPU, below 1e-10 on
-    # another: BLAS kernels differ)
-    assert float(loss.detach()) == pytest.approx(float(ref.detach()), rel=1e-9)
-    assert float(J.detach()) == pytest.approx(float(costs.sum().detach()), rel=1e-9)
-    assert float((theta2.grad - g_ref).abs().max()) <= 1e-8 * float(g_ref.abs().max())
+    # The two paths sum the same terms in different orders. Each step's second moment is a
+    # sum of N terms W_ij Q_ij, W holding K⁻¹: its rounding is up to N eps Σ|W ⊙ Q|, which
+    # cond(K) bounds relative to the moments, and H steps add up. So the tolerance is
+    # H N cond(K) eps (1.3e-6 here). Either path alone moves by 3e-8 (value) and 1.4e-7
+    # (gradient, of its largest entry) when the initial mean changes by a few ulps.
+    kappa = max(float(torch.linalg.cond(k)) for k in dyn_model.K_inv)
+    tol = cfg.horizon * dyn_model.num_points * kappa * torch.finfo(DT).eps
+    assert float(loss.detach()) == pytest.approx(float(ref.detach()), rel=tol)
+    assert float(J.detach()) == pytest.approx(float(costs.sum().detach()), rel=tol)
+    assert float((theta2.grad - g_ref).abs().max()) <= tol * float(g_ref.abs().max())
 
 
 # ----------------------------------------------------------------------------- config
@@ -689,3 +700,18 @@ def test_sobol_centres_do_not_depend_on_the_processs_default_dtype() -> None:
     assert torch.equal(in32, in64)
     centres = in64[: 10 * 2]
     assert not torch.equal(centres, centres.float().double())  # float64 bits beyond float32's
+
+
+def test_the_policy_weights_closed_form_gradient_passes_gradcheck() -> None:
+    """``β = K⁻¹ y`` and its closed-form gradient (:class:`OneThreadWeights`) against finite
+    differences, through a symmetric ``K(A) = A Aᵀ + I`` (the gradient is the symmetric one)."""
+    from pmoloc.models.moments.weights import OneThreadWeights
+
+    g = gen(5)
+    A = torch.randn(6, 6, generator=g, dtype=DT, requires_grad=True)
+    y = torch.randn(6, 1, generator=g, dtype=DT, requires_grad=True)
+
+    def weights(A, y):
+        return OneThreadWeights.apply(A @ A.T + torch.eye(6, dtype=DT), y)[0]
+
+    assert torch.autograd.gradcheck(weights, (A, y))
