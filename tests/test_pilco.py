@@ -556,7 +556,7 @@ def test_the_search_thread_count_is_a_fixed_positive_setting() -> None:
 
 @pytest.mark.parametrize(("objective", "noise"), [("linear", False), ("log", True)])
 def test_fused_policy_evaluation_matches_autograd_through_propagate(
-    dyn_data, objective: str, noise: bool
+    dyn_data, dyn_model, objective: str, noise: bool
 ) -> None:
     """The policy search's fused value and gradient (:mod:`pilco_value`) equal autograd
     through the torch moment matching (:meth:`PilcoController.predict_trajectory`), with and
@@ -595,6 +595,7 @@ def test_fused_policy_evaluation_matches_autograd_through_propagate(
     # cond(K) bounds relative to the moments, and H steps add up. So the tolerance is
     # H N cond(K) eps (1.3e-6 here). Either path alone moves by 3e-8 (value) and 1.4e-7
     # (gradient, of its largest entry) when the initial mean changes by a few ulps.
+    # (dyn_model is fitted on dyn_data with the controller's options: the same model.)
     kappa = max(float(torch.linalg.cond(k)) for k in dyn_model.K_inv)
     tol = cfg.horizon * dyn_model.num_points * kappa * torch.finfo(DT).eps
     assert float(loss.detach()) == pytest.approx(float(ref.detach()), rel=tol)
