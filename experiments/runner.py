@@ -385,19 +385,25 @@ def run_figures(
             if ended[fid] == counts[fid] and ENTRIES[fid].study is not None:
                 explored[fid] = records[fid]  # judged, and its survivors confirmed, below
             elif ended[fid] == counts[fid]:
-                results[fid] = finish_figure(
-                    ENTRIES[fid],
-                    records[fid],
-                    errors[fid],
-                    parents[fid],
-                    out_root,
-                    wall_s=sum(r.wall_s for r in records[fid]),
-                    smoke=smoke,
-                    depends=depends[fid],
-                    hits=hit_counts[fid],
-                    shared=sharing.get(fid, {}),
-                    scope=tuple(ids),
-                )
+                finish(fid)
+
+    def finish(fid: str, confirmation: tuple | None = None) -> None:
+        """Judge and write figure ``fid`` (a study: with its held-out stage's records)."""
+        extra = [] if confirmation is None else confirmation[1]
+        results[fid] = finish_figure(
+            ENTRIES[fid],
+            records[fid],
+            errors[fid],
+            parents[fid],
+            out_root,
+            wall_s=sum(r.wall_s for r in records[fid] + extra),
+            smoke=smoke,
+            depends=depends[fid],
+            hits=hit_counts[fid] + sum(r.cached for r in extra),
+            shared=sharing.get(fid, {}),
+            scope=tuple(ids),
+            confirmation=confirmation,
+        )
 
     explored: dict[str, list[Record]] = {}
     try:
@@ -413,20 +419,7 @@ def run_figures(
             explored, errors, depends, overrides, out_root, store, jobs, smoke, parents, CONF_DIR
         )
         for fid in explored:
-            results[fid] = finish_figure(
-                ENTRIES[fid],
-                records[fid],
-                errors[fid],
-                parents[fid],
-                out_root,
-                wall_s=sum(r.wall_s for r in records[fid] + held[fid][1]),
-                smoke=smoke,
-                depends=depends[fid],
-                hits=hit_counts[fid] + sum(r.cached for r in held[fid][1]),
-                shared=sharing.get(fid, {}),
-                scope=tuple(ids),
-                confirmation=held[fid],
-            )
+            finish(fid, held[fid])
     except BaseException as exc:
         for fid, parent in parents.items():
             if fid not in results:
