@@ -1,4 +1,4 @@
-"""The mechanism studies (experiments/studies.py) and the paper's protocol of the figures:
+"""The mechanism studies (experiments/studies/) and the paper's protocol of the figures:
 listed entries, the finding's sentence on synthetic results, a smoke run of every study, Fig. 9b's
 random and grid rows."""
 
