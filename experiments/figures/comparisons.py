@@ -23,6 +23,9 @@ from pmoloc.analysis import stats, verdicts
 
 
 def claim_better(a: str, b: str, extra: Sequence[str] = (), note: str = "", paper: str = ""):
+    """fig9a, fig9d: ``a`` tracks better than ``b`` (their paired mean tracking error, < 0);
+    ``extra`` runs compared with ``b`` beside, and ``a``'s compute time."""
+
     def claim(rows: Rows) -> Claim:
         def diff(x: str, key: str) -> Test:
             timing = key == "compute_time_s"
@@ -109,6 +112,8 @@ def claim_candidates(rows: Rows) -> Claim:
 
 
 def claim_iterations(rows: Rows) -> Claim:
+    """fig9c: PMOLOC reaches ε in fewer iterations than ILMPC (log-rank of censored
+    iterations to the first hit)."""
     p, i = "PMOLOC", "ILMPC (reconstruction)"
     return Claim(
         "ILMPC needs more iterations than PMOLOC to reach ε.",

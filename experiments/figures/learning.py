@@ -105,6 +105,9 @@ def claim_learning(paper: str, what: str, first: int, last: int) -> Callable[[Ro
 
 
 def claim_fig9e(rows: Rows) -> Claim:
+    """fig9e: the last two commands are tracked better than the first two (the same
+    targets); the learning effect against the frozen model beside."""
+
     def first(row: Row) -> float:
         return float(np.mean(iteration_values(row, "tracking_error")[:2]))
 

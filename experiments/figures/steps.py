@@ -96,6 +96,8 @@ def _fig3a_parts(rows: Rows, label: str) -> tuple[Primary, Primary, str]:
 
 
 def claim_fig3a(rows: Rows) -> Claim:
+    """fig3a: at the converged step, settling < 2 s and overshoot < 5 % (a conjunction);
+    the noise-free surrogate beside."""
     over, settle, missing = _fig3a_parts(rows, "PMOLOC")
     beside: list[Test] = [
         Test(
@@ -144,6 +146,7 @@ def claim_fig3a(rows: Rows) -> Claim:
 
 
 def claim_sigma(rows: Rows) -> Claim:
+    """fig3b: the overshoot's slope per decade of σc is positive."""
     return Claim(
         "a larger cost width σc gives more overshoot (and oscillation); 0.1 was chosen.",
         (slope_primary("overshoot", rows, "overshoot_pct", "greater", True, "overshoot (%)"),),
@@ -159,6 +162,8 @@ def claim_sigma(rows: Rows) -> Claim:
 
 
 def claim_lambda(rows: Rows) -> Claim:
+    """fig3c: λ = 0.01 has no overshoot but a larger steady-state error than λ = 0.1, and
+    the overshoot grows with λ (a conjunction)."""
     lo, mid, _ = rows
     a = per_seed(rows, lo, lambda r: run_mean(r, "steady_state_error"))
     b = per_seed(rows, mid, lambda r: run_mean(r, "steady_state_error"))
@@ -200,6 +205,7 @@ def claim_lambda(rows: Rows) -> Claim:
 
 
 def claim_fig7(rows: Rows) -> Claim:
+    """fig7: the mean tracking error of a varying reference is below 5°."""
     err = values(rows, "C varying", "mean_tracking_error")
     return Claim(
         "satisfactory tracking of steps, sines and ramps (mean error < 5°).",
@@ -209,6 +215,8 @@ def claim_fig7(rows: Rows) -> Claim:
 
 
 def claim_fig8(rows: Rows) -> Claim:
+    """fig8: blocked at 30°, the worst relative error of the last two commands is below 5 %."""
+
     def worst_last_two(row: Row) -> float:
         return max(it["relative_error"] for it in row["iterations"][-2:])
 

@@ -25,6 +25,7 @@ DEPENDS = "depends.json"  #: a report's dependency record, in its figure directo
 def provenance_lines(
     seeds: Sequence[int], wall_s: float, n_runs: int, smoke: bool, depends: str = "", hits: int = 0
 ) -> list[str]:
+    """The header's ``key: value`` lines of a report generated now from ``seeds``."""
     ids = tree_ids()
     dirty = dirty_paths(CODE_DIRS) or []
     now = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")

@@ -37,6 +37,7 @@ MODEL = (
 
 
 def fmt_num(x: float | None, digits: int = 2) -> str:
+    """A number to ``digits`` decimals; ``–`` for a missing or non-finite one."""
     return "–" if x is None or not math.isfinite(x) else f"{x:.{digits}f}"
 
 
@@ -51,13 +52,13 @@ def _cell(s: stats.Summary, digits: int, n_all: int, paper: float | None = None)
 
 
 def seed_range(seeds: Sequence[int]) -> str:
+    """Seeds as a range (``0-9``) when contiguous, else listed (``0,2,5``)."""
     seeds = sorted(seeds)
     if seeds == list(range(seeds[0], seeds[-1] + 1)):
         return f"{seeds[0]}-{seeds[-1]}" if len(seeds) > 1 else str(seeds[0])
     return ",".join(map(str, seeds))
 
 
-# ---------------------------------------------------------------- tables
 def runs_table(fig: Figure, rows: dict[str, list[dict]], keys=COLUMNS) -> str:
     """One row per run: ``mean ± std [95 % CI]`` of each metric over seeds, the paper's beside."""
     head = ["run", "n"] + [title for _, title, _ in keys]
@@ -161,6 +162,7 @@ def tests_table(claim: Claim, timing: bool = False) -> str:
 
 
 def fmt_p(x: float) -> str:
+    """A p-value: two significant digits below 0.001, else three decimals."""
     if not math.isfinite(x):
         return "–"
     return f"{x:.2g}" if x < 0.001 else f"{x:.3f}"

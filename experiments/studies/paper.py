@@ -28,6 +28,9 @@ SURROGATE_RANDOM_INIT = ("plant=gp_surrogate", "plant.init_dataset=null")  # N r
 
 
 def mean_error_diff(a: str, b: str) -> Callable[[Rows], Primary]:
+    """The deciding test that ``a`` tracks better than ``b``: their paired mean tracking
+    error, < 0."""
+
     def test(rows: Rows) -> Primary:
         ea, eb = values(rows, a, "mean_tracking_error"), values(rows, b, "mean_tracking_error")
         return primary(
