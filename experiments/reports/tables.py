@@ -27,8 +27,8 @@ TIMES = (
     ("model_time_s", "model (s)", 2),
     ("policy_time_s", "policy (s)", 2),
 )
-#: the model's held-out one-step scores, run means (pmoloc.analysis.diagnostics); absent without a
-# model
+#: the model's held-out one-step scores, run means (pmoloc.analysis.diagnostics); absent
+#: without a model
 MODEL = (
     ("model_coverage95_mean", "95 % coverage", 3),
     ("model_nlpd_mean", "NLPD (nats)", 2),
