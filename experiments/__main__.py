@@ -279,7 +279,9 @@ def run_main(request: Request) -> int:
 
     print(summary_of_results(results))
     hits = sum(r.hits for r in results)
-    total = sum(len(r.seeds) * len(r.figure.runs) for r in results)
+    total = sum(  # a study's held-out runs count too: they are looked up like the rest
+        len(r.seeds) * len(r.figure.runs) + sum(map(len, r.held_rows.values())) for r in results
+    )
     if cache:
         print(f"run cache: {hits} of {total} runs read from {cache}")
     else:
