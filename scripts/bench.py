@@ -80,11 +80,15 @@ def a_controller(
 ) -> PmolocController:
     return PmolocController(
         PmolocConfig(
-            u_min=0.0, u_max=120.0, x_min=0.0, x_max=130.0, num_candidates=M,
+            u_min=0.0,
+            u_max=120.0,
+            x_min=0.0,
+            x_max=130.0,
+            num_candidates=M,
             candidates=candidates,
         ),
         model,
-    )  # fmt: skip
+    )
 
 
 def random_data(N: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -119,13 +123,16 @@ def suite_run(repeats: int) -> list[dict]:
             ref = RandomSteps(10, 3.0, 0.0, 130.0, seed=0).segments(0.1)
             results.append(run_closed_loop(plant, a_controller(M), ref, LoopConfig(seed=0)))
         m = [r.metrics for r in results[1:]]  # first run is the warm-up
-        rows.append({
-            "suite": "run", "case": f"sim A, M={M}",
-            "compute_s": statistics.median(x.compute_time_s for x in m),
-            "model_s": statistics.median(x.model_time_s for x in m),
-            "policy_s": statistics.median(x.policy_time_s for x in m),
-            "mean_error_deg": m[0].mean_tracking_error,
-        })  # fmt: skip
+        rows.append(
+            {
+                "suite": "run",
+                "case": f"sim A, M={M}",
+                "compute_s": statistics.median(x.compute_time_s for x in m),
+                "model_s": statistics.median(x.model_time_s for x in m),
+                "policy_s": statistics.median(x.policy_time_s for x in m),
+                "mean_error_deg": m[0].mean_tracking_error,
+            }
+        )
     return rows
 
 
@@ -141,8 +148,14 @@ def suite_decision(repeats: int) -> list[dict]:
             # decision cache keeps the last state's solves: one state repeated would skip them)
             t = median_time(lambda: [ctrl.act(x, 60.0) for x in xs], repeats) / 20
             case = f"N={N}, M={M}" + (" (exact, max_points=None)" if model else "")
-            rows.append({"suite": "decision", "case": case, "points": ctrl.model.num_points,
-                         "time_ms": 1e3 * t})  # fmt: skip
+            rows.append(
+                {
+                    "suite": "decision",
+                    "case": case,
+                    "points": ctrl.model.num_points,
+                    "time_ms": 1e3 * t,
+                }
+            )
     return rows
 
 
@@ -164,21 +177,32 @@ def suite_candidates(repeats: int) -> list[dict]:
     rows, compute = [], {}
     for (kind, M), m in metrics.items():
         compute[(kind, M)] = statistics.median(x.compute_time_s for x in m)
-        rows.append({
-            "suite": "candidates", "case": f"run sim A, {kind} M={M}",
-            "compute_s": compute[(kind, M)],
-            "model_s": statistics.median(x.model_time_s for x in m),
-            "policy_s": statistics.median(x.policy_time_s for x in m),
-            "decision_ms": float("nan"), "mean_error_deg": m[0].mean_tracking_error,
-        })  # fmt: skip
+        rows.append(
+            {
+                "suite": "candidates",
+                "case": f"run sim A, {kind} M={M}",
+                "compute_s": compute[(kind, M)],
+                "model_s": statistics.median(x.model_time_s for x in m),
+                "policy_s": statistics.median(x.policy_time_s for x in m),
+                "decision_ms": float("nan"),
+                "mean_error_deg": m[0].mean_tracking_error,
+            }
+        )
     for label, num, den in (
         ("ratio random M=1200 / random M=12", ("random", 1200), ("random", 12)),
         ("ratio random M=120 / grid M=120", ("random", 120), ("grid", 120)),
     ):
-        rows.append({"suite": "candidates", "case": label,
-                     "compute_s": compute[num] / compute[den], "model_s": float("nan"),
-                     "policy_s": float("nan"), "decision_ms": float("nan"),
-                     "mean_error_deg": float("nan")})  # fmt: skip
+        rows.append(
+            {
+                "suite": "candidates",
+                "case": label,
+                "compute_s": compute[num] / compute[den],
+                "model_s": float("nan"),
+                "policy_s": float("nan"),
+                "decision_ms": float("nan"),
+                "mean_error_deg": float("nan"),
+            }
+        )
     for N in (300, 1000):
         X, U, Y = random_data(N)
         for kind, M in [("random", m) for m in (12, 120, 1200, 5000)] + [("grid", 120)]:
@@ -187,10 +211,17 @@ def suite_candidates(repeats: int) -> list[dict]:
             xs = X[N // 2 : N // 2 + 20]  # a new state each decision, as in a loop (the
             # decision cache keeps the last state's solves: one state repeated would skip them)
             t = median_time(lambda: [ctrl.act(x, 60.0) for x in xs], repeats) / 20
-            rows.append({"suite": "candidates", "case": f"decision N={N}, {kind} M={M}",
-                         "compute_s": float("nan"), "model_s": float("nan"),
-                         "policy_s": float("nan"), "decision_ms": 1e3 * t,
-                         "mean_error_deg": float("nan")})  # fmt: skip
+            rows.append(
+                {
+                    "suite": "candidates",
+                    "case": f"decision N={N}, {kind} M={M}",
+                    "compute_s": float("nan"),
+                    "model_s": float("nan"),
+                    "policy_s": float("nan"),
+                    "decision_ms": 1e3 * t,
+                    "mean_error_deg": float("nan"),
+                }
+            )
     return rows
 
 
@@ -250,24 +281,35 @@ def suite_online(repeats: int, minutes: float = 60.0, window_min: float = 10.0) 
         its = slice(w * it_per_window, (w + 1) * it_per_window)
         a = act[w * steps_per_window : (w + 1) * steps_per_window]
         lw = learn[its]
-        rows.append({
-            "suite": "online", "case": f"{w * window_min:.0f}-{(w + 1) * window_min:.0f} min",
-            "decision_p50_ms": 1e3 * np.percentile(a, 50),
-            "decision_p99_ms": 1e3 * np.percentile(a, 99),
-            "learning_p50_ms": 1e3 * np.percentile(lw, 50),
-            "learning_p99_ms": 1e3 * np.percentile(lw, 99),
-            "data": int(points[its][-1]), "gp_points": max(gp_points[its]),
-            "rss_mb": max(rss[its]),
-            "error_deg": float(errors[its].mean()),
-        })  # fmt: skip
+        rows.append(
+            {
+                "suite": "online",
+                "case": f"{w * window_min:.0f}-{(w + 1) * window_min:.0f} min",
+                "decision_p50_ms": 1e3 * np.percentile(a, 50),
+                "decision_p99_ms": 1e3 * np.percentile(a, 99),
+                "learning_p50_ms": 1e3 * np.percentile(lw, 50),
+                "learning_p99_ms": 1e3 * np.percentile(lw, 99),
+                "data": int(points[its][-1]),
+                "gp_points": max(gp_points[its]),
+                "rss_mb": max(rss[its]),
+                "error_deg": float(errors[its].mean()),
+            }
+        )
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    rows.append({"suite": "online", "case": f"whole run ({wall:.0f} s wall)",
-                 "decision_p50_ms": 1e3 * np.percentile(act, 50),
-                 "decision_p99_ms": 1e3 * np.percentile(act, 99),
-                 "learning_p50_ms": 1e3 * np.percentile(learn, 50),
-                 "learning_p99_ms": 1e3 * np.percentile(learn, 99),
-                 "data": int(points[-1]), "gp_points": ctrl.inner.model.num_points,
-                 "rss_mb": peak, "error_deg": float(errors.mean())})  # fmt: skip
+    rows.append(
+        {
+            "suite": "online",
+            "case": f"whole run ({wall:.0f} s wall)",
+            "decision_p50_ms": 1e3 * np.percentile(act, 50),
+            "decision_p99_ms": 1e3 * np.percentile(act, 99),
+            "learning_p50_ms": 1e3 * np.percentile(learn, 50),
+            "learning_p99_ms": 1e3 * np.percentile(learn, 99),
+            "data": int(points[-1]),
+            "gp_points": ctrl.inner.model.num_points,
+            "rss_mb": peak,
+            "error_deg": float(errors.mean()),
+        }
+    )
     # rss_mb: per window the largest resident size after an iteration; whole run: the
     # process's peak (ru_maxrss, which includes any suite run before this one)
     return rows
@@ -289,28 +331,43 @@ def suite_learning(repeats: int) -> list[dict]:
             model.fit(X[: N + 30], U[: N + 30], Y[: N + 30])
 
         warm = median_time(refit, repeats)
-        rows.append({"suite": "learning", "case": f"N={N}", "gp_points": model.num_points,
-                     "refit_ms": 1e3 * warm, "cold_fit_ms": 1e3 * cold})  # fmt: skip
+        rows.append(
+            {
+                "suite": "learning",
+                "case": f"N={N}",
+                "gp_points": model.num_points,
+                "refit_ms": 1e3 * warm,
+                "cold_fit_ms": 1e3 * cold,
+            }
+        )
     return rows
 
 
 def suite_budget(repeats: int, minutes: float = 5.0) -> list[dict]:
     """One run each (``repeats`` unused): the default budget vs all data, same reference."""
     rows = []
-    for label, model in (("max_points=1000 (default)", None),
-                         ("max_points=None (all data)", GPConfig(max_points=None))):  # fmt: skip
+    for label, model in (
+        ("max_points=1000 (default)", None),
+        ("max_points=None (all data)", GPConfig(max_points=None)),
+    ):
         n_iter = int(round(minutes * 20))
         plant = SoftActuatorSim(ACTUATORS["A"], seed=1)
         ref = RandomSteps(n_iter, 3.0, 0.0, 130.0, seed=1).segments(0.1)
         ctrl = Timed(a_controller(120, model))
         res = run_closed_loop(plant, ctrl, ref, LoopConfig(seed=1))
         errors = np.array([r.tracking_error for r in res.iterations])
-        rows.append({"suite": "budget", "case": label, "gp_points": ctrl.inner.model.num_points,
-                     "error_deg": float(errors.mean()),
-                     "error_last_half_deg": float(errors[n_iter // 2 :].mean()),
-                     "learning_p50_ms": 1e3 * float(np.median(ctrl.learn_s)),
-                     "learning_max_ms": 1e3 * float(np.max(ctrl.learn_s)),
-                     "decision_p50_ms": 1e3 * float(np.median(ctrl.act_s))})  # fmt: skip
+        rows.append(
+            {
+                "suite": "budget",
+                "case": label,
+                "gp_points": ctrl.inner.model.num_points,
+                "error_deg": float(errors.mean()),
+                "error_last_half_deg": float(errors[n_iter // 2 :].mean()),
+                "learning_p50_ms": 1e3 * float(np.median(ctrl.learn_s)),
+                "learning_max_ms": 1e3 * float(np.max(ctrl.learn_s)),
+                "decision_p50_ms": 1e3 * float(np.median(ctrl.act_s)),
+            }
+        )
     return rows
 
 
@@ -343,8 +400,12 @@ class SklearnPmoloc:
         from pmoloc.controllers.costs import expected_saturating_cost
         from pmoloc.types import Decision
 
-        Z = np.column_stack([np.full_like(self.grid, x[0]), np.full_like(self.grid, x[1]),
-                             self.grid]) / self.scale  # fmt: skip
+        Z = (
+            np.column_stack(
+                [np.full_like(self.grid, x[0]), np.full_like(self.grid, x[1]), self.grid]
+            )
+            / self.scale
+        )
         mu, sd = self.gps[0].predict(Z, return_std=True)
         cost = expected_saturating_cost(x[0] / 130.0 + mu, sd**2, r / 130.0, 0.1)
         u_opt = float(self.grid[int(np.argmin(cost))])
@@ -364,8 +425,15 @@ def suite_sklearn(repeats: int) -> list[dict]:
     x = X[600]
     t_ref = median_time(lambda: ref.act(x, 60.0), repeats)
     t_ours = median_time(lambda: ours.act(x, 60.0), repeats)
-    rows.append({"suite": "sklearn", "case": "decision N=1200, M=1200", "sklearn_s": t_ref,
-                 "pmoloc_s": t_ours, "speed-up": t_ref / t_ours})  # fmt: skip
+    rows.append(
+        {
+            "suite": "sklearn",
+            "case": "decision N=1200, M=1200",
+            "sklearn_s": t_ref,
+            "pmoloc_s": t_ours,
+            "speed-up": t_ref / t_ours,
+        }
+    )
     runs = {}
     for name, make in (
         ("sklearn", lambda: SklearnPmoloc(120)),
@@ -375,8 +443,15 @@ def suite_sklearn(repeats: int) -> list[dict]:
         segs = RandomSteps(10, 3.0, 0.0, 130.0, seed=0).segments(0.1)
         runs[name] = run_closed_loop(plant, make(), segs, LoopConfig(seed=0)).metrics
     ref_s, ours_s = runs["sklearn"].compute_time_s, runs["pmoloc"].compute_time_s
-    rows.append({"suite": "sklearn", "case": "Fig. 9a run (sim A, M=120)", "sklearn_s": ref_s,
-                 "pmoloc_s": ours_s, "speed-up": ref_s / ours_s})  # fmt: skip
+    rows.append(
+        {
+            "suite": "sklearn",
+            "case": "Fig. 9a run (sim A, M=120)",
+            "sklearn_s": ref_s,
+            "pmoloc_s": ours_s,
+            "speed-up": ref_s / ours_s,
+        }
+    )
     return rows
 
 
@@ -393,8 +468,10 @@ def pilco_experiment(controller: str):
 
     values = "[" + ",".join(map(str, PILCO_STEPS)) + "]"
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base=None):
-        cfg = compose("config", overrides=[f"controller={controller}", "reference=steps",
-                                           f"reference.values={values}"])  # fmt: skip
+        cfg = compose(
+            "config",
+            overrides=[f"controller={controller}", "reference=steps", f"reference.values={values}"],
+        )
     return build_experiment(OmegaConf.to_container(cfg, resolve=True))
 
 
@@ -424,9 +501,15 @@ def suite_pilco(repeats: int) -> list[dict]:
             loss.backward()
 
         t_ref, t_fused = median_time(by_autograd, repeats), median_time(fused, repeats)
-        rows.append({"suite": "pilco", "case": f"evaluation + gradient, N={N}",
-                     "autograd_ms": 1e3 * t_ref, "fused_ms": 1e3 * t_fused,
-                     "speed-up": t_ref / t_fused})  # fmt: skip
+        rows.append(
+            {
+                "suite": "pilco",
+                "case": f"evaluation + gradient, N={N}",
+                "autograd_ms": 1e3 * t_ref,
+                "fused_ms": 1e3 * t_fused,
+                "speed-up": t_ref / t_fused,
+            }
+        )
     for name in ("pilco", "pilco_fast"):
         runs = []
         for _ in range(min(repeats, 3)):
@@ -435,15 +518,18 @@ def suite_pilco(repeats: int) -> list[dict]:
             evals = sum(h.evaluations for h in ex.controller.history)
             runs.append((res.metrics, evals))
         m = [r[0] for r in runs]
-        rows.append({
-            "suite": "pilco", "case": f"run controller={name}",
-            "compute_s": statistics.median(x.compute_time_s for x in m),
-            "policy_s": statistics.median(x.policy_time_s for x in m),
-            "evaluations": int(statistics.median(r[1] for r in runs)),
-            "ms_per_evaluation": 1e3 * statistics.median(x.policy_time_s / r[1]
-                                                          for x, r in zip(m, runs, strict=True)),
-            "mean_error_deg": m[0].mean_tracking_error,
-        })  # fmt: skip
+        rows.append(
+            {
+                "suite": "pilco",
+                "case": f"run controller={name}",
+                "compute_s": statistics.median(x.compute_time_s for x in m),
+                "policy_s": statistics.median(x.policy_time_s for x in m),
+                "evaluations": int(statistics.median(r[1] for r in runs)),
+                "ms_per_evaluation": 1e3
+                * statistics.median(x.policy_time_s / r[1] for x, r in zip(m, runs, strict=True)),
+                "mean_error_deg": m[0].mean_tracking_error,
+            }
+        )
     return rows
 
 
@@ -466,12 +552,17 @@ def suite_pilco_search(repeats: int, N: int = 120) -> list[dict]:
         raise RuntimeError("repeated PILCO searches from one start gave different costs")
     out = kept[0][2]
     cpu_s = statistics.median(r[1] for r in kept)
-    return [{
-        "suite": "pilco_search", "case": f"policy search, N={N}, controller=pilco",
-        "wall_s": statistics.median(r[0] for r in kept), "cpu_s": cpu_s,
-        "evaluations": out.evaluations, "cpu_ms_per_evaluation": 1e3 * cpu_s / out.evaluations,
-        "final_cost": out.final_cost,
-    }]  # fmt: skip
+    return [
+        {
+            "suite": "pilco_search",
+            "case": f"policy search, N={N}, controller=pilco",
+            "wall_s": statistics.median(r[0] for r in kept),
+            "cpu_s": cpu_s,
+            "evaluations": out.evaluations,
+            "cpu_ms_per_evaluation": 1e3 * cpu_s / out.evaluations,
+            "final_cost": out.final_cost,
+        }
+    ]
 
 
 SUITES = {  # "online" first: its peak memory is then the process's (ru_maxrss)
@@ -498,8 +589,9 @@ def print_table(rows: list[dict]) -> None:
         print("| " + " | ".join(cols) + " |")
         print("|" + "---|" * len(cols))
         for r in sub:
-            cells = [f"{r[c]:.3f}" if isinstance(r.get(c), float) else str(r.get(c, ""))
-                     for c in cols]  # fmt: skip
+            cells = [
+                f"{r[c]:.3f}" if isinstance(r.get(c), float) else str(r.get(c, "")) for c in cols
+            ]
             print("| " + " | ".join(cells) + " |")
 
 
@@ -507,9 +599,12 @@ def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--suite", choices=[*SUITES, "all"], default="all")
     p.add_argument("--repeats", type=int, default=5)
-    p.add_argument("--json", type=Path, default=ROOT / "outputs" / "bench.json",
-                   help="where the rows go (reports/bench.json, the committed record, only "
-                        "when asked)")  # fmt: skip
+    p.add_argument(
+        "--json",
+        type=Path,
+        default=ROOT / "outputs" / "bench.json",
+        help="where the rows go (reports/bench.json, the committed record, only when asked)",
+    )
     p.add_argument("--minutes", type=float, default=60.0, help="length of the online run")
     args = p.parse_args(argv)
     names = list(SUITES) if args.suite == "all" else [args.suite]
@@ -519,9 +614,11 @@ def main(argv: list[str] | None = None) -> None:
             rows += suite_online(args.repeats, args.minutes)
         else:
             rows += SUITES[name](args.repeats)
-    print(f"# PMOLOC benchmarks ({platform.processor() or platform.machine()}, "
-          f"torch {torch.__version__}, {torch.get_num_threads()} threads, "
-          f"median of {args.repeats})")  # fmt: skip
+    print(
+        f"# PMOLOC benchmarks ({platform.processor() or platform.machine()}, "
+        f"torch {torch.__version__}, {torch.get_num_threads()} threads, "
+        f"median of {args.repeats})"
+    )
     print_table(rows)
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps({"repeats": args.repeats, "rows": rows}, indent=2))

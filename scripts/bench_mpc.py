@@ -67,15 +67,23 @@ def suite_mpc(repeats: int) -> list[dict]:
         (f"H = 10, CEM 64 × 3, {p}", dict(issue, propagation=p)) for p in ("mean", "particles")
     ]
     cases += [("H = 10, CEM 64 × 3, mm (exact GP)", dict(issue, propagation="mm"))]
-    cases += [(f"H = 10, CEM 64 × 3, mm (FITC, m = {m})", dict(issue, propagation="mm", inducing=m))
-              for m in (12, 20)]  # fmt: skip
+    cases += [
+        (f"H = 10, CEM 64 × 3, mm (FITC, m = {m})", dict(issue, propagation="mm", inducing=m))
+        for m in (12, 20)
+    ]
     for label, options in cases:
         ctrl = PmolocMpcController(MpcConfig(**BOUNDS, **options))
         ctrl.learn(*data)
         exact = options.get("propagation") == "mm" and "inducing" not in options
         reps = max(3, repeats // 2) if exact else repeats
-        rows.append({"suite": "mpc", "case": label, "N": ctrl.model.num_points,
-                     "time_ms": _decision_ms(ctrl, data[0], reps)})  # fmt: skip
+        rows.append(
+            {
+                "suite": "mpc",
+                "case": label,
+                "N": ctrl.model.num_points,
+                "time_ms": _decision_ms(ctrl, data[0], reps),
+            }
+        )
     post = SEPosterior.from_model(ctrl.model)
     X, beta, pre = post.inputs.numpy(), post.beta.numpy(), post.pre
     rng = np.random.default_rng(0)

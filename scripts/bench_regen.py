@@ -45,8 +45,10 @@ def run(copy: Path, ids: list[str], extra: list[str], env: dict[str, str], out: 
     proc = subprocess.run(cmd, cwd=copy, env=env, capture_output=True, text=True)
     wall = time.perf_counter() - tic
     if proc.returncode != 0:
-        sys.exit(f"error: {' '.join(cmd)} exited {proc.returncode}: "
-                 f"{(proc.stderr.strip().splitlines() or [''])[-1]}")  # fmt: skip
+        sys.exit(
+            f"error: {' '.join(cmd)} exited {proc.returncode}: "
+            f"{(proc.stderr.strip().splitlines() or [''])[-1]}"
+        )
     m = COUNTS.search(proc.stderr)
     total, hits, computed = (int(g) for g in m.groups()) if m else (0, 0, 0)
     return {"wall_s": round(wall, 1), "runs": total, "cache_hits": hits, "computed": computed}
@@ -55,8 +57,11 @@ def run(copy: Path, ids: list[str], extra: list[str], env: dict[str, str], out: 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--ids", nargs="+", default=["all"], help="figure/study ids (default: all)")
-    ap.add_argument("--edit", default="pmoloc/controllers/pilco/controller.py",
-                    help="the module edited before the incremental run")  # fmt: skip
+    ap.add_argument(
+        "--edit",
+        default="pmoloc/controllers/pilco/controller.py",
+        help="the module edited before the incremental run",
+    )
     ap.add_argument("--smoke", action="store_true", help="smoke=true (2 seeds, shrunken runs)")
     ap.add_argument("--jobs", type=int, default=None, help="worker processes")
     ap.add_argument("--json", type=Path, default=None, help="write the rows here")
@@ -66,8 +71,11 @@ def main(argv: list[str] | None = None) -> int:
         copy = tmp / "project"
         for d in COPY:
             shutil.copytree(ROOT / d, copy / d, ignore=shutil.ignore_patterns("__pycache__"))
-        env = {k: v for k, v in os.environ.items() if k not in ("MLFLOW_TRACKING_URI",
-                                                                 "PMOLOC_COMMAND")}  # fmt: skip
+        env = {
+            k: v
+            for k, v in os.environ.items()
+            if k not in ("MLFLOW_TRACKING_URI", "PMOLOC_COMMAND")
+        }
         env.update(PYTHONPATH=str(copy), PMOLOC_RUN_CACHE=str(tmp / "cache"))
         extra = [f"mlflow.tracking_uri=sqlite:///{tmp / 'mlflow.db'}"]
         extra += ["smoke=true"] if args.smoke else []
@@ -75,16 +83,22 @@ def main(argv: list[str] | None = None) -> int:
         rows = [{"step": "whole", **run(copy, args.ids, extra, env, tmp / "out1")}]
         edited = copy / args.edit
         edited.write_text(edited.read_text() + "\n_BENCH_EDIT = 1  # a change of code\n")
-        rows.append({"step": f"incremental ({args.edit} edited)",
-                     **run(copy, args.ids, extra, env, tmp / "out2")})  # fmt: skip
+        rows.append(
+            {
+                "step": f"incremental ({args.edit} edited)",
+                **run(copy, args.ids, extra, env, tmp / "out2"),
+            }
+        )
         rows.append({"step": "unchanged", **run(copy, args.ids, extra, env, tmp / "out3")})
     print(f"{'step':48} {'wall (s)':>9} {'runs':>6} {'hits':>6} {'computed':>9}")
     for r in rows:
-        print(f"{r['step']:48} {r['wall_s']:9.1f} {r['runs']:6} {r['cache_hits']:6} "
-              f"{r['computed']:9}")  # fmt: skip
+        print(
+            f"{r['step']:48} {r['wall_s']:9.1f} {r['runs']:6} {r['cache_hits']:6} {r['computed']:9}"
+        )
     if args.json:
-        args.json.write_text(json.dumps({"ids": args.ids, "smoke": args.smoke, "rows": rows},
-                                        indent=1) + "\n")  # fmt: skip
+        args.json.write_text(
+            json.dumps({"ids": args.ids, "smoke": args.smoke, "rows": rows}, indent=1) + "\n"
+        )
     return 0
 
 

@@ -58,12 +58,21 @@ def run_pytest(root: Path, args: list[str], counting: Path | None, log: Path | N
     lines = proc.stdout.strip().splitlines() or [""]
     outcome = [ln for ln in lines if re.search(r"\d+ (passed|failed|errors?)\b", ln)]
     tail = outcome[-1:] or [f"{sum(ln.count('.') for ln in lines if set(ln) <= set('.sx '))} dots"]
-    result = {"command": " ".join(cmd[1:]), "exit": proc.returncode, "wall_s": round(wall, 1),
-              "cpu_s": round(cpu, 1), "summary": tail[0]}  # fmt: skip
+    result = {
+        "command": " ".join(cmd[1:]),
+        "exit": proc.returncode,
+        "wall_s": round(wall, 1),
+        "cpu_s": round(cpu, 1),
+        "summary": tail[0],
+    }
     if counting is not None and counting.exists():
         counts = json.loads(counting.read_text())
-        result.update({k: counts[k] for k in ("python_processes", "mlflow_store_files",
-                                               "mlflow_stores_initialised")})  # fmt: skip
+        result.update(
+            {
+                k: counts[k]
+                for k in ("python_processes", "mlflow_store_files", "mlflow_stores_initialised")
+            }
+        )
         result["processes_per_test"] = counts["processes_per_test"]
     return result
 
@@ -102,10 +111,13 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{name:<8} skipped: {r['skipped']}")
             continue
         procs, stores = r.get("python_processes", "-"), r.get("mlflow_stores_initialised", "-")
-        print(f"{name:<8} {r['exit']:>4} {r['wall_s']:>8} {r['cpu_s']:>8} {procs:>6} "
-              f"{stores:>6}  {r['summary']}")  # fmt: skip
-    args.json.write_text(json.dumps({"root": str(root), "selection": selection, **results},
-                                    indent=1))  # fmt: skip
+        print(
+            f"{name:<8} {r['exit']:>4} {r['wall_s']:>8} {r['cpu_s']:>8} {procs:>6} "
+            f"{stores:>6}  {r['summary']}"
+        )
+    args.json.write_text(
+        json.dumps({"root": str(root), "selection": selection, **results}, indent=1)
+    )
     return 0 if all(r.get("exit", 0) == 0 for r in results.values()) else 1
 
 

@@ -63,16 +63,27 @@ def measure(root: Path, lock_s: float, work: Path) -> dict:
     db, out = work / "mlflow.db", work / "out"
     emulator = subprocess.Popen(
         [sys.executable, "-m", "pmoloc.plants.emulator", "--actuator", "A"],
-        cwd=root, stdout=subprocess.PIPE, text=True,
-    )  # fmt: skip
+        cwd=root,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     port = emulator.stdout.readline().split()[-1]
     steps = math.ceil((lock_s + AFTER_LOCK_S) / STEP_S)
-    args = [sys.executable, "run.py", "plant=hardware", f"plant.port={port}",
-            "reference=random_steps", f"reference.num_steps={steps}",
-            f"reference.step_duration_s={STEP_S}", "loop.num_init_samples=40",
-            f"mlflow.tracking_uri=sqlite:///{db}", f"hydra.run.dir={out}"]  # fmt: skip
-    run = subprocess.Popen(args, cwd=root, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                           text=True)  # fmt: skip
+    args = [
+        sys.executable,
+        "run.py",
+        "plant=hardware",
+        f"plant.port={port}",
+        "reference=random_steps",
+        f"reference.num_steps={steps}",
+        f"reference.step_duration_s={STEP_S}",
+        "loop.num_init_samples=40",
+        f"mlflow.tracking_uri=sqlite:///{db}",
+        f"hydra.run.dir={out}",
+    ]
+    run = subprocess.Popen(
+        args, cwd=root, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
     held: dict = {}
     locker = None
     try:
@@ -119,17 +130,22 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-baseline", action="store_true", help="skip the run without a lock")
     a = p.parse_args(argv)
     locks = [a.lock_s] if a.no_baseline else [0.0, a.lock_s]
-    print(f"{'lock (s)':>8} {'status':>8} {'MLflow':>8} {'logged':>7} {'missed':>6} "
-          f"{'late steps':>10} {'max late (ms)':>13} {'p99 jitter (ms)':>15} "
-          f"{'retry lines':>11} {'ERROR logs':>10} {'tracebacks':>10}")  # fmt: skip
+    print(
+        f"{'lock (s)':>8} {'status':>8} {'MLflow':>8} {'logged':>7} {'missed':>6} "
+        f"{'late steps':>10} {'max late (ms)':>13} {'p99 jitter (ms)':>15} "
+        f"{'retry lines':>11} {'ERROR logs':>10} {'tracebacks':>10}"
+    )
     with tempfile.TemporaryDirectory(prefix="lock_stall_") as tmp:
         for k, lock_s in enumerate(locks):
             r = measure(a.root.resolve(), lock_s, Path(tmp) / f"run{k}")
-            print(f"{r['lock_s']:>8.1f} {r['status']:>8} {r['mlflow']:>8} "
-                  f"{r['logged']:>3}/{r['iterations']:<3} {r.get('rt_deadline_misses', '?'):>6} "
-                  f"{r.get('rt_late_steps', '?'):>10} {r.get('rt_max_late_ms', math.nan):>13.1f} "
-                  f"{r.get('rt_jitter_p99_ms', math.nan):>15.2f} {r['retry_lines']:>11} "
-                  f"{r['errors']:>10} {r['tracebacks']:>10}", flush=True)  # fmt: skip
+            print(
+                f"{r['lock_s']:>8.1f} {r['status']:>8} {r['mlflow']:>8} "
+                f"{r['logged']:>3}/{r['iterations']:<3} {r.get('rt_deadline_misses', '?'):>6} "
+                f"{r.get('rt_late_steps', '?'):>10} {r.get('rt_max_late_ms', math.nan):>13.1f} "
+                f"{r.get('rt_jitter_p99_ms', math.nan):>15.2f} {r['retry_lines']:>11} "
+                f"{r['errors']:>10} {r['tracebacks']:>10}",
+                flush=True,
+            )
             if r["exit"] != 0:
                 print(r["stderr"], file=sys.stderr)
     return 0

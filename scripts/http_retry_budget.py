@@ -43,10 +43,14 @@ def main() -> None:
     )
     jitter, timeout = MLFLOW_HTTP_REQUEST_BACKOFF_JITTER.get(), MLFLOW_HTTP_REQUEST_TIMEOUT.get()
     sleeps = expected_sleeps(retries, factor)
-    print(f"MLFLOW_HTTP_REQUEST_MAX_RETRIES={retries} BACKOFF_FACTOR={factor} "
-          f"BACKOFF_JITTER={jitter} TIMEOUT={timeout} s")  # fmt: skip
-    print(f"sleeps before the retries: {sleeps} s: {sum(sleeps):.0f} s "
-          f"(+ up to {jitter * max(0, retries - 1):.0f} s jitter)")  # fmt: skip
+    print(
+        f"MLFLOW_HTTP_REQUEST_MAX_RETRIES={retries} BACKOFF_FACTOR={factor} "
+        f"BACKOFF_JITTER={jitter} TIMEOUT={timeout} s"
+    )
+    print(
+        f"sleeps before the retries: {sleeps} s: {sum(sleeps):.0f} s "
+        f"(+ up to {jitter * max(0, retries - 1):.0f} s jitter)"
+    )
     if args.expected_only:
         return
     import mlflow
@@ -55,8 +59,10 @@ def main() -> None:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     client = mlflow.MlflowClient(f"http://127.0.0.1:{port}")
-    for name, call in [("get_experiment_by_name (GET)", lambda: client.get_experiment_by_name("x")),
-                       ("create_run (POST)", lambda: client.create_run("0"))]:  # fmt: skip
+    for name, call in [
+        ("get_experiment_by_name (GET)", lambda: client.get_experiment_by_name("x")),
+        ("create_run (POST)", lambda: client.create_run("0")),
+    ]:
         tic = time.monotonic()
         try:
             call()

@@ -91,10 +91,15 @@ def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
     for node, _ in _events:
         per_test[node] = per_test.get(node, 0) + 1
     out = Path(os.environ.get("PYTEST_COUNTING_OUT", "pytest-counting.json"))
-    out.write_text(json.dumps({
-        "python_processes": len(_events),
-        "mlflow_store_files": files,
-        "mlflow_stores_initialised": inits,
-        "processes_per_test": dict(sorted(per_test.items(), key=lambda kv: -kv[1])),
-        "processes": _events,
-    }, indent=1))  # fmt: skip
+    out.write_text(
+        json.dumps(
+            {
+                "python_processes": len(_events),
+                "mlflow_store_files": files,
+                "mlflow_stores_initialised": inits,
+                "processes_per_test": dict(sorted(per_test.items(), key=lambda kv: -kv[1])),
+                "processes": _events,
+            },
+            indent=1,
+        )
+    )

@@ -80,10 +80,20 @@ def main() -> int:
     for x in a.actuators.split(","):
         stamp = time.strftime("%H%M%S")
         tune_dir = out / "sweeps" / f"{x}-tune-{stamp}"
-        wall = run(["-m", "+tune=pmoloc", "hydra/sweeper=optuna", f"actuator={x}",
-                    f"tune.trials={a.trials}", f"tune.seeds=[{a.seeds}]",
-                    f"hydra.sweep.dir={tune_dir}", *common],
-                   a.nice, out / f"{x}-tune.log")  # fmt: skip
+        wall = run(
+            [
+                "-m",
+                "+tune=pmoloc",
+                "hydra/sweeper=optuna",
+                f"actuator={x}",
+                f"tune.trials={a.trials}",
+                f"tune.seeds=[{a.seeds}]",
+                f"hydra.sweep.dir={tune_dir}",
+                *common,
+            ],
+            a.nice,
+            out / f"{x}-tune.log",
+        )
         study = load_study(f"pmoloc-{x}", storage)
         block = tuning_block(study, x)
         (out / f"{x}-tuning.yaml").write_text(block)
@@ -97,23 +107,43 @@ def main() -> int:
         seeds = ",".join(map(str, held))
         evals = {}
         eval_wall = 0.0
-        for name, ov in (("hand", []), ("tuned", [f"controller.{k}={v}" for k, v in
-                                                  tuned.items()])):  # fmt: skip
+        for name, ov in (
+            ("hand", []),
+            ("tuned", [f"controller.{k}={v}" for k, v in tuned.items()]),
+        ):
             d = out / "sweeps" / f"{x}-eval-{name}-{stamp}"
-            eval_wall += run(["-m", f"actuator={x}", f"seed={seeds}", *ov,
-                              "mlflow.experiment=tune-eval", f"hydra.sweep.dir={d}", *common],
-                             a.nice, out / f"{x}-eval-{name}.log")  # fmt: skip
+            eval_wall += run(
+                [
+                    "-m",
+                    f"actuator={x}",
+                    f"seed={seeds}",
+                    *ov,
+                    "mlflow.experiment=tune-eval",
+                    f"hydra.sweep.dir={d}",
+                    *common,
+                ],
+                a.nice,
+                out / f"{x}-eval-{name}.log",
+            )
             evals[name] = errors(d, len(held))
         dh, dt = stats.describe(evals["hand"]), stats.describe(evals["tuned"])
         cmp = stats.paired(evals["tuned"], evals["hand"])
         results[x] = {
-            "hand": {k: hand[k] for k in ("sigma_c", "error_gain")}, "tuned": tuned,
-            "trials": len(study.trials), "complete": len(done), "pruned": n_pruned,
-            "best_trial": best.number, "best_value_tuning_seeds": best.value,
-            "tune_wall_s": wall, "eval_wall_s": eval_wall, "heldout_seeds": held,
-            "errors": evals, "hand_summary": dh.to_dict(), "tuned_summary": dt.to_dict(),
+            "hand": {k: hand[k] for k in ("sigma_c", "error_gain")},
+            "tuned": tuned,
+            "trials": len(study.trials),
+            "complete": len(done),
+            "pruned": n_pruned,
+            "best_trial": best.number,
+            "best_value_tuning_seeds": best.value,
+            "tune_wall_s": wall,
+            "eval_wall_s": eval_wall,
+            "heldout_seeds": held,
+            "errors": evals,
+            "hand_summary": dh.to_dict(),
+            "tuned_summary": dt.to_dict(),
             "paired_tuned_minus_hand": cmp.to_dict(),
-        }  # fmt: skip
+        }
         ht = ", ".join(f"{v:.3g}" for v in tuned.values())
         rows.append(
             f"| {x} | {hand['sigma_c']:g}, {hand['error_gain']:g} | {ht} | "

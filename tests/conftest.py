@@ -115,9 +115,14 @@ def joblib_multirun(tmp_path_factory: pytest.TempPathFactory) -> Cli:
     """One joblib multirun of 6 smoke jobs (PMOLOC and ILMPC, seeds 0-2, one job per core)
     once a session, for the tests that read what it wrote."""
     cli = run_cli(
-        tmp_path_factory.mktemp("multirun"), "-m", "controller=pmoloc,ilmpc", "seed=0,1,2",
-        "smoke=true", "hydra/launcher=joblib", out_key="hydra.sweep.dir",
-    )  # fmt: skip
+        tmp_path_factory.mktemp("multirun"),
+        "-m",
+        "controller=pmoloc,ilmpc",
+        "seed=0,1,2",
+        "smoke=true",
+        "hydra/launcher=joblib",
+        out_key="hydra.sweep.dir",
+    )
     assert cli.proc.returncode == 0, describe(cli)
     return cli
 

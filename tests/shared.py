@@ -115,7 +115,7 @@ def run_cli(tmp: Path, *args: str, out_key: str = "hydra.run.dir", store: bool =
             *args,
             f"mlflow.tracking_uri=sqlite:///{db}",
             f"{out_key}={out}",
-        ],  # fmt: skip
+        ],
         cwd=ROOT,
         env=clean_env(),
         capture_output=True,

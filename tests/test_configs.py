@@ -82,8 +82,9 @@ def _composed(overrides: tuple[str, ...], hydra_config: bool) -> DictConfig:
     """Hydra's composition of ``overrides``, once per distinct list in the session (it costs
     ~0.2 s; interpolations stay unresolved, so what they read is read at each use)."""
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        return compose(config_name="config", overrides=list(overrides),
-                       return_hydra_config=hydra_config)  # fmt: skip
+        return compose(
+            config_name="config", overrides=list(overrides), return_hydra_config=hydra_config
+        )
 
 
 def resolved(overrides: Sequence[str] = ()) -> dict[str, Any]:
@@ -470,8 +471,11 @@ def numeric_leaves(cfg: Any, key: str = "") -> list[str]:
     if isinstance(cfg, dict):
         return [p for k, v in cfg.items() for p in numeric_leaves(v, f"{key}.{k}" if key else k)]
     if isinstance(cfg, list):
-        return [key] if any(isinstance(v, int | float) and not isinstance(v, bool)
-                            for v in cfg) else []  # fmt: skip
+        return (
+            [key]
+            if any(isinstance(v, int | float) and not isinstance(v, bool) for v in cfg)
+            else []
+        )
     return [key] if isinstance(cfg, int | float) and not isinstance(cfg, bool) else []
 
 
@@ -484,9 +488,14 @@ def set_key(cfg: dict[str, Any], key: str, value: Any) -> None:
 
 NON_FINITE_CASES = [
     pytest.param(o, id=" ".join(o) or "default")
-    for o in ([], ["controller=pilco"], ["controller=ilmpc"], ["reference=varying"],
-              ["reference=steps", "plant.block_angle=30", "plant.unit=1"])
-]  # fmt: skip
+    for o in (
+        [],
+        ["controller=pilco"],
+        ["controller=ilmpc"],
+        ["reference=varying"],
+        ["reference=steps", "plant.block_angle=30", "plant.unit=1"],
+    )
+]
 
 
 @pytest.mark.parametrize("overrides", NON_FINITE_CASES)
@@ -530,10 +539,13 @@ def test_smoke_must_be_a_boolean(value: str) -> None:
 
 @pytest.mark.parametrize(
     ("override", "message"),
-    [("reference.num_steps=abc", "expected an integer"), ("reference.num_steps=2.5", "integer"),
-     ("reference.step_duration_s=abc", "expected a number"),
-     ("loop.num_init_samples=many", "expected an integer")],
-)  # fmt: skip
+    [
+        ("reference.num_steps=abc", "expected an integer"),
+        ("reference.num_steps=2.5", "integer"),
+        ("reference.step_duration_s=abc", "expected a number"),
+        ("loop.num_init_samples=many", "expected an integer"),
+    ],
+)
 def test_smoke_leaves_a_bad_value_to_the_build(override: str, message: str) -> None:
     """Smoke's arithmetic takes validated values only: a bad one is refused naming its key."""
     cfg = resolved([override, "smoke=true"])
@@ -679,8 +691,11 @@ def test_every_component_option_names_its_target_and_its_name(group: str) -> Non
 def user_options() -> list[Any]:
     """``(config folder, group, option)`` of every ``<folder>/<group>/<option>.yaml`` of
     :data:`USER_CONF_DIRS`; one skipped case if there is none."""
-    found = [pytest.param(d, p.parent.name, p.stem, id=f"{p.parent.name}={p.stem}")
-             for d in USER_CONF_DIRS for p in sorted(d.glob("*/*.yaml"))]  # fmt: skip
+    found = [
+        pytest.param(d, p.parent.name, p.stem, id=f"{p.parent.name}={p.stem}")
+        for d in USER_CONF_DIRS
+        for p in sorted(d.glob("*/*.yaml"))
+    ]
     why = "no user config folder (PMOLOC_CONFIG_DIRS)" if not USER_CONF_DIRS else "it is empty"
     return found or [pytest.param(None, None, None, marks=pytest.mark.skip(reason=why))]
 

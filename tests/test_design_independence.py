@@ -20,14 +20,19 @@ def random_design(k: int) -> ActuatorPhysics:
     r = np.random.default_rng(1000 + k)
     p_max, n = float(r.uniform(40, 250)), int(r.integers(1, 4))
     return ActuatorPhysics(
-        p_max=p_max, p0=float(r.uniform(0, 0.3 * p_max)), theta_max=float(r.uniform(40, 200)),
+        p_max=p_max,
+        p0=float(r.uniform(0, 0.3 * p_max)),
+        theta_max=float(r.uniform(40, 200)),
         curve=float(r.uniform(-2, 2)),
         hysteresis_thresholds=tuple(sorted(r.uniform(1, 0.2 * p_max, n))),
         hysteresis_weights=tuple(r.uniform(0.02, 0.25 / n, n)),
-        tau_valve=float(r.uniform(0.01, 0.1)), tau_mech=float(r.uniform(0.01, 0.3)),
-        creep_fraction=float(r.uniform(0, 0.2)), tau_creep=float(r.uniform(0.3, 5)),
-        angle_noise=float(r.uniform(0.05, 1.0)), pressure_noise=float(r.uniform(0.05, 1.0)),
-    )  # fmt: skip
+        tau_valve=float(r.uniform(0.01, 0.1)),
+        tau_mech=float(r.uniform(0.01, 0.3)),
+        creep_fraction=float(r.uniform(0, 0.2)),
+        tau_creep=float(r.uniform(0.3, 5)),
+        angle_noise=float(r.uniform(0.05, 1.0)),
+        pressure_noise=float(r.uniform(0.05, 1.0)),
+    )
 
 
 @pytest.mark.parametrize("k", range(6))

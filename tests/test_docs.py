@@ -28,10 +28,23 @@ def test_the_docs_site_builds_strictly(tmp_path: Path) -> None:
     site = tmp_path / "site"
     env = {**os.environ, "NO_MKDOCS_2_WARNING": "1"}
     proc = subprocess.run(
-        [sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(site),
-         "--config-file", str(ROOT / "mkdocs.yml")],
-        cwd=ROOT, env=env, capture_output=True, text=True, timeout=600,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "mkdocs",
+            "build",
+            "--strict",
+            "--site-dir",
+            str(site),
+            "--config-file",
+            str(ROOT / "mkdocs.yml"),
+        ],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stderr[-4000:]
     assert "WARNING" not in proc.stderr, proc.stderr[-4000:]
     # the design pages and the API reference, rendered from the docstrings
@@ -83,8 +96,12 @@ TEXT = (".md", ".py", ".yaml", ".yml", ".txt", ".cff")
 def test_no_text_points_outside_the_repository_or_narrates_its_making() -> None:
     listed = subprocess.run(
         ["git", "ls-files", "-co", "--exclude-standard", "--", *READER_FACING],
-        cwd=ROOT, capture_output=True, text=True, check=True, timeout=60,
-    ).stdout.split()  # fmt: skip
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=60,
+    ).stdout.split()
     texts = [p for p in listed if p.endswith(TEXT) and (ROOT / p).is_file()]
     assert len(texts) > 50
     hits = [

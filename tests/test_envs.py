@@ -88,8 +88,9 @@ def test_threads_change_only_when_asked() -> None:
     )
     env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "MKL_NUM_THREADS")}
     env["OMP_NUM_THREADS"] = "3"  # torch's default here: 3, whatever the machine's cores
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True, env=env).stdout.split(maxsplit=3)  # fmt: skip
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env
+    ).stdout.split(maxsplit=3)
     assert out[:3] == ["True", "True", "1"] and out[3].strip() in ("[1]", "[]"), out
     with pytest.raises(ValueError, match="threads.*expected an integer >= 1, got 0"):
         use_threads(0)

@@ -53,10 +53,17 @@ def commands(section: str, start: str) -> list[str]:
 
 def copy_project(dst: Path) -> Path:
     """The project's files (tracked and untracked, not ignored; no ``reports/``) in ``dst``."""
-    listed = subprocess.run(
-        ["git", "ls-files", "-co", "--exclude-standard", "-z"],
-        cwd=ROOT, capture_output=True, check=True, timeout=60,
-    ).stdout.decode().split("\0")  # fmt: skip
+    listed = (
+        subprocess.run(
+            ["git", "ls-files", "-co", "--exclude-standard", "-z"],
+            cwd=ROOT,
+            capture_output=True,
+            check=True,
+            timeout=60,
+        )
+        .stdout.decode()
+        .split("\0")
+    )
     for name in filter(None, listed):
         src = ROOT / name
         if name.startswith("reports/") or not src.is_file():
@@ -82,8 +89,12 @@ def run_readme_command(copy: Path, line: str, tmp: Path) -> subprocess.Completed
     ]
     proc = subprocess.run(
         [sys.executable, *args[1:], *extra],
-        cwd=copy, env=env, capture_output=True, text=True, timeout=900,
-    )  # fmt: skip
+        cwd=copy,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
     assert proc.returncode == 0, (
         f"{line}: exit {proc.returncode}\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
     )
@@ -161,8 +172,12 @@ def test_the_ppo_example_trains_scores_and_repeats_itself(tmp_path: Path) -> Non
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT), env.get("PYTHONPATH")]))
     proc = subprocess.run(
         [sys.executable, str(ROOT / "examples" / "sb3_ppo.py"), "--timesteps", str(SB3_TIMESTEPS)],
-        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=900,
-    )  # fmt: skip
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     per_iteration = re.search(r"per iteration \(deg\): (.*)", proc.stdout).group(1).split()
     errors = np.array([float(e) for e in per_iteration])

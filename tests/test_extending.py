@@ -52,10 +52,17 @@ D_EDITS = {
 def copy_project(dst: Path) -> Path:
     """The project's files (tracked and untracked, not ignored; no ``reports/``) in ``dst``."""
     try:
-        listed = subprocess.run(
-            ["git", "ls-files", "-co", "--exclude-standard", "-z"],
-            cwd=ROOT, capture_output=True, check=True, timeout=60,
-        ).stdout.decode().split("\0")  # fmt: skip
+        listed = (
+            subprocess.run(
+                ["git", "ls-files", "-co", "--exclude-standard", "-z"],
+                cwd=ROOT,
+                capture_output=True,
+                check=True,
+                timeout=60,
+            )
+            .stdout.decode()
+            .split("\0")
+        )
     except (OSError, subprocess.SubprocessError):
         pytest.skip("needs git to list the project's files")
     for name in filter(None, listed):
@@ -73,12 +80,19 @@ def python(
     """Run a README command (``python ...``) in ``copy`` with this interpreter."""
     args = command.split()
     assert args[0] == "python"
-    env = {k: v for k, v in os.environ.items() if k not in ("MLFLOW_TRACKING_URI", "PYTHONPATH")
-           and not k.startswith("PMOLOC_")} | (env or {})  # fmt: skip
+    env = {
+        k: v
+        for k, v in os.environ.items()
+        if k not in ("MLFLOW_TRACKING_URI", "PYTHONPATH") and not k.startswith("PMOLOC_")
+    } | (env or {})
     proc = subprocess.run(
         [sys.executable, *args[1:], *extra],
-        cwd=copy, env=env, capture_output=True, text=True, timeout=900,
-    )  # fmt: skip
+        cwd=copy,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
     assert proc.returncode == 0, (
         f"{command} {' '.join(extra)}: exit {proc.returncode}\n"
         f"--- stdout\n{proc.stdout[-4000:]}\n--- stderr\n{proc.stderr[-4000:]}"
@@ -104,8 +118,9 @@ def copy(tmp_path: Path) -> Path:
 
 # ---------------------------------------------------------------- the recipes
 def library_files(copy: Path) -> dict[Path, bytes]:
-    return {p: p.read_bytes() for d in ("pmoloc", "conf") for p in (copy / d).rglob("*")
-            if p.is_file()}  # fmt: skip
+    return {
+        p: p.read_bytes() for d in ("pmoloc", "conf") for p in (copy / d).rglob("*") if p.is_file()
+    }
 
 
 def add_mine(copy: Path) -> None:
@@ -134,9 +149,19 @@ def test_adding_a_controller(copy: Path, tmp_path: Path) -> None:
     assignment, make, target = TEST_MINE.split()
     assert (make, target) == ("make", "test")
     key, value = assignment.split("=")
-    proc = python(copy, "python -m pytest", "-v", "-p", "no:cacheprovider", "-o", "addopts=",
-                  "tests/test_configs.py", "-k", "user_config or names_its_target",
-                  env={key: value})  # fmt: skip
+    proc = python(
+        copy,
+        "python -m pytest",
+        "-v",
+        "-p",
+        "no:cacheprovider",
+        "-o",
+        "addopts=",
+        "tests/test_configs.py",
+        "-k",
+        "user_config or names_its_target",
+        env={key: value},
+    )
     assert "test_a_user_config_composes_and_builds[controller=mine] PASSED" in proc.stdout
     assert "test_every_component_option_names_its_target_and_its_name[controller] PASSED" in (
         proc.stdout
@@ -153,8 +178,12 @@ def test_adding_a_controller_validates_its_options(copy: Path, tmp_path: Path) -
     ]:
         proc = subprocess.run(
             [sys.executable, *RUN_MINE.split()[1:], bad, *logging_to(tmp_path)],
-            cwd=copy, env=env, capture_output=True, text=True, timeout=600,
-        )  # fmt: skip
+            cwd=copy,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=600,
+        )
         assert proc.returncode == 2, proc.stderr
         assert message in proc.stderr, proc.stderr
     assert not (tmp_path / "m.db").exists()  # nothing logged
@@ -176,10 +205,23 @@ def test_adding_an_actuator(copy: Path, tmp_path: Path) -> None:
 
     # the config tests glob conf/actuator/: every test of D, and they pass
     collected = subprocess.run(
-        [sys.executable, "-m", "pytest", "--collect-only", "-q", "-o", "addopts=",
-         "-p", "no:cacheprovider", "tests/test_configs.py"],
-        cwd=copy, capture_output=True, text=True, timeout=600,
-    ).stdout.split()  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "pytest",
+            "--collect-only",
+            "-q",
+            "-o",
+            "addopts=",
+            "-p",
+            "no:cacheprovider",
+            "tests/test_configs.py",
+        ],
+        cwd=copy,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    ).stdout.split()
     of_d = [t for t in collected if re.search(r"\[(actuator=)?D[]-]", t)]
     assert len(of_d) >= 40, collected[-20:]  # every controller x reference x plant, smoke, ...
     assert any("gp_surrogate" in t for t in of_d)  # the ones that need data/D/
@@ -191,6 +233,14 @@ def test_readme_shows_these_recipes() -> None:
     section = readme.split("## Adding an actuator", 1)[-1].split("\n## Tests", 1)[0]
     if "CONTROLLERS" in section:  # the text from before instantiation: not yet rewritten
         pytest.skip("README.md still describes registration in pmoloc/config/build.py")
-    for text in (MY_CONTROLLERS_PY, MINE_YAML, MINE_PATH, RUN_MINE, TEST_MINE, COPY_ACTUATOR,
-                 RECORD_D, RUN_D):  # fmt: skip
+    for text in (
+        MY_CONTROLLERS_PY,
+        MINE_YAML,
+        MINE_PATH,
+        RUN_MINE,
+        TEST_MINE,
+        COPY_ACTUATOR,
+        RECORD_D,
+        RUN_D,
+    ):
         assert text in section, text

@@ -333,10 +333,14 @@ def test_a_live_run_is_not_repaired(tmp_path: Path) -> None:
 # ---------------------------------------------------------------- store faults: permanent
 @pytest.mark.parametrize(
     ("kind", "words"),
-    [("directory", "is a directory"), ("proc", "virtual file system"),
-     ("dns", "cannot be resolved"), ("sqlite://", "in-memory"),
-     ("sqlite:///:memory:", "in-memory")],
-)  # fmt: skip
+    [
+        ("directory", "is a directory"),
+        ("proc", "virtual file system"),
+        ("dns", "cannot be resolved"),
+        ("sqlite://", "in-memory"),
+        ("sqlite:///:memory:", "in-memory"),
+    ],
+)
 def test_a_permanent_store_fault_is_one_line_at_once(
     tmp_path: Path, kind: str, words: str, monkeypatch
 ) -> None:

@@ -73,8 +73,10 @@ class LockHolder:
     def __init__(self, db: Path) -> None:
         self.proc = subprocess.Popen(
             [sys.executable, "-c", HOLD_LOCK, str(db)],
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
-        )  # fmt: skip
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+        )
         assert self.proc.stdout.readline().strip() == "locked"
 
     @property
@@ -234,8 +236,10 @@ def test_retries_print_one_line_per_lock_episode(capfd: pytest.CaptureFixture[st
     retrying.set_tag("r", "c", "3")
     assert client.made == [("a", "1"), ("b", "2"), ("c", "3")]
     err = capfd.readouterr().err.splitlines()
-    assert err == [f"warning: MLflow store {LockedStore.tracking_uri} locked: retrying for up "
-                   "to 60 s"] * 2  # fmt: skip
+    assert (
+        err
+        == [f"warning: MLflow store {LockedStore.tracking_uri} locked: retrying for up to 60 s"] * 2
+    )
 
 
 def test_a_store_locked_beyond_the_budget_is_given_up_and_the_rest_dropped(
@@ -289,7 +293,7 @@ def test_four_processes_creating_one_new_store_all_get_their_run(tmp_path: Path)
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
-        )  # fmt: skip
+        )
         for k in range(4)
     ]
     for proc in procs:
@@ -411,8 +415,9 @@ def test_a_full_disk_while_streaming_keeps_every_row_and_leaves_no_half_row(
     ctrl = IlmpcController(IlmpcConfig(u_min=0, u_max=120, x_min=0, x_max=130))
     loop = LoopConfig(num_init_samples=20, init_high=120.0)
     segments = Steps([40, 80], 1.0).segments(0.1)
-    res = run_closed_loop(SoftActuatorSim(ACTUATORS["A"], seed=0), ctrl, segments, loop,
-                          series=series)  # fmt: skip
+    res = run_closed_loop(
+        SoftActuatorSim(ACTUATORS["A"], seed=0), ctrl, segments, loop, series=series
+    )
     assert len(res.timeseries.rows) == 20 + 20 and len(res.iterations) == 2  # the loop went on
     assert res.status == "FAILED" and "No space left on device" in res.reason
     assert str(path) in res.reason and "after 25 rows" in res.reason
@@ -587,8 +592,15 @@ def shared_store(tmp_path_factory: pytest.TempPathFactory) -> str:
 
 def test_infinite_and_undefined_metrics_are_not_logged(tmp_path: Path, shared_store: str) -> None:
     tracker = RunTracker(tmp_path, "metrics", "non-finite", tracking_uri=shared_store)
-    tracker.log_metrics({"inf": float("inf"), "minus_inf": -float("inf"), "nan": float("nan"),
-                         "undefined": None, "finite": 1.25})  # fmt: skip
+    tracker.log_metrics(
+        {
+            "inf": float("inf"),
+            "minus_inf": -float("inf"),
+            "nan": float("nan"),
+            "undefined": None,
+            "finite": 1.25,
+        }
+    )
     tracker.end()
     logged = mlflow_run(shared_store, tracker.run_id).data.metrics
     assert set(logged) == {"finite", "nan"}  # not inf as 1.8e308; NaN is kept as NaN
@@ -616,7 +628,9 @@ def test_a_figure_is_drawn_once_and_logged_as_the_saved_file(
     tracker.end()
     assert drawn == [str(tmp_path / "out" / "line.png")]
     logged = mlflow.artifacts.download_artifacts(
-        run_id=tracker.run_id, artifact_path="line.png", dst_path=str(tmp_path / "dl"),
+        run_id=tracker.run_id,
+        artifact_path="line.png",
+        dst_path=str(tmp_path / "dl"),
         tracking_uri=shared_store,
-    )  # fmt: skip
+    )
     assert Path(logged).read_bytes() == (tmp_path / "out" / "line.png").read_bytes()

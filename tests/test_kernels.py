@@ -18,10 +18,16 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 NUMERICS = [
-    "tests/test_gp.py", "tests/test_pilco.py", "tests/test_pilco_reference.py",
-    "tests/test_fitc.py", "tests/test_decision.py", "tests/test_narx.py",
-    "tests/test_costs.py", "tests/test_mpc.py", "tests/test_pmoloc.py",
-]  # fmt: skip
+    "tests/test_gp.py",
+    "tests/test_pilco.py",
+    "tests/test_pilco_reference.py",
+    "tests/test_fitc.py",
+    "tests/test_decision.py",
+    "tests/test_narx.py",
+    "tests/test_costs.py",
+    "tests/test_mpc.py",
+    "tests/test_pmoloc.py",
+]
 # OpenBLAS core type -> (the CPU flags it needs, OpenBLAS's name for it, MKL's and ATen's
 # matching instruction sets)
 KERNELS = {
@@ -58,14 +64,27 @@ def test_numeric_tests_pass_on_another_kernel(kernel: str) -> None:
         "ATEN_CPU_CAPABILITY": aten,
         "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]),
     }
-    probe = subprocess.run([sys.executable, "-c", PROBE], env=env, capture_output=True,
-                           text=True, check=True)  # fmt: skip
+    probe = subprocess.run(
+        [sys.executable, "-c", PROBE], env=env, capture_output=True, text=True, check=True
+    )
     archs, capability = json.loads(probe.stdout)
     assert archs == [openblas_name], archs
     assert capability.lower() == aten, capability
     run = subprocess.run(
-        [sys.executable, "-m", "pytest", "-q", "-m", "not slow", "-p", "no:cacheprovider",
-         *NUMERICS],
-        cwd=ROOT, env=env, capture_output=True, text=True,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "pytest",
+            "-q",
+            "-m",
+            "not slow",
+            "-p",
+            "no:cacheprovider",
+            *NUMERICS,
+        ],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+    )
     assert run.returncode == 0, run.stdout[-4000:] + run.stderr[-2000:]

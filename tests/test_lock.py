@@ -98,9 +98,10 @@ def test_the_environment_is_the_lock() -> None:
 def test_pip_check_finds_only_the_sweepers_optuna_pin() -> None:
     out = subprocess.run([sys.executable, "-m", "pip", "check"], capture_output=True, text=True)
     problems = [
-        line for line in out.stdout.splitlines()
+        line
+        for line in out.stdout.splitlines()
         if line.strip() and not line.startswith(SWEEPER) and "No broken requirements" not in line
-    ]  # fmt: skip
+    ]
     assert not problems, problems
     sweeper = next(t for t in _lines(ROOT / "constraints.txt") if t.startswith(SWEEPER))
     assert metadata.version(SWEEPER) == sweeper.partition("==")[2]

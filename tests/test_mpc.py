@@ -192,11 +192,23 @@ def test_preview_uses_the_future_reference(data):
 
 @pytest.mark.parametrize(
     ("key", "value"),
-    [("horizon", 0), ("horizon", 51), ("samples", 1), ("elites", 100), ("search", "bfgs"),
-     ("propagation", "ukf"), ("init_std", 0.0), ("move_rate", -1.0), ("move_rate", "fast"),
-     ("move_penalty", -0.1), ("input_noise_angle", 0.0), ("particles", 0), ("inducing", 1),
-     ("inducing", 2.5)],
-)  # fmt: skip
+    [
+        ("horizon", 0),
+        ("horizon", 51),
+        ("samples", 1),
+        ("elites", 100),
+        ("search", "bfgs"),
+        ("propagation", "ukf"),
+        ("init_std", 0.0),
+        ("move_rate", -1.0),
+        ("move_rate", "fast"),
+        ("move_penalty", -0.1),
+        ("input_noise_angle", 0.0),
+        ("particles", 0),
+        ("inducing", 1),
+        ("inducing", 2.5),
+    ],
+)
 def test_bad_options_name_their_key(key, value):
     with pytest.raises(ConfigError) as err:
         MpcConfig(**{**BOUNDS, key: value})

@@ -665,11 +665,21 @@ def test_the_fast_variant_composes_through_hydra() -> None:
 
 @pytest.mark.parametrize(
     ("key", "value"),
-    [("horizon", 0), ("num_basis", 2.5), ("num_basis", 50), ("cost_width", -1.0),
-     ("max_evals", 0), ("line_searches", 0), ("evals_per_line_search", 1.5),
-     ("squash", "tanh"), ("init_state_std", 0.0), ("init_centres", "random"),
-     ("objective", "cubic"), ("bogus", 1)],
-)  # fmt: skip
+    [
+        ("horizon", 0),
+        ("num_basis", 2.5),
+        ("num_basis", 50),
+        ("cost_width", -1.0),
+        ("max_evals", 0),
+        ("line_searches", 0),
+        ("evals_per_line_search", 1.5),
+        ("squash", "tanh"),
+        ("init_state_std", 0.0),
+        ("init_centres", "random"),
+        ("objective", "cubic"),
+        ("bogus", 1),
+    ],
+)
 def test_builder_names_the_bad_key(key: str, value) -> None:
     with pytest.raises(ConfigError, match=f"controller.{key}"):
         build_pilco({"name": "pilco", key: value}, Act())

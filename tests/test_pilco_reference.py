@@ -111,8 +111,11 @@ def check(case: dict, got: dict) -> None:
             ref80 = np.asarray(case["outputs_float80"][key], dtype=np.float64).reshape(ref.shape)
             s80 = np.max(np.abs(ref80))
             err80 = float(np.max(np.abs(ours - ref80)) / (s80 if s80 > 0 else 1.0))
-        ACHIEVED[k] = (max(own[0], float(diff)), max(own[1], err80) if err80 == err80 else own[1],
-                       max(own[2], case["reference_error"][key]))  # fmt: skip
+        ACHIEVED[k] = (
+            max(own[0], float(diff)),
+            max(own[1], err80) if err80 == err80 else own[1],
+            max(own[2], case["reference_error"][key]),
+        )
     assert not bad, f"{case['id']}: " + "; ".join(bad)
 
 
@@ -269,8 +272,9 @@ def test_trajectory(cid: str) -> None:
     theta = policy_theta(case).requires_grad_(True)
     pol = policy_posterior(case, theta)
     m0, S0 = np.asarray(i["m0"], float), np.asarray(i["S0"], float)
-    loss, J = PolicyValue.apply(pol.inputs, pol.beta, pol.lengthscales, engine, m0, S0,
-                                case["target"])  # fmt: skip
+    loss, J = PolicyValue.apply(
+        pol.inputs, pol.beta, pol.lengthscales, engine, m0, S0, case["target"]
+    )
     loss.backward()
     check(case, {"J": J, "J_grad": loss, "dJdp": _dJdp(theta.grad, nb, D)})
 
@@ -290,20 +294,32 @@ def test_the_grid_policy_is_pilco_matlabs() -> None:
 
 def test_no_stress_case_gives_nan() -> None:
     """Every stress case of every family is finite here (pilco-matlab's are)."""
-    stress = [(f, c) for f in ("gsin", "gsat", "policy_congp_gsat", "policy_congp_gsin",
-                                "losssat", "propagate") for c in _load(f).values()
-              if c["regime"] == "stress"]  # fmt: skip
+    stress = [
+        (f, c)
+        for f in ("gsin", "gsat", "policy_congp_gsat", "policy_congp_gsin", "losssat", "propagate")
+        for c in _load(f).values()
+        if c["regime"] == "stress"
+    ]
     assert len(stress) >= 15
     for family, case in stress:
         i = case["inputs"]
         if family in ("gsin", "gsat"):
-            out = (sin_moments(t(i["m"]), t(i["v"]), t(i["e"])) if family == "gsin"
-                   else sat_moments(t(i["m"]), t(i["v"])))  # fmt: skip
+            out = (
+                sin_moments(t(i["m"]), t(i["v"]), t(i["e"]))
+                if family == "gsin"
+                else sat_moments(t(i["m"]), t(i["v"]))
+            )
         elif family == "losssat":
             out = (saturating_cost(t(i["m"]), t(i["s"]), case["target"], case["width"]),)
         elif family == "propagate":
-            out = propagate(t(i["m"]), t(i["s"]), policy_posterior(case),
-                            dynamics_posterior(case), case["squash"], None)  # fmt: skip
+            out = propagate(
+                t(i["m"]),
+                t(i["s"]),
+                policy_posterior(case),
+                dynamics_posterior(case),
+                case["squash"],
+                None,
+            )
         else:
             out = squashed_moments(policy_posterior(case), t(i["m"]), t(i["s"]), case["squash"])
         assert all(bool(torch.isfinite(o).all()) for o in out), case["id"]

@@ -397,8 +397,14 @@ def test_latent_variance_is_the_model_uncertainty_without_the_noise(data, cost: 
     m = mean[:, 0] / span
     dm = dm + 4 * u * np.abs(m)
     expected = fn(m, var_f, r / span, 0.1)
-    spread = np.max([np.abs(fn(m + sm * dm, np.maximum(var_f + sv * bound, 0.0), r / span, 0.1)
-                            - expected) for sm in (-1, 1) for sv in (-1, 1)], 0)  # fmt: skip
+    spread = np.max(
+        [
+            np.abs(fn(m + sm * dm, np.maximum(var_f + sv * bound, 0.0), r / span, 0.1) - expected)
+            for sm in (-1, 1)
+            for sv in (-1, 1)
+        ],
+        0,
+    )
     u_opt, cost_opt = latent.optimal_action(x, r)
     best = int(np.argmin(expected))
     assert abs(cost_opt - expected[best]) <= spread[best] + 4 * u * expected[best]

@@ -56,8 +56,14 @@ def make_command(target: str = "server", **variables: str) -> list[str]:
     # without the variables of a make that runs this suite (`make test ARGS=...` exports them
     # through MAKEFLAGS, and ARGS would reach the server's command line)
     env = {k: v for k, v in os.environ.items() if k not in ("MAKEFLAGS", "MFLAGS", "MAKELEVEL")}
-    text = subprocess.run(["make", "-n", "--no-print-directory", target, *args], cwd=ROOT,
-                          env=env, capture_output=True, text=True, check=True).stdout  # fmt: skip
+    text = subprocess.run(
+        ["make", "-n", "--no-print-directory", target, *args],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
     lines = text.replace("\\\n", " ").splitlines()
     (line,) = [ln for ln in lines if f"mlflow {target}" in ln]
     return shlex.split(line)
@@ -98,9 +104,12 @@ class Server:
         self.backend = f"sqlite:///{tmp / 'server.db'}"
         self.artifacts = tmp / "server-artifacts"
         self.uri = f"http://127.0.0.1:{self.port}"
-        self.cmd = make_server_command(PORT=str(self.port), BACKEND=self.backend,
-                                       ARTIFACTS=str(self.artifacts),
-                                       WORKERS=str(workers))  # fmt: skip
+        self.cmd = make_server_command(
+            PORT=str(self.port),
+            BACKEND=self.backend,
+            ARTIFACTS=str(self.artifacts),
+            WORKERS=str(workers),
+        )
         self.proc: subprocess.Popen | None = None
         self.starts = 0
 
@@ -108,8 +117,9 @@ class Server:
         """Start it and wait until ``/health`` answers."""
         self.starts += 1
         with open(self.tmp / "server.log", "a") as log:
-            self.proc = subprocess.Popen(self.cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT,
-                                         start_new_session=True)  # fmt: skip
+            self.proc = subprocess.Popen(
+                self.cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, start_new_session=True
+            )
         deadline = time.monotonic() + timeout
         while True:
             assert self.proc.poll() is None, f"mlflow server exited:\n{self.log()}"
@@ -170,16 +180,28 @@ def run_py(tmp: Path, uri: str, *args: str, **popen) -> subprocess.Popen:
     """``run.py`` into the server, in the background; stdout/stderr in ``<tmp>/run.out|err``."""
     with open(tmp / "run.out", "w") as fo, open(tmp / "run.err", "w") as fe:
         return subprocess.Popen(
-            [sys.executable, "run.py", *args, f"mlflow.tracking_uri={uri}",
-             f"hydra.sweep.dir={tmp / 'sweep'}"],
-            cwd=ROOT, env=env_without_uri(), stdout=fo, stderr=fe, text=True, **popen,
-        )  # fmt: skip
+            [
+                sys.executable,
+                "run.py",
+                *args,
+                f"mlflow.tracking_uri={uri}",
+                f"hydra.sweep.dir={tmp / 'sweep'}",
+            ],
+            cwd=ROOT,
+            env=env_without_uri(),
+            stdout=fo,
+            stderr=fe,
+            text=True,
+            **popen,
+        )
 
 
 def describe(tmp: Path, srv: Server, rc: int | None) -> str:
     out = {n: (tmp / n).read_text() if (tmp / n).exists() else "" for n in ("run.out", "run.err")}
-    return (f"exit {rc}\n--- stdout\n{out['run.out'][-3000:]}\n--- stderr\n"
-            f"{out['run.err'][-5000:]}\n--- server\n{srv.log()}")  # fmt: skip
+    return (
+        f"exit {rc}\n--- stdout\n{out['run.out'][-3000:]}\n--- stderr\n"
+        f"{out['run.err'][-5000:]}\n--- server\n{srv.log()}"
+    )
 
 
 def check_sweep_landed(srv: Server, sweep_dir: Path, jobs: int, tmp: Path) -> None:
@@ -235,17 +257,32 @@ def test_make_server_defaults_and_variables() -> None:
     pg = "postgresql://pmoloc@db.lab:5432/mlflow"
     cmd = make_server_command(PORT="5005", BACKEND=pg, ARTIFACTS="/srv/a", HOST="0.0.0.0")
     opt = mlflow_options(cmd)[1]
-    assert (opt["--port"], opt["--backend-store-uri"], opt["--artifacts-destination"],
-            opt["--host"]) == ("5005", pg, "/srv/a", "0.0.0.0")  # fmt: skip
-    ignored = subprocess.run(["git", "check-ignore", "mlflow-server.db", "mlartifacts-server/x"],
-                             cwd=ROOT, capture_output=True, text=True)  # fmt: skip
+    assert (
+        opt["--port"],
+        opt["--backend-store-uri"],
+        opt["--artifacts-destination"],
+        opt["--host"],
+    ) == ("5005", pg, "/srv/a", "0.0.0.0")
+    ignored = subprocess.run(
+        ["git", "check-ignore", "mlflow-server.db", "mlartifacts-server/x"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+    )
     assert ignored.stdout.split() == ["mlflow-server.db", "mlartifacts-server/x"]
 
 
 @pytest.mark.slow
 def test_a_joblib_multirun_lands_completely_on_the_server(server: Server, tmp_path: Path) -> None:
-    proc = run_py(tmp_path, server.uri, "-m", "seed=0,1,2,3", "smoke=true",
-                  "hydra/launcher=joblib", "hydra.launcher.n_jobs=2")  # fmt: skip
+    proc = run_py(
+        tmp_path,
+        server.uri,
+        "-m",
+        "seed=0,1,2,3",
+        "smoke=true",
+        "hydra/launcher=joblib",
+        "hydra.launcher.n_jobs=2",
+    )
     rc = proc.wait(timeout=600)
     assert rc == 0, describe(tmp_path, server, rc)
     check_sweep_landed(server, tmp_path / "sweep", 4, tmp_path)
@@ -259,9 +296,12 @@ def test_a_figure_run_lands_completely_on_the_server(server: Server, tmp_path: P
     out = tmp_path / "fig"
     proc = subprocess.run(
         [sys.executable, "-m", "experiments", "fig9d", "smoke=true", "seeds=2", "--out", str(out)],
-        cwd=ROOT, env=env_without_uri(MLFLOW_TRACKING_URI=server.uri), capture_output=True,
-        text=True, timeout=900,
-    )  # fmt: skip
+        cwd=ROOT,
+        env=env_without_uri(MLFLOW_TRACKING_URI=server.uri),
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
     assert proc.returncode == 0, f"{proc.stdout[-3000:]}\n{proc.stderr[-5000:]}\n{server.log()}"
     client = server.client()
     exp = client.get_experiment_by_name("figure-fig9d")
@@ -277,7 +317,8 @@ def test_a_figure_run_lands_completely_on_the_server(server: Server, tmp_path: P
         history = client.get_metric_history(run.info.run_id, "tracking_error")
         assert sorted(m.step for m in history) == list(range(SMOKE_ITERATIONS))
         assert {"summary.json", "timeseries.csv"} <= {
-            a.path for a in client.list_artifacts(run.info.run_id)}  # fmt: skip
+            a.path for a in client.list_artifacts(run.info.run_id)
+        }
     report = Path(client.download_artifacts(parent.info.run_id, "fig9d.md", str(tmp_path)))
     assert report.read_text() == (out / "fig9d.md").read_text()
 
@@ -293,12 +334,14 @@ def test_a_server_restarted_mid_sweep_loses_nothing(tmp_path: Path) -> None:
     srv = Server(tmp_path)
     srv.start()
     try:
-        proc = run_py(tmp_path, srv.uri, "-m", f"seed={','.join(map(str, range(jobs)))}",
-                      "smoke=true")  # fmt: skip
+        proc = run_py(
+            tmp_path, srv.uri, "-m", f"seed={','.join(map(str, range(jobs)))}", "smoke=true"
+        )
         deadline = time.monotonic() + 300
         while not any(r.data.tags.get("pmoloc.job") == "1" for r in srv.runs()):
             assert proc.poll() is None and time.monotonic() < deadline, describe(
-                tmp_path, srv, proc.poll())  # fmt: skip
+                tmp_path, srv, proc.poll()
+            )
             time.sleep(0.2)
         srv.stop(signal.SIGTERM)
         time.sleep(3)
@@ -328,8 +371,9 @@ def test_make_ui_is_one_web_worker_and_nothing_else(tmp_path: Path) -> None:
     assert (opt["--workers"], opt["--backend-store-uri"]) == ("1", store)
     assert make_command("ui")[-1] == f"sqlite:///{ROOT / 'mlflow.db'}"  # the embedded store
     with open(tmp_path / "ui.log", "w") as log:
-        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT,
-                                start_new_session=True)  # fmt: skip
+        proc = subprocess.Popen(
+            cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, start_new_session=True
+        )
     try:
         deadline = time.monotonic() + 180
         while True:

@@ -57,10 +57,19 @@ def test_curve_shape_convex_saturating_linear() -> None:
     assert half["A"] < chord["A"] and half["C"] < chord["C"]  # c < 0: convex
     assert half["B"] > chord["B"]  # c > 0: saturating
     linear = ActuatorPhysics(
-        p_max=100, p0=0, theta_max=100, curve=1e-12, hysteresis_thresholds=[],
-        hysteresis_weights=[], tau_valve=0.03, tau_mech=0.04, creep_fraction=0.0,
-        tau_creep=1.0, angle_noise=0.0, pressure_noise=0.0,
-    )  # fmt: skip
+        p_max=100,
+        p0=0,
+        theta_max=100,
+        curve=1e-12,
+        hysteresis_thresholds=[],
+        hysteresis_weights=[],
+        tau_valve=0.03,
+        tau_mech=0.04,
+        creep_fraction=0.0,
+        tau_creep=1.0,
+        angle_noise=0.0,
+        pressure_noise=0.0,
+    )
     sim = SoftActuatorSim(linear)
     assert [sim.static_angle(p) for p in (0, 25, 50, 100)] == pytest.approx([0, 25, 50, 100])
 
@@ -186,14 +195,26 @@ def test_non_finite_command_is_a_plant_fault(bad: object) -> None:
 @pytest.mark.parametrize(
     ("field", "value"),
     [
-        ("p_max", 0.0), ("theta_max", -1.0), ("tau_valve", 0.0), ("tau_mech", -0.1),
-        ("tau_creep", 0.0), ("p0", -1.0), ("p0", 120.0), ("hysteresis_weights", (0.1, 0.1)),
-        ("hysteresis_weights", (0.1, -0.1, 0.1)), ("hysteresis_weights", (0.4, 0.4, 0.3)),
-        ("hysteresis_thresholds", (4.0, -10.0, 20.0)), ("creep_fraction", 1.0),
-        ("creep_fraction", -0.1), ("angle_noise", -0.1), ("pressure_noise", -1.0),
-        ("curve", float("nan")), ("sensor_gain", -1.0), ("theta_max", "big"),
+        ("p_max", 0.0),
+        ("theta_max", -1.0),
+        ("tau_valve", 0.0),
+        ("tau_mech", -0.1),
+        ("tau_creep", 0.0),
+        ("p0", -1.0),
+        ("p0", 120.0),
+        ("hysteresis_weights", (0.1, 0.1)),
+        ("hysteresis_weights", (0.1, -0.1, 0.1)),
+        ("hysteresis_weights", (0.4, 0.4, 0.3)),
+        ("hysteresis_thresholds", (4.0, -10.0, 20.0)),
+        ("creep_fraction", 1.0),
+        ("creep_fraction", -0.1),
+        ("angle_noise", -0.1),
+        ("pressure_noise", -1.0),
+        ("curve", float("nan")),
+        ("sensor_gain", -1.0),
+        ("theta_max", "big"),
     ],
-)  # fmt: skip
+)
 def test_physics_validation_names_the_key(field: str, value: object) -> None:
     with pytest.raises(ConfigError) as err:
         dataclasses.replace(ACTUATORS["A"], **{field: value})
@@ -212,13 +233,14 @@ def test_physics_accepts_lists() -> None:
 @pytest.mark.parametrize(
     ("kwargs", "key"),
     [
-        ({"dt": 0.1, "substep": 0.003}, "plant.dt"), ({"dt": 0.0}, "plant.dt"),
+        ({"dt": 0.1, "substep": 0.003}, "plant.dt"),
+        ({"dt": 0.0}, "plant.dt"),
         ({"substep": -0.005}, "plant.substep"),
         ({"block_stiffness": -1.0}, "plant.block_stiffness"),
         ({"block_smoothing": 0.0}, "plant.block_smoothing"),
         ({"block_angle": float("nan")}, "plant.block_angle"),
     ],
-)  # fmt: skip
+)
 def test_sim_validation_names_the_key(kwargs: dict, key: str) -> None:
     with pytest.raises(ConfigError) as err:
         SoftActuatorSim(ACTUATORS["A"], **kwargs)

@@ -45,8 +45,9 @@ def initial_actions(seed: int, n: int = K, high: float = 120.0) -> np.ndarray:
     """The loop's random initial actions at ``seed``, as applied (rounded to 1 kPa)."""
     plant = SoftActuatorSim(ACTUATORS["A"], seed=seed)
     data = Dataset()
-    collect_initial_data(plant, LoopConfig(num_init_samples=n, init_high=high, seed=seed),
-                         data, Timeseries())  # fmt: skip
+    collect_initial_data(
+        plant, LoopConfig(num_init_samples=n, init_high=high, seed=seed), data, Timeseries()
+    )
     return data.arrays()[1][:, 0]
 
 
@@ -94,8 +95,9 @@ def test_reference_and_initial_actions_are_uncorrelated_over_100_seeds() -> None
     assert abs(_r(ref, act)) < 3.0 / np.sqrt(n), _r(ref, act)
     # the test can fail: one shared stream (the old design) puts the data on the targets
     old_ref = np.concatenate([np.random.default_rng(s).uniform(0, 130, K) / 130 for s in SEEDS])
-    old_act = np.concatenate([np.round(np.random.default_rng(s).uniform(0, 120, K)) / 120
-                              for s in SEEDS])  # fmt: skip
+    old_act = np.concatenate(
+        [np.round(np.random.default_rng(s).uniform(0, 120, K)) / 120 for s in SEEDS]
+    )
     assert _r(old_ref, old_act) > 0.99
 
 
@@ -104,8 +106,15 @@ def test_first_random_candidates_are_not_the_initial_actions() -> None:
     and pooled over 100 seeds they are uncorrelated with them (|r| < 3/sqrt(n))."""
     cands, acts = [], []
     for s in SEEDS:
-        cfg = PmolocConfig(u_min=0.0, u_max=120.0, x_min=0.0, x_max=130.0, num_candidates=120,
-                           candidates="random", seed=s)  # fmt: skip
+        cfg = PmolocConfig(
+            u_min=0.0,
+            u_max=120.0,
+            x_min=0.0,
+            x_max=130.0,
+            num_candidates=120,
+            candidates="random",
+            seed=s,
+        )
         c = PmolocController(cfg).candidates()[:K]
         a = initial_actions(s)
         # a candidate is a continuous draw, an action a rounded one: equality is the old
@@ -122,8 +131,9 @@ def test_every_pair_of_sources_is_uncorrelated() -> None:
     """All sources pairwise, 10 uniforms per seed pooled over 100 seeds; Bonferroni over the
     pairs. And no two sources (or two seeds) share a stream: 4 raw 64-bit words each, all
     distinct over every (source, seed)."""
-    draws = {src: np.concatenate([seeding.rng(s, src).random(K) for s in SEEDS])
-             for src in seeding.KEYS}  # fmt: skip
+    draws = {
+        src: np.concatenate([seeding.rng(s, src).random(K) for s in SEEDS]) for src in seeding.KEYS
+    }
     pairs = list(itertools.combinations(draws, 2))
     z = norm.ppf(1.0 - 0.0027 / (2 * len(pairs)))
     for a, b in pairs:
@@ -135,8 +145,11 @@ def test_every_pair_of_sources_is_uncorrelated() -> None:
     assert len(set(words)) == len(words)
     # nor the plain generator of the seed, nor SeedSequence(seed).spawn's children
     plain = {tuple(np.random.default_rng(s).integers(0, 2**63, 4)) for s in SEEDS}
-    spawned = {tuple(np.random.default_rng(c).integers(0, 2**63, 4))
-               for s in SEEDS for c in np.random.SeedSequence(s).spawn(4)}  # fmt: skip
+    spawned = {
+        tuple(np.random.default_rng(c).integers(0, 2**63, 4))
+        for s in SEEDS
+        for c in np.random.SeedSequence(s).spawn(4)
+    }
     assert not (set(words) & plain) and not (set(words) & spawned)
 
 
