@@ -14,6 +14,7 @@ import importlib.util
 import io
 import logging
 import os
+import shutil
 import signal
 import sqlite3
 import subprocess
@@ -94,6 +95,32 @@ class Cli:
         client = self.client()
         ids = [e.experiment_id for e in client.search_experiments()]
         return client.search_runs(ids) if ids else []
+
+
+def copy_project(dst: Path) -> Path:
+    """The project's files (tracked and untracked, not ignored; no ``reports/``) in ``dst``.
+
+    Raises:
+        OSError, subprocess.SubprocessError: git cannot list the files.
+    """
+    listed = (
+        subprocess.run(
+            ["git", "ls-files", "-co", "--exclude-standard", "-z"],
+            cwd=ROOT,
+            capture_output=True,
+            check=True,
+            timeout=60,
+        )
+        .stdout.decode()
+        .split("\0")
+    )
+    for name in filter(None, listed):
+        src = ROOT / name
+        if name.startswith("reports/") or not src.is_file():
+            continue
+        (dst / name).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(src, dst / name)
+    return dst
 
 
 def clean_env() -> dict[str, str]:

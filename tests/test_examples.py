@@ -18,7 +18,6 @@ from __future__ import annotations
 import os
 import re
 import shlex
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -26,6 +25,7 @@ from pathlib import Path
 import mlflow
 import numpy as np
 import pytest
+from shared import copy_project
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "custom_controller"
@@ -49,28 +49,6 @@ def commands(section: str, start: str) -> list[str]:
         line.split("  #")[0].strip() for b in blocks(section, "bash") for line in b.splitlines()
     ]
     return [line for line in lines if line.startswith(start)]
-
-
-def copy_project(dst: Path) -> Path:
-    """The project's files (tracked and untracked, not ignored; no ``reports/``) in ``dst``."""
-    listed = (
-        subprocess.run(
-            ["git", "ls-files", "-co", "--exclude-standard", "-z"],
-            cwd=ROOT,
-            capture_output=True,
-            check=True,
-            timeout=60,
-        )
-        .stdout.decode()
-        .split("\0")
-    )
-    for name in filter(None, listed):
-        src = ROOT / name
-        if name.startswith("reports/") or not src.is_file():
-            continue
-        (dst / name).parent.mkdir(parents=True, exist_ok=True)
-        shutil.copy2(src, dst / name)
-    return dst
 
 
 def run_readme_command(copy: Path, line: str, tmp: Path) -> subprocess.CompletedProcess[str]:

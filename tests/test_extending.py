@@ -15,13 +15,13 @@ from __future__ import annotations
 
 import os
 import re
-import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import mlflow
 import pytest
+from shared import copy_project as shared_copy_project
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = [pytest.mark.slow, pytest.mark.process]
@@ -50,28 +50,11 @@ D_EDITS = {
 
 # ---------------------------------------------------------------- helpers
 def copy_project(dst: Path) -> Path:
-    """The project's files (tracked and untracked, not ignored; no ``reports/``) in ``dst``."""
+    """:func:`shared.copy_project`, skipped where git cannot list the project's files."""
     try:
-        listed = (
-            subprocess.run(
-                ["git", "ls-files", "-co", "--exclude-standard", "-z"],
-                cwd=ROOT,
-                capture_output=True,
-                check=True,
-                timeout=60,
-            )
-            .stdout.decode()
-            .split("\0")
-        )
+        return shared_copy_project(dst)
     except (OSError, subprocess.SubprocessError):
         pytest.skip("needs git to list the project's files")
-    for name in filter(None, listed):
-        src = ROOT / name
-        if name.startswith("reports/") or not src.is_file():
-            continue
-        (dst / name).parent.mkdir(parents=True, exist_ok=True)
-        shutil.copy2(src, dst / name)
-    return dst
 
 
 def python(
