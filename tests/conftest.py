@@ -20,8 +20,14 @@ import pytest
 import shared
 from shared import Cli, describe, new_store, run_cli
 
+from pmoloc import numerics
 from pmoloc.plants.emulator import Emulator
 from pmoloc.plants.sim import ACTUATORS
+
+# One thread for torch and the BLAS from the first test on, as every run sets for itself
+# (pmoloc.numerics): a test that fits a GP before any run has set it would otherwise spin two
+# OpenMP workers against the other busy core and take tens of times longer on a loaded machine.
+numerics.use_threads(1)
 
 #: fixtures that start Python processes (here and in the test modules): a test using one is
 #: marked ``process``

@@ -170,6 +170,7 @@ def test_the_ppo_example_trains_scores_and_repeats_itself(tmp_path: Path) -> Non
         import sb3_ppo
     finally:
         sys.path.remove(str(ROOT / "examples"))
+    torch.set_num_threads(2)  # the session runs on one: the example must set it itself
     again = sb3_ppo.train_and_evaluate(SB3_TIMESTEPS)
     np.testing.assert_allclose(again, errors, atol=0.005)  # the same run, printed to 2 decimals
     assert torch.get_num_threads() == 1
