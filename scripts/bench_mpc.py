@@ -11,7 +11,11 @@ through its FITC approximation (``controller.inducing``). A moment-matched step 
 ``E (E + 1) / 2 = 3`` ``N x N`` exponentials per sequence (``m x m`` with ``m`` inducing
 inputs); the two ``mm, one step`` rows time that step for 64 sequences, one
 :func:`~pmoloc.models.moments.se_moments_forward` per sequence (PILCO's call) and all in
-one :func:`~pmoloc.models.moments.se_moments_batch` (the MPC's).
+one :func:`~pmoloc.models.moments.se_moments_batch` (the MPC's). The ``H = 3, CEM 16 × 2``
+rows are study-propagation's setting; the ``mean trajectory, H = 2`` rows time one
+prediction of ``B`` two-step sequences (a GP prediction and one mean-trajectory step: the
+step study-horizon's decisions spend most of their time in, at its 64-sequence and its
+640-sample budgets).
 """
 
 from __future__ import annotations
@@ -71,6 +75,11 @@ def suite_mpc(repeats: int) -> list[dict]:
         (f"H = 10, CEM 64 × 3, mm (FITC, m = {m})", dict(issue, propagation="mm", inducing=m))
         for m in (12, 20)
     ]
+    study = dict(horizon=3, samples=16, iterations=2)
+    cases += [
+        (f"H = 3, CEM 16 × 2, {p}", dict(study, propagation=p)) for p in ("mean", "particles", "mm")
+    ]
+    cases += [("H = 3, CEM 16 × 2, mm (FITC, m = 20)", dict(study, propagation="mm", inducing=20))]
     for label, options in cases:
         ctrl = PmolocMpcController(MpcConfig(**BOUNDS, **options))
         ctrl.learn(*data)
@@ -84,9 +93,27 @@ def suite_mpc(repeats: int) -> list[dict]:
                 "time_ms": _decision_ms(ctrl, data[0], reps),
             }
         )
+    rng = np.random.default_rng(0)
+    mean_ctrl = PmolocMpcController(MpcConfig(**BOUNDS, horizon=2, propagation="mean"))
+    mean_ctrl.learn(*data)
+    for B in (66, 640):
+        U = rng.uniform(0.0, 120.0, (B, 2))
+        list(mean_ctrl.predict_trajectory(data[0][0], U, (0, 1)))  # warm-up: the cache
+        times = []
+        for k in range(max(repeats, 5) * 4):
+            tic = time.perf_counter()
+            list(mean_ctrl.predict_trajectory(data[0][1 + k % 50], U, (0, 1)))
+            times.append(time.perf_counter() - tic)
+        rows.append(
+            {
+                "suite": "mpc",
+                "case": f"mean trajectory, H = 2, B = {B}",
+                "N": N,
+                "time_ms": 1e3 * statistics.median(times),
+            }
+        )
     post = SEPosterior.from_model(ctrl.model)
     X, beta, pre = post.inputs.numpy(), post.beta.numpy(), post.pre
-    rng = np.random.default_rng(0)
     m = np.column_stack([rng.uniform(0.2, 0.8, (64, 2)), rng.uniform(0, 1, 64)])
     S = np.zeros((64, 3, 3))
     S[:, :2, :2] = [[1e-3, 5e-4], [5e-4, 2e-3]]
@@ -113,7 +140,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args()
-    rows = suite_mpc(args.repeats)
+    import torch
+    from threadpoolctl import threadpool_limits
+
+    torch.set_num_threads(1)
+    with threadpool_limits(1):  # one thread, as a run's process
+        rows = suite_mpc(args.repeats)
     width = max(len(r["case"]) for r in rows)
     print(f"{'case':<{width}}  {'N':>4}  {'decision (ms)':>13}")
     for r in rows:

@@ -9,12 +9,15 @@
 
 from __future__ import annotations
 
+import mpmath
 import numpy as np
 import pytest
 from test_configs import build
 from test_pmoloc import BOUNDS, plant_next
 
+from pmoloc.controllers.costs import saturating_rank
 from pmoloc.controllers.mpc import MpcConfig, PmolocMpcController
+from pmoloc.controllers.pmoloc import PmolocConfig, PmolocController
 from pmoloc.errors import ConfigError
 from pmoloc.loop import run_closed_loop
 from pmoloc.types import ANGLE
@@ -253,3 +256,150 @@ def test_closed_loop_with_sparse_moment_matching():
     last = a["iteration"] == a["iteration"].max()
     err = np.sqrt(np.mean((a["angle"][last] - a["reference"][last]) ** 2))
     assert err < 6.0, err
+
+
+# ---------------------------------------------------------------- ranking without saturated ties
+FAR = (np.array([0.0, 0.0]), 130.0)  # one step reaches ≤ 26° (toy plant): > 100° from 130°
+
+
+def test_horizon_one_ranks_as_pmoloc_where_every_cost_saturates(data):
+    """At σc = 0.01 every candidate's E[C] from ``FAR`` rounds to exactly 1.0 (the premise,
+    checked), so an argmin over E[C] returns the first feasible candidate; the MPC at H = 1
+    must choose PMOLOC's candidate, which ranks by ``−log(1 − E[C])``."""
+    x, r = FAR
+    pm = PmolocController(PmolocConfig(**BOUNDS, sigma_c=0.01))
+    pm.learn(*data)
+    c = mpc(data, horizon=1, sigma_c=0.01)
+    U = c.candidates()
+    mean, var = c.model.predict(x, U[:, None], outputs=(ANGLE,))
+    cost, violation = c.predicted_costs(mean[:, 0], var[:, 0], r)
+    assert np.all(cost == 1.0)
+    u_pm, _ = pm.optimal_action(x, r)
+    u_mpc, J = c.optimal_action(x, r)
+    assert u_mpc == u_pm
+    assert J == 1.0
+    assert u_mpc != U[np.flatnonzero(violation == 0.0)[0]]  # not the first of the ties
+
+
+def _exact_J(c, x, U, targets) -> list:
+    """``J − H = −Σ_h e^(−q_h)`` of each sequence in 50-digit arithmetic (``q_h``: the
+    saturating rank of each step's predicted angle, float64, relative error ~1e-16): ``J``
+    less the constant ``H``, as ``1 − e^(−800)`` would round to 1 at 50 digits too."""
+    mpmath.mp.dps = 50
+    cfg, span = c.config, c.config.x_max - c.config.x_min
+    J = [mpmath.mpf(0)] * len(U)
+    for h, (mu, s2) in enumerate(c.predict_trajectory(x, U, (0, 1))):
+        q = saturating_rank(
+            (mu - cfg.x_min) / span, s2 / span**2, (targets[h] - cfg.x_min) / span, cfg.sigma_c
+        )
+        J = [j - mpmath.exp(-mpmath.mpf(float(v))) for j, v in zip(J, q, strict=True)]
+    return J
+
+
+def test_saturated_sequences_are_ranked_by_their_distance(data):
+    """H = 3, σc = 0.01, shooting over the held candidates from ``FAR``: every step's E[C]
+    of every held sequence rounds to 1.0 (checked: all J equal 3.0 in float64), yet the
+    chosen sequence is the best held one in 50-digit arithmetic, not the first (the polish
+    keeps it: pushing hardest towards the far target at every step)."""
+    x, r = FAR
+    c = mpc(data, horizon=3, search="shooting", sigma_c=0.01, num_candidates=13, elites=3)
+    held = np.repeat(c.candidates()[:, None], 3, axis=1)
+    targets = c.targets(r)
+    J, viol = c.evaluate(x, held, targets)
+    feasible = viol == 0.0
+    assert np.all(J[feasible] == 3.0)
+    exact = _exact_J(c, x, held, targets)
+    ok = [int(i) for i in np.flatnonzero(feasible)]
+    best = min(ok, key=lambda i: exact[i])
+    assert best != ok[0]
+    c.optimal_action(x, r)
+    np.testing.assert_array_equal(c.plan, held[best])
+
+
+def test_rank_with_a_move_penalty_orders_as_the_exact_cost(data):
+    """With a move penalty the rank is ``P − S``. Held sequences towards a target 75° away
+    at σc = 0.01 with ``ρ = 1e-17``: ``P`` (≤ 1e-17) and most sequences' ``S`` are below half
+    an ulp of ``J ≈ 3``, so float64 ``J`` ties them (checked) and its order is not the exact
+    one, yet the rank's order is that of ``J = P + Σ E[C]`` in 50-digit arithmetic (``P``:
+    the first move from the first sequence's command, 64 kPa: no two equal P; the rest
+    held)."""
+    x, r = FAR[0], 75.0
+    c = mpc(data, horizon=3, sigma_c=0.01, num_candidates=13, move_penalty=1e-17)
+    held = np.repeat(np.append(64.0, c.candidates())[:, None], 3, axis=1)  # moves from 64
+    targets = c.targets(r)
+    J, rank, viol = c.evaluate_ranked(x, held, targets)
+    ok = [int(i) for i in np.flatnonzero(viol == 0.0)]
+    P = [mpmath.mpf(1e-17) * mpmath.mpf((u - held[0, 0]) / 120.0) ** 2 for u in held[:, 0]]
+    exact = [e + p for e, p in zip(_exact_J(c, x, held, targets), P, strict=True)]
+    order = sorted(ok, key=lambda i: exact[i])
+    assert len(np.unique(J[ok])) < len(ok)  # float64 J: ties
+    assert sorted(ok, key=lambda i: J[i]) != order  # which do not order as the exact J
+    assert sorted(ok, key=lambda i: rank[i]) == order
+
+
+# ---------------------------------------------------------------- the mean trajectory's GP step
+def _direct_prediction_bounds(model, m1: np.ndarray, u: np.ndarray):
+    """The float64 GP prediction of the angle at states ``m1`` (``B x 2``) under ``u``
+    (``B``), through ``model.predict``, and rounding bounds (deg, deg²) for any other
+    backward-stable evaluation of the same formulas.
+
+    ``μ = (L⁻¹k)ᵀ(L⁻¹y)`` and ``σ² = σf² − ‖L⁻¹k‖² + σn²``: a triangular solve (or a
+    product with a computed ``L⁻¹``) has a relative error of at most ``N·κ(L)·u`` (Higham,
+    Thm 8.5/8.7; ``κ(L) = √κ(K)``), the inner products add ``N·u``; per term of size
+    ``‖L⁻¹k‖·‖L⁻¹y‖`` (mean) and ``‖L⁻¹k‖²`` (variance), doubled for the two evaluations
+    compared, plus the rounding of ``σf²`` and of the physical units' ``x + Δ``."""
+    import torch
+    from scipy.linalg import solve_triangular
+
+    u_ = np.finfo(float).eps / 2
+    mean, var = model.predict(m1, u[:, None])
+    L = model.chol[ANGLE].numpy()
+    N = len(L)
+    kappa = np.linalg.cond(L)
+    z = torch.as_tensor(model.normalise_inputs(m1, u[:, None]))
+    V = solve_triangular(L, model.kernel(z, ANGLE).numpy().T, lower=True)  # N x B
+    w = L.T @ model.alpha[ANGLE].numpy()  # L⁻¹y, y = K α = L Lᵀ α
+    rel = 2 * (2 * N * kappa + N) * u_
+    scale = model.x_scale[ANGLE]
+    tol_mean = rel * np.linalg.norm(V, axis=0) * np.linalg.norm(w) * scale
+    tol_mean += 4 * u_ * (np.abs(m1[:, ANGLE]) + np.abs(mean[:, ANGLE]))
+    sf2 = float(model.signal_var[ANGLE]) + float(model.noise_var[ANGLE])
+    tol_var = (rel * (V * V).sum(0) + 4 * u_ * sf2) * scale**2
+    return mean[:, ANGLE], var[:, ANGLE], tol_mean, tol_var
+
+
+def _mean_trajectory_against_direct(c, x, U):
+    """Step 2 of the mean trajectory against ``model.predict`` at the same inputs (step 1's
+    mean state: ``model.predict`` itself, in both)."""
+    _, (mu2, s22) = list(c.predict_trajectory(x, U, (0, 1)))
+    m1, _ = c.model.predict(x, U[:, :1])
+    mean, var, tol_mean, tol_var = _direct_prediction_bounds(c.model, m1, U[:, 1])
+    assert np.all(np.abs(mu2 - mean) <= tol_mean), (np.abs(mu2 - mean) / tol_mean).max()
+    assert np.all(np.abs(s22 - var) <= tol_var), (np.abs(s22 - var) / tol_var).max()
+    assert tol_mean.max() < 1e-6 and tol_var.max() < 1e-6  # the bounds say something
+
+
+def test_mean_step_agrees_with_the_gp_prediction(data):
+    """The mean trajectory's step (numpy kernel, cached ``L⁻¹``) against ``model.predict``
+    (torch kernel, triangular solves) within the rounding bounds of the two evaluations."""
+    rng = np.random.default_rng(5)
+    U = rng.uniform(0.0, 120.0, (40, 2))
+    c = mpc(data, horizon=2, propagation="mean")
+    _mean_trajectory_against_direct(c, np.array([40.0, 50.0]), U)
+
+
+def test_mean_step_follows_online_appended_points(data):
+    """Points appended online after a decision: the cached ``L⁻¹`` is extended by their rows,
+    and the step still agrees with the GP's prediction on all points."""
+    rng = np.random.default_rng(6)
+    U = rng.uniform(0.0, 120.0, (40, 2))
+    x = np.array([70.0, 20.0])
+    c = mpc(data, horizon=2, propagation="mean")
+    list(c.predict_trajectory(x, U, (0, 1)))  # the cache, at N points
+    n = c.model.num_points
+    for k in range(3):
+        xa = np.array([10.0 + 30 * k, 60.0])
+        ua = np.array([20.0 + 35 * k])
+        assert c.model.append(xa, ua, plant_next(xa[None], ua[None])[0])
+    assert c.model.num_points == n + 3
+    _mean_trajectory_against_direct(c, x, U)

@@ -191,28 +191,36 @@ class PmolocMpcController(PmolocController):
         if c.horizon == 1:
             U = first
         else:
-            J1, viol1 = self.evaluate(x, first[:, :1], targets[:1])
-            u1 = float(first[best_index(J1, viol1), 0])
+            _, rank1, viol1 = self.evaluate_ranked(x, first[:, :1], targets[:1])
+            u1 = float(first[best_index(rank1, viol1), 0])
             U = np.repeat(first, c.horizon, axis=1) if c.search == "shooting" else None
-            U, J, viol = self._search(x, targets, u1, U)
+            U, J, rank, viol = self._search(x, targets, u1, U)
             # the move that is applied, polished given the best tail: the `elites` candidates
             # with the best one-step costs as first moves
-            tail = U[best_index(J, viol), 1:]
-            top = first[np.lexsort((J1, viol1 > 0))[: c.elites]]
+            tail = U[best_index(rank, viol), 1:]
+            top = first[np.lexsort((rank1, viol1 > 0))[: c.elites]]
             P = self._bounded(np.hstack([top, np.broadcast_to(tail, (len(top), len(tail)))]))
-            JP, violP = self.evaluate(x, P, targets)
-            return self._finish(np.vstack([U, P]), np.append(J, JP), np.append(viol, violP))
-        return self._finish(U, *self.evaluate(x, U, targets))
+            JP, rankP, violP = self.evaluate_ranked(x, P, targets)
+            return self._finish(
+                np.vstack([U, P]),
+                np.append(J, JP),
+                np.append(rank, rankP),
+                np.append(viol, violP),
+            )
+        return self._finish(U, *self.evaluate_ranked(x, U, targets))
 
-    def _finish(self, U: np.ndarray, J: np.ndarray, viol: np.ndarray) -> tuple[float, float]:
-        best = best_index(J, viol)
+    def _finish(
+        self, U: np.ndarray, J: np.ndarray, rank: np.ndarray, viol: np.ndarray
+    ) -> tuple[float, float]:
+        best = best_index(rank, viol)
         self._plan = U[best].copy()
         return float(U[best, 0]), float(J[best])
 
     def _search(
         self, x: np.ndarray, targets: np.ndarray, u1: float, shooting: np.ndarray | None
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Every sequence the search evaluated (``K x H``, kPa), their costs and violations."""
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Every sequence the search evaluated (``K x H``, kPa), their costs, ranks and
+        violations."""
         c = self.config
         H, lo, span = c.horizon, c.u_min, self._u_scale
         seeds = [np.full(H, u1)]
@@ -221,27 +229,33 @@ class PmolocMpcController(PmolocController):
         seeds = np.array(seeds)
         if shooting is not None:
             U = self._bounded(np.vstack([seeds, shooting]))
-            return (U, *self.evaluate(x, U, targets))
+            return (U, *self.evaluate_ranked(x, U, targets))
         mean = (seeds[-1] - lo) / span
         std = np.full(H, c.init_std)
-        pool_U, pool_J, pool_v = [], [], []
+        pool_U, pool_J, pool_r, pool_v = [], [], [], []
         for it in range(c.iterations):
             S = np.clip(mean + std * self._search_rng.standard_normal((c.samples, H)), 0.0, 1.0)
             U = lo + span * S
             if it == 0:
                 U = np.vstack([seeds, U])
             U = self._bounded(U)
-            J, viol = self.evaluate(x, U, targets)
-            pool_U.append(U), pool_J.append(J), pool_v.append(viol)
+            J, rank, viol = self.evaluate_ranked(x, U, targets)
+            pool_U.append(U), pool_J.append(J), pool_r.append(rank), pool_v.append(viol)
             S = (U - lo) / span
             if c.search == "cem":
-                elite = np.lexsort((J, viol > 0))[: c.elites]
+                elite = np.lexsort((rank, viol > 0))[: c.elites]
                 mean, std = S[elite].mean(0), np.maximum(S[elite].std(0), c.min_std)
-            else:  # mppi: cost-weighted mean, fixed spread; infeasible sequences weigh ~0
+            else:  # mppi: a softmin of J itself (its weights are J's differences), fixed
+                # spread; infeasible sequences weigh ~0
                 score = J + 1e3 * (viol > 0) + viol / self._x_scale
                 w = np.exp(-(score - score.min()) / c.temperature)
                 mean = (w[:, None] * S).sum(0) / w.sum()
-        return np.vstack(pool_U), np.concatenate(pool_J), np.concatenate(pool_v)
+        return (
+            np.vstack(pool_U),
+            np.concatenate(pool_J),
+            np.concatenate(pool_r),
+            np.concatenate(pool_v),
+        )
 
     def _bounded(self, U: np.ndarray) -> np.ndarray:
         """``U`` within the control bounds and the move-rate bound (kPa)."""
@@ -258,6 +272,24 @@ class PmolocMpcController(PmolocController):
     ) -> tuple[np.ndarray, np.ndarray]:
         """Costs ``J`` and bound violations (deg, summed over the horizon) of sequences
         ``U`` (``B x H``, kPa) from state ``x``, ``B`` each."""
+        J, _, viol = self.evaluate_ranked(x, U, targets)
+        return J, viol
+
+    def evaluate_ranked(
+        self, x: np.ndarray, U: np.ndarray, targets: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Costs ``J``, ranks and bound violations of sequences ``U`` (``B x H``, kPa), ``B``
+        each: the search orders sequences by the rank, an exact monotone transform of ``J``
+        that stays ordered where ``J``'s terms round to ties.
+
+        For the saturating cost ``E[C_h] = 1 − e^(−q_h)`` (``q_h``: PMOLOC's per-step rank,
+        :func:`~pmoloc.controllers.costs.saturating_rank`), so ``J = H − S + P`` with
+        ``S = Σ_h e^(−q_h)`` (particles: the mean over them inside each step) and ``P`` the
+        move penalty. Without a move penalty the rank is ``−log S`` (a log-sum-exp of
+        ``−q``, finite and ordered even where every ``e^(−q)`` underflows; at ``H = 1`` it
+        is ``q`` itself, PMOLOC's rank bit for bit); with one, ``P − S`` (``J − H`` without
+        the cancellation of ``1 −``). The quadratic cost does not saturate: its rank is
+        ``J``."""
         c = self.config
         B, H = U.shape
         J = np.zeros(B)
@@ -266,20 +298,34 @@ class PmolocMpcController(PmolocController):
             prev = np.full((B, 1), U[0, 0] if self._last_u is None else self._last_u)
             moves = np.diff(np.hstack([prev, U]), axis=1) / self._u_scale
             J += c.move_penalty * (moves**2).sum(1)
+        penalty = J.copy()
+        saturating = c.cost == "saturating"
+        neg_q = []  # −q of every step (B, or B x P for particles)
         outputs = (ANGLE,) if H == 1 and not c.input_uncertainty else (ANGLE, PRESSURE)
         for h, (mu, s2) in enumerate(self.predict_trajectory(x, U, outputs)):
-            cost, v = self._step_cost(mu, s2, targets[h])
-            J += cost
-            viol += v
-        return J, viol
-
-    def _step_cost(self, mu: np.ndarray, s2: np.ndarray, r: float) -> tuple[np.ndarray, np.ndarray]:
-        """PMOLOC's expected cost and bound violation of predicted angles ``N(mu, s2)``; for
-        particles (``B x P``) the expected cost over them and the violation of their mean."""
-        cost, violation = self.predicted_costs(mu, s2, r)
-        if cost.ndim == 2:
-            return cost.mean(1), self.bound_violation(mu.mean(1))
-        return cost, violation
+            args = self._cost_args(mu, s2, targets[h])
+            cost = self._cost(*args)
+            if cost.ndim == 2:
+                J += cost.mean(1)
+                viol += self.bound_violation(mu.mean(1))
+            else:
+                J += cost
+                viol += self.bound_violation(mu)
+            if saturating:
+                neg_q.append(-self._rank(*args).reshape(B, -1))
+        if not saturating:
+            return J, J.copy(), viol
+        A = np.concatenate(neg_q, axis=1)  # B x (H·P)
+        per_step = A.shape[1] // H  # particles per step (1 without)
+        if c.move_penalty > 0:
+            S = np.exp(A).sum(1) / per_step
+            return J, penalty - S, viol
+        top = A.max(1)
+        # −log S = −(max + log Σ e^(A − max)) + log P; one term: exactly q
+        rank = -(top + np.log(np.exp(A - top[:, None]).sum(1)))
+        if per_step > 1:
+            rank += np.log(per_step)
+        return J, rank, viol
 
     def predict_trajectory(self, x: np.ndarray, U: np.ndarray, outputs: tuple[int, ...]):
         """Yield the predicted angle ``(mean, var)`` (deg, deg²) of each step of sequences ``U``
@@ -307,8 +353,9 @@ class PmolocMpcController(PmolocController):
                 np.repeat(S[:, None, ANGLE, ANGLE], c.particles, 1),
             )
             for h in range(1, H):
-                mean, var = model.predict(
-                    P.reshape(-1, 2), np.repeat(U[:, h], c.particles)[:, None]
+                # both outputs' variances: the next particle is drawn in both
+                mean, var = self._gp_step(
+                    P.reshape(-1, 2), np.repeat(U[:, h], c.particles), (ANGLE, PRESSURE)
                 )
                 mean, var = mean.reshape(B, -1, 2), var.reshape(B, -1, 2)
                 yield mean[..., ANGLE], var[..., ANGLE]
@@ -325,21 +372,43 @@ class PmolocMpcController(PmolocController):
     def _mean_step(self, m: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """One step of the mean trajectory: the GP's mean next state at states ``m`` (``B x 2``)
         under commands ``u`` (``B``), and the angle's predictive variance there (deg²). Only
-        the angle needs a variance (one triangular solve), the pressure only its mean."""
-        import torch
+        the angle needs a variance, the pressure only its mean."""
+        mean, var = self._gp_step(m, u, (ANGLE,))
+        return mean, var[:, 0]
 
+    def _gp_step(
+        self, m: np.ndarray, u: np.ndarray, variances: tuple[int, ...]
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The GP's predictive mean next state (``B x 2``, deg/kPa) at states ``m`` under
+        commands ``u`` (``B``), and the predictive variances (noise included) of the outputs
+        ``variances`` (``B x len(variances)``, physical units²).
+
+        In float64 numpy: per output one ``B x N`` kernel (a GEMM for the cross term of the
+        squared distances), ``k α`` for the mean and ``σf² − ‖L⁻¹ k‖²`` for the variance
+        through a cached ``L⁻¹`` (a GEMM, where a triangular solve per step costs ~2× at
+        these sizes)."""
         model = self.model
-        L, alpha, Xs, sq, sf2 = self._mean_posterior()
-        Z = torch.from_numpy(model.normalise_inputs(m, np.asarray(u, float)[:, None]))
-        Zs = Z[None] / model.lengthscales[:, None, :]  # E x B x D, scaled inputs
-        d = torch.bmm(Zs, Xs.mT).mul_(-2.0).add_(sq[:, None, :]).add_((Zs * Zs).sum(-1)[..., None])
-        K = d.clamp_min_(0.0).mul_(-0.5).exp_().mul_(sf2[:, None, None])  # E x B x N
-        V = torch.linalg.solve_triangular(L[ANGLE], K[ANGLE].T, upper=False)
-        d_angle, d_pressure = (K @ alpha[:, :, None])[:, :, 0].numpy()
-        var = float(sf2[ANGLE]) - (V * V).sum(0).numpy()
-        var = np.maximum(var, 0.0) + float(model.noise_var[ANGLE])
-        step = np.column_stack([d_angle, d_pressure]) * model.x_scale
-        return m + step, var * model.x_scale[ANGLE] ** 2
+        Xs, sq, alpha, sf2, inv_ls, noise, Linv = self._mean_posterior(variances)
+        Z = model.normalise_inputs(m, np.asarray(u, float)[:, None])  # B x D
+        delta = np.empty((len(Z), len(Xs)))
+        var = np.empty((len(Z), len(variances)))
+        for e in range(len(Xs)):
+            Zs = Z * inv_ls[e]
+            K = Zs @ Xs[e].T  # B x N: ‖z − x‖² = ‖z‖² + ‖x‖² − 2 z·x
+            K *= -2.0
+            K += sq[e]
+            K += np.einsum("ij,ij->i", Zs, Zs)[:, None]
+            np.maximum(K, 0.0, out=K)
+            K *= -0.5
+            np.exp(K, out=K)
+            K *= sf2[e]
+            delta[:, e] = K @ alpha[e]
+            if e in variances:
+                V = K @ Linv[e].T  # B x N, rows (L⁻¹ k)ᵀ
+                j = variances.index(e)
+                var[:, j] = np.maximum(sf2[e] - np.einsum("ij,ij->i", V, V), 0.0) + noise[e]
+        scale = model.x_scale
+        return m + delta * scale, var * scale[list(variances)] ** 2
 
     def _input_cov(self) -> np.ndarray:
         """``Σ_in`` (deg², kPa²): configured, or the GP's learned noise variances."""
@@ -404,18 +473,51 @@ class PmolocMpcController(PmolocController):
         Sx[:, [0, 1], [0, 1]] += self.model.noise_var.numpy()
         z[:, :2] += M
 
-    def _mean_posterior(self):
-        """What :meth:`_mean_step` needs of the current model (cached per model and size)."""
+    def _mean_posterior(self, variances: tuple[int, ...] = (ANGLE,)):
+        """What :meth:`_gp_step` needs of the current model, as float64 numpy arrays (cached
+        per model and size), with ``L⁻¹`` of the outputs ``variances``. Points appended
+        online extend the factor by rows (``chol(K_all) = [[L, 0], [Wᵀ, S]]``), so ``L⁻¹``
+        is extended too, ``[[L⁻¹, 0], [−S⁻¹ Wᵀ L⁻¹, S⁻¹]]``, in ``O(k N²)`` for ``k`` new
+        points instead of the ``O(N³)`` inverse."""
+        from scipy.linalg import solve_triangular
+        from scipy.linalg.lapack import dtrtri
+
         model, cached = self.model, self._mean_cache
-        if cached is None or cached[0] is not model or cached[1] != model.num_points:
-            L, alpha = model.chol, model.alpha  # (points appended online folded in)
-            Xs = model.train_inputs[None] / model.lengthscales[:, None, :]  # E x N x D
-            self._mean_cache = cached = (
-                model,
-                model.num_points,
-                (L, alpha, Xs, (Xs * Xs).sum(-1), model.signal_var),
-            )
-        return cached[2]
+        if cached is None or cached["model"] is not model or cached["n"] != model.num_points:
+            L = model.chol.numpy()  # (points appended online folded in)
+            ls = model.lengthscales.numpy()
+            Xs = model.train_inputs.numpy()[None] / ls[:, None, :]  # E x N x D
+            old = cached if cached is not None and cached["model"] is model else None
+            cached = {
+                "model": model,
+                "n": model.num_points,
+                "L": L,
+                "Linv": {},
+                "arrays": (
+                    Xs,
+                    (Xs * Xs).sum(-1),
+                    model.alpha.numpy(),
+                    model.signal_var.numpy(),
+                    1.0 / ls,
+                    model.noise_var.numpy(),
+                ),
+            }
+            for e, inv in ({} if old is None else old["Linv"]).items():
+                n = len(inv)
+                if n < len(L) and np.array_equal(L[e, :n, :n], old["L"][e]):
+                    S_inv = dtrtri(L[e, n:, n:], lower=1)[0]
+                    lower = -S_inv @ (L[e, n:, :n] @ inv)
+                    new = np.zeros_like(L[e])
+                    new[:n, :n], new[n:, :n], new[n:, n:] = inv, lower, S_inv
+                    cached["Linv"][e] = new
+            self._mean_cache = cached
+        for e in variances:
+            if e not in cached["Linv"]:
+                inv, info = dtrtri(cached["L"][e], lower=1)
+                if info != 0:  # a singular factor: the solve reports what is wrong
+                    inv = solve_triangular(cached["L"][e], np.eye(len(inv)), lower=True)
+                cached["Linv"][e] = inv
+        return (*cached["arrays"], cached["Linv"])
 
     def _moments_posterior(self):
         """The current model's posterior as moment matching needs it, ``(X, β, prepared)``:
