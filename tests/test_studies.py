@@ -430,7 +430,13 @@ def test_studies_run_at_ten_seeds_or_say_why_not() -> None:
         assert study.confirm_seeds >= MIN_SEEDS, sid
         if study.seeds < MIN_SEEDS:
             assert sid in ("study-horizon", "study-propagation") and "compute" in study.cost_note
-    for sid in ("study-sigma", "study-lambda", "study-history"):
+    for sid in (
+        "study-sigma",
+        "study-lambda",
+        "study-history",
+        "study-horizon",
+        "study-propagation",
+    ):
         assert STUDIES[sid].seeds >= MIN_SEEDS
 
 
