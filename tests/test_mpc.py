@@ -285,14 +285,14 @@ def _exact_J(c, x, U, targets) -> list:
     """``J − H = −Σ_h e^(−q_h)`` of each sequence in 50-digit arithmetic (``q_h``: the
     saturating rank of each step's predicted angle, float64, relative error ~1e-16): ``J``
     less the constant ``H``, as ``1 − e^(−800)`` would round to 1 at 50 digits too."""
-    mpmath.mp.dps = 50
     cfg, span = c.config, c.config.x_max - c.config.x_min
     J = [mpmath.mpf(0)] * len(U)
-    for h, (mu, s2) in enumerate(c.predict_trajectory(x, U, (0, 1))):
-        q = saturating_rank(
-            (mu - cfg.x_min) / span, s2 / span**2, (targets[h] - cfg.x_min) / span, cfg.sigma_c
-        )
-        J = [j - mpmath.exp(-mpmath.mpf(float(v))) for j, v in zip(J, q, strict=True)]
+    with mpmath.workdps(50):
+        for h, (mu, s2) in enumerate(c.predict_trajectory(x, U, (0, 1))):
+            q = saturating_rank(
+                (mu - cfg.x_min) / span, s2 / span**2, (targets[h] - cfg.x_min) / span, cfg.sigma_c
+            )
+            J = [j - mpmath.exp(-mpmath.mpf(float(v))) for j, v in zip(J, q, strict=True)]
     return J
 
 
@@ -329,9 +329,10 @@ def test_rank_with_a_move_penalty_orders_as_the_exact_cost(data):
     targets = c.targets(r)
     J, rank, viol = c.evaluate_ranked(x, held, targets)
     ok = [int(i) for i in np.flatnonzero(viol == 0.0)]
-    P = [mpmath.mpf(1e-17) * mpmath.mpf((u - held[0, 0]) / 120.0) ** 2 for u in held[:, 0]]
-    exact = [e + p for e, p in zip(_exact_J(c, x, held, targets), P, strict=True)]
-    order = sorted(ok, key=lambda i: exact[i])
+    with mpmath.workdps(50):
+        P = [mpmath.mpf(1e-17) * (mpmath.mpf(u) - 64) ** 2 / 120**2 for u in held[:, 0]]
+        exact = [e + p for e, p in zip(_exact_J(c, x, held, targets), P, strict=True)]
+        order = sorted(ok, key=lambda i: exact[i])
     assert len(np.unique(J[ok])) < len(ok)  # float64 J: ties
     assert sorted(ok, key=lambda i: J[i]) != order  # which do not order as the exact J
     assert sorted(ok, key=lambda i: rank[i]) == order
@@ -397,9 +398,8 @@ def test_mean_step_follows_online_appended_points(data):
     c = mpc(data, horizon=2, propagation="mean")
     list(c.predict_trajectory(x, U, (0, 1)))  # the cache, at N points
     n = c.model.num_points
-    for k in range(3):
-        xa = np.array([10.0 + 30 * k, 60.0])
-        ua = np.array([20.0 + 35 * k])
+    m1, _ = c.model.predict(x, U[:3, :1])
+    for xa, ua in zip(m1, U[:3, 1:], strict=True):  # at step 2's inputs: they count there
         assert c.model.append(xa, ua, plant_next(xa[None], ua[None])[0])
     assert c.model.num_points == n + 3
     _mean_trajectory_against_direct(c, x, U)

@@ -504,7 +504,7 @@ class PmolocMpcController(PmolocController):
             }
             for e, inv in ({} if old is None else old["Linv"]).items():
                 n = len(inv)
-                if n < len(L) and np.array_equal(L[e, :n, :n], old["L"][e]):
+                if n < L.shape[-1] and np.array_equal(L[e, :n, :n], old["L"][e]):
                     S_inv = dtrtri(L[e, n:, n:], lower=1)[0]
                     lower = -S_inv @ (L[e, n:, :n] @ inv)
                     new = np.zeros_like(L[e])
