@@ -8,8 +8,10 @@ decision optimises a sequence of ``H`` pressures instead of one,
 applies ``u_0`` (plus the virtual action) and keeps the sequence, shifted by one step, as the
 next decision's warm start. The predictions over the horizon (``propagation``: moment
 matching, the mean trajectory or particles) and the sequence search (``search``: CEM, MPPI or
-shooting) are described in docs/beyond-the-paper.md. At ``H = 1`` the decision is PMOLOC's,
-decision for decision.
+shooting) are described in docs/beyond-the-paper.md. The search ranks sequences by an exact
+monotone transform of ``J`` that does not saturate (:meth:`PmolocMpcController.evaluate_ranked`),
+so far-off sequences stay ordered; at ``H = 1`` the decision is PMOLOC's, decision for
+decision.
 """
 
 from __future__ import annotations
@@ -385,8 +387,8 @@ class PmolocMpcController(PmolocController):
 
         In float64 numpy: per output one ``B x N`` kernel (a GEMM for the cross term of the
         squared distances), ``k α`` for the mean and ``σf² − ‖L⁻¹ k‖²`` for the variance
-        through a cached ``L⁻¹`` (a GEMM, where a triangular solve per step costs ~2× at
-        these sizes)."""
+        through a cached ``L⁻¹`` (one GEMM per step instead of a triangular solve; torch's
+        small-op path for the same step took ~1.6× as long at 66 sequences, N = 300)."""
         model = self.model
         Xs, sq, alpha, sf2, inv_ls, noise, Linv = self._mean_posterior(variances)
         Z = model.normalise_inputs(m, np.asarray(u, float)[:, None])  # B x D
