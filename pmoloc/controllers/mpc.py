@@ -25,6 +25,7 @@ from pmoloc import seeding
 from pmoloc._moved import forward
 from pmoloc.controllers.pmoloc import PmolocConfig, PmolocController, best_index
 from pmoloc.errors import ConfigError
+from pmoloc.models.gp_step import GPStep
 from pmoloc.types import ANGLE, PRESSURE
 
 if TYPE_CHECKING:
@@ -138,7 +139,7 @@ class PmolocMpcController(PmolocController):
         self._last_u: float | None = None
         self._posterior = None  # (model, size, arrays) for moment matching
         self._inducing = None  # (model, inducing inputs) for sparse moment matching
-        self._mean_cache = None  # (model, size, arrays) for the mean trajectory
+        self._gp_step = GPStep()  # the mean trajectory's and the particles' GP step
 
     # ------------------------------------------------------------------ Controller protocol
     def learn(self, X: np.ndarray, U: np.ndarray, Y: np.ndarray) -> None:
@@ -203,12 +204,8 @@ class PmolocMpcController(PmolocController):
             top = first[np.lexsort((rank1, viol1 > 0))[: c.elites]]
             P = self._bounded(np.hstack([top, np.broadcast_to(tail, (len(top), len(tail)))]))
             JP, rankP, violP = self.evaluate_ranked(x, P, targets)
-            return self._finish(
-                np.vstack([U, P]),
-                np.append(J, JP),
-                np.append(rank, rankP),
-                np.append(viol, violP),
-            )
+            pooled = zip((U, J, rank, viol), (P, JP, rankP, violP), strict=True)
+            return self._finish(*(np.concatenate(pair) for pair in pooled))
         return self._finish(U, *self.evaluate_ranked(x, U, targets))
 
     def _finish(
@@ -252,12 +249,7 @@ class PmolocMpcController(PmolocController):
                 score = J + 1e3 * (viol > 0) + viol / self._x_scale
                 w = np.exp(-(score - score.min()) / c.temperature)
                 mean = (w[:, None] * S).sum(0) / w.sum()
-        return (
-            np.vstack(pool_U),
-            np.concatenate(pool_J),
-            np.concatenate(pool_r),
-            np.concatenate(pool_v),
-        )
+        return tuple(np.concatenate(pool) for pool in (pool_U, pool_J, pool_r, pool_v))
 
     def _bounded(self, U: np.ndarray) -> np.ndarray:
         """``U`` within the control bounds and the move-rate bound (kPa)."""
@@ -280,18 +272,11 @@ class PmolocMpcController(PmolocController):
     def evaluate_ranked(
         self, x: np.ndarray, U: np.ndarray, targets: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Costs ``J``, ranks and bound violations of sequences ``U`` (``B x H``, kPa), ``B``
-        each: the search orders sequences by the rank, an exact monotone transform of ``J``
-        that stays ordered where ``J``'s terms round to ties.
-
-        For the saturating cost ``E[C_h] = 1 − e^(−q_h)`` (``q_h``: PMOLOC's per-step rank,
-        :func:`~pmoloc.controllers.costs.saturating_rank`), so ``J = H − S + P`` with
-        ``S = Σ_h e^(−q_h)`` (particles: the mean over them inside each step) and ``P`` the
-        move penalty. Without a move penalty the rank is ``−log S`` (a log-sum-exp of
-        ``−q``, finite and ordered even where every ``e^(−q)`` underflows; at ``H = 1`` it
-        is ``q`` itself, PMOLOC's rank bit for bit); with one, ``P − S`` (``J − H`` without
-        the cancellation of ``1 −``). The quadratic cost does not saturate: its rank is
-        ``J``."""
+        """Costs ``J``, ranks (an exact monotone transform of ``J``, ordered where ``J``'s
+        terms round to ties: docs/beyond-the-paper.md) and violations of sequences ``U``.
+        Saturating cost: ``J = H − S + P``, ``S = Σ_h e^(−q_h)`` (``q_h``: PMOLOC's rank;
+        particles averaged per step); rank ``−log S`` (``q`` at ``H = 1``) without a move
+        penalty, ``P − S`` with one. Quadratic cost: rank ``J``."""
         c = self.config
         B, H = U.shape
         J = np.zeros(B)
@@ -357,7 +342,7 @@ class PmolocMpcController(PmolocController):
             for h in range(1, H):
                 # both outputs' variances: the next particle is drawn in both
                 mean, var = self._gp_step(
-                    P.reshape(-1, 2), np.repeat(U[:, h], c.particles), (ANGLE, PRESSURE)
+                    model, P.reshape(-1, 2), np.repeat(U[:, h], c.particles), (ANGLE, PRESSURE)
                 )
                 mean, var = mean.reshape(B, -1, 2), var.reshape(B, -1, 2)
                 yield mean[..., ANGLE], var[..., ANGLE]
@@ -367,50 +352,9 @@ class PmolocMpcController(PmolocController):
         if c.propagation == "mm":
             yield from self._mm_rollout(m, S, U[:, 1:])
             return
-        for h in range(1, H):
-            m, s2 = self._mean_step(m, U[:, h])
-            yield m[:, ANGLE], s2
-
-    def _mean_step(self, m: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """One step of the mean trajectory: the GP's mean next state at states ``m`` (``B x 2``)
-        under commands ``u`` (``B``), and the angle's predictive variance there (deg²). Only
-        the angle needs a variance, the pressure only its mean."""
-        mean, var = self._gp_step(m, u, (ANGLE,))
-        return mean, var[:, 0]
-
-    def _gp_step(
-        self, m: np.ndarray, u: np.ndarray, variances: tuple[int, ...]
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """The GP's predictive mean next state (``B x 2``, deg/kPa) at states ``m`` under
-        commands ``u`` (``B``), and the predictive variances (noise included) of the outputs
-        ``variances`` (``B x len(variances)``, physical units²).
-
-        In float64 numpy: per output one ``B x N`` kernel (a GEMM for the cross term of the
-        squared distances), ``k α`` for the mean and ``σf² − ‖L⁻¹ k‖²`` for the variance
-        through a cached ``L⁻¹`` (one GEMM per step instead of a triangular solve; torch's
-        small-op path for the same step took ~1.6× as long at 66 sequences, N = 300)."""
-        model = self.model
-        Xs, sq, alpha, sf2, inv_ls, noise, Linv = self._mean_posterior(variances)
-        Z = model.normalise_inputs(m, np.asarray(u, float)[:, None])  # B x D
-        delta = np.empty((len(Z), len(Xs)))
-        var = np.empty((len(Z), len(variances)))
-        for e in range(len(Xs)):
-            Zs = Z * inv_ls[e]
-            K = Zs @ Xs[e].T  # B x N: ‖z − x‖² = ‖z‖² + ‖x‖² − 2 z·x
-            K *= -2.0
-            K += sq[e]
-            K += np.einsum("ij,ij->i", Zs, Zs)[:, None]
-            np.maximum(K, 0.0, out=K)
-            K *= -0.5
-            np.exp(K, out=K)
-            K *= sf2[e]
-            delta[:, e] = K @ alpha[e]
-            if e in variances:
-                V = K @ Linv[e].T  # B x N, rows (L⁻¹ k)ᵀ
-                j = variances.index(e)
-                var[:, j] = np.maximum(sf2[e] - np.einsum("ij,ij->i", V, V), 0.0) + noise[e]
-        scale = model.x_scale
-        return m + delta * scale, var * scale[list(variances)] ** 2
+        for h in range(1, H):  # the mean trajectory: only the angle needs a variance
+            m, var = self._gp_step(model, m, U[:, h], (ANGLE,))
+            yield m[:, ANGLE], var[:, 0]
 
     def _input_cov(self) -> np.ndarray:
         """``Σ_in`` (deg², kPa²): configured, or the GP's learned noise variances."""
@@ -474,52 +418,6 @@ class PmolocMpcController(PmolocController):
         Sx[:] = 0.5 * (Sn + Sn.swapaxes(1, 2))
         Sx[:, [0, 1], [0, 1]] += self.model.noise_var.numpy()
         z[:, :2] += M
-
-    def _mean_posterior(self, variances: tuple[int, ...] = (ANGLE,)):
-        """What :meth:`_gp_step` needs of the current model, as float64 numpy arrays (cached
-        per model and size), with ``L⁻¹`` of the outputs ``variances``. Points appended
-        online extend the factor by rows (``chol(K_all) = [[L, 0], [Wᵀ, S]]``), so ``L⁻¹``
-        is extended too, ``[[L⁻¹, 0], [−S⁻¹ Wᵀ L⁻¹, S⁻¹]]``, in ``O(k N²)`` for ``k`` new
-        points instead of the ``O(N³)`` inverse."""
-        from scipy.linalg import solve_triangular
-        from scipy.linalg.lapack import dtrtri
-
-        model, cached = self.model, self._mean_cache
-        if cached is None or cached["model"] is not model or cached["n"] != model.num_points:
-            L = model.chol.numpy()  # (points appended online folded in)
-            ls = model.lengthscales.numpy()
-            Xs = model.train_inputs.numpy()[None] / ls[:, None, :]  # E x N x D
-            old = cached if cached is not None and cached["model"] is model else None
-            cached = {
-                "model": model,
-                "n": model.num_points,
-                "L": L,
-                "Linv": {},
-                "arrays": (
-                    Xs,
-                    (Xs * Xs).sum(-1),
-                    model.alpha.numpy(),
-                    model.signal_var.numpy(),
-                    1.0 / ls,
-                    model.noise_var.numpy(),
-                ),
-            }
-            for e, inv in ({} if old is None else old["Linv"]).items():
-                n = len(inv)
-                if n < L.shape[-1] and np.array_equal(L[e, :n, :n], old["L"][e]):
-                    S_inv = dtrtri(L[e, n:, n:], lower=1)[0]
-                    lower = -S_inv @ (L[e, n:, :n] @ inv)
-                    new = np.zeros_like(L[e])
-                    new[:n, :n], new[n:, :n], new[n:, n:] = inv, lower, S_inv
-                    cached["Linv"][e] = new
-            self._mean_cache = cached
-        for e in variances:
-            if e not in cached["Linv"]:
-                inv, info = dtrtri(cached["L"][e], lower=1)
-                if info != 0:  # a singular factor: the solve reports what is wrong
-                    inv = solve_triangular(cached["L"][e], np.eye(len(inv)), lower=True)
-                cached["Linv"][e] = inv
-        return (*cached["arrays"], cached["Linv"])
 
     def _moments_posterior(self):
         """The current model's posterior as moment matching needs it, ``(X, β, prepared)``:
