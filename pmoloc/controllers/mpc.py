@@ -8,8 +8,10 @@ decision optimises a sequence of ``H`` pressures instead of one,
 applies ``u_0`` (plus the virtual action) and keeps the sequence, shifted by one step, as the
 next decision's warm start. The predictions over the horizon (``propagation``: moment
 matching, the mean trajectory or particles) and the sequence search (``search``: CEM, MPPI or
-shooting) are described in docs/beyond-the-paper.md. At ``H = 1`` the decision is PMOLOC's,
-decision for decision.
+shooting) are described in docs/beyond-the-paper.md. The search ranks sequences by an exact
+monotone transform of ``J`` that does not saturate (:meth:`PmolocMpcController.evaluate_ranked`),
+so far-off sequences stay ordered; at ``H = 1`` the decision is PMOLOC's, decision for
+decision.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from pmoloc import seeding
 from pmoloc._moved import forward
 from pmoloc.controllers.pmoloc import PmolocConfig, PmolocController, best_index
 from pmoloc.errors import ConfigError
+from pmoloc.models.gp_step import GPStep
 from pmoloc.types import ANGLE, PRESSURE
 
 if TYPE_CHECKING:
@@ -136,7 +139,7 @@ class PmolocMpcController(PmolocController):
         self._last_u: float | None = None
         self._posterior = None  # (model, size, arrays) for moment matching
         self._inducing = None  # (model, inducing inputs) for sparse moment matching
-        self._mean_cache = None  # (model, size, arrays) for the mean trajectory
+        self._gp_step = GPStep()  # the mean trajectory's and the particles' GP step
 
     # ------------------------------------------------------------------ Controller protocol
     def learn(self, X: np.ndarray, U: np.ndarray, Y: np.ndarray) -> None:
@@ -191,28 +194,32 @@ class PmolocMpcController(PmolocController):
         if c.horizon == 1:
             U = first
         else:
-            J1, viol1 = self.evaluate(x, first[:, :1], targets[:1])
-            u1 = float(first[best_index(J1, viol1), 0])
+            _, rank1, viol1 = self.evaluate_ranked(x, first[:, :1], targets[:1])
+            u1 = float(first[best_index(rank1, viol1), 0])
             U = np.repeat(first, c.horizon, axis=1) if c.search == "shooting" else None
-            U, J, viol = self._search(x, targets, u1, U)
+            U, J, rank, viol = self._search(x, targets, u1, U)
             # the move that is applied, polished given the best tail: the `elites` candidates
             # with the best one-step costs as first moves
-            tail = U[best_index(J, viol), 1:]
-            top = first[np.lexsort((J1, viol1 > 0))[: c.elites]]
+            tail = U[best_index(rank, viol), 1:]
+            top = first[np.lexsort((rank1, viol1 > 0))[: c.elites]]
             P = self._bounded(np.hstack([top, np.broadcast_to(tail, (len(top), len(tail)))]))
-            JP, violP = self.evaluate(x, P, targets)
-            return self._finish(np.vstack([U, P]), np.append(J, JP), np.append(viol, violP))
-        return self._finish(U, *self.evaluate(x, U, targets))
+            JP, rankP, violP = self.evaluate_ranked(x, P, targets)
+            pooled = zip((U, J, rank, viol), (P, JP, rankP, violP), strict=True)
+            return self._finish(*(np.concatenate(pair) for pair in pooled))
+        return self._finish(U, *self.evaluate_ranked(x, U, targets))
 
-    def _finish(self, U: np.ndarray, J: np.ndarray, viol: np.ndarray) -> tuple[float, float]:
-        best = best_index(J, viol)
+    def _finish(
+        self, U: np.ndarray, J: np.ndarray, rank: np.ndarray, viol: np.ndarray
+    ) -> tuple[float, float]:
+        best = best_index(rank, viol)
         self._plan = U[best].copy()
         return float(U[best, 0]), float(J[best])
 
     def _search(
         self, x: np.ndarray, targets: np.ndarray, u1: float, shooting: np.ndarray | None
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Every sequence the search evaluated (``K x H``, kPa), their costs and violations."""
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Every sequence the search evaluated (``K x H``, kPa), their costs, ranks and
+        violations."""
         c = self.config
         H, lo, span = c.horizon, c.u_min, self._u_scale
         seeds = [np.full(H, u1)]
@@ -221,27 +228,28 @@ class PmolocMpcController(PmolocController):
         seeds = np.array(seeds)
         if shooting is not None:
             U = self._bounded(np.vstack([seeds, shooting]))
-            return (U, *self.evaluate(x, U, targets))
+            return (U, *self.evaluate_ranked(x, U, targets))
         mean = (seeds[-1] - lo) / span
         std = np.full(H, c.init_std)
-        pool_U, pool_J, pool_v = [], [], []
+        pool_U, pool_J, pool_r, pool_v = [], [], [], []
         for it in range(c.iterations):
             S = np.clip(mean + std * self._search_rng.standard_normal((c.samples, H)), 0.0, 1.0)
             U = lo + span * S
             if it == 0:
                 U = np.vstack([seeds, U])
             U = self._bounded(U)
-            J, viol = self.evaluate(x, U, targets)
-            pool_U.append(U), pool_J.append(J), pool_v.append(viol)
+            J, rank, viol = self.evaluate_ranked(x, U, targets)
+            pool_U.append(U), pool_J.append(J), pool_r.append(rank), pool_v.append(viol)
             S = (U - lo) / span
             if c.search == "cem":
-                elite = np.lexsort((J, viol > 0))[: c.elites]
+                elite = np.lexsort((rank, viol > 0))[: c.elites]
                 mean, std = S[elite].mean(0), np.maximum(S[elite].std(0), c.min_std)
-            else:  # mppi: cost-weighted mean, fixed spread; infeasible sequences weigh ~0
+            else:  # mppi: a softmin of J itself (its weights are J's differences), fixed
+                # spread; infeasible sequences weigh ~0
                 score = J + 1e3 * (viol > 0) + viol / self._x_scale
                 w = np.exp(-(score - score.min()) / c.temperature)
                 mean = (w[:, None] * S).sum(0) / w.sum()
-        return np.vstack(pool_U), np.concatenate(pool_J), np.concatenate(pool_v)
+        return tuple(np.concatenate(pool) for pool in (pool_U, pool_J, pool_r, pool_v))
 
     def _bounded(self, U: np.ndarray) -> np.ndarray:
         """``U`` within the control bounds and the move-rate bound (kPa)."""
@@ -258,6 +266,17 @@ class PmolocMpcController(PmolocController):
     ) -> tuple[np.ndarray, np.ndarray]:
         """Costs ``J`` and bound violations (deg, summed over the horizon) of sequences
         ``U`` (``B x H``, kPa) from state ``x``, ``B`` each."""
+        J, _, viol = self.evaluate_ranked(x, U, targets)
+        return J, viol
+
+    def evaluate_ranked(
+        self, x: np.ndarray, U: np.ndarray, targets: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Costs ``J``, ranks (an exact monotone transform of ``J``, ordered where ``J``'s
+        terms round to ties: docs/beyond-the-paper.md) and violations of sequences ``U``.
+        Saturating cost: ``J = H − S + P``, ``S = Σ_h e^(−q_h)`` (``q_h``: PMOLOC's rank;
+        particles averaged per step); rank ``−log S`` (``q`` at ``H = 1``) without a move
+        penalty, ``P − S`` with one. Quadratic cost: rank ``J``."""
         c = self.config
         B, H = U.shape
         J = np.zeros(B)
@@ -266,20 +285,34 @@ class PmolocMpcController(PmolocController):
             prev = np.full((B, 1), U[0, 0] if self._last_u is None else self._last_u)
             moves = np.diff(np.hstack([prev, U]), axis=1) / self._u_scale
             J += c.move_penalty * (moves**2).sum(1)
+        penalty = J.copy()
+        saturating = c.cost == "saturating"
+        neg_q = []  # −q of every step (B, or B x P for particles)
         outputs = (ANGLE,) if H == 1 and not c.input_uncertainty else (ANGLE, PRESSURE)
         for h, (mu, s2) in enumerate(self.predict_trajectory(x, U, outputs)):
-            cost, v = self._step_cost(mu, s2, targets[h])
-            J += cost
-            viol += v
-        return J, viol
-
-    def _step_cost(self, mu: np.ndarray, s2: np.ndarray, r: float) -> tuple[np.ndarray, np.ndarray]:
-        """PMOLOC's expected cost and bound violation of predicted angles ``N(mu, s2)``; for
-        particles (``B x P``) the expected cost over them and the violation of their mean."""
-        cost, violation = self.predicted_costs(mu, s2, r)
-        if cost.ndim == 2:
-            return cost.mean(1), self.bound_violation(mu.mean(1))
-        return cost, violation
+            args = self._cost_args(mu, s2, targets[h])
+            cost = self._cost(*args)
+            if cost.ndim == 2:
+                J += cost.mean(1)
+                viol += self.bound_violation(mu.mean(1))
+            else:
+                J += cost
+                viol += self.bound_violation(mu)
+            if saturating:
+                neg_q.append(-self._rank(*args).reshape(B, -1))
+        if not saturating:
+            return J, J.copy(), viol
+        A = np.concatenate(neg_q, axis=1)  # B x (H·P)
+        per_step = A.shape[1] // H  # particles per step (1 without)
+        if c.move_penalty > 0:
+            S = np.exp(A).sum(1) / per_step
+            return J, penalty - S, viol
+        top = A.max(1)
+        # −log S = −(max + log Σ e^(A − max)) + log P; one term: exactly q
+        rank = -(top + np.log(np.exp(A - top[:, None]).sum(1)))
+        if per_step > 1:
+            rank += np.log(per_step)
+        return J, rank, viol
 
     def predict_trajectory(self, x: np.ndarray, U: np.ndarray, outputs: tuple[int, ...]):
         """Yield the predicted angle ``(mean, var)`` (deg, deg²) of each step of sequences ``U``
@@ -307,8 +340,9 @@ class PmolocMpcController(PmolocController):
                 np.repeat(S[:, None, ANGLE, ANGLE], c.particles, 1),
             )
             for h in range(1, H):
-                mean, var = model.predict(
-                    P.reshape(-1, 2), np.repeat(U[:, h], c.particles)[:, None]
+                # both outputs' variances: the next particle is drawn in both
+                mean, var = self._gp_step(
+                    model, P.reshape(-1, 2), np.repeat(U[:, h], c.particles), (ANGLE, PRESSURE)
                 )
                 mean, var = mean.reshape(B, -1, 2), var.reshape(B, -1, 2)
                 yield mean[..., ANGLE], var[..., ANGLE]
@@ -318,28 +352,9 @@ class PmolocMpcController(PmolocController):
         if c.propagation == "mm":
             yield from self._mm_rollout(m, S, U[:, 1:])
             return
-        for h in range(1, H):
-            m, s2 = self._mean_step(m, U[:, h])
-            yield m[:, ANGLE], s2
-
-    def _mean_step(self, m: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """One step of the mean trajectory: the GP's mean next state at states ``m`` (``B x 2``)
-        under commands ``u`` (``B``), and the angle's predictive variance there (deg²). Only
-        the angle needs a variance (one triangular solve), the pressure only its mean."""
-        import torch
-
-        model = self.model
-        L, alpha, Xs, sq, sf2 = self._mean_posterior()
-        Z = torch.from_numpy(model.normalise_inputs(m, np.asarray(u, float)[:, None]))
-        Zs = Z[None] / model.lengthscales[:, None, :]  # E x B x D, scaled inputs
-        d = torch.bmm(Zs, Xs.mT).mul_(-2.0).add_(sq[:, None, :]).add_((Zs * Zs).sum(-1)[..., None])
-        K = d.clamp_min_(0.0).mul_(-0.5).exp_().mul_(sf2[:, None, None])  # E x B x N
-        V = torch.linalg.solve_triangular(L[ANGLE], K[ANGLE].T, upper=False)
-        d_angle, d_pressure = (K @ alpha[:, :, None])[:, :, 0].numpy()
-        var = float(sf2[ANGLE]) - (V * V).sum(0).numpy()
-        var = np.maximum(var, 0.0) + float(model.noise_var[ANGLE])
-        step = np.column_stack([d_angle, d_pressure]) * model.x_scale
-        return m + step, var * model.x_scale[ANGLE] ** 2
+        for h in range(1, H):  # the mean trajectory: only the angle needs a variance
+            m, var = self._gp_step(model, m, U[:, h], (ANGLE,))
+            yield m[:, ANGLE], var[:, 0]
 
     def _input_cov(self) -> np.ndarray:
         """``Σ_in`` (deg², kPa²): configured, or the GP's learned noise variances."""
@@ -403,19 +418,6 @@ class PmolocMpcController(PmolocController):
         Sx[:] = 0.5 * (Sn + Sn.swapaxes(1, 2))
         Sx[:, [0, 1], [0, 1]] += self.model.noise_var.numpy()
         z[:, :2] += M
-
-    def _mean_posterior(self):
-        """What :meth:`_mean_step` needs of the current model (cached per model and size)."""
-        model, cached = self.model, self._mean_cache
-        if cached is None or cached[0] is not model or cached[1] != model.num_points:
-            L, alpha = model.chol, model.alpha  # (points appended online folded in)
-            Xs = model.train_inputs[None] / model.lengthscales[:, None, :]  # E x N x D
-            self._mean_cache = cached = (
-                model,
-                model.num_points,
-                (L, alpha, Xs, (Xs * Xs).sum(-1), model.signal_var),
-            )
-        return cached[2]
 
     def _moments_posterior(self):
         """The current model's posterior as moment matching needs it, ``(X, β, prepared)``:
