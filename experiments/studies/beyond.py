@@ -214,12 +214,10 @@ BEYOND_STUDIES = [
             "arms give H = 3 and H = 10 the same sequences per decision variable as H = 1's "
             f"(samples {SCALED_HORIZONS[0] * BASE_SAMPLES} and "
             f"{SCALED_HORIZONS[1] * BASE_SAMPLES}, elites scaled alike, 3 iterations) on "
-            "actuator A and the three references; H = 1 is shared with the grid. Cost, measured "
-            "per decision (N = 300, one core): H = 3 at 192 samples 1.8× and H = 10 at 640 "
-            "samples 6.8× the fixed-budget arm's decision time (≈ 0.5 s a decision at H = 10: "
-            "slower than the 0.1 s control period, so a budget a rig could not run in real "
-            "time); with the H = 10 runs at ~7 s, ≈ 50 s per scaled H = 10 run and ≈ 6 s per "
-            "scaled H = 3 run, ≈ 13 min of compute for the 30 runs at 5 seeds.",
+            "actuator A and the three references; H = 1 is shared with the grid. Their compute "
+            "per run is in the compute table; a decision of the scaled H = 10 arm takes longer "
+            "than the 0.1 s control period on one core, so it is a budget a rig could not run "
+            "in real time.",
         ),
         also=SecondClaim(
             claim="H = 10 costs more compute per decision than H = 1",
