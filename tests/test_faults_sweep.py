@@ -13,6 +13,7 @@ multiruns (the sequential and the joblib launcher), real signals, a temporary SQ
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
@@ -23,10 +24,11 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from shared import describe, new_store, run_in_process
+from shared import describe, new_store, restored_process_state, run_in_process, run_py_module
 from test_run_cli import ROOT, Cli, controller_module, run_cli
 
 from pmoloc.integrations.hydra_callbacks import SweepSummary
@@ -53,18 +55,77 @@ def stderr_lines(cli: Cli) -> list[str]:
     return [line for line in cli.proc.stderr.splitlines() if line.strip()]
 
 
+@contextlib.contextmanager
+def fresh_run_py_state() -> Iterator[None]:
+    """What ``run.py`` leaves in the modules of a process that goes on after it, put back
+    before and after, so that every in-process command line starts as a fresh interpreter
+    would: whether a task started (it decides the status of a config Hydra refuses), the last
+    sweep's summary (it decides a later command line's status), a sweep's claim on its
+    directory and its exported command line."""
+    from pmoloc.integrations import hydra_callbacks as sweeps
+    from pmoloc.tracking.provenance import COMMAND_ENV
+
+    module = run_py_module()
+    command, claims = os.environ.pop(COMMAND_ENV, None), len(sweeps._claims)
+    module._task_started, sweeps.last_summary = False, None
+    try:
+        yield
+    finally:
+        for claim in sweeps._claims[claims:]:
+            claim.release()
+        del sweeps._claims[claims:]
+        module._task_started, sweeps.last_summary = False, None
+        os.environ.pop(COMMAND_ENV, None)
+        if command is not None:
+            os.environ[COMMAND_ENV] = command
+
+
+def run_py_here(*argv: str) -> subprocess.CompletedProcess[str]:
+    """``python run.py *argv`` (exactly these arguments, from this process's working
+    directory) by ``run.py``'s entry function in this process: its exit status and its two
+    streams."""
+    module = run_py_module()
+    stdout, stderr = io.StringIO(), io.StringIO()
+    drop = ("MLFLOW_TRACKING_URI", "HYDRA_FULL_ERROR")  # as clean_env() for a subprocess
+    env = {k: os.environ.pop(k) for k in drop if k in os.environ}
+    try:
+        with (
+            fresh_run_py_state(),
+            restored_process_state(),
+            contextlib.redirect_stdout(stdout),
+            contextlib.redirect_stderr(stderr),
+        ):
+            code = module.status(list(argv))
+    finally:
+        os.environ.update(env)
+    return subprocess.CompletedProcess(
+        ["run.py", *argv], code, stdout.getvalue(), stderr.getvalue()
+    )
+
+
+def run_here(tmp: Path, *args: str, out_key: str = "hydra.run.dir", store: bool = True) -> Cli:
+    """``python run.py *args`` as :func:`run_cli` gives it (a fresh store unless ``store`` is
+    false), run by ``run.py``'s entry function in this process: for a test of what a run or a
+    sequential sweep computes and reports (its exit status, lines, store and files), not of
+    what a process boundary does (signals, another launcher's workers, an interpreter's
+    exit)."""
+    if store:
+        new_store(tmp / "mlflow.db", cwd=ROOT)
+    with fresh_run_py_state():
+        return run_in_process(tmp, *args, out_key=out_key)
+
+
 # ---------------------------------------------------------------- a sweep with a bad job
 @pytest.fixture(scope="module", params=["basic", pytest.param("joblib", marks=pytest.mark.slow)])
 def bad_job_sweep(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory):
+    """The sweep with an invalid job, once a module for each launcher: the sequential one runs
+    its jobs in the process that launched them, so ``run.py``'s entry function runs it here;
+    the joblib one starts its workers from a real ``python run.py``."""
+    tmp = tmp_path_factory.mktemp(f"sweep-{request.param}")
+    if request.param == "basic":
+        return run_here(tmp, *SIGMA_SWEEP, out_key="hydra.sweep.dir")
     joblib = ["hydra/launcher=joblib", "hydra.launcher.n_jobs=2"]
-    launcher = joblib if request.param == "joblib" else []
-    cli = run_cli(
-        tmp_path_factory.mktemp(f"sweep-{request.param}"),
-        *SIGMA_SWEEP,
-        *launcher,
-        out_key="hydra.sweep.dir",
-    )
-    return cli
+    return run_cli(tmp, *SIGMA_SWEEP, *joblib, out_key="hydra.sweep.dir")
 
 
 @pytest.mark.process
@@ -121,20 +182,24 @@ BOOM = controller_module(
 )
 
 
-@pytest.mark.process
 def test_a_failed_run_is_a_failed_child_and_the_sweep_goes_on(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """A run that fails on the plant (not a config error) ends FAILED, the next job runs."""
+    """A run that fails on the plant (not a config error) ends FAILED, the next job runs (a
+    sequential sweep: its jobs run in the launching process, here)."""
     (tmp_path / "boom.py").write_text(BOOM)
-    monkeypatch.setenv("PYTHONPATH", str(tmp_path))
-    cli = run_cli(
-        tmp_path,
-        "-m",
-        "controller._target_=boom.Boom,pmoloc.config.builders.pmoloc.build_pmoloc",
-        "smoke=true",
-        out_key="hydra.sweep.dir",
-    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.delitem(sys.modules, "boom", raising=False)  # this test's module, imported anew
+    try:
+        cli = run_here(
+            tmp_path,
+            "-m",
+            "controller._target_=boom.Boom,pmoloc.config.builders.pmoloc.build_pmoloc",
+            "smoke=true",
+            out_key="hydra.sweep.dir",
+        )
+    finally:
+        sys.modules.pop("boom", None)
     assert cli.proc.returncode == 1, describe(cli)
     parent, children = parent_and_children(cli)
     assert [r.info.status for r in children] == ["FAILED", "FINISHED"]
@@ -307,12 +372,12 @@ def strict(text: str) -> dict:
     return json.loads(text, parse_constant=refuse)
 
 
-@pytest.mark.process
 def test_zero_size_steps_are_null_and_a_zero_reference_is_finite(tmp_path: Path) -> None:
     """60°, then 0°, then 0° again: the third step is zero-size (null rise, settling and
     overshoot, in the run's metrics too: it is the final step) and 0° references have finite
-    relative errors (e / 1°), in summary.json (strict JSON) and MLflow."""
-    cli = run_cli(tmp_path, "smoke=true", "reference=steps", "reference.values=[60,0,0]")
+    relative errors (e / 1°), in summary.json (strict JSON) and MLflow (what a run computes:
+    ``run.py``'s entry function, in this process)."""
+    cli = run_here(tmp_path, "smoke=true", "reference=steps", "reference.values=[60,0,0]")
     assert cli.proc.returncode == 0, describe(cli)
     summary = strict((cli.out / "summary.json").read_text())
     first, _, zero = summary["iterations"]
