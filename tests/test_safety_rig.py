@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_faults_sweep import run_here
 from test_hardware import (
     ROOT,
     FakeRig,
@@ -68,15 +69,11 @@ def one_line_config_error(proc: subprocess.CompletedProcess, key: str) -> str:
     return lines[0]
 
 
-def run_py_sync(tmp_path: Path, *args: str, timeout: float = 300) -> subprocess.CompletedProcess:
-    argv = [
-        PY,
-        "run.py",
-        f"mlflow.tracking_uri=sqlite:///{tmp_path}/mlflow.db",
-        f"hydra.run.dir={tmp_path}/out",
-        *args,
-    ]
-    return subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+def run_py_sync(tmp_path: Path, *args: str) -> subprocess.CompletedProcess:
+    """``python run.py *args`` logging to ``<tmp_path>/mlflow.db`` (not created beforehand) with
+    its output in ``<tmp_path>/out``, by ``run.py``'s entry function in this process: for what
+    a run refuses or computes off the rig (no signal, no rig on the other side)."""
+    return run_here(tmp_path, *args, store=False).proc
 
 
 # ---------------------------------------------------------------- verified vents
@@ -365,7 +362,6 @@ def test_the_plant_and_controller_bounds_compose_to_the_tightest() -> None:
     assert excinfo.value.key == "actuator.u_max"
 
 
-@pytest.mark.process
 def test_a_controller_bound_is_refused_with_the_real_keys(tmp_path: Path) -> None:
     proc = run_py_sync(tmp_path, "smoke=true", "+controller.u_max=60")
     line = one_line_config_error(proc, "controller.u_max")
@@ -382,7 +378,6 @@ def mlflow_runs(tmp_path: Path) -> list:
     return client.search_runs([e.experiment_id for e in client.search_experiments()])
 
 
-@pytest.mark.process
 def test_the_actuator_cap_binds_a_run_py_run(tmp_path: Path) -> None:
     proc = run_py_sync(tmp_path, "smoke=true", "actuator.u_max=60", "loop.init_high=200")
     assert proc.returncode == 0, (proc.stdout, proc.stderr)
@@ -391,43 +386,59 @@ def test_the_actuator_cap_binds_a_run_py_run(tmp_path: Path) -> None:
 
 
 # ---------------------------------------------------------------- bounded periods
+#: each case's overrides, in one process whose address space is capped at 2 GiB (an unbounded
+#: period's arrays would exceed it: a MemoryError, not a refusal); one JSON line a case: the
+#: status a refusal has (2) or 0, and what was printed
 DT_PROBE = r"""
-import resource, sys
+import json, resource, sys
 resource.setrlimit(resource.RLIMIT_AS, (2 << 30, 2 << 30))  # 2 GiB: an unbounded one fails
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 from pmoloc.config.build import build_experiment
 from pmoloc.errors import ConfigError
-with initialize_config_dir(config_dir=sys.argv[1], version_base="1.3"):
-    cfg = compose("config", overrides=sys.argv[2:])
-try:
-    build_experiment(OmegaConf.to_container(cfg, resolve=True))
-except ConfigError as exc:
-    print(exc)
-    sys.exit(2)
+for overrides in json.loads(sys.argv[2]):
+    with initialize_config_dir(config_dir=sys.argv[1], version_base="1.3"):
+        cfg = compose("config", overrides=overrides)
+    try:
+        build_experiment(OmegaConf.to_container(cfg, resolve=True))
+        print(json.dumps([0, ""]), flush=True)
+    except ConfigError as exc:
+        print(json.dumps([2, str(exc)]), flush=True)
 """
+DT_CASES = {
+    "sim": ["plant.dt=1e-9"],
+    "hardware-1e-9": ["plant=hardware", "plant.dt=1e-9"],
+    "hardware-10ms": ["plant=hardware", "plant.dt=0.01", "plant.port=/dev/ptmx"],
+}
 
 
-@pytest.mark.parametrize(
-    ("overrides", "floor"),
-    [
-        (["plant.dt=1e-9"], "0.005"),
-        (["plant=hardware", "plant.dt=1e-9"], "0.005"),
-        (["plant=hardware", "plant.dt=0.01", "plant.port=/dev/ptmx"], "0.02"),
-    ],
-    ids=["sim", "hardware-1e-9", "hardware-10ms"],
-)
-@pytest.mark.process
-def test_plant_dt_below_what_the_plant_can_do_is_refused(overrides, floor) -> None:
+@pytest.fixture(scope="module")
+def dt_probe() -> tuple[subprocess.CompletedProcess, dict[str, tuple[int, str]]]:
+    """Every case of :data:`DT_CASES` built in one capped process (the cap is a process's
+    limit: it cannot be set on the test process); the process and each case's result."""
     proc = subprocess.run(
-        [PY, "-c", DT_PROBE, str(ROOT / "conf"), *overrides],
+        [PY, "-c", DT_PROBE, str(ROOT / "conf"), json.dumps(list(DT_CASES.values()))],
         cwd=ROOT,
         capture_output=True,
         text=True,
         timeout=120,
     )
-    assert proc.returncode == 2, (proc.stdout, proc.stderr)
-    assert proc.stdout.startswith("config error: plant.dt: expected a control period >= " + floor)
+    lines = proc.stdout.splitlines()
+    results = {case: tuple(json.loads(line)) for case, line in zip(DT_CASES, lines, strict=False)}
+    return proc, results
+
+
+@pytest.mark.parametrize(
+    ("case", "floor"),
+    [("sim", "0.005"), ("hardware-1e-9", "0.005"), ("hardware-10ms", "0.02")],
+)
+@pytest.mark.process
+def test_plant_dt_below_what_the_plant_can_do_is_refused(dt_probe, case, floor) -> None:
+    proc, results = dt_probe
+    assert proc.returncode == 0 and case in results, (proc.stdout, proc.stderr)
+    code, printed = results[case]
+    assert code == 2, (proc.stdout, proc.stderr)
+    assert printed.startswith("config error: plant.dt: expected a control period >= " + floor)
     assert "Traceback" not in proc.stderr
 
 
@@ -501,7 +512,6 @@ def test_a_long_hello_name_is_cut(emulator) -> None:
 
 
 @pytest.mark.parametrize("kind", ["dev-zero", "text-file", "missing", "directory"])
-@pytest.mark.process
 def test_a_bad_port_is_one_line_before_anything_is_logged(tmp_path: Path, kind) -> None:
     text = tmp_path / "notes.txt"
     text.write_text("not a rig\n")
@@ -511,7 +521,7 @@ def test_a_bad_port_is_one_line_before_anything_is_logged(tmp_path: Path, kind) 
         "missing": "/dev/ttyNOSUCH0",
         "directory": str(tmp_path),
     }[kind]
-    proc = run_py_sync(tmp_path, "plant=hardware", f"plant.port={port}", timeout=120)
+    proc = run_py_sync(tmp_path, "plant=hardware", f"plant.port={port}")
     line = one_line_config_error(proc, "plant.port")
     assert port in line
     assert not (tmp_path / "mlflow.db").exists() or not mlflow_runs(tmp_path)
@@ -573,7 +583,6 @@ def test_the_env_refuses_what_run_py_refuses(kwargs, key) -> None:
     assert excinfo.value.key == key
 
 
-@pytest.mark.process
 def test_run_py_refuses_the_same_block_angle(tmp_path: Path) -> None:
     proc = run_py_sync(tmp_path, "plant.block_angle=-50")
     one_line_config_error(proc, "plant.block_angle")
