@@ -8,6 +8,8 @@ and :mod:`pmoloc.signals` itself. Behaviour only: no test asserts a duration.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import signal
 import subprocess
@@ -551,8 +553,18 @@ def test_sigkill_of_run_py_with_the_board_watchdog(emulator, tmp_path: Path) -> 
         (["--actuator", "D"], "--actuator"),
     ],
 )
-@pytest.mark.process
-def test_bad_emulator_arguments_end_in_one_line(tmp_path: Path, args, argument) -> None:
+def test_bad_emulator_arguments_end_in_one_line(
+    tmp_path: Path, args, argument, monkeypatch
+) -> None:
+    """The emulator's command line (its ``main``, in this process: what it refuses is decided
+    before an emulator starts; a real ``python -m pmoloc.plants.emulator`` exits 2 on a bad
+    argument in test_safety_rig's command-line test)."""
+    from pmoloc.plants import emulator
+
+    def start(self) -> str:  # a refused argument never gets this far; an accepted one fails
+        raise AssertionError(f"the emulator started with {args}")
+
+    monkeypatch.setattr(emulator.Emulator, "start", start)
     (tmp_path / "text").write_text("just some notes\n")
     (tmp_path / "binary").write_bytes(b"\xff\xfe\x00\x01")
     (tmp_path / "bad_physics").write_text("physics:\n  p_max: -1\n")
@@ -560,15 +572,11 @@ def test_bad_emulator_arguments_end_in_one_line(tmp_path: Path, args, argument) 
     args = [a.format(**paths, dir=tmp_path) for a in args]
     if "--actuator" not in args:
         args = ["--actuator", "A", *args]
-    proc = subprocess.run(
-        [sys.executable, "-m", "pmoloc.plants.emulator", *args],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=60,
-        preexec_fn=default_signals,
-    )
-    assert proc.returncode == 2 and proc.stdout == ""
-    lines = proc.stderr.splitlines()
-    assert len(lines) == 1 and f"error: argument {argument}: " in lines[0], proc.stderr
-    assert "Traceback" not in proc.stderr
+    stdout, stderr = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
+        with pytest.raises(SystemExit) as exit_:  # argparse's error: status 2
+            emulator.main(args)
+    assert exit_.value.code == 2 and stdout.getvalue() == ""
+    lines = stderr.getvalue().splitlines()
+    assert len(lines) == 1 and f"error: argument {argument}: " in lines[0], stderr.getvalue()
+    assert "Traceback" not in stderr.getvalue()
