@@ -23,6 +23,7 @@ import mlflow
 import numpy as np
 import pytest
 from shared import describe
+from test_faults_sweep import run_here, run_py_here
 from test_run_cli import ROOT, run_cli
 
 from pmoloc.config.build import check_finite
@@ -161,7 +162,9 @@ def test_a_directory_in_use_is_refused_not_merged(tmp_path: Path) -> None:
     try:
         assert holder.stdout.readline().strip() == "held"
         assert is_claimed(out)
-        cli = run_cli(tmp_path, "smoke=true", "controller=ilmpc")
+        # the run refused: run.py's entry function in this process (the claim it meets is
+        # another process's: that one is real)
+        cli = run_here(tmp_path, "smoke=true", "controller=ilmpc")
         assert cli.proc.returncode == 1, describe(cli)
         (line,) = err_lines(cli.proc)
         assert "in use by another run" in line and str(out) in line
@@ -207,25 +210,18 @@ def test_names_are_one_path_component(value: str, expected: str) -> None:
     assert safe_name(value) == expected
 
 
-@pytest.mark.process
-def test_a_name_cannot_place_the_run_outside_outputs(tmp_path: Path) -> None:
+def test_a_name_cannot_place_the_run_outside_outputs(tmp_path: Path, monkeypatch) -> None:
+    """Where a run with the default ``hydra.run.dir`` writes, from a working directory deep
+    down (``run.py``'s entry function, in this process: what the run computes)."""
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     work = tmp_path / "a" / "b" / "c" / "d"
     work.mkdir(parents=True)
-    proc = subprocess.run(
-        [
-            sys.executable,
-            str(ROOT / "run.py"),
-            "smoke=true",
-            "controller=ilmpc",
-            "controller.name=../../../../w/x",
-            f"mlflow.tracking_uri={uri}",
-        ],
-        cwd=work,
-        env=clean_env(),
-        capture_output=True,
-        text=True,
-        timeout=600,
+    monkeypatch.chdir(work)
+    proc = run_py_here(
+        "smoke=true",
+        "controller=ilmpc",
+        "controller.name=../../../../w/x",
+        f"mlflow.tracking_uri={uri}",
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     (summary,) = work.glob("outputs/*/*/summary.json")
@@ -359,21 +355,9 @@ def test_a_permanent_store_fault_is_one_line_at_once(
         check_store_uri(uri)  # before any MLflow client exists
 
 
-@pytest.mark.process
 def test_a_memory_store_is_refused_by_run_py(tmp_path: Path) -> None:
-    proc = subprocess.run(
-        [
-            sys.executable,
-            "run.py",
-            "smoke=true",
-            "mlflow.tracking_uri=sqlite:///:memory:",
-            f"hydra.run.dir={tmp_path / 'out'}",
-        ],
-        cwd=ROOT,
-        env=clean_env(),
-        capture_output=True,
-        text=True,
-        timeout=300,
+    proc = run_py_here(  # refused before a run starts: run.py's entry function, in this process
+        "smoke=true", "mlflow.tracking_uri=sqlite:///:memory:", f"hydra.run.dir={tmp_path / 'out'}"
     )
     assert proc.returncode == 1
     (line,) = err_lines(proc)
@@ -381,9 +365,10 @@ def test_a_memory_store_is_refused_by_run_py(tmp_path: Path) -> None:
 
 
 # ---------------------------------------------------------------- a sweep job that does not compose
-@pytest.mark.process
 def test_a_job_that_does_not_compose_is_recorded_and_the_others_run(tmp_path: Path) -> None:
-    cli = run_cli(
+    """A sequential sweep: its jobs run in the launching process, so ``run.py``'s entry
+    function runs it here."""
+    cli = run_here(
         tmp_path,
         "-m",
         "actuator=A,nosuch",
@@ -419,9 +404,9 @@ BAD_VALUES = [
 
 
 @pytest.mark.parametrize(("args", "key"), [pytest.param(*v, id=" ".join(v[0])) for v in BAD_VALUES])
-@pytest.mark.process
 def test_a_bad_value_is_one_line_naming_the_key(tmp_path: Path, args, key: str) -> None:
-    cli = run_cli(tmp_path, "smoke=true", *args, store=False)
+    # refused before a run starts: run.py's entry function, in this process
+    cli = run_here(tmp_path, "smoke=true", *args, store=False)
     assert cli.proc.returncode == 2, describe(cli)
     (line,) = err_lines(cli.proc)
     assert line.startswith(f"config error: {key}"), line
@@ -508,22 +493,12 @@ def test_zero_size_steps_are_not_logged_as_nan(tmp_path: Path, smoke_config: dic
 
 
 # ---------------------------------------------------------------- one line, never a traceback
-@pytest.mark.process
 def test_an_output_dir_under_a_file_is_one_line(tmp_path: Path) -> None:
     (tmp_path / "afile").write_text("x")
-    proc = subprocess.run(
-        [
-            sys.executable,
-            "run.py",
-            "smoke=true",
-            f"hydra.run.dir={tmp_path / 'afile' / 'out'}",
-            f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}",
-        ],
-        cwd=ROOT,
-        env=clean_env(),
-        capture_output=True,
-        text=True,
-        timeout=300,
+    proc = run_py_here(  # refused before a run starts: run.py's entry function, here
+        "smoke=true",
+        f"hydra.run.dir={tmp_path / 'afile' / 'out'}",
+        f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}",
     )
     assert proc.returncode == 2  # an output folder that cannot be: a bad config value
     (line,) = err_lines(proc)
@@ -532,23 +507,13 @@ def test_an_output_dir_under_a_file_is_one_line(tmp_path: Path) -> None:
 
 
 @ROOT_ONLY
-@pytest.mark.process
 def test_a_read_only_output_dir_is_one_line(tmp_path: Path) -> None:
     with mounted_tmpfs(tmp_path / "ro") as ro:
         remount(ro, "ro")
-        proc = subprocess.run(
-            [
-                sys.executable,
-                "run.py",
-                "smoke=true",
-                f"hydra.run.dir={ro / 'out'}",
-                f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}",
-            ],
-            cwd=ROOT,
-            env=clean_env(),
-            capture_output=True,
-            text=True,
-            timeout=300,
+        proc = run_py_here(  # refused before a run starts: run.py's entry function, here
+            "smoke=true",
+            f"hydra.run.dir={ro / 'out'}",
+            f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}",
         )
     assert proc.returncode == 2
     (line,) = err_lines(proc)
