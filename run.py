@@ -50,6 +50,7 @@ from pmoloc.errors import ConfigError, PmolocError, one_line
 from pmoloc.integrations import hydra_callbacks as sweep
 from pmoloc.integrations import sweep_job as job
 from pmoloc.runner import ConsoleTable, run_experiment
+from pmoloc.tracking.provenance import COMMAND_ENV
 from pmoloc.tracking.store import import_mlflow
 
 
@@ -324,9 +325,16 @@ def status(args: Sequence[str]) -> int:
     """The exit status of ``python run.py *args``, run in this process (:func:`cli` with
     ``args`` as the command line; a ``sys.exit`` becomes its status). Its lines go to this
     process's stdout and stderr; it installs :func:`pmoloc.signals.install`'s handlers and
-    Hydra's logging as a run does, which a caller that goes on afterwards restores."""
-    argv = sys.argv
+    Hydra's logging as a run does, which a caller that goes on afterwards restores.
+
+    Each call starts as a fresh interpreter would: what an earlier command line left (whether
+    a task started, the last sweep's summary: both decide the status) does not count, and
+    what a process's exit would undo is undone (a sweep's claims on its directories, the
+    command line it exported to its workers)."""
+    global _task_started
+    argv, command = sys.argv, os.environ.get(COMMAND_ENV)
     sys.argv = [os.path.abspath(__file__), *args]
+    _task_started, sweep.last_summary = False, None
     try:
         return cli()
     except SystemExit as exc:
@@ -334,6 +342,10 @@ def status(args: Sequence[str]) -> int:
         return code if isinstance(code, int) else (0 if code is None else 1)
     finally:
         sys.argv = argv
+        sweep.release_claims()
+        os.environ.pop(COMMAND_ENV, None)
+        if command is not None:
+            os.environ[COMMAND_ENV] = command
 
 
 def exit_fast(status: int) -> None:

@@ -310,6 +310,13 @@ def summarize_children(children: list, status: str | None = None) -> SweepSummar
     return summary
 
 
+def release_claims() -> None:
+    """Give up the claims of the sweep directories this process opened, which its exit gives
+    up otherwise: for a process that goes on after ``run.py``'s command line (``run.status``)."""
+    while _claims:
+        _claims.pop().release()
+
+
 def end_open_sweeps(status: str, reason: str) -> int:
     """End every parent run this process opened and has not closed, ``status`` with ``reason``
     (``run.py`` on a signal: ``"KILLED"``; the ``atexit`` hook: ``"FAILED"``), and print each
