@@ -24,7 +24,6 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -34,6 +33,8 @@ from test_run_cli import ROOT, Cli, controller_module, run_cli
 from pmoloc.integrations.hydra_callbacks import SweepSummary
 from pmoloc.integrations.sweep_job import JOB_TAG
 from pmoloc.plants.datasets import MAX_BYTES, DatasetError, load_dataset
+from pmoloc.tracking.paths import is_claimed
+from pmoloc.tracking.provenance import COMMAND_ENV
 
 SIGMA_SWEEP = ("-m", "controller.sigma_c=0.1,-1,0.3", "smoke=true")
 
@@ -55,42 +56,16 @@ def stderr_lines(cli: Cli) -> list[str]:
     return [line for line in cli.proc.stderr.splitlines() if line.strip()]
 
 
-@contextlib.contextmanager
-def fresh_run_py_state() -> Iterator[None]:
-    """What ``run.py`` leaves in the modules of a process that goes on after it, put back
-    before and after, so that every in-process command line starts as a fresh interpreter
-    would: whether a task started (it decides the status of a config Hydra refuses), the last
-    sweep's summary (it decides a later command line's status), a sweep's claim on its
-    directory and its exported command line."""
-    from pmoloc.integrations import hydra_callbacks as sweeps
-    from pmoloc.tracking.provenance import COMMAND_ENV
-
-    module = run_py_module()
-    command, claims = os.environ.pop(COMMAND_ENV, None), len(sweeps._claims)
-    module._task_started, sweeps.last_summary = False, None
-    try:
-        yield
-    finally:
-        for claim in sweeps._claims[claims:]:
-            claim.release()
-        del sweeps._claims[claims:]
-        module._task_started, sweeps.last_summary = False, None
-        os.environ.pop(COMMAND_ENV, None)
-        if command is not None:
-            os.environ[COMMAND_ENV] = command
-
-
 def run_py_here(*argv: str) -> subprocess.CompletedProcess[str]:
     """``python run.py *argv`` (exactly these arguments, from this process's working
     directory) by ``run.py``'s entry function in this process: its exit status and its two
-    streams."""
+    streams (:func:`shared.run_in_process`, without the store and output it appends)."""
     module = run_py_module()
     stdout, stderr = io.StringIO(), io.StringIO()
     drop = ("MLFLOW_TRACKING_URI", "HYDRA_FULL_ERROR")  # as clean_env() for a subprocess
     env = {k: os.environ.pop(k) for k in drop if k in os.environ}
     try:
         with (
-            fresh_run_py_state(),
             restored_process_state(),
             contextlib.redirect_stdout(stdout),
             contextlib.redirect_stderr(stderr),
@@ -111,8 +86,7 @@ def run_here(tmp: Path, *args: str, out_key: str = "hydra.run.dir", store: bool 
     exit)."""
     if store:
         new_store(tmp / "mlflow.db", cwd=ROOT)
-    with fresh_run_py_state():
-        return run_in_process(tmp, *args, out_key=out_key)
+    return run_in_process(tmp, *args, out_key=out_key)
 
 
 # ---------------------------------------------------------------- a sweep with a bad job
@@ -190,6 +164,7 @@ def test_a_failed_run_is_a_failed_child_and_the_sweep_goes_on(
     (tmp_path / "boom.py").write_text(BOOM)
     monkeypatch.syspath_prepend(str(tmp_path))
     monkeypatch.delitem(sys.modules, "boom", raising=False)  # this test's module, imported anew
+    command = os.environ.get(COMMAND_ENV)
     try:
         cli = run_here(
             tmp_path,
@@ -209,6 +184,11 @@ def test_a_failed_run_is_a_failed_child_and_the_sweep_goes_on(
     (line,) = [ln for ln in stderr_lines(cli) if "jobs finished" in ln]
     assert line.startswith("1 of 2 jobs finished, 1 failed: job 0 controller._target_=boom.Boom")
     assert "PlantFault: valve stuck at 40 kPa" in line
+    # the sweep ran in this process, which goes on as if its process had exited: the
+    # directory is claimed no more, no command line is left for workers, and the next command
+    # line's status is its own (a key Hydra cannot compose: 2, not the failed sweep's 1)
+    assert not is_claimed(cli.out) and os.environ.get(COMMAND_ENV) == command
+    assert run_here(tmp_path / "next", "nosuch=1", store=False).proc.returncode == 2
 
 
 def test_the_summary_line_names_every_failed_job() -> None:
@@ -337,9 +317,9 @@ def test_a_bad_value_is_refused_before_anything_is_logged(refused, args, key) ->
     assert not (cli.out / "summary.json").exists()
 
 
-@pytest.mark.process
 def test_an_unknown_sweep_is_an_error_naming_the_sweeps(tmp_path: Path) -> None:
-    cli = run_cli(
+    # refused before a job starts: run.py's entry function, in this process
+    cli = run_here(
         tmp_path, "-m", "sweep=nosuch", "smoke=true", out_key="hydra.sweep.dir", store=False
     )
     assert cli.proc.returncode == 2, describe(cli)  # a config Hydra cannot compose: a bad value
