@@ -22,7 +22,7 @@ from pathlib import Path
 import mlflow
 import numpy as np
 import pytest
-from shared import describe
+from shared import describe, new_store
 from test_faults_sweep import run_here, run_py_here
 from test_run_cli import ROOT, run_cli
 
@@ -96,8 +96,8 @@ def config_for(base: dict, uri: str) -> dict:
 def test_two_sweeps_started_together_get_their_own_directories(tmp_path: Path) -> None:
     """Two ``-m seed=0,1`` sweeps started at the same moment in one directory, with the
     default ``hydra.sweep.dir``: each has its own directory, parent and two children."""
-    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
-    RunTracker(tmp_path / "init", "runs", "init", tracking_uri=uri).end()  # the schema, once
+    # the schema, once (a copy of the session's initialised store: what MLflow creates)
+    uri = new_store(tmp_path / "mlflow.db", cwd=tmp_path)
     cmd = [
         sys.executable,
         str(ROOT / "run.py"),
@@ -213,10 +213,10 @@ def test_names_are_one_path_component(value: str, expected: str) -> None:
 def test_a_name_cannot_place_the_run_outside_outputs(tmp_path: Path, monkeypatch) -> None:
     """Where a run with the default ``hydra.run.dir`` writes, from a working directory deep
     down (``run.py``'s entry function, in this process: what the run computes)."""
-    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     work = tmp_path / "a" / "b" / "c" / "d"
     work.mkdir(parents=True)
     monkeypatch.chdir(work)
+    uri = new_store(tmp_path / "mlflow.db")  # a fresh store (a copy of the session's)
     proc = run_py_here(
         "smoke=true",
         "controller=ilmpc",
@@ -239,7 +239,7 @@ def test_a_full_output_disk_loses_no_sample_and_leaves_no_empty_summary(
     iteration: every sample reaches MLflow's artifact store (and a rescue copy), there is no
     0-byte ``summary.json``, the run says where its files went."""
     monkeypatch.setenv("PMOLOC_RESCUE_DIR", str(tmp_path / "rescue"))
-    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    uri = new_store(tmp_path / "mlflow.db")  # a fresh store (a copy of the session's)
     with mounted_tmpfs(tmp_path / "out") as out:
 
         def fill(res) -> None:
@@ -278,7 +278,7 @@ def test_a_run_left_running_by_an_unwritable_store_is_repaired(
     while its files say FAILED. At the next start on that store (or ``python -m
     pmoloc.tracking.store repair``) it is ended FAILED with that reason."""
     with mounted_tmpfs(tmp_path / "store", size="8m") as store:
-        uri = f"sqlite:///{store / 'mlflow.db'}"
+        uri = new_store(store / "mlflow.db")  # a fresh store (a copy of the session's)
         tracker = RunTracker(
             tmp_path / "out", "runs", "victim", tracking_uri=uri, retry_budget_s=1.0
         )
@@ -317,7 +317,7 @@ def test_a_run_left_running_by_an_unwritable_store_is_repaired(
 
 
 def test_a_live_run_is_not_repaired(tmp_path: Path) -> None:
-    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    uri = new_store(tmp_path / "mlflow.db")  # a fresh store (a copy of the session's)
     alive = RunTracker(tmp_path / "alive", "runs", "alive", tracking_uri=uri)
     RunTracker(tmp_path / "other", "runs", "other", tracking_uri=uri).end()
     client = mlflow.MlflowClient(tracking_uri=uri)
@@ -470,7 +470,7 @@ def test_the_surrogates_exact_gp_is_capped_with_the_number(tmp_path: Path) -> No
 
 
 def test_zero_size_steps_are_not_logged_as_nan(tmp_path: Path, smoke_config: dict) -> None:
-    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    uri = new_store(tmp_path / "mlflow.db")  # a fresh store (a copy of the session's)
     cfg = config_for(smoke_config, uri)
     cfg["reference"] = {
         "_target_": "pmoloc.references.Steps",
@@ -534,7 +534,7 @@ def aggregate(*args: str) -> subprocess.CompletedProcess[str]:
 @pytest.fixture(scope="module")
 def finished_store(tmp_path_factory: pytest.TempPathFactory, smoke_config: dict) -> str:
     tmp = tmp_path_factory.mktemp("agg")
-    uri = f"sqlite:///{tmp / 'mlflow.db'}"
+    uri = new_store(tmp / "mlflow.db")  # a fresh store (a copy of the session's)
     cfg = config_for(smoke_config, uri)
     for seed in (0, 1):
         cfg["seed"] = seed
@@ -563,7 +563,8 @@ def test_tune_export_refuses_an_mlflow_store_and_leaves_it_as_it_was(
     tmp_path: Path, smoke_config: dict
 ) -> None:
     db = tmp_path / "mlflow.db"
-    RunTracker(tmp_path / "out", "runs", "run", tracking_uri=f"sqlite:///{db}").end()
+    uri = new_store(db)  # a fresh store (a copy of the session's), then a run in it
+    RunTracker(tmp_path / "out", "runs", "run", tracking_uri=uri).end()
 
     def tables() -> set[str]:
         with contextlib.closing(sqlite3.connect(db)) as con:
