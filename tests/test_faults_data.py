@@ -365,6 +365,7 @@ def test_a_memory_store_is_refused_by_run_py(tmp_path: Path) -> None:
 
 
 # ---------------------------------------------------------------- a sweep job that does not compose
+@pytest.mark.process  # a multirun, if in this process: make test-fast leaves those out
 def test_a_job_that_does_not_compose_is_recorded_and_the_others_run(tmp_path: Path) -> None:
     """A sequential sweep: its jobs run in the launching process, so ``run.py``'s entry
     function runs it here."""

@@ -156,6 +156,7 @@ BOOM = controller_module(
 )
 
 
+@pytest.mark.process  # a multirun, if in this process: make test-fast leaves those out
 def test_a_failed_run_is_a_failed_child_and_the_sweep_goes_on(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
