@@ -51,19 +51,24 @@ def store_template() -> Path:
     return _template
 
 
-def new_store(db: Path, cwd: Path | None = None) -> str:
+def new_store(db: Path, cwd: Path | None = None, artifact_root: str | None = None) -> str:
     """A fresh MLflow store at ``db`` (a copy of :func:`store_template`); returns its URI.
 
     SQLite's backup API copies a consistent image whatever connection the template still has.
     The Default experiment's artifact location is the one MLflow gives a store created from
-    ``cwd`` (``<cwd>/mlruns/0``, the process's working directory by default).
+    ``cwd`` (``<cwd>/mlruns/0``, the process's working directory by default), or
+    ``<artifact_root>/0`` (an ``mlflow server``'s default artifact root, ``mlflow-artifacts:``).
     """
     db.parent.mkdir(parents=True, exist_ok=True)
     src = sqlite3.connect(f"file:{store_template()}?mode=ro", uri=True)
     dst = sqlite3.connect(db)
     try:
         src.backup(dst)
-        location = str(Path(cwd or Path.cwd()) / "mlruns" / "0")
+        location = (
+            f"{artifact_root.rstrip('/')}/0"
+            if artifact_root is not None
+            else str(Path(cwd or Path.cwd()) / "mlruns" / "0")
+        )
         with dst:
             dst.execute(
                 "UPDATE experiments SET artifact_location = ? WHERE experiment_id = 0", (location,)

@@ -13,7 +13,10 @@ port, with a SQLite backend and proxied artifacts in a temporary directory.
   (``MLFLOW_HTTP_REQUEST_MAX_RETRIES`` = 7, backoff factor 2: about 244 s in all; see the
   README, "A shared tracking server").
 
-Start-up takes several seconds (migrations on a new backend): no durations are asserted.
+Start-up takes several seconds: no durations are asserted. The backend is a copy of the
+session's initialised empty store (``shared.new_store``, the schema MLflow's migrations would
+create), so a start does not migrate; the multirun and the figure run share one server (each
+checks only its own experiment), the restart test has its own.
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ from pathlib import Path
 
 import mlflow
 import pytest
+from shared import new_store
 from test_run_cli import ARTIFACTS, ROOT
 
 #: smoke runs have 3 iterations
@@ -101,7 +105,8 @@ class Server:
 
     def __init__(self, tmp: Path, port: int | None = None, workers: int = 1) -> None:
         self.tmp, self.port = tmp, port or free_port()
-        self.backend = f"sqlite:///{tmp / 'server.db'}"
+        # an empty store with MLflow's schema, its Default experiment where a server puts it
+        self.backend = new_store(tmp / "server.db", artifact_root="mlflow-artifacts:/")
         self.artifacts = tmp / "server-artifacts"
         self.uri = f"http://127.0.0.1:{self.port}"
         self.cmd = make_server_command(
@@ -156,16 +161,18 @@ class Server:
     def client(self) -> mlflow.MlflowClient:
         return mlflow.MlflowClient(self.uri)
 
-    def runs(self) -> list:
+    def runs(self, experiment: str) -> list:
+        """The runs of experiment ``experiment`` (none if it does not exist yet)."""
         client = self.client()
-        ids = [e.experiment_id for e in client.search_experiments()]
-        return client.search_runs(ids) if ids else []
+        exp = client.get_experiment_by_name(experiment)
+        return client.search_runs([exp.experiment_id]) if exp is not None else []
 
 
-@pytest.fixture
-def server(tmp_path: Path):
-    """A server with ``make server``'s 4 worker processes."""
-    srv = Server(tmp_path, workers=4)
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory):
+    """A server with ``make server``'s 4 worker processes, shared by the tests of this module
+    that log to it: each logs to an experiment of its own and checks only that one."""
+    srv = Server(tmp_path_factory.mktemp("server"), workers=4)
     srv.start()
     yield srv
     srv.stop()
@@ -204,11 +211,13 @@ def describe(tmp: Path, srv: Server, rc: int | None) -> str:
     )
 
 
-def check_sweep_landed(srv: Server, sweep_dir: Path, jobs: int, tmp: Path) -> None:
-    """The parent and ``jobs`` children FINISHED, every iteration's metrics, the artifacts
-    downloadable through the server and identical to the job's files."""
+def check_sweep_landed(
+    srv: Server, sweep_dir: Path, jobs: int, tmp: Path, experiment: str = "runs"
+) -> None:
+    """The parent and ``jobs`` children in ``experiment`` FINISHED, every iteration's metrics,
+    the artifacts downloadable through the server and identical to the job's files."""
     client = srv.client()
-    runs = srv.runs()
+    runs = srv.runs(experiment)
     (parent,) = [r for r in runs if r.data.tags.get("sweep") == "true"]
     assert parent.info.status == "FINISHED", parent.data.tags
     assert parent.data.metrics["jobs"] == jobs and parent.data.metrics["jobs_finished"] == jobs
@@ -274,6 +283,7 @@ def test_make_server_defaults_and_variables() -> None:
 
 @pytest.mark.slow
 def test_a_joblib_multirun_lands_completely_on_the_server(server: Server, tmp_path: Path) -> None:
+    experiment = "server-joblib"  # its own on the module's server
     proc = run_py(
         tmp_path,
         server.uri,
@@ -282,11 +292,14 @@ def test_a_joblib_multirun_lands_completely_on_the_server(server: Server, tmp_pa
         "smoke=true",
         "hydra/launcher=joblib",
         "hydra.launcher.n_jobs=2",
+        f"mlflow.experiment={experiment}",
     )
     rc = proc.wait(timeout=600)
     assert rc == 0, describe(tmp_path, server, rc)
-    check_sweep_landed(server, tmp_path / "sweep", 4, tmp_path)
-    stored = list(server.artifacts.rglob("timeseries.csv"))  # in the server's artifact root
+    check_sweep_landed(server, tmp_path / "sweep", 4, tmp_path, experiment)
+    exp_id = server.client().get_experiment_by_name(experiment).experiment_id
+    # in the server's artifact root, under the experiment's id (mlflow-artifacts:/<id>/...)
+    stored = list((server.artifacts / exp_id).rglob("timeseries.csv"))
     assert len(stored) == 4, stored
     assert "Traceback" not in (tmp_path / "run.err").read_text()
 
@@ -338,7 +351,7 @@ def test_a_server_restarted_mid_sweep_loses_nothing(tmp_path: Path) -> None:
             tmp_path, srv.uri, "-m", f"seed={','.join(map(str, range(jobs)))}", "smoke=true"
         )
         deadline = time.monotonic() + 300
-        while not any(r.data.tags.get("pmoloc.job") == "1" for r in srv.runs()):
+        while not any(r.data.tags.get("pmoloc.job") == "1" for r in srv.runs("runs")):
             assert proc.poll() is None and time.monotonic() < deadline, describe(
                 tmp_path, srv, proc.poll()
             )
@@ -364,7 +377,9 @@ def test_make_ui_is_one_web_worker_and_nothing_else(tmp_path: Path) -> None:
     ends them all."""
     if not Path("/proc/self/stat").exists():
         pytest.skip("needs /proc to list the server's processes")
-    port, store = free_port(), f"sqlite:///{tmp_path / 'ui.db'}"
+    port = free_port()
+    # an empty store with MLflow's schema (what the first start would migrate: not its subject)
+    store = new_store(tmp_path / "ui.db", artifact_root="mlflow-artifacts:/")
     cmd = make_command("ui", PORT=str(port), STORE=store)
     env, opt = mlflow_options(cmd)
     assert env == {"MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"}
