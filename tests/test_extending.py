@@ -22,6 +22,7 @@ from pathlib import Path
 import mlflow
 import pytest
 from shared import copy_project as shared_copy_project
+from shared import new_store, run_in_process
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = [pytest.mark.slow, pytest.mark.process]
@@ -46,6 +47,19 @@ D_EDITS = {
     "x_max: 130.0": "x_max: 120.0",
     "num_candidates: 120": "num_candidates: 110",
 }
+
+
+#: a test of actuator D, by its id: ``[D-...]``, ``[D]``, ``[actuator=D]``
+OF_D = r"\[(actuator=)?D[]-]"
+#: a pytest plugin that keeps, of the tests collected, those of actuator D
+ONLY_D = f"""import re
+
+
+def pytest_collection_modifyitems(config, items):
+    keep = [item for item in items if re.search({OF_D!r}, item.nodeid)]
+    config.hook.pytest_deselected(items=[item for item in items if item not in keep])
+    items[:] = keep
+"""
 
 
 # ---------------------------------------------------------------- helpers
@@ -83,9 +97,11 @@ def python(
     return proc
 
 
-def logging_to(tmp: Path) -> list[str]:
-    """Overrides: a temporary MLflow store and output directory."""
-    return [f"mlflow.tracking_uri=sqlite:///{tmp / 'm.db'}", f"hydra.run.dir={tmp / 'out'}"]
+def logging_to(tmp: Path, copy: Path) -> list[str]:
+    """Overrides: a fresh MLflow store (a copy of the session's, as MLflow creates one for a
+    run in ``copy``) and a temporary output directory."""
+    uri = new_store(tmp / "m.db", cwd=copy)
+    return [f"mlflow.tracking_uri={uri}", f"hydra.run.dir={tmp / 'out'}"]
 
 
 def finished_runs(tmp: Path) -> list:
@@ -116,7 +132,7 @@ def test_adding_a_controller(copy: Path, tmp_path: Path) -> None:
     before = library_files(copy)
     add_mine(copy)
 
-    proc = python(copy, RUN_MINE, "smoke=true", *logging_to(tmp_path))
+    proc = python(copy, RUN_MINE, "smoke=true", *logging_to(tmp_path, copy))
 
     assert library_files(copy) == before  # nothing under pmoloc/ or conf/ changed or added
     assert "mean tracking error" in proc.stdout
@@ -151,25 +167,29 @@ def test_adding_a_controller(copy: Path, tmp_path: Path) -> None:
     )
 
 
-def test_adding_a_controller_validates_its_options(copy: Path, tmp_path: Path) -> None:
+def test_adding_a_controller_validates_its_options(
+    copy: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A refused value is refused before a run starts: run.py's entry function in this
+    process, in the copy as ``python run.py`` would be there (its folder on ``sys.path``, for
+    ``my_controllers``; ``my_conf`` found from the working directory)."""
     add_mine(copy)
-    env = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
-    for bad, message in [
-        ("controller.gain=-1", "config error: controller.gain: must be >= 0, got -1"),
-        ("+controller.bogus=1", "config error: controller.bogus: unknown key"),
-        ("controller.gain=abc", "config error: controller.gain: expected a number"),
-    ]:
-        proc = subprocess.run(
-            [sys.executable, *RUN_MINE.split()[1:], bad, *logging_to(tmp_path)],
-            cwd=copy,
-            env=env,
-            capture_output=True,
-            text=True,
-            timeout=600,
-        )
-        assert proc.returncode == 2, proc.stderr
-        assert message in proc.stderr, proc.stderr
-    assert not (tmp_path / "m.db").exists()  # nothing logged
+    monkeypatch.chdir(copy)
+    monkeypatch.syspath_prepend(str(copy))
+    try:
+        for n, (bad, message) in enumerate(
+            [
+                ("controller.gain=-1", "config error: controller.gain: must be >= 0, got -1"),
+                ("+controller.bogus=1", "config error: controller.bogus: unknown key"),
+                ("controller.gain=abc", "config error: controller.gain: expected a number"),
+            ]
+        ):
+            cli = run_in_process(tmp_path / f"bad{n}", *RUN_MINE.split()[2:], bad)
+            assert cli.proc.returncode == 2, cli.proc.stderr
+            assert message in cli.proc.stderr, cli.proc.stderr
+            assert not cli.db.exists()  # nothing logged
+    finally:
+        sys.modules.pop("my_controllers", None)  # the copy's module, not for a later test
 
 
 def test_adding_an_actuator(copy: Path, tmp_path: Path) -> None:
@@ -182,33 +202,39 @@ def test_adding_an_actuator(copy: Path, tmp_path: Path) -> None:
 
     python(copy, RECORD_D)
     assert (copy / "data" / "D" / "D1.csv").is_file() and (copy / "data" / "D" / "D2.csv").is_file()
-    python(copy, RUN_D, "smoke=true", *logging_to(tmp_path))
+    python(copy, RUN_D, "smoke=true", *logging_to(tmp_path, copy))
     (run,) = finished_runs(tmp_path)
     assert (run.data.tags["actuator"], run.data.params["actuator.u_max"]) == ("D", "110.0")
 
-    # the config tests glob conf/actuator/: every test of D, and they pass
-    collected = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "pytest",
-            "--collect-only",
-            "-q",
-            "-o",
-            "addopts=",
-            "-p",
-            "no:cacheprovider",
-            "tests/test_configs.py",
-        ],
-        cwd=copy,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    ).stdout.split()
-    of_d = [t for t in collected if re.search(r"\[(actuator=)?D[]-]", t)]
-    assert len(of_d) >= 40, collected[-20:]  # every controller x reference x plant, smoke, ...
+    # the config tests glob conf/actuator/: every test of D, and they pass. One pytest both
+    # collects them all and runs those of D (chosen by ONLY_D at collection, from the whole
+    # collection as a --collect-only lists it), listing each with its outcome (-v)
+    plugin = tmp_path / "plugin"
+    plugin.mkdir()
+    (plugin / "only_actuator_d.py").write_text(ONLY_D)
+    proc = python(
+        copy,
+        "python -m pytest",
+        "-v",
+        "-x",
+        "-o",
+        "addopts=",
+        "-p",
+        "no:cacheprovider",
+        "-p",
+        "only_actuator_d",
+        "tests/test_configs.py",
+        env={"PYTHONPATH": str(plugin)},
+    )
+    ran = dict(re.findall(r"^(tests/test_configs\.py::\S+) ([A-Z]+)", proc.stdout, re.MULTILINE))
+    of_d = [t for t in ran if re.search(OF_D, t)]
+    assert of_d == list(ran), proc.stdout[-2000:]  # only tests of D ran
+    assert len(of_d) >= 40, proc.stdout[-2000:]  # every controller x reference x plant, smoke, ...
     assert any("gp_surrogate" in t for t in of_d)  # the ones that need data/D/
-    python(copy, "python -m pytest", "-q", "-x", "-p", "no:cacheprovider", *of_d)
+    # each listed once with its outcome, as the summary counts them (none failed: exit 0)
+    passed = sum(outcome == "PASSED" for outcome in ran.values())
+    assert f" {passed} passed, " in proc.stdout.splitlines()[-1], proc.stdout[-2000:]
+    assert set(ran.values()) <= {"PASSED", "SKIPPED"}, ran
 
 
 def test_readme_shows_these_recipes() -> None:
