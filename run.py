@@ -300,6 +300,8 @@ def cli() -> int:
     0, or the single run's status (:func:`run_job`); 1 for a multirun with a failed job (after
     every job ran); 130 on a signal, the sweep's parent run and its running children KILLED.
     """
+    global _task_started
+    _task_started = False  # this command line's, not an earlier one's in this process (status)
     signals.install()  # SIGTERM, SIGHUP, ... are Ctrl-C from here on, between jobs too
     console.guard()  # a closed stdout (| head, a dropped SSH) drops output, not the run
     try:

@@ -158,11 +158,11 @@ def test_bad_value_exits_2_with_one_line_and_no_run(tmp_path: Path) -> None:
         ("controller=nope", "Could not find 'controller/nope'"),
     ],
 )
-@pytest.mark.process
 def test_a_config_hydra_refuses_exits_2_too(tmp_path: Path, override: str, words: str) -> None:
     """An unknown key or option is a bad config value: status 2 (not Hydra's 1), its
-    message, no traceback, nothing logged."""
-    cli = run_cli(tmp_path, override)
+    message, no traceback, nothing logged (refused before anything runs: ``run.py``'s entry
+    function in this process)."""
+    cli = run_in_process(tmp_path, override)
     assert cli.proc.returncode == 2, describe(cli)
     assert words in cli.proc.stderr and "Traceback" not in cli.proc.stderr, describe(cli)
     assert not cli.db.exists() or cli.runs() == []
