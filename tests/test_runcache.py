@@ -18,6 +18,7 @@ from pathlib import Path
 
 import mlflow
 import pytest
+from shared import new_store
 
 from experiments.__main__ import main as experiments_main
 from experiments.figures import FIGURES
@@ -155,7 +156,7 @@ def _body(report: Path) -> str:
 def cached(tmp_path_factory) -> dict:
     """fig9a (PILCO among its runs) and fig9d in smoke mode, 1 seed, through a fresh cache."""
     tmp = tmp_path_factory.mktemp("cached")
-    uri = f"sqlite:///{tmp / 'mlflow.db'}"
+    uri = new_store(tmp / "mlflow.db")  # a fresh store (a copy of the session's)
     args = (["fig9a", "fig9d"], ["smoke=true", f"mlflow.tracking_uri={uri}"])
     first = run_figures(*args, tmp / "first", seeds=1, jobs=2, cache=tmp / "cache")
     return {"tmp": tmp, "uri": uri, "args": args, "first": first}
