@@ -25,7 +25,7 @@ from pathlib import Path
 import mlflow
 import numpy as np
 import pytest
-from shared import copy_project
+from shared import copy_project, new_store
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "custom_controller"
@@ -62,7 +62,8 @@ def run_readme_command(copy: Path, line: str, tmp: Path) -> subprocess.Completed
     assert args[0] == "python", line
     extra = [
         "smoke=true",
-        f"mlflow.tracking_uri=sqlite:///{tmp / 'm.db'}",
+        # a fresh store (a copy of the session's, as MLflow creates one for a run in ``copy``)
+        f"mlflow.tracking_uri={new_store(tmp / 'm.db', cwd=copy)}",
         f"hydra.run.dir={tmp / 'out'}",
     ]
     proc = subprocess.run(
