@@ -1,6 +1,6 @@
 """Aggregation over seeds (pmoloc/analysis/aggregate/): unit tests on hand-made records, then one
-real joblib multirun whose parent run gets the aggregate, reproduced by ``python -m
-pmoloc.aggregate``.
+real joblib multirun whose parent run gets the aggregate, reproduced by the entry function of
+``python -m pmoloc.aggregate``.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from types import SimpleNamespace
 
 import pytest
 from scipy import stats as st
-from shared import Cli, describe, run_cli
+from shared import Cli, describe, new_store, run_cli
 from test_run_cli import ROOT, controller_module
 
 from pmoloc.analysis import aggregate as agg
@@ -285,19 +285,6 @@ def stats_of(csv_text: str) -> dict[str, tuple]:
     }
 
 
-def aggregate_cli(cli: Cli, *args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess:
-    env = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
-    env["PYTHONPATH"] = str(ROOT)
-    return subprocess.run(
-        [sys.executable, "-m", "pmoloc.aggregate", *args, "--tracking-uri", cli.uri],
-        cwd=cwd,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-
-
 def test_multirun_parent_gets_the_aggregate(sweep: Cli, tmp_path: Path) -> None:
     parent, client = parent_of(sweep), sweep.client()
     pid = parent.info.run_id
@@ -370,18 +357,25 @@ def test_multirun_ends_with_its_answer(sweep: Cli) -> None:
     assert "6 of 6 jobs finished" in sweep.proc.stderr
 
 
-def test_cli_reproduces_the_aggregate_from_the_store(sweep: Cli, tmp_path: Path) -> None:
+def test_cli_reproduces_the_aggregate_from_the_store(sweep: Cli, tmp_path: Path, capsys) -> None:
+    """``python -m pmoloc.aggregate``'s entry function, in this process: what it computes
+    from the store (its one-line refusals and exit statuses: the test below)."""
     pid, client = parent_of(sweep).info.run_id, sweep.client()
     logged = client.download_artifacts(pid, "aggregate.csv", str(tmp_path / "logged"))
     expected = stats_of(Path(logged).read_text())
-    proc = aggregate_cli(sweep, pid, "--no-log", "--out", str(tmp_path / "by_id"))
-    assert proc.returncode == 0, proc.stderr
+    capsys.readouterr()
+    code = agg.main(
+        [pid, "--no-log", "--out", str(tmp_path / "by_id"), "--tracking-uri", sweep.uri]
+    )
+    assert code == 0, capsys.readouterr().err
     assert stats_of((tmp_path / "by_id" / "aggregate.csv").read_text()) == expected
     assert (tmp_path / "by_id" / "aggregate.png").is_file()
-    proc = aggregate_cli(sweep, "runs", "--out", str(tmp_path / "by_exp"))
-    assert proc.returncode == 0, proc.stderr
+    capsys.readouterr()
+    code = agg.main(["runs", "--out", str(tmp_path / "by_exp"), "--tracking-uri", sweep.uri])
+    out, err = capsys.readouterr()
+    assert code == 0, err
     assert stats_of((tmp_path / "by_exp" / "aggregate.csv").read_text()) == expected
-    assert "| controller=pmoloc | 3 | 0 |" in proc.stdout and "Paired comparisons" in proc.stdout
+    assert "| controller=pmoloc | 3 | 0 |" in out and "Paired comparisons" in out
 
 
 def test_cli_errors_are_one_line_exit_2(own_sweep: Cli, tmp_path: Path, capsys) -> None:
@@ -536,6 +530,7 @@ def test_a_submitit_job_killed_mid_run_is_never_left_running(tmp_path: Path) -> 
 
     (tmp_path / "stall.py").write_text(STALL)
     pid_file, db, sweep = tmp_path / "job.pid", tmp_path / "m.db", tmp_path / "sweep"
+    new_store(db, cwd=ROOT)  # a fresh store (a copy of the session's)
     drop = ("MLFLOW_TRACKING_URI", "HYDRA_FULL_ERROR")
     env = {k: v for k, v in os.environ.items() if k not in drop}
     env.update(PYTHONPATH=str(tmp_path), STALL_PID_FILE=str(pid_file))
