@@ -333,10 +333,9 @@ def status(args: Sequence[str]) -> int:
     a task started, the last sweep's summary: both decide the status) does not count, and
     what a process's exit would undo is undone (a sweep's claims on its directories, the
     command line it exported to its workers)."""
-    global _task_started
     argv, command = sys.argv, os.environ.get(COMMAND_ENV)
     sys.argv = [os.path.abspath(__file__), *args]
-    _task_started, sweep.last_summary = False, None
+    sweep.last_summary = None  # (whether a task started: cli() resets it)
     try:
         return cli()
     except SystemExit as exc:
