@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import mlflow
 import numpy as np
@@ -189,9 +191,36 @@ def short_run(controller, seed: int = 0, callbacks=()):
     return run_closed_loop(plant, controller, segs, loop, callbacks=callbacks)
 
 
-def test_each_iteration_scores_the_model_that_acted_on_held_out_transitions() -> None:
+@dataclass(frozen=True)
+class LoggedRun:
+    """A short PMOLOC run whose iterations were logged to an MLflow run and saved."""
+
+    res: Any
+    ctrl: Recording
+    uri: str
+    run_id: str
+    out: Path
+
+
+@pytest.fixture(scope="module")
+def logged_run(tmp_path_factory: pytest.TempPathFactory) -> LoggedRun:
+    """One short PMOLOC run for the tests that only read it: the models it acted with
+    (:class:`Recording`) and what its tracker logged. Recording every fit and logging every
+    iteration leave the run itself unchanged."""
+    tmp = tmp_path_factory.mktemp("diag-run")
+    uri = new_store(tmp / "mlflow.db")
+    tracker = RunTracker(tmp / "out", "diag", "pmoloc", tracking_uri=uri)
     ctrl = Recording(pmoloc_a())
-    res = short_run(ctrl)
+    res = short_run(ctrl, callbacks=[tracker.log_iteration])
+    tracker.save(res)
+    tracker.end(res.status, res.reason)
+    return LoggedRun(res, ctrl, uri, tracker.run_id, tmp / "out")
+
+
+def test_each_iteration_scores_the_model_that_acted_on_held_out_transitions(
+    logged_run: LoggedRun,
+) -> None:
+    ctrl, res = logged_run.ctrl, logged_run.res
     assert res.status == "FINISHED", res.reason
     ts = res.timeseries.as_arrays()
     states = np.column_stack([ts["angle"], ts["pressure"]])  # row m: the state after step m
@@ -231,13 +260,9 @@ def _rows_of_last_iteration(res):
     return states[k - 1], ts["u"][k, None], states[k]
 
 
-def test_a_run_logs_the_model_metrics_for_every_iteration(tmp_path: Path) -> None:
-    uri = new_store(tmp_path / "mlflow.db")
-    tracker = RunTracker(tmp_path / "out", "diag", "pmoloc", tracking_uri=uri)
-    res = short_run(pmoloc_a(), callbacks=[tracker.log_iteration])
-    tracker.save(res)
-    tracker.end(res.status, res.reason)
-    client = mlflow.MlflowClient(tracking_uri=uri)
+def test_a_run_logs_the_model_metrics_for_every_iteration(logged_run: LoggedRun) -> None:
+    res, run_id = logged_run.res, logged_run.run_id
+    client = mlflow.MlflowClient(tracking_uri=logged_run.uri)
     for name in (
         "model_nlpd",
         "model_rmse_deg",
@@ -246,13 +271,13 @@ def test_a_run_logs_the_model_metrics_for_every_iteration(tmp_path: Path) -> Non
         "model_coverage95_angle",
         "model_coverage95_pressure",
     ):
-        history = client.get_metric_history(tracker.run_id, name)
+        history = client.get_metric_history(run_id, name)
         assert sorted(m.step for m in history) == [0, 1, 2], name
         by_step = {m.step: m.value for m in history}
         for r in res.iterations:
             # MLflow keeps 6 significant digits (pmoloc.tracking.summary.METRIC_DIGITS)
             assert by_step[r.index] == pytest.approx(r.model_scores[name], rel=1e-5)
-    rows = json.loads((tmp_path / "out" / "summary.json").read_text())["iterations"]
+    rows = json.loads((logged_run.out / "summary.json").read_text())["iterations"]
     assert [row["model_coverage95"] for row in rows] == pytest.approx(
         [r.model_scores["model_coverage95"] for r in res.iterations]
     )
