@@ -4,7 +4,9 @@ random and grid rows."""
 
 from __future__ import annotations
 
+import copy
 import dataclasses
+import functools
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +21,18 @@ from experiments.runner import compose_run, run_figures, shared_runs
 from experiments.studies import ENTRIES, STUDIES, finding
 from pmoloc.analysis.verdicts import WORDS as VERDICTS
 from pmoloc.tracking import runcache
+
+
+@functools.cache
+def _composed(overrides: tuple[str, ...]) -> dict:
+    """``compose_run(overrides)`` once per distinct list in the module: the protocol test and
+    the sharing test compose the same figure runs (a composition costs ~0.1 s of CPU)."""
+    return compose_run(list(overrides))
+
+
+def run_config(overrides) -> dict:
+    """The resolved config of ``overrides`` (a copy: the caller's to change)."""
+    return copy.deepcopy(_composed(tuple(overrides)))
 
 
 def test_studies_are_entries_of_the_command_line(capsys: pytest.CaptureFixture[str]) -> None:
@@ -166,7 +180,7 @@ def test_every_study_runs_in_smoke_mode_and_writes_report_heatmap_and_finding(
 def test_pmoloc_runs_of_the_figures_use_the_papers_protocol_and_baselines_are_untouched() -> None:
     for fig in FIGURES.values():
         for label, overrides in fig.runs:
-            cfg = compose_run([*fig.common, *overrides])["controller"]
+            cfg = run_config([*fig.common, *overrides])["controller"]
             if cfg["name"] in ("pilco", "pilco_fast", "ilmpc"):
                 assert "candidates" not in cfg and "variance" not in cfg, (fig.id, label)
                 continue
@@ -209,7 +223,8 @@ def test_runs_shared_by_several_figures_are_found_from_their_identities() -> Non
     for fid in ("fig3a", "fig3b", "fig3c", "fig5", "fig9a", "fig9b", "fig9c", "fig9d"):
         fig = FIGURES[fid]
         for label, overrides in fig.runs:
-            cfg = compose_run([*fig.common, *overrides, "seed=0"])
+            cfg = run_config([*fig.common, *overrides])
+            assert cfg["seed"] == 0  # the default seed: the runs' identities at seed 0
             tasks.append(
                 Task(fid, label, (), 0, "", "", False, identity=runcache.identity(cfg).as_dict())
             )
