@@ -410,7 +410,7 @@ def test_a_run_of_every_entry_from_the_cache_states_its_regeneration(
     from experiments import runner
 
     monkeypatch.setattr(runner, "ENTRIES", {"fig9d": ENTRIES["fig9d"]})
-    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    uri = new_store(tmp_path / "mlflow.db")  # what MLflow would create, without its migration
     args = (["fig9d"], ["smoke=true", f"mlflow.tracking_uri={uri}"], tmp_path / "out")
     (first,) = run_figures(*args, seeds=1, jobs=1, cache=tmp_path / "cache")
     assert first.hits == 0 and not first.cached_keys
@@ -461,7 +461,11 @@ def test_summary_tables_the_verdicts_before_and_now(tmp_path: Path) -> None:
     assert f"| [fig9b](fig9b.md) | reproduced | **inconclusive** | {why} |" in text
     assert "| [study-horizon](study-horizon.md) | reproduced | **mixed** | surviving" in text
     assert "| **inconclusive** (*underpowered*) | 0-9 |" in text
-    assert "| **mixed** | partly replicates | 0-4 | Nowhere: the claim of study-horizon. |" in text
+    horizon = f"0-{ENTRIES['study-horizon'].seeds - 1}"  # the study's own seeds
+    assert (
+        f"| **mixed** | partly replicates | {horizon} | Nowhere: the claim of study-horizon. |"
+        in text
+    )
     assert "| **inconclusive** | – | " in text  # a study report without a held-out stage
 
 
