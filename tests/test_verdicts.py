@@ -122,18 +122,30 @@ def _words(p, p_eq, est, holm_inside: bool) -> np.ndarray:
     )
 
 
+@functools.cache
+def _null_study_tests(data: str, decider: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The study families' p-values, equivalence p-values and estimates under the global
+    null, once per data and decider: the Holm rule and the broken rule judge the same draws.
+    The arrays are read-only: no test can change another's data."""
+    rng = np.random.default_rng({"normal": 11, "lognormal": 12}[data])
+    reps = REPS if decider == "t" else REPS // 4  # 2**10 sign patterns per test
+    d = _null_differences(data, reps, rng)
+    family = _t_family if decider == "t" else _signflip_family
+    parts = [family(chunk) for chunk in np.array_split(d, max(1, reps // 250))]
+    out = tuple(np.concatenate(x) for x in zip(*parts, strict=True))
+    for a in out:
+        a.flags.writeable = False
+    return out  # type: ignore[return-value]
+
+
 @pytest.mark.parametrize("holm_inside", [True, False], ids=["holm", "broken-no-holm"])
 @pytest.mark.parametrize(
     ("data", "decider"),
     [("normal", "t"), ("lognormal", "t"), ("lognormal", "signflip")],
 )
 def test_study_rule_reproduces_at_most_5_percent_under_the_global_null(data, decider, holm_inside):
-    rng = np.random.default_rng({"normal": 11, "lognormal": 12}[data])
-    reps = REPS if decider == "t" else REPS // 4  # 2**10 sign patterns per test
-    d = _null_differences(data, reps, rng)
-    family = _t_family if decider == "t" else _signflip_family
-    parts = [family(chunk) for chunk in np.array_split(d, max(1, reps // 250))]
-    p, p_eq, est = (np.concatenate(x) for x in zip(*parts, strict=True))
+    p, p_eq, est = _null_study_tests(data, decider)
+    reps = len(p)
     words = _words(p, p_eq, est, holm_inside)
     bound = ALPHA + 3 * math.sqrt(ALPHA * (1 - ALPHA) / reps)
     reproduced = float(np.mean(words == "reproduced"))
@@ -476,15 +488,17 @@ def test_rate_evidence_agrees_with_scipy_for_every_outcome():
 
 
 # ---------------------------------------------------------------- conjunctions
-def _conjunction_families(second_mean: float, reps: int = REPS) -> list[list]:
+@functools.cache
+def _conjunction_families(second_mean: float, reps: int = REPS) -> tuple[tuple, ...]:
     """Two parts "value − bound < 0": the first holds clearly (true mean −3 SD), the second's
-    true mean is ``second_mean`` SDs (0: that part's null is true)."""
+    true mean is ``second_mean`` SDs (0: that part's null is true). Once per arguments: the
+    conjunction and the broken any-part rule judge the same draws (frozen Evidence)."""
     rng = np.random.default_rng(29)
     out = []
     for _ in range(reps):
         a, b = rng.normal(-3.0, 1.0, N), rng.normal(second_mean, 1.0, N)
-        out.append([t_evidence("a", a, "less", SESOI), t_evidence("b", b, "less", SESOI)])
-    return out
+        out.append((t_evidence("a", a, "less", SESOI), t_evidence("b", b, "less", SESOI)))
+    return tuple(out)
 
 
 @pytest.mark.parametrize("rule", ["conjunction", "broken-holm-any"])
