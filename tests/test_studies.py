@@ -146,14 +146,27 @@ def _mini(sid: str):
     return dataclasses.replace(study, rows=study.rows[:1], cols=study.cols[:1]).figure()
 
 
+@pytest.fixture(scope="module")
+def smoke_run_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A run cache shared by the smoke runs of this module: study-lambda's smoke test and the
+    held-out test explore the same runs (same configs, seeds 0-1), computed once; no assertion
+    here counts computed runs or cache hits, and a run read back is the run computed."""
+    return tmp_path_factory.mktemp("run-cache")
+
+
 @pytest.mark.parametrize("sid", list(STUDIES))
 def test_every_study_runs_in_smoke_mode_and_writes_report_heatmap_and_finding(
-    sid: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    sid: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, smoke_run_cache: Path
 ) -> None:
     monkeypatch.setitem(ENTRIES, sid, _mini(sid))
     uri = new_store(tmp_path / "mlflow.db")
     (res,) = run_figures(
-        [sid], ["smoke=true", f"mlflow.tracking_uri={uri}"], tmp_path / "out", seeds=2, jobs=1
+        [sid],
+        ["smoke=true", f"mlflow.tracking_uri={uri}"],
+        tmp_path / "out",
+        seeds=2,
+        jobs=1,
+        cache=smoke_run_cache,
     )
     assert res.claim is not None and res.claim.verdict in VERDICTS, res.failed
     source = STUDIES[sid].source  # "The paper's claim", or "The hypothesis" beyond the paper
@@ -372,7 +385,7 @@ class _ConfirmFirst:
 
 
 def test_the_seed_offset_reaches_the_held_out_runs(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, smoke_run_cache: Path
 ) -> None:
     """The held-out stage runs at seeds 1000, 1001 (smoke: 2), each its own identity (the
     seed is in the config), and the report has the held-out section and its runs."""
@@ -383,7 +396,12 @@ def test_the_seed_offset_reaches_the_held_out_runs(
     monkeypatch.setitem(ENTRIES, sid, _ConfirmFirst(study).figure())
     uri = new_store(tmp_path / "mlflow.db")
     (res,) = run_figures(
-        [sid], ["smoke=true", f"mlflow.tracking_uri={uri}"], tmp_path / "out", seeds=2, jobs=1
+        [sid],
+        ["smoke=true", f"mlflow.tracking_uri={uri}"],
+        tmp_path / "out",
+        seeds=2,
+        jobs=1,
+        cache=smoke_run_cache,
     )
     assert res.claim is not None, res.failed
     conf = res.confirmation
