@@ -4,7 +4,9 @@ random and grid rows."""
 
 from __future__ import annotations
 
+import copy
 import dataclasses
+import functools
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +21,18 @@ from experiments.runner import compose_run, run_figures, shared_runs
 from experiments.studies import ENTRIES, STUDIES, finding
 from pmoloc.analysis.verdicts import WORDS as VERDICTS
 from pmoloc.tracking import runcache
+
+
+@functools.cache
+def _composed(overrides: tuple[str, ...]) -> dict:
+    """``compose_run(overrides)`` once per distinct list in the module: the protocol test and
+    the sharing test compose the same figure runs (a composition costs ~0.1 s of CPU)."""
+    return compose_run(list(overrides))
+
+
+def run_config(overrides) -> dict:
+    """The resolved config of ``overrides`` (a copy: the caller's to change)."""
+    return copy.deepcopy(_composed(tuple(overrides)))
 
 
 def test_studies_are_entries_of_the_command_line(capsys: pytest.CaptureFixture[str]) -> None:
@@ -132,14 +146,27 @@ def _mini(sid: str):
     return dataclasses.replace(study, rows=study.rows[:1], cols=study.cols[:1]).figure()
 
 
+@pytest.fixture(scope="module")
+def smoke_run_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A run cache shared by the smoke runs of this module: study-lambda's smoke test and the
+    held-out test explore the same runs (same configs, seeds 0-1), computed once; no assertion
+    here counts computed runs or cache hits, and a run read back is the run computed."""
+    return tmp_path_factory.mktemp("run-cache")
+
+
 @pytest.mark.parametrize("sid", list(STUDIES))
 def test_every_study_runs_in_smoke_mode_and_writes_report_heatmap_and_finding(
-    sid: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    sid: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, smoke_run_cache: Path
 ) -> None:
     monkeypatch.setitem(ENTRIES, sid, _mini(sid))
     uri = new_store(tmp_path / "mlflow.db")
     (res,) = run_figures(
-        [sid], ["smoke=true", f"mlflow.tracking_uri={uri}"], tmp_path / "out", seeds=2, jobs=1
+        [sid],
+        ["smoke=true", f"mlflow.tracking_uri={uri}"],
+        tmp_path / "out",
+        seeds=2,
+        jobs=1,
+        cache=smoke_run_cache,
     )
     assert res.claim is not None and res.claim.verdict in VERDICTS, res.failed
     source = STUDIES[sid].source  # "The paper's claim", or "The hypothesis" beyond the paper
@@ -166,7 +193,7 @@ def test_every_study_runs_in_smoke_mode_and_writes_report_heatmap_and_finding(
 def test_pmoloc_runs_of_the_figures_use_the_papers_protocol_and_baselines_are_untouched() -> None:
     for fig in FIGURES.values():
         for label, overrides in fig.runs:
-            cfg = compose_run([*fig.common, *overrides])["controller"]
+            cfg = run_config([*fig.common, *overrides])["controller"]
             if cfg["name"] in ("pilco", "pilco_fast", "ilmpc"):
                 assert "candidates" not in cfg and "variance" not in cfg, (fig.id, label)
                 continue
@@ -209,7 +236,8 @@ def test_runs_shared_by_several_figures_are_found_from_their_identities() -> Non
     for fid in ("fig3a", "fig3b", "fig3c", "fig5", "fig9a", "fig9b", "fig9c", "fig9d"):
         fig = FIGURES[fid]
         for label, overrides in fig.runs:
-            cfg = compose_run([*fig.common, *overrides, "seed=0"])
+            cfg = run_config([*fig.common, *overrides])
+            assert cfg["seed"] == 0  # the default seed: the runs' identities at seed 0
             tasks.append(
                 Task(fid, label, (), 0, "", "", False, identity=runcache.identity(cfg).as_dict())
             )
@@ -357,7 +385,7 @@ class _ConfirmFirst:
 
 
 def test_the_seed_offset_reaches_the_held_out_runs(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, smoke_run_cache: Path
 ) -> None:
     """The held-out stage runs at seeds 1000, 1001 (smoke: 2), each its own identity (the
     seed is in the config), and the report has the held-out section and its runs."""
@@ -368,7 +396,12 @@ def test_the_seed_offset_reaches_the_held_out_runs(
     monkeypatch.setitem(ENTRIES, sid, _ConfirmFirst(study).figure())
     uri = new_store(tmp_path / "mlflow.db")
     (res,) = run_figures(
-        [sid], ["smoke=true", f"mlflow.tracking_uri={uri}"], tmp_path / "out", seeds=2, jobs=1
+        [sid],
+        ["smoke=true", f"mlflow.tracking_uri={uri}"],
+        tmp_path / "out",
+        seeds=2,
+        jobs=1,
+        cache=smoke_run_cache,
     )
     assert res.claim is not None, res.failed
     conf = res.confirmation
