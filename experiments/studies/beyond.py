@@ -193,11 +193,6 @@ BEYOND_STUDIES = [
         favourable="less",
         extra=_against_first(HORIZONS, "H", ERROR_KEYS),
         seeds=10,
-        cost_note="its 420 grid runs took 1472 s of compute at 5 seeds (the H = 10 arms ~7 s "
-        "each, ~90 % of it the mean trajectory's GP steps); with the mean trajectory in "
-        "float64 BLAS one run measured 5.3 → 3.1 s at H = 10 and 2.1 → 1.9 s at H = 5 (one "
-        "core, N = 300), so the 840 grid runs at 10 seeds are estimated at ≈ 2000 s, not the "
-        "≈ 2900 s of doubling",
         beyond=True,
         budget=Budget(
             rows=("A",),
@@ -294,10 +289,6 @@ BEYOND_STUDIES = [
             "controller.iterations=2",
         ),
         seeds=10,
-        cost_note="its 80 runs took 625 s of compute at 5 seeds (moment matching through "
-        "the exact GP dominates, ~60 ms a decision against the mean trajectory's ~2 ms and "
-        "the particles' ~16 ms); 10 seeds are estimated at ≈ 1250 s, double (the faster mean "
-        "and particle steps save a few per cent of it)",
         beyond=True,
     ),
     Study(
