@@ -211,13 +211,10 @@ def restored_process_state() -> Iterator[None]:
         HydraConfig.instance().cfg = None  # type: ignore[assignment]
 
 
-def run_in_process(tmp: Path, *args: str, out_key: str = "hydra.run.dir") -> Cli:
-    """``python run.py *args`` as :func:`run_cli` gives it (no store beforehand), run by
-    ``run.py``'s own :func:`status` in this process: the exit status and the two streams,
-    without an interpreter's start. For what happens before a run starts (a refused value);
-    what a process boundary does (signals, exit, launchers) needs :func:`run_cli`."""
-    db, out = tmp / "mlflow.db", tmp / "out"
-    argv = [*args, f"mlflow.tracking_uri=sqlite:///{db}", f"{out_key}={out}"]
+def run_status(*argv: str) -> subprocess.CompletedProcess[str]:
+    """``python run.py *argv`` (exactly these arguments, from this process's working
+    directory) by ``run.py``'s own :func:`status` in this process: its exit status and its two
+    streams, without an interpreter's start."""
     module = run_py_module()
     stdout, stderr = io.StringIO(), io.StringIO()
     drop = ("MLFLOW_TRACKING_URI", "HYDRA_FULL_ERROR")  # as clean_env() for a subprocess
@@ -228,9 +225,18 @@ def run_in_process(tmp: Path, *args: str, out_key: str = "hydra.run.dir") -> Cli
             contextlib.redirect_stdout(stdout),
             contextlib.redirect_stderr(stderr),
         ):
-            code = module.status(argv)
+            code = module.status(list(argv))
     finally:
         os.environ.update(env)
-    out_text, err_text = stdout.getvalue(), stderr.getvalue()
-    done = subprocess.CompletedProcess(["run.py", *argv], code, out_text, err_text)
+    return subprocess.CompletedProcess(
+        ["run.py", *argv], code, stdout.getvalue(), stderr.getvalue()
+    )
+
+
+def run_in_process(tmp: Path, *args: str, out_key: str = "hydra.run.dir") -> Cli:
+    """``python run.py *args`` as :func:`run_cli` gives it (no store beforehand), in this
+    process (:func:`run_status`). For what happens before a run starts (a refused value);
+    what a process boundary does (signals, exit, launchers) needs :func:`run_cli`."""
+    db, out = tmp / "mlflow.db", tmp / "out"
+    done = run_status(*args, f"mlflow.tracking_uri=sqlite:///{db}", f"{out_key}={out}")
     return Cli(done, tmp, db, out)

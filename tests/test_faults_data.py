@@ -23,7 +23,8 @@ import mlflow
 import numpy as np
 import pytest
 from shared import describe, new_store
-from test_faults_sweep import run_here, run_py_here
+from shared import run_status as run_py_here
+from test_faults_sweep import run_here
 from test_run_cli import ROOT, run_cli
 
 from pmoloc.config.build import check_finite

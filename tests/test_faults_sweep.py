@@ -13,7 +13,6 @@ multiruns (the sequential and the joblib launcher), real signals, a temporary SQ
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import io
 import json
@@ -27,7 +26,7 @@ import time
 from pathlib import Path
 
 import pytest
-from shared import describe, new_store, restored_process_state, run_in_process, run_py_module
+from shared import describe, new_store, run_in_process
 from test_run_cli import ROOT, Cli, controller_module, run_cli
 
 from pmoloc.integrations.hydra_callbacks import SweepSummary
@@ -54,28 +53,6 @@ def clean_env() -> dict[str, str]:
 
 def stderr_lines(cli: Cli) -> list[str]:
     return [line for line in cli.proc.stderr.splitlines() if line.strip()]
-
-
-def run_py_here(*argv: str) -> subprocess.CompletedProcess[str]:
-    """``python run.py *argv`` (exactly these arguments, from this process's working
-    directory) by ``run.py``'s entry function in this process: its exit status and its two
-    streams (:func:`shared.run_in_process`, without the store and output it appends)."""
-    module = run_py_module()
-    stdout, stderr = io.StringIO(), io.StringIO()
-    drop = ("MLFLOW_TRACKING_URI", "HYDRA_FULL_ERROR")  # as clean_env() for a subprocess
-    env = {k: os.environ.pop(k) for k in drop if k in os.environ}
-    try:
-        with (
-            restored_process_state(),
-            contextlib.redirect_stdout(stdout),
-            contextlib.redirect_stderr(stderr),
-        ):
-            code = module.status(list(argv))
-    finally:
-        os.environ.update(env)
-    return subprocess.CompletedProcess(
-        ["run.py", *argv], code, stdout.getvalue(), stderr.getvalue()
-    )
 
 
 def run_here(tmp: Path, *args: str, out_key: str = "hydra.run.dir", store: bool = True) -> Cli:

@@ -154,11 +154,9 @@ def smoke_run_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return tmp_path_factory.mktemp("run-cache")
 
 
-@pytest.mark.parametrize("sid", list(STUDIES))
-def test_every_study_runs_in_smoke_mode_and_writes_report_heatmap_and_finding(
-    sid: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, smoke_run_cache: Path
-) -> None:
-    monkeypatch.setitem(ENTRIES, sid, _mini(sid))
+def smoke_study(sid: str, tmp_path: Path, cache: Path):
+    """``sid`` in smoke mode at 2 seeds, one worker, into a fresh store under ``tmp_path`` and
+    the module's run cache: the store's URI and the study's result."""
     uri = new_store(tmp_path / "mlflow.db")
     (res,) = run_figures(
         [sid],
@@ -166,8 +164,17 @@ def test_every_study_runs_in_smoke_mode_and_writes_report_heatmap_and_finding(
         tmp_path / "out",
         seeds=2,
         jobs=1,
-        cache=smoke_run_cache,
+        cache=cache,
     )
+    return uri, res
+
+
+@pytest.mark.parametrize("sid", list(STUDIES))
+def test_every_study_runs_in_smoke_mode_and_writes_report_heatmap_and_finding(
+    sid: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, smoke_run_cache: Path
+) -> None:
+    monkeypatch.setitem(ENTRIES, sid, _mini(sid))
+    uri, res = smoke_study(sid, tmp_path, smoke_run_cache)
     assert res.claim is not None and res.claim.verdict in VERDICTS, res.failed
     source = STUDIES[sid].source  # "The paper's claim", or "The hypothesis" beyond the paper
     assert res.claim.finding.sentence.startswith(f"{source} that ")
@@ -394,15 +401,7 @@ def test_the_seed_offset_reaches_the_held_out_runs(
         STUDIES[sid], rows=STUDIES[sid].rows[:1], cols=STUDIES[sid].cols[:1]
     )
     monkeypatch.setitem(ENTRIES, sid, _ConfirmFirst(study).figure())
-    uri = new_store(tmp_path / "mlflow.db")
-    (res,) = run_figures(
-        [sid],
-        ["smoke=true", f"mlflow.tracking_uri={uri}"],
-        tmp_path / "out",
-        seeds=2,
-        jobs=1,
-        cache=smoke_run_cache,
-    )
+    _, res = smoke_study(sid, tmp_path, smoke_run_cache)
     assert res.claim is not None, res.failed
     conf = res.confirmation
     assert conf.seeds == (1000, 1001) and conf.conditions == (study.conditions()[0],)
