@@ -117,7 +117,8 @@ def finish_figure(
         text = json.dumps(depends, indent=1, sort_keys=True) + "\n"
         (out_dir / DEPENDS).write_text(text)
         digest = depends_digest(text)
-    report = render(fig, result, provenance_lines(seeds, wall_s, len(records), smoke, digest, hits))
+    n_runs = len(records) + (len(confirmation[1]) if confirmation else 0)  # held-out ones too
+    report = render(fig, result, provenance_lines(seeds, wall_s, n_runs, smoke, digest, hits))
     result.report = out_root / f"{fig.id}.md"
     result.report.write_text(report)
     _write_runs_csv(out_dir / "runs.csv", rows)
