@@ -302,7 +302,9 @@ def cli() -> int:
     every job ran); 130 on a signal, the sweep's parent run and its running children KILLED.
     """
     global _task_started
-    _task_started = False  # this command line's, not an earlier one's in this process (status)
+    # what decides this command line's status is its own, not an earlier one's in this
+    # process (status): whether a task started, the last sweep's summary
+    _task_started, sweep.last_summary = False, None
     signals.install()  # SIGTERM, SIGHUP, ... are Ctrl-C from here on, between jobs too
     console.guard()  # a closed stdout (| head, a dropped SSH) drops output, not the run
     try:
@@ -330,12 +332,11 @@ def status(args: Sequence[str]) -> int:
     Hydra's logging as a run does, which a caller that goes on afterwards restores.
 
     Each call starts as a fresh interpreter would: what an earlier command line left (whether
-    a task started, the last sweep's summary: both decide the status) does not count, and
-    what a process's exit would undo is undone (a sweep's claims on its directories, the
-    command line it exported to its workers)."""
+    a task started, the last sweep's summary: both decide the status; :func:`cli` resets them)
+    does not count, and what a process's exit would undo is undone (a sweep's claims on its
+    directories, the command line it exported to its workers)."""
     argv, command = sys.argv, os.environ.get(COMMAND_ENV)
     sys.argv = [os.path.abspath(__file__), *args]
-    sweep.last_summary = None  # (whether a task started: cli() resets it)
     try:
         return cli()
     except SystemExit as exc:
