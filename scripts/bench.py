@@ -276,39 +276,46 @@ def suite_online(repeats: int, minutes: float = 60.0, window_min: float = 10.0) 
     errors = np.array([r.tracking_error for r in result.iterations])
     points = np.array([r.num_data for r in result.iterations])
     it_per_window = steps_per_window // 30
+
+    def row(case: str, decisions, learning, data: int, points: int, rss_mb: float, err) -> dict:
+        return {
+            "suite": "online",
+            "case": case,
+            "decision_p50_ms": 1e3 * np.percentile(decisions, 50),
+            "decision_p99_ms": 1e3 * np.percentile(decisions, 99),
+            "learning_p50_ms": 1e3 * np.percentile(learning, 50),
+            "learning_p99_ms": 1e3 * np.percentile(learning, 99),
+            "data": data,
+            "gp_points": points,
+            "rss_mb": rss_mb,
+            "error_deg": float(err.mean()),
+        }
+
     rows = []
     for w in range(int(np.ceil(n_iter / it_per_window))):
         its = slice(w * it_per_window, (w + 1) * it_per_window)
-        a = act[w * steps_per_window : (w + 1) * steps_per_window]
-        lw = learn[its]
         rows.append(
-            {
-                "suite": "online",
-                "case": f"{w * window_min:.0f}-{(w + 1) * window_min:.0f} min",
-                "decision_p50_ms": 1e3 * np.percentile(a, 50),
-                "decision_p99_ms": 1e3 * np.percentile(a, 99),
-                "learning_p50_ms": 1e3 * np.percentile(lw, 50),
-                "learning_p99_ms": 1e3 * np.percentile(lw, 99),
-                "data": int(points[its][-1]),
-                "gp_points": max(gp_points[its]),
-                "rss_mb": max(rss[its]),
-                "error_deg": float(errors[its].mean()),
-            }
+            row(
+                f"{w * window_min:.0f}-{(w + 1) * window_min:.0f} min",
+                act[w * steps_per_window : (w + 1) * steps_per_window],
+                learn[its],
+                int(points[its][-1]),
+                max(gp_points[its]),
+                max(rss[its]),
+                errors[its],
+            )
         )
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     rows.append(
-        {
-            "suite": "online",
-            "case": f"whole run ({wall:.0f} s wall)",
-            "decision_p50_ms": 1e3 * np.percentile(act, 50),
-            "decision_p99_ms": 1e3 * np.percentile(act, 99),
-            "learning_p50_ms": 1e3 * np.percentile(learn, 50),
-            "learning_p99_ms": 1e3 * np.percentile(learn, 99),
-            "data": int(points[-1]),
-            "gp_points": ctrl.inner.model.num_points,
-            "rss_mb": peak,
-            "error_deg": float(errors.mean()),
-        }
+        row(
+            f"whole run ({wall:.0f} s wall)",
+            act,
+            learn,
+            int(points[-1]),
+            ctrl.inner.model.num_points,
+            peak,
+            errors,
+        )
     )
     # rss_mb: per window the largest resident size after an iteration; whole run: the
     # process's peak (ru_maxrss, which includes any suite run before this one)
