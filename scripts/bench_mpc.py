@@ -31,6 +31,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from pmoloc import numerics  # noqa: E402
 from pmoloc.controllers.mpc import MpcConfig, PmolocMpcController  # noqa: E402
 from pmoloc.loop import LoopConfig, collect_initial_data  # noqa: E402
 from pmoloc.plants.sim import ACTUATORS, SoftActuatorSim  # noqa: E402
@@ -140,12 +141,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args()
-    import torch
-    from threadpoolctl import threadpool_limits
-
-    torch.set_num_threads(1)
-    with threadpool_limits(1):  # one thread, as a run's process
-        rows = suite_mpc(args.repeats)
+    numerics.use_threads(1)  # torch and the BLAS on one thread, as a run's process
+    rows = suite_mpc(args.repeats)
     width = max(len(r["case"]) for r in rows)
     print(f"{'case':<{width}}  {'N':>4}  {'decision (ms)':>13}")
     for r in rows:
