@@ -34,6 +34,7 @@ from pmoloc.plants.datasets import ActuatorDataset, DatasetError, format_row, lo
 from pmoloc.plants.surrogate import GPSurrogatePlant
 from pmoloc.references import Steps
 from pmoloc.runner import run_experiment
+from pmoloc.tracking.store import repair_runs
 from pmoloc.tracking.tracker import RunTracker
 
 MAX_D1_ROWS = 2400  #: pmoloc.plants.surrogate.MAX_D1_ROWS, the documented cap
@@ -325,6 +326,33 @@ def test_a_live_run_is_not_repaired(tmp_path: Path) -> None:
     assert client.get_run(alive.run_id).info.status == "RUNNING"
     alive.end()
     assert client.get_run(alive.run_id).info.status == "FINISHED"
+
+
+def test_a_run_that_ends_while_another_start_looks_is_not_repaired(tmp_path: Path) -> None:
+    """Two sweeps on one store: a start lists the runs still RUNNING, and one of them ends
+    (ended in the store, then its claim released) before the start checks its claim. The
+    start must not end that finished run FAILED from its stale listing."""
+    uri = new_store(tmp_path / "mlflow.db")  # a fresh store (a copy of the session's)
+    owner = RunTracker(tmp_path / "owner", "runs", "owner", tracking_uri=uri)
+
+    class EndsAfterListing:  # the store's own client; the owner ends between two of its calls
+        def __init__(self, client: mlflow.MlflowClient) -> None:
+            self.client = client
+
+        def __getattr__(self, name: str):
+            return getattr(self.client, name)
+
+        def search_runs(self, *args, **kwargs):
+            page = self.client.search_runs(*args, **kwargs)
+            owner.end()
+            return page
+
+    client = mlflow.MlflowClient(tracking_uri=uri)
+    listed = client.search_runs([owner.experiment_id], "attributes.status = 'RUNNING'")
+    assert [r.info.run_id for r in listed] == [owner.run_id]  # the listing sees it RUNNING
+    assert repair_runs(EndsAfterListing(client), quiet=True) == 0
+    run = client.get_run(owner.run_id)
+    assert run.info.status == "FINISHED" and "failure_reason" not in run.data.tags
 
 
 # ---------------------------------------------------------------- store faults: permanent

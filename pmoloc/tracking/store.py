@@ -320,7 +320,9 @@ def stale_runs(client: Any) -> list[tuple[Any, str]]:
     directory (tag :data:`OUTPUT_DIR_TAG`) exists: its claim
     (:class:`pmoloc.tracking.paths.DirClaim`)
     held means the run is alive; otherwise its ``summary.json`` says how it ended, and
-    without one the process died before its end (``kill -9``, the OOM killer).
+    without one the process died before its end (``kill -9``, the OOM killer). A run listed
+    RUNNING whose claim is free is read again before it is judged: it may have ended between
+    the listing and the claim's check (another sweep on the store, finishing).
     """
     host = host_name()
     ids = [e.experiment_id for e in client.search_experiments()]
@@ -336,6 +338,10 @@ def stale_runs(client: Any) -> list[tuple[Any, str]]:
             if tags.get(HOST_TAG) != host or not directory or not Path(directory).is_dir():
                 continue
             if is_claimed(directory):
+                continue
+            # the page may predate the run's end: its owner ends it in the store before it
+            # releases the claim, so read once more now that the claim is found free
+            if client.get_run(run.info.run_id).info.status != "RUNNING":
                 continue
             summary = _summary_of(Path(directory))
             if summary is None:
