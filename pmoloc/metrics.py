@@ -50,6 +50,23 @@ def _as_1d(name: str, values: np.ndarray | Sequence[float]) -> np.ndarray:
     return arr
 
 
+def _reference_and_angle(
+    reference: np.ndarray | Sequence[float] | float, angle: np.ndarray | Sequence[float]
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(r, θ)`` as 1-D float arrays of one length (a scalar reference broadcast), or raise
+    ``ValueError`` naming what is wrong."""
+    theta = _as_1d("angle", angle)
+    r = np.asarray(reference, dtype=float)
+    if r.ndim == 0:
+        r = np.full_like(theta, float(r))
+    r = _as_1d("reference", r)
+    if r.shape != theta.shape:
+        raise ValueError(
+            f"reference and angle must have equal length, got {r.size} and {theta.size}"
+        )
+    return r, theta
+
+
 def iteration_error(
     reference: np.ndarray | Sequence[float] | float, angle: np.ndarray | Sequence[float]
 ) -> float:
@@ -66,15 +83,7 @@ def iteration_error(
     Raises:
         ValueError: if ``angle`` is empty or not 1-D, or the lengths differ.
     """
-    theta = _as_1d("angle", angle)
-    r = np.asarray(reference, dtype=float)
-    if r.ndim == 0:
-        r = np.full_like(theta, float(r))
-    r = _as_1d("reference", r)
-    if r.shape != theta.shape:
-        raise ValueError(
-            f"reference and angle must have equal length, got {r.size} and {theta.size}"
-        )
+    r, theta = _reference_and_angle(reference, angle)
     return float(np.sqrt(np.mean((r - theta) ** 2)))
 
 
@@ -178,15 +187,7 @@ def steady_state_error(
         ValueError: if ``angle`` is empty or not 1-D, the lengths differ, or ``dt`` or
             ``window_s`` is not positive.
     """
-    theta = _as_1d("angle", angle)
-    r = np.asarray(reference, dtype=float)
-    if r.ndim == 0:
-        r = np.full_like(theta, float(r))
-    r = _as_1d("reference", r)
-    if r.shape != theta.shape:
-        raise ValueError(
-            f"reference and angle must have equal length, got {r.size} and {theta.size}"
-        )
+    r, theta = _reference_and_angle(reference, angle)
     if not (math.isfinite(dt) and dt > 0):
         raise ValueError(f"dt must be a positive number of seconds, got {dt}")
     if not (math.isfinite(window_s) and window_s > 0):

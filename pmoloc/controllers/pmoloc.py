@@ -257,8 +257,9 @@ class PmolocController:
             mean, var = self._predict_with_lags(x, U)
         else:
             mean, var = self.model.predict(x, U[:, None], outputs=(ANGLE,))
-        cost, violation = self.predicted_costs(mean[:, 0], var[:, 0], r)
-        best = best_index(self._rank(*self._cost_args(mean[:, 0], var[:, 0], r)), violation)
+        args = self._cost_args(mean[:, 0], var[:, 0], r)
+        cost, violation = self._cost(*args), self.bound_violation(mean[:, 0])
+        best = best_index(self._rank(*args), violation)
         return float(U[best]), float(cost[best])
 
     def predicted_costs(
