@@ -279,13 +279,13 @@ class PmolocMpcController(PmolocController):
         penalty, ``P − S`` with one. Quadratic cost: rank ``J``."""
         c = self.config
         B, H = U.shape
-        J = np.zeros(B)
-        viol = np.zeros(B)
+        penalty = np.zeros(B)
         if c.move_penalty > 0:
             prev = np.full((B, 1), U[0, 0] if self._last_u is None else self._last_u)
             moves = np.diff(np.hstack([prev, U]), axis=1) / self._u_scale
-            J += c.move_penalty * (moves**2).sum(1)
-        penalty = J.copy()
+            penalty = c.move_penalty * (moves**2).sum(1)
+        J = penalty.copy()
+        viol = np.zeros(B)
         saturating = c.cost == "saturating"
         neg_q = []  # −q of every step (B, or B x P for particles)
         outputs = (ANGLE,) if H == 1 and not c.input_uncertainty else (ANGLE, PRESSURE)
