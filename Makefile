@@ -25,6 +25,10 @@ TORCH_FIND ?= --find-links $(or $(PIP_FIND_LINKS),$(shell $(PIP) config get glob
 LOCK_ARGS := pyproject.toml --extra dev -c constraints.txt --python-version 3.11 \
 	--python-platform x86_64-manylinux_2_28 --custom-compile-command "make lock" --quiet
 ARGS ?=
+# `make test`'s workers: one per core of a small machine (2); each is a Python process of its
+# own, with its own imports and session fixtures, so more pay only on a machine with more cores
+TEST_JOBS ?= 2
+XDIST := -n $(TEST_JOBS) --dist loadgroup
 # `make server`: a shared MLflow tracking server (README, "A shared tracking server")
 HOST ?= 127.0.0.1
 PORT ?= 5000
@@ -67,13 +71,14 @@ lock-check: venv
 run: venv
 	$(PY) run.py $(ARGS)
 
-## the test suite
+## the test suite, on TEST_JOBS pytest-xdist workers (a test file's tests on one worker;
+## TEST_JOBS=0: all in one process, as a plain `pytest`)
 test: venv
-	$(PY) -m pytest $(ARGS)
+	$(PY) -m pytest $(XDIST) $(ARGS)
 
 ## the quick subset: no test marked slow, none that starts a process or a multirun
 test-fast: venv
-	$(PY) -m pytest -m "not slow and not process" $(ARGS)
+	$(PY) -m pytest $(XDIST) -m "not slow and not process" $(ARGS)
 
 ## compute-time benchmarks (median of repeats), printed as a table and written to JSON
 bench: venv

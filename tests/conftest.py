@@ -32,6 +32,7 @@ numerics.use_threads(1)
 #: fixtures that start Python processes (here and in the test modules): a test using one is
 #: marked ``process``
 PROCESS_FIXTURES = {"smoke_run", "joblib_multirun", "study_dir", "server", "bad_job_sweep"}
+SHARED_RUN = "joblib_multirun"  #: the costliest session fixture: its readers share a worker
 
 _started: list[str] = []  # the Python processes started by this process since the last test
 _total = {"processes": 0}
@@ -87,9 +88,26 @@ def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo):
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    shared_run = {item.path for item in items if SHARED_RUN in getattr(item, "fixturenames", ())}
     for item in items:
         if PROCESS_FIXTURES & set(getattr(item, "fixturenames", ())):
             item.add_marker(pytest.mark.process)
+        # the batches of `pytest -n N --dist loadgroup` (make test): a file's tests on one
+        # worker (its module fixtures made once), and the files that read the session's joblib
+        # multirun on one worker with it (a second would run it again)
+        batch = SHARED_RUN if item.path in shared_run else item.path.name
+        item.add_marker(pytest.mark.xdist_group(batch))
+
+
+def pytest_sessionfinish(session: pytest.Session) -> None:
+    worker = getattr(session.config, "workeroutput", None)
+    if worker is not None:  # an xdist worker: its count goes to the controller
+        worker["processes"] = _total["processes"]
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_testnodedown(node, error) -> None:  # the controller, as each xdist worker ends
+    _total["processes"] += getattr(node, "workeroutput", {}).get("processes", 0)
 
 
 def pytest_terminal_summary(terminalreporter) -> None:
