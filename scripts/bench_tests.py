@@ -1,7 +1,8 @@
-"""Benchmark of the test suite: wall and CPU time, with and without pytest-xdist, and what a
-run starts (Python processes, MLflow stores initialised).
+"""Benchmark of the test suite: wall and CPU time in one process and on pytest-xdist workers
+(``make test``'s way: ``-n 2 --dist loadgroup``), and what a run starts (Python processes,
+MLflow stores initialised).
 
-    python scripts/bench_tests.py                      # make test's suite, then with -n 2
+    python scripts/bench_tests.py                      # the suite in one process, then -n 2
     python scripts/bench_tests.py --fast               # make test-fast's selection
     python scripts/bench_tests.py --root ../old-clone  # another checkout, measured alike
     python scripts/bench_tests.py --no-xdist -- tests/test_gp.py   # a subset, pytest's args
@@ -10,8 +11,8 @@ Each variant runs pytest once in a subprocess of its own; the CPU time is that p
 its children's (user + sys, ``resource.getrusage(RUSAGE_CHILDREN)``), so it counts the runs'
 own subprocesses and joblib or pool workers once they are waited for. The counts come from
 ``scripts/pytest_counting.py`` (a plugin that changes nothing the tests see), in the run
-without xdist (an xdist worker's starts stay in that worker). pytest-xdist is optional: not
-installed, that variant is skipped, said so. The table goes to stdout, everything to
+without xdist (an xdist worker's starts stay in that worker). Without pytest-xdist installed
+(it is in the lock), that variant is skipped, said so. The table goes to stdout, everything to
 ``--json`` (default ``bench_tests.json``), pytest's output beside it (``.serial.log``,
 ``.xdist.log``). A benchmark, not a test: nothing here asserts a
 duration.
@@ -101,7 +102,8 @@ def main(argv: list[str] | None = None) -> int:
         elif importlib.util.find_spec("xdist") is None:
             results["xdist"] = {"skipped": "pytest-xdist is not installed"}
         else:
-            par = ["-n", str(args.workers), "--basetemp", str(Path(tmp) / "xdist"), *selection]
+            par = ["-n", str(args.workers), "--dist", "loadgroup"]  # as make test runs it
+            par += ["--basetemp", str(Path(tmp) / "xdist"), *selection]
             results["xdist"] = run_pytest(root, par, None, args.json.with_suffix(".xdist.log"))
     print(
         f"{'variant':<8} {'exit':>4} {'wall s':>8} {'cpu s':>8} {'procs':>6} {'stores':>6}  result"
