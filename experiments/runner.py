@@ -158,7 +158,7 @@ def _worker_signal(signum: int, frame: Any) -> None:
     from pmoloc import signals
 
     if _in_run:
-        raise KeyboardInterrupt(signals.signal_name(signum))
+        raise signals.ctrl_c(signum)
     os._exit(128 + signum)
 
 
@@ -180,6 +180,7 @@ def _init_worker(command: str, parent: int) -> None:
     from pmoloc import signals
 
     export_command(command)  # the worker's runs carry the command that started the figure
+    signals.redeliver_swallowed()  # a signal handled inside a finaliser is not lost
     os.environ["OMP_NUM_THREADS"] = "1"  # one core per worker (OpenMP pools started later)
     for signum in (signal.SIGINT, *signals.TERMINATING):  # SIGINT: ignored while spawning
         if signum == signal.SIGINT or signal.getsignal(signum) != signal.SIG_IGN:

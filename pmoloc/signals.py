@@ -8,6 +8,9 @@ itself cannot be interrupted.
   SIGINT does: the closed loop ends, the plant vents and closes, every sample recorded so far
   is kept, the MLflow run is marked KILLED. A signal this process inherited as *ignored* stays
   ignored (``nohup python run.py ...`` survives the hangup, as ``nohup`` promises).
+* :func:`redeliver_swallowed` (part of :func:`install`): a handler that runs inside a
+  finaliser (a ``__del__``, a weakref callback) cannot raise out of it; the signal is sent
+  again, to be handled in the code that follows, instead of being printed and lost.
 * :func:`shielded` wraps the shutdown (venting, writing ``summary.json``, ending the MLflow
   run): a signal that arrives inside it is recorded, one line says it is absorbed, and the
   block finishes; :attr:`Shield.received` lists what arrived (in every shield entered at the
@@ -43,6 +46,9 @@ def _terminating() -> tuple[int, ...]:
 
 #: the signals that end a run like Ctrl-C (those that exist on this platform)
 TERMINATING = _terminating()
+#: how long after a finaliser swallowed a Ctrl-C its signal is sent again (s): time for the
+#: unraisable-exception hook to return
+REDELIVER_S = 0.05
 _active: list[Shield] = []  # the shields entered in the main thread, innermost last
 
 
@@ -56,11 +62,60 @@ def signal_name(signum: int) -> str:
         return f"signal {signum}"
 
 
+def ctrl_c(signum: int) -> KeyboardInterrupt:
+    """The :class:`KeyboardInterrupt` a handler raises for ``signum`` (its message the
+    signal's name); it carries ``signum``, for :func:`redeliver_swallowed`."""
+    exc = KeyboardInterrupt(signal_name(signum))
+    exc.signum = signum  # type: ignore[attr-defined]
+    return exc
+
+
 def _interrupt(signum: int, frame: Any) -> None:
-    name = signal_name(signum)
     if not _active:
-        raise KeyboardInterrupt(name)
-    _absorb(name)
+        raise ctrl_c(signum)
+    _absorb(signal_name(signum))
+
+
+def _redeliver(unraisable: Any, previous: Any) -> None:
+    exc = unraisable.exc_value
+    if not isinstance(exc, KeyboardInterrupt) or not _in_main_thread():  # handlers run there
+        previous(unraisable)
+        return
+    # sent again from another thread, once this hook has returned: the main thread's handler
+    # then runs at a bytecode of the code that follows (a signal raised here would be handled
+    # here, and lost again); should it land in this hook all the same, it is sent once more
+    signum = getattr(exc, "signum", signal.SIGINT)
+    while True:
+        try:
+            timer = threading.Timer(REDELIVER_S, os.kill, (os.getpid(), signum))
+            timer.daemon = True
+            timer.start()
+            return
+        except KeyboardInterrupt:
+            continue
+
+
+def redeliver_swallowed() -> None:
+    """Make a signal's Ctrl-C that Python would swallow reach the code that runs next.
+
+    A handler runs between two bytecodes of whatever the main thread executes, and that can
+    be a finaliser: a ``__del__``, a weakref callback (the import system's module locks have
+    one). An exception cannot leave a finaliser: Python prints it ("Exception ignored in
+    ...") and goes on, and the Ctrl-C is lost -- the run would go on, the rig would not vent.
+    This sets ``sys.unraisablehook`` (chained to the one it finds) so that such a
+    :class:`KeyboardInterrupt` is not printed but its signal sent again, from another thread,
+    to be handled outside the finaliser; any other exception goes to the previous hook.
+    Idempotent.
+    """
+    previous = sys.unraisablehook
+    if getattr(previous, "redelivers_ctrl_c", False):
+        return
+
+    def hook(unraisable: Any) -> None:
+        _redeliver(unraisable, previous)
+
+    hook.redelivers_ctrl_c = True  # type: ignore[attr-defined]
+    sys.unraisablehook = hook
 
 
 def _absorb(name: str) -> None:
@@ -82,10 +137,12 @@ def _in_main_thread() -> bool:
 
 def install() -> None:
     """Make every signal of :data:`TERMINATING` behave as Ctrl-C, except those inherited as
-    ignored. Idempotent; main thread only (elsewhere nothing happens: Python delivers signals
-    to the main thread)."""
+    ignored, and none of them (nor Ctrl-C itself) be lost in a finaliser
+    (:func:`redeliver_swallowed`). Idempotent; main thread only (elsewhere nothing happens:
+    Python delivers signals to the main thread)."""
     if not _in_main_thread():
         return
+    redeliver_swallowed()
     for signum in TERMINATING:
         with contextlib.suppress(ValueError, OSError):
             if signal.getsignal(signum) != signal.SIG_IGN:

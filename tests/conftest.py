@@ -191,7 +191,9 @@ def _signal_handlers_restored() -> Iterator[None]:
     from pmoloc.signals import TERMINATING
 
     saved = {s: signal.getsignal(s) for s in (signal.SIGINT, *TERMINATING)}
+    hook = sys.unraisablehook  # pmoloc.signals.install chains its own to it
     yield
+    sys.unraisablehook = hook
     for signum, handler in saved.items():
         if handler is not None and signal.getsignal(signum) is not handler:
             signal.signal(signum, handler)

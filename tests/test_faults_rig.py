@@ -45,9 +45,12 @@ ALL = (signal.SIGINT, *signals.TERMINATING)
 
 @pytest.fixture
 def handlers():
-    """Put every handler :mod:`pmoloc.signals` may change back as it was."""
+    """Put every handler :mod:`pmoloc.signals` may change back as it was (and the
+    unraisable-exception hook)."""
     saved = {s: signal.getsignal(s) for s in ALL}
+    hook = sys.unraisablehook
     yield
+    sys.unraisablehook = hook
     for s, h in saved.items():
         if h is not None:
             signal.signal(s, h)
@@ -153,6 +156,44 @@ def test_install_makes_every_termination_signal_ctrl_c_and_is_idempotent(handler
     with signals.shielded() as shield:  # and absorbed inside a shield
         signal.raise_signal(signal.SIGQUIT)
     assert shield.received == ["SIGQUIT"]
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_ctrl_c_raised_inside_a_finaliser_is_not_lost(handlers, signum: int) -> None:
+    """A handler can run inside a finaliser (a ``__del__``; the import system's module locks
+    have a weakref callback), whose exception Python prints and drops: the Ctrl-C must still
+    reach the code that follows, as a plain one would."""
+    signals.install()
+    handled: list[str] = []
+
+    class HandlesASignalInItsFinaliser:
+        def __del__(self) -> None:
+            try:
+                signal.raise_signal(signum)  # its handler runs here and raises, inside __del__
+            finally:
+                handled.append("in __del__")
+
+    with pytest.raises(KeyboardInterrupt) as excinfo:
+        HandlesASignalInItsFinaliser()  # dropped at once: __del__ runs
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline:  # the code that follows
+            time.sleep(0.01)
+    assert handled == ["in __del__"]
+    assert str(excinfo.value) == ("" if signum == signal.SIGINT else signals.signal_name(signum))
+
+
+def test_other_exceptions_of_a_finaliser_go_to_the_previous_hook(handlers) -> None:
+    seen: list[BaseException] = []
+    sys.unraisablehook = lambda unraisable: seen.append(unraisable.exc_value)
+    signals.install()
+    signals.install()  # once chained, not twice
+
+    class FailsInItsFinaliser:
+        def __del__(self) -> None:
+            raise ValueError("a finaliser's own error")
+
+    FailsInItsFinaliser()
+    assert [str(e) for e in seen] == ["a finaliser's own error"]
 
 
 def test_install_leaves_an_inherited_ignore_alone(handlers) -> None:
