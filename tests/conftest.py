@@ -95,8 +95,9 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
         # the batches of `pytest -n N --dist loadgroup` (make test): a file's tests on one
         # worker (its module fixtures made once), and the files that read the session's joblib
         # multirun on one worker with it (a second would run it again)
-        batch = SHARED_RUN if item.path in shared_run else item.path.name
-        item.add_marker(pytest.mark.xdist_group(batch))
+        if item.get_closest_marker("xdist_group") is None:  # a test may name its own batch
+            batch = SHARED_RUN if item.path in shared_run else item.path.name
+            item.add_marker(pytest.mark.xdist_group(batch))
 
 
 def pytest_sessionfinish(session: pytest.Session) -> None:

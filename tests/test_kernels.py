@@ -51,7 +51,12 @@ def cpu_flags() -> set[str]:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("kernel", sorted(KERNELS))
+# each kernel's re-run is a batch of its own for `make test`'s workers (tests/conftest.py): the
+# two run side by side instead of one after the other on one worker
+@pytest.mark.parametrize(
+    "kernel",
+    [pytest.param(k, marks=pytest.mark.xdist_group(f"kernel-{k}")) for k in sorted(KERNELS)],
+)
 @pytest.mark.process
 def test_numeric_tests_pass_on_another_kernel(kernel: str) -> None:
     needs, openblas_name, mkl, aten = KERNELS[kernel]
