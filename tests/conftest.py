@@ -93,7 +93,7 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
         if PROCESS_FIXTURES & set(getattr(item, "fixturenames", ())):
             item.add_marker(pytest.mark.process)
         # the batches of `pytest -n N --dist loadgroup` (make test): a file's tests on one
-        # worker (its module fixtures made once), and the files that read the session's joblib
+        # worker (its module fixtures made once), and the files that read the shared joblib
         # multirun on one worker with it (a second would run it again)
         if item.get_closest_marker("xdist_group") is None:  # a test may name its own batch
             batch = SHARED_RUN if item.path in shared_run else item.path.name

@@ -332,7 +332,7 @@ def test_a_run_that_ends_while_another_start_looks_is_not_repaired(tmp_path: Pat
     """Two sweeps on one store: a start lists the runs still RUNNING, and one of them ends
     (ended in the store, then its claim released) before the start checks its claim. The
     start must not end that finished run FAILED from its stale listing."""
-    uri = new_store(tmp_path / "mlflow.db")  # a fresh store (a copy of the session's)
+    uri = new_store(tmp_path / "mlflow.db")  # a fresh store (a copy of the initialised one)
     owner = RunTracker(tmp_path / "owner", "runs", "owner", tracking_uri=uri)
 
     class EndsAfterListing:  # the store's own client; the owner ends between two of its calls
