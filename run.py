@@ -116,19 +116,34 @@ class Prefixed:
 
     def __init__(self, stream: TextIO, prefix: str) -> None:
         self.stream, self.prefix, self._line_start = stream, prefix, True
+        self._pending = ""  # the start of a line not ended yet
 
     def write(self, text: str) -> int:
-        """Write ``text``, prefixing every line that starts in it; returns ``len(text)``."""
-        out = []
+        """Write ``text``, prefixing every line that starts in it; returns ``len(text)``.
+
+        Only whole lines leave, each in one write: parallel jobs share the pipe, and a line
+        written in pieces (``print`` writes its text, then its end) could be split by another
+        job's line on an unbuffered stream. The rest waits for its end or :meth:`flush`."""
+        out = [self._pending]
         for piece in text.splitlines(keepends=True):
             if self._line_start:
                 out.append(self.prefix)
             out.append(piece)
             self._line_start = piece.endswith(("\n", "\r"))
-        self.stream.write("".join(out))
-        if "\n" in text:  # whole lines leave in one write(): parallel jobs share the pipe,
-            self.stream.flush()  # and a block-buffered flush could split a line between them
+        pending = "".join(out)
+        cut = max(pending.rfind("\n"), pending.rfind("\r")) + 1
+        self._pending = pending[cut:]
+        if cut:
+            self.stream.write(pending[:cut])
+            self.stream.flush()
         return len(text)
+
+    def flush(self) -> None:
+        """Write the line not ended yet, then flush the stream."""
+        if self._pending:
+            self.stream.write(self._pending)
+            self._pending = ""
+        self.stream.flush()
 
     def __getattr__(self, name: str) -> Any:  # flush, isatty, encoding, fileno, ...
         if name.startswith("__") or name == "stream":

@@ -146,10 +146,23 @@ def test_prefixed_stream_prefixes_every_line_once() -> None:
     print("   0", end="", file=out)
     print(" 82.8", file=out)
     out.write("a\nb\n\nc")
+    out.flush()  # the line not ended yet
     assert (
         buf.getvalue()
         == "[job 3] iter  ref\n[job 3]    0 82.8\n[job 3] a\n[job 3] b\n[job 3] \n[job 3] c"
     )
+
+
+def test_two_jobs_on_one_unbuffered_pipe_never_split_a_line() -> None:
+    """``print`` writes a line's text and its end apart; another job's line between them
+    must not land inside it (the jobs of a joblib multirun share one pipe)."""
+    run = load_run_py()
+    pipe = io.StringIO()  # unbuffered: every write reaches the pipe as it comes
+    one, two = run.Prefixed(pipe, "[job 0] "), run.Prefixed(pipe, "[job 1] ")
+    one.write("   1      25.0")
+    two.write("   2      74.7\n")
+    one.write("\n")
+    assert pipe.getvalue() == "[job 1]    2      74.7\n[job 0]    1      25.0\n"
     assert run.cores() >= 1
 
 
