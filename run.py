@@ -145,7 +145,7 @@ class Prefixed:
             self._pending = ""
         self.stream.flush()
 
-    def __getattr__(self, name: str) -> Any:  # flush, isatty, encoding, fileno, ...
+    def __getattr__(self, name: str) -> Any:  # isatty, encoding, fileno, ...
         if name.startswith("__") or name == "stream":
             raise AttributeError(name)
         return getattr(self.stream, name)
