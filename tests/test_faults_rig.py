@@ -45,12 +45,10 @@ ALL = (signal.SIGINT, *signals.TERMINATING)
 
 @pytest.fixture
 def handlers():
-    """Put every handler :mod:`pmoloc.signals` may change back as it was (and the
-    unraisable-exception hook)."""
+    """Put every handler :mod:`pmoloc.signals` may change back as it was (the
+    unraisable-exception hook: conftest's ``_signal_handlers_restored``)."""
     saved = {s: signal.getsignal(s) for s in ALL}
-    hook = sys.unraisablehook
     yield
-    sys.unraisablehook = hook
     for s, h in saved.items():
         if h is not None:
             signal.signal(s, h)
