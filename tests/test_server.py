@@ -26,6 +26,7 @@ import csv
 import io
 import json
 import os
+import re
 import shlex
 import signal
 import socket
@@ -52,14 +53,22 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def make_variables() -> set[str]:
+    """The environment's variables a make running this suite set: its own and those of its
+    command line (``NAME=value`` words of ``MAKEFLAGS``)."""
+    flags = os.environ.get("MAKEFLAGS", "")
+    return {"MAKEFLAGS", "MFLAGS", "MAKELEVEL", *re.findall(r"(?:^|\s)([A-Za-z_]\w*)=", flags)}
+
+
 def make_command(target: str = "server", **variables: str) -> list[str]:
     """The command ``make <target> VAR=value ...`` runs (from ``make -n``): ``env VAR=value
     .../mlflow server|ui ...``."""
     variables.setdefault("VENV", str(Path(sys.executable).parents[1]))  # this test's venv
     args = [f"{k}={v}" for k, v in variables.items()]
-    # without the variables of a make that runs this suite (`make test ARGS=...` exports them
-    # through MAKEFLAGS, and ARGS would reach the server's command line)
-    env = {k: v for k, v in os.environ.items() if k not in ("MAKEFLAGS", "MFLAGS", "MAKELEVEL")}
+    # without the variables of a make that runs this suite: `make test ARGS=...` passes them
+    # on in MAKEFLAGS and exports each one to its commands' environment, where this make would
+    # read them (pytest's ARGS on the server's command line)
+    env = {k: v for k, v in os.environ.items() if k not in make_variables()}
     text = subprocess.run(
         ["make", "-n", "--no-print-directory", target, *args],
         cwd=ROOT,
