@@ -1,7 +1,8 @@
 """Run figures over seeds: compose each run through Hydra, run the runs of every figure in a
-process pool (one worker per core), nest them under one MLflow parent run per figure, then
-judge the figure's claim, draw it and write its report (:mod:`experiments.reports`). A study
-(:mod:`experiments.studies`) runs as a figure whose runs are its conditions × arms.
+process pool (:mod:`experiments.pool`, one worker per core), nest them under one MLflow parent
+run per figure, then judge the figure's claim, draw it and write its report
+(:mod:`experiments.reports`). A study (:mod:`experiments.studies`) runs as a figure whose runs
+are its conditions × arms.
 
 A run is one ``(figure, label, seed)``; the worker composes its config, runs it with
 :func:`pmoloc.runner.run_experiment` (its MLflow child run, ``summary.json``,
@@ -20,22 +21,18 @@ figure's first-stage runs, and the study's report is written with both.
 from __future__ import annotations
 
 import dataclasses
-import multiprocessing
-import os
-import signal
 import sys
-import threading
 import time
-from collections.abc import Iterator, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 from experiments.figures import slug
+from experiments.pool import execute, progress
 from experiments.results import FigureResult, Record, Task, add_identity, new_depends
 from experiments.studies import ENTRIES
 from pmoloc.system import usable_cores
-from pmoloc.tracking.provenance import PROJECT_ROOT, command_line, export_command
+from pmoloc.tracking.provenance import PROJECT_ROOT
 
 CONF_DIR = PROJECT_ROOT / "conf"
 
@@ -135,128 +132,6 @@ def run_task(task: Task) -> Record:
     return Record(task, summary, status, reason, wall, series if task.keep_series else None)
 
 
-_in_run = False  #: a pool worker is inside a run (a signal then ends the run first)
-
-
-def _worker_task(task: Task) -> Record:
-    """:func:`run_task` in a pool worker: an interrupted worker (Ctrl-C, SIGTERM: the run is
-    ended KILLED first) exits instead of taking the next task."""
-    global _in_run
-    _in_run = True
-    try:
-        return run_task(task)
-    except KeyboardInterrupt:
-        sys.stderr.flush()
-        os._exit(130)
-    finally:
-        _in_run = False
-
-
-def _worker_signal(signum: int, frame: Any) -> None:
-    """A pool worker's signal handler: inside a run, as Ctrl-C (the run ends KILLED, its
-    results so far kept); between runs there is nothing to save, so the worker just exits."""
-    from pmoloc import signals
-
-    if _in_run:
-        raise signals.ctrl_c(signum)
-    os._exit(128 + signum)
-
-
-def _watch_parent(parent: int) -> None:
-    """End this worker when the process that started it is gone (reparented): first as a
-    signal would (the run in progress ends KILLED), then for certain."""
-
-    def watch() -> None:
-        while os.getppid() == parent:
-            time.sleep(1.0)
-        os.kill(os.getpid(), signal.SIGTERM)
-        time.sleep(30.0)
-        os._exit(130)
-
-    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
-
-
-def _init_worker(command: str, parent: int) -> None:
-    from pmoloc import signals
-
-    export_command(command)  # the worker's runs carry the command that started the figure
-    signals.redeliver_swallowed()  # a signal handled inside a finaliser is not lost
-    os.environ["OMP_NUM_THREADS"] = "1"  # one core per worker (OpenMP pools started later)
-    for signum in (signal.SIGINT, *signals.TERMINATING):  # SIGINT: ignored while spawning
-        if signum == signal.SIGINT or signal.getsignal(signum) != signal.SIG_IGN:
-            signal.signal(signum, _worker_signal)
-    _watch_parent(parent)
-
-
-def _stop_pool(pool: ProcessPoolExecutor, grace_s: float = 10.0) -> None:
-    """End a pool's workers now: SIGTERM (each ends its run KILLED and exits), then SIGKILL
-    for any still alive after ``grace_s``."""
-    procs = list((getattr(pool, "_processes", None) or {}).values())
-    pool.shutdown(wait=False, cancel_futures=True)
-    for p in procs:
-        if p.is_alive():
-            p.terminate()
-    deadline = time.monotonic() + grace_s
-    for p in procs:
-        p.join(max(0.0, deadline - time.monotonic()))
-        if p.is_alive():
-            p.kill()
-            p.join(1.0)
-
-
-def _execute(tasks: Sequence[Task], jobs: int) -> Iterator[tuple[Task, Record | BaseException]]:
-    """Run ``tasks`` on ``jobs`` processes (in-process if 1), yielding as they finish. On any
-    exception (Ctrl-C, SIGTERM, an error of the caller) the workers are ended before it
-    propagates: none outlives this call."""
-    if jobs <= 1:
-        for task in tasks:
-            try:
-                yield task, run_task(task)
-            except Exception as exc:  # a bad override, an environment error: one run's failure
-                yield task, exc
-        return
-    ctx = multiprocessing.get_context("spawn")  # no fork of a process holding torch threads
-    pool = ProcessPoolExecutor(
-        min(jobs, max(len(tasks), 1)),
-        mp_context=ctx,
-        initializer=_init_worker,
-        initargs=(command_line(), os.getpid()),
-    )
-    pending: dict[Future, Task] = {}
-    try:
-        # the workers start with SIGINT ignored (inherited through exec), so that a Ctrl-C
-        # while they import is not a traceback from each; their initializer takes it over
-        main = threading.current_thread() is threading.main_thread()
-        previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
-        try:
-            pending.update({pool.submit(_worker_task, t): t for t in tasks})
-        finally:
-            if main:
-                signal.signal(signal.SIGINT, previous)
-        while pending:
-            done, _ = wait(pending, return_when=FIRST_COMPLETED)
-            for fut in done:
-                task = pending.pop(fut)
-                exc = fut.exception()
-                yield task, exc if exc is not None else fut.result()
-    except BaseException:
-        _stop_pool(pool)
-        raise
-    pool.shutdown(wait=True)
-
-
-def progress(done: int, total: int, text: str) -> None:
-    width = 24
-    filled = int(width * done / max(total, 1))
-    bar = "#" * filled + "-" * (width - filled)
-    print(f"\r[{bar}] {done}/{total} {text:<60}", end="", file=sys.stderr, flush=True)
-
-
-def default_jobs() -> int:
-    """One worker per usable core."""
-    return usable_cores()
-
-
 def run_figures(
     ids: Sequence[str],
     overrides: Sequence[str] = (),
@@ -291,7 +166,7 @@ def run_figures(
 
     out_root = Path(out_root)
     out_root.mkdir(parents=True, exist_ok=True)
-    jobs = default_jobs() if jobs is None else jobs
+    jobs = usable_cores() if jobs is None else jobs
     tic = time.perf_counter()
     store = runcache.RunCache(cache) if cache is not None else None
     runcache.forget()  # the modules as they are now
@@ -410,7 +285,7 @@ def run_figures(
     try:
         for key, rec in hits.items():
             settle(key, rec, cached=True)
-        for done, (task, rec) in enumerate(_execute(todo, jobs), start=1):
+        for done, (task, rec) in enumerate(execute(todo, jobs, run_task), start=1):
             progress(done, len(todo), f"{task.fig_id}: {task.label}, seed {task.seed}")
             settle(task.identity["key"], rec, cached=False)
         if todo:
@@ -539,7 +414,7 @@ def _confirm(
     if todo:
         print(f"held-out confirmation: {len(tasks)} runs, {len(todo)} to compute", file=sys.stderr)
     try:
-        for done, (task, rec) in enumerate(_execute(todo, jobs), start=1):
+        for done, (task, rec) in enumerate(execute(todo, jobs, run_task), start=1):
             progress(done, len(todo), f"{task.fig_id} (held-out): {task.label}, seed {task.seed}")
             add(task.identity["key"], rec, cached=False)
     finally:
