@@ -305,7 +305,7 @@ def test_check_reports_finds_incomplete_and_smoke_reports(cached: dict, tmp_path
 
 
 def test_check_reports_reads_hashes_only(tmp_path: Path, monkeypatch) -> None:
-    """The freshness check composes no config (the pre-stop hook gives it 30 s): Hydra's
+    """The freshness check composes no config (it answers in seconds, from file hashes): Hydra's
     compose API refuses, wherever it is called from."""
     import experiments.runner as runner
 
