@@ -64,6 +64,8 @@ def _watch_parent(parent: int) -> None:
 
 
 def _init_worker(command: str, parent: int) -> None:
+    """A worker's set-up, before its first run: the figure's command line for its runs' tags,
+    one thread, its signal handlers, and the watch on the process that started it."""
     from pmoloc import signals
 
     export_command(command)  # the worker's runs carry the command that started the figure
