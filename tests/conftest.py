@@ -9,6 +9,7 @@ every test that only reads their results. A test that starts a Python process (a
 
 from __future__ import annotations
 
+import hashlib
 import multiprocessing.process
 import os
 import signal
@@ -23,6 +24,7 @@ from shared import Cli, describe, new_store, run_cli
 from pmoloc import numerics
 from pmoloc.plants.emulator import Emulator
 from pmoloc.plants.sim import ACTUATORS
+from pmoloc.tracking import runcache
 
 # One thread for torch and the BLAS from the first test on, as every run sets for itself
 # (pmoloc.numerics): a test that fits a GP before any run has set it would otherwise spin two
@@ -116,8 +118,27 @@ def pytest_terminal_summary(terminalreporter) -> None:
 
 
 @pytest.fixture(scope="session", autouse=True)
-def _session_dir(tmp_path_factory: pytest.TempPathFactory) -> None:
-    shared.set_session_dir(tmp_path_factory.getbasetemp())
+def _session_dir(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
+    """The session's temporary directory, and a run cache in it for the session's fixtures:
+    the suite writes nothing to the checkout's run cache (``.cache/runs``) or to one a user's
+    ``PMOLOC_RUN_CACHE`` names, where a second ``make test`` would find the first one's
+    runs."""
+    base = tmp_path_factory.getbasetemp()
+    shared.set_session_dir(base)
+    with pytest.MonkeyPatch.context() as env:
+        env.setenv(runcache.CACHE_ENV, str(base / "run-cache" / "session"))
+        yield base
+
+
+@pytest.fixture(autouse=True)
+def _own_run_cache(
+    request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch, _session_dir: Path
+) -> None:
+    """Every test, and every process it starts, has a run cache of its own: a figure a test
+    runs is computed, whatever another test ran before it (a run read from a cache logs no
+    MLflow run)."""
+    key = hashlib.sha256(request.node.nodeid.encode()).hexdigest()[:16]
+    monkeypatch.setenv(runcache.CACHE_ENV, str(_session_dir / "run-cache" / key))
 
 
 @pytest.fixture

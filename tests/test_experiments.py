@@ -42,12 +42,6 @@ from pmoloc.tracking.provenance import CODE_DIRS, tree_ids
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture(autouse=True)
-def _own_run_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """Processes the tests start use a run cache of their own, not the checkout's."""
-    monkeypatch.setenv(runcache.CACHE_ENV, str(tmp_path / "run-cache"))
-
-
 def _env() -> dict[str, str]:
     drop = ("MLFLOW_TRACKING_URI", "HYDRA_FULL_ERROR", "PMOLOC_COMMAND")
     return {k: v for k, v in os.environ.items() if k not in drop}

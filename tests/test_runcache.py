@@ -304,6 +304,19 @@ def test_check_reports_finds_incomplete_and_smoke_reports(cached: dict, tmp_path
     assert "no dependency record" in dict(check_reports(reports, ROOT, ["fig9d"]))["fig9d"]
 
 
+def test_a_test_has_a_run_cache_of_its_own_outside_the_checkout(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> None:
+    """The default cache of this test, as any process it starts finds it: in the session's
+    temporary directory and this test's alone, never the checkout's ``.cache/runs`` (a
+    second ``make test`` read the first one's runs from there, and a figure served from the
+    cache logged none to the store a test then read)."""
+    here = RunCache().directory
+    assert here.is_relative_to(tmp_path_factory.getbasetemp()), here
+    assert not here.is_relative_to(runcache.DEFAULT_DIR), here
+    assert os.environ[runcache.CACHE_ENV] == str(here)
+
+
 def test_check_reports_reads_hashes_only(tmp_path: Path, monkeypatch) -> None:
     """The freshness check composes no config (it answers in seconds, from file hashes): Hydra's
     compose API refuses, wherever it is called from."""
