@@ -309,8 +309,8 @@ def test_a_test_has_a_run_cache_of_its_own_outside_the_checkout(
 ) -> None:
     """The default cache of this test, as any process it starts finds it: in the session's
     temporary directory and this test's alone, never the checkout's ``.cache/runs`` (a
-    second ``make test`` read the first one's runs from there, and a figure served from the
-    cache logged none to the store a test then read)."""
+    second ``make test`` would read the first one's runs from there, and a figure served from
+    the cache logs none to the store a test then reads)."""
     here = RunCache().directory
     assert here.is_relative_to(tmp_path_factory.getbasetemp()), here
     assert not here.is_relative_to(runcache.DEFAULT_DIR), here
