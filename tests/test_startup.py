@@ -151,6 +151,7 @@ def test_prefixed_stream_prefixes_every_line_once() -> None:
         buf.getvalue()
         == "[job 3] iter  ref\n[job 3]    0 82.8\n[job 3] a\n[job 3] b\n[job 3] \n[job 3] c"
     )
+    assert run.cores() >= 1
 
 
 def test_two_jobs_on_one_unbuffered_pipe_never_split_a_line() -> None:
@@ -163,7 +164,6 @@ def test_two_jobs_on_one_unbuffered_pipe_never_split_a_line() -> None:
     two.write("   2      74.7\n")
     one.write("\n")
     assert pipe.getvalue() == "[job 1]    2      74.7\n[job 0]    1      25.0\n"
-    assert run.cores() >= 1
 
 
 def test_joblib_runs_one_job_per_core_and_prefixes_each_jobs_lines(joblib_multirun) -> None:
